@@ -1,0 +1,194 @@
+"""Intrinsic calibration (Zhang's method, ``cv2.calibrateCameraExtended``) with outlier-view rejection, and
+the intrinsics JSON file (``multilog intrinsics --json``).
+
+The object points of a board are the corner0-frame grid (mm, z = 0); any square size gives the same
+intrinsics. Views whose reprojection RMS is far above the others are dropped one at a time (each drop
+logged with its reason) and the calibration is redone.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from ..camera import Camera
+from ..errors import CalibrationError, InputError, MultilogError
+from ..fileio import read_json
+from .board import coverage_fraction, detect_corners, read_gray
+
+log = logging.getLogger(__name__)
+
+MIN_VIEWS = 3
+LOW_COVERAGE = 0.3
+"""Warn when detected corners touch less than this fraction of an 8 x 8 tiling of the image."""
+
+
+def board_grid_mm(cols: int, rows: int, square_mm: float) -> np.ndarray:
+    """Inner corners of a cols x rows board in its corner0 frame, (cols*rows, 3) float64 mm, row by row,
+    x fastest (the same as ``BoardSpec.corners_corner0_mm()``)."""
+    j, i = np.mgrid[0:rows, 0:cols]
+    return np.stack([i.ravel() * square_mm, j.ravel() * square_mm, np.zeros(i.size)], -1).astype(np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class IntrinsicsResult:
+    """Result of an intrinsic calibration.
+
+    Attributes:
+        camera: the calibrated Camera (K px, dist in OpenCV order, 5 coefficients by default).
+        rms_px: overall reprojection RMS (px) over the views used.
+        views: names of the views used, in input order.
+        per_view_rms_px: (len(views),) float64 RMS of each view used (px).
+        dropped: ((view name, reason), ...) for views left out.
+        std_intrinsics: standard deviations of (fx, fy, cx, cy, k1, k2, p1, p2, k3, ...) as OpenCV reports.
+        coverage: fraction of the image (8 x 8 tiles) touched by corners of the views used.
+    """
+
+    camera: Camera
+    rms_px: float
+    views: tuple
+    per_view_rms_px: np.ndarray
+    dropped: tuple
+    std_intrinsics: np.ndarray
+    coverage: float
+
+    @property
+    def n_views(self) -> int:
+        return len(self.views)
+
+    def to_json_dict(self) -> dict:
+        """The intrinsics JSON: width, height, K, dist, rms_px, n_views, per_view_rms_px (+ views, dropped,
+        std_intrinsics, coverage)."""
+        d = self.camera.to_dict()
+        d.update({"rms_px": float(self.rms_px), "n_views": self.n_views,
+                  "per_view_rms_px": [float(x) for x in self.per_view_rms_px],
+                  "views": list(self.views),
+                  "dropped": [{"view": v, "reason": r} for v, r in self.dropped],
+                  "std_intrinsics": [float(x) for x in self.std_intrinsics],
+                  "coverage": float(self.coverage)})
+        return d
+
+
+def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.ndarray, image_size: tuple,
+                         *, names: list[str] | None = None, name: str = "camera", flags: int = 0,
+                         outlier_factor: float = 3.0, outlier_min_px: float = 0.5,
+                         min_views: int = MIN_VIEWS, dropped: tuple = ()) -> IntrinsicsResult:
+    """Zhang calibration of one camera from detected board corners.
+
+    Args:
+        corners_list: per view (N, 2) float64 px detections, in the order of ``object_points_mm``.
+        object_points_mm: (N, 3) float64 board corners in the board frame (z = 0), mm.
+        image_size: (width, height) px.
+        names: view names (default 'view0', ...), used in logs and the result.
+        flags: ``cv2.calibrateCamera`` flags (default 0: k1, k2, p1, p2, k3, free aspect and centre).
+        outlier_factor, outlier_min_px: a view is dropped when its RMS exceeds both
+            ``outlier_factor * median`` and ``outlier_min_px``; the worst such view goes first, then re-solve.
+        min_views: fewest views to solve with.
+        dropped: earlier drops (view, reason) to carry into the result.
+    Raises:
+        CalibrationError naming ``name`` when fewer than ``min_views`` views remain.
+    """
+    names = list(names) if names is not None else [f"view{i}" for i in range(len(corners_list))]
+    obj = np.asarray(object_points_mm, np.float32).reshape(-1, 3)
+    keep = list(range(len(corners_list)))
+    drops = list(dropped)
+    W, H = int(image_size[0]), int(image_size[1])
+    while True:
+        if len(keep) < min_views:
+            raise CalibrationError(f"camera {name!r}: only {len(keep)} usable board view(s), need {min_views} "
+                                   f"for intrinsics" + (f" (dropped: {len(drops)})" if drops else ""))
+        ips = [np.asarray(corners_list[i], np.float32).reshape(-1, 1, 2) for i in keep]
+        try:
+            rms, K, dist, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
+                [obj] * len(ips), ips, (W, H), None, None, flags=flags)
+        except cv2.error as exc:
+            raise CalibrationError(f"camera {name!r}: OpenCV calibration failed: {exc.err}") from None
+        per_view = per_view.ravel()
+        med = float(np.median(per_view))
+        worst = int(np.argmax(per_view))
+        limit = max(outlier_factor * med, outlier_min_px)
+        if per_view[worst] > limit and len(keep) > min_views:
+            reason = f"reprojection RMS {per_view[worst]:.3f} px > {limit:.3f} px ({outlier_factor:g} x median)"
+            log.info("camera %s: dropping view %s: %s", name, names[keep[worst]], reason)
+            drops.append((names[keep[worst]], reason))
+            keep.pop(worst)
+            continue
+        break
+    cov = coverage_fraction([np.asarray(corners_list[i]) for i in keep], W, H)
+    if cov < LOW_COVERAGE:
+        log.warning("camera %s: board corners cover only %.0f %% of the image; distortion near the borders is "
+                    "poorly constrained, take views nearer the image edges", name, 100 * cov)
+    camera = Camera(name=name, width=W, height=H, K=K, dist=dist.ravel())
+    return IntrinsicsResult(camera=camera, rms_px=float(rms), views=tuple(names[i] for i in keep),
+                            per_view_rms_px=per_view.astype(np.float64), dropped=tuple(drops),
+                            std_intrinsics=std_in.ravel().astype(np.float64), coverage=cov)
+
+
+def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str = "auto",
+                     progress: bool = True, label: str = "") -> tuple[dict, list, tuple | None]:
+    """Detect the board in each image.
+
+    Returns ``(corners_by_path, dropped, image_size)``: ``{str(path): (N, 2) float64}`` for images where the
+    board was found, ``[(path, reason), ...]`` for the others, and the (width, height) of the first image.
+    Raises InputError if two images differ in size.
+    """
+    found, dropped, size = {}, [], None
+    for p in tqdm(paths, desc=f"detect {label}".strip(), disable=not progress or len(paths) < 2, leave=False):
+        img = read_gray(p)
+        s = (img.shape[1], img.shape[0])
+        if size is None:
+            size = s
+        elif s != size:
+            raise InputError(f"image is {s[0]}x{s[1]}, the others are {size[0]}x{size[1]}", p)
+        c = detect_corners(img, cols, rows, detector=detector)
+        if c is None:
+            log.info("%s: board %dx%d not found, image dropped", p, cols, rows)
+            dropped.append((str(p), f"board {cols}x{rows} not found"))
+        else:
+            found[str(p)] = c
+    return found, dropped, size
+
+
+def intrinsics_from_images(paths: list[str | Path], cols: int, rows: int, square_mm: float = 1.0, *,
+                           name: str = "camera", detector: str = "auto", flags: int = 0,
+                           progress: bool = True) -> IntrinsicsResult:
+    """Detect a cols x rows board in ``paths`` and calibrate. Raises CalibrationError naming ``name``."""
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise CalibrationError(f"camera {name!r}: no board images")
+    found, dropped, size = detect_in_images(paths, cols, rows, detector=detector, progress=progress, label=name)
+    keys = [str(p) for p in paths if str(p) in found]
+    return calibrate_intrinsics([found[k] for k in keys], board_grid_mm(cols, rows, square_mm), size,
+                                names=keys, name=name, flags=flags, dropped=tuple(dropped))
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    """Image files directly in ``folder``, sorted by name."""
+    from ..session import IMAGE_SUFFIXES
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("not a folder", folder)
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def read_intrinsics_json(path: str | Path, name: str) -> Camera:
+    """Read an intrinsics JSON (``multilog intrinsics --json`` output, or any dict with width, height, K,
+    dist; or a calibration-like file with ``cameras.<name>``) as the Camera ``name``. Raises InputError naming
+    the file."""
+    d = read_json(path)
+    if isinstance(d, dict) and "K" not in d and isinstance(d.get("cameras"), dict):
+        if name not in d["cameras"]:
+            raise InputError(f"no camera {name!r} in its 'cameras'", path)
+        d = d["cameras"][name]
+    if not isinstance(d, dict):
+        raise InputError("intrinsics JSON must be an object with width, height, K, dist", path)
+    try:
+        return Camera.from_dict(name, d)
+    except MultilogError as exc:
+        raise InputError(exc.message, path) from None

@@ -1,0 +1,58 @@
+"""The ``multilog`` command: parses arguments, calls one package function per subcommand, prints.
+
+Each subcommand lives in ``multilog_bpy/commands/<name>.py`` with ``register(subparsers)``; it holds no
+logic beyond gathering arguments and showing results. Bad input (any MultilogError) prints one line
+``multilog: error: <file>: <problem>`` on stderr and exits 2; never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from . import __version__
+from .errors import MultilogError
+
+COMMAND_MODULES = (
+    "multilog_bpy.commands.session",
+    "multilog_bpy.commands.intrinsics",
+)
+"""Modules registering subcommands, in the order of ``multilog --help``. Only commands that work."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="multilog",
+        description="Turn a fixed-camera + motion-capture recording into an annotated 6D object-pose dataset.")
+    parser.add_argument("--version", action="version", version=f"multilog_bpy {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        rc = args.func(args)
+    except MultilogError as exc:
+        print(f"multilog: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("multilog: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

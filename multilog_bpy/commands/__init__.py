@@ -1,0 +1,1 @@
+"""Subcommands of the ``multilog`` CLI, one module each (see ``multilog_bpy.cli``)."""

@@ -1,0 +1,123 @@
+"""COCO annotations with bop_toolkit's ``calc_gt_coco.py`` semantics, RLE written by our own code.
+
+Per BOP scene, ``scene_gt_coco.json`` holds one COCO image per BOP image (``id`` = ``im_id``,
+``file_name`` relative to the scene folder, e.g. ``rgb/000003.jpg``) and one annotation per instance with
+a visible pixel: ``segmentation`` = uncompressed RLE (column-major runs, starting with the count of
+zeros, as ``pycoco_utils.binary_mask_to_rle``) of the visible mask, ``area`` = visible pixel count,
+``bbox`` = box of the amodal mask clipped to the image (``bbox_from_binary_mask``, w = x_max - x_min + 1),
+``ignore`` = ``visib_fract < 0.1``, ``category_id`` = BOP ``obj_id``, ``iscrowd`` = 0. Annotation ids
+count from 1 within a scene. Nothing time-dependent is written (no ``date_created``), so output is
+deterministic. pycocotools is only a test dependency.
+
+The dataset-level file merges all scenes with fresh sequential image and annotation ids (from 1), image
+paths relative to the dataset folder, and ``scene_id`` / ``im_id`` kept on every image.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gt_info import coco_bbox_from_mask
+
+IGNORE_VISIB_FRACT = 0.1
+"""Instances less visible than this get ``ignore: true`` (bop_toolkit ``calc_gt_coco.py``)."""
+
+
+def rle_encode(mask: np.ndarray) -> dict:
+    """Uncompressed COCO RLE of ``mask (H, W) bool``: ``{"counts": [int, ...], "size": [H, W]}``.
+
+    Runs alternate zeros/ones over the column-major (Fortran) flattening, the first run counting zeros
+    (0 when the first pixel is set), exactly as pycocotools and ``pycoco_utils.binary_mask_to_rle``.
+    """
+    m = np.asarray(mask, dtype=bool)
+    flat = m.ravel(order="F")
+    counts: list[int] = []
+    if flat.size:
+        if flat[0]:
+            counts.append(0)
+        change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+        edges = np.concatenate(([0], change, [flat.size]))
+        counts.extend(np.diff(edges).astype(int).tolist())
+    return {"counts": counts, "size": [int(m.shape[0]), int(m.shape[1])]}
+
+
+def rle_decode(rle: dict) -> np.ndarray:
+    """Inverse of :func:`rle_encode` (uncompressed RLE only): ``(H, W) bool``."""
+    h, w = (int(v) for v in rle["size"])
+    counts = np.asarray(rle["counts"], dtype=np.int64)
+    if counts.sum() != h * w:
+        raise ValueError(f"RLE counts sum to {int(counts.sum())}, expected {h * w}")
+    values = (np.arange(counts.size) % 2).astype(bool)
+    flat = np.repeat(values, counts)
+    return flat.reshape((w, h)).T
+
+
+def rle_area(rle: dict) -> int:
+    """Number of set pixels of an uncompressed RLE (sum of the odd runs)."""
+    return int(sum(rle["counts"][1::2]))
+
+
+def image_info(image_id: int, file_name: str, width: int, height: int, **extra) -> dict:
+    """A COCO ``images`` entry (``pycoco_utils.create_image_info`` without the wall-clock date)."""
+    d = {"id": int(image_id), "file_name": file_name, "width": int(width), "height": int(height)}
+    d.update(extra)
+    return d
+
+
+def annotation_info(ann_id: int, image_id: int, obj_id: int, mask_visib: np.ndarray, mask: np.ndarray,
+                    visib_fract: float) -> dict | None:
+    """A COCO ``annotations`` entry (``pycoco_utils.create_annotation_info`` with RLE, amodal bbox).
+
+    Args:
+        mask_visib: (H, W) bool visible mask (the segmentation and the area).
+        mask: (H, W) bool amodal mask clipped to the image (the bbox).
+        visib_fract: BOP visible fraction (``ignore`` when below :data:`IGNORE_VISIB_FRACT`).
+    Returns:
+        the dict, or None when the visible mask is empty (bop_toolkit skips those).
+    """
+    area = int(np.count_nonzero(mask_visib))
+    if area < 1 or not np.any(mask):
+        return None
+    h, w = mask_visib.shape
+    return {"id": int(ann_id), "image_id": int(image_id), "category_id": int(obj_id), "iscrowd": 0,
+            "area": area, "bbox": coco_bbox_from_mask(mask), "segmentation": rle_encode(mask_visib),
+            "width": int(w), "height": int(h), "ignore": bool(visib_fract < IGNORE_VISIB_FRACT)}
+
+
+def categories(obj_classes: dict[int, str], supercategory: str) -> list[dict]:
+    """COCO categories, one per BOP ``obj_id`` (sorted), named by the object class."""
+    return [{"id": int(i), "name": str(obj_classes[i]), "supercategory": supercategory}
+            for i in sorted(obj_classes)]
+
+
+def coco_document(description: str, cats: list[dict], images: list[dict], annotations: list[dict]) -> dict:
+    """A complete COCO document (deterministic: no dates)."""
+    return {"info": {"description": description, "url": "https://github.com/thodan/bop_toolkit",
+                     "version": "0.1.0", "contributor": "multilog_bpy"},
+            "licenses": [], "categories": cats, "images": images, "annotations": annotations}
+
+
+def merge_scenes(scene_docs: list[tuple[int, str, dict]], description: str, cats: list[dict]) -> dict:
+    """Merge per-scene documents into one dataset-level COCO document.
+
+    Args:
+        scene_docs: ``(scene_id, scene_dir_rel, doc)`` in scene order; ``scene_dir_rel`` is the scene
+            folder relative to where the merged file is written (``train/000001``).
+    Returns:
+        a document whose image ids and annotation ids are 1, 2, ... and whose ``file_name`` are
+        relative to the merged file's folder; images keep ``scene_id`` and ``im_id``.
+    """
+    images, anns = [], []
+    for scene_id, rel, doc in scene_docs:
+        id_map = {}
+        for im in sorted(doc["images"], key=lambda d: d["id"]):
+            new_id = len(images) + 1
+            id_map[im["id"]] = new_id
+            images.append(image_info(new_id, f"{rel}/{im['file_name']}", im["width"], im["height"],
+                                     scene_id=int(scene_id), im_id=int(im["id"])))
+        for a in sorted(doc["annotations"], key=lambda d: d["id"]):
+            b = dict(a)
+            b["id"] = len(anns) + 1
+            b["image_id"] = id_map[a["image_id"]]
+            anns.append(b)
+    return coco_document(description, cats, images, anns)

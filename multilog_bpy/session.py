@@ -1,0 +1,292 @@
+"""The session: one recording's folder (``session.toml`` + images + mocap export), loaded and checked.
+
+See ``docs/session-format.md`` for the contract. Lengths are mm, times s. Paths in ``session.toml`` are
+relative to the session folder. ``truth/`` is never read here.
+"""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MultilogError
+from .transforms import T_from_list
+
+SESSION_FORMAT = "multilog-session/1"
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+MOCAP_FORMATS = ("auto", "motive", "vicon", "tum")
+UP_AXES = ("auto", "y", "z")
+LENGTH_UNITS = ("auto", "mm", "cm", "m")
+
+
+@dataclass(frozen=True)
+class MocapSource:
+    """The mocap export(s) of a session.
+
+    Attributes:
+        files: paths (absolute) of the export files; TUM needs one file per body (named by ``bodies``).
+        format: one of MOCAP_FORMATS ('auto' = detect from content).
+        up_axis: 'y', 'z' or 'auto' (take it from the file; Motive says Y-up by default).
+        units: 'mm', 'cm', 'm' or 'auto' (take it from the file; an error where the file does not say).
+        max_gap_s: longest gap between two valid samples that may be interpolated across.
+        tum_bodies: for TUM files, the body name of each file (defaults to the file stem).
+    """
+
+    files: tuple[Path, ...]
+    format: str = "auto"
+    up_axis: str = "auto"
+    units: str = "auto"
+    max_gap_s: float = 0.05
+    tum_bodies: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class BoardSpec:
+    """The mocap-tracked checkerboard.
+
+    Attributes:
+        body: mocap rigid-body name of the board's marker frame.
+        cols, rows: inner corners along the board's x (columns) and y (rows).
+        square_mm: square edge length (mm).
+        T_marker_corner0: (4, 4) nominal transform from the first inner corner's frame (x along the
+            columns, y along the rows, z into the board) to the board's mocap marker frame (mm).
+    """
+
+    body: str
+    cols: int
+    rows: int
+    square_mm: float
+    T_marker_corner0: np.ndarray
+
+    def corners_corner0_mm(self) -> np.ndarray:
+        """Inner corners in the corner0 frame, (cols*rows, 3) float64 mm, in OpenCV's detection order
+        (row by row, x fastest)."""
+        j, i = np.mgrid[0:self.rows, 0:self.cols]
+        return np.stack([i.ravel() * self.square_mm, j.ravel() * self.square_mm, np.zeros(i.size)], -1)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera of the session.
+
+    Attributes:
+        name: camera name (folder ``cameras/<name>/``).
+        intrinsics: optional path of an intrinsics JSON (``multilog intrinsics --json`` output).
+        clock_offset_s: initial clock offset, ``t_mocap_s = t_cam_s + clock_offset_s``.
+    """
+
+    name: str
+    intrinsics: Path | None = None
+    clock_offset_s: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectSpec:
+    """One tracked object instance.
+
+    Attributes:
+        name: instance name (unique).
+        obj_id: BOP object id (int >= 1); instances of one model share it.
+        object_class: class name (pallet, box, ...).
+        mesh: path of the PLY mesh (mm, origin at the volumetric centre).
+        body: mocap rigid-body name.
+        T_marker_model: (4, 4) model frame to the body's marker frame (mm), identity by default.
+    """
+
+    name: str
+    obj_id: int
+    object_class: str
+    mesh: Path
+    body: str
+    T_marker_model: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+
+@dataclass(frozen=True)
+class ImageRecord:
+    """One image of one camera: path relative to the session, kind ('board', 'intrinsics' or 'frames'),
+    and its camera-clock timestamp ``t_cam_s``."""
+
+    camera: str
+    path: str
+    kind: str
+    t_cam_s: float
+
+
+@dataclass(frozen=True)
+class Session:
+    """A loaded session (paths absolute)."""
+
+    root: Path
+    name: str
+    mocap: MocapSource
+    board: BoardSpec
+    cameras: tuple[CameraSpec, ...]
+    objects: tuple[ObjectSpec, ...]
+
+    def camera_dir(self, camera: str) -> Path:
+        return self.root / "cameras" / camera
+
+    def camera(self, name: str) -> CameraSpec:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise InputError(f"no camera named {name!r} (cameras: {', '.join(c.name for c in self.cameras)})",
+                         self.root / "session.toml")
+
+    def object(self, name: str) -> ObjectSpec:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise InputError(f"no object named {name!r}", self.root / "session.toml")
+
+    def images(self, camera: str, kind: str | None = None) -> list[ImageRecord]:
+        """Images of ``camera`` from its timestamps.csv (sorted by time), optionally of one kind."""
+        recs = read_timestamps(self.camera_dir(camera) / "timestamps.csv", camera, self.root)
+        return [r for r in recs if kind is None or r.kind == kind]
+
+    def masks_dir(self) -> Path:
+        return self.root / "masks"
+
+
+def _err(path: Path, msg: str) -> InputError:
+    return InputError(msg, path)
+
+
+def _get(table: dict, key: str, typ, path: Path, where: str, default=...):
+    if key not in table:
+        if default is ...:
+            raise _err(path, f"{where}: missing key {key!r}")
+        return default
+    value = table[key]
+    if typ is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, typ) or isinstance(value, bool) and typ is not bool:
+        raise _err(path, f"{where}.{key}: expected {typ.__name__}, got {value!r}")
+    return value
+
+
+def _transform(table: dict, key: str, path: Path, where: str) -> np.ndarray:
+    if key not in table:
+        return np.eye(4)
+    try:
+        return T_from_list(table[key], what=f"{where}.{key}")
+    except MultilogError as exc:
+        raise _err(path, str(exc)) from None
+
+
+def load_session(root: str | Path) -> Session:
+    """Load ``root/session.toml`` (or a path to the toml itself). Raises InputError naming the file."""
+    root = Path(root)
+    toml_path = root if root.suffix == ".toml" else root / "session.toml"
+    root = toml_path.parent.resolve()
+    try:
+        with open(toml_path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise _err(toml_path, "session file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise _err(toml_path, f"invalid TOML: {exc}") from None
+    fmt = data.get("format", SESSION_FORMAT)
+    if fmt != SESSION_FORMAT:
+        raise _err(toml_path, f"unsupported format {fmt!r}, expected {SESSION_FORMAT!r}")
+    name = _get(data, "name", str, toml_path, "session")
+
+    m = _get(data, "mocap", dict, toml_path, "session")
+    files = m.get("files", m.get("file"))
+    if isinstance(files, str):
+        files = [files]
+    if not isinstance(files, list) or not files or not all(isinstance(x, str) for x in files):
+        raise _err(toml_path, "mocap.files: expected a list of file paths")
+    mfmt = _get(m, "format", str, toml_path, "mocap", "auto")
+    up = _get(m, "up_axis", str, toml_path, "mocap", "auto").lower()
+    units = _get(m, "units", str, toml_path, "mocap", "auto")
+    for key, val, allowed in (("format", mfmt, MOCAP_FORMATS), ("up_axis", up, UP_AXES),
+                              ("units", units, LENGTH_UNITS)):
+        if val not in allowed:
+            raise _err(toml_path, f"mocap.{key}: {val!r} is not one of {', '.join(allowed)}")
+    tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
+    mocap = MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
+                        max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
+                        tum_bodies=tum_bodies)
+
+    b = _get(data, "board", dict, toml_path, "session")
+    board = BoardSpec(body=_get(b, "body", str, toml_path, "board"),
+                      cols=_get(b, "cols", int, toml_path, "board"),
+                      rows=_get(b, "rows", int, toml_path, "board"),
+                      square_mm=_get(b, "square_mm", float, toml_path, "board"),
+                      T_marker_corner0=_transform(b, "T_marker_corner0", toml_path, "board"))
+    if board.cols < 2 or board.rows < 2 or board.square_mm <= 0:
+        raise _err(toml_path, f"board: need cols, rows >= 2 and square_mm > 0, got {board.cols}x{board.rows}, "
+                              f"{board.square_mm} mm")
+
+    cams = []
+    for i, c in enumerate(_get(data, "cameras", list, toml_path, "session")):
+        where = f"cameras[{i}]"
+        if not isinstance(c, dict):
+            raise _err(toml_path, f"{where}: expected a table")
+        intr = _get(c, "intrinsics", str, toml_path, where, None)
+        cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
+                               intrinsics=None if intr is None else root / intr,
+                               clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0)))
+    objs = []
+    for i, o in enumerate(_get(data, "objects", list, toml_path, "session", [])):
+        where = f"objects[{i}]"
+        if not isinstance(o, dict):
+            raise _err(toml_path, f"{where}: expected a table")
+        oname = _get(o, "name", str, toml_path, where)
+        objs.append(ObjectSpec(name=oname, obj_id=_get(o, "obj_id", int, toml_path, where),
+                               object_class=_get(o, "class", str, toml_path, where),
+                               mesh=root / _get(o, "mesh", str, toml_path, where),
+                               body=_get(o, "body", str, toml_path, where, oname),
+                               T_marker_model=_transform(o, "T_marker_model", toml_path, where)))
+    for label, names in (("camera", [c.name for c in cams]), ("object", [o.name for o in objs])):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise _err(toml_path, f"duplicate {label} name(s): {', '.join(dup)}")
+    return Session(root=root, name=name, mocap=mocap, board=board, cameras=tuple(cams), objects=tuple(objs))
+
+
+def read_timestamps(path: Path, camera: str, session_root: Path) -> list[ImageRecord]:
+    """Read ``cameras/<camera>/timestamps.csv``: header ``image,t_cam_s``; image paths relative to the
+    camera folder, the first path component naming the kind (board/, intrinsics/, frames/).
+
+    Returns records sorted by (kind, t_cam_s). Raises InputError/FormatError naming file and row.
+    """
+    from .errors import FormatError
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("timestamps file not found", path) from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or [c.strip() for c in rows[0][:2]] != ["image", "t_cam_s"]:
+        raise FormatError("header must be 'image,t_cam_s'", path, row=1)
+    out = []
+    for i, row in enumerate(rows[1:], 2):
+        if not row or not "".join(row).strip():
+            continue
+        if len(row) < 2:
+            raise FormatError("expected 2 cells", path, row=i)
+        rel = row[0].strip()
+        try:
+            t = float(row[1])
+        except ValueError:
+            raise FormatError(f"t_cam_s {row[1]!r} is not a number", path, row=i, column=2) from None
+        if not np.isfinite(t):
+            raise FormatError("t_cam_s is not finite", path, row=i, column=2)
+        kind = rel.split("/", 1)[0]
+        if kind not in ("board", "intrinsics", "frames"):
+            raise FormatError(f"image path {rel!r} must start with board/, intrinsics/ or frames/", path,
+                              row=i, column=1)
+        session_rel = (path.parent / rel).relative_to(session_root).as_posix()
+        out.append(ImageRecord(camera=camera, path=session_rel, kind=kind, t_cam_s=t))
+    return sorted(out, key=lambda r: (r.kind, r.t_cam_s, r.path))
+
+
+def mask_path(session: Session, camera: str, image_stem: str, object_name: str) -> Path:
+    """Where the hand-drawn mask of ``object_name`` in image ``image_stem`` of ``camera`` lives."""
+    return session.masks_dir() / camera / f"{image_stem}__{object_name}.png"

@@ -1,0 +1,182 @@
+"""``multilog session check``: every problem of a session folder, one line each.
+
+Checks: session.toml parses; files exist; images are readable and of one size per camera; timestamps are
+monotonic and cover the images on disk; meshes load and are plausibly in mm; names unique; object ids
+valid; the mocap export reads and holds every body the session names; hand masks match images and
+objects.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import MultilogError
+from .mesh import read_ply
+from .session import IMAGE_SUFFIXES, Session, load_session, read_timestamps
+
+MESH_EXTENT_MM = (20.0, 30000.0)
+"""Plausible largest bounding-box side of a tracked object in mm; outside it the mesh is likely in m or
+wrong."""
+
+
+def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
+    """Return (session or None if it cannot even load, problems). Never raises for bad input."""
+    try:
+        session = load_session(root)
+    except MultilogError as exc:
+        return None, [str(exc)]
+    problems: list[str] = []
+    toml = session.root / "session.toml"
+    rel = lambda p: Path(p).relative_to(session.root).as_posix() if Path(p).is_relative_to(session.root) \
+        else str(p)  # noqa: E731
+
+    # -- cameras and images ---------------------------------------------------------------------------
+    if not session.cameras:
+        problems.append(f"{toml}: no cameras")
+    for cam in session.cameras:
+        cdir = session.camera_dir(cam.name)
+        if not cdir.is_dir():
+            problems.append(f"{rel(cdir)}: camera folder missing")
+            continue
+        if cam.intrinsics is not None and not cam.intrinsics.is_file():
+            problems.append(f"{rel(cam.intrinsics)}: intrinsics file of camera {cam.name!r} not found")
+        try:
+            records = read_timestamps(cdir / "timestamps.csv", cam.name, session.root)
+        except MultilogError as exc:
+            problems.append(str(exc))
+            continue
+        listed = {r.path for r in records}
+        by_kind = defaultdict(list)
+        for r in records:
+            by_kind[r.kind].append(r)
+        if not by_kind.get("board"):
+            problems.append(f"{rel(cdir)}: no board images listed in timestamps.csv (needed to localize it)")
+        # monotonic in file order within a kind
+        text_rows = [ln.split(",", 1)[0].strip() for ln in (cdir / "timestamps.csv").read_text().splitlines()[1:]
+                     if ln.strip()]
+        seen = set()
+        for path in text_rows:
+            if path in seen:
+                problems.append(f"{rel(cdir / 'timestamps.csv')}: image {path!r} listed twice")
+            seen.add(path)
+        order = {p: i for i, p in enumerate(text_rows)}
+        for kind, recs in by_kind.items():
+            file_order = sorted(recs, key=lambda r: order.get(Path(r.path).relative_to(
+                Path("cameras") / cam.name).as_posix(), 0))
+            ts = np.array([r.t_cam_s for r in file_order])
+            if np.any(np.diff(ts) <= 0):
+                i = int(np.argmax(np.diff(ts) <= 0))
+                problems.append(f"{rel(cdir / 'timestamps.csv')}: {kind} timestamps not strictly increasing at "
+                                f"{Path(file_order[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
+        sizes = defaultdict(list)
+        for r in records:
+            p = session.root / r.path
+            if not p.is_file():
+                problems.append(f"{r.path}: image listed in timestamps.csv not found")
+                continue
+            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                problems.append(f"{r.path}: image cannot be read")
+                continue
+            sizes[(img.shape[1], img.shape[0])].append(r.path)
+        if len(sizes) > 1:
+            desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})" for (w, h), v in sorted(sizes.items()))
+            problems.append(f"{rel(cdir)}: images of more than one size: {desc}")
+        for kind in ("board", "intrinsics", "frames"):
+            d = cdir / kind
+            if d.is_dir():
+                for p in sorted(d.iterdir()):
+                    if p.suffix.lower() in IMAGE_SUFFIXES and rel(p) not in listed:
+                        problems.append(f"{rel(p)}: image has no timestamp in timestamps.csv")
+
+    # -- objects and meshes -----------------------------------------------------------------------------
+    ids = defaultdict(set)
+    for obj in session.objects:
+        if obj.obj_id < 1:
+            problems.append(f"{toml}: object {obj.name!r}: obj_id must be >= 1, got {obj.obj_id}")
+        ids[obj.obj_id].add(obj.mesh.resolve())
+        try:
+            mesh = read_ply(obj.mesh)
+        except MultilogError as exc:
+            problems.append(str(exc))
+            continue
+        if len(mesh.faces) == 0:
+            problems.append(f"{rel(obj.mesh)}: mesh of {obj.name!r} has no faces")
+            continue
+        lo, hi = mesh.bounds_mm
+        extent = float((hi - lo).max())
+        if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
+            problems.append(f"{rel(obj.mesh)}: largest extent {extent:g} is implausible for mm "
+                            f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
+        centre = (lo + hi) / 2
+        if np.linalg.norm(centre) > 0.25 * extent:
+            problems.append(f"{rel(obj.mesh)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far from "
+                            "the origin (models must have their origin at the volumetric centre)")
+    for oid, meshes in sorted(ids.items()):
+        if len(meshes) > 1:
+            problems.append(f"{toml}: obj_id {oid} is used with different meshes: "
+                            f"{', '.join(sorted(rel(m) for m in meshes))}")
+    names = [o.body for o in session.objects] + [session.board.body]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        problems.append(f"{toml}: mocap body used by more than one object/board: {', '.join(dup)}")
+
+    # -- mocap --------------------------------------------------------------------------------------------
+    for f in session.mocap.files:
+        if not f.is_file():
+            problems.append(f"{rel(f)}: mocap file not found")
+    if not any("mocap file not found" in p for p in problems):
+        problems.extend(_check_mocap(session))
+
+    # -- masks ----------------------------------------------------------------------------------------------
+    mdir = session.masks_dir()
+    if mdir.is_dir():
+        cams = {c.name for c in session.cameras}
+        objs = {o.name for o in session.objects}
+        for cdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
+            if cdir.name not in cams:
+                problems.append(f"{rel(cdir)}: mask folder for unknown camera {cdir.name!r}")
+                continue
+            stems = {Path(p).stem for p in (rel(session.root / r.path) for r in _safe_records(session, cdir.name))}
+            for m in sorted(cdir.glob("*.png")):
+                if "__" not in m.stem:
+                    problems.append(f"{rel(m)}: mask name must be <image stem>__<object name>.png")
+                    continue
+                stem, oname = m.stem.rsplit("__", 1)
+                if oname not in objs:
+                    problems.append(f"{rel(m)}: mask of unknown object {oname!r}")
+                if stem not in stems:
+                    problems.append(f"{rel(m)}: mask of an image {stem!r} that camera {cdir.name!r} does not list")
+    return session, problems
+
+
+def _safe_records(session: Session, camera: str):
+    try:
+        return session.images(camera)
+    except MultilogError:
+        return []
+
+
+def _check_mocap(session: Session) -> list[str]:
+    """Read the mocap export(s) and check that every named body is present."""
+    try:
+        from .mocap import load_session_trajectories
+    except ImportError:  # the mocap room is not built yet
+        return []
+    try:
+        trajectories = load_session_trajectories(session)
+    except MultilogError as exc:
+        return [str(exc)]
+    problems = []
+    needed = [("board", session.board.body)] + [(f"object {o.name!r}", o.body) for o in session.objects]
+    for what, body in needed:
+        if body not in trajectories:
+            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} not in the export "
+                            f"(bodies: {', '.join(sorted(trajectories))})")
+        elif not np.any(trajectories[body].valid):
+            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never tracked")
+    return problems

@@ -1,0 +1,335 @@
+"""A fast CPU silhouette rasteriser: a mesh's projected triangles filled into a bool mask, with distortion.
+
+Frames and units: vertices in mm in the model frame, ``T_cam_obj`` maps them into the OpenCV camera frame;
+pixels follow OpenCV (integer coordinates at pixel centres). A pixel belongs to the silhouette when its
+centre lies inside (or on the edge of) at least one projected triangle: the union of all triangles, so the
+mesh needs neither a consistent winding nor to be closed.
+
+How it works (all numpy, no per-triangle Python loop):
+
+1. Vertices go into the camera frame; triangles crossing the near plane ``z = z_near_mm`` are clipped in 3D
+   (a point behind the camera has no image), triangles wholly behind it are dropped.
+2. Vertices are projected with the camera's distortion (:func:`project_clamped`: OpenCV's model, the same
+   numbers as :meth:`Camera.project` inside the image, continued linearly beyond a radius where the
+   polynomial is still monotonic, so that points far outside the field of view cannot fold back in).
+   Long edges would be bent by the distortion: :func:`subdivide` splits triangles beforehand so that their
+   straight image edges follow the curve (:func:`prepare_mesh` chooses the split from the pixel scale).
+3. Each triangle is cut into one span per pixel row of the region it covers; spans are written into a
+   difference array with ``np.bincount`` and integrated along the rows (``cumsum``): a pixel is set when
+   its count is positive. Triangles straddling the region border are clipped to it span by span, so
+   only the requested region (e.g. a mask's bounding box) is ever touched.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..errors import GeometryError
+from ..mesh import Mesh
+
+log = logging.getLogger(__name__)
+
+Z_NEAR_MM = 1.0
+"""Near clipping plane (mm in front of the camera centre) for silhouettes."""
+
+Rect = tuple[int, int, int, int]
+"""A pixel region ``(x0, y0, x1, y1)``: columns x0 .. x1-1, rows y0 .. y1-1 (end exclusive)."""
+
+
+# --- projection ------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Projector:
+    """Vectorised OpenCV projection of camera-frame points for one camera, safe far outside the image.
+
+    Attributes:
+        camera: the camera.
+        r_limit: normalised (undistorted) radius up to which the distortion polynomial is used as is;
+            beyond it the distorted offset from the principal point grows linearly with the radius
+            (continuous at the limit, monotonic). It is >= 1.25 x the radius of the image corners unless
+            the polynomial turns back earlier (then 0.98 x where it turns).
+    """
+
+    camera: Camera
+    r_limit: float
+
+    @classmethod
+    def for_camera(cls, camera: Camera) -> "Projector":
+        return cls(camera=camera, r_limit=_radius_limit(camera))
+
+    def project(self, points_cam_mm: np.ndarray) -> np.ndarray:
+        """Pixels ``(N, 2) float64`` of camera-frame points ``(N, 3)`` mm, all with ``z > 0``."""
+        return project_clamped(self.camera, points_cam_mm, self.r_limit)
+
+
+def _distort_normalised(dist: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's distortion of normalised coordinates (k1, k2, p1, p2[, k3[, k4, k5, k6]])."""
+    d = np.zeros(8)
+    d[:min(8, dist.size)] = dist[:8]
+    k1, k2, p1, p2, k3, k4, k5, k6 = d
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xy = x * y
+    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
+    return xd, yd
+
+
+def _radius_limit(camera: Camera) -> float:
+    """See :class:`Projector`: the normalised radius where the clamped projection turns linear."""
+    W, H = camera.width, camera.height
+    border = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [-0.5, H - 0.5], [W - 0.5, H - 0.5],
+                       [(W - 1) / 2, -0.5], [(W - 1) / 2, H - 0.5], [-0.5, (H - 1) / 2], [W - 0.5, (H - 1) / 2]])
+    if camera.is_pinhole:
+        n = (border - camera.K[:2, 2]) / np.array([camera.fx, camera.fy])
+        return float(1.25 * np.linalg.norm(n, axis=1).max())
+    if camera.dist.size > 8:
+        return float("inf")  # thin prism / tilt: projected by OpenCV, without the clamp
+    # Radius where r_d(r) = r * radial(r) stops increasing (along the worst direction: radial only).
+    r = np.linspace(0.0, 10.0, 20001)
+    xd, _ = _distort_normalised(camera.dist, r, np.zeros_like(r))
+    turn = np.flatnonzero(np.diff(xd) <= 0)
+    r_mono = float(r[turn[0]]) if turn.size else float("inf")
+    und = cv2.undistortPointsIter(border.reshape(-1, 1, 2), camera.K, camera.dist, None, None,
+                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)).reshape(-1, 2)
+    r_img = float(np.linalg.norm(und, axis=1).max()) if np.all(np.isfinite(und)) else r_mono
+    return float(min(1.25 * r_img, 0.98 * r_mono)) if np.isfinite(r_mono) else 1.25 * r_img
+
+
+def project_clamped(camera: Camera, points_cam_mm: np.ndarray, r_limit: float) -> np.ndarray:
+    """Project camera-frame points ``(N, 3)`` mm (``z > 0``) to pixels ``(N, 2)`` float64.
+
+    Inside ``r_limit`` (normalised radius) this is exactly OpenCV's model (as :meth:`Camera.project`);
+    beyond it the distorted point moves outward linearly with the radius (see :class:`Projector`).
+    """
+    p = np.asarray(points_cam_mm, dtype=np.float64).reshape(-1, 3)
+    if camera.dist.size > 8:
+        uv, _ = camera.project(p)
+        return uv
+    z = p[:, 2]
+    x = p[:, 0] / z
+    y = p[:, 1] / z
+    if camera.is_pinhole:
+        xd, yd = x, y
+    else:
+        r = np.hypot(x, y)
+        far = r > r_limit
+        if far.any():
+            s = np.ones_like(r)
+            s[far] = r_limit / r[far]
+            xd, yd = _distort_normalised(camera.dist, x * s, y * s)
+            xd[far] /= s[far]
+            yd[far] /= s[far]
+        else:
+            xd, yd = _distort_normalised(camera.dist, x, y)
+    K = camera.K
+    return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], -1)
+
+
+# --- mesh preparation ------------------------------------------------------------------------------------
+def subdivide(vertices_mm: np.ndarray, faces: np.ndarray, max_edge_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Split every triangle whose longest edge exceeds ``max_edge_mm`` into ``n*n`` similar triangles.
+
+    Args:
+        vertices_mm: (N, 3) float64; faces: (M, 3) int.
+        max_edge_mm: longest edge wanted (mm), > 0.
+    Returns:
+        (vertices (N', 3) float64, faces (M', 3) int64); the original vertices come first, unchanged.
+        New vertices are not shared between triangles (harmless for a union of triangles).
+    """
+    v = np.asarray(vertices_mm, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if not max_edge_mm > 0:
+        raise GeometryError(f"max_edge_mm must be > 0, got {max_edge_mm}")
+    tri = v[f]
+    edge = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(1)
+    n = np.clip(np.ceil(edge / max_edge_mm), 1, 64).astype(np.int64)
+    out_v = [v]
+    out_f = [f[n == 1]]
+    base = len(v)
+    for k in np.unique(n[n > 1]):
+        sel = tri[n == k]  # (S, 3, 3)
+        # Barycentric grid of (k+1)(k+2)/2 points and its k*k triangles.
+        ij = [(i, j) for i in range(k + 1) for j in range(k + 1 - i)]
+        index = {p: q for q, p in enumerate(ij)}
+        bary = np.array([[(k - i - j) / k, i / k, j / k] for i, j in ij])
+        small = []
+        for i in range(k):
+            for j in range(k - i):
+                small.append((index[(i, j)], index[(i + 1, j)], index[(i, j + 1)]))
+                if i + j < k - 1:
+                    small.append((index[(i + 1, j)], index[(i + 1, j + 1)], index[(i, j + 1)]))
+        small = np.array(small, dtype=np.int64)
+        pts = np.einsum("pb,sbc->spc", bary, sel)  # (S, P, 3)
+        P = len(ij)
+        offs = base + np.arange(len(sel))[:, None, None] * P
+        out_v.append(pts.reshape(-1, 3))
+        out_f.append((small[None] + offs).reshape(-1, 3))
+        base += len(sel) * P
+    return np.concatenate(out_v), np.concatenate(out_f)
+
+
+@dataclass(frozen=True, eq=False)
+class SilhouetteMesh:
+    """A mesh ready for silhouettes: vertices (N, 3) float64 mm (model frame), faces (M, 3) int64."""
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+
+    @property
+    def n_triangles(self) -> int:
+        return int(len(self.faces))
+
+
+def prepare_mesh(mesh: Mesh, camera: Camera | None = None, *, min_depth_mm: float | None = None,
+                 max_edge_px: float = 12.0) -> SilhouetteMesh:
+    """A :class:`SilhouetteMesh` from ``mesh``; for a distorted ``camera``, triangles are subdivided so that
+    no edge spans more than about ``max_edge_px`` pixels at ``min_depth_mm`` (the closest the object comes).
+
+    A pinhole camera maps straight lines to straight lines: no subdivision is needed and none is done.
+    """
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if faces.size == 0:
+        raise GeometryError("mesh has no triangles; a silhouette needs faces")
+    v = np.asarray(mesh.vertices_mm, dtype=np.float64)
+    if camera is None or camera.is_pinhole or min_depth_mm is None:
+        return SilhouetteMesh(v, faces)
+    px_per_mm = max(camera.fx, camera.fy) / max(float(min_depth_mm), 1.0)
+    v2, f2 = subdivide(v, faces, max_edge_px / px_per_mm)
+    if len(f2) != len(faces):
+        log.debug("subdivided mesh for distortion: %d -> %d triangles (edges <= %.1f px)", len(faces), len(f2),
+                  max_edge_px)
+    return SilhouetteMesh(v2, f2)
+
+
+# --- clipping --------------------------------------------------------------------------------------------
+def clip_near(tri_cam: np.ndarray, z_near_mm: float = Z_NEAR_MM) -> np.ndarray:
+    """Clip camera-frame triangles ``(M, 3, 3)`` mm against the plane ``z = z_near_mm``.
+
+    Returns ``(M', 3, 3)``: triangles wholly in front kept, wholly behind dropped, one vertex in front
+    -> one triangle, two in front -> two triangles (the clipped quad).
+    """
+    inside = tri_cam[:, :, 2] >= z_near_mm
+    n_in = inside.sum(1)
+    keep = [tri_cam[n_in == 3]]
+
+    def cut(a, b):  # point on segment a-b at z = z_near (a and b on opposite sides)
+        t = (z_near_mm - a[:, 2]) / (b[:, 2] - a[:, 2])
+        return a + t[:, None] * (b - a)
+
+    one = tri_cam[n_in == 1]
+    if len(one):
+        first = np.argmax(inside[n_in == 1], axis=1)  # the vertex in front goes first (cyclic: same winding)
+        rolled = one[np.arange(len(one))[:, None], (np.arange(3)[None] + first[:, None]) % 3]
+        A, B, C = rolled[:, 0], rolled[:, 1], rolled[:, 2]
+        keep.append(np.stack([A, cut(A, B), cut(A, C)], 1))
+    two = tri_cam[n_in == 2]
+    if len(two):
+        out_idx = np.argmin(inside[n_in == 2], axis=1)  # the vertex behind goes last
+        rolled = two[np.arange(len(two))[:, None], (np.arange(3)[None] + out_idx[:, None] + 1) % 3]
+        A, B, C = rolled[:, 0], rolled[:, 1], rolled[:, 2]
+        BC, AC = cut(B, C), cut(A, C)
+        keep.append(np.stack([A, B, BC], 1))
+        keep.append(np.stack([A, BC, AC], 1))
+    return np.concatenate(keep) if len(keep) > 1 else keep[0]
+
+
+# --- rasterisation ---------------------------------------------------------------------------------------
+def rasterize_triangles(tri_px: np.ndarray, region: Rect) -> np.ndarray:
+    """Fill triangles ``tri_px: (M, 3, 2) float64`` (pixel coordinates) into a bool mask of ``region``.
+
+    A pixel (x, y) is set when its centre lies inside or on the boundary of any triangle (union, any
+    winding). Returns ``(y1 - y0, x1 - x0) bool``; non-finite triangles are ignored.
+    """
+    x0, y0, x1, y1 = (int(c) for c in region)
+    w, h = x1 - x0, y1 - y0
+    if w <= 0 or h <= 0:
+        return np.zeros((max(h, 0), max(w, 0)), dtype=bool)
+    tri = np.asarray(tri_px, dtype=np.float64).reshape(-1, 3, 2)
+    xs, ys = tri[:, :, 0], tri[:, :, 1]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(tri).all(axis=(1, 2))
+        ok &= (xs.max(1) >= x0) & (xs.min(1) <= x1 - 1) & (ys.max(1) >= y0) & (ys.min(1) <= y1 - 1)
+    tri, xs, ys = tri[ok], xs[ok], ys[ok]
+    if not len(tri):
+        return np.zeros((h, w), dtype=bool)
+    r0 = np.maximum(np.ceil(ys.min(1)), y0).astype(np.int64)
+    r1 = np.minimum(np.floor(ys.max(1)), y1 - 1).astype(np.int64)
+    n = np.maximum(r1 - r0 + 1, 0)
+    total = int(n.sum())
+    if total == 0:
+        return np.zeros((h, w), dtype=bool)
+    ti = np.repeat(np.arange(len(tri)), n)
+    start = np.cumsum(n) - n
+    y = (r0[ti] + np.arange(total) - start[ti]).astype(np.float64)
+    xl = np.full(total, np.inf)
+    xr = np.full(total, -np.inf)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        xa, ya, xb, yb = xs[ti, a], ys[ti, a], xs[ti, b], ys[ti, b]
+        dy = yb - ya
+        hit = (np.minimum(ya, yb) <= y) & (y <= np.maximum(ya, yb))
+        flat = dy == 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = xa + (y - ya) * (xb - xa) / np.where(flat, 1.0, dy)
+        # a horizontal edge on the row contributes both its ends
+        x_lo = np.where(flat, np.minimum(xa, xb), x)
+        x_hi = np.where(flat, np.maximum(xa, xb), x)
+        xl = np.where(hit, np.minimum(xl, x_lo), xl)
+        xr = np.where(hit, np.maximum(xr, x_hi), xr)
+    c0 = np.maximum(np.ceil(xl), x0)
+    c1 = np.minimum(np.floor(xr), x1 - 1)
+    good = c0 <= c1
+    rows = y[good].astype(np.int64) - y0
+    c0 = c0[good].astype(np.int64) - x0
+    c1 = c1[good].astype(np.int64) - x0
+    stride = w + 1
+    size = h * stride
+    diff = np.bincount(rows * stride + c0, minlength=size) - np.bincount(rows * stride + c1 + 1, minlength=size)
+    return np.cumsum(diff.reshape(h, stride)[:, :w], axis=1) > 0
+
+
+def project_triangles(projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray,
+                      z_near_mm: float = Z_NEAR_MM) -> np.ndarray:
+    """Image triangles ``(M', 3, 2) float64`` px of ``mesh`` at pose ``T_cam_obj (4, 4)`` mm (near-clipped)."""
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    pts = mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
+    if np.all(pts[:, 2] >= z_near_mm):
+        return projector.project(pts)[mesh.faces]
+    tri = clip_near(pts[mesh.faces], z_near_mm)
+    if not len(tri):
+        return np.zeros((0, 3, 2))
+    return projector.project(tri.reshape(-1, 3)).reshape(-1, 3, 2)
+
+
+def triangles_bbox(tri_px: np.ndarray) -> Rect | None:
+    """Pixel rect covering every pixel centre any of ``tri_px (M, 3, 2)`` can set, or None if empty."""
+    if not len(tri_px):
+        return None
+    lo = np.ceil(tri_px.reshape(-1, 2).min(0))
+    hi = np.floor(tri_px.reshape(-1, 2).max(0)) + 1
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return None
+    big = 1 << 30
+    lo = np.clip(lo, -big, big).astype(np.int64)
+    hi = np.clip(hi, -big, big).astype(np.int64)
+    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+
+
+def render_silhouette(camera: Camera, mesh: SilhouetteMesh | Mesh, T_cam_obj: np.ndarray,
+                      region: Rect | None = None, *, projector: Projector | None = None) -> np.ndarray:
+    """The silhouette of ``mesh`` at ``T_cam_obj (4, 4)`` mm in ``camera``'s image, as ``(h, w) bool``.
+
+    Args:
+        region: ``(x0, y0, x1, y1)`` pixel rect to render (default: the whole image). It may extend past
+            the image; only the rect is computed.
+        projector: a cached :class:`Projector` for ``camera`` (built here when omitted).
+    """
+    if isinstance(mesh, Mesh):
+        mesh = prepare_mesh(mesh)
+    projector = projector or Projector.for_camera(camera)
+    region = region or (0, 0, camera.width, camera.height)
+    return rasterize_triangles(project_triangles(projector, mesh, T_cam_obj), region)

@@ -1,0 +1,91 @@
+"""A minimal, hand-made session folder for tests of the session format (no synth, no bpy)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from multilog_bpy.mesh import Mesh, write_ply
+
+BOX_MM = (600.0, 400.0, 280.0)
+
+
+def box_mesh(size_mm=BOX_MM) -> Mesh:
+    """An axis-aligned box centred at the origin (8 vertices, 12 triangles)."""
+    sx, sy, sz = np.asarray(size_mm) / 2
+    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
+    f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    return Mesh(v, np.array(f))
+
+
+def motive_csv(bodies: list[str], n_frames: int = 30, rate_hz: float = 120.0) -> str:
+    """A Motive 1.23 quaternion export in millimetres, Y-up, all bodies standing still and tracked."""
+    meta = ["Format Version", "1.23", "Take Name", "test", "Capture Frame Rate", f"{rate_hz:g}",
+            "Export Frame Rate", f"{rate_hz:g}", "Rotation Type", "Quaternion", "Length Units", "Millimeters",
+            "Coordinate Space", "Global"]
+    rows = [",".join(meta), ""]
+    cols = 7 * len(bodies)
+    rows.append(",Type," + ",".join(["Rigid Body"] * cols))
+    rows.append(",Name," + ",".join(b for b in bodies for _ in range(7)))
+    rows.append(",ID," + ",".join(str(i + 1) for i in range(len(bodies)) for _ in range(7)))
+    rows.append(",," + ",".join((["Rotation"] * 4 + ["Position"] * 3) * len(bodies)))
+    rows.append("Frame,Time (Seconds)," + ",".join(["X", "Y", "Z", "W", "X", "Y", "Z"] * len(bodies)))
+    for i in range(n_frames):
+        vals = []
+        for k, _ in enumerate(bodies):
+            vals += ["0", "0", "0", "1", f"{100.0 * k:.6f}", "500.000000", f"{-200.0 * k:.6f}"]
+        rows.append(f"{i},{i / rate_hz:.6f}," + ",".join(vals))
+    return "\n".join(rows) + "\n"
+
+
+def write_minimal_session(root: Path, *, n_board: int = 3, n_frames: int = 2, size=(64, 48)) -> Path:
+    """Write a valid session with one camera 'cam0', one object 'klt_1' and the board 'Board'."""
+    root = Path(root)
+    cam = root / "cameras" / "cam0"
+    for sub in ("board", "frames"):
+        (cam / sub).mkdir(parents=True, exist_ok=True)
+    img = np.full((size[1], size[0], 3), 128, np.uint8)
+    lines = ["image,t_cam_s"]
+    for i in range(n_board):
+        cv2.imwrite(str(cam / "board" / f"{i:06d}.png"), img)
+        lines.append(f"board/{i:06d}.png,{0.05 + 0.01 * i:.6f}")
+    for i in range(n_frames):
+        cv2.imwrite(str(cam / "frames" / f"{i:06d}.png"), img)
+        lines.append(f"frames/{i:06d}.png,{0.1 + 0.02 * i:.6f}")
+    (cam / "timestamps.csv").write_text("\n".join(lines) + "\n")
+    (root / "meshes").mkdir(exist_ok=True)
+    write_ply(root / "meshes" / "klt.ply", box_mesh())
+    (root / "mocap").mkdir(exist_ok=True)
+    (root / "mocap" / "take.csv").write_text(motive_csv(["Board", "KLT1"]))
+    (root / "session.toml").write_text("""\
+format = "multilog-session/1"
+name = "minimal"
+
+[mocap]
+files = ["mocap/take.csv"]
+format = "motive"
+up_axis = "y"
+units = "auto"
+
+[board]
+body = "Board"
+cols = 9
+rows = 6
+square_mm = 100.0
+T_marker_corner0 = [[1, 0, 0, 100], [0, 1, 0, 100], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+[[cameras]]
+name = "cam0"
+clock_offset_s = 0.01
+
+[[objects]]
+name = "klt_1"
+obj_id = 3
+class = "small_load_carrier"
+mesh = "meshes/klt.ply"
+body = "KLT1"
+""")
+    return root
