@@ -17,7 +17,16 @@ from .errors import MultilogError
 
 COMMAND_MODULES = (
     "multilog_bpy.commands.session",
+    "multilog_bpy.commands.synth",
+    "multilog_bpy.commands.mocap",
     "multilog_bpy.commands.intrinsics",
+    "multilog_bpy.commands.calibrate",
+    "multilog_bpy.commands.evaluate",
+    "multilog_bpy.commands.tune",
+    "multilog_bpy.commands.scene",
+    "multilog_bpy.commands.annotate",
+    "multilog_bpy.commands.validate",
+    "multilog_bpy.commands.report",
 )
 """Modules registering subcommands, in the order of ``multilog --help``. Only commands that work."""
 

@@ -11,7 +11,8 @@ orderings are listed as well: they fit a board seen from behind and are rejected
 
 Detector: ``"classic"`` is ``findChessboardCorners`` + ``cornerSubPix`` (what the OpenCV reference figures of
 ``/work/shared/data/opencv-left`` used, and ~20x faster than SB); ``"sb"`` is ``findChessboardCornersSB``
-with ``CALIB_CB_ACCURACY``; ``"auto"`` tries classic, then SB.
+with ``CALIB_CB_ACCURACY``, then ``cornerSubPix``; ``"auto"`` tries classic, then SB (which finds the small,
+distant boards that the classic detector misses).
 """
 
 from __future__ import annotations
@@ -75,9 +76,14 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         if detector == "classic":
             return None
     ok, c = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if ok:
-        return c.reshape(-1, 2).astype(np.float64)
-    return None
+    if not ok:
+        return None
+    # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
+    # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)
+    c = c.reshape(-1, 1, 2).astype(np.float32)
+    win = _subpix_window(c.reshape(-1, 2), cols, rows, subpix_half_window)
+    c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001))
+    return c.reshape(-1, 2).astype(np.float64)
 
 
 def grid_orderings(cols: int, rows: int, *, mirrors: bool = True) -> list[tuple[str, np.ndarray]]:

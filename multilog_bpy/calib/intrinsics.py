@@ -24,6 +24,8 @@ from .board import coverage_fraction, detect_corners, read_gray
 log = logging.getLogger(__name__)
 
 MIN_VIEWS = 3
+MIN_TILT_SPREAD_DEG = 5.0
+"""Views whose board normals all lie within this angle of each other cannot give the focal length."""
 LOW_COVERAGE = 0.3
 """Warn when detected corners touch less than this fraction of an 8 x 8 tiling of the image."""
 
@@ -104,7 +106,7 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
                                    f"for intrinsics" + (f" (dropped: {len(drops)})" if drops else ""))
         ips = [np.asarray(corners_list[i], np.float32).reshape(-1, 1, 2) for i in keep]
         try:
-            rms, K, dist, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
+            rms, K, dist, rvecs, _, std_in, _, per_view = cv2.calibrateCameraExtended(
                 [obj] * len(ips), ips, (W, H), None, None, flags=flags)
         except cv2.error as exc:
             raise CalibrationError(f"camera {name!r}: OpenCV calibration failed: {exc.err}") from None
@@ -119,6 +121,12 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
             keep.pop(worst)
             continue
         break
+    normals = np.array([cv2.Rodrigues(r)[0][:, 2] for r in rvecs])
+    spread = float(np.degrees(np.arccos(np.clip(np.abs(normals @ normals.T), -1, 1))).max())
+    if spread < MIN_TILT_SPREAD_DEG:
+        raise CalibrationError(f"camera {name!r}: degenerate view set: all {len(keep)} board views are parallel "
+                               f"(normals within {spread:.1f} deg); Zhang's method needs the board tilted "
+                               f"differently (> {MIN_TILT_SPREAD_DEG:g} deg) across views")
     cov = coverage_fraction([np.asarray(corners_list[i]) for i in keep], W, H)
     if cov < LOW_COVERAGE:
         log.warning("camera %s: board corners cover only %.0f %% of the image; distortion near the borders is "

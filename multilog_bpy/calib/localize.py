@@ -131,6 +131,8 @@ def orient_views(camera: Camera, views: list[BoardView], T_marker_corner0: np.nd
             proposals.append(T_cam_c0 @ invert_T(T_mocap_c0))
     if not proposals:
         raise CalibrationError(f"camera {name!r}: no board view gives a pose (PnP failed on every view)")
+    if len(proposals) > 60:  # enough to contain good ones; keeps this O(views) for long recordings
+        proposals = [proposals[i] for i in np.linspace(0, len(proposals) - 1, 60).round().astype(int)]
     pts = [board_points_mocap(v.T_mocap_marker, T_mc, grid) for v in views]
 
     def errors(T_cam_mocap):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 from ..errors import InputError
 
@@ -51,7 +52,7 @@ def run(args) -> int:
           f"cy {c.cy:.3f} +- {s[3]:.3f} px")
     print("  dist (k1, k2, p1, p2, k3...) " + ", ".join(f"{v:.5f}" for v in c.dist))
     for v, r in zip(res.views, res.per_view_rms_px):
-        print(f"  {v}: {r:.4f} px")
+        print(f"  {Path(v).name}: {r:.4f} px")
     for v, why in res.dropped:
-        print(f"  dropped {v}: {why}")
+        print(f"  dropped {Path(v).name}: {why}")
     return 0

@@ -57,12 +57,28 @@ def coco_bbox_from_mask(mask: np.ndarray) -> list[int]:
     return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
+def inclusive_bbox_from_mask(mask: np.ndarray, offset_xy: tuple[int, int] = (0, 0)) -> tuple:
+    """The :class:`InstanceRender` box convention: ``(x_min, y_min, x_max - x_min + 1, y_max - y_min + 1)``
+    of the true pixels of ``mask`` (offset as in :func:`bbox_from_mask`); (-1, -1, -1, -1) if empty."""
+    b = bbox_from_mask(mask, offset_xy)
+    return tuple(NO_BOX) if b == NO_BOX else (b[0], b[1], b[2] + 1, b[3] + 1)
+
+
+def bop_bbox_from_inclusive(bbox) -> list[int]:
+    """An :class:`InstanceRender` box (inclusive, w = x_max - x_min + 1) as bop_toolkit's
+    ``calc_2d_bbox`` box (w = x_max - x_min); ``NO_BOX`` for an empty one."""
+    x, y, w, h = (int(v) for v in bbox)
+    if w < 1 or h < 1:
+        return list(NO_BOX)
+    return [x, y, w - 1, h - 1]
+
+
 def gt_info_entry(inst: InstanceRender, depth_valid: np.ndarray | None) -> dict:
     """The ``scene_gt_info.json`` entry of one instance (bop_toolkit ``calc_gt_info.py`` semantics).
 
     Args:
         inst: the rendered instance (``mask``, ``mask_visib`` (H, W) bool in the output image;
-            ``px_count_all`` and ``bbox_obj`` from the enlarged canvas).
+            ``px_count_all`` and ``bbox_obj`` (inclusive extents) from the enlarged canvas).
         depth_valid: (H, W) bool, pixels of the written depth image that are non-zero; None when the
             dataset has no depth (``px_count_valid`` is then 0).
     Returns:
@@ -74,7 +90,7 @@ def gt_info_entry(inst: InstanceRender, depth_valid: np.ndarray | None) -> dict:
     px_valid = 0 if depth_valid is None else int(np.count_nonzero(depth_valid & inst.mask))
     visib_fract = float(px_visib) / float(px_all) if px_all > 0 else 0.0
     if px_visib > 0:
-        bbox_obj = [int(v) for v in inst.bbox_obj]
+        bbox_obj = bop_bbox_from_inclusive(inst.bbox_obj)
         bbox_visib = bbox_from_mask(inst.mask_visib)
     else:
         bbox_obj, bbox_visib = list(NO_BOX), list(NO_BOX)

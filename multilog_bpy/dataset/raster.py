@@ -20,7 +20,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..mesh import Mesh
-from .gt_info import bbox_from_mask
+from .gt_info import inclusive_bbox_from_mask
 from .types import ImageRender, InstanceRender
 
 log = logging.getLogger(__name__)
@@ -62,7 +62,8 @@ def _raster_window(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, x0: int, y0
         inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
         if not inside.any():
             continue
-        depth = 1.0 / (w0 * inv_z[f[0]] + w1 * inv_z[f[1]] + w2 * inv_z[f[2]])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = 1.0 / (w0 * inv_z[f[0]] + w1 * inv_z[f[1]] + w2 * inv_z[f[2]])
         sub = zbuf[ymin - y0:ymax - y0 + 1, xmin - x0:xmax - x0 + 1]
         np.minimum(sub, np.where(inside, depth, np.inf), out=sub)
     return zbuf
@@ -121,7 +122,7 @@ def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_ins
         else:
             m, wx0, wy0, zwin = mask_canvas
             px_all = int(m.sum())
-            bbox = tuple(bbox_from_mask(m, (wx0, wy0)))
+            bbox = inclusive_bbox_from_mask(m, (wx0, wy0))
             ix0, ix1 = max(wx0, 0), min(wx0 + m.shape[1], W)
             iy0, iy1 = max(wy0, 0), min(wy0 + m.shape[0], H)
             if ix0 < ix1 and iy0 < iy1:
@@ -152,4 +153,5 @@ def make_render_fn(objects: dict[str, RasterObject], **kwargs):
     def render_fn(camera_name: str, T_cam_obj_by_instance: dict, image_model: Camera) -> ImageRender:
         return rasterize(image_model.with_(name=camera_name), objects, T_cam_obj_by_instance, **kwargs)
 
+    render_fn.renderer_name = "numpy-raster"
     return render_fn

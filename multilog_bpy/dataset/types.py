@@ -24,7 +24,11 @@ class InstanceRender:
         mask_visib: (H, W) bool, visible part (subset of ``mask``).
         px_count_all: amodal pixel count on an enlarged canvas (truncation-free).
         bbox_obj: (x, y, w, h) int, amodal box on the enlarged canvas, in image pixel coordinates
-            (x, y may be negative, x + w may exceed the width).
+            (x, y may be negative, x + w may exceed the width). Inclusive extents, as COCO and
+            ``pycoco_utils.bbox_from_binary_mask``: ``w = x_max - x_min + 1`` (one pixel has w = 1);
+            (-1, -1, -1, -1) when the object has no pixel. The writer converts it to bop_toolkit's
+            ``calc_2d_bbox`` (``w = x_max - x_min``) for ``scene_gt_info.json``
+            (:func:`multilog_bpy.dataset.gt_info.bop_bbox_from_inclusive`).
     """
 
     obj_name: str

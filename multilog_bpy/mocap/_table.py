@@ -86,27 +86,29 @@ def parse_numeric_rows(lines: Sequence[str], first_row: int, n_cols: int, usecol
 
 
 def _parse_fast(lines: Sequence[str], n_cols: int, delimiter: str) -> np.ndarray | None:
+    """All rows through NumPy's C parser; None (-> slow path) on anything unusual."""
     want = n_cols - 1
+    fixed = []
+    append = fixed.append
     for line in lines:
-        if line.count(delimiter) != want:
-            return None
-    text = "\n".join(lines)
-    if '"' in text or "nan" in text.lower() or "inf" in text.lower():
-        return None
-    if delimiter != ",":
-        text = text.replace(delimiter, ",")
-    # Blank cells -> 'nan' (two passes cover runs of blanks), then rows joined into one flat sequence.
-    text = text.replace(",,", ",nan,").replace(",,", ",nan,")
-    text = text.replace("\n,", "\nnan,").replace(",\n", ",nan\n")
-    if text.startswith(","):
-        text = "nan" + text
-    if text.endswith(","):
-        text = text + "nan"
-    text = text.replace("\n", ",")
+        if delimiter != ",":
+            if "," in line:
+                return None
+            line = line.replace(delimiter, ",")
+        if line.count(",") != want or "n" in line or "N" in line or '"' in line:
+            return None  # wrong cell count, nan/inf text or quotes: let the careful path decide
+        if ",," in line or line[:1] == "," or line[-1:] == ",":
+            # Blank cells -> 'nan' (two passes cover runs of blanks).
+            line = line.replace(",,", ",nan,").replace(",,", ",nan,")
+            if line[:1] == ",":
+                line = "nan" + line
+            if line[-1:] == ",":
+                line = line + "nan"
+        append(line)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         try:
-            flat = np.fromstring(text, dtype=np.float64, sep=",")
+            flat = np.fromstring(",".join(fixed), dtype=np.float64, sep=",")
         except (ValueError, DeprecationWarning):
             return None
     if flat.size != len(lines) * n_cols:

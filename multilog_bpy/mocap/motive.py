@@ -97,7 +97,8 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         else:
             unlabelled.append((i, cells))
     if frame_row is None:
-        raise FormatError("missing header row 'Frame, Time (Seconds), ...'", path, row=len(header) + 3)
+        expected = max([i for i, _ in header.values()], default=0) + 2  # after the last header row
+        raise FormatError("missing header row 'Frame, Time (Seconds), ...'", path, row=expected)
     for name in ("name", "id"):
         if name not in header and unlabelled:
             header[name] = unlabelled.pop(0)
@@ -225,7 +226,9 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         else:
             q = np.full((t.size, 4), np.nan)
             if valid.any():
-                q[valid] = Rotation.from_euler(kind, rot[valid], degrees=True).as_quat()
+                # Columns are X, Y, Z; the Rotation Type names the order of the elementary rotations.
+                order = ["XYZ".index(a) for a in kind]
+                q[valid] = Rotation.from_euler(kind, rot[valid][:, order], degrees=True).as_quat()
         out[name] = trajectory_from_arrays(name, t, q, pos, valid, source=str(path), T_world_fix=fix)
         n_lost = int((~valid).sum())
         if n_lost:
@@ -235,13 +238,15 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
 
 def write_motive_csv(path: str | Path, trajectories: dict[str, Trajectory], *, up_axis: str = "y",
                      units: str = "m", rotation: str = "quaternion", capture_rate_hz: float | None = None,
-                     export_rate_hz: float | None = None, take_name: str = "take") -> None:
+                     export_rate_hz: float | None = None, take_name: str = "take",
+                     significant_digits: int = 12) -> None:
     """Write trajectories (our Z-up world, mm) as a Motive 1.23-style CSV export, atomically.
 
     All trajectories must share one time base (``t_mocap_s`` equal). ``up_axis='y'`` writes a Y-up file
     (world converted by C^-1, Motive's default), 'z' writes the world as is. ``units``: 'm', 'cm' or 'mm'
     (stated in ``Length Units``). ``rotation``: 'quaternion' or an Euler order ('XYZ', ...; degrees, R = Rx
     Ry Rz for 'XYZ'). Invalid samples become blank cells. Rates default to the median sample rate.
+    Values carry ``significant_digits`` (12: below 1e-6 mm for a room; Motive itself writes about 7).
     """
     path = Path(path)
     if not trajectories:
@@ -296,14 +301,20 @@ def write_motive_csv(path: str | Path, trajectories: dict[str, Trajectory], *, u
         v = tr.valid
         if v.any():
             R = Rotation.from_matrix(T[v, :3, :3])
-            block[v, :n_rot] = R.as_quat() if n_rot == 4 else R.as_euler(rot_type, degrees=True)
+            if n_rot == 4:
+                block[v, :4] = R.as_quat()
+            else:  # angles in sequence order -> the X, Y, Z columns
+                e = R.as_euler(rot_type, degrees=True)
+                xyz = np.empty_like(e)
+                xyz[:, ["XYZ".index(a) for a in rot_type]] = e
+                block[v, :3] = xyz
             block[v, n_rot:] = T[v, :3, 3] * scale
         blocks.append(block)
     meta += [""] * max(0, n_cols - len(meta))
     header = [",".join(meta), ",".join([""] * max(n_cols, len(meta)))]
     header += [",".join(r) for r in (type_row, name_row, id_row, prop_row, axis_row)]
     values = np.hstack(blocks) if blocks else np.zeros((t.size, 0))
-    fmt = ",".join(["%d", "%.9f"] + ["%.15g"] * values.shape[1])
+    fmt = ",".join(["%d", "%.10f"] + [f"%.{int(significant_digits)}g"] * values.shape[1])
     body = [fmt % ((i, t[i]) + tuple(values[i])) for i in range(t.size)]
     text = "\n".join(header + [line.replace("nan", "") for line in body]) + "\n"
     atomic_write_text(path, text)

@@ -10,6 +10,7 @@ reason.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -78,10 +79,12 @@ class Trajectory:
             i = int(np.argmax(np.diff(t) <= 0))
             raise InputError(f"{where}: time stamps not strictly increasing at sample {i + 1} "
                              f"({t[i]:.6f} s then {t[i + 1]:.6f} s)", self.source or None)
-        if not np.all(np.isfinite(T[v])):
+        finite = np.isfinite(T.reshape(-1, 16)).all(axis=1)
+        if np.any(v & ~finite):
             raise InputError(f"{where}: a valid sample has non-finite entries", self.source or None)
-        T = T.copy()
-        T[~v] = np.nan
+        if not np.isnan(T[~v]).all():  # invalid samples hold NaN, never numbers (copy only if needed)
+            T = T.copy()
+            T[~v] = np.nan
         object.__setattr__(self, "t_mocap_s", t)
         object.__setattr__(self, "T_mocap_body", T)
         object.__setattr__(self, "valid", v)
@@ -101,10 +104,13 @@ class Trajectory:
 
     @property
     def rate_hz(self) -> float:
-        """Sample rate from the median time step (0 with fewer than 2 samples)."""
+        """Sample rate (Hz): 1 / the mean of the time steps within 1 % of the median step (robust to
+        dropped frames, and averaging out time stamps rounded to a few decimals); 0 with < 2 samples."""
         if len(self) < 2:
             return 0.0
-        return float(1.0 / np.median(np.diff(self.t_mocap_s)))
+        d = np.diff(self.t_mocap_s)
+        med = np.median(d)
+        return float(1.0 / d[np.abs(d - med) <= 0.01 * med].mean())
 
     @property
     def longest_gap_s(self) -> float:
@@ -116,6 +122,21 @@ class Trajectory:
         return float(np.diff(tv).max())
 
     # -- sampling -----------------------------------------------------------------------------------------
+    @cached_property
+    def _valid_index(self) -> np.ndarray:
+        return np.flatnonzero(self.valid)
+
+    @cached_property
+    def _valid_times(self) -> np.ndarray:
+        return self.t_mocap_s[self._valid_index]
+
+    @cached_property
+    def _valid_quat_xyzw(self) -> np.ndarray:
+        """(V, 4) unit quaternions of the valid samples (computed once, on first use)."""
+        if self._valid_index.size == 0:
+            return np.zeros((0, 4))
+        return Rotation.from_matrix(self.T_mocap_body[self._valid_index, :3, :3]).as_quat()
+
     def sample(self, t_mocap_s, max_gap_s: float = DEFAULT_MAX_GAP_S) -> PoseSamples:
         """Poses at ``t_mocap_s: (M,) float64 s`` (a scalar gives M = 1).
 
@@ -130,8 +151,8 @@ class Trajectory:
         out = np.full((M, 4, 4), np.nan)
         ok = np.zeros(M, dtype=bool)
         reasons: list = [None] * M
-        idx_valid = np.flatnonzero(self.valid)
-        tv = self.t_mocap_s[idx_valid]
+        idx_valid = self._valid_index
+        tv = self._valid_times
         finite = np.isfinite(q_t)
         if tv.size == 0:
             for m in range(M):
@@ -157,12 +178,17 @@ class Trajectory:
 
         # Interpolated.
         if np.any(interp):
-            a = idx_valid[jl[interp]]
-            b = idx_valid[jr[interp]]
-            T0 = self.T_mocap_body[a]
-            T1 = self.T_mocap_body[b]
-            u = (qc[interp] - self.t_mocap_s[a]) / (self.t_mocap_s[b] - self.t_mocap_s[a])
-            out[interp] = interpolate_T(T0, T1, u)
+            ja, jb = jl[interp], jr[interp]
+            u = (qc[interp] - tv[ja]) / (tv[jb] - tv[ja])
+            quats = self._valid_quat_xyzw
+            q = slerp_quat_xyzw(quats[ja], quats[jb], u)
+            p0 = self.T_mocap_body[idx_valid[ja], :3, 3]
+            p1 = self.T_mocap_body[idx_valid[jb], :3, 3]
+            Ti = np.zeros((u.size, 4, 4))
+            Ti[:, :3, :3] = Rotation.from_quat(q).as_matrix()
+            Ti[:, :3, 3] = (1.0 - u)[:, None] * p0 + u[:, None] * p1
+            Ti[:, 3, 3] = 1.0
+            out[interp] = Ti
             ok[interp] = True
 
         # Reasons for everything else.
@@ -230,15 +256,20 @@ def trajectory_from_arrays(body: str, t_mocap_s, quat_xyzw, t_mm, valid=None, *,
     if valid is None:
         valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(p), axis=1)
     valid = np.asarray(valid, dtype=bool)
-    T = np.full((t.size, 4, 4), np.nan)
-    if np.any(valid):
-        qv = q[valid]
-        qv = qv / np.linalg.norm(qv, axis=1, keepdims=True)
-        Tv = np.zeros((qv.shape[0], 4, 4))
-        Tv[:, :3, :3] = Rotation.from_quat(qv).as_matrix()
-        Tv[:, :3, 3] = p[valid]
-        Tv[:, 3, 3] = 1.0
-        if T_world_fix is not None:
-            Tv = np.asarray(T_world_fix, dtype=np.float64) @ Tv
-        T[valid] = Tv
+    # Whole-array work (no gather/scatter of the valid rows): invalid rows get the identity, then NaN.
+    qq = np.where(valid[:, None], q, np.array([0.0, 0.0, 0.0, 1.0]))
+    qq = qq / np.linalg.norm(qq, axis=1, keepdims=True)
+    R = Rotation.from_quat(qq).as_matrix()
+    pp = p
+    if T_world_fix is not None:
+        F = np.asarray(T_world_fix, dtype=np.float64)
+        R = F[:3, :3] @ R
+        pp = p @ F[:3, :3].T + F[:3, 3]
+    T = np.empty((t.size, 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = pp
+    T[:, 3, :3] = 0.0
+    T[:, 3, 3] = 1.0
+    if not valid.all():
+        T[~valid] = np.nan
     return Trajectory(body=body, t_mocap_s=t, T_mocap_body=T, valid=valid, source=source)

@@ -131,54 +131,88 @@ def project_clamped(camera: Camera, points_cam_mm: np.ndarray, r_limit: float) -
 
 
 # --- mesh preparation ------------------------------------------------------------------------------------
-def subdivide(vertices_mm: np.ndarray, faces: np.ndarray, max_edge_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Split every triangle whose longest edge exceeds ``max_edge_mm`` into ``n*n`` similar triangles.
+def subdivide(vertices_mm: np.ndarray, faces: np.ndarray, max_edge_mm: float,
+              max_rounds: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Bisect triangles at the midpoint of their longest edge until no edge exceeds ``max_edge_mm``.
+
+    Longest-edge bisection keeps long thin triangles cheap (they are cut across, not into n*n pieces).
 
     Args:
         vertices_mm: (N, 3) float64; faces: (M, 3) int.
         max_edge_mm: longest edge wanted (mm), > 0.
+        max_rounds: at most this many bisection rounds (each at most doubles the triangle count).
     Returns:
         (vertices (N', 3) float64, faces (M', 3) int64); the original vertices come first, unchanged.
-        New vertices are not shared between triangles (harmless for a union of triangles).
+        Midpoints are not shared between neighbours (T-junctions are harmless for a union of triangles).
     """
     v = np.asarray(vertices_mm, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if not max_edge_mm > 0:
         raise GeometryError(f"max_edge_mm must be > 0, got {max_edge_mm}")
-    tri = v[f]
-    edge = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(1)
-    n = np.clip(np.ceil(edge / max_edge_mm), 1, 64).astype(np.int64)
-    out_v = [v]
-    out_f = [f[n == 1]]
-    base = len(v)
-    for k in np.unique(n[n > 1]):
-        sel = tri[n == k]  # (S, 3, 3)
-        # Barycentric grid of (k+1)(k+2)/2 points and its k*k triangles.
-        ij = [(i, j) for i in range(k + 1) for j in range(k + 1 - i)]
-        index = {p: q for q, p in enumerate(ij)}
-        bary = np.array([[(k - i - j) / k, i / k, j / k] for i, j in ij])
-        small = []
-        for i in range(k):
-            for j in range(k - i):
-                small.append((index[(i, j)], index[(i + 1, j)], index[(i, j + 1)]))
-                if i + j < k - 1:
-                    small.append((index[(i + 1, j)], index[(i + 1, j + 1)], index[(i, j + 1)]))
-        small = np.array(small, dtype=np.int64)
-        pts = np.einsum("pb,sbc->spc", bary, sel)  # (S, P, 3)
-        P = len(ij)
-        offs = base + np.arange(len(sel))[:, None, None] * P
-        out_v.append(pts.reshape(-1, 3))
-        out_f.append((small[None] + offs).reshape(-1, 3))
-        base += len(sel) * P
-    return np.concatenate(out_v), np.concatenate(out_f)
+    verts = [v]
+    n_v = len(v)
+    done = []
+    for _ in range(max_rounds):
+        allv = np.concatenate(verts) if len(verts) > 1 else verts[0]
+        verts = [allv]
+        tri = allv[f]
+        lengths = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2)  # edge k: vertex k -> k+1
+        longest = lengths.argmax(1)
+        split = lengths.max(1) > max_edge_mm
+        done.append(f[~split])
+        f = f[split]
+        if not len(f):
+            break
+        k = longest[split]
+        rows = np.arange(len(f))[:, None]
+        g = f[rows, (np.arange(3)[None] + k[:, None]) % 3]  # rotate: the longest edge is g0 -> g1
+        mid = (allv[g[:, 0]] + allv[g[:, 1]]) / 2
+        m_idx = n_v + np.arange(len(f))
+        n_v += len(f)
+        verts.append(mid)
+        f = np.concatenate([np.stack([g[:, 0], m_idx, g[:, 2]], 1), np.stack([m_idx, g[:, 1], g[:, 2]], 1)])
+    done.append(f)
+    return np.concatenate(verts), np.concatenate(done)
+
+
+def is_closed_oriented(vertices_mm: np.ndarray, faces: np.ndarray, weld_mm: float = 1e-6) -> bool:
+    """True when the mesh is made of closed, consistently wound surfaces: every directed edge occurs
+    exactly once and so does its reverse, either by vertex index or after welding vertices closer than
+    ``weld_mm`` (meshes that repeat vertices per face). Touching or overlapping closed parts are fine."""
+    f = np.asarray(faces, dtype=np.int64)
+    if not len(f):
+        return False
+    if _edges_pair_up(f):
+        return True
+    _, weld = np.unique(np.round(np.asarray(vertices_mm) / weld_mm), axis=0, return_inverse=True)
+    return _edges_pair_up(weld.reshape(-1)[f])
+
+
+def _edges_pair_up(f: np.ndarray) -> bool:
+    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])):
+        return False
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    n = int(f.max()) + 1
+    key = e[:, 0] * n + e[:, 1]
+    rev = e[:, 1] * n + e[:, 0]
+    uniq, counts = np.unique(key, return_counts=True)
+    if np.any(counts != 1):
+        return False
+    return bool(np.all(np.isin(rev, uniq, assume_unique=False)))
 
 
 @dataclass(frozen=True, eq=False)
 class SilhouetteMesh:
-    """A mesh ready for silhouettes: vertices (N, 3) float64 mm (model frame), faces (M, 3) int64."""
+    """A mesh ready for silhouettes: vertices (N, 3) float64 mm (model frame), faces (M, 3) int64.
+
+    ``cull``: the mesh is closed and consistently wound, so the triangles of one image orientation
+    already cover the whole silhouette (every ray through it enters and leaves the surface) and the
+    others are skipped: about half the work.
+    """
 
     vertices_mm: np.ndarray
     faces: np.ndarray
+    cull: bool = False
 
     @property
     def n_triangles(self) -> int:
@@ -186,7 +220,7 @@ class SilhouetteMesh:
 
 
 def prepare_mesh(mesh: Mesh, camera: Camera | None = None, *, min_depth_mm: float | None = None,
-                 max_edge_px: float = 12.0) -> SilhouetteMesh:
+                 max_edge_px: float = 100.0) -> SilhouetteMesh:
     """A :class:`SilhouetteMesh` from ``mesh``; for a distorted ``camera``, triangles are subdivided so that
     no edge spans more than about ``max_edge_px`` pixels at ``min_depth_mm`` (the closest the object comes).
 
@@ -196,14 +230,15 @@ def prepare_mesh(mesh: Mesh, camera: Camera | None = None, *, min_depth_mm: floa
     if faces.size == 0:
         raise GeometryError("mesh has no triangles; a silhouette needs faces")
     v = np.asarray(mesh.vertices_mm, dtype=np.float64)
+    cull = is_closed_oriented(v, faces)
     if camera is None or camera.is_pinhole or min_depth_mm is None:
-        return SilhouetteMesh(v, faces)
+        return SilhouetteMesh(v, faces, cull)
     px_per_mm = max(camera.fx, camera.fy) / max(float(min_depth_mm), 1.0)
     v2, f2 = subdivide(v, faces, max_edge_px / px_per_mm)
     if len(f2) != len(faces):
         log.debug("subdivided mesh for distortion: %d -> %d triangles (edges <= %.1f px)", len(faces), len(f2),
                   max_edge_px)
-    return SilhouetteMesh(v2, f2)
+    return SilhouetteMesh(v2, f2, cull)
 
 
 # --- clipping --------------------------------------------------------------------------------------------
@@ -257,29 +292,43 @@ def rasterize_triangles(tri_px: np.ndarray, region: Rect) -> np.ndarray:
     tri, xs, ys = tri[ok], xs[ok], ys[ok]
     if not len(tri):
         return np.zeros((h, w), dtype=bool)
-    r0 = np.maximum(np.ceil(ys.min(1)), y0).astype(np.int64)
-    r1 = np.minimum(np.floor(ys.max(1)), y1 - 1).astype(np.int64)
+    # sort each triangle's vertices by y: the long edge a-c spans every row, the short edges a-b then b-c
+    order = np.argsort(ys, axis=1)
+    xs = np.take_along_axis(xs, order, 1)
+    ys = np.take_along_axis(ys, order, 1)
+    r0 = np.maximum(np.ceil(ys[:, 0]), y0).astype(np.int64)
+    r1 = np.minimum(np.floor(ys[:, 2]), y1 - 1).astype(np.int64)
     n = np.maximum(r1 - r0 + 1, 0)
     total = int(n.sum())
     if total == 0:
         return np.zeros((h, w), dtype=bool)
-    ti = np.repeat(np.arange(len(tri)), n)
+    keep = n > 0
+    xs, ys, r0, n = xs[keep], ys[keep], r0[keep], n[keep]
+    ti = np.repeat(np.arange(len(n)), n)
     start = np.cumsum(n) - n
     y = (r0[ti] + np.arange(total) - start[ti]).astype(np.float64)
-    xl = np.full(total, np.inf)
-    xr = np.full(total, -np.inf)
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        xa, ya, xb, yb = xs[ti, a], ys[ti, a], xs[ti, b], ys[ti, b]
-        dy = yb - ya
-        hit = (np.minimum(ya, yb) <= y) & (y <= np.maximum(ya, yb))
-        flat = dy == 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = xa + (y - ya) * (xb - xa) / np.where(flat, 1.0, dy)
-        # a horizontal edge on the row contributes both its ends
-        x_lo = np.where(flat, np.minimum(xa, xb), x)
-        x_hi = np.where(flat, np.maximum(xa, xb), x)
-        xl = np.where(hit, np.minimum(xl, x_lo), xl)
-        xr = np.where(hit, np.maximum(xr, x_hi), xr)
+    xa, xb, xc = xs[:, 0], xs[:, 1], xs[:, 2]
+    ya, yb, yc = ys[:, 0], ys[:, 1], ys[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # slopes dx/dy (0 for horizontal edges: then the row is the edge itself, handled by the ends below)
+        s_ac = np.where(yc > ya, (xc - xa) / (yc - ya), 0.0)
+        s_ab = np.where(yb > ya, (xb - xa) / (yb - ya), 0.0)
+        s_bc = np.where(yc > yb, (xc - xb) / (yc - yb), 0.0)
+    xa_t, ya_t, yb_t = xa[ti], ya[ti], yb[ti]
+    x_long = xa_t + (y - ya_t) * s_ac[ti]
+    x_short = np.where(y < yb_t, xa_t + (y - ya_t) * s_ab[ti], xb[ti] + (y - yb_t) * s_bc[ti])
+    xl = np.minimum(x_long, x_short)
+    xr = np.maximum(x_long, x_short)
+    # a horizontal top (a-b) or bottom (b-c) edge lying on a row contributes both of its ends
+    has_flat = (ya == yb) | (yb == yc)
+    if has_flat.any():
+        flat_top = (ya_t == yb_t) & (y == ya_t)
+        flat_bottom = (yb_t == yc[ti]) & (y == yb_t)
+        flat = flat_top | flat_bottom
+        e_lo = np.where(flat_top, np.minimum(xa_t, xb[ti]), np.minimum(xb[ti], xc[ti]))
+        e_hi = np.where(flat_top, np.maximum(xa_t, xb[ti]), np.maximum(xb[ti], xc[ti]))
+        xl = np.where(flat, np.minimum(xl, e_lo), xl)
+        xr = np.where(flat, np.maximum(xr, e_hi), xr)
     c0 = np.maximum(np.ceil(xl), x0)
     c1 = np.minimum(np.floor(xr), x1 - 1)
     good = c0 <= c1
@@ -298,11 +347,17 @@ def project_triangles(projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.
     T = np.asarray(T_cam_obj, dtype=np.float64)
     pts = mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
     if np.all(pts[:, 2] >= z_near_mm):
-        return projector.project(pts)[mesh.faces]
-    tri = clip_near(pts[mesh.faces], z_near_mm)
-    if not len(tri):
-        return np.zeros((0, 3, 2))
-    return projector.project(tri.reshape(-1, 3)).reshape(-1, 3, 2)
+        tri = projector.project(pts)[mesh.faces]
+    else:
+        tri3 = clip_near(pts[mesh.faces], z_near_mm)
+        if not len(tri3):
+            return np.zeros((0, 3, 2))
+        tri = projector.project(tri3.reshape(-1, 3)).reshape(-1, 3, 2)
+    if mesh.cull:
+        d1 = tri[:, 1] - tri[:, 0]
+        d2 = tri[:, 2] - tri[:, 0]
+        tri = tri[d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] >= 0]
+    return tri
 
 
 def triangles_bbox(tri_px: np.ndarray) -> Rect | None:

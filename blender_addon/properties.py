@@ -1,0 +1,55 @@
+"""The add-on's settings, stored on the scene (``scene.multilog``) so that a saved .blend keeps them."""
+
+import bpy
+from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+
+class MULTILOG_PG_camera(bpy.types.PropertyGroup):
+    """One session camera in the panel's list."""
+
+    name: StringProperty(name="Camera")
+    iou: FloatProperty(name="IoU", default=-1.0, description="Mean IoU of its hand masks (-1: not computed)")
+    n_masks: IntProperty(name="Masks", default=0)
+
+
+class MULTILOG_PG_settings(bpy.types.PropertyGroup):
+    session_path: StringProperty(name="Session", subtype="DIR_PATH",
+                                 description="Session folder (with session.toml)")
+    calibration_path: StringProperty(name="Calibration", subtype="FILE_PATH",
+                                     description="calibration.json (multilog calibrate)")
+    tuned_path: StringProperty(name="Save as", subtype="FILE_PATH",
+                               description="Where Save writes the tuned calibration (default: <calibration>_tuned.json)")
+    dataset_path: StringProperty(name="Dataset", subtype="DIR_PATH", description="Output dataset folder")
+    cameras: CollectionProperty(type=MULTILOG_PG_camera)
+    camera_index: IntProperty(name="Camera", default=0)
+    step_mm: FloatProperty(name="Step", default=5.0, min=0.01, soft_max=100.0, unit="NONE",
+                           description="Translation step (mm, in the camera frame)")
+    step_deg: FloatProperty(name="Step", default=0.05, min=0.001, soft_max=2.0,
+                            description="Rotation step (degrees, about the camera axes)")
+    step_ms: FloatProperty(name="Step", default=5.0, min=0.1, soft_max=100.0,
+                           description="Clock offset step (milliseconds)")
+    tune_method: EnumProperty(name="Method", items=[("optimize", "Optimize", "Continuous coarse-to-fine search"),
+                                                     ("grid", "Grid", "The paper's grid search")],
+                              default="optimize")
+    image_model: EnumProperty(name="Images", items=[("undistorted", "Undistorted", "Undistort the photos"),
+                                                     ("raw", "Raw", "Keep the photos, warp the masks")],
+                              default="undistorted")
+    layout: EnumProperty(name="Layout", items=[("snap", "Snap", "One BOP scene per simultaneous capture"),
+                                                ("camera", "Camera", "One BOP scene per camera")], default="snap")
+    status: StringProperty(name="Status", default="")
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=100.0, subtype="PERCENTAGE")
+
+
+_classes = (MULTILOG_PG_camera, MULTILOG_PG_settings)
+_register, _unregister = bpy.utils.register_classes_factory(_classes)
+
+
+def register():
+    _register()
+    bpy.types.Scene.multilog = PointerProperty(type=MULTILOG_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.multilog
+    _unregister()

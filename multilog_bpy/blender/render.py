@@ -1,0 +1,618 @@
+"""Headless annotation renderer: Cycles Object Index + Depth passes -> visible/amodal masks and depth.
+
+The renderer takes plain data (``Camera``, ``Mesh``, per-image ``T_cam_obj``) and returns
+``multilog_bpy.dataset.types.ImageRender``; it never reads a Session. One ``Renderer`` owns the bpy
+session of its process: it builds a private scene once (objects created once and moved, persistent data
+on) and renders many images without leaking.
+
+How an image is rendered (see docs/rendering.md for the reasoning and measurements):
+
+- The Blender world is the output camera's OpenCV frame: the camera sits at the origin
+  (``T_world_blendercam = diag(1, -1, -1, 1)``) and each object is placed at its ``T_cam_obj``.
+- Every object's box is computed analytically from its convex-hull vertices (pinhole projection; in raw
+  mode the pinhole box's outline is distorted with ``cv2.projectPoints``), plus a margin.
+- Regions, not frames. Visible pass: objects whose boxes overlap form clusters; each cluster is rendered
+  once over its union box (clipped to the image) with every object present, or box by box when the union
+  box would be mostly empty. A region is rendered through a *virtual camera*: the same K with the principal
+  point shifted by the region's corner and the resolution set to the region's size, so its pixel
+  ``(i, j)`` is the full image's pixel ``(x0 + i, y0 + j)`` exactly (what ``use_border`` +
+  ``use_crop_to_border`` do, but it also reaches outside the image, and costs only the region's pixels).
+- Visible masks come from the index pass (``pass_index = 1 + position in the object list``). Amodal
+  masks: an object is re-rendered alone only where it can be hidden, i.e. over the box of the intersection
+  of its projected hull polygon with those of the objects not entirely behind it (z ranges), and over the
+  strips of its box that leave the image, on the enlarged canvas (``canvas_factor`` x the image,
+  bop_toolkit's 3x). Everywhere else its amodal mask is its visible mask. This also gives the
+  truncation-free ``px_count_all`` and ``bbox_obj``.
+- Depth: Cycles' Depth pass is planar (z along the optical axis), metres -> mm, 0 for background.
+- Sampling: 1 sample, box filter of width 0.01 px, so every pixel is sampled at its centre: the result is
+  deterministic and independent of the thread count, the region split and the worker split.
+- Distortion: Blender renders pinhole. A camera with distortion coefficients is a *raw* output image: the
+  regions are rendered with the pinhole camera of the same K and the index/depth are warped back onto the
+  distorted image by nearest-neighbour lookup (``cv2.undistortPointsIter`` maps, as
+  ``Camera.distort_maps``). For undistorted datasets pass the pinhole camera (``Camera.pinhole()``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import weakref
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import bpy
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..dataset.types import ImageRender, InstanceRender
+from ..errors import GeometryError, InputError
+from ..mesh import Mesh
+from ..transforms import CV_FROM_BLENDER_CAM, validate_T
+from .camera import CLIP_START_M, set_camera_intrinsics, use_camera
+from .exr import read_exr
+from .jobs import RenderObject  # noqa: F401  (re-exported: the renderer's input type)
+from .mesh import create_mesh_object, set_object_pose
+from .scene_reset import reset_scene
+
+log = logging.getLogger(__name__)
+
+CLIP_START_MM = CLIP_START_M * 1000.0
+MIN_REGION_PX = 8
+"""Smallest region side rendered (Blender wants a few pixels); larger regions are cut back after render."""
+BACKGROUND_DEPTH_M = 1e9
+"""Depth values at or above this (Cycles writes 1e10 for background) mean 'no surface'."""
+RENDER_COST_PX = 15000
+"""The fixed cost of one render call (~3.5 ms) in rendered pixels (~0.22 us each on one core): used to
+choose between one union region and several box regions."""
+EMPTY_BBOX = (-1, -1, -1, -1)
+"""``bbox_obj`` of an object with no pixel on the enlarged canvas (bop_toolkit's convention)."""
+
+
+@contextmanager
+def _quiet_stdout(devnull_fd):
+    if devnull_fd is None:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(devnull_fd, 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _hull_vertices(mesh: Mesh) -> np.ndarray:
+    """Vertices of the convex hull (N, 3) float64 mm: their projections bound the silhouette's box."""
+    v = mesh.vertices_mm
+    if len(v) > 8:
+        try:
+            from scipy.spatial import ConvexHull
+
+            return v[ConvexHull(v).vertices]
+        except Exception:  # flat or degenerate mesh: all vertices
+            pass
+    return v
+
+
+def _virtual_camera(pinhole: Camera, x0: int, y0: int, w: int, h: int) -> Camera:
+    """The pinhole camera whose image is the region ``[x0, x0 + w) x [y0, y0 + h)`` of ``pinhole``'s."""
+    K = np.array(pinhole.K)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return Camera(name=pinhole.name, width=w, height=h, K=K)
+
+
+def _boxes_overlap(a, b) -> bool:
+    """Half-open integer boxes (x0, y0, x1, y1)."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _union(a, b):
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+
+def _clip(box, lim):
+    return (max(box[0], lim[0]), max(box[1], lim[1]), min(box[2], lim[2]), min(box[3], lim[3]))
+
+
+def _empty(box) -> bool:
+    return box[2] <= box[0] or box[3] <= box[1]
+
+
+def _area(box) -> int:
+    return 0 if _empty(box) else (box[2] - box[0]) * (box[3] - box[1])
+
+
+def _polygon_overlap_box(a: np.ndarray, b: np.ndarray, margin: int, limit):
+    """Integer box (with margin, clipped to ``limit``) of the intersection of convex polygons ``a``, ``b``
+    (float32 (M, 2) px), or None when they do not intersect."""
+    area, inter = cv2.intersectConvexConvex(a, b)
+    if inter is None or len(inter) == 0:
+        return None
+    inter = inter.reshape(-1, 2)
+    lo, hi = inter.min(0), inter.max(0)
+    box = (int(np.floor(lo[0])) - margin, int(np.floor(lo[1])) - margin,
+           int(np.ceil(hi[0])) + 1 + margin, int(np.ceil(hi[1])) + 1 + margin)
+    box = _clip(box, limit)
+    return None if _empty(box) else box
+
+
+def _outside_strips(box, W: int, H: int) -> list:
+    """The parts of ``box`` outside the image ``[0, W) x [0, H)`` as disjoint rectangles (top, bottom,
+    left, right strips)."""
+    x0, y0, x1, y1 = box
+    out = []
+    if y0 < 0:
+        out.append((x0, y0, x1, min(y1, 0)))
+    if y1 > H:
+        out.append((x0, max(y0, H), x1, y1))
+    ym0, ym1 = max(y0, 0), min(y1, H)
+    if ym1 > ym0:
+        if x0 < 0:
+            out.append((x0, ym0, min(x1, 0), ym1))
+        if x1 > W:
+            out.append((max(x0, W), ym0, x1, ym1))
+    return [r for r in out if not _empty(r)]
+
+
+def _clusters(boxes: dict[str, tuple]) -> list[tuple[list[str], tuple]]:
+    """Group boxes (key -> (x0, y0, x1, y1)) into clusters whose union boxes do not overlap.
+
+    Returns [(sorted keys, union box)], sorted by their first key (deterministic).
+    """
+    groups = [([k], b) for k, b in sorted(boxes.items())]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                if _boxes_overlap(groups[i][1], groups[j][1]):
+                    keys = sorted(groups[i][0] + groups[j][0])
+                    groups[i] = (keys, _union(groups[i][1], groups[j][1]))
+                    del groups[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(groups, key=lambda g: g[0][0])
+
+
+def _bbox_of(mask: np.ndarray, x0: int = 0, y0: int = 0) -> tuple:
+    """(x, y, w, h) of the True pixels of ``mask`` offset by (x0, y0); EMPTY_BBOX when none."""
+    rows = np.flatnonzero(mask.any(1))
+    if rows.size == 0:
+        return EMPTY_BBOX
+    cols = np.flatnonzero(mask.any(0))
+    return (int(cols[0] + x0), int(rows[0] + y0), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
+
+
+class Renderer:
+    """Renders annotations for many images in one bpy session.
+
+    Args:
+        objects: the instances that can appear (each created once in Blender).
+        depth: return depth maps (the Depth pass is always rendered; this only skips assembling it).
+        margin_px: pixels added around every analytic box (covers rounding; >= 1).
+        canvas_factor: the enlarged canvas for amodal boxes spans ``[-(f-1)/2 W, (f+1)/2 W)`` horizontally
+            (and likewise vertically); 3 as bop_toolkit.
+        threads: Cycles threads (0 = all cores).
+        work_dir: where the pass EXR is written (default: a fresh folder in /dev/shm or the temp dir).
+        quiet: silence Blender's per-render "Saved: ..." lines on stdout (file descriptor 1 is pointed at
+            /dev/null for the duration of each render call).
+        reset: start from an empty factory file (a process of its own: CLI, workers). ``False`` keeps the
+            current file (the add-on, an interactive session) and builds a separate scene
+            ``multilog_render`` in it, removed again with its objects by :meth:`close`.
+
+    By default the constructor resets the bpy session (factory settings, empty scene): the Renderer owns its
+    process's Blender data. Use it as a context manager or call :meth:`close` to remove its work folder.
+    """
+
+    def __init__(self, objects: Sequence[RenderObject], *, depth: bool = True, margin_px: int = 2,
+                 canvas_factor: float = 3.0, threads: int = 0, work_dir: str | Path | None = None,
+                 quiet: bool = True, reset: bool = True):
+        names = [o.name for o in objects]
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise InputError(f"renderer: duplicate object name(s) {', '.join(dup)}")
+        self.objects = tuple(objects)
+        self.depth = bool(depth)
+        self.margin_px = max(1, int(margin_px))
+        self.canvas_factor = float(canvas_factor)
+        self._index = {o.name: i + 1 for i, o in enumerate(self.objects)}
+        self._hulls = {o.name: _hull_vertices(o.mesh) for o in self.objects}
+        self._own_dir = work_dir is None
+        if work_dir is None:
+            base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+            work_dir = tempfile.mkdtemp(prefix="multilog_render_", dir=base)
+        self.work_dir = Path(work_dir)
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        # removed at interpreter exit too, when a caller forgets close()
+        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self.work_dir), True) if self._own_dir \
+            else None
+        self._exr = self.work_dir / "passes.exr"
+        self._map_cache: dict = {}
+        self._devnull = os.open(os.devnull, os.O_WRONLY) if quiet else None
+        self.n_renders = 0
+        self.n_pixels = 0
+        self.render_cost_px = RENDER_COST_PX
+        self._reset = bool(reset)
+        self._build_scene(int(threads))
+
+    # -- scene --------------------------------------------------------------------------------------
+    def _build_scene(self, threads: int) -> None:
+        scene = reset_scene() if self._reset else bpy.data.scenes.new("multilog_render")
+        self.scene = scene
+        self._created: list = []  # (collection of bpy.data, datablock) removed by close() when not reset
+        scene.world = None
+        r = scene.render
+        r.engine = "CYCLES"
+        c = scene.cycles
+        c.device = "CPU"
+        c.samples = 1
+        c.use_adaptive_sampling = False
+        c.use_denoising = False
+        c.max_bounces = 0
+        c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = c.volume_bounces = 0
+        c.transparent_max_bounces = 0
+        c.pixel_filter_type = "BOX"
+        c.filter_width = 0.01  # samples at the pixel centres
+        c.seed = 0
+        c.use_animated_seed = False
+        r.use_persistent_data = True
+        r.threads_mode = "FIXED" if threads > 0 else "AUTO"
+        if threads > 0:
+            r.threads = threads
+        r.use_motion_blur = False
+        r.use_border = False
+        r.use_crop_to_border = False
+        r.use_compositing = False
+        r.use_sequencer = False
+        r.film_transparent = True
+        r.resolution_percentage = 100
+        scene.view_settings.view_transform = "Standard"
+        vl = scene.view_layers[0]
+        vl.use_pass_combined = False
+        vl.use_pass_z = True
+        vl.use_pass_object_index = True
+        im = r.image_settings
+        im.media_type = "MULTI_LAYER_IMAGE"
+        im.file_format = "OPEN_EXR_MULTILAYER"
+        im.exr_codec = "NONE"
+        im.color_depth = "32"
+        im.use_exr_interleave = True  # single-part file: what exr.read_exr reads
+        r.filepath = str(self._exr)
+        r.use_file_extension = False
+
+        # A material without a surface shader: the passes are written at the first hit, the shading
+        # (which would double the render time) is skipped.
+        mat = bpy.data.materials.new("multilog_passes_only")
+        self._created.append((bpy.data.materials, mat))
+        tree = getattr(mat, "node_tree", None)
+        if tree is None:  # pragma: no cover - older API
+            mat.use_nodes = True
+            tree = mat.node_tree
+        for node in list(tree.nodes):
+            if node.type != "OUTPUT_MATERIAL":
+                tree.nodes.remove(node)
+
+        cam_data = bpy.data.cameras.new("multilog_render_cam")
+        self.cam_obj = bpy.data.objects.new("multilog_render_cam", cam_data)
+        self._created += [(bpy.data.objects, self.cam_obj), (bpy.data.cameras, cam_data)]
+        scene.collection.objects.link(self.cam_obj)
+        # world = OpenCV frame of the output camera
+        import mathutils
+
+        self.cam_obj.matrix_world = mathutils.Matrix(CV_FROM_BLENDER_CAM.tolist())
+        scene.camera = self.cam_obj
+        self._bobjs = {}
+        for o in self.objects:
+            b = create_mesh_object(o.name, o.mesh, collection=scene.collection, pass_index=self._index[o.name])
+            self._created += [(bpy.data.objects, b), (bpy.data.meshes, b.data)]
+            b.data.materials.clear()
+            b.data.materials.append(mat)
+            b.hide_render = True
+            self._bobjs[o.name] = b
+        self._shown: set[str] = set()
+
+    def _show(self, names) -> None:
+        names = set(names)
+        for n in self._shown - names:
+            self._bobjs[n].hide_render = True
+        for n in names - self._shown:
+            self._bobjs[n].hide_render = False
+        self._shown = names
+
+    # -- low level ----------------------------------------------------------------------------------
+    def _render_pinhole_region(self, pinhole: Camera, box) -> tuple[np.ndarray, np.ndarray]:
+        """Render ``box = (x0, y0, x1, y1)`` (half open, pinhole px; may leave the image).
+
+        Returns (index (h, w) int32 pass index, 0 = none; depth (h, w) float32 mm, 0 = none).
+        """
+        x0, y0, x1, y1 = box
+        w, h = x1 - x0, y1 - y0
+        rw, rh = max(w, MIN_REGION_PX), max(h, MIN_REGION_PX)
+        vcam = _virtual_camera(pinhole, x0, y0, rw, rh)
+        set_camera_intrinsics(self.cam_obj, vcam)
+        use_camera(self.scene, self.cam_obj, vcam)
+        with _quiet_stdout(self._devnull):
+            bpy.ops.render.render(write_still=True, scene=self.scene.name)
+        self.n_renders += 1
+        self.n_pixels += rw * rh
+        ch = read_exr(self._exr)
+        idx_name = next((k for k in ch if k.endswith(".Object Index.X") or k.endswith(".IndexOB.X")), None)
+        z_name = next((k for k in ch if k.endswith(".Depth.Z") or k == "Z"), None)
+        if idx_name is None or z_name is None:  # pragma: no cover - Blender changed its names
+            raise GeometryError(f"render passes missing in {self._exr}: got {sorted(ch)}")
+        idx = ch[idx_name]
+        if idx.shape != (rh, rw):  # pragma: no cover
+            raise GeometryError(f"rendered {idx.shape[::-1]} px, asked for {rw}x{rh}")
+        index = np.rint(idx[:h, :w]).astype(np.int32)
+        z = ch[z_name][:h, :w]
+        depth = np.where(z < BACKGROUND_DEPTH_M, z * np.float32(1000.0), np.float32(0.0)).astype(np.float32)
+        return index, depth
+
+    def _raw_map(self, camera: Camera, box) -> tuple[np.ndarray, np.ndarray]:
+        """For raw pixels of ``box`` (x0, y0, x1, y1), their positions in the pinhole image (float64)."""
+        x0, y0, x1, y1 = box
+        W, H = camera.width, camera.height
+        if 0 <= x0 and 0 <= y0 and x1 <= W and y1 <= H:
+            key = (camera.name, camera.width, camera.height, camera.K.tobytes(), camera.dist.tobytes())
+            maps = self._map_cache.get(key)
+            if maps is None:
+                if len(self._map_cache) > 16:
+                    self._map_cache.clear()
+                maps = camera.distort_maps(camera.with_(dist=np.zeros(0)))
+                self._map_cache[key] = maps
+            return maps[0][y0:y1, x0:x1], maps[1][y0:y1, x0:x1]
+        u, v = np.meshgrid(np.arange(x0, x1, dtype=np.float64), np.arange(y0, y1, dtype=np.float64))
+        pts = np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2)
+        und = cv2.undistortPointsIter(pts, camera.K, camera.dist, None, camera.K,
+                                      (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-6))
+        und = und.reshape(y1 - y0, x1 - x0, 2)
+        return und[..., 0], und[..., 1]
+
+    def _render_region(self, camera: Camera, box) -> tuple[np.ndarray, np.ndarray]:
+        """Index and depth (h, w) for the output image's region ``box``; raw cameras are warped."""
+        if camera.is_pinhole:
+            return self._render_pinhole_region(camera, box)
+        mx, my = self._raw_map(camera, box)
+        ix, iy = np.rint(mx), np.rint(my)
+        ok = np.isfinite(ix) & np.isfinite(iy)
+        h, w = mx.shape
+        index = np.zeros((h, w), np.int32)
+        depth = np.zeros((h, w), np.float32)
+        if not ok.any():
+            return index, depth
+        lim = 4 * max(camera.width, camera.height)  # undistortion far outside the image: give up there
+        ok &= (np.abs(ix) < lim) & (np.abs(iy) < lim)
+        px0, py0 = int(ix[ok].min()), int(iy[ok].min())
+        px1, py1 = int(ix[ok].max()) + 1, int(iy[ok].max()) + 1
+        pin_index, pin_depth = self._render_pinhole_region(camera.with_(dist=np.zeros(0)), (px0, py0, px1, py1))
+        sx = (ix[ok] - px0).astype(np.intp)
+        sy = (iy[ok] - py0).astype(np.intp)
+        index[ok] = pin_index[sy, sx]
+        depth[ok] = pin_depth[sy, sx]
+        return index, depth
+
+    # -- boxes --------------------------------------------------------------------------------------
+    def _canvas(self, camera: Camera) -> tuple:
+        f = self.canvas_factor
+        W, H = camera.width, camera.height
+        return (int(np.floor(-(f - 1) / 2 * W)), int(np.floor(-(f - 1) / 2 * H)),
+                int(np.ceil((f + 1) / 2 * W)), int(np.ceil((f + 1) / 2 * H)))
+
+    def _object_box(self, camera: Camera, name: str, T_cam_obj: np.ndarray):
+        """(box, (z_min, z_max), polygon): the integer half-open box (x0, y0, x1, y1) on the enlarged canvas
+        bounding ``name``'s silhouette (with margin), or None when the object lies entirely behind the
+        camera's near plane; the z range (mm) of its hull in the camera frame; and the convex polygon
+        (M, 2) float32 px containing the silhouette (pinhole cameras with the object in front only, else
+        None)."""
+        hull = self._hulls[name]
+        p = hull @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        z_range = (float(p[:, 2].min()), float(p[:, 2].max()))
+        canvas = self._canvas(camera)
+        front = p[:, 2] > CLIP_START_MM
+        if not front.any():
+            return None, z_range, None
+        if not front.all():  # straddles the near plane: the projection is unbounded
+            return canvas, z_range, None
+        uv = p[:, :2] / p[:, 2:3] * np.array([camera.fx, camera.fy]) + np.array([camera.cx, camera.cy])
+        uv[:, 0] += camera.K[0, 1] * p[:, 1] / p[:, 2]
+        lo, hi = uv.min(0), uv.max(0)
+        polygon = None
+        if not camera.is_pinhole:
+            # distort the outline of the pinhole box: bounds the distorted silhouette
+            lo, hi = self._distorted_box(camera, lo, hi)
+            if lo is None:
+                return canvas, z_range, None
+        else:
+            polygon = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
+        m = self.margin_px
+        box = (int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m,
+               int(np.ceil(hi[0])) + 1 + m, int(np.ceil(hi[1])) + 1 + m)
+        return _clip(box, canvas), z_range, polygon
+
+    def _distorted_box(self, camera: Camera, lo, hi):
+        n = 64
+        xs = np.linspace(lo[0], hi[0], n)
+        ys = np.linspace(lo[1], hi[1], n)
+        outline = np.concatenate([np.stack([xs, np.full(n, lo[1])], -1), np.stack([xs, np.full(n, hi[1])], -1),
+                                  np.stack([np.full(n, lo[0]), ys], -1), np.stack([np.full(n, hi[0]), ys], -1)])
+        xn = (outline - [camera.cx, camera.cy]) / [camera.fx, camera.fy]
+        pts = np.concatenate([xn, np.ones((len(xn), 1))], 1)
+        uv = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), camera.K, camera.dist)[0].reshape(-1, 2)
+        if not np.all(np.isfinite(uv)):
+            return None, None
+        return uv.min(0), uv.max(0)
+
+    # -- public -------------------------------------------------------------------------------------
+    def render(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
+        """Render one image.
+
+        Args:
+            camera: the output image's camera; pinhole (undistorted images) or with distortion (raw images).
+            T_cam_obj: object name -> (4, 4) float64 mm pose in the OpenCV camera frame; objects left out
+                are not in the image. Unknown names raise InputError.
+        Returns:
+            ImageRender with one InstanceRender per posed object, in the order of the renderer's objects.
+        """
+        W, H = camera.width, camera.height
+        poses = {}
+        for name, T in T_cam_obj.items():
+            if name not in self._index:
+                raise InputError(f"renderer: unknown object {name!r} (known: {', '.join(self._index)})")
+            poses[name] = validate_T(T, what=f"T_cam_obj of {name!r}")
+        order = [o.name for o in self.objects if o.name in poses]
+        for n in order:
+            set_object_pose(self._bobjs[n], poses[n])
+        image_box = (0, 0, W, H)
+        boxes, z_ranges, polygons = {}, {}, {}
+        for n in order:
+            b, z_ranges[n], polygons[n] = self._object_box(camera, n, poses[n])
+            if b is None or _empty(b):
+                log.debug("%s: object %r is behind the camera or off the canvas: empty masks", camera.name, n)
+                continue
+            boxes[n] = b
+        in_image = {n: _clip(b, image_box) for n, b in boxes.items() if not _empty(_clip(b, image_box))}
+        index = np.zeros((H, W), np.int32)
+        depth = np.zeros((H, W), np.float32) if self.depth else None
+
+        # 1. visible: every object present, one render per cluster of overlapping boxes (or one per box
+        #    when the cluster's union box would be mostly empty)
+        if in_image:
+            self._show(order)
+            for names, union in _clusters(in_image):
+                members = [in_image[n] for n in names]
+                if len(members) > 1 and sum(map(_area, members)) + self.render_cost_px * (len(members) - 1) \
+                        < _area(union):
+                    regions = members
+                else:
+                    regions = [union]
+                for region in regions:
+                    ri, rd = self._render_region(camera, region)
+                    x0, y0, x1, y1 = region
+                    index[y0:y1, x0:x1] = ri
+                    if depth is not None:
+                        depth[y0:y1, x0:x1] = rd
+
+        # 2. amodal: re-render an object alone only where it can be hidden (its box intersected with the
+        #    boxes of objects not entirely behind it) and where it leaves the image (canvas strips)
+        instances = []
+        by_name = {o.name: o for o in self.objects}
+        for n in order:
+            k = self._index[n]
+            visib = index == k
+            box = boxes.get(n)
+            if box is None:
+                instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
+                                                mask=np.zeros((H, W), bool), mask_visib=visib, px_count_all=0,
+                                                bbox_obj=EMPTY_BBOX))
+                continue
+            rects = []
+            hidden = None
+            for j, bj in in_image.items():
+                if j == n or z_ranges[j][0] >= z_ranges[n][1]:  # j entirely behind n: cannot hide it
+                    continue
+                r = _clip(_clip(box, bj), image_box)
+                if _empty(r):
+                    continue
+                if polygons[n] is not None and polygons[j] is not None:
+                    # the silhouettes lie inside the convex polygons: only their intersection can be hidden
+                    r = _polygon_overlap_box(polygons[n], polygons[j], self.margin_px, r)
+                    if r is None:
+                        continue
+                hidden = r if hidden is None else _union(hidden, r)
+            if hidden is not None:
+                rects.append(hidden)
+            rects += _outside_strips(box, W, H)
+            if not rects:
+                instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
+                                                mask=visib, mask_visib=visib, px_count_all=int(visib.sum()),
+                                                bbox_obj=_bbox_of(visib)))
+                continue
+            bx0, by0, bx1, by1 = box
+            canvas_mask = np.zeros((by1 - by0, bx1 - bx0), bool)
+            c = _clip(box, image_box)
+            if not _empty(c):
+                canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0] = visib[c[1]:c[3], c[0]:c[2]]
+            self._show([n])
+            for r in rects:
+                ri, _ = self._render_region(camera, r)
+                sub = canvas_mask[r[1] - by0:r[3] - by0, r[0] - bx0:r[2] - bx0]
+                sub |= ri == k  # the visible part is kept: equal up to exact ties, keeps visib a subset
+            amodal = np.zeros((H, W), bool)
+            if not _empty(c):
+                amodal[c[1]:c[3], c[0]:c[2]] = canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0]
+            instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
+                                            mask=amodal, mask_visib=visib, px_count_all=int(canvas_mask.sum()),
+                                            bbox_obj=_bbox_of(canvas_mask, bx0, by0)))
+        return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth, instances=tuple(instances))
+
+    def render_naive(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
+        """The naive way, for comparison (benchmark baseline, tests): one full-frame render with every
+        object, plus one full-frame render per object alone (as per-object mask pipelines do).
+
+        Same output type as :meth:`render`; truncation is not handled (``px_count_all`` counts the
+        in-image amodal pixels only and ``bbox_obj`` is clipped to the image).
+        """
+        W, H = camera.width, camera.height
+        poses = {n: validate_T(T, what=f"T_cam_obj of {n!r}") for n, T in T_cam_obj.items()}
+        order = [o.name for o in self.objects if o.name in poses]
+        for n in order:
+            set_object_pose(self._bobjs[n], poses[n])
+        full = (0, 0, W, H)
+        self._show(order)
+        index, depth = self._render_region(camera, full)
+        instances = []
+        for o in self.objects:
+            if o.name not in poses:
+                continue
+            self._show([o.name])
+            solo, _ = self._render_region(camera, full)
+            k = self._index[o.name]
+            visib = index == k
+            amodal = (solo == k) | visib
+            instances.append(InstanceRender(obj_name=o.name, obj_id=o.obj_id, T_cam_obj=poses[o.name],
+                                            mask=amodal, mask_visib=visib, px_count_all=int(amodal.sum()),
+                                            bbox_obj=_bbox_of(amodal)))
+        return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth if self.depth else None,
+                           instances=tuple(instances))
+
+    def close(self) -> None:
+        """Remove the work folder (when the renderer created it)."""
+        if self._devnull is not None:
+            os.close(self._devnull)
+            self._devnull = None
+        if not self._reset and self._created:
+            for coll, block in self._created:
+                try:
+                    coll.remove(block)
+                except (ReferenceError, RuntimeError):  # already gone
+                    pass
+            self._created = []
+            try:
+                bpy.data.scenes.remove(self.scene)
+            except (ReferenceError, RuntimeError):
+                pass
+        if self._finalizer is not None:
+            self._finalizer()  # removes the work folder (once)
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def T_cam_obj_from_world(T_world_cam, T_world_obj) -> np.ndarray:
+    """``T_cam_obj = T_world_cam^-1 @ T_world_obj`` (4, 4) mm, for callers holding world poses."""
+    from ..transforms import invert_T
+
+    return invert_T(np.asarray(T_world_cam, dtype=np.float64)) @ np.asarray(T_world_obj, dtype=np.float64)

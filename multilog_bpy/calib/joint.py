@@ -1,0 +1,434 @@
+"""Joint robust localization: every camera's ``T_mocap_cam`` and the board's ``T_marker_corner0`` (one
+physical unknown shared by all cameras), optionally the intrinsics, by robust least squares (soft-L1 by
+default, as ``scipy.optimize.least_squares`` defines it) on all corner reprojection residuals.
+
+The solver is a small robust Levenberg-Marquardt of our own (IRLS weights, grouped forward differences
+over the known sparsity, dense normal equations): ``least_squares`` with a sparse Jacobian must use inexact
+LSMR steps, and on 8 cameras with free intrinsics views it stopped at 200 evaluations after ~2 minutes
+without converging; the dense normal equations have only a few hundred unknowns.
+
+Parameters are small corrections around a start (the paper solution per camera, the nominal board
+offset): ``T_cam_mocap = [Rot(w_c) R0_c | t0_c + v_c]`` and ``T_marker_corner0 = T0 @ [Rot(w_b) | v_b]``.
+Uncertainties are 1-sigma values from the Gauss-Newton covariance ``s^2 (J^T J)^+`` at the solution
+(``s^2`` = robust cost per degree of freedom); they measure how well the residuals pin the parameters
+down, not mocap or model biases.
+
+The board offset is only observable when the board turns about at least two different axes across the
+views (as in hand-eye calibration); otherwise it is kept at its start and a warning says so.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.spatial.transform import Rotation
+
+from ..camera import Camera
+from ..errors import CalibrationError
+from ..transforms import invert_T, make_T
+from .localize import MIN_VIEWS, BoardView
+
+log = logging.getLogger(__name__)
+
+MIN_ROTATION_SPREAD_DEG = 2.0
+PRIOR_NOISE_PX = 0.3
+"""Corner noise (px) assumed when weighing the board-offset prior against the reprojection residuals."""
+BOARD_PRIOR = (15.0, 1.5)
+"""Default 1-sigma (mm, deg) of the session's nominal board offset: how far the user's number may be off."""
+"""Smallest second principal spread of the board's rotations for the board offset to be solved."""
+
+
+@dataclass(frozen=True, eq=False)
+class JointCameraResult:
+    """One camera of a joint solve.
+
+    Attributes:
+        camera: intrinsics (refined when asked, else the input).
+        T_mocap_cam: (4, 4) float64 mm.
+        rms_px: RMS of this camera's corner residuals (px).
+        views: views used; per_view_rms_px: (len(views),) float64 px.
+        dropped: ((view name, reason), ...) dropped by the joint solve.
+        sigma_center_mm: 1-sigma of the camera centre (root of the covariance trace, mm).
+        sigma_rotation_deg: 1-sigma of the camera rotation (deg).
+    """
+
+    camera: Camera
+    T_mocap_cam: np.ndarray
+    rms_px: float
+    views: tuple
+    per_view_rms_px: np.ndarray
+    dropped: tuple
+    sigma_center_mm: float
+    sigma_rotation_deg: float
+
+
+@dataclass(frozen=True, eq=False)
+class JointResult:
+    """Result of :func:`solve_joint`.
+
+    Attributes:
+        cameras: name -> JointCameraResult.
+        T_marker_corner0: (4, 4) float64 mm, the recovered (or kept) board offset.
+        board_refined: False when the board offset was kept at its start (not observable / not asked).
+        sigma_board_translation_mm, sigma_board_rotation_deg: its 1-sigma (NaN when not refined).
+        rms_px: RMS of all residuals (px).
+        rotation_spread_deg: the board's rotation spread that decided observability.
+        messages: warnings raised while solving.
+    """
+
+    cameras: dict
+    T_marker_corner0: np.ndarray
+    board_refined: bool
+    sigma_board_translation_mm: float
+    sigma_board_rotation_deg: float
+    rms_px: float
+    rotation_spread_deg: float
+    messages: tuple = field(default_factory=tuple)
+
+
+def rotation_spread_deg(T_mocap_marker: np.ndarray) -> float:
+    """Second principal spread (deg) of a set of rotations ``(M, 4, 4)`` about their first: near 0 when the
+    board only turned about one axis (or not at all)."""
+    R = np.asarray(T_mocap_marker)[:, :3, :3]
+    if len(R) < 3:
+        return 0.0
+    rv = Rotation.from_matrix(np.swapaxes(R[:1], -1, -2) @ R).as_rotvec()
+    rv = rv - rv.mean(0)
+    s = np.linalg.svd(rv, compute_uv=False)
+    return float(np.degrees(s[1] / np.sqrt(len(R))))
+
+
+def _rot(w: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(w).as_matrix()
+
+
+def _skew(t):
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+
+
+class _Problem:
+    """Residual function over all cameras.
+
+    Parameter layout: [board 6 | cam 6 each | intrinsics each | free view 6 each]. Residual layout: per
+    camera its mocap views' corners, then (all cameras) the free views' corners. Free views are board
+    images without a mocap pose (``intrinsics/`` close-ups) that only constrain the intrinsics, each with
+    its own pose ``T_cam_corner0 = [Rot(w) R0 | t0 + v]``; they are used only when refining intrinsics.
+    """
+
+    def __init__(self, cameras, views, T_cam_mocap0, T_mc0, grid, refine_board, refine_intrinsics,
+                 free_views=None, free_T0=None, board_prior=None):
+        self.names = list(cameras)
+        self.cameras = cameras
+        self.grid = np.asarray(grid, np.float64)
+        self.T_mc0 = np.asarray(T_mc0, np.float64)
+        self.T0 = {n: np.asarray(T_cam_mocap0[n], np.float64) for n in self.names}
+        self.refine_board = refine_board
+        # refine_intrinsics: a set of camera names (those whose K and dist are unknowns)
+        self.refine_intrinsics = set(refine_intrinsics)
+        self.marker = {n: np.stack([v.T_mocap_marker for v in views[n]]) for n in self.names}
+        self.obs = {n: np.concatenate([v.corners_px for v in views[n]]) for n in self.names}
+        self.n_views = {n: len(views[n]) for n in self.names}
+        nb = 6 if refine_board else 0
+        self.cam_slice, k = {}, nb
+        for n in self.names:
+            self.cam_slice[n] = slice(k, k + 6)
+            k += 6
+        self.intr_slice = {}
+        for n in self.names:
+            m = 4 + len(cameras[n].dist) if n in self.refine_intrinsics else 0
+            self.intr_slice[n] = slice(k, k + m)
+            k += m
+        # free views: (camera, corners (N, 2), T_cam_corner0 start, param slice)
+        self.free = []
+        if self.refine_intrinsics and free_views:
+            for n in sorted(self.refine_intrinsics & set(self.names), key=self.names.index):
+                for uv, T0 in zip(free_views.get(n, ()), free_T0.get(n, ())):
+                    self.free.append((n, np.asarray(uv, np.float64), np.asarray(T0, np.float64), slice(k, k + 6)))
+                    k += 6
+        self.n_params = k
+        self.res_slice, r = {}, 0
+        for n in self.names:
+            m = 2 * len(self.obs[n])
+            self.res_slice[n] = slice(r, r + m)
+            r += m
+        self.free_res = []
+        for f in self.free:
+            self.free_res.append(slice(r, r + 2 * len(f[1])))
+            r += 2 * len(f[1])
+        self.n_mocap_res = self.res_slice[self.names[-1]].stop if self.names else 0
+        # prior on the board offset: 6 residuals PRIOR_NOISE_PX * (v / sigma_mm, w / sigma_rad)
+        self.prior = None
+        if refine_board and board_prior is not None:
+            sig = np.array([board_prior[0]] * 3 + [np.radians(board_prior[1])] * 3)
+            self.prior = (slice(r, r + 6), PRIOR_NOISE_PX / sig)
+            r += 6
+        self.n_res = r
+
+    def board_T(self, x):
+        if not self.refine_board:
+            return self.T_mc0
+        return self.T_mc0 @ make_T(_rot(x[3:6]), x[0:3])
+
+    def cam_T(self, x, n):
+        p = x[self.cam_slice[n]]
+        T0 = self.T0[n]
+        return make_T(_rot(p[0:3]) @ T0[:3, :3], T0[:3, 3] + p[3:6])
+
+    def camera(self, x, n):
+        cam = self.cameras[n]
+        if n not in self.refine_intrinsics:
+            return cam
+        p = x[self.intr_slice[n]]
+        K = cam.K.copy()
+        K[0, 0] += p[0]
+        K[1, 1] += p[1]
+        K[0, 2] += p[2]
+        K[1, 2] += p[3]
+        return cam.with_(K=K, dist=cam.dist + p[4:])
+
+    @staticmethod
+    def _project_cam(cam, pts_cam, obs):
+        """Residuals (2N,) of camera-frame points ``pts_cam (N, 3)`` against ``obs (N, 2)``."""
+        uv = cv2.projectPoints(pts_cam, np.zeros(3), np.zeros(3), cam.K, cam.dist)[0].reshape(-1, 2)
+        r = uv - obs
+        r[pts_cam[:, 2] <= 1e-6] = 1e4  # behind the camera: a large, finite residual
+        return r.ravel()
+
+    def residuals_camera(self, x, n, T_mc=None):
+        T_mc = self.board_T(x) if T_mc is None else T_mc
+        T_cam_c0 = self.cam_T(x, n) @ self.marker[n] @ T_mc  # (V, 4, 4)
+        pts = (np.einsum("vij,nj->vni", T_cam_c0[:, :3, :3], self.grid) + T_cam_c0[:, None, :3, 3]).reshape(-1, 3)
+        return self._project_cam(self.camera(x, n), pts, self.obs[n])
+
+    def residuals_free(self, x, n):
+        """Residuals of camera ``n``'s free views (stacked in order)."""
+        items = [f for f in self.free if f[0] == n]
+        T = np.stack([make_T(_rot(x[sl][0:3]) @ T0[:3, :3], T0[:3, 3] + x[sl][3:6]) for _, _, T0, sl in items])
+        pts = (np.einsum("vij,nj->vni", T[:, :3, :3], self.grid) + T[:, None, :3, 3]).reshape(-1, 3)
+        return self._project_cam(self.camera(x, n), pts, np.concatenate([uv for _, uv, _, _ in items]))
+
+    def __call__(self, x):
+        T_mc = self.board_T(x)
+        parts = [self.residuals_camera(x, n, T_mc) for n in self.names]
+        parts += [self.residuals_free(x, n) for n in self.names if any(f[0] == n for f in self.free)]
+        if self.prior is not None:
+            parts.append(x[0:6] * self.prior[1])
+        return np.concatenate(parts)
+
+    def column_groups(self):
+        """Groups of structurally orthogonal columns for finite differences: [[(column, rows), ...], ...]."""
+        rows = {n: np.arange(self.res_slice[n].start, self.res_slice[n].stop) for n in self.names}
+        free_rows = {n: [np.arange(rs.start, rs.stop) for f, rs in zip(self.free, self.free_res) if f[0] == n]
+                     for n in self.names}
+        groups = []
+        if self.refine_board:
+            mocap_rows = np.concatenate([rows[n] for n in self.names] +
+                                        ([np.arange(self.prior[0].start, self.prior[0].stop)] if self.prior else []))
+            groups += [[(j, mocap_rows)] for j in range(6)]
+        groups += [[(self.cam_slice[n].start + j, rows[n]) for n in self.names] for j in range(6)]
+        width = {n: self.intr_slice[n].stop - self.intr_slice[n].start for n in self.names}
+        for j in range(max(width.values(), default=0)):
+            groups.append([(self.intr_slice[n].start + j, np.concatenate([rows[n]] + free_rows[n]))
+                           for n in self.names if j < width[n]])
+        if self.free:
+            groups += [[(sl.start + j, np.arange(rs.start, rs.stop)) for (_, _, _, sl), rs in
+                        zip(self.free, self.free_res)] for j in range(6)]
+        return groups
+
+    def jacobian(self, x, f0, step: float = 1e-6):
+        """Forward-difference Jacobian (sparse CSR, n_res x n_params) at ``x`` with residuals ``f0``."""
+        ri, ci, vals = [], [], []
+        for g in self.column_groups():
+            x1 = x.copy()
+            for c, _ in g:
+                x1[c] += step
+            f1 = self(x1)
+            for c, rows in g:
+                ri.append(rows)
+                ci.append(np.full(rows.size, c))
+                vals.append((f1[rows] - f0[rows]) / step)
+        return csr_matrix((np.concatenate(vals), (np.concatenate(ri), np.concatenate(ci))),
+                          shape=(self.n_res, self.n_params))
+
+
+def _robust(r: np.ndarray, loss: str, f_scale: float) -> tuple[float, np.ndarray]:
+    """Robust cost ``0.5 f^2 sum rho((r/f)^2)`` and the IRLS weights ``rho'`` (as scipy's least_squares)."""
+    z = (r / f_scale) ** 2
+    if loss == "linear":
+        rho, w = z, np.ones_like(z)
+    elif loss == "soft_l1":
+        rho, w = 2.0 * (np.sqrt(1.0 + z) - 1.0), 1.0 / np.sqrt(1.0 + z)
+    elif loss == "huber":
+        sz = np.sqrt(np.maximum(z, 1e-300))
+        rho, w = np.where(z <= 1.0, z, 2.0 * sz - 1.0), np.where(z <= 1.0, 1.0, 1.0 / sz)
+    else:
+        raise CalibrationError(f"loss must be linear, soft_l1 or huber, got {loss!r}")
+    return 0.5 * f_scale ** 2 * float(rho.sum()), w
+
+
+def _lm(prob, x, loss: str, f_scale: float, max_iter: int = 100):
+    """Robust Levenberg-Marquardt (IRLS weights, Marquardt damping, dense normal equations: the parameter
+    count is small, the residuals many). Returns (x, residuals, sparse Jacobian, weights, cost)."""
+    r = prob(x)
+    cost, w = _robust(r, loss, f_scale)
+    lam = 1e-4
+    for _ in range(max_iter):
+        J = prob.jacobian(x, r)
+        JW = J.multiply(w[:, None]).tocsr()
+        A = (J.T @ JW).toarray()
+        g = JW.T @ r
+        D = np.maximum(np.diag(A), 1e-12)
+        accepted = False
+        for _try in range(10):
+            try:
+                delta = np.linalg.solve(A + lam * np.diag(D), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            r_new = prob(x + delta)
+            c_new, w_new = _robust(r_new, loss, f_scale)
+            if c_new < cost:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            break
+        rel = (cost - c_new) / max(cost, 1e-300)
+        x, r, w, cost = x + delta, r_new, w_new, c_new
+        lam = max(lam / 10.0, 1e-10)
+        if rel < 1e-10:
+            break
+    return x, r, prob.jacobian(x, r), w, cost
+
+
+def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
+                T_mocap_cam_init: dict[str, np.ndarray], T_marker_corner0_init: np.ndarray,
+                grid_corner0_mm: np.ndarray, *, refine_board: bool = True, refine_intrinsics=False,
+                loss: str = "soft_l1", f_scale_px: float = 1.0, outlier_factor: float = 4.0,
+                outlier_min_px: float = 1.5, max_rounds: int = 4, min_views: int = MIN_VIEWS,
+                free_views: dict[str, list[np.ndarray]] | None = None,
+                board_prior: tuple | None = BOARD_PRIOR) -> JointResult:
+    """Solve all cameras' poses and the board offset together.
+
+    Args:
+        cameras: name -> Camera (intrinsics; refined too where ``refine_intrinsics`` says).
+        views: name -> views with corners in corner0 order (see ``localize.orient_views``).
+        T_mocap_cam_init: name -> (4, 4) start (e.g. ``solve_paper``'s result).
+        T_marker_corner0_init: (4, 4) nominal board offset (mm).
+        grid_corner0_mm: (N, 3) board corners in the corner0 frame (mm).
+        refine_board: solve the board offset (kept fixed anyway when not observable).
+        refine_intrinsics: True (all cameras), False (none) or a collection of camera names whose K and
+            dist become unknowns too.
+        loss, f_scale_px: robust loss ('soft_l1', 'huber' or 'linear', as in ``least_squares``) and its
+            scale (px).
+        outlier_factor, outlier_min_px: after a solve, views whose RMS exceeds both ``outlier_factor`` x
+            the camera's median view RMS and ``outlier_min_px`` are dropped and the solve is redone.
+        max_rounds: most solve / drop rounds.
+        free_views: name -> [(N, 2) corners] of board images without a mocap pose (``intrinsics/``
+            close-ups, any reading order); with ``refine_intrinsics`` they join the solve with a free board
+            pose each, so the intrinsics rest on them as in Zhang's method plus on the mocap views.
+        board_prior: (sigma_mm, sigma_deg) of the nominal board offset, a prior that keeps it near the
+            nominal value where few views pin it down (and is negligible where many do); None: no prior.
+    Raises:
+        CalibrationError when no camera has ``min_views`` views.
+    """
+    names = sorted(n for n in cameras if n in views and n in T_mocap_cam_init)
+    views = {n: list(views[n]) for n in names}
+    drops = {n: [] for n in names}
+    messages = []
+    for n in list(names):
+        if len(views[n]) < min_views:
+            msg = f"camera {n!r}: only {len(views[n])} view(s), need {min_views}; left out of the joint solve"
+            log.warning(msg)
+            messages.append(msg)
+            names.remove(n)
+    if not names:
+        raise CalibrationError("joint solve: no camera has enough board views")
+    all_markers = np.concatenate([np.stack([v.T_mocap_marker for v in views[n]]) for n in names])
+    spread = rotation_spread_deg(all_markers)
+    if refine_board and spread < MIN_ROTATION_SPREAD_DEG:
+        msg = (f"board offset not observable: the board turned about one axis only (spread {spread:.2f} deg < "
+               f"{MIN_ROTATION_SPREAD_DEG} deg); kept at its nominal value")
+        log.warning(msg)
+        messages.append(msg)
+        refine_board = False
+    T_cam_mocap0 = {n: invert_T(T_mocap_cam_init[n]) for n in names}
+    if refine_intrinsics is True:
+        refine_intrinsics = set(names)
+    elif refine_intrinsics is False or refine_intrinsics is None:
+        refine_intrinsics = set()
+    else:
+        refine_intrinsics = set(refine_intrinsics) & set(names)
+    free_T0 = {}
+    if refine_intrinsics and free_views:
+        grid = np.asarray(grid_corner0_mm, np.float64)
+        kept_free = {}
+        for n in names:
+            kept_free[n], free_T0[n] = [], []
+            for uv in free_views.get(n, ()):
+                ok, rvec, tvec = cv2.solvePnP(grid, np.asarray(uv, np.float64), cameras[n].K, cameras[n].dist,
+                                              flags=cv2.SOLVEPNP_IPPE)
+                if ok:
+                    rvec, tvec = cv2.solvePnPRefineLM(grid, np.asarray(uv, np.float64), cameras[n].K,
+                                                      cameras[n].dist, rvec, tvec)
+                    kept_free[n].append(uv)
+                    free_T0[n].append(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()))
+        free_views = kept_free
+    x = None
+    for _round in range(max_rounds):
+        prob = _Problem({n: cameras[n] for n in names}, views, T_cam_mocap0,
+                        T_marker_corner0_init, grid_corner0_mm, refine_board, refine_intrinsics,
+                        free_views, free_T0, board_prior)
+        x0 = np.zeros(prob.n_params) if x is None or len(x) != prob.n_params else x
+        x, fun, J, w, cost = _lm(prob, x0, loss, f_scale_px)
+        changed = False
+        for n in names:
+            r = fun[prob.res_slice[n]].reshape(-1, 2)
+            e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
+            per_view = np.sqrt(np.mean(e ** 2, axis=1))
+            limit = max(outlier_factor * float(np.median(per_view)), outlier_min_px)
+            bad = [i for i in np.argsort(-per_view) if per_view[i] > limit]
+            bad = bad[:max(0, len(views[n]) - min_views)]
+            for i in sorted(bad, reverse=True):
+                reason = f"joint: view RMS {per_view[i]:.2f} px > {limit:.2f} px ({outlier_factor:g} x median)"
+                log.info("camera %s: dropping view %s: %s", n, views[n][i].name, reason)
+                drops[n].append((views[n][i].name, reason))
+                views[n].pop(i)
+                changed = True
+        if not changed:
+            break
+    # Uncertainties from the Gauss-Newton covariance.
+    m, p = J.shape
+    s2 = 2.0 * cost / max(m - p, 1)
+    H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))  # Jacobi scaling: parameters are px, mm, rad, unitless
+    cov = s2 * np.linalg.pinv(H / np.outer(d, d), rcond=1e-10, hermitian=True) / np.outer(d, d)
+    T_mc = prob.board_T(x)
+    out = {}
+    for n in names:
+        sl = prob.cam_slice[n]
+        C6 = cov[sl, sl]
+        T_cam_mocap = prob.cam_T(x, n)
+        JC = np.hstack([-T_cam_mocap[:3, :3].T @ _skew(T_cam_mocap[:3, 3]), -T_cam_mocap[:3, :3].T])
+        cov_c = JC @ C6 @ JC.T
+        r = fun[prob.res_slice[n]].reshape(-1, 2)
+        e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
+        out[n] = JointCameraResult(
+            camera=prob.camera(x, n), T_mocap_cam=invert_T(T_cam_mocap), rms_px=float(np.sqrt(np.mean(e ** 2))),
+            views=tuple(views[n]), per_view_rms_px=np.sqrt(np.mean(e ** 2, axis=1)), dropped=tuple(drops[n]),
+            sigma_center_mm=float(np.sqrt(max(np.trace(cov_c), 0.0))),
+            sigma_rotation_deg=float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))))
+    if refine_board:
+        sb_t = float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0)))
+        sb_r = float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))
+    else:
+        sb_t = sb_r = float("nan")
+    all_r = fun[:prob.n_mocap_res].reshape(-1, 2)
+    return JointResult(cameras=out, T_marker_corner0=T_mc, board_refined=refine_board,
+                       sigma_board_translation_mm=sb_t, sigma_board_rotation_deg=sb_r,
+                       rms_px=float(np.sqrt(np.mean(np.sum(all_r ** 2, axis=1)))),
+                       rotation_spread_deg=spread, messages=tuple(messages))

@@ -1,0 +1,261 @@
+"""Session glue: ``calibrate_session(session, method=...) -> (Calibration, report)``.
+
+Per camera: intrinsics (the session's intrinsics JSON when given, else Zhang on its ``board/`` +
+``intrinsics/`` images), board detection in ``board/`` images, the board's mocap pose at each image's
+instant (``t_mocap_s = t_cam_s + clock_offset_s``, ``Trajectory.sample``), corner ordering from the mocap
+poses, the paper PnP; then, for ``method="joint"``, the joint robust solve of all cameras and the board
+offset. A camera that cannot be solved is reported (and logged) with its reason, the others still are;
+when none can be, one CalibrationError lists every camera's problem.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from ..calibration import Calibration, CameraCalibration
+from ..errors import CalibrationError, MultilogError
+from ..transforms import T_to_list, make_T, pose_error
+from .board import detect_corners, read_gray
+from .intrinsics import calibrate_intrinsics, read_intrinsics_json
+from .joint import solve_joint
+from .localize import BoardView, orient_views, solve_paper
+
+log = logging.getLogger(__name__)
+
+METHODS = ("joint", "paper")
+INTRINSICS_MODES = ("auto", "fixed", "refine")
+
+
+def _detect_all(session, camera: str, records, detector: str, progress: bool):
+    """{record.path: corners or None} and the image size (width, height)."""
+    out, size = {}, None
+    for r in tqdm(records, desc=f"detect {camera}", disable=not progress or len(records) < 2, leave=False):
+        path = session.root / r.path
+        try:
+            st = path.stat()
+        except OSError:
+            raise CalibrationError(f"camera {camera!r}: image not found", path) from None
+        key = (str(path), st.st_mtime_ns, st.st_size, session.board.cols, session.board.rows, detector)
+        if key not in _DETECTIONS:
+            img = read_gray(path)
+            _DETECTIONS[key] = ((img.shape[1], img.shape[0]),
+                                detect_corners(img, session.board.cols, session.board.rows, detector=detector))
+        s, out[r.path] = _DETECTIONS[key]
+        if size is None:
+            size = s
+        elif s != size:
+            raise CalibrationError(f"camera {camera!r}: image {r.path} is {s[0]}x{s[1]}, others "
+                                   f"{size[0]}x{size[1]}")
+    return out, size
+
+
+_DETECTIONS: dict = {}
+"""Corner detections of this process by (path, mtime, size, board, detector): re-running a calibration
+(another method, other options) does not detect again."""
+
+
+def _board_trajectory(session):
+    from ..mocap import load_session_trajectories
+
+    trajs = load_session_trajectories(session)
+    body = session.board.body
+    if body not in trajs:
+        raise CalibrationError(f"the mocap data has no rigid body {body!r} for the board (bodies: "
+                               f"{', '.join(sorted(trajs)) or 'none'})", session.root / "session.toml")
+    return trajs[body]
+
+
+AVERAGE_S = 0.2
+"""Window (s) over which a still board's mocap pose is averaged (see :func:`board_pose_at`)."""
+STILL_MM, STILL_DEG = 1.0, 0.2
+
+
+def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, average_s: float = AVERAGE_S
+                  ) -> tuple[np.ndarray, bool]:
+    """The board's pose at an image instant, averaged over ``average_s`` around it when the board is still.
+
+    Mocap poses are noisy per sample (~0.3 mm, ~0.05 deg); a board held still for the photo gives many
+    samples of one pose. Sampled at 25 instants in ``t +- average_s / 2``: when all are valid and their RMS
+    deviation from the mean is below STILL_MM and STILL_DEG, their mean (translation mean, rotation chordal
+    mean) is returned, else ``T_at`` (the pose at the instant). Returns (T_mocap_marker (4, 4), averaged).
+    """
+    if average_s <= 0:
+        return T_at, False
+    ts = t_mocap_s + np.linspace(-average_s / 2, average_s / 2, 25)
+    smp = traj.sample(ts, max_gap_s=max_gap_s)
+    if not np.all(smp.valid):
+        return T_at, False
+    T = smp.T_mocap_body
+    p = T[:, :3, 3]
+    rot = Rotation.from_matrix(T[:, :3, :3])
+    mean_rot = rot.mean()
+    dev_mm = float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1))))
+    dev_deg = float(np.degrees(np.sqrt(np.mean((mean_rot.inv() * rot).magnitude() ** 2))))
+    if dev_mm > STILL_MM or dev_deg > STILL_DEG:
+        return T_at, False
+    return make_T(mean_rot.as_matrix(), p.mean(0)), True
+
+
+def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S):
+    """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
+    joint solve's free views) of one camera; fills ``report``."""
+    from ..mocap.sync import image_t_mocap_s
+
+    name = spec.name
+    board_recs = session.images(name, "board")
+    intr_recs = session.images(name, "intrinsics") if spec.intrinsics is None else []
+    corners, size = _detect_all(session, name, board_recs + intr_recs, detector, progress)
+    dropped = [(p, f"board {session.board.cols}x{session.board.rows} not found")
+               for p, c in corners.items() if c is None]
+    for p, why in dropped:
+        log.info("camera %s: dropping %s: %s", name, p, why)
+    grid = session.board.corners_corner0_mm()
+    if spec.intrinsics is not None:
+        camera = read_intrinsics_json(spec.intrinsics, name)
+        report["intrinsics"] = {"source": str(spec.intrinsics)}
+        if size is not None and camera.size != size:
+            raise CalibrationError(f"camera {name!r}: intrinsics are for {camera.width}x{camera.height}, the "
+                                   f"images are {size[0]}x{size[1]}", spec.intrinsics)
+    else:
+        keys = [r.path for r in board_recs + intr_recs if corners.get(r.path) is not None]
+        if size is None:
+            raise CalibrationError(f"camera {name!r}: no board or intrinsics images")
+        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name)
+        camera = res.camera
+        report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
+                                "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
+                                            not r.startswith("board")],
+                                "std_intrinsics": res.std_intrinsics[:4].tolist(), "coverage": res.coverage}
+    found = [r for r in board_recs if corners.get(r.path) is not None]
+    t = image_t_mocap_s(np.array([r.t_cam_s for r in found], np.float64), spec.clock_offset_s)
+    samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
+    views, n_avg = [], 0
+    for i, r in enumerate(found):
+        if not samples.valid[i]:
+            why = f"no valid mocap pose of {session.board.body!r} at t_mocap {t[i]:.3f} s ({samples.reasons[i]})"
+            log.info("camera %s: dropping %s: %s", name, r.path, why)
+            dropped.append((r.path, why))
+            continue
+        T, averaged = board_pose_at(traj, t[i], samples.T_mocap_body[i], session.mocap.max_gap_s, average_s)
+        n_avg += averaged
+        views.append(BoardView(name=r.path, T_mocap_marker=T, corners_px=corners[r.path]))
+    report["board_images"] = len(board_recs)
+    report["board_poses_averaged"] = n_avg
+    free = [corners[r.path] for r in intr_recs if corners.get(r.path) is not None]
+    return camera, views, dropped, free
+
+
+def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
+                      intrinsics: str = "auto", average_s: float = AVERAGE_S,
+                      progress: bool = True) -> tuple[Calibration, dict]:
+    """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
+
+    Args:
+        method: 'joint' (all cameras + board offset by robust least squares, started from the paper
+            solution) or 'paper' (one PnP per camera, board offset as given).
+        detector: board corner detector ('auto', 'classic', 'sb').
+        refine_board: joint only: solve the board offset (else keep the session's).
+        intrinsics: joint only: 'fixed' (keep every camera's K and dist), 'refine' (make them unknowns of
+            the joint solve for every camera) or 'auto' (refine the cameras calibrated here by Zhang, keep
+            those that came with an intrinsics file). A refined camera's ``intrinsics/`` images join the solve
+            as views with free board poses.
+    Returns:
+        (Calibration, report): the report is a JSON-serialisable dict with per camera status, views
+        used / dropped (with reasons), RMS, uncertainties, and the board offset found.
+    Raises:
+        CalibrationError when no camera at all could be solved (naming each camera's problem).
+    """
+    if method not in METHODS:
+        raise CalibrationError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if intrinsics not in INTRINSICS_MODES:
+        raise CalibrationError(f"intrinsics must be one of {', '.join(INTRINSICS_MODES)}, got {intrinsics!r}")
+    traj = _board_trajectory(session)
+    grid = session.board.corners_corner0_mm()
+    T_mc0 = session.board.T_marker_corner0
+    report = {"method": method, "session": session.name, "cameras": {}, "messages": []}
+    cams, oriented, paper, errors, free = {}, {}, {}, {}, {}
+    for spec in session.cameras:
+        rep = report["cameras"].setdefault(spec.name, {})
+        try:
+            camera, views, dropped, free[spec.name] = _camera_views(session, spec, traj, detector, progress, rep,
+                                                                    average_s)
+            views, d2 = orient_views(camera, views, T_mc0, grid, session.board.cols, session.board.rows,
+                                     name=spec.name) if views else ([], [])
+            dropped += d2
+            res = solve_paper(camera, views, T_mc0, grid, name=spec.name, dropped=dropped)
+        except MultilogError as exc:
+            log.error("camera %s not calibrated: %s", spec.name, exc)
+            errors[spec.name] = str(exc)
+            rep.update({"status": "failed", "error": str(exc)})
+            continue
+        cams[spec.name], oriented[spec.name], paper[spec.name] = camera, views, res
+        rep.update({"status": "ok", "paper_rms_px": res.rms_px, "paper_views_used": len(res.views),
+                    "orderings": {o: sum(v.ordering == o for v in views) for o in sorted({v.ordering for v in views})}})
+    if not cams:
+        raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
+
+    out, T_mc = {}, T_mc0
+    if method == "paper":
+        for n, res in paper.items():
+            out[n] = CameraCalibration(
+                camera=cams[n], T_mocap_cam=res.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
+                rms_px=res.rms_px, n_views=len(res.views),
+                extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
+            report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
+                                         "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
+        report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_mc)}
+    else:
+        refine = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
+            {n for n in cams if session.camera(n).intrinsics is None}
+        j = solve_joint(cams, oriented, {n: r.T_mocap_cam for n, r in paper.items()}, T_mc0, grid,
+                        refine_board=refine_board, refine_intrinsics=refine, free_views=free)
+        report["messages"] += list(j.messages)
+        T_mc = j.T_marker_corner0
+        for n in cams:
+            if n not in j.cameras:
+                report["cameras"][n].update({"status": "failed", "error": "too few views for the joint solve"})
+                continue
+            c = j.cameras[n]
+            # views dropped before the joint solve (detection, mocap, ordering) + by it
+            before = [d for d in paper[n].dropped if not d[1].startswith("paper")]
+            drops = before + list(c.dropped)
+            out[n] = CameraCalibration(
+                camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
+                rms_px=c.rms_px, n_views=len(c.views),
+                extra={"method": "joint", "intrinsics_refined": n in refine,
+                       "sigma_center_mm": _json_clean(c.sigma_center_mm),
+                       "sigma_rotation_deg": _json_clean(c.sigma_rotation_deg),
+                       "dropped_views": [{"view": v, "reason": r} for v, r in drops]})
+            report["cameras"][n].update({"views_used": len(c.views), "views_dropped": len(drops), "rms_px": c.rms_px,
+                                         "intrinsics_refined": n in refine,
+                                         "sigma_center_mm": c.sigma_center_mm,
+                                         "sigma_rotation_deg": c.sigma_rotation_deg,
+                                         "dropped": [list(d) for d in drops]})
+        dt, dr = pose_error(T_mc, T_mc0)
+        report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_mc),
+                           "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
+                           "sigma_translation_mm": j.sigma_board_translation_mm,
+                           "sigma_rotation_deg": j.sigma_board_rotation_deg,
+                           "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
+    if not out:
+        raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
+    calib = Calibration(cameras=out, T_marker_corner0=T_mc,
+                        extra={"method": method, "session": session.name})
+    return calib, _json_clean(report)
+
+
+def _json_clean(x):
+    """NaN/inf -> None, numpy scalars -> Python, recursively (the report must be strict JSON)."""
+    if isinstance(x, dict):
+        return {k: _json_clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_clean(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x

@@ -1,0 +1,151 @@
+"""Synthetic calibration data as plain arrays (no images): a ring of cameras looking at a mocap-tracked board.
+
+For tests and benchmarks of :mod:`.localize` and :mod:`.joint`: true cameras and board offset, board views
+whose corners are the true projections plus Gaussian noise, read from a random grid corner (as a detector
+may) when ``scramble_order`` is set. The mocap frame is Z-up, mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..camera import Camera
+from ..transforms import T_from_euler, invert_T, make_T
+from .board import grid_orderings
+from .intrinsics import board_grid_mm
+from .localize import BoardView, board_points_mocap
+
+
+@dataclass(frozen=True, eq=False)
+class SimRig:
+    """Truth and observations of a simulated calibration.
+
+    Attributes:
+        cameras: name -> true Camera.
+        T_mocap_cam: name -> true (4, 4) pose (mm).
+        T_marker_corner0_true: true board offset; T_marker_corner0_nominal: what the user believes.
+        grid_corner0_mm: (N, 3) board corners; cols, rows, square_mm: board.
+        views: name -> [BoardView] with noisy, possibly re-ordered detections.
+    """
+
+    cameras: dict
+    T_mocap_cam: dict
+    T_marker_corner0_true: np.ndarray
+    T_marker_corner0_nominal: np.ndarray
+    grid_corner0_mm: np.ndarray
+    cols: int
+    rows: int
+    square_mm: float
+    views: dict
+
+
+def look_at(center_mm, target_mm, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """T_mocap_cam (OpenCV camera: z toward the target, y down) for a camera at ``center_mm``."""
+    c, t = np.asarray(center_mm, float), np.asarray(target_mm, float)
+    z = t - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_T(np.stack([x, y, z], 1), c)
+
+
+def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 5000.0, height_mm: float = 2800.0,
+                 cols: int = 8, rows: int = 5, square_mm: float = 100.0, noise_px: float = 0.3,
+                 offset_error_mm: float = 10.0, offset_error_deg: float = 1.0, scramble_order: bool = True,
+                 width: int = 1280, height: int = 800, f_px: float = 1000.0, dist=(-0.1, 0.02, 0.0, 0.0, 0.0),
+                 distance_mm: tuple = (1500.0, 3500.0), seed: int = 0) -> SimRig:
+    """Simulate ``n_cameras`` on a ring looking at the room centre and ``n_views`` board views each.
+
+    The board (marker frame ~ at its centre, 30 mm behind the pattern) is held 1.5 .. 3.5 m from each
+    camera (``distance_mm``), facing it within +-35 deg of tilt and +-25 deg of in-plane roll. The nominal
+    board offset is the true one times an error of ``offset_error_mm`` and ``offset_error_deg``.
+    """
+    rng = np.random.default_rng(seed)
+    grid = board_grid_mm(cols, rows, square_mm)
+    centre_c0 = np.array([(cols - 1) * square_mm / 2, (rows - 1) * square_mm / 2, 0.0])
+    # marker frame: z up out of the board back, origin 30 mm behind the board centre
+    T_marker_corner0_true = make_T(Rotation.from_euler("x", 180, degrees=True).as_matrix(), [0, 0, 0]) @ \
+        make_T(np.eye(3), -centre_c0 - np.array([0, 0, -30.0]))
+    T_marker_corner0_true = T_from_euler("xyz", [0.3, -0.2, 0.5], [5.0, -3.0, 2.0]) @ T_marker_corner0_true
+    ax = rng.normal(size=3)
+    ax /= np.linalg.norm(ax)
+    tr = rng.normal(size=3)
+    tr *= offset_error_mm / np.linalg.norm(tr)
+    T_err = make_T(Rotation.from_rotvec(ax * np.radians(offset_error_deg)).as_matrix(), tr)
+    T_marker_corner0_nominal = T_marker_corner0_true @ T_err
+    orders = grid_orderings(cols, rows, mirrors=False)
+    cameras, poses, views = {}, {}, {}
+    for k in range(n_cameras):
+        name = f"cam{k}"
+        a = 2 * np.pi * k / n_cameras + 0.3
+        centre = np.array([radius_mm * np.cos(a), radius_mm * np.sin(a), height_mm])
+        T_mocap_cam = look_at(centre, [0.0, 0.0, 1000.0])
+        K = np.array([[f_px * (1 + 0.01 * k), 0, width / 2 + 7 * k], [0, f_px * (1 + 0.01 * k), height / 2 - 5 * k],
+                      [0, 0, 1]])
+        cam = Camera(name, width, height, K, np.asarray(dist, float))
+        cameras[name], poses[name] = cam, T_mocap_cam
+        vs = []
+        tries = 0
+        while len(vs) < n_views:
+            tries += 1
+            if tries > 1000 * n_views:
+                raise RuntimeError("could not place the board in view")
+            d = rng.uniform(*distance_mm)
+            u = rng.uniform(-0.25, 0.25) * width / f_px
+            v = rng.uniform(-0.2, 0.2) * height / f_px
+            p_cam = np.array([u, v, 1.0]) * d
+            # board corner0 frame facing the camera: z along +z_cam (into the board), tilted and rolled
+            R_cam_c0 = Rotation.from_euler("zxy", [rng.uniform(-25, 25), rng.uniform(-35, 35),
+                                                   rng.uniform(-35, 35)], degrees=True).as_matrix()
+            T_cam_c0 = make_T(R_cam_c0, p_cam - R_cam_c0 @ centre_c0)
+            T_mocap_c0 = T_mocap_cam @ T_cam_c0
+            T_mocap_marker = T_mocap_c0 @ invert_T(T_marker_corner0_true)
+            pts = board_points_mocap(T_mocap_marker, T_marker_corner0_true, grid)
+            uv, front = cam.project_world(invert_T(T_mocap_cam), pts)
+            if not front.all() or uv.min() < 5 or uv[:, 0].max() > width - 6 or uv[:, 1].max() > height - 6:
+                continue
+            uv = uv + rng.normal(scale=noise_px, size=uv.shape)
+            if scramble_order:
+                _, perm = orders[rng.integers(len(orders))]
+                inv = np.empty_like(perm)
+                inv[perm] = np.arange(len(perm))
+                uv = uv[inv]
+            vs.append(BoardView(name=f"{name}/board/{len(vs):04d}.png", T_mocap_marker=T_mocap_marker,
+                                corners_px=uv))
+        views[name] = vs
+    return SimRig(cameras=cameras, T_mocap_cam=poses, T_marker_corner0_true=T_marker_corner0_true,
+                  T_marker_corner0_nominal=T_marker_corner0_nominal, grid_corner0_mm=grid, cols=cols, rows=rows,
+                  square_mm=square_mm, views=views)
+
+
+def render_board_image(camera: Camera, T_cam_corner0: np.ndarray, cols: int, rows: int, square_mm: float, *,
+                       background: int = 90, texels_per_square: int = 24) -> np.ndarray:
+    """A (H, W) uint8 image of the checkerboard seen by ``camera`` (distortion included).
+
+    The board has (cols+1) x (rows+1) squares, the square diagonally before corner0 (x, y < 0) black, and
+    a white margin of one square; ``T_cam_corner0`` is its pose (mm). Rendered as a pinhole warp of a
+    texture, then remapped through the distortion model (``Camera.distort_maps``).
+    """
+    s = float(square_mm) / texels_per_square  # mm per texel
+    n_x, n_y = (cols + 3) * texels_per_square, (rows + 3) * texels_per_square
+    ix = np.floor((np.arange(n_x) + 0.5) / texels_per_square).astype(int) - 2  # square index, corner0 at 0
+    iy = np.floor((np.arange(n_y) + 0.5) / texels_per_square).astype(int) - 2
+    black = ((ix[None, :] + iy[:, None]) % 2 == 0)
+    inside = (ix[None, :] >= -1) & (ix[None, :] <= cols - 1) & (iy[:, None] >= -1) & (iy[:, None] <= rows - 1)
+    tex = np.where(black & inside, 20, 235).astype(np.uint8)
+    # texel (u, v) -> board mm: x = u * s - 2 * square, y = v * s - 2 * square (texel centres at +0.5)
+    A = np.array([[s, 0, -2 * square_mm + 0.5 * s], [0, s, -2 * square_mm + 0.5 * s], [0, 0, 1.0]])
+    T = np.asarray(T_cam_corner0, float)
+    pin = camera.with_(dist=np.zeros(0))
+    H = pin.K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]) @ A
+    img = cv2.warpPerspective(tex, H, camera.size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=background)
+    if not camera.is_pinhole:
+        mx, my = camera.distort_maps(pin)
+        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+    return img

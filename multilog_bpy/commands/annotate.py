@@ -1,0 +1,127 @@
+"""``multilog annotate SESSION [SESSION ...] --calibration CAL [...] --out DATASET [options]``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("annotate", help="render annotations and write a BOP + COCO dataset")
+    p.add_argument("sessions", nargs="+", help="session folder(s); several make one dataset (scene ids unique)")
+    p.add_argument("--calibration", action="append", default=None,
+                   help="calibration JSON; once for all sessions, or once per session in order "
+                        "(default: calibration.json beside each session.toml)")
+    p.add_argument("--out", required=True, help="dataset folder (an unfinished run there is resumed)")
+    p.add_argument("--layout", choices=("snap", "camera"), default="snap",
+                   help="snap: one scene per snap, im_id = camera index (default, the paper's); "
+                        "camera: one scene per camera, im_id = frame index")
+    p.add_argument("--depth", choices=("real", "mock", "none"), default="real",
+                   help="real: rendered Z (default); mock: masks at a fixed distance (the paper's); none")
+    p.add_argument("--image-model", choices=("undistorted", "raw"), default="undistorted",
+                   help="undistorted images (default) or the raw photos with masks warped onto them")
+    p.add_argument("--alpha", type=float, default=0.0, help="undistortion alpha (0: no black border)")
+    p.add_argument("--split", default="train", help="BOP split folder (default train)")
+    p.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth unit (default 1.0)")
+    p.add_argument("--mock-depth-mm", type=float, default=1000.0, help="distance of mock depth (mm)")
+    p.add_argument("--min-px-visib", type=int, default=1, help="drop instances with fewer visible pixels")
+    p.add_argument("--keep-empty", action="store_true", help="keep images left without any instance")
+    p.add_argument("--rgb-format", choices=("auto", "png", "jpg"), default="auto")
+    p.add_argument("--workers", type=int, default=2, help="writer threads (default 2)")
+    p.add_argument("--render-workers", type=int, default=1,
+                   help="Blender render processes (default 1; > 1 needs the pip bpy module)")
+    p.add_argument("--renderer", choices=("blender", "numpy"), default="blender",
+                   help="blender: Cycles ID/Z passes (default); numpy: the CPU rasteriser (no bpy)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="accept a dataset folder made with other options (its records are discarded)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def session_inputs(session_dirs: list[str], calibrations: list[str] | None):
+    """Load sessions and their calibrations (one for all, one per session, or each beside its session)."""
+    from ..calibration import read_calibration
+    from ..dataset.annotate import SessionInput
+    from ..errors import InputError
+    from ..session import load_session
+
+    sessions = [load_session(s) for s in session_dirs]
+    if calibrations and len(calibrations) not in (1, len(sessions)):
+        raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
+                         "(give it once, or once per session)")
+    out = []
+    for i, s in enumerate(sessions):
+        path = Path(calibrations[i if len(calibrations) > 1 else 0]) if calibrations else s.root / "calibration.json"
+        out.append(SessionInput(session=s, calibration=read_calibration(path), calibration_path=str(path)))
+    return out
+
+
+def make_render_fn(kind: str, inputs, depth: bool = True, render_workers: int = 1):
+    """A render_fn for :func:`multilog_bpy.dataset.annotate.annotate` over every object of ``inputs``.
+    ``render_workers`` > 1 (Blender only) renders in that many processes (``blender.workers.render_jobs``).
+    Returns (render_fn, close) where close() releases the renderer."""
+    from ..errors import InputError
+    from ..mesh import read_ply
+
+    objects, seen = [], {}
+    meshes = {}
+    for inp in inputs:
+        for o in inp.session.objects:
+            if o.name in seen:
+                if seen[o.name] != o.obj_id:
+                    raise InputError(f"object {o.name!r} has obj_id {seen[o.name]} and {o.obj_id} in different "
+                                     "sessions", inp.session.root / "session.toml")
+                continue
+            seen[o.name] = o.obj_id
+            key = str(Path(o.mesh).resolve())
+            meshes.setdefault(key, read_ply(o.mesh))
+            objects.append((o.name, o.obj_id, meshes[key]))
+    if kind == "numpy":
+        from ..dataset.raster import RasterObject, make_render_fn as raster_fn
+
+        return raster_fn({n: RasterObject(n, i, m) for n, i, m in objects}, with_depth=depth), (lambda: None)
+    from ..blender.render import RenderObject, Renderer
+
+    robjs = [RenderObject(n, i, m) for n, i, m in objects]
+    if render_workers > 1:
+        from ..blender.jobs import RenderJob
+        from ..blender.workers import render_jobs
+
+        def render_fn(camera_name, T_cam_obj_by_instance, image_model):  # pragma: no cover - unused
+            raise RuntimeError("render_many is used with several render workers")
+
+        def render_many(items):
+            jobs = [RenderJob(key=k, camera=m.with_(name=c), T_cam_obj=p) for k, c, p, m in items]
+            return render_jobs(robjs, jobs, workers=render_workers, depth=depth, progress=False)
+
+        render_fn.render_many = render_many
+        close = (lambda: None)
+    else:
+        renderer = Renderer(robjs, depth=depth)
+
+        def render_fn(camera_name, T_cam_obj_by_instance, image_model):
+            return renderer.render(image_model.with_(name=camera_name), T_cam_obj_by_instance)
+
+        close = renderer.close
+    render_fn.accepts_distorted = True
+    render_fn.renderer_name = "blender-cycles"
+    return render_fn, close
+
+
+def run(args) -> int:
+    from ..dataset.annotate import AnnotateOptions, annotate
+
+    options = AnnotateOptions(layout=args.layout, depth=args.depth, image_model=args.image_model, alpha=args.alpha,
+                              split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
+                              min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
+                              rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
+    inputs = session_inputs(args.sessions, args.calibration)
+    render_fn, close = make_render_fn(args.renderer, inputs, depth=args.depth == "real",
+                                      render_workers=args.render_workers)
+    try:
+        res = annotate(inputs, args.out, render_fn, options, overwrite=args.overwrite)
+    finally:
+        close()
+    print(f"dataset: {res.out_dir} ({res.scenes} scenes, {res.images_written} images, {res.instances} instances; "
+          f"dropped {res.images_dropped} images, {res.instances_dropped} instances, reasons in "
+          f"{Path(res.out_dir) / 'report.json'}; rendered {res.rendered_now}, already done {res.skipped_done})")
+    return 0

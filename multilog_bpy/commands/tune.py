@@ -1,0 +1,63 @@
+"""``multilog tune SESSION --calibration calibration.json --out tuned.json [--method optimize|grid]``."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("tune", help="tune camera poses and clock offsets against hand-drawn object masks",
+                       description="Match each camera's hand-drawn masks (masks/<camera>/<image stem>__<object>"
+                                   ".png) with the objects' projected silhouettes at their mocap poses, and "
+                                   "correct the camera's pose and clock offset. Prints per camera the mean IoU "
+                                   "before -> after on the fit masks and on held-out images, and the correction.")
+    p.add_argument("session", help="session folder (with session.toml)")
+    p.add_argument("--calibration", required=True, help="input calibration JSON (multilog calibrate)")
+    p.add_argument("--out", required=True, help="tuned calibration JSON to write")
+    p.add_argument("--method", choices=("optimize", "grid"), default="optimize",
+                   help="optimize: coarse-to-fine pattern search over 6 DoF + clock offset (default); "
+                        "grid: the paper's grid of offsets around the initial pose, accepted above --threshold")
+    p.add_argument("--cameras", help="comma-separated cameras to tune (default: all in the calibration)")
+    p.add_argument("--holdout", type=float, default=0.25, metavar="FRACTION",
+                   help="fraction of the masked images kept out of the fit (default 0.25)")
+    p.add_argument("--report", help="also write the per-camera report as JSON here")
+    g = p.add_argument_group("optimize")
+    g.add_argument("--no-clock", action="store_true", help="keep the clock offsets fixed")
+    g.add_argument("--max-evaluations", type=int, default=4000, help="per camera (default 4000)")
+    g.add_argument("--restarts", type=int, default=4,
+                   help="extra searches from random nearby starts, the best kept (default 4)")
+    g = p.add_argument_group("grid")
+    g.add_argument("--grid-translation-mm", type=float, default=30.0, help="half range (default 30 mm)")
+    g.add_argument("--grid-rotation-deg", type=float, default=0.6, help="half range (default 0.6 deg)")
+    g.add_argument("--grid-clock-ms", type=float, default=0.0,
+                   help="half range of the clock offset (default 0: not searched)")
+    g.add_argument("--grid-steps", type=int, default=3, help="offsets per degree of freedom (default 3)")
+    g.add_argument("--grid-rounds", type=int, default=3, help="refinement rounds (default 3)")
+    g.add_argument("--threshold", type=float, default=0.9, help="IoU the best grid pose must reach (default 0.9)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import sys
+
+    from ..calibration import read_calibration, write_calibration
+    from ..fileio import write_json
+    from ..session import load_session
+    from ..tuning import tune_session
+
+    session = load_session(args.session)
+    calibration = read_calibration(args.calibration)
+    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
+    if args.method == "optimize":
+        options = dict(tune_clock=not args.no_clock, max_evaluations=args.max_evaluations,
+                       restarts=args.restarts)
+    else:
+        options = dict(translation_mm=args.grid_translation_mm, rotation_deg=args.grid_rotation_deg,
+                       clock_ms=args.grid_clock_ms, steps=args.grid_steps, rounds=args.grid_rounds,
+                       threshold=args.threshold)
+    tuned, report = tune_session(session, calibration, args.method, cameras=cameras,
+                                 holdout_fraction=args.holdout, progress=sys.stderr.isatty(), **options)
+    write_calibration(args.out, tuned)
+    if args.report:
+        write_json(args.report, report.to_dict())
+    print(report.format_table())
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,271 @@
+"""``multilog report DATASET --out report.html``: one self-contained HTML page to judge a dataset.
+
+Everything is inline (CSS, SVG charts, pictures as base64 JPEG): per camera a few frames with the mask
+contours, the amodal and visible boxes and the object axes drawn over the photo; the statistics (the
+paper's Table 1, instances per class and camera, a visibility histogram); the calibration of each session
+(and its errors against ``truth/calibration.json`` when the session has one); every drop with its reason.
+Works on any BOP folder; the multilog extras (``stats.json``, ``report.json``, ``scene_source.json``,
+``dataset_info.json``, ``calibration/``) are used when present.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import logging
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from ..fileio import atomic_write_text
+from .validate import RGB_EXTS, find_scenes
+
+log = logging.getLogger(__name__)
+
+COLORS = [(66, 135, 245), (245, 93, 66), (60, 200, 90), (230, 190, 40), (190, 80, 220), (40, 200, 210),
+          (250, 130, 180), (140, 140, 140)]   # RGB
+
+
+def _read(path: Path):
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _esc(x) -> str:
+    return html.escape(str(x))
+
+
+def _table(header: list, rows: list, cls: str = "") -> str:
+    h = "".join(f"<th>{_esc(c)}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{_esc(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
+
+
+def _bar_chart(title: str, data: dict, width: int = 460) -> str:
+    """A horizontal SVG bar chart of ``label -> number``."""
+    if not data:
+        return ""
+    items = list(data.items())
+    vmax = max(v for _, v in items) or 1
+    bh, lw = 18, 140
+    h = bh * len(items) + 30
+    parts = [f'<svg width="{width}" height="{h}" xmlns="http://www.w3.org/2000/svg" font-size="12">',
+             f'<text x="0" y="14" font-weight="bold">{_esc(title)}</text>']
+    for i, (k, v) in enumerate(items):
+        y = 24 + i * bh
+        w = (width - lw - 60) * v / vmax
+        parts.append(f'<text x="0" y="{y + 12}">{_esc(k)[:22]}</text>'
+                     f'<rect x="{lw}" y="{y}" width="{w:.1f}" height="{bh - 4}" fill="#4287f5"/>'
+                     f'<text x="{lw + w + 4:.1f}" y="{y + 12}">{v:g}</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def _histogram(title: str, values: list[float], bins: int = 10, width: int = 460) -> str:
+    if not values:
+        return ""
+    counts, edges = np.histogram(np.clip(values, 0, 1), bins=bins, range=(0.0, 1.0))
+    data = {f"{edges[i]:.1f}-{edges[i + 1]:.1f}": int(c) for i, c in enumerate(counts)}
+    return _bar_chart(title, data, width)
+
+
+def _jpeg_b64(img: np.ndarray, max_w: int = 560) -> str:
+    if img.shape[1] > max_w:
+        s = max_w / img.shape[1]
+        img = cv2.resize(img, (max_w, int(round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return base64.b64encode(buf.tobytes()).decode("ascii") if ok else ""
+
+
+def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | None, models_info: dict | None,
+            classes: dict) -> np.ndarray | None:
+    """The photo with mask contours, boxes (amodal dashed-thin, visible thick) and model axes (x red,
+    y green, z blue; length 0.4 diameter). BGR uint8, or None when the image is missing."""
+    rgb = next((scene_dir / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
+                if (scene_dir / sub / f"{im_id:06d}{e}").is_file()), None)
+    if rgb is None:
+        return None
+    img = cv2.imread(str(rgb), cv2.IMREAD_COLOR)
+    if img is None:
+        return None
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1, int(img.max())))
+    K = np.asarray(cam.get("cam_K", [1, 0, 0, 0, 1, 0, 0, 0, 1]), float).reshape(3, 3)
+    dist = np.asarray(cam.get("cam_dist", []), float)
+    for gt_id, g in enumerate(gts):
+        color = COLORS[gt_id % len(COLORS)][::-1]
+        for sub, thick in (("mask", 1), ("mask_visib", 2)):
+            mp = scene_dir / sub / f"{im_id:06d}_{gt_id:06d}.png"
+            m = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE) if mp.is_file() else None
+            if m is not None:
+                cs, _ = cv2.findContours((m > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                cv2.drawContours(img, cs, -1, color, thick)
+        if infos and gt_id < len(infos):
+            for key, thick in (("bbox_obj", 1), ("bbox_visib", 2)):
+                x, y, w, h = infos[gt_id].get(key, [-1, -1, -1, -1])
+                if w >= 0:
+                    cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), color, thick)
+        R = np.asarray(g["cam_R_m2c"], float).reshape(3, 3)
+        t = np.asarray(g["cam_t_m2c"], float).reshape(3)
+        diam = float((models_info or {}).get(str(g["obj_id"]), {}).get("diameter", 200.0))
+        pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float) * 0.4 * diam
+        pc = pts @ R.T + t
+        if np.all(pc[:, 2] > 1.0):
+            uv = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), K, dist if dist.size else None)[0].reshape(-1, 2)
+            o = tuple(int(round(v)) for v in uv[0])
+            for k, c in ((1, (0, 0, 255)), (2, (0, 200, 0)), (3, (255, 0, 0))):
+                e = tuple(int(round(v)) for v in uv[k])
+                if max(abs(e[0]), abs(e[1]), abs(o[0]), abs(o[1])) < 100000:
+                    cv2.line(img, o, e, c, 2)
+            label = classes.get(str(g["obj_id"]), str(g["obj_id"]))
+            cv2.putText(img, f"{gt_id}:{label}", (o[0] + 3, o[1] - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
+    """The report's HTML text for the dataset folder ``dataset``."""
+    root = Path(dataset)
+    if not root.is_dir():
+        raise InputError("not a folder", root)
+    scenes = find_scenes(root)
+    if not scenes:
+        raise InputError("no BOP scene (<split>/<6 digits>/scene_gt.json) found", root)
+    info = _read(root / "dataset_info.json") or {}
+    stats = _read(root / "stats.json")
+    rep = _read(root / "report.json")
+    models_info = _read(root / "models" / "models_info.json") or {}
+    classes = {k: v.get("class", k) for k, v in (info.get("objects") or {}).items()}
+
+    # Index images by camera (scene_source.json) or by scene.
+    by_cam: dict[str, list] = defaultdict(list)
+    visib = []
+    for sd in scenes:
+        gt = _read(sd / "scene_gt.json") or {}
+        src = _read(sd / "scene_source.json") or {}
+        gi = _read(sd / "scene_gt_info.json") or {}
+        for k in sorted(gt, key=int):
+            cam = src.get(k, {}).get("camera", f"scene {sd.name}")
+            by_cam[cam].append((sd, int(k), src.get(k, {})))
+            visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
+
+    out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>multilog dataset report</title><style>",
+           "body{font-family:sans-serif;margin:24px;max-width:1250px}table{border-collapse:collapse;margin:8px 0}"
+           "td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px;text-align:right}th{background:#eee}"
+           "td:first-child,th:first-child{text-align:left}.frames{display:flex;flex-wrap:wrap;gap:10px}"
+           "figure{margin:0}figcaption{font-size:12px;color:#444}h2{border-bottom:2px solid #4287f5}"
+           ".drops td{text-align:left}</style></head><body>",
+           f"<h1>Dataset report: {_esc(root.resolve().name)}</h1>",
+           f"<p>{_esc(root.resolve())}<br>layout <b>{_esc(info.get('layout', '?'))}</b>, split "
+           f"<b>{_esc(info.get('split', scenes[0].parent.name))}</b>, image model "
+           f"<b>{_esc(info.get('image_model', '?'))}</b>, depth <b>{_esc(info.get('depth', '?'))}</b>; "
+           f"{len(scenes)} scenes, {sum(len(v) for v in by_cam.values())} images.</p>"]
+
+    if rep:
+        s = rep["summary"]
+        out.append("<h2>Summary</h2>" + _table(["", "written", "dropped"], [
+            ["images", s["images_written"], s["images_dropped"]],
+            ["instances", s["instances_written"], s["instances_dropped"]]]))
+
+    # Statistics
+    out.append("<h2>Statistics</h2>")
+    if stats:
+        names = stats["session_order"]
+        cols = names + (["total"] if len(names) > 1 else [])
+        get = lambda c: stats["total"] if c == "total" else stats["sessions"][c]  # noqa: E731
+        out.append(_table(["Sequence"] + cols, [
+            ["Number of instances"] + [f"{get(c)['instances']:,}" for c in cols],
+            ["Number of frames"] + [f"{get(c)['frames']:,}" for c in cols],
+            ["Annotation time [min]"] + [f"{get(c)['annotation_time_min']:.2f}" for c in cols]]))
+        out.append("<div class='frames'>" + _bar_chart("Instances per class", stats["total"]["instances_per_class"])
+                   + _bar_chart("Instances per camera", {c: v["instances"] for c, v in
+                                                         stats["total"]["per_camera"].items()})
+                   + _histogram("Visible fraction of instances", visib) + "</div>")
+    else:
+        out.append("<p>No stats.json (not made by multilog annotate).</p>"
+                   + _histogram("Visible fraction of instances", visib))
+
+    # Frames per camera
+    out.append("<h2>Frames per camera</h2><p>Thin outline and box: amodal mask (mask/, bbox_obj); thick: "
+               "visible part (mask_visib/, bbox_visib). Axes: model x red, y green, z blue.</p>")
+    for cam in sorted(by_cam):
+        items = by_cam[cam]
+        pick = sorted({int(round(x)) for x in np.linspace(0, len(items) - 1, min(frames_per_camera, len(items)))})
+        out.append(f"<h3>{_esc(cam)} ({len(items)} images)</h3><div class='frames'>")
+        for i in pick:
+            sd, im_id, src = items[i]
+            gt = (_read(sd / "scene_gt.json") or {}).get(str(im_id), [])
+            cam_e = (_read(sd / "scene_camera.json") or {}).get(str(im_id), {})
+            gi = (_read(sd / "scene_gt_info.json") or {}).get(str(im_id))
+            img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes)
+            if img is None:
+                out.append(f"<p>{_esc(sd.name)}/{im_id:06d}: image missing</p>")
+                continue
+            cap = f"scene {sd.name}, image {im_id:06d}, {len(gt)} instances"
+            if src:
+                cap += f"<br>{_esc(src.get('image', ''))} t_mocap {src.get('t_mocap_s', 0):.3f} s"
+            out.append(f"<figure><img src='data:image/jpeg;base64,{_jpeg_b64(img)}'><figcaption>{cap}"
+                       f"</figcaption></figure>")
+        out.append("</div>")
+
+    # Calibration
+    sessions = info.get("sessions") or []
+    if sessions:
+        out.append("<h2>Calibration</h2>")
+    for s in sessions:
+        cal = _read(root / s.get("calibration", ""))
+        if not cal:
+            continue
+        rows = []
+        for name, c in sorted(cal.get("cameras", {}).items()):
+            K = np.asarray(c["K"], float)
+            T = np.asarray(c["T_mocap_cam"], float)
+            rms = c.get("rms_px")
+            rows.append([name, f"{c['width']}x{c['height']}", f"{K[0, 0]:.2f}", f"{K[1, 1]:.2f}", f"{K[0, 2]:.2f}",
+                         f"{K[1, 2]:.2f}", " ".join(f"{d:.4f}" for d in c.get("dist", [])) or "-",
+                         " ".join(f"{v:.1f}" for v in T[:3, 3]), f"{c.get('clock_offset_s', 0):.4f}",
+                         "-" if rms is None else f"{rms:.3f}", c.get("n_views", 0)])
+        out.append(f"<h3>{_esc(s['name'])}</h3>" + _table(
+            ["camera", "size", "fx", "fy", "cx", "cy", "dist", "centre mm (mocap)", "clock s", "rms px", "views"],
+            rows))
+        truth = Path(s.get("root", "")) / "truth" / "calibration.json"
+        if truth.is_file():
+            try:
+                from ..calib.evaluate import evaluate_calibration
+                from ..calibration import read_calibration
+
+                ev = evaluate_calibration(read_calibration(root / s["calibration"]), read_calibration(truth))
+                out.append("<p>Errors against the session's truth/calibration.json:</p>" + _table(
+                    ["camera", "centre mm", "rotation deg", "f px", "c px", "clock s"],
+                    [[n, f"{e['center_mm']:.2f}", f"{e['rotation_deg']:.3f}", f"{e['f_px']:.2f}", f"{e['c_px']:.2f}",
+                      f"{e['clock_s']:.4f}"] for n, e in sorted(ev["cameras"].items())]))
+            except Exception as exc:  # the report must not fail on an odd truth file
+                out.append(f"<p>truth/calibration.json could not be compared: {_esc(exc)}</p>")
+
+    # Drops
+    if rep:
+        drops = rep["drops"]
+        out.append(f"<h2>Drops ({len(drops)})</h2>")
+        cnt = Counter((d["object"] is not None, d["reason"].split(":")[0]) for d in drops)
+        out.append(_table(["level", "reason", "count"], [["instance" if k[0] else "image", k[1], v]
+                                                         for k, v in sorted(cnt.items())]))
+        out.append(f"<details><summary>every drop</summary>" + _table(
+            ["session", "camera", "image", "t_cam_s", "object", "reason", "scene", "im"],
+            [[d["session"], d["camera"], d["image"], f"{d['t_cam_s']:.4f}", d["object"] or "(image)", d["reason"],
+              d["scene_id"] if d["scene_id"] is not None else "-", d["im_id"] if d["im_id"] is not None else "-"]
+             for d in drops], "drops") + "</details>")
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def write_report_html(dataset: str | Path, out_path: str | Path, **kw) -> Path:
+    """Build the report of ``dataset`` and write it atomically to ``out_path``."""
+    text = build_report(dataset, **kw)
+    atomic_write_text(out_path, text)
+    return Path(out_path)

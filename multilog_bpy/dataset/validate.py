@@ -1,0 +1,407 @@
+"""``multilog validate DATASET``: check a BOP dataset folder against the BOP rules and against itself.
+
+Works on any BOP folder (ours or not): splits are the subfolders holding ``<6 digits>/scene_gt.json``.
+Checked, each failure one line naming the file:
+
+* every referenced file exists (rgb/gray, depth if the scene has depth/, mask/ and mask_visib/ per gt,
+  models/obj_XXXXXX.ply and models_info.json entries per obj_id, COCO ``file_name``) and has the image size;
+* masks are 0/255, ``mask_visib`` lies within ``mask``;
+* ``scene_gt_info``: ``px_count_visib``, ``bbox_visib``, ``visib_fract`` agree with the mask files,
+  ``bbox_obj`` contains the mask's box (equals it when the box lies inside the image),
+  ``px_count_all`` >= the mask's count (equal when untruncated), ``px_count_valid`` agrees with depth;
+* ``cam_R_m2c`` / ``cam_R_w2c`` are rotations, translations finite, ``cam_K`` valid, ``depth_scale`` > 0;
+* COCO: RLE sizes are the image's, RLE areas equal ``area``; where the annotation names its
+  ``bop_gt_id``, the RLE equals the mask_visib file and ``bbox`` the box of the mask file; annotation ids
+  unique, image ids known.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from .coco import rle_area, rle_decode
+from .gt_info import NO_BOX, bbox_from_mask, coco_bbox_from_mask
+
+SCENE_RE = re.compile(r"^\d{6}$")
+RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header (no decoding); other formats are decoded. None if
+    unreadable."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(32)
+            if head[:8] == b"\x89PNG\r\n\x1a\n":
+                w, h = struct.unpack(">II", head[16:24])
+                return int(w), int(h)
+            if head[:2] == b"\xff\xd8":
+                f.seek(2)
+                while True:
+                    b = f.read(1)
+                    while b and b != b"\xff":
+                        b = f.read(1)
+                    while b == b"\xff":
+                        b = f.read(1)
+                    if not b:
+                        return None
+                    marker = b[0]
+                    if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                        continue
+                    seg_len = struct.unpack(">H", f.read(2))[0]
+                    if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                        h, w = struct.unpack(">xHH", f.read(5))
+                        return int(w), int(h)
+                    f.seek(seg_len - 2, 1)
+    except (OSError, struct.error):
+        return None
+    im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return None if im is None else (im.shape[1], im.shape[0])
+
+
+def _load_json(path: Path, problems: list, rel) -> object | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        problems.append(f"{rel(path)}: missing")
+    except (OSError, ValueError) as exc:
+        problems.append(f"{rel(path)}: not valid JSON ({exc})")
+    return None
+
+
+def _is_rotation(R, tol=1e-5) -> bool:
+    R = np.asarray(R, dtype=np.float64)
+    return R.shape == (3, 3) and bool(np.all(np.isfinite(R))) and \
+        np.abs(R.T @ R - np.eye(3)).max() < tol and abs(np.linalg.det(R) - 1) < tol
+
+
+def _flat(v, n) -> np.ndarray | None:
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    return a if a.size == n else None
+
+
+def find_scenes(root: Path) -> list[Path]:
+    """Scene folders (``<split>/<6 digits>/`` with scene_gt.json) of a dataset, sorted."""
+    out = []
+    for split in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for sd in sorted(split.iterdir()):
+            if sd.is_dir() and SCENE_RE.match(sd.name) and (sd / "scene_gt.json").is_file():
+                out.append(sd)
+    return out
+
+
+def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
+    """Validate the dataset at ``root``. Returns ``{"images": int, "instances": int, "violations": [str]}``.
+
+    Raises InputError if ``root`` is not a folder or holds no scene.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError("not a folder", root)
+    scenes = find_scenes(root)
+    if not scenes:
+        raise InputError("no BOP scene (<split>/<6 digits>/scene_gt.json) found", root)
+    problems: list[str] = []
+
+    def rel(p: Path) -> str:
+        try:
+            return Path(p).relative_to(root).as_posix()
+        except ValueError:
+            return str(p)
+
+    models_info = None
+    if (root / "models").is_dir():
+        models_info = _load_json(root / "models" / "models_info.json", problems, rel)
+    else:
+        problems.append("models/: missing")
+    obj_ids = set()
+    n_images = n_inst = 0
+    for sd in scenes:
+        n_i, n_g = _validate_scene(sd, problems, rel, obj_ids, check_pixels)
+        n_images += n_i
+        n_inst += n_g
+    for obj_id in sorted(obj_ids):
+        ply = root / "models" / f"obj_{obj_id:06d}.ply"
+        if not ply.is_file():
+            problems.append(f"{rel(ply)}: missing (obj_id {obj_id} is annotated)")
+        if isinstance(models_info, dict) and str(obj_id) not in models_info:
+            problems.append(f"models/models_info.json: no entry for obj_id {obj_id}")
+    if isinstance(models_info, dict):
+        for k, v in models_info.items():
+            keys = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
+            if not isinstance(v, dict) or any(not isinstance(v.get(x), (int, float)) for x in keys):
+                problems.append(f"models/models_info.json: entry {k} lacks one of {', '.join(keys)}")
+    for cf in sorted(root.glob("coco_*.json")):
+        _validate_merged_coco(cf, problems, rel)
+    return {"images": n_images, "instances": n_inst, "violations": problems}
+
+
+def _read_mask(path: Path, size, problems, rel) -> np.ndarray | None:
+    if not path.is_file():
+        problems.append(f"{rel(path)}: missing")
+        return None
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        problems.append(f"{rel(path)}: unreadable")
+        return None
+    if m.ndim != 2:
+        problems.append(f"{rel(path)}: mask has {m.shape[2]} channels, expected 1")
+        m = m[..., 0]
+    if (m.shape[1], m.shape[0]) != size:
+        problems.append(f"{rel(path)}: size {m.shape[1]}x{m.shape[0]} != image size {size[0]}x{size[1]}")
+        return None
+    vals = np.unique(m)
+    if not set(vals.tolist()) <= {0, 255}:
+        problems.append(f"{rel(path)}: values {vals[:6].tolist()} are not only 0/255")
+    return m > 0
+
+
+def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: bool) -> tuple[int, int]:
+    gt = _load_json(sd / "scene_gt.json", problems, rel)
+    cam = _load_json(sd / "scene_camera.json", problems, rel)
+    info = _load_json(sd / "scene_gt_info.json", problems, rel) if (sd / "scene_gt_info.json").exists() else None
+    if not isinstance(gt, dict):
+        return 0, 0
+    cam = cam if isinstance(cam, dict) else {}
+    has_depth = (sd / "depth").is_dir()
+    n_inst = 0
+    sizes = {}
+    for key in sorted(gt, key=lambda k: int(k) if k.isdigit() else -1):
+        where = f"{rel(sd / 'scene_gt.json')}: image {key}"
+        if not key.isdigit():
+            problems.append(f"{rel(sd / 'scene_gt.json')}: key {key!r} is not an image id")
+            continue
+        im_id = int(key)
+        c = cam.get(key)
+        depth_scale = 1.0
+        if c is None:
+            problems.append(f"{rel(sd / 'scene_camera.json')}: no entry for image {key}")
+        else:
+            K = _flat(c.get("cam_K"), 9)
+            if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
+                problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_K is not a valid 3x3 matrix")
+            depth_scale = c.get("depth_scale", 1.0)
+            if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+                problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: depth_scale must be > 0")
+                depth_scale = 1.0
+            if "cam_R_w2c" in c:
+                R = _flat(c["cam_R_w2c"], 9)
+                t = _flat(c.get("cam_t_w2c"), 3)
+                if R is None or not _is_rotation(R.reshape(3, 3)):
+                    problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_R_w2c is not a rotation")
+                if t is None or not np.all(np.isfinite(t)):
+                    problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_t_w2c is not 3 finite numbers")
+        rgb = next((sd / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
+                    if (sd / sub / f"{im_id:06d}{e}").is_file()), None)
+        if rgb is None:
+            problems.append(f"{rel(sd)}/rgb/{im_id:06d}.png|jpg: missing")
+            size = None
+        else:
+            size = image_size(rgb)
+            if size is None:
+                problems.append(f"{rel(rgb)}: unreadable")
+        sizes[im_id] = size
+        depth = None
+        if has_depth:
+            dp = sd / "depth" / f"{im_id:06d}.png"
+            if not dp.is_file():
+                problems.append(f"{rel(dp)}: missing")
+            elif check_pixels:
+                d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
+                if d is None or d.ndim != 2:
+                    problems.append(f"{rel(dp)}: not a single-channel image")
+                else:
+                    if d.dtype != np.uint16:
+                        problems.append(f"{rel(dp)}: depth is {d.dtype}, expected uint16")
+                    if size is not None and (d.shape[1], d.shape[0]) != size:
+                        problems.append(f"{rel(dp)}: size {d.shape[1]}x{d.shape[0]} != image size "
+                                        f"{size[0]}x{size[1]}")
+                    else:
+                        depth = d
+        inst_list = gt[key] if isinstance(gt[key], list) else []
+        infos = info.get(key) if isinstance(info, dict) else None
+        if isinstance(info, dict):
+            if not isinstance(infos, list) or len(infos) != len(inst_list):
+                problems.append(f"{rel(sd / 'scene_gt_info.json')}: image {key}: "
+                                f"{'no entry' if infos is None else f'{len(infos)} entries'} for "
+                                f"{len(inst_list)} instances")
+                infos = None
+        for gt_id, g in enumerate(inst_list):
+            n_inst += 1
+            gw = f"{where}, gt {gt_id}"
+            oid = g.get("obj_id") if isinstance(g, dict) else None
+            if not isinstance(oid, int) or oid < 1:
+                problems.append(f"{gw}: obj_id {oid!r} is not a positive integer")
+            else:
+                obj_ids.add(oid)
+            R = _flat(g.get("cam_R_m2c"), 9) if isinstance(g, dict) else None
+            t = _flat(g.get("cam_t_m2c"), 3) if isinstance(g, dict) else None
+            if R is None or not _is_rotation(R.reshape(3, 3)):
+                problems.append(f"{gw}: cam_R_m2c is not a rotation")
+            if t is None or not np.all(np.isfinite(t)):
+                problems.append(f"{gw}: cam_t_m2c is not 3 finite numbers")
+            if size is None:
+                continue
+            masks = {}
+            for sub in ("mask", "mask_visib"):
+                if (sd / sub).is_dir():
+                    p = sd / sub / f"{im_id:06d}_{gt_id:06d}.png"
+                    masks[sub] = _read_mask(p, size, problems, rel) if check_pixels else None
+                    if not check_pixels and not p.is_file():
+                        problems.append(f"{rel(p)}: missing")
+            m, mv = masks.get("mask"), masks.get("mask_visib")
+            if m is not None and mv is not None and np.any(mv & ~m):
+                problems.append(f"{rel(sd)}/mask_visib/{im_id:06d}_{gt_id:06d}.png: "
+                                f"{int((mv & ~m).sum())} px outside mask/{im_id:06d}_{gt_id:06d}.png")
+            if infos is not None and check_pixels:
+                _check_info(infos[gt_id], m, mv, depth, size, f"{rel(sd / 'scene_gt_info.json')}: image {key}, "
+                            f"gt {gt_id}", problems)
+    for key in (info or {}):
+        if key not in gt:
+            problems.append(f"{rel(sd / 'scene_gt_info.json')}: image {key} is not in scene_gt.json")
+    src = sd / "scene_source.json"
+    if src.exists():
+        s = _load_json(src, problems, rel)
+        if isinstance(s, dict):
+            for key in s:
+                if key not in gt:
+                    problems.append(f"{rel(src)}: image {key} is not in scene_gt.json")
+    if (sd / "scene_gt_coco.json").exists():
+        _validate_scene_coco(sd, sizes, problems, rel, check_pixels)
+    return len(gt), n_inst
+
+
+def _check_info(e, m, mv, depth, size, where, problems) -> None:
+    if not isinstance(e, dict):
+        problems.append(f"{where}: entry is not an object")
+        return
+    keys = ("bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib", "visib_fract")
+    missing = [k for k in keys if k not in e]
+    if missing:
+        problems.append(f"{where}: missing {', '.join(missing)}")
+        return
+    if mv is not None:
+        n_vis = int(mv.sum())
+        if e["px_count_visib"] != n_vis:
+            problems.append(f"{where}: px_count_visib {e['px_count_visib']} != {n_vis} px in mask_visib")
+        box = bbox_from_mask(mv)
+        if list(e["bbox_visib"]) != box:
+            problems.append(f"{where}: bbox_visib {e['bbox_visib']} != {box} from mask_visib")
+        px_all = e["px_count_all"]
+        want = n_vis / px_all if px_all > 0 else 0.0
+        if abs(float(e["visib_fract"]) - want) > 1e-6:
+            problems.append(f"{where}: visib_fract {e['visib_fract']} != px_count_visib / px_count_all = {want:.6f}")
+    if m is not None:
+        n_m = int(m.sum())
+        if e["px_count_all"] < n_m:
+            problems.append(f"{where}: px_count_all {e['px_count_all']} < {n_m} px in mask")
+        bo = list(e["bbox_obj"])
+        mb = bbox_from_mask(m)
+        visible = e["px_count_visib"] > 0
+        if visible and mb != NO_BOX:
+            x, y, w, h = bo
+            inside = x >= 0 and y >= 0 and x + w <= size[0] - 1 and y + h <= size[1] - 1
+            contains = x <= mb[0] and y <= mb[1] and x + w >= mb[0] + mb[2] and y + h >= mb[1] + mb[3]
+            if not contains:
+                problems.append(f"{where}: bbox_obj {bo} does not contain the mask's box {mb}")
+            elif inside and bo != mb:
+                problems.append(f"{where}: bbox_obj {bo} != {mb} from mask (object inside the image)")
+            if inside and e["px_count_all"] != n_m:
+                problems.append(f"{where}: px_count_all {e['px_count_all']} != {n_m} px in mask "
+                                f"(object inside the image)")
+        elif not visible and bo != NO_BOX:
+            problems.append(f"{where}: bbox_obj {bo} should be {NO_BOX} (no visible pixel)")
+        if depth is not None:
+            n_valid = int(np.count_nonzero(m & (depth > 0)))
+            if e["px_count_valid"] != n_valid:
+                problems.append(f"{where}: px_count_valid {e['px_count_valid']} != {n_valid} mask px with depth")
+
+
+def _validate_scene_coco(sd: Path, sizes: dict, problems: list, rel, check_pixels: bool) -> None:
+    path = sd / "scene_gt_coco.json"
+    doc = _load_json(path, problems, rel)
+    if not isinstance(doc, dict):
+        return
+    images = {}
+    for im in doc.get("images", []):
+        fp = sd / im.get("file_name", "")
+        if not fp.is_file():
+            problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
+        images[im.get("id")] = im
+        s = sizes.get(im.get("id"))
+        if s is not None and (im.get("width"), im.get("height")) != s:
+            problems.append(f"{rel(path)}: image {im.get('id')}: size {im.get('width')}x{im.get('height')} != "
+                            f"{s[0]}x{s[1]}")
+    seen = set()
+    for a in doc.get("annotations", []):
+        aw = f"{rel(path)}: annotation {a.get('id')}"
+        if a.get("id") in seen:
+            problems.append(f"{aw}: duplicate id")
+        seen.add(a.get("id"))
+        im = images.get(a.get("image_id"))
+        if im is None:
+            problems.append(f"{aw}: unknown image_id {a.get('image_id')}")
+            continue
+        seg = a.get("segmentation")
+        if not isinstance(seg, dict) or not isinstance(seg.get("counts"), list):
+            continue                                    # polygons / compressed RLE: not checked here
+        if list(seg.get("size", [])) != [im["height"], im["width"]]:
+            problems.append(f"{aw}: RLE size {seg.get('size')} != [{im['height']}, {im['width']}]")
+            continue
+        try:
+            area = rle_area(seg)
+            ok_sum = sum(seg["counts"]) == im["height"] * im["width"]
+        except (TypeError, ValueError):
+            problems.append(f"{aw}: malformed RLE")
+            continue
+        if not ok_sum:
+            problems.append(f"{aw}: RLE counts do not cover the image")
+            continue
+        if area != a.get("area"):
+            problems.append(f"{aw}: RLE area {area} != area {a.get('area')}")
+        gid = a.get("bop_gt_id")
+        if check_pixels and isinstance(gid, int):
+            mp = sd / "mask_visib" / f"{int(im['id']):06d}_{gid:06d}.png"
+            mv = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE)
+            if mv is not None and mv.shape == (im["height"], im["width"]):
+                if not np.array_equal(rle_decode(seg), mv > 0):
+                    problems.append(f"{aw}: RLE differs from {rel(mp)}")
+            fp = sd / "mask" / f"{int(im['id']):06d}_{gid:06d}.png"
+            mf = cv2.imread(str(fp), cv2.IMREAD_GRAYSCALE) if fp.is_file() else None
+            if mf is not None and mf.shape == (im["height"], im["width"]):
+                box = coco_bbox_from_mask(mf > 0)
+                if list(a.get("bbox", [])) != box:
+                    problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
+
+
+def _validate_merged_coco(path: Path, problems: list, rel) -> None:
+    doc = _load_json(path, problems, rel)
+    if not isinstance(doc, dict):
+        return
+    ids = set()
+    for im in doc.get("images", []):
+        if im.get("id") in ids:
+            problems.append(f"{rel(path)}: duplicate image id {im.get('id')}")
+        ids.add(im.get("id"))
+        if not (path.parent / im.get("file_name", "")).is_file():
+            problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
+    aids = set()
+    for a in doc.get("annotations", []):
+        if a.get("id") in aids:
+            problems.append(f"{rel(path)}: duplicate annotation id {a.get('id')}")
+        aids.add(a.get("id"))
+        if a.get("image_id") not in ids:
+            problems.append(f"{rel(path)}: annotation {a.get('id')}: unknown image_id {a.get('image_id')}")
+        seg = a.get("segmentation")
+        if isinstance(seg, dict) and isinstance(seg.get("counts"), list) and rle_area(seg) != a.get("area"):
+            problems.append(f"{rel(path)}: annotation {a.get('id')}: RLE area != area {a.get('area')}")

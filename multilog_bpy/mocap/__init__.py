@@ -1,0 +1,78 @@
+"""Mocap import and time synchronisation.
+
+Readers (Motive CSV, Vicon CSV, TUM) give one :class:`Trajectory` per rigid body in our Z-up world, mm;
+:meth:`Trajectory.sample` gives poses at any ``t_mocap_s``; :mod:`.sync` maps camera clocks and groups images
+into snaps. See docs/mocap.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from ..errors import InputError
+from ._table import read_text
+from .detect import FORMATS, detect_format
+from .motive import read_motive, write_motive_csv
+from .trajectory import C_ZUP_FROM_YUP, DEFAULT_MAX_GAP_S, PoseSamples, Trajectory, trajectory_from_arrays
+from .tum import read_tum, write_tum
+from .vicon import read_vicon
+
+__all__ = ["Trajectory", "PoseSamples", "read_mocap", "load_session_trajectories", "write_motive_csv",
+           "write_tum", "detect_format", "trajectory_from_arrays", "C_ZUP_FROM_YUP", "DEFAULT_MAX_GAP_S"]
+
+log = logging.getLogger(__name__)
+
+
+def read_mocap(path, *, format: str = "auto", units: str = "auto", up_axis: str = "auto",
+               body: str | None = None) -> dict[str, Trajectory]:
+    """Read a mocap export into body name -> :class:`Trajectory` (mm, our Z-up world).
+
+    Args:
+        path: the export file.
+        format: 'auto' (detect from content), 'motive', 'vicon' or 'tum'.
+        units: 'auto' (the file's stated units; an error where it states none: never guessed), 'mm', 'cm',
+            'm'. TUM files are metres by definition.
+        up_axis: 'auto' (Motive: Y-up, Vicon/TUM: Z-up), 'y' (convert by C: p_zup = (x, -z, y)), 'z'.
+        body: for TUM, the body name (default: file stem); for the others, keep only this body (an error if
+            the file lacks it).
+    """
+    path = Path(path)
+    return _read_text(path, read_text(path), format, units, up_axis, body)
+
+
+def _read_text(path: Path, text: str, format: str, units: str, up_axis: str, body: str | None):
+    fmt = detect_format(text, path) if format == "auto" else format
+    if fmt not in FORMATS:
+        raise InputError(f"unknown mocap format {format!r} (use auto, {', '.join(FORMATS)})", path)
+    if fmt == "motive":
+        out = read_motive(path, units=units, up_axis=up_axis, text=text)
+    elif fmt == "vicon":
+        out = read_vicon(path, units=units, up_axis=up_axis, text=text)
+    else:
+        return read_tum(path, body=body, units=units, up_axis=up_axis, text=text)
+    if body is not None:
+        if body not in out:
+            raise InputError(f"no rigid body {body!r} (bodies: {', '.join(out) or 'none'})", path)
+        out = {body: out[body]}
+    return out
+
+
+def load_session_trajectories(session) -> dict[str, Trajectory]:
+    """Read every file of ``session.mocap`` with its format/units/up_axis settings into one dict.
+
+    TUM files take their body names from ``session.mocap.tum_bodies`` (in file order; default the stem).
+    A body present in two files raises InputError naming the second file.
+    """
+    src = session.mocap
+    out: dict[str, Trajectory] = {}
+    for i, f in enumerate(src.files):
+        body = src.tum_bodies[i] if i < len(src.tum_bodies) else None
+        text = read_text(f)
+        fmt = detect_format(text, f) if src.format == "auto" else src.format
+        got = _read_text(Path(f), text, fmt, src.units, src.up_axis, body if fmt == "tum" else None)
+        for name, traj in got.items():
+            if name in out:
+                raise InputError(f"mocap body {name!r} also in {out[name].source}", f)
+            out[name] = traj
+    return out

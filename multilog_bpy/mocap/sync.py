@@ -1,0 +1,94 @@
+"""Camera clocks and snaps.
+
+A camera's clock maps to the mocap clock by ``t_mocap_s = t_cam_s + clock_offset_s``. A *snap* is one
+simultaneous capture of several cameras (the paper's BOP "scene"): images of different cameras whose mocap
+times lie within a tolerance of each other. An image with no partner is a snap of its own; none is dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+def image_t_mocap_s(t_cam_s, clock_offset_s: float) -> np.ndarray:
+    """Mocap-clock times of images: ``t_cam_s (N,) float64 s + clock_offset_s`` -> (N,) float64 s."""
+    return np.asarray(t_cam_s, dtype=np.float64) + float(clock_offset_s)
+
+
+@dataclass(frozen=True, eq=False)
+class Snap:
+    """One simultaneous capture.
+
+    Attributes:
+        index: 0-based, in time order.
+        t_mocap_s: mean mocap time of the members, s.
+        members: camera -> index into that camera's ``times_by_camera`` array (as given, not sorted).
+    """
+
+    index: int
+    t_mocap_s: float
+    members: dict
+
+
+def default_tolerance_s(times_by_camera: dict[str, np.ndarray]) -> float:
+    """Half the shortest camera frame period (median step of each camera's sorted times).
+
+    With no camera holding two distinct times, 0 (only equal times group)."""
+    periods = []
+    for t in times_by_camera.values():
+        d = np.diff(np.sort(np.asarray(t, dtype=np.float64)))
+        d = d[d > 0]
+        if d.size:
+            periods.append(float(np.median(d)))
+    return 0.5 * min(periods) if periods else 0.0
+
+
+def group_snaps(times_by_camera: dict[str, np.ndarray], tolerance_s: float | None = None) -> list[Snap]:
+    """Group images of all cameras into snaps by mocap time.
+
+    Args:
+        times_by_camera: camera -> (N_c,) float64 mocap times (s) of its images.
+        tolerance_s: largest distance of a member from the snap's first (earliest) image; default
+            :func:`default_tolerance_s` (half the shortest camera frame period).
+
+    Greedy in time order: an image joins the open snap when it is within ``tolerance_s`` of the snap's
+    first image and its camera is not in the snap yet; otherwise it opens a new snap. Ties are broken by
+    camera name, so the result is deterministic. Every image is in exactly one snap.
+    """
+    tol = default_tolerance_s(times_by_camera) if tolerance_s is None else float(tolerance_s)
+    if not np.isfinite(tol) or tol < 0:
+        raise InputError(f"snap tolerance must be >= 0 s, got {tolerance_s!r}")
+    events = []
+    for cam in sorted(times_by_camera):
+        t = np.asarray(times_by_camera[cam], dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(t)):
+            raise InputError(f"camera {cam!r}: non-finite image time")
+        events.extend((float(x), cam, i) for i, x in enumerate(t))
+    events.sort(key=lambda e: (e[0], e[1], e[2]))
+    groups: list[dict] = []
+    anchor = None
+    for t, cam, i in events:
+        if groups and t - anchor <= tol + 1e-12 and cam not in groups[-1]:
+            groups[-1][cam] = (i, t)
+        else:
+            if groups and cam in groups[-1] and t - anchor <= tol:
+                log.debug("camera %r: two images within %.4f s; the later one (index %d) starts a new snap",
+                          cam, tol, i)
+            groups.append({cam: (i, t)})
+            anchor = t
+    snaps = []
+    for k, g in enumerate(groups):
+        members = {cam: g[cam][0] for cam in sorted(g)}
+        snaps.append(Snap(index=k, t_mocap_s=float(np.mean([v[1] for v in g.values()])), members=members))
+    n_cams = len(times_by_camera)
+    partial = sum(1 for s in snaps if len(s.members) < n_cams)
+    if partial:
+        log.info("%d of %d snaps have images from fewer than %d cameras", partial, len(snaps), n_cams)
+    return snaps

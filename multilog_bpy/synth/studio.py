@@ -1,0 +1,577 @@
+"""Generate a synthetic recording: a session folder exactly as a user's, plus ``truth/`` beside it.
+
+:func:`generate` draws everything from one seed (deterministic), plans the take, renders and writes::
+
+    OUT/session.toml                      the session (nominal board offset, not the truth)
+    OUT/models/obj_XXXXXX.ply             procedural meshes (mm, origin at the bounding-box centre)
+    OUT/mocap/take.csv                    Motive CSV export (noisy, with dropouts; Y-up by default)
+    OUT/cameras/<cam>/timestamps.csv      image,t_cam_s (camera clock)
+    OUT/cameras/<cam>/intrinsics/*.png    close-up board views before the take (no mocap)
+    OUT/cameras/<cam>/board/*.png         tracked board captures
+    OUT/cameras/<cam>/frames/*.jpg        recording frames (Cycles renders)
+    OUT/masks/<cam>/<stem>__<obj>.png     hand-drawn masks for a few frames
+    OUT/truth/calibration.json            true intrinsics, T_mocap_cam, clock offsets, T_marker_corner0
+    OUT/truth/board_poses.json            [{"t_mocap_s", "T_mocap_marker"}] per board capture
+    OUT/truth/image_poses.jsonl           one line per image: camera, image, t_mocap_s, T_mocap_obj, T_mocap_marker
+    OUT/truth/studio.json                 seed, size, settings, and what was dropped
+
+The take, on the mocap clock: the board phase (one hold per capture), then the recording (moving objects
+start, snaps at the camera rate). Camera ``c`` takes the image of snap ``n`` at the true instant
+``t_n + phase_c + jitter`` and stamps it ``t_cam_s = t_mocap_s - clock_offset_c``.
+
+Rendering (the only bpy part) is injected: ``renderer_factory(RenderScene) -> renderer`` with
+``render(job, mode) -> array`` and ``close()`` (``multilog_bpy.blender.synth_render.StudioRenderer``). Per
+camera the static room is rendered once; each frame re-renders only the image regions around the moving
+objects and their shadows (crop renders of the complete scene, pasted with a feathered seam).
+"""
+
+from __future__ import annotations
+
+import logging
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from ..calibration import Calibration, CameraCalibration, write_calibration
+from ..errors import InputError
+from ..fileio import atomic_path, atomic_write_text, dumps_json, write_json
+from ..mesh import Mesh, write_ply
+from ..transforms import T_to_list, invert_T, make_T
+from .board import BoardPrint, composite_board, make_board_print, sensor, sun_irradiance, undistortion_map
+from .masks import hand_drawn_mask
+from .meshes import MATERIALS, make_model
+from .motion import (RAMP_S, BoardMotion, ObjectPath, board_pose_facing, board_view_quality, footprint_radius_mm,
+                     marker_poses, mocap_samples, plan_paths)
+from .raster import rasterize, rasterize_depth
+from .rig import RigCamera, make_rig
+from .scene import RenderItem, RenderJob, RenderScene, room_items
+from .spec import SizeSpec, StudioSpec
+
+log = logging.getLogger(__name__)
+
+FRAME_SUFFIX = ".jpg"
+JPEG_QUALITY = 93
+CROP_MARGIN_PX = 10
+FEATHER_PX = 5
+REGION_INSET_MM = 1200.0
+"""Objects keep this far from the walls (props stand there)."""
+
+
+def _rng(seed: int, name: str) -> np.random.Generator:
+    """An independent, reproducible random stream per purpose (changing one does not shift the others)."""
+    return np.random.default_rng([int(seed), zlib.crc32(name.encode())])
+
+
+@dataclass(frozen=True, eq=False)
+class SynthObject:
+    """A tracked instance of the generated session."""
+
+    name: str
+    object_class: str
+    obj_id: int
+    mesh: Mesh
+    mesh_rel: str
+    body: str
+    T_marker_model: np.ndarray
+    path: ObjectPath
+    material: str
+    pass_index: int
+
+    @property
+    def moving(self) -> bool:
+        return self.path.kind != "static"
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One image to write: camera, kind, file path relative to the camera folder, true instant, and (board
+    and intrinsics images) the board's marker pose."""
+
+    camera: str
+    kind: str
+    rel: str
+    t_mocap_s: float
+    index: int
+    T_mocap_marker: np.ndarray | None = None
+
+
+@dataclass
+class SynthResult:
+    """What :func:`generate` wrote (counts per kind, dropped views with reasons)."""
+
+    root: Path
+    cameras: list[str]
+    n_images: dict = field(default_factory=dict)
+    n_masks: int = 0
+    dropped: list[str] = field(default_factory=list)
+
+
+# -- planning ---------------------------------------------------------------------------------------------------
+
+def _marker_offset(mesh: Mesh, rng: np.random.Generator) -> np.ndarray:
+    """``T_marker_model``: the rigid body's pivot sits on top of the object, a little off centre, turned."""
+    lo, hi = mesh.bounds_mm
+    t = np.array([rng.uniform(-0.2, 0.2) * (hi[0] - lo[0]), rng.uniform(-0.2, 0.2) * (hi[1] - lo[1]), hi[2] + 12.0])
+    R = Rotation.from_euler("zyx", [rng.uniform(-180, 180), rng.uniform(-2, 2), rng.uniform(-2, 2)],
+                            degrees=True).as_matrix()
+    return invert_T(make_T(R, t))
+
+
+def _nominal_offset(T_true: np.ndarray, err_mm: float, err_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """The user's belief: the true T_marker_corner0 off by ``err_mm`` and ``err_deg`` in random directions."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    dT = make_T(Rotation.from_rotvec(axis * np.radians(err_deg)).as_matrix(), d * err_mm)
+    return T_true @ dT
+
+
+def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tuple, objects: list[SynthObject],
+                 half_room: tuple, rng: np.random.Generator, *, uv_frac=(0.15, 0.85), z_range=(500.0, 2200.0),
+                 t_rest: float = 0.0, tries: int = 3000) -> list[tuple[int, np.ndarray]]:
+    """``n`` board poses, each facing camera ``k % len(cams)`` and fully in its image (a list of
+    (camera index, T_mocap_marker)); the board stays inside the room, above the floor and clear of objects."""
+    out = []
+    obj_xy = [(o.path.xy_yaw(np.array([t_rest]))[0][0], footprint_radius_mm(o.mesh)) for o in objects]
+    sheet = board.sheet_mm
+    for k in range(n):
+        ci = k % len(cams)
+        cam = cams[ci]
+        found = None
+        # every other pose faces a point between this camera and its nearest neighbour: both may see it
+        partner = None
+        if len(cams) > 1 and k % 2 == 1:
+            d = [np.linalg.norm(o.T_mocap_cam[:3, 3] - cam.T_mocap_cam[:3, 3]) if o is not cam else np.inf
+                 for o in cams]
+            partner = cams[int(np.argmin(d))]
+        for attempt in range(tries):
+            uv = [rng.uniform(*uv_frac) * cam.camera.width, rng.uniform(*uv_frac) * cam.camera.height]
+            face = None
+            if partner is not None and attempt < tries // 2:
+                face = 0.5 * (cam.T_mocap_cam[:3, 3] + partner.T_mocap_cam[:3, 3])
+            T = board_pose_facing(cam.camera, cam.T_mocap_cam, uv, rng.uniform(*dist_mm), sheet, rng,
+                                  face_from_mm=face)
+            corners = (np.array([[0, 0, 0, 1], [sheet[0], 0, 0, 1], [sheet[0], sheet[1], 0, 1], [0, sheet[1], 0, 1]])
+                       @ T.T)[:, :3]
+            centre = corners.mean(0)
+            if not (z_range[0] <= centre[2] <= z_range[1] and corners[:, 2].min() > 80.0):
+                continue
+            if np.any(np.abs(corners[:, 0]) > half_room[0] - 400) or np.any(np.abs(corners[:, 1]) > half_room[1] - 400):
+                continue
+            if any(np.linalg.norm(centre[:2] - xy) < r + 350.0 for xy, r in obj_xy):
+                continue
+            full, facing, _ = board_view_quality(cam.camera, invert_T(cam.T_mocap_cam) @ T, sheet, margin_px=12.0)
+            if full and facing > 0.55:
+                found = T
+                break
+        if found is None:
+            raise InputError(f"could not place board pose {k} in front of camera {cam.name} within "
+                             f"{dist_mm[0]:.0f}..{dist_mm[1]:.0f} mm; widen board_distance_mm")
+        out.append((ci, found))
+    return out
+
+
+# -- helpers for images -------------------------------------------------------------------------------------------
+
+def _write_image(path: Path, rgb: np.ndarray) -> None:
+    params = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY] if path.suffix.lower() in (".jpg", ".jpeg") else \
+        [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1]), params):
+            raise InputError("cannot write image", path)
+
+
+def _write_mask(path: Path, mask: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), mask.astype(np.uint8) * 255)
+
+
+def _bbox_px(camera, pts_cam: np.ndarray):
+    """Pixel box (x0, y0, x1, y1) of points (N, 3) in front of the camera, clipped to the image (None if
+    nothing is in view)."""
+    pts = pts_cam[pts_cam[:, 2] > 50.0]
+    if not len(pts):
+        return None
+    uv, _ = camera.project(pts)
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    if not len(uv):
+        return None
+    x0, y0 = np.floor(uv.min(0)).astype(int) - CROP_MARGIN_PX
+    x1, y1 = np.ceil(uv.max(0)).astype(int) + CROP_MARGIN_PX + 1
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, camera.width), min(y1, camera.height)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return int(x0), int(y0), int(x1), int(y1)
+
+
+def _merge_boxes(boxes: list) -> list:
+    boxes = [b for b in boxes if b is not None]
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    boxes[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(boxes)
+
+
+def _paste(dst: np.ndarray, crop: np.ndarray, box: tuple) -> None:
+    """Paste ``crop`` into ``dst`` at ``box``, blending the outer FEATHER_PX (except along the image border)."""
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    H, W = dst.shape[:2]
+    wy = np.ones(h, np.float32)
+    wx = np.ones(w, np.float32)
+    ramp = (np.arange(FEATHER_PX, dtype=np.float32) + 1) / (FEATHER_PX + 1)
+    if h > 2 * FEATHER_PX and w > 2 * FEATHER_PX:
+        if y0 > 0:
+            wy[:FEATHER_PX] = ramp
+        if y1 < H:
+            wy[-FEATHER_PX:] = ramp[::-1]
+        if x0 > 0:
+            wx[:FEATHER_PX] = ramp
+        if x1 < W:
+            wx[-FEATHER_PX:] = ramp[::-1]
+    a = (wy[:, None] * wx[None, :])[..., None]
+    dst[y0:y1, x0:x1] = dst[y0:y1, x0:x1] * (1 - a) + crop * a
+
+
+def _shadow_points(pts_world: np.ndarray, sun_direction) -> np.ndarray:
+    """Where points cast their shadow on the floor (z = 0) along the sun direction."""
+    d = np.asarray(sun_direction, dtype=np.float64)
+    d /= np.linalg.norm(d)
+    if d[2] >= -1e-6:
+        return pts_world
+    s = pts_world[:, 2] / -d[2]
+    return pts_world + s[:, None] * d
+
+
+def _toml_T(T: np.ndarray) -> str:
+    return "[" + ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in T) + "]"
+
+
+# -- the generator ------------------------------------------------------------------------------------------------
+
+def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed: int = 0, no_noise: bool = False,
+             renderer_factory: Callable[[RenderScene, int], object] | None = None, overwrite: bool = False,
+             progress: bool = True) -> SynthResult:
+    """Write a synthetic session (and its truth) for ``spec`` at ``size`` into ``out_dir``.
+
+    Args:
+        spec: the studio.
+        out_dir: output folder (created; an existing session there needs ``overwrite``).
+        size: one of the spec's sizes ('tiny', 'demo', 'full').
+        seed: everything random derives from it (same seed, same output).
+        no_noise: exact mocap (no noise, no dropouts) and exact clocks (zero offsets, phases and jitter).
+        renderer_factory: ``(RenderScene, samples) -> renderer`` (see the module docstring); required.
+        overwrite: allow writing over an existing session folder.
+        progress: show progress bars.
+    """
+    if renderer_factory is None:
+        raise InputError("generate() needs a renderer_factory (multilog_bpy.blender.synth_render.StudioRenderer)")
+    out = Path(out_dir)
+    if (out / "session.toml").exists() and not overwrite:
+        raise InputError("a session already exists here (use --force to overwrite)", out)
+    sz: SizeSpec = spec.size(size)
+    rig_all = make_rig(spec.cameras, spec.room, _rng(seed, "rig"), scale=sz.scale, exact_clocks=no_noise)
+    names = list(sz.cameras) or [c.name for c in rig_all]
+    cams = [c for c in rig_all if c.name in names]
+    result = SynthResult(root=out, cameras=[c.name for c in cams])
+    hx, hy = spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2
+    fps = spec.cameras.fps
+
+    # -- models and objects -------------------------------------------------------------------------------
+    models: dict[int, Mesh] = {}
+    for o in spec.objects:
+        if o.obj_id not in models:
+            models[o.obj_id] = make_model(o.model)
+    board = make_board_print(spec.board, _rng(seed, "board_print"))
+    n_board = sz.board_captures
+    t_first = 1.0 + spec.board.move_s
+    capture_t = t_first + np.arange(n_board) * (spec.board.hold_s + spec.board.move_s) + spec.board.hold_s / 2
+    board_end = float(capture_t[-1] + spec.board.hold_s / 2 + 0.5)
+    t_rec0 = board_end + 1.0
+    snap_t = t_rec0 + RAMP_S + 0.5 + np.arange(sz.snaps) / fps
+    t_end = float(snap_t[-1] + 1.0)
+    mrng = _rng(seed, "markers")
+    paths = plan_paths([o.motion for o in spec.objects], [models[o.obj_id] for o in spec.objects],
+                       [o.max_speed_mm_s for o in spec.objects], (hx - REGION_INSET_MM, hy - REGION_INSET_MM),
+                       t_rec0, t_end, _rng(seed, "paths"))
+    objects = []
+    for i, (o, p) in enumerate(zip(spec.objects, paths)):
+        if p.kind != o.motion:
+            result.dropped.append(f"object {o.name}: no room for a {o.motion} path, it stands still")
+        objects.append(SynthObject(name=o.name, object_class=o.object_class, obj_id=o.obj_id, mesh=models[o.obj_id],
+                                   mesh_rel=f"models/obj_{o.obj_id:06d}.ply", body=o.name,
+                                   T_marker_model=_marker_offset(models[o.obj_id], mrng), path=p,
+                                   material=MATERIALS[o.model], pass_index=i + 1))
+    moving = [o for o in objects if o.moving]
+
+    # -- board poses -----------------------------------------------------------------------------------------
+    brng = _rng(seed, "board_poses")
+    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng)
+    board_motion = BoardMotion(capture_t_s=capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
+                               hold_s=spec.board.hold_s, move_s=spec.board.move_s)
+    intr_rng = _rng(seed, "intrinsics_poses")
+    intr_poses = {}
+    for c in cams:
+        views = []
+        for i in range(sz.intrinsics_views):
+            # cycle the board centre over a 3 x 3 grid of the image so that the corners get covered
+            gx, gy = i % 3, (i // 3) % 3
+            frac = ((0.12 + 0.29 * gx, 0.12 + 0.29 * gx + 0.18), (0.12 + 0.29 * gy, 0.12 + 0.29 * gy + 0.18))
+            found = None
+            for _ in range(3000):
+                uv = [intr_rng.uniform(*frac[0]) * c.camera.width, intr_rng.uniform(*frac[1]) * c.camera.height]
+                T = board_pose_facing(c.camera, c.T_mocap_cam, uv, intr_rng.uniform(1700.0, 3200.0), board.sheet_mm,
+                                      intr_rng, tilt_max_deg=45.0)
+                full, facing, _ = board_view_quality(c.camera, invert_T(c.T_mocap_cam) @ T, board.sheet_mm, 6.0)
+                if full and facing > 0.45 and (T[:3, :3] @ [0, board.sheet_mm[1], 0] + T[:3, 3])[2] > 100:
+                    found = T
+                    break
+            if found is not None:
+                views.append(found)
+            else:
+                result.dropped.append(f"{c.name}: intrinsics view {i} could not be placed")
+        intr_poses[c.name] = views
+
+    # -- captures (true instants) ----------------------------------------------------------------------------
+    jrng = _rng(seed, "jitter")
+    jitter = 0.0 if no_noise else spec.cameras.jitter_s
+    caps: dict[str, list[Capture]] = {c.name: [] for c in cams}
+    for c in cams:
+        t0 = -60.0 - 3.0 * len(intr_poses[c.name])
+        for i, T in enumerate(intr_poses[c.name]):
+            caps[c.name].append(Capture(c.name, "intrinsics", f"intrinsics/intr_{i:04d}.png", t0 + 3.0 * i, i, T))
+    for k, (ci, T) in enumerate(poses):
+        for c in cams:
+            T_cm = invert_T(c.T_mocap_cam) @ T
+            _, facing, any_in = board_view_quality(c.camera, T_cm, board.sheet_mm, 0.0)
+            if not any_in or facing < 0.15:
+                continue
+            t = float(capture_t[k] + c.trigger_phase_s + jrng.normal(0.0, jitter))
+            caps[c.name].append(Capture(c.name, "board", f"board/board_{k:04d}.png", t, k, T))
+    for n, tn in enumerate(snap_t):
+        for c in cams:
+            t = float(tn + c.trigger_phase_s + jrng.normal(0.0, jitter))
+            caps[c.name].append(Capture(c.name, "frames", f"frames/frame_{n:06d}{FRAME_SUFFIX}", t, n))
+
+    # -- static files: models, session.toml, mocap -------------------------------------------------------------
+    out.mkdir(parents=True, exist_ok=True)
+    for oid, mesh in sorted(models.items()):
+        write_ply(out / f"models/obj_{oid:06d}.ply", mesh)
+    T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
+                                _rng(seed, "nominal"))
+    _write_session_toml(out, spec, cams, objects, T_nominal)
+    _write_mocap(out, spec, objects, board_motion, t_end, seed, no_noise)
+
+    # -- images -------------------------------------------------------------------------------------------------
+    items = room_items(spec.room, _rng(seed, "room"))
+    props = [it for it in items if it.name.startswith("prop_")]
+    items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
+    renderer = renderer_factory(RenderScene(light=spec.light, items=tuple(items)), sz.samples)
+    truth_lines = []
+    n_img = {"intrinsics": 0, "board": 0, "frames": 0}
+    try:
+        total = sum(len(v) for v in caps.values())
+        bar = tqdm(total=total, desc="synth images", unit="img", disable=not progress)
+        for c in cams:
+            n_img_c, lines, n_masks = _camera_images(out, spec, sz, c, objects, moving, props, board, caps[c.name],
+                                                     renderer, seed, bar, result, snap_t)
+            for k, v in n_img_c.items():
+                n_img[k] += v
+            truth_lines += lines
+            result.n_masks += n_masks
+        bar.close()
+    finally:
+        close = getattr(renderer, "close", None)
+        if close is not None:
+            close()
+    result.n_images = n_img
+
+    # -- truth ----------------------------------------------------------------------------------------------------
+    calib = Calibration(
+        cameras={c.name: CameraCalibration(camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=c.clock_offset_s,
+                                           rms_px=0.0, n_views=0, extra={"trigger_phase_s": c.trigger_phase_s})
+                 for c in cams},
+        T_marker_corner0=board.T_marker_corner0,
+        extra={"method": "synth truth", "session": spec.name, "seed": int(seed), "size": size})
+    write_calibration(out / "truth/calibration.json", calib)
+    write_json(out / "truth/board_poses.json",
+               [{"t_mocap_s": float(t), "T_mocap_marker": T_to_list(T)}
+                for t, T in zip(capture_t, board_motion.T_mocap_marker)])
+    truth_lines.sort(key=lambda d: (d["camera"], d["image"]))
+    atomic_write_text(out / "truth/image_poses.jsonl", "".join(dumps_json(d, indent=None) for d in truth_lines))
+    write_json(out / "truth/studio.json", {
+        "studio": spec.name, "size": size, "seed": int(seed), "no_noise": bool(no_noise),
+        "cameras": result.cameras, "images": n_img, "masks": result.n_masks, "dropped": result.dropped,
+        "board": {"T_marker_corner0_nominal": T_to_list(T_nominal), "capture_t_s": [float(t) for t in capture_t],
+                  "leaves_volume_s": board_motion.end_s, "markers_mm": board.markers_mm.tolist()},
+        "take": {"t_end_s": t_end, "recording_start_s": t_rec0, "snap_t_s": [float(t) for t in snap_t]},
+        "objects": {o.name: {"motion": o.path.kind, "moving": o.moving, "T_marker_model": T_to_list(o.T_marker_model)}
+                    for o in objects}})
+    for msg in result.dropped:
+        log.info("dropped: %s", msg)
+    return result
+
+
+def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], objects: list[SynthObject],
+                        T_nominal: np.ndarray) -> None:
+    b = spec.board
+    lines = ['format = "multilog-session/1"', f'name = "{spec.name}"', "",
+             "[mocap]", f'files = ["{spec.mocap.file}"]', 'format = "motive"', f'up_axis = "{spec.mocap.up_axis}"',
+             'units = "auto"', "max_gap_s = 0.05", "",
+             "[board]", f'body = "{b.body}"', f"cols = {b.cols}", f"rows = {b.rows}", f"square_mm = {b.square_mm!r}",
+             "# nominal offset of the first inner corner from the marker frame (as measured by hand)",
+             f"T_marker_corner0 = {_toml_T(T_nominal)}", ""]
+    for c in cams:
+        lines += ["[[cameras]]", f'name = "{c.name}"', "clock_offset_s = 0.0", ""]
+    for o in objects:
+        lines += ["[[objects]]", f'name = "{o.name}"', f"obj_id = {o.obj_id}", f'class = "{o.object_class}"',
+                  f'mesh = "{o.mesh_rel}"', f'body = "{o.body}"', f"T_marker_model = {_toml_T(o.T_marker_model)}", ""]
+    atomic_write_text(out / "session.toml", "\n".join(lines))
+
+
+def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_motion: BoardMotion, t_end: float,
+                 seed: int, no_noise: bool) -> None:
+    from ..mocap import Trajectory, write_motive_csv
+
+    m = spec.mocap
+    n = int(np.floor(t_end * m.rate_hz)) + 1
+    t = np.arange(n) / m.rate_hz
+    rng = _rng(seed, "mocap")
+    kw = dict(noise_mm=0.0 if no_noise else m.noise_mm, noise_deg=0.0 if no_noise else m.noise_deg,
+              dropouts_per_min=0.0 if no_noise else m.dropouts_per_min, dropout_s=m.dropout_s)
+    trajs = {}
+    T_b, in_vol = board_motion.T_at(t)
+    T, valid = mocap_samples(t, T_b, in_vol, rng, **kw)
+    trajs[spec.board.body] = Trajectory(body=spec.board.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
+    for o in objects:
+        T_true = marker_poses(o.path.T_at(t), o.T_marker_model)
+        T, valid = mocap_samples(t, T_true, np.ones(n, bool), rng, **kw)
+        trajs[o.body] = Trajectory(body=o.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
+    write_motive_csv(out / m.file, trajs, up_axis=m.up_axis, units=m.units, capture_rate_hz=m.rate_hz,
+                     take_name=spec.name)
+
+
+def _camera_images(out: Path, spec: StudioSpec, sz: SizeSpec, c: RigCamera, objects: list[SynthObject],
+                   moving: list[SynthObject], props: list[RenderItem], board: BoardPrint, caps: list[Capture],
+                   renderer, seed: int, bar, result: SynthResult, snap_t: np.ndarray):
+    """Render and write every image of camera ``c``; returns (counts per kind, truth lines, masks written)."""
+    cam = c.camera
+    T_cam_mocap = invert_T(c.T_mocap_cam)
+    cdir = out / "cameras" / c.name
+    lines, counts, n_masks = [], {"intrinsics": 0, "board": 0, "frames": 0}, 0
+    moving_names = tuple(o.name for o in moving)
+    rest = {o.name: o.path.T_at(np.array([0.0]))[0] for o in objects}
+
+    def poses_at(t: float) -> dict:
+        return {o.name: (o.path.T_at(np.array([t]))[0] if o.moving else rest[o.name]) for o in objects}
+
+    def frame_image(poses: dict, key: str) -> np.ndarray:
+        img = background.copy()
+        boxes = []
+        for o in moving:
+            v = o.mesh.vertices_mm @ poses[o.name][:3, :3].T + poses[o.name][:3, 3]
+            pts = np.concatenate([v, _shadow_points(v, spec.light.sun_direction)])
+            boxes.append(_bbox_px(cam, pts @ T_cam_mocap[:3, :3].T + T_cam_mocap[:3, 3]))
+        for k, box in enumerate(_merge_boxes(boxes)):
+            crop = renderer.render(RenderJob(f"{c.name}/{key}/{k}", cam, c.T_mocap_cam, poses, region=box), "rgb")
+            _paste(img, crop, box)
+        return img
+
+    # the static room (moving objects hidden), then the room at rest for board and intrinsics images
+    background = renderer.render(RenderJob(f"{c.name}/static", cam, c.T_mocap_cam, rest, hidden=moving_names), "rgb")
+    at_rest = frame_image(rest, "rest")
+    occluders = [(o.mesh, T_cam_mocap @ rest[o.name]) for o in objects] + \
+                [(p.mesh, T_cam_mocap @ p.T_world_obj) for p in props]
+    rest_depth = None
+    und = None
+    srng_base = zlib.crc32(c.name.encode())
+    mask_frames = set(np.unique(np.linspace(0, len(snap_t) - 1, sz.masked_frames).round().astype(int)).tolist()) \
+        if sz.masked_frames > 0 else set()
+    for cap in sorted(caps, key=lambda q: (q.kind, q.index)):
+        path = cdir / cap.rel
+        srng = np.random.default_rng([seed, srng_base, {"intrinsics": 1, "board": 2, "frames": 3}[cap.kind], cap.index])
+        T_marker = None
+        if cap.kind in ("board", "intrinsics"):
+            if und is None:
+                und = undistortion_map(cam)
+                rest_depth = np.full((cam.height, cam.width), np.inf)
+                for mesh, T in occluders:
+                    np.minimum(rest_depth, rasterize_depth(cam, mesh, T), out=rest_depth)
+            T_marker = cap.T_mocap_marker
+            T_cm = T_cam_mocap @ T_marker
+            board_depth = rasterize_depth(cam, _sheet_mesh(board), T_cm, cull=False)
+            occl = rest_depth < board_depth
+            irr = sun_irradiance(-T_marker[:3, 2], spec.light)
+            lin, cover = composite_board(at_rest, cam, und, board, T_cm, irr, occluder_mask=occl)
+            poses = rest
+        else:
+            poses = poses_at(cap.t_mocap_s)
+            lin = frame_image(poses, cap.rel)
+        rgb = sensor(lin, srng, blur_px=spec.cameras.blur_px * max(sz.scale, 0.5), vignetting=spec.cameras.vignetting,
+                     noise_dn=spec.cameras.noise_dn)
+        _write_image(path, rgb)
+        counts[cap.kind] += 1
+        lines.append({"camera": c.name, "image": f"cameras/{c.name}/{cap.rel}", "t_mocap_s": cap.t_mocap_s,
+                      "T_mocap_obj": {o.name: T_to_list(poses[o.name]) for o in objects},
+                      "T_mocap_marker": None if T_marker is None else T_to_list(T_marker)})
+        if cap.kind == "frames" and cap.index in mask_frames:
+            n_masks += _hand_masks(out, cam, c.name, Path(cap.rel).stem, objects, props, poses, T_cam_mocap, srng, sz)
+        bar.update(1)
+    kind_order = {"intrinsics": 0, "board": 1, "frames": 2}
+    stamps = ["image,t_cam_s"] + [f"{q.rel},{q.t_mocap_s - c.clock_offset_s:.6f}"
+                                  for q in sorted(caps, key=lambda q: (kind_order[q.kind], q.t_mocap_s))]
+    atomic_write_text(cdir / "timestamps.csv", "\n".join(stamps) + "\n")
+    return counts, lines, n_masks
+
+
+_SHEETS: dict = {}
+
+
+def _sheet_mesh(board: BoardPrint) -> Mesh:
+    """The board sheet as two triangles (marker frame), for depth tests."""
+    key = board.sheet_mm
+    if key not in _SHEETS:
+        w, h = key
+        _SHEETS[key] = Mesh(np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], float),
+                            np.array([[0, 1, 2], [0, 2, 3]]))
+    return _SHEETS[key]
+
+
+def _hand_masks(out: Path, cam, cam_name: str, stem: str, objects: list[SynthObject], props: list[RenderItem],
+                poses: dict, T_cam_mocap: np.ndarray, rng: np.random.Generator, sz: SizeSpec,
+                max_objects: int = 3) -> int:
+    """Masks of up to ``max_objects`` well-visible objects of one frame; returns how many were written."""
+    meshes = [o.mesh for o in objects] + [p.mesh for p in props]
+    Ts = [T_cam_mocap @ poses[o.name] for o in objects] + [T_cam_mocap @ p.T_world_obj for p in props]
+    rr = rasterize(cam, meshes, Ts)
+    min_px = 400 * sz.scale ** 2
+    cand = []
+    for i, o in enumerate(objects):
+        vis = rr.ids == i
+        amodal = rr.masks[i].sum()
+        if vis.sum() >= min_px and vis.sum() >= 0.6 * amodal:
+            cand.append((-int(o.moving), -int(vis.sum()), i))
+    n = 0
+    for _, _, i in sorted(cand)[:max_objects]:
+        m = hand_drawn_mask(rr.ids == i, rng)
+        _write_mask(out / "masks" / cam_name / f"{stem}__{objects[i].name}.png", m)
+        n += 1
+    return n

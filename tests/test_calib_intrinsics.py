@@ -1,0 +1,118 @@
+"""Intrinsics: real photographs (OpenCV's left*.jpg) against the reference figures, outlier views,
+degenerate view sets, the CLI and its JSON."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from multilog_bpy.calib.board import detect_corners, grid_orderings
+from multilog_bpy.calib.intrinsics import (board_grid_mm, calibrate_intrinsics, intrinsics_from_images,
+                                           list_images, read_intrinsics_json)
+from multilog_bpy.calib.simulate import render_board_image, simulate_rig
+from multilog_bpy.cli import main
+from multilog_bpy.errors import CalibrationError, InputError
+from multilog_bpy.transforms import invert_T
+
+# README of ../shared/data/opencv-left: plain OpenCV (findChessboardCorners + cornerSubPix (5,5), default
+# calibrateCamera flags, all 12 views).
+REF = {"rms": 0.197, "fx": 532.8, "fy": 532.9, "cx": 342.4, "cy": 234.4}
+
+
+@pytest.fixture(scope="module")
+def left_result(shared_data):
+    paths = list_images(shared_data / "opencv-left")
+    assert len(paths) == 12
+    return intrinsics_from_images(paths, 9, 6, 25.0, name="left", progress=False)
+
+
+def test_real_images_match_opencv_reference(left_result):
+    r = left_result
+    assert r.n_views == 12 and not r.dropped
+    assert abs(r.rms_px - REF["rms"]) < 0.01
+    c = r.camera
+    for key, val in (("fx", c.fx), ("fy", c.fy), ("cx", c.cx), ("cy", c.cy)):
+        assert abs(val - REF[key]) < 0.5, (key, val)
+    np.testing.assert_allclose(c.dist, [-0.283, 0.037, 0.0013, -0.0002, 0.144], atol=0.002)
+    assert (c.width, c.height) == (640, 480)
+    assert r.per_view_rms_px.shape == (12,) and np.all(r.per_view_rms_px < 0.3)
+    assert np.all(r.std_intrinsics[:4] > 0) and np.all(r.std_intrinsics[:4] < 2.0)
+
+
+def test_outlier_view_is_dropped_and_logged(shared_data, caplog):
+    paths = list_images(shared_data / "opencv-left")
+    corners = [detect_corners(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), 9, 6) for p in paths]
+    rng = np.random.default_rng(3)
+    corners[4] = corners[4] + rng.normal(scale=3.0, size=corners[4].shape)  # a badly detected view
+    names = [p.name for p in paths]
+    with caplog.at_level("INFO"):
+        r = calibrate_intrinsics(corners, board_grid_mm(9, 6, 1.0), (640, 480), names=names, name="left")
+    assert [v for v, _ in r.dropped] == [names[4]]
+    assert "reprojection RMS" in r.dropped[0][1] and names[4] in caplog.text
+    assert r.n_views == 11 and r.rms_px < 0.25
+    assert abs(r.camera.fx - REF["fx"]) < 2.0
+
+
+def test_too_few_views_and_degenerate_views_raise_naming_the_camera(shared_data):
+    paths = list_images(shared_data / "opencv-left")[:2]
+    with pytest.raises(CalibrationError, match="camera 'c7'.*2 usable"):
+        intrinsics_from_images(paths, 9, 6, name="c7", progress=False)
+    # four fronto-parallel views of one plane: focal length unobservable
+    cam = simulate_rig(n_cameras=1, n_views=1, width=640, height=480, f_px=600).cameras["cam0"]
+    grid = board_grid_mm(8, 5, 30.0)
+    corners = []
+    for dx, dy in ((0, 0), (60, 0), (0, 40), (-50, -30)):
+        T = np.eye(4)
+        T[:3, 3] = [-105 + dx, -60 + dy, 900.0]
+        corners.append(cam.project(grid @ T[:3, :3].T + T[:3, 3])[0])
+    with pytest.raises(CalibrationError, match="camera 'flat'.*degenerate.*parallel"):
+        calibrate_intrinsics(corners, grid, cam.size, name="flat")
+
+
+def test_orderings_are_grid_symmetries():
+    orders = dict(grid_orderings(4, 3))
+    assert set(orders) == {"identity", "rot180", "flip_x", "flip_y"}
+    assert orders["rot180"].tolist() == list(range(11, -1, -1))
+    assert orders["flip_x"][:4].tolist() == [3, 2, 1, 0]
+    assert len(grid_orderings(3, 3)) == 8  # square grids add the quarter turns and diagonal mirrors
+
+
+def test_synthetic_render_recovers_true_intrinsics(tmp_path):
+    rig = simulate_rig(n_cameras=1, n_views=10, width=640, height=480, f_px=560, seed=5, scramble_order=False,
+                       dist=(-0.12, 0.03, 0.0, 0.0, 0.0), noise_px=0.0)
+    cam = rig.cameras["cam0"]
+    for i, v in enumerate(rig.views["cam0"]):
+        T_cam_c0 = invert_T(rig.T_mocap_cam["cam0"]) @ v.T_mocap_marker @ rig.T_marker_corner0_true
+        cv2.imwrite(str(tmp_path / f"b{i:02d}.png"), render_board_image(cam, T_cam_c0, rig.cols, rig.rows,
+                                                                        rig.square_mm))
+    r = intrinsics_from_images(list_images(tmp_path), rig.cols, rig.rows, rig.square_mm, progress=False)
+    assert r.n_views == 10 and r.rms_px < 0.15
+    assert abs(r.camera.fx - cam.fx) < 3.0 and abs(r.camera.fy - cam.fy) < 3.0
+    assert np.hypot(r.camera.cx - cam.cx, r.camera.cy - cam.cy) < 4.0
+
+
+def test_cli_json_and_read_back(shared_data, tmp_path, capsys):
+    out = tmp_path / "left.json"
+    rc = main(["-q", "intrinsics", str(shared_data / "opencv-left"), "--pattern", "9x6", "--json", "--out", str(out)])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    for key in ("width", "height", "K", "dist", "rms_px", "n_views", "per_view_rms_px"):
+        assert key in d
+    assert d["n_views"] == 12 and len(d["per_view_rms_px"]) == 12
+    assert abs(d["rms_px"] - REF["rms"]) < 0.01 and abs(d["K"][0][0] - REF["fx"]) < 0.5
+    cam = read_intrinsics_json(out, "left")
+    assert cam.size == (640, 480) and abs(cam.cy - REF["cy"]) < 0.5
+    assert json.loads(out.read_text()) == d
+
+
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
+    assert main(["intrinsics", str(tmp_path), "--pattern", "9by6"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--pattern" in err[0]
+    assert main(["intrinsics", str(tmp_path / "nope"), "--pattern", "9x6"]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    with pytest.raises(InputError):
+        read_intrinsics_json(tmp_path / "missing.json", "x")

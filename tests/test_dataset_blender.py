@@ -1,0 +1,55 @@
+"""The dataset writer with the Blender renderer (the seam ImageRender): same annotations as the numpy
+rasteriser, valid BOP, in both image models."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("bpy")
+
+from multilog_bpy.commands.annotate import make_render_fn  # noqa: E402
+from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
+from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
+from multilog_bpy.dataset.validate import validate_dataset  # noqa: E402
+from test_dataset_kit import make_scenario  # noqa: E402
+
+pytestmark = pytest.mark.bpy
+
+
+@pytest.mark.parametrize("image_model, min_mean_iou", [("undistorted", 0.999), ("raw", 0.98)])
+def test_blender_renderer_matches_rasteriser(tmp_path, image_model, min_mean_iou):
+    sc = make_scenario(tmp_path / "s", n_frames=2)
+    inp = [SessionInput(sc.session, sc.calibration)]
+    fn, close = make_render_fn("blender", inp)
+    try:
+        rb = annotate(inp, tmp_path / "bl", fn, AnnotateOptions(progress=False, image_model=image_model))
+    finally:
+        close()
+    rn = annotate(inp, tmp_path / "np", sc.render_fn(), AnnotateOptions(progress=False, image_model=image_model))
+    assert validate_dataset(tmp_path / "bl")["violations"] == []
+    assert (rb.images_written, rb.instances, rb.instances_dropped) == (rn.images_written, rn.instances,
+                                                                       rn.instances_dropped)
+    for sub in ("mask_visib", "mask"):
+        cmp = compare_datasets(tmp_path / "bl", tmp_path / "np", sub=sub)
+        assert cmp["instances"] == rn.instances and cmp["only_a"] == cmp["only_b"] == 0
+        assert cmp["mean_iou"] >= min_mean_iou and cmp["min_iou"] >= 0.95
+        assert cmp["max_translation_mm"] == 0.0 and cmp["max_rotation_deg"] == 0.0
+
+
+def test_blender_render_workers_give_the_same_dataset(tmp_path):
+    """Two Blender worker processes (render_many) make the same files as one in-process renderer."""
+    import hashlib
+
+    sc = make_scenario(tmp_path / "s", n_frames=1)
+    inp = [SessionInput(sc.session, sc.calibration)]
+    outs = []
+    for w in (1, 2):
+        fn, close = make_render_fn("blender", inp, render_workers=w)
+        try:
+            annotate(inp, tmp_path / f"w{w}", fn, AnnotateOptions(progress=False))
+        finally:
+            close()
+        outs.append({p.relative_to(tmp_path / f"w{w}").as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                     for p in (tmp_path / f"w{w}").rglob("*") if p.is_file()
+                     and not p.relative_to(tmp_path / f"w{w}").as_posix().startswith((".multilog", "stats"))})
+    assert outs[0] == outs[1] and len(outs[0]) > 20
