@@ -1,88 +1,191 @@
-"""Benchmark: dataset writing overlapped with rendering.
+"""Annotation render throughput: our region renderer versus the naive full-frame way, and memory over a
+long run (issue #6's benchmark; benchmarks/dataset_write_throughput.py measures the dataset writer alone).
 
-Makes the synthetic scenario of the dataset tests at ``--scale`` x 320x240 px, then annotates it
-(1) with an instant renderer (cached renders: pure core + writing time), (2) with a renderer that takes
-``--render-s`` seconds per image (as Cycles does), for several writer thread counts. Prints images/s and
-the overlap: (render time + write time) / wall time (2.0 = writing fully hidden behind rendering), and a
-rerun over the finished dataset (nothing rendered, nothing rewritten).
+A generated demo-size scene: one 1296 x 1024 camera (f = 1100 px) 3.5 m up and 3.5 m back from a
+3.2 m x 2.4 m floor area, four objects (pallet, cardboard box, small load carrier, mobile robot from
+``multilog_bpy.synth.meshes``) at random floor poses per image (boxes overlap at times, objects leave the
+image at times).
 
-    .venv/bin/python benchmarks/annotate_throughput.py [--frames 10] [--scale 4] [--render-s 0.2] [--blender]
+Measured, in one run:
+
+1. ``images_per_s``: our renderer (``render_jobs``, ``--workers`` processes) for visible + amodal masks +
+   depth, *including* encoding the masks and depth as PNG (``cv2.imwrite`` in a writer thread pool that
+   overlaps the renders), as ``render_annotations.py`` does; ``render_only_images_per_s`` without writing.
+2. ``baseline_images_per_s``: the naive way, same workers: one full-frame render with every object plus
+   one full-frame render per object alone (``Renderer.render_naive``), without writing.
+3. ``rss_growth_mb``: one Renderer in this process renders a long sequence (at least ``--long-renders``
+   Cycles renders); RSS at image 100 versus at the last image.
+
+The last stdout line is JSON: ``{"images_per_s", "baseline_images_per_s", "ratio", "rss_growth_mb", ...}``.
+Usage: ``python benchmarks/annotate_throughput.py --json [--workers 2] [--images 200]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import shutil
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import numpy as np
 
-from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
-from test_dataset_kit import make_scenario  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from multilog_bpy.camera import Camera  # noqa: E402
+from multilog_bpy.transforms import T_from_euler, invert_T, make_T  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=10, help="frames per camera (3 cameras)")
-    ap.add_argument("--scale", type=int, default=4, help="image size = scale x 320x240")
-    ap.add_argument("--render-s", type=float, default=0.2, help="simulated render time per image")
-    ap.add_argument("--workers", default="1,2,4")
-    ap.add_argument("--blender", action="store_true", help="also time the Blender renderer end to end")
-    args = ap.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        t0 = time.perf_counter()
-        sc = make_scenario(tmp / "s", n_frames=args.frames, scale=args.scale)
-        print(f"scenario: 3 cameras x {args.frames} frames, {320 * args.scale}x{240 * args.scale} px "
-              f"({time.perf_counter() - t0:.1f} s to make)")
-        inp = [SessionInput(sc.session, sc.calibration)]
-        raster = sc.render_fn()
-        cache = {}
+def demo_objects():
+    from multilog_bpy.blender.jobs import RenderObject
+    from multilog_bpy.synth.meshes import cardboard_box, mobile_robot, pallet, small_load_carrier
 
-        def cached(cam, poses, model):
-            key = (cam, tuple(sorted((k, v.tobytes()) for k, v in poses.items())))
-            if key not in cache:
-                cache[key] = raster(cam, poses, model)
-            return cache[key]
+    return [RenderObject("pallet_1", 1, pallet()), RenderObject("box_1", 2, cardboard_box()),
+            RenderObject("klt_1", 3, small_load_carrier()), RenderObject("robot_1", 4, mobile_robot())]
 
-        annotate(inp, tmp / "warm", cached, AnnotateOptions(progress=False))       # fill the cache
-        n = 3 * args.frames
-        t0 = time.perf_counter()
-        annotate(inp, tmp / "w0", cached, AnnotateOptions(progress=False, workers=1, max_pending=1))
-        t_write = time.perf_counter() - t0
-        print(f"core + writing only (1 worker): {t_write:.2f} s, {n / t_write:.1f} images/s, "
-              f"{1000 * t_write / n:.1f} ms/image")
 
-        def slow(cam, poses, model):
-            time.sleep(args.render_s)
-            return cached(cam, poses, model)
+def demo_camera() -> tuple[Camera, np.ndarray]:
+    """The camera and its T_cam_world: 3.5 m up, 3.5 m back, looking at the floor centre."""
+    cam = Camera("cam0", 1296, 1024, np.array([[1100.0, 0, 647.5], [0, 1100.0, 511.5], [0, 0, 1]]))
+    eye, target = np.array([0.0, -3500.0, 3500.0]), np.zeros(3)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return cam, invert_T(make_T(np.stack([x, y, z], 1), eye))
 
-        for w in (int(x) for x in args.workers.split(",")):
-            t0 = time.perf_counter()
-            last = tmp / f"w{w}"
-            annotate(inp, last, slow, AnnotateOptions(progress=False, workers=w, max_pending=2 * w))
-            wall = time.perf_counter() - t0
-            serial = n * args.render_s + t_write
-            print(f"render {args.render_s:.2f} s/image, {w} writer thread(s): {wall:.2f} s wall, "
-                  f"{n / wall:.2f} images/s; serial would be {serial:.2f} s; overlap {serial / wall:.2f}")
-        if args.blender:
-            from multilog_bpy.commands.annotate import make_render_fn
 
-            fn, close = make_render_fn("blender", inp)
-            try:
-                t0 = time.perf_counter()
-                annotate(inp, tmp / "blender", fn, AnnotateOptions(progress=False, workers=2))
-                wall = time.perf_counter() - t0
-            finally:
-                close()
-            print(f"Blender Cycles renderer, 2 writer threads: {wall:.2f} s wall, {n / wall:.2f} images/s")
-        t0 = time.perf_counter()
-        res = annotate(inp, last, slow, AnnotateOptions(progress=False, workers=w, max_pending=2 * w))
-        print(f"rerun over the finished dataset: {time.perf_counter() - t0:.2f} s, rendered {res.rendered_now}, "
-              f"skipped {res.skipped_done}")
+def demo_jobs(n: int, seed: int = 0):
+    from multilog_bpy.blender.jobs import RenderJob
+
+    cam, T_cam_world = demo_camera()
+    objs = demo_objects()
+    rng = np.random.default_rng(seed)
+    heights = {o.name: -o.mesh.bounds_mm[0][2] for o in objs}
+    jobs = []
+    for i in range(n):
+        poses = {}
+        for o in objs:
+            xy = rng.uniform([-1600, -1200], [1600, 1200])
+            poses[o.name] = T_cam_world @ T_from_euler("xyz", [0.0, 0.0, rng.uniform(0, 360)],
+                                                     [xy[0], xy[1], heights[o.name]])
+        jobs.append(RenderJob(key=i, camera=cam, T_cam_obj=poses))
+    return objs, jobs
+
+
+def write_pngs(out: Path, i: int, r) -> None:
+    from multilog_bpy.blender.render_session import write_image_files
+
+    write_image_files(out, f"{i:06d}.png", r, 0.1)
+
+
+def run_throughput(n: int, workers: int, write: bool, method: str = "regions") -> float:
+    """Images per second from the first result to the last (process start-up is not throughput)."""
+    from multilog_bpy.blender.workers import render_jobs
+
+    objs, jobs = demo_jobs(n + workers, seed=1)
+    tmp = Path(tempfile.mkdtemp(prefix="multilog_bench_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
+    t_start, n_done = None, 0
+    try:
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            futures = []
+            for key, r in render_jobs(objs, jobs, workers=workers, progress=False, method=method):
+                if t_start is None:
+                    t_start = time.perf_counter()
+                    continue
+                n_done += 1
+                if write:
+                    futures.append(pool.submit(write_pngs, tmp, key, r))
+                    if len(futures) > 8:
+                        futures.pop(0).result()
+            for f in futures:
+                f.result()
+        return n_done / (time.perf_counter() - t_start)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def run_long(min_renders: int, threads: int) -> dict:
+    from multilog_bpy.blender.render import Renderer
+
+    objs, jobs = demo_jobs(20000, seed=2)
+    r = Renderer(objs, threads=threads)
+    rss_100, i = None, 0
+    t0 = time.perf_counter()
+    try:
+        while (r.n_renders < min_renders or i < 200) and i < len(jobs):
+            r.render(jobs[i].camera, jobs[i].T_cam_obj)
+            i += 1
+            if i == 100:
+                rss_100 = rss_mb()
+        elapsed = time.perf_counter() - t0
+        end = rss_mb()
+        return {"long_images": i, "long_renders": r.n_renders, "rss_at_100_mb": round(rss_100, 1),
+                "rss_at_end_mb": round(end, 1), "rss_growth_mb": round(end - rss_100, 1),
+                "long_images_per_s_one_process": round(i / elapsed, 2),
+                "mean_rendered_px_per_image": int(r.n_pixels / i), "renders_per_image": round(r.n_renders / i, 2)}
+    finally:
+        r.close()
+
+
+def cycles_reference_ms() -> float:
+    """Median time of an empty 300 x 300 Cycles render on one thread: a gauge of how busy the machine is
+    (about 15 ms on an idle core of the 2-core development machine)."""
+    from multilog_bpy.blender.render import Renderer
+
+    r = Renderer([], threads=1)
+    try:
+        cam = Camera("ref", 300, 300, np.array([[300.0, 0, 149.5], [0, 300.0, 149.5], [0, 0, 1]]))
+        r._render_pinhole_region(cam, (0, 0, 300, 300))  # warm-up
+        ts = []
+        for _ in range(9):
+            t = time.perf_counter()
+            r._render_pinhole_region(cam, (0, 0, 300, 300))
+            ts.append(time.perf_counter() - t)
+        return float(np.median(ts) * 1000)
+    finally:
+        r.close()
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--json", action="store_true", help="(the JSON summary is always the last line)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--images", type=int, default=200, help="images of each throughput run")
+    p.add_argument("--baseline-images", type=int, default=12)
+    p.add_argument("--long-renders", type=int, default=2000)
+    p.add_argument("--long-threads", type=int, default=1, help="Cycles threads of the long run")
+    args = p.parse_args()
+    res = {"workers": args.workers, "cpu_count": os.cpu_count(), "width": 1296, "height": 1024, "objects": 4,
+           "load_avg_1min_start": os.getloadavg()[0]}
+    ref0 = cycles_reference_ms()
+    ips = run_throughput(args.images, args.workers, write=True)
+    print(f"ours (render + PNG writing): {ips:.2f} images/s", file=sys.stderr)
+    ips_render = run_throughput(args.images, args.workers, write=False)
+    print(f"ours (render only): {ips_render:.2f} images/s", file=sys.stderr)
+    base = run_throughput(args.baseline_images, args.workers, write=False, method="naive")
+    print(f"naive full-frame (render only): {base:.3f} images/s", file=sys.stderr)
+    long = run_long(args.long_renders, threads=args.long_threads)
+    print(f"long run: {long}", file=sys.stderr)
+    ref1 = cycles_reference_ms()
+    print(f"empty 300x300 render: {ref0:.1f} ms before, {ref1:.1f} ms after (idle core: ~15 ms)", file=sys.stderr)
+    res.update({"cycles_ref_ms_start": round(ref0, 1), "cycles_ref_ms_end": round(ref1, 1),
+                "load_avg_1min_end": os.getloadavg()[0]})
+    res.update({"images_per_s": round(ips, 2), "render_only_images_per_s": round(ips_render, 2),
+                "baseline_images_per_s": round(base, 3), "ratio": round(ips / base, 1), **long})
+    print(json.dumps(res, sort_keys=True))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

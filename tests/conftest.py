@@ -27,3 +27,18 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.fail(f"{SHARED_DATA} is missing: the real-data tests need ../shared/data beside the repository")
     return SHARED_DATA
+
+
+STUDIO = REPO / "scenes" / "demo_warehouse.toml"
+
+
+@pytest.fixture(scope="session")
+def tiny_session(tmp_path_factory) -> Path:
+    """``multilog synth scenes/demo_warehouse.toml --size tiny --seed 3`` (Cycles), once per test run.
+
+    Read-only for tests: copy it (``shutil.copytree``) before changing anything in it."""
+    from multilog_bpy.cli import main
+
+    out = tmp_path_factory.mktemp("synth") / "tiny"
+    assert main(["-q", "synth", str(STUDIO), "--out", str(out), "--size", "tiny", "--seed", "3"]) == 0
+    return out

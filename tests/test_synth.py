@@ -1,6 +1,6 @@
 """The synthetic studio: images, truth and conventions agree.
 
-One real ``multilog synth --size tiny`` run (Cycles) is shared by the module (fixture ``tiny``); the
+One real ``multilog synth --size tiny`` run (Cycles) is shared by the test session (``tiny_session``); the
 planning/writing checks that do not need pixels from Cycles run the same generator with a flat stand-in
 renderer (fast, deterministic).
 """
@@ -52,13 +52,10 @@ def _truth_lines(root: Path) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    """``multilog synth scenes/demo_warehouse.toml --size tiny`` (Cycles), once for this module."""
-    from multilog_bpy.cli import main
-
-    out = tmp_path_factory.mktemp("synth") / "tiny"
-    assert main(["-q", "synth", str(STUDIO), "--out", str(out), "--size", "tiny", "--seed", "3"]) == 0
-    return out
+def tiny(tiny_session) -> Path:
+    """``multilog synth scenes/demo_warehouse.toml --size tiny --seed 3`` (Cycles; conftest's session-wide
+    fixture, read-only)."""
+    return tiny_session
 
 
 @pytest.fixture(scope="module")
@@ -266,6 +263,16 @@ def test_generation_is_deterministic(tmp_path, flat_exact, tiny):
     assert (again / "mocap/take.csv").read_bytes() != (tiny / "mocap/take.csv").read_bytes()
     with pytest.raises(InputError, match="already exists"):
         generate(load_studio(STUDIO), again, size="tiny", seed=5, renderer_factory=FlatRenderer, progress=False)
+    # overwriting its own output replaces it completely (no images of the earlier run left behind)
+    stray = again / "cameras/cam01/frames/frame_999999.jpg"
+    stray.write_bytes(b"x")
+    generate(load_studio(STUDIO), again, size="tiny", seed=5, no_noise=True, renderer_factory=FlatRenderer,
+             progress=False, overwrite=True)
+    assert not stray.exists() and check_session(again)[1] == []
+    (again / "truth/studio.json").unlink()
+    with pytest.raises(InputError, match="did not write"):
+        generate(load_studio(STUDIO), again, size="tiny", seed=5, renderer_factory=FlatRenderer, progress=False,
+                 overwrite=True)
 
 
 def test_hand_masks_are_ragged_within_three_pixels():

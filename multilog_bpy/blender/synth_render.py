@@ -217,8 +217,9 @@ class StudioRenderer:
             workdir = self._tmp.name
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
-        self.scene = reset_scene()
-        self._setup_render(seed)
+        with _quiet_stdout(self.quiet):      # Cycles' device probing ("CUEW initialization failed") is noise
+            self.scene = reset_scene()
+            self._setup_render(seed)
         self._setup_world(scene_spec)
         self.objects: dict[str, bpy.types.Object] = {}
         materials: dict[str, bpy.types.Material] = {}

@@ -28,6 +28,7 @@ objects and their shadows (crop renders of the complete scene, pasted with a fea
 from __future__ import annotations
 
 import logging
+import shutil
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,8 @@ FRAME_SUFFIX = ".jpg"
 JPEG_QUALITY = 93
 CROP_MARGIN_PX = 10
 FEATHER_PX = 5
+GENERATED = ("cameras", "masks", "models", "mocap", "truth")
+"""Sub-folders that ``generate`` writes (and clears when overwriting its own output)."""
 REGION_INSET_MM = 1200.0
 """Objects keep this far from the walls (props stand there)."""
 
@@ -285,8 +288,14 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     if renderer_factory is None:
         raise InputError("generate() needs a renderer_factory (multilog_bpy.blender.synth_render.StudioRenderer)")
     out = Path(out_dir)
-    if (out / "session.toml").exists() and not overwrite:
-        raise InputError("a session already exists here (use --force to overwrite)", out)
+    if (out / "session.toml").exists():
+        if not overwrite:
+            raise InputError("a session already exists here (use --force to overwrite)", out)
+        if not (out / "truth/studio.json").is_file():
+            raise InputError("refusing to overwrite a session that multilog synth did not write", out)
+        for sub in GENERATED:                # a smaller run must not leave images of a bigger one behind
+            if (out / sub).is_dir():
+                shutil.rmtree(out / sub)
     sz: SizeSpec = spec.size(size)
     rig_all = make_rig(spec.cameras, spec.room, _rng(seed, "rig"), scale=sz.scale, exact_clocks=no_noise)
     names = list(sz.cameras) or [c.name for c in rig_all]
