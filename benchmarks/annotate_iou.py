@@ -24,7 +24,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from multilog_bpy.calibration import read_calibration  # noqa: E402
-from multilog_bpy.commands.annotate import make_render_fn  # noqa: E402
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
 from multilog_bpy.session import load_session  # noqa: E402
@@ -114,6 +113,20 @@ def calibrated_demo(root: Path):
     print("calibration errors:", json.dumps(ev.get("summary", {}), sort_keys=True))
     return session, truth, est
 
+
+
+def make_render_fn(kind: str, inputs):
+    """The render_fn that ``multilog annotate --renderer KIND`` uses."""
+    from multilog_bpy.dataset.annotate import annotation_objects
+
+    objects = annotation_objects(inputs)
+    if kind == "numpy":
+        from multilog_bpy.dataset.raster import RasterObject, make_render_fn as raster_fn
+
+        return raster_fn({n: RasterObject(n, i, m) for n, i, m in objects}), (lambda: None)
+    from multilog_bpy.blender.annotate_hook import blender_render_fn
+
+    return blender_render_fn(objects)
 
 def main() -> None:
     ap = argparse.ArgumentParser()

@@ -79,9 +79,21 @@ def demo_jobs(n: int, seed: int = 0):
 
 
 def write_pngs(out: Path, i: int, r) -> None:
-    from multilog_bpy.blender.render_session import write_image_files
+    """What the dataset writer encodes per image: both masks of every instance and the depth PNG (with its
+    encoders, ``multilog_bpy.dataset.bop``)."""
+    from multilog_bpy.dataset import bop
 
-    write_image_files(out, f"{i:06d}.png", r, 0.1)
+    def put(name: str, data: bytes) -> None:
+        path = out / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+    for k, inst in enumerate(r.instances):
+        for visib, mask in ((False, inst.mask), (True, inst.mask_visib)):
+            put(bop.mask_name(i, k, visib), bop.encode_mask(mask))
+    if r.depth_mm is not None:
+        depth, _ = bop.depth_to_uint16(r.depth_mm, 0.1)
+        put(bop.depth_name(i), bop.encode_image(depth, "png"))
 
 
 def run_throughput(n: int, workers: int, write: bool, method: str = "regions") -> float:

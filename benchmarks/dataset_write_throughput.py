@@ -68,9 +68,10 @@ def main() -> None:
             print(f"render {args.render_s:.2f} s/image, {w} writer thread(s): {wall:.2f} s wall, "
                   f"{n / wall:.2f} images/s; serial would be {serial:.2f} s; overlap {serial / wall:.2f}")
         if args.blender:
-            from multilog_bpy.commands.annotate import make_render_fn
+            from multilog_bpy.blender.annotate_hook import blender_render_fn
+            from multilog_bpy.dataset.annotate import annotation_objects
 
-            fn, close = make_render_fn("blender", inp)
+            fn, close = blender_render_fn(annotation_objects(inp))
             try:
                 t0 = time.perf_counter()
                 annotate(inp, tmp / "blender", fn, AnnotateOptions(progress=False, workers=2))

@@ -1,19 +1,19 @@
-"""Render a session's annotations (masks, amodal masks, depth, boxes) with Cycles.
+"""Render a session's annotations (BOP + COCO dataset: masks, amodal masks, depth) with Cycles.
 
-Two ways to run it, one code path (``multilog_bpy.blender.render_session``):
+The same code path as ``multilog annotate`` (this script passes its arguments to it):
 
-    python scripts/render_annotations.py SESSION --calibration calibration.json --out OUT [--workers N]
-    blender -b -P scripts/render_annotations.py -- SESSION --calibration calibration.json --out OUT
+    python scripts/render_annotations.py SESSION --calibration calibration.json --out DATASET [options]
+    blender -b -P scripts/render_annotations.py -- SESSION --calibration calibration.json --out DATASET
 
-Inside a Blender binary, Blender's Python must find multilog_bpy's dependencies (numpy ships with Blender;
-opencv-python-headless, scipy and tqdm do not): e.g. ``PYTHONPATH=.venv/lib/python3.11/site-packages``
-(Blender 5.0 bundles Python 3.11). ``--workers`` > 1 needs pip bpy (the first form).
+``multilog annotate --help`` lists the options. Inside a Blender binary, Blender's Python must find
+multilog_bpy and the dependencies Blender does not ship (opencv-python-headless, scipy, tqdm; numpy ships
+with Blender): install the add-on (it bundles them as wheels) or set e.g.
+``PYTHONPATH=.venv/lib/python3.11/site-packages`` (Blender 5.0 bundles Python 3.11). ``--render-workers`` > 1
+needs pip bpy (the first form).
 """
 
 from __future__ import annotations
 
-import argparse
-import logging
 import sys
 from pathlib import Path
 
@@ -22,40 +22,12 @@ if str(REPO) not in sys.path:  # running from a checkout without installing
     sys.path.insert(0, str(REPO))
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="render_annotations.py", description=__doc__.split("\n")[0])
-    p.add_argument("session", help="session folder (with session.toml)")
-    p.add_argument("--calibration", required=True, help="calibration.json")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--workers", type=int, default=1, help="render processes (default 1)")
-    p.add_argument("--raw", action="store_true", help="annotate the raw (distorted) images instead of undistorted")
-    p.add_argument("--alpha", type=float, default=0.0, help="undistortion alpha (cv2.getOptimalNewCameraMatrix)")
-    p.add_argument("--kind", default="frames", help="images of this kind (frames, board, intrinsics)")
-    p.add_argument("--camera", action="append", dest="cameras", help="only this camera (repeatable)")
-    p.add_argument("--depth-scale", type=float, default=0.1, help="depth PNG unit in mm (default 0.1)")
-    p.add_argument("-q", "--quiet", action="store_true")
-    return p.parse_args(argv)
-
-
 def main(argv: list[str] | None = None) -> int:
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    args = parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    from multilog_bpy.blender.render_session import render_session
-    from multilog_bpy.errors import MultilogError
+    from multilog_bpy.cli import main as multilog
 
-    try:
-        summary = render_session(args.session, args.calibration, args.out, workers=args.workers, raw=args.raw,
-                                 alpha=args.alpha, kind=args.kind, cameras=args.cameras,
-                                 depth_scale=args.depth_scale, progress=not args.quiet)
-    except MultilogError as exc:
-        print(f"render_annotations: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"{summary['images']} images, {summary['instances']} instances, {summary['dropped']} dropped "
-          f"(image, object) pairs -> {summary['out']}")
-    return 0
+    return multilog(["annotate", *argv])
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from multilog_bpy.commands.annotate import make_render_fn  # noqa: E402
+from multilog_bpy.blender.annotate_hook import blender_render_fn  # noqa: E402
+from multilog_bpy.dataset.annotate import annotation_objects  # noqa: E402
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
 from multilog_bpy.dataset.validate import validate_dataset  # noqa: E402
@@ -20,7 +21,7 @@ pytestmark = pytest.mark.bpy
 def test_blender_renderer_matches_rasteriser(tmp_path, image_model, min_mean_iou):
     sc = make_scenario(tmp_path / "s", n_frames=2)
     inp = [SessionInput(sc.session, sc.calibration)]
-    fn, close = make_render_fn("blender", inp)
+    fn, close = blender_render_fn(annotation_objects(inp))
     try:
         rb = annotate(inp, tmp_path / "bl", fn, AnnotateOptions(progress=False, image_model=image_model))
     finally:
@@ -44,7 +45,7 @@ def test_blender_render_workers_give_the_same_dataset(tmp_path):
     inp = [SessionInput(sc.session, sc.calibration)]
     outs = []
     for w in (1, 2):
-        fn, close = make_render_fn("blender", inp, render_workers=w)
+        fn, close = blender_render_fn(annotation_objects(inp), render_workers=w)
         try:
             annotate(inp, tmp_path / f"w{w}", fn, AnnotateOptions(progress=False))
         finally:

@@ -1,4 +1,4 @@
-"""``scripts/render_annotations.py`` / ``render_session`` on a hand-made session: files, JSON, geometry."""
+"""``scripts/render_annotations.py`` on a hand-made session: the same dataset as ``multilog annotate``."""
 
 from __future__ import annotations
 
@@ -35,44 +35,52 @@ def session_and_calibration(tmp_path_factory):
     return root, root / "calibration.json"
 
 
-def test_render_session_writes_consistent_annotations(session_and_calibration, tmp_path):
-    from multilog_bpy.blender.render_session import render_session
-
-    root, cal = session_and_calibration
-    summary = render_session(root, cal, tmp_path / "out", progress=False)
-    assert summary["images"] == 3 and summary["instances"] == 3 and summary["dropped"] == 0
-    ann = json.loads((tmp_path / "out" / "annotations.json").read_text())
-    assert ann["mode"] == "undistorted" and ann["depth_scale"] == 0.1
-    assert [i["image"] for i in ann["images"]] == [f"cameras/cam0/frames/{i:06d}.png" for i in range(3)]
-    inst = ann["images"][0]["instances"][0]
-    assert inst["obj_name"] == "klt_1" and inst["obj_id"] == 3
-    # The KLT stands still, tracked with identity rotation in the Y-up export: T_mocap_model = C @ I.
-    T = np.array(inst["T_cam_obj"])
-    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * np.array(BOX_MM) / 2
-    p = corners @ T[:3, :3].T + T[:3, 3]
-    assert np.allclose(sorted(p[:, 2]), [3000 - 200] * 4 + [3000 + 200] * 4, atol=1e-6)  # 400 mm tall (y-up)
-    uv = p[:, :2] / p[:, 2:] * 100 + [31.5, 23.5]
-    x, y, w, h = inst["bbox_obj"]
-    assert np.all(np.abs(np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5])
-                         - [*uv.min(0), *uv.max(0)]) <= 1.0)
-    assert inst["px_count_all"] == inst["px_count_visib"] > 100
-    mask = cv2.imread(str(tmp_path / "out" / "cam0" / "mask_visib" / "000000_000000.png"), cv2.IMREAD_UNCHANGED)
-    assert mask.shape == (48, 64) and int((mask == 255).sum()) == inst["px_count_visib"]
-    depth = cv2.imread(str(tmp_path / "out" / "cam0" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
-    assert depth.dtype == np.uint16
-    assert np.all(depth[mask == 0] == 0)
-    assert np.all(np.abs(depth[mask == 255] * 0.1 - 2800.0) < 0.11)  # the top face, 2.8 m below the camera
+def _dataset_files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.suffix in (".png", ".jpg") or p.name in ("scene_gt.json", "scene_gt_info.json",
+                                                                             "scene_camera.json")}
 
 
-def test_script_runs_with_plain_python(session_and_calibration, tmp_path):
+def test_script_and_cli_share_one_code_path(session_and_calibration, tmp_path):
+    """`python scripts/render_annotations.py ...` writes the same dataset as `multilog annotate ...`, and
+    its geometry is right: KLT 3 m below a camera looking straight down."""
+    from multilog_bpy.cli import main
+
     root, cal = session_and_calibration
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "render_annotations.py"), str(root),
-                           "--calibration", str(cal), "--out", str(tmp_path / "o"), "--raw", "-q"],
-                          capture_output=True, text=True, timeout=120)
+                           "--calibration", str(cal), "--out", str(tmp_path / "script"), "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "3 images, 3 instances, 0 dropped" in proc.stdout
-    ann = json.loads((tmp_path / "o" / "annotations.json").read_text())
-    assert ann["mode"] == "raw" and len(ann["images"]) == 3
+    assert main(["annotate", str(root), "--calibration", str(cal), "--out", str(tmp_path / "cli"),
+                 "--no-progress"]) == 0
+    a, b = _dataset_files(tmp_path / "script"), _dataset_files(tmp_path / "cli")
+    assert a.keys() == b.keys() and len(a) >= 3 * 3 and a == b
+    gt_paths = sorted((tmp_path / "cli").rglob("scene_gt.json"))
+    assert len(gt_paths) == 3  # one camera: every image is its own snap (scene)
+    assert sum(len(v) for p in gt_paths for v in json.loads(p.read_text()).values()) == 3
+    gt_path = gt_paths[0]
+    gt = json.loads(gt_path.read_text())
+    info = json.loads((gt_path.parent / "scene_gt_info.json").read_text())
+    first = gt[sorted(gt, key=int)[0]][0]
+    assert first["obj_id"] == 3
+    # The KLT stands still, tracked with identity rotation in the Y-up export: T_mocap_model = C @ I.
+    R, t = np.array(first["cam_R_m2c"]).reshape(3, 3), np.array(first["cam_t_m2c"])
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * np.array(BOX_MM) / 2
+    p = corners @ R.T + t
+    assert np.allclose(sorted(p[:, 2]), [3000 - 200] * 4 + [3000 + 200] * 4, atol=1e-3)  # 400 mm tall (y-up)
+    uv = p[:, :2] / p[:, 2:] * 100 + [31.5, 23.5]
+    x, y, w, h = info[sorted(info, key=int)[0]][0]["bbox_obj"]
+    assert np.all(np.abs(np.array([x, y, x + w, y + h]) - [*uv.min(0), *uv.max(0)]) <= 1.0)
+    depth = cv2.imread(str(next(gt_path.parent.glob("depth/*.png"))), cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(str(sorted(gt_path.parent.glob("mask_visib/*.png"))[0]), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and mask.shape == (48, 64)
+    assert np.all(depth[mask == 0] == 0)
+    scale = json.loads((gt_path.parent / "scene_camera.json").read_text())[sorted(gt, key=int)[0]]["depth_scale"]
+    assert np.all(np.abs(depth[mask == 255] * scale - 2800.0) <= scale)  # the top face, 2.8 m below the camera
+
+
+def test_script_bad_input_is_one_line(session_and_calibration, tmp_path):
+    root, _ = session_and_calibration
     bad = subprocess.run([sys.executable, str(REPO / "scripts" / "render_annotations.py"), str(root),
                           "--calibration", str(root / "nope.json"), "--out", str(tmp_path / "x")],
                          capture_output=True, text=True, timeout=120)

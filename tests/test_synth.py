@@ -90,13 +90,30 @@ def test_tiny_session_passes_check_and_has_every_part(tiny):
     assert all(set(d["T_mocap_obj"]) == {o.name for o in session.objects} for d in lines)
 
 
+def detect_opencv(image: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
+    """Plain OpenCV: findChessboardCorners, then cornerSubPix with a window of 0.4 x the corner spacing."""
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    ok, c = cv2.findChessboardCorners(gray, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH |
+                                      cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        return None
+    g = c.reshape(rows, cols, 2)
+    spacing = min(np.linalg.norm(np.diff(g, axis=1), axis=-1).min(), np.linalg.norm(np.diff(g, axis=0), axis=-1).min())
+    win = int(np.clip(0.4 * spacing, 2, 12))
+    c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4))
+    return c.reshape(-1, 2).astype(np.float64)
+
+
 def test_detected_board_corners_match_true_projection(tiny):
-    """OpenCV's corners in the photographs agree with the true corners through the true camera (< 0.5 px)."""
+    """OpenCV's corners in the photographs agree with the true corners through the true camera (< 0.5 px).
+
+    Also checked with the project's detector (multilog_bpy.calib.board.detect_corners): it must find the
+    fully visible boards as well."""
     session = load_session(tiny)
     calib = read_calibration(tiny / "truth/calibration.json")
     by_image = {d["image"]: d for d in _truth_lines(tiny)}
     b = session.board
-    n_checked, n_full, worst = 0, 0, 0.0
+    n_checked, n_full, n_project, worst = 0, 0, 0, 0.0
     for cam in session.cameras:
         cc = calib[cam.name]
         for rec in session.images(cam.name, "board") + session.images(cam.name, "intrinsics"):
@@ -104,15 +121,21 @@ def test_detected_board_corners_match_true_projection(tiny):
             corners_w = (b.corners_corner0_mm() @ calib.T_marker_corner0[:3, :3].T + calib.T_marker_corner0[:3, 3])
             corners_w = corners_w @ T_mocap_marker[:3, :3].T + T_mocap_marker[:3, 3]
             uv, _ = cc.camera.project_world(cc.T_cam_mocap, corners_w)
-            inside = np.all((uv > 15) & (uv < [cc.camera.width - 15, cc.camera.height - 15]))
-            det = detect_corners(cv2.imread(str(tiny / rec.path)), b.cols, b.rows)
+            g = uv.reshape(b.rows, b.cols, 2)
+            square_px = min(np.linalg.norm(np.diff(g, axis=1), axis=-1).min(),
+                            np.linalg.norm(np.diff(g, axis=0), axis=-1).min())
+            # a board fully in view with squares of >= 10 px must be found (smaller ones may be missed)
+            inside = np.all((uv > 15) & (uv < [cc.camera.width - 15, cc.camera.height - 15])) and square_px >= 10
+            image = cv2.imread(str(tiny / rec.path))
+            det = detect_opencv(image, b.cols, b.rows)
             n_full += bool(inside)
+            n_project += bool(inside) and detect_corners(image, b.cols, b.rows) is not None
             if det is None:
                 continue
             err = min(np.abs(det - uv).max(), np.abs(det[::-1] - uv).max())   # the grid may be read backwards
             worst = max(worst, err)
             n_checked += 1
-    assert n_checked >= 12 and n_checked >= 0.8 * n_full
+    assert n_checked >= 12 and n_checked >= 0.9 * n_full and n_project >= 0.9 * n_full
     assert worst < 0.5, worst
 
 

@@ -9,7 +9,7 @@ Frame mapping (stored on the scene as custom properties ``multilog_t0_mocap_s`` 
 export land on integer frames; others on sub-frames (Blender keys fractional frames fine).
 
 The F-curves (LINEAR between the mocap samples, quaternions sign-aligned) are for viewing and scrubbing only:
-annotations always use ``Trajectory.sample`` at each image's exact instant (``jobs.session_render_jobs``).
+annotations always use ``Trajectory.sample`` at each image's exact instant (``dataset.annotate``).
 Invalid (lost-tracking) samples get no key; the object's ``hide_viewport``/``hide_render`` are keyed True
 while tracking is lost (CONSTANT), so a lost object disappears instead of gliding.
 """

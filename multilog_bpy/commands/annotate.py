@@ -37,86 +37,24 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def session_inputs(session_dirs: list[str], calibrations: list[str] | None):
-    """Load sessions and their calibrations (one for all, one per session, or each beside its session)."""
-    from ..calibration import read_calibration
-    from ..dataset.annotate import SessionInput
-    from ..errors import InputError
-    from ..session import load_session
-
-    sessions = [load_session(s) for s in session_dirs]
-    if calibrations and len(calibrations) not in (1, len(sessions)):
-        raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
-                         "(give it once, or once per session)")
-    out = []
-    for i, s in enumerate(sessions):
-        path = Path(calibrations[i if len(calibrations) > 1 else 0]) if calibrations else s.root / "calibration.json"
-        out.append(SessionInput(session=s, calibration=read_calibration(path), calibration_path=str(path)))
-    return out
-
-
-def make_render_fn(kind: str, inputs, depth: bool = True, render_workers: int = 1):
-    """A render_fn for :func:`multilog_bpy.dataset.annotate.annotate` over every object of ``inputs``.
-    ``render_workers`` > 1 (Blender only) renders in that many processes (``blender.workers.render_jobs``).
-    Returns (render_fn, close) where close() releases the renderer."""
-    from ..errors import InputError
-    from ..mesh import read_ply
-
-    objects, seen = [], {}
-    meshes = {}
-    for inp in inputs:
-        for o in inp.session.objects:
-            if o.name in seen:
-                if seen[o.name] != o.obj_id:
-                    raise InputError(f"object {o.name!r} has obj_id {seen[o.name]} and {o.obj_id} in different "
-                                     "sessions", inp.session.root / "session.toml")
-                continue
-            seen[o.name] = o.obj_id
-            key = str(Path(o.mesh).resolve())
-            meshes.setdefault(key, read_ply(o.mesh))
-            objects.append((o.name, o.obj_id, meshes[key]))
-    if kind == "numpy":
-        from ..dataset.raster import RasterObject, make_render_fn as raster_fn
-
-        return raster_fn({n: RasterObject(n, i, m) for n, i, m in objects}, with_depth=depth), (lambda: None)
-    from ..blender.render import RenderObject, Renderer
-
-    robjs = [RenderObject(n, i, m) for n, i, m in objects]
-    if render_workers > 1:
-        from ..blender.jobs import RenderJob
-        from ..blender.workers import render_jobs
-
-        def render_fn(camera_name, T_cam_obj_by_instance, image_model):  # pragma: no cover - unused
-            raise RuntimeError("render_many is used with several render workers")
-
-        def render_many(items):
-            jobs = [RenderJob(key=k, camera=m.with_(name=c), T_cam_obj=p) for k, c, p, m in items]
-            return render_jobs(robjs, jobs, workers=render_workers, depth=depth, progress=False)
-
-        render_fn.render_many = render_many
-        close = (lambda: None)
-    else:
-        renderer = Renderer(robjs, depth=depth)
-
-        def render_fn(camera_name, T_cam_obj_by_instance, image_model):
-            return renderer.render(image_model.with_(name=camera_name), T_cam_obj_by_instance)
-
-        close = renderer.close
-    render_fn.accepts_distorted = True
-    render_fn.renderer_name = "blender-cycles"
-    return render_fn, close
-
-
 def run(args) -> int:
-    from ..dataset.annotate import AnnotateOptions, annotate
+    from ..dataset.annotate import AnnotateOptions, annotate, annotation_objects, session_inputs
 
     options = AnnotateOptions(layout=args.layout, depth=args.depth, image_model=args.image_model, alpha=args.alpha,
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
     inputs = session_inputs(args.sessions, args.calibration)
-    render_fn, close = make_render_fn(args.renderer, inputs, depth=args.depth == "real",
-                                      render_workers=args.render_workers)
+    objects = annotation_objects(inputs)
+    if args.renderer == "numpy":
+        from ..dataset.raster import RasterObject, make_render_fn
+
+        render_fn = make_render_fn({n: RasterObject(n, i, m) for n, i, m in objects}, with_depth=args.depth == "real")
+        close = (lambda: None)
+    else:
+        from ..blender.annotate_hook import blender_render_fn
+
+        render_fn, close = blender_render_fn(objects, depth=args.depth == "real", render_workers=args.render_workers)
     try:
         res = annotate(inputs, args.out, render_fn, options, overwrite=args.overwrite)
     finally:

@@ -782,3 +782,40 @@ def _write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], 
     merged = coco.merge_scenes(scene_docs, f"{options.dataset_name}_{options.split}", cats)
     bop.write_text_if_changed(out_dir / f"coco_{options.split}.json", dumps_json(merged, indent=None))
     return sorted(by_scene)
+
+
+def session_inputs(session_dirs: Sequence[str | Path], calibrations: Sequence[str | Path] | None = None
+                   ) -> list[SessionInput]:
+    """Load sessions and their calibrations: one calibration for all, one per session (in order), or, when
+    none is given, ``calibration.json`` beside each ``session.toml``."""
+    from ..calibration import read_calibration
+    from ..session import load_session
+
+    sessions = [load_session(s) for s in session_dirs]
+    if calibrations and len(calibrations) not in (1, len(sessions)):
+        raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
+                         "(give it once, or once per session)")
+    out = []
+    for i, s in enumerate(sessions):
+        path = Path(calibrations[i if len(calibrations) > 1 else 0]) if calibrations else s.root / "calibration.json"
+        out.append(SessionInput(session=s, calibration=read_calibration(path), calibration_path=str(path)))
+    return out
+
+
+def annotation_objects(inputs: Sequence[SessionInput]) -> list[tuple[str, int, Mesh]]:
+    """Every object instance of ``inputs`` once, as ``(name, obj_id, Mesh)`` (meshes read once per file), for
+    building a renderer. An instance name with different obj_ids in two sessions is an InputError."""
+    objects, seen, meshes = [], {}, {}
+    for inp in inputs:
+        for o in inp.session.objects:
+            if o.name in seen:
+                if seen[o.name] != o.obj_id:
+                    raise InputError(f"object {o.name!r} has obj_id {seen[o.name]} and {o.obj_id} in different "
+                                     "sessions", inp.session.root / "session.toml")
+                continue
+            seen[o.name] = o.obj_id
+            key = str(Path(o.mesh).resolve())
+            if key not in meshes:
+                meshes[key] = read_ply(o.mesh)
+            objects.append((o.name, o.obj_id, meshes[key]))
+    return objects

@@ -87,8 +87,10 @@ def write_text_if_changed(path: Path, text: str) -> bool:
 
 def encode_image(image: np.ndarray, ext: str, jpeg_quality: int = 95) -> bytes:
     """Encode ``image`` (H, W[, 3]) uint8/uint16 as PNG or JPEG bytes (deterministic)."""
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext in ("jpg", "jpeg") else \
-        [cv2.IMWRITE_PNG_COMPRESSION, 3]
+    # PNG: OpenCV's default flags (fast zlib level + RLE-friendly strategy) are 3-5x faster than any explicit
+    # IMWRITE_PNG_COMPRESSION and give smaller files for masks and depth (measured: mask 4 vs 11 ms, depth
+    # 6 vs 30 ms at 1296 x 1024).
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext in ("jpg", "jpeg") else []
     ok, buf = cv2.imencode(f".{ext}", image, params)
     if not ok:
         raise MultilogError(f"OpenCV could not encode a {image.shape} {image.dtype} image as {ext}")

@@ -136,11 +136,30 @@ def _nominal_offset(T_true: np.ndarray, err_mm: float, err_deg: float, rng: np.r
     return T_true @ dT
 
 
+def _obstacle_boxes(objects: list[SynthObject], props: list[RenderItem], t_rest: float = 0.0) -> list:
+    """(T_world_box, lo, hi) of every object (at rest) and prop: model-frame bounding boxes, for keeping
+    the board out of them."""
+    out = [(o.path.T_at(np.array([t_rest]))[0], *o.mesh.bounds_mm) for o in objects]
+    return out + [(p.T_world_obj, *p.mesh.bounds_mm) for p in props]
+
+
+def _sheet_clear(T_mocap_marker: np.ndarray, sheet_mm: tuple, boxes: list, margin_mm: float = 80.0) -> bool:
+    """True when no point of the sheet (a 9 x 12 grid) lies inside any obstacle box (grown by margin)."""
+    u, v = np.meshgrid(np.linspace(0, sheet_mm[0], 9), np.linspace(0, sheet_mm[1], 12))
+    pts = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1) @ T_mocap_marker[:3, :3].T + T_mocap_marker[:3, 3]
+    for T, lo, hi in boxes:
+        q = (pts - T[:3, 3]) @ T[:3, :3]
+        if np.any(np.all((q >= lo - margin_mm) & (q <= hi + margin_mm), axis=1)):
+            return False
+    return True
+
+
 def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tuple, objects: list[SynthObject],
-                 half_room: tuple, rng: np.random.Generator, *, uv_frac=(0.15, 0.85), z_range=(500.0, 2200.0),
-                 t_rest: float = 0.0, tries: int = 3000) -> list[tuple[int, np.ndarray]]:
+                 half_room: tuple, rng: np.random.Generator, *, boxes: list, uv_frac=(0.15, 0.85),
+                 z_range=(500.0, 2200.0), t_rest: float = 0.0, tries: int = 3000) -> list[tuple[int, np.ndarray]]:
     """``n`` board poses, each facing camera ``k % len(cams)`` and fully in its image (a list of
-    (camera index, T_mocap_marker)); the board stays inside the room, above the floor and clear of objects."""
+    (camera index, T_mocap_marker)); the board stays inside the room, above the floor, clear of objects
+    (whoever holds it stands beside it) and out of every obstacle box."""
     out = []
     obj_xy = [(o.path.xy_yaw(np.array([t_rest]))[0][0], footprint_radius_mm(o.mesh)) for o in objects]
     sheet = board.sheet_mm
@@ -171,7 +190,7 @@ def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tupl
             if any(np.linalg.norm(centre[:2] - xy) < r + 350.0 for xy, r in obj_xy):
                 continue
             full, facing, _ = board_view_quality(cam.camera, invert_T(cam.T_mocap_cam) @ T, sheet, margin_px=12.0)
-            if full and facing > 0.55:
+            if full and facing > 0.55 and _sheet_clear(T, sheet, boxes):
                 found = T
                 break
         if found is None:
@@ -331,9 +350,13 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
                                    material=MATERIALS[o.model], pass_index=i + 1))
     moving = [o for o in objects if o.moving]
 
+    items = room_items(spec.room, _rng(seed, "room"))
+    props = [it for it in items if it.name.startswith("prop_")]
+    boxes = _obstacle_boxes(objects, props)
+
     # -- board poses -----------------------------------------------------------------------------------------
     brng = _rng(seed, "board_poses")
-    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng)
+    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes)
     board_motion = BoardMotion(capture_t_s=capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s)
     intr_rng = _rng(seed, "intrinsics_poses")
@@ -350,7 +373,9 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
                 T = board_pose_facing(c.camera, c.T_mocap_cam, uv, intr_rng.uniform(1700.0, 3200.0), board.sheet_mm,
                                       intr_rng, tilt_max_deg=45.0)
                 full, facing, _ = board_view_quality(c.camera, invert_T(c.T_mocap_cam) @ T, board.sheet_mm, 6.0)
-                if full and facing > 0.45 and (T[:3, :3] @ [0, board.sheet_mm[1], 0] + T[:3, 3])[2] > 100:
+                corners_z = (T[:3, :3] @ np.array([[0, 0, 0], [board.sheet_mm[0], 0, 0], [0, board.sheet_mm[1], 0],
+                                                    list(board.sheet_mm) + [0]]).T).T[:, 2] + T[2, 3]
+                if full and facing > 0.45 and corners_z.min() > 100 and _sheet_clear(T, board.sheet_mm, boxes):
                     found = T
                     break
             if found is not None:
@@ -390,8 +415,6 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     _write_mocap(out, spec, objects, board_motion, t_end, seed, no_noise)
 
     # -- images -------------------------------------------------------------------------------------------------
-    items = room_items(spec.room, _rng(seed, "room"))
-    props = [it for it in items if it.name.startswith("prop_")]
     items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
     renderer = renderer_factory(RenderScene(light=spec.light, items=tuple(items)), sz.samples)
     truth_lines = []
