@@ -1,8 +1,9 @@
 # The README's two commands: `make demo` and `make test`. Both create the venv they need.
-PYTHON ?= python3.11
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
-DEMO_OUT ?= demo_out
+DEMO_SIZE ?= demo
+DEMO_OUT ?= demo_out/$(DEMO_SIZE)
 
 .PHONY: demo test venv clean
 
@@ -15,10 +16,10 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 demo: venv
-	$(PY) scripts/demo.py --out $(DEMO_OUT)
+	$(PY) scripts/demo.py --out $(DEMO_OUT) --size $(DEMO_SIZE)
 
 test: venv
 	$(PY) -m pytest -q
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
+	rm -rf $(VENV) demo_out build .pytest_cache

@@ -5,7 +5,7 @@
           -> tune -> annotate -> validate -> report -> scene (.blend)
 
 Every step is the same call a user makes (``multilog_bpy.cli.main``); the demo stops at the first failure
-with that step's exit status. Output goes under ``--out`` (default ``demo_out/``); a rerun reuses a
+with that step's exit status. Output goes under ``--out`` (default ``demo_out/<size>/``); a rerun reuses a
 finished synthetic session and dataset (both are deterministic and resumable).
 """
 
@@ -34,11 +34,11 @@ def step(title: str, argv: list[str]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=REPO / "demo_out")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (default demo_out/<size>)")
     ap.add_argument("--size", default="demo", choices=["tiny", "demo", "full"], help="synthetic studio size")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    out = args.out.resolve()
+    out = (args.out or REPO / "demo_out" / args.size).resolve()
     session = out / "session"
     cal_joint, cal_paper, cal_tuned = out / "calibration.json", out / "calibration_paper.json", out / "tuned.json"
     dataset, blend = out / "dataset", out / "scene.blend"

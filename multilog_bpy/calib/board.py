@@ -50,7 +50,7 @@ def _subpix_window(corners: np.ndarray, cols: int, rows: int, max_half: int) -> 
 
 
 def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "auto",
-                   subpix_half_window: int = 5, upscale: bool = True) -> np.ndarray | None:
+                   subpix_half_window: int = 5) -> np.ndarray | None:
     """Find the inner corners of a cols x rows checkerboard.
 
     Args:
@@ -58,7 +58,6 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         cols, rows: inner corners along the board's x and y.
         detector: one of DETECTORS (see the module docstring).
         subpix_half_window: largest half window of cornerSubPix (px); smaller where squares are small.
-        upscale: 'auto' only: when both detectors fail, try the classic one on the image scaled 2x.
     Returns:
         (cols*rows, 2) float64 px in OpenCV's order, or None when the board is not found.
     """
@@ -78,12 +77,6 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
             return None
     ok, c = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok:
-        if detector == "auto" and upscale and max(gray.shape) <= 4096:
-            # small distant boards: the classic detector on a 2x image finds some that both miss
-            big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
-            c = detect_corners(big, cols, rows, detector="classic", subpix_half_window=2 * subpix_half_window)
-            if c is not None:
-                return (c + 0.5) / 2.0 - 0.5  # pixel centres: u = (u2 + 0.5) / 2 - 0.5
         return None
     # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
     # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)

@@ -154,6 +154,25 @@ def _sheet_clear(T_mocap_marker: np.ndarray, sheet_mm: tuple, boxes: list, margi
     return True
 
 
+def _sheet_visible(cam_pos_mm: np.ndarray, T_mocap_marker: np.ndarray, sheet_mm: tuple, boxes: list) -> bool:
+    """True when the lines of sight from the camera centre to a 5 x 7 grid of sheet points miss every
+    obstacle box (slab test in each box's frame)."""
+    u, v = np.meshgrid(np.linspace(0, sheet_mm[0], 5), np.linspace(0, sheet_mm[1], 7))
+    pts = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1) @ T_mocap_marker[:3, :3].T + T_mocap_marker[:3, 3]
+    for T, lo, hi in boxes:
+        o = (np.asarray(cam_pos_mm, float) - T[:3, 3]) @ T[:3, :3]
+        d = (pts - T[:3, 3]) @ T[:3, :3] - o
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - o) / d, (hi - o) / d
+        t1 = np.where(np.isnan(t1), -np.inf, t1)
+        t2 = np.where(np.isnan(t2), np.inf, t2)
+        tmin = np.minimum(t1, t2).max(axis=1)
+        tmax = np.maximum(t1, t2).min(axis=1)
+        if np.any((tmax >= np.maximum(tmin, 0.0)) & (tmin < 0.999)):
+            return False
+    return True
+
+
 def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tuple, objects: list[SynthObject],
                  half_room: tuple, rng: np.random.Generator, *, boxes: list, uv_frac=(0.15, 0.85),
                  z_range=(500.0, 2200.0), t_rest: float = 0.0, tries: int = 3000) -> list[tuple[int, np.ndarray]]:
@@ -190,7 +209,8 @@ def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tupl
             if any(np.linalg.norm(centre[:2] - xy) < r + 350.0 for xy, r in obj_xy):
                 continue
             full, facing, _ = board_view_quality(cam.camera, invert_T(cam.T_mocap_cam) @ T, sheet, margin_px=12.0)
-            if full and facing > 0.55 and _sheet_clear(T, sheet, boxes):
+            if full and facing > 0.55 and _sheet_clear(T, sheet, boxes) and \
+                    _sheet_visible(cam.T_mocap_cam[:3, 3], T, sheet, boxes):
                 found = T
                 break
         if found is None:
@@ -375,7 +395,8 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
                 full, facing, _ = board_view_quality(c.camera, invert_T(c.T_mocap_cam) @ T, board.sheet_mm, 6.0)
                 corners_z = (T[:3, :3] @ np.array([[0, 0, 0], [board.sheet_mm[0], 0, 0], [0, board.sheet_mm[1], 0],
                                                     list(board.sheet_mm) + [0]]).T).T[:, 2] + T[2, 3]
-                if full and facing > 0.45 and corners_z.min() > 100 and _sheet_clear(T, board.sheet_mm, boxes):
+                if full and facing > 0.45 and corners_z.min() > 100 and _sheet_clear(T, board.sheet_mm, boxes) \
+                        and _sheet_visible(c.T_mocap_cam[:3, 3], T, board.sheet_mm, boxes):
                     found = T
                     break
             if found is not None:
