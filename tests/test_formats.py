@@ -90,3 +90,14 @@ def test_bad_ply(tmp_path):
         read_ply(p)
     with pytest.raises(InputError, match="not found"):
         read_ply(tmp_path / "missing.ply")
+
+
+def test_atomic_writes_get_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    from multilog_bpy.fileio import FILE_MODE, write_json
+
+    write_json(tmp_path / "a.json", {"b": 1})
+    mode = stat.S_IMODE(os.stat(tmp_path / "a.json").st_mode)
+    assert mode == FILE_MODE and mode & stat.S_IRGRP, oct(mode)  # not mkstemp's 0600
