@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from multilog_bpy.camera import Camera  # noqa: E402
-from multilog_bpy.transforms import T_from_euler, invert_T, make_T  # noqa: E402
+from multilog_bpy.transforms import T_from_euler, invert_T, look_at  # noqa: E402
 
 
 def demo_objects():
@@ -52,12 +52,7 @@ def demo_objects():
 def demo_camera() -> tuple[Camera, np.ndarray]:
     """The camera and its T_cam_world: 3.5 m up, 3.5 m back, looking at the floor centre."""
     cam = Camera("cam0", 1296, 1024, np.array([[1100.0, 0, 647.5], [0, 1100.0, 511.5], [0, 0, 1]]))
-    eye, target = np.array([0.0, -3500.0, 3500.0]), np.zeros(3)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return cam, invert_T(make_T(np.stack([x, y, z], 1), eye))
+    return cam, invert_T(look_at([0.0, -3500.0, 3500.0], [0.0, 0.0, 0.0]))
 
 
 def demo_jobs(n: int, seed: int = 0):

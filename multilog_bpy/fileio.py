@@ -60,6 +60,17 @@ def write_json(path: str | Path, obj, *, indent: int | None = 2) -> None:
     atomic_write_text(path, dumps_json(obj, indent=indent))
 
 
+def read_bytes(path: str | Path, what: str = "file") -> bytes:
+    """The bytes of ``path``; a missing or unreadable file raises InputError naming it as ``what``."""
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{what} not found", path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read {what}: {exc}", path) from None
+
+
 def read_json(path: str | Path):
     """Read a JSON file; a missing or malformed file raises InputError naming it."""
     path = Path(path)

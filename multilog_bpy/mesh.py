@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FormatError, InputError
-from .fileio import atomic_path
+from .fileio import atomic_path, read_bytes
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
@@ -81,12 +81,7 @@ def read_ply(path: str | Path) -> Mesh:
     ``vertex_index``); polygons are fan-triangulated. Raises FormatError naming the file on bad input.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError("mesh file not found", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read mesh: {exc}", path) from None
+    data = read_bytes(path, "mesh file")
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise FormatError("not a PLY file (missing 'ply' magic or 'end_header')", path)

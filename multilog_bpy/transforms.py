@@ -179,6 +179,32 @@ def T_from_rotvec(rotvec_rad, t_mm=None) -> np.ndarray:
     return _rot_to_T(Rotation.from_rotvec(r), t_mm)
 
 
+def look_at(eye_mm, target_mm, up=(0.0, 0.0, 1.0), roll_deg: float = 0.0) -> np.ndarray:
+    """``T_world_cam (4, 4)`` of an OpenCV camera at ``eye_mm (3,)`` looking at ``target_mm (3,)`` (world, mm).
+
+    The camera's z axis points at the target, its x axis is ``z x up`` (image x to the right for a level
+    camera), y = z x x (image down). Where ``up`` is (anti)parallel to the viewing direction, x falls back
+    to the world x axis (or, if that is parallel too, the world y axis). ``roll_deg`` then rotates the
+    camera about its own optical axis (right-handed about +z).
+    """
+    eye, target = np.asarray(eye_mm, dtype=np.float64), np.asarray(target_mm, dtype=np.float64)
+    z = target - eye
+    n = np.linalg.norm(z)
+    if not n > 0.0:
+        raise GeometryError("look_at: the eye and the target coincide")
+    z /= n
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        x = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = x - z * (x @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = make_T(np.stack([x, y, z], 1), eye)
+    if roll_deg:
+        T = T @ T_from_rotvec([0.0, 0.0, np.radians(roll_deg)])
+    return T
+
+
 def rotvec_from_T(T) -> np.ndarray:
     """Axis-angle vector (radians) of the rotation of ``T``."""
     R = as_rotation_matrix(np.asarray(T, dtype=np.float64)[..., :3, :3])

@@ -86,3 +86,35 @@ def test_blender_camera_frame_change():
     np.testing.assert_allclose(T_w_b[:3, 1], -T_w_c[:3, 1])
     np.testing.assert_allclose(tf.blender_to_opencv_cam(T_w_b), T_w_c)
     assert tf.T_from_list(tf.T_to_list(T_w_c)).tolist() == T_w_c.tolist()
+
+
+def test_look_at_hand_derived():
+    # Eye 1000 mm behind the origin along -y, level with it: z = +y, x = z x up = y x z = +x, y = z x x = -z.
+    T = tf.look_at([0.0, -1000.0, 0.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(T, [[1, 0, 0, 0], [0, 0, 1, -1000], [0, -1, 0, 0], [0, 0, 0, 1]], atol=1e-15)
+    # Looking down at 45 deg from (0, -3, 3) m: z = (0, 1, -1)/sqrt2, x = (1, 0, 0), y = z x x = (0, -1, -1)/sqrt2.
+    s = np.sqrt(0.5)
+    T = tf.look_at([0.0, -3000.0, 3000.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(T[:3, :3], [[1, 0, 0], [0, -s, s], [0, -s, -s]], atol=1e-15)
+    np.testing.assert_allclose(T[:3, 3], [0, -3000, 3000])
+    # The target lies on the optical axis, in front: camera coordinates (0, 0, distance).
+    np.testing.assert_allclose(tf.transform_points(tf.invert_T(T), [[0, 0, 0]]), [[0, 0, 3000 * np.sqrt(2)]],
+                               atol=1e-9)
+    # A Y-up world: eye on +z looking at the origin, up = +y: z = -z_w, x = z x up = (-z_w) x y_w = +x_w.
+    T = tf.look_at([0.0, 0.0, 500.0], [0.0, 0.0, 0.0], up=(0, 1, 0))
+    np.testing.assert_allclose(T[:3, :3], [[1, 0, 0], [0, -1, 0], [0, 0, -1]], atol=1e-15)
+
+
+def test_look_at_roll_and_degenerate_up():
+    T0 = tf.look_at([0.0, -1000.0, 0.0], [0.0, 0.0, 0.0])
+    T = tf.look_at([0.0, -1000.0, 0.0], [0.0, 0.0, 0.0], roll_deg=90.0)
+    # Rolling +90 deg about the optical axis: the new x is the old y, the new y the old -x; z unchanged.
+    np.testing.assert_allclose(T[:3, 0], T0[:3, 1], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 1], -T0[:3, 0], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 2:], T0[:3, 2:], atol=1e-12)
+    # Straight down (up parallel to the view): x falls back to world x, y = z x x = (0, 0, -1) x (1, 0, 0) = -y_w.
+    T = tf.look_at([0.0, 0.0, 3000.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(T[:3, :3], [[1, 0, 0], [0, -1, 0], [0, 0, -1]], atol=1e-15)
+    tf.validate_T(tf.look_at([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], up=(1, 0, 0)))
+    with pytest.raises(GeometryError):
+        tf.look_at([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..camera import Camera
-from ..transforms import T_from_euler, invert_T, make_T
+from ..transforms import T_from_euler, invert_T, look_at, make_T
 from .board import grid_orderings
 from .intrinsics import board_grid_mm
 from .localize import BoardView, board_points_mocap
@@ -41,17 +41,6 @@ class SimRig:
     rows: int
     square_mm: float
     views: dict
-
-
-def look_at(center_mm, target_mm, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """T_mocap_cam (OpenCV camera: z toward the target, y down) for a camera at ``center_mm``."""
-    c, t = np.asarray(center_mm, float), np.asarray(target_mm, float)
-    z = t - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_T(np.stack([x, y, z], 1), c)
 
 
 def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 5000.0, height_mm: float = 2800.0,

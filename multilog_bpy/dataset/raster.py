@@ -1,4 +1,4 @@
-"""A small CPU z-buffer rasteriser producing :class:`ImageRender` (no bpy).
+"""Instance masks and depth as :class:`ImageRender`, on the core z-buffer (:mod:`multilog_bpy.raster`; no bpy).
 
 It stands in for the Blender renderer where Blender is not wanted (tests, quick previews, the
 ``--renderer numpy`` option): every triangle whose vertices are all in front of the near plane is filled
@@ -7,8 +7,9 @@ at the pixel centres it covers (integer coordinates, OpenCV convention), depth i
 window of an enlarged canvas (``canvas_factor`` x the image, centred on it, as bop_toolkit's
 ``calc_gt_info.py``), so ``px_count_all`` and ``bbox_obj`` are truncation-free.
 
-Limits: pinhole cameras only (no distortion, no skew beyond K[0, 1]); triangles crossing the near plane
-are skipped (logged), which is only an issue for objects touching the camera.
+Limits: pinhole cameras only (the amodal canvas reaches far outside the image, where a distortion model
+means nothing); triangles crossing the near plane are skipped (logged), which is only an issue for objects
+touching the camera.
 """
 
 from __future__ import annotations
@@ -20,10 +21,14 @@ import numpy as np
 
 from ..camera import Camera
 from ..mesh import Mesh
+from ..raster import fill, project_faces, select_faces, to_camera
 from .gt_info import inclusive_bbox_from_mask
 from .types import ImageRender, InstanceRender
 
 log = logging.getLogger(__name__)
+
+EDGE_TOL = 1e-9
+"""Pixel centres this far (in barycentric weight) outside a triangle still count as inside."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,40 +38,6 @@ class RasterObject:
     name: str
     obj_id: int
     mesh: Mesh
-
-
-def _raster_window(uv: np.ndarray, z: np.ndarray, faces: np.ndarray, x0: int, y0: int, w: int, h: int):
-    """Z-buffer of triangles over the window [x0, x0+w) x [y0, y0+h) (image px). Returns (h, w) float64,
-    +inf where empty."""
-    zbuf = np.full((h, w), np.inf)
-    inv_z = 1.0 / z
-    for f in faces:
-        p = uv[f]
-        xmin = max(int(np.ceil(p[:, 0].min())), x0)
-        xmax = min(int(np.floor(p[:, 0].max())), x0 + w - 1)
-        ymin = max(int(np.ceil(p[:, 1].min())), y0)
-        ymax = min(int(np.floor(p[:, 1].max())), y0 + h - 1)
-        if xmin > xmax or ymin > ymax:
-            continue
-        (ax, ay), (bx, by), (cx, cy) = p
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if abs(area) < 1e-12:
-            continue
-        xs = np.arange(xmin, xmax + 1, dtype=np.float64)
-        ys = np.arange(ymin, ymax + 1, dtype=np.float64)[:, None]
-        # Barycentric weights of the vertices opposite each edge.
-        w0 = ((bx - xs) * (cy - ys) - (by - ys) * (cx - xs)) / area
-        w1 = ((cx - xs) * (ay - ys) - (cy - ys) * (ax - xs)) / area
-        w2 = 1.0 - w0 - w1
-        eps = -1e-9
-        inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps)
-        if not inside.any():
-            continue
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = 1.0 / (w0 * inv_z[f[0]] + w1 * inv_z[f[1]] + w2 * inv_z[f[2]])
-        sub = zbuf[ymin - y0:ymax - y0 + 1, xmin - x0:xmax - x0 + 1]
-        np.minimum(sub, np.where(inside, depth, np.inf), out=sub)
-    return zbuf
 
 
 def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_instance: dict[str, np.ndarray],
@@ -87,7 +58,7 @@ def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_ins
     """
     if not camera.is_pinhole:
         raise ValueError(f"camera {camera.name!r}: the rasteriser needs a pinhole camera")
-    W, H, K = camera.width, camera.height, camera.K
+    W, H = camera.width, camera.height
     pad = (canvas_factor - 1) // 2
     cx0, cy0, cw, ch = -pad * W, -pad * H, canvas_factor * W, canvas_factor * H
     names = sorted(T_cam_obj_by_instance)
@@ -95,26 +66,22 @@ def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_ins
     for name in names:
         obj = objects[name]
         T = np.asarray(T_cam_obj_by_instance[name], dtype=np.float64)
-        v = obj.mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
-        faces = obj.mesh.faces
-        front = v[:, 2] > near_mm
-        keep = front[faces].all(axis=1)
-        if not keep.all():
+        v = to_camera(obj.mesh, T)
+        faces = select_faces(camera, v, obj.mesh.faces, near_mm=near_mm, cull=False)
+        if len(faces) < len(obj.mesh.faces):
             log.debug("%s: %d triangle(s) cross the near plane (%.1f mm) and are skipped", name,
-                      int((~keep).sum()), near_mm)
-        faces = faces[keep]
+                      len(obj.mesh.faces) - len(faces), near_mm)
         mask_canvas = None
         if len(faces):
-            z = np.where(front, v[:, 2], 1.0)
-            x, y = v[:, 0] / z, v[:, 1] / z
-            uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], -1)
+            uv, inv_z = project_faces(camera, v, faces)
             used = np.unique(faces)
             wx0 = max(int(np.ceil(uv[used, 0].min())), cx0)
             wx1 = min(int(np.floor(uv[used, 0].max())), cx0 + cw - 1)
             wy0 = max(int(np.ceil(uv[used, 1].min())), cy0)
             wy1 = min(int(np.floor(uv[used, 1].max())), cy0 + ch - 1)
             if wx0 <= wx1 and wy0 <= wy1:
-                zwin = _raster_window(uv, z, faces, wx0, wy0, wx1 - wx0 + 1, wy1 - wy0 + 1)
+                zwin = np.full((wy1 - wy0 + 1, wx1 - wx0 + 1), np.inf)
+                fill(uv, inv_z, faces, zwin, origin=(wx0, wy0), edge_tol=EDGE_TOL)
                 mask_canvas = (np.isfinite(zwin), wx0, wy0, zwin)
         depth_img = np.full((H, W), np.inf)
         if mask_canvas is None:

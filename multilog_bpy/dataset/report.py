@@ -20,9 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
 from ..fileio import atomic_write_text
-from .validate import RGB_EXTS, find_scenes
+from .validate import RGB_EXTS, require_scenes
 
 log = logging.getLogger(__name__)
 
@@ -132,11 +131,7 @@ def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | Non
 def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     """The report's HTML text for the dataset folder ``dataset``."""
     root = Path(dataset)
-    if not root.is_dir():
-        raise InputError("not a folder", root)
-    scenes = find_scenes(root)
-    if not scenes:
-        raise InputError("no BOP scene (<split>/<6 digits>/scene_gt.json) found", root)
+    scenes = require_scenes(root)
     info = _read(root / "dataset_info.json") or {}
     stats = _read(root / "stats.json")
     rep = _read(root / "report.json")

@@ -100,17 +100,23 @@ def find_scenes(root: Path) -> list[Path]:
     return out
 
 
+def require_scenes(root: Path) -> list[Path]:
+    """:func:`find_scenes`, raising InputError if ``root`` is not a folder or holds no scene."""
+    if not root.is_dir():
+        raise InputError("not a folder", root)
+    scenes = find_scenes(root)
+    if not scenes:
+        raise InputError("no BOP scene (<split>/<6 digits>/scene_gt.json) found", root)
+    return scenes
+
+
 def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
     """Validate the dataset at ``root``. Returns ``{"images": int, "instances": int, "violations": [str]}``.
 
     Raises InputError if ``root`` is not a folder or holds no scene.
     """
     root = Path(root)
-    if not root.is_dir():
-        raise InputError("not a folder", root)
-    scenes = find_scenes(root)
-    if not scenes:
-        raise InputError("no BOP scene (<split>/<6 digits>/scene_gt.json) found", root)
+    scenes = require_scenes(root)
     problems: list[str] = []
 
     def rel(p: Path) -> str:

@@ -12,6 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import FormatError, InputError
+from ..fileio import read_bytes
 
 log = logging.getLogger(__name__)
 
@@ -21,13 +22,7 @@ LENGTH_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 def read_text(path: str | Path) -> str:
     """The file's text (UTF-8, BOM stripped; Latin-1 as fallback), line endings normalised to ``\\n``."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError("mocap file not found", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read mocap file: {exc}", path) from None
+    data = read_bytes(path, "mocap file")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:

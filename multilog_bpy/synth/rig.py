@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
-from ..transforms import T_from_rotvec, make_T
+from ..transforms import look_at
 from .spec import CameraRigSpec, RoomSpec
 
 WALL_INSET_MM = 300.0
@@ -37,21 +37,6 @@ class RigCamera:
     @property
     def name(self) -> str:
         return self.camera.name
-
-
-def look_at(position_mm, target_mm, roll_deg: float = 0.0) -> np.ndarray:
-    """``T_world_cam (4, 4)`` of an OpenCV camera at ``position_mm`` looking at ``target_mm`` (world Z up;
-    image x to the right, y down), rolled by ``roll_deg`` about its optical axis."""
-    p, q = np.asarray(position_mm, float), np.asarray(target_mm, float)
-    z = q - p
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-9:
-        x = np.array([1.0, 0.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = make_T(np.stack([x, y, z], 1), p)
-    return T @ T_from_rotvec([0.0, 0.0, np.radians(roll_deg)])
 
 
 def mount_positions(n: int, room: RoomSpec) -> np.ndarray:

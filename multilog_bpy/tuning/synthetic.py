@@ -18,7 +18,7 @@ import numpy as np
 from ..camera import Camera
 from ..mesh import Mesh
 from ..mocap.trajectory import Trajectory
-from ..transforms import T_from_euler, invert_T, make_T
+from ..transforms import T_from_euler, invert_T, look_at  # noqa: F401  (look_at: re-exported for callers)
 from .objective import MaskObservation, TrackedObject
 from .silhouette import prepare_mesh, subdivide
 
@@ -48,17 +48,6 @@ def pallet_mesh() -> Mesh:
     deck = box_mesh((1200, 800, 44), (0, 0, 50))
     runners = [box_mesh((1200, 145, 100), (0, y, -22)) for y in (-327.5, 0.0, 327.5)]
     return merge_meshes(deck, *runners)
-
-
-def look_at(eye_mm, target_mm, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """``T_mocap_cam (4, 4)`` of an OpenCV camera at ``eye_mm`` looking at ``target_mm`` (z-up world)."""
-    eye, target = np.asarray(eye_mm, float), np.asarray(target_mm, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_T(np.stack([x, y, z], 1), eye)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,172 @@
+"""The core's one z-buffer triangle rasteriser (numpy only, no bpy).
+
+Steps, each usable alone: :func:`to_camera` (model -> OpenCV camera frame), :func:`select_faces` (near
+plane, distortion fold-back, back faces), :func:`project_faces` (vertices through the full camera model,
+``Camera.project``: OpenCV distortion included) and :func:`fill` (z-buffer the projected triangles into a
+depth image or a window of a larger canvas). :func:`depth_image` chains them for one mesh over the image.
+
+Triangles are filled at the pixel centres (integer coordinates, OpenCV convention) inside their projected
+straight-edged outline: exact for a pinhole, accurate to a small fraction of a pixel under distortion when
+triangle edges are short on screen. Depth is the camera z, interpolated as 1/z over the projected triangle
+(exact for a pinhole, where 1/z is affine in the image of a plane).
+
+Users: :mod:`multilog_bpy.synth.raster` (truth and hand masks, distorted cameras) and
+:mod:`multilog_bpy.dataset.raster` (``ImageRender`` on an enlarged amodal canvas, ``--renderer numpy``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera
+from .mesh import Mesh
+
+NEAR_MM = 50.0
+"""Default near plane (mm): triangles with a vertex at or behind it are skipped."""
+
+
+def to_camera(mesh: Mesh, T_cam_obj: np.ndarray) -> np.ndarray:
+    """``(N, 3) float64`` vertices of ``mesh`` in the camera frame (mm); ``T_cam_obj (4, 4)``: model -> camera."""
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    return mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
+
+
+def monotonic_radius(camera: Camera, r_max: float = 5.0) -> float:
+    """Largest undistorted radius (normalised, x/z) up to which the radial distortion ``r (1 + k1 r^2 +
+    k2 r^4 + k3 r^6) / (1 + k4 r^2 + ...)`` keeps increasing; beyond it, points fold back into the image."""
+    d = np.zeros(8)
+    d[:min(8, camera.dist.size)] = camera.dist[:8]
+    k1, k2, _, _, k3, k4, k5, k6 = d
+    r = np.linspace(0.0, r_max, 20001)
+    r2 = r * r
+    rd = r * (1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3) / (1 + k4 * r2 + k5 * r2 ** 2 + k6 * r2 ** 3)
+    bad = np.nonzero(np.diff(rd) <= 0)[0]
+    return float(r[bad[0]]) if bad.size else float("inf")
+
+
+def select_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray, *, near_mm: float = NEAR_MM,
+                 cull: bool = True) -> np.ndarray:
+    """The rows of ``faces (F, 3) int`` worth filling: all three vertices beyond ``near_mm`` (camera z), for a
+    distorted camera inside :func:`monotonic_radius`, and with ``cull`` facing the camera (counter-clockwise
+    seen from outside, i.e. the outward normal points at the camera)."""
+    v = v_cam_mm
+    faces = faces[np.all(v[faces][:, :, 2] > near_mm, axis=1)]
+    if not camera.is_pinhole and len(faces):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.hypot(v[:, 0], v[:, 1]) / v[:, 2]
+        faces = faces[np.all(r[faces] < monotonic_radius(camera), axis=1)]
+    if cull and len(faces):
+        t = v[faces]
+        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        faces = faces[np.einsum("ij,ij->i", n, t[:, 0]) < 0]
+    return faces
+
+
+def project_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project the vertices used by ``faces`` (all in front of the camera).
+
+    Returns ``uv_px (N, 2) float64`` (NaN for unused vertices) and ``inv_z (N,) float64`` (1 / camera z in
+    1/mm, 0 for unused vertices), both indexed like ``v_cam_mm``.
+    """
+    v = v_cam_mm
+    used = np.unique(faces)
+    uv = np.full((len(v), 2), np.nan)
+    inv_z = np.zeros(len(v))
+    if used.size:
+        uv[used], _ = camera.project(v[used])
+        inv_z[used] = 1.0 / v[used, 2]
+    return uv, inv_z
+
+
+def _weights(a, b, c, area, px, py, tol: float):
+    """Barycentric weights of vertices a, b, c (``(..., 2)`` px, signed doubled ``area``) at pixel centres
+    ``(px, py)`` (broadcast), and whether each centre is inside (all weights >= ``tol``)."""
+    ax, ay, bx, by, cx, cy = a[..., 0], a[..., 1], b[..., 0], b[..., 1], c[..., 0], c[..., 1]
+    w0 = ((bx - px) * (cy - py) - (by - py) * (cx - px)) / area
+    w1 = ((cx - px) * (ay - py) - (cy - py) * (ax - px)) / area
+    w2 = 1.0 - w0 - w1
+    return w0, w1, w2, (w0 >= tol) & (w1 >= tol) & (w2 >= tol)
+
+
+def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray, *, origin: tuple = (0, 0),
+         edge_tol: float = 0.0, chunk: int = 1 << 21, big_px: int = 256) -> None:
+    """Z-buffer triangles into ``zbuf`` in place (keeps the minimum camera z, mm).
+
+    Args:
+        uv: (N, 2) float64 pixel coordinates of the vertices; inv_z: (N,) float64 their 1 / z (1/mm).
+        faces: (F, 3) int, indices into uv / inv_z.
+        zbuf: (h, w) float64 covering pixels ``[x0, x0 + w) x [y0, y0 + h)`` with ``origin = (x0, y0)`` (the
+            image itself by default; a window of an enlarged canvas may start at negative pixels).
+        edge_tol: a pixel centre is inside when all barycentric weights are >= ``-edge_tol``.
+        chunk: about how many (triangle, pixel of its box) pairs to evaluate at once (bounds memory).
+        big_px: triangles whose pixel box is larger are filled one by one (one broadcast each, no sort);
+            the smaller ones all together. Both paths compute the same numbers; this only sets the speed.
+    """
+    h, w = zbuf.shape
+    ox, oy = int(origin[0]), int(origin[1])
+    tri = uv[faces]                                             # (F, 3, 2)
+    lo = np.ceil(tri.min(axis=1))
+    lo[:, 0] = np.maximum(lo[:, 0], ox)
+    lo[:, 1] = np.maximum(lo[:, 1], oy)
+    lo = lo.astype(np.int64)
+    hi = np.floor(tri.max(axis=1)).astype(np.int64)
+    hi[:, 0] = np.minimum(hi[:, 0], ox + w - 1)
+    hi[:, 1] = np.minimum(hi[:, 1], oy + h - 1)
+    bw, bh = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    keep = (bw > 0) & (bh > 0)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    keep &= np.abs(area) > 1e-12
+    tol = -float(edge_tol)
+    big = keep & (bw * bh > big_px)
+    for f in np.nonzero(big)[0]:                                # large on screen: one broadcast each
+        px = np.arange(lo[f, 0], hi[f, 0] + 1, dtype=np.float64)
+        py = np.arange(lo[f, 1], hi[f, 1] + 1, dtype=np.float64)[:, None]
+        w0, w1, w2, inside = _weights(a[f], b[f], c[f], area[f], px, py, tol)
+        if not inside.any():
+            continue
+        i0, i1, i2 = faces[f]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = 1.0 / (w0 * inv_z[i0] + w1 * inv_z[i1] + w2 * inv_z[i2])
+        sub = zbuf[lo[f, 1] - oy:hi[f, 1] - oy + 1, lo[f, 0] - ox:hi[f, 0] - ox + 1]
+        np.minimum(sub, np.where(inside, d, np.inf), out=sub)
+    ids = np.nonzero(keep & ~big)[0]                            # small: vectorised over (triangle, pixel)
+    if not ids.size:
+        return
+    n_px = (bw * bh)[ids]
+    bounds = np.concatenate([[0], np.cumsum(n_px)])
+    starts = np.searchsorted(bounds, np.arange(0, bounds[-1], chunk), side="right") - 1
+    cuts = list(starts) + [len(ids)]
+    for s0, s1 in zip(cuts[:-1], cuts[1:]):
+        if s1 <= s0:
+            continue
+        sel = ids[s0:s1]
+        cnt = n_px[s0:s1]
+        t = np.repeat(np.arange(len(sel)), cnt)
+        local = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        f = sel[t]
+        xs = lo[f, 0] + local % bw[f]
+        ys = lo[f, 1] + local // bw[f]
+        w0, w1, w2, inside = _weights(a[f], b[f], c[f], area[f], xs.astype(np.float64), ys.astype(np.float64), tol)
+        if not inside.any():
+            continue
+        fi = faces[f[inside]]
+        d = 1.0 / (w0[inside] * inv_z[fi[:, 0]] + w1[inside] * inv_z[fi[:, 1]] + w2[inside] * inv_z[fi[:, 2]])
+        xs, ys = xs[inside] - ox, ys[inside] - oy
+        order = np.argsort(-d, kind="stable")                   # the nearest is written last and wins
+        xs, ys, d = xs[order], ys[order], d[order]
+        cur = zbuf[ys, xs]
+        better = d < cur
+        zbuf[ys[better], xs[better]] = d[better]
+
+
+def depth_image(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: float = NEAR_MM,
+                cull: bool = True, edge_tol: float = 0.0) -> np.ndarray:
+    """``(H, W) float64`` camera z (mm, inf where empty) of one mesh at ``T_cam_obj`` (model -> camera)."""
+    v = to_camera(mesh, T_cam_obj)
+    zbuf = np.full((camera.height, camera.width), np.inf)
+    faces = select_faces(camera, v, mesh.faces, near_mm=near_mm, cull=cull)
+    if len(faces):
+        uv, inv_z = project_faces(camera, v, faces)
+        fill(uv, inv_z, faces, zbuf, edge_tol=edge_tol)
+    return zbuf
