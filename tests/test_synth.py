@@ -311,6 +311,54 @@ def test_hand_masks_are_ragged_within_three_pixels():
     assert np.percentile(np.abs(sd[diff]), 50) >= 0.5         # ... and does wander
 
 
+def test_hand_masks_are_unbiased_and_smooth():
+    """A careful annotator: no offset at zero wobble, no area bias on average, the edge error smooth along
+    the contour (neighbouring edge pixels off by nearly the same amount, not a per-pixel wobble)."""
+    rng = np.random.default_rng(1)
+    bias, jumps = [], []
+    for _ in range(20):
+        truth = np.zeros((300, 300), bool)
+        box = cv2.boxPoints(((150 + rng.uniform(), 150 + rng.uniform()), (100, 70), rng.uniform(0, 180)))
+        cv2.fillPoly(truth.view(np.uint8), [np.round(box).astype(np.int32)], 1)
+        assert np.array_equal(hand_drawn_mask(truth, rng, wobble_px=0.0), truth)
+        m = hand_drawn_mask(truth, rng)
+        bias.append((int(m.sum()) - int(truth.sum())) / truth.sum())
+        # signed edge offset along the true contour: + where the mask grew, - where it shrank
+        c = cv2.findContours(truth.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0][0].reshape(-1, 2)
+        sd_m = signed_distance(m)[c[:, 1], c[:, 0]]
+        jumps.append(np.abs(np.diff(sd_m)).mean())
+    assert abs(np.mean(bias)) < 0.01
+    assert np.mean(jumps) < 0.25                              # ~0.1 here; a 2 px-correlated wobble gives ~0.43
+
+
+def test_demo_board_plan_gives_every_camera_eight_detectable_views(tmp_path, monkeypatch):
+    """The demo size plans its board captures so that every camera sees >= 8 boards a detector finds."""
+    from multilog_bpy.synth import studio
+
+    got = {}
+    plan = studio._board_poses
+
+    def spy(cams, board, *args, **kw):
+        got.update(cams=cams, board=board, boxes=kw["boxes"], min_px=kw["min_px"], poses=plan(cams, board, *args, **kw))
+        return got["poses"]
+
+    class Planned(Exception):
+        pass
+
+    def no_render(scene, samples):
+        raise Planned
+
+    monkeypatch.setattr(studio, "_board_poses", spy)
+    with pytest.raises(Planned):
+        generate(load_studio(STUDIO), tmp_path / "demo", size="demo", seed=0, renderer_factory=no_render,
+                 progress=False)
+    assert len(got["poses"]) <= 40
+    for cam in got["cams"]:
+        n = sum(studio.board_detectable(cam, T, got["board"].sheet_mm, got["boxes"], min_px=got["min_px"])
+                for _, T in got["poses"])
+        assert n >= 8, cam.name
+
+
 def test_models_have_real_shape_and_size():
     pallet = make_model("pallet")
     lo, hi = pallet.bounds_mm

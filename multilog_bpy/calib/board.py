@@ -12,7 +12,9 @@ orderings are listed as well: they fit a board seen from behind and are rejected
 Detector: ``"classic"`` is ``findChessboardCorners`` + ``cornerSubPix`` (what the OpenCV reference figures of
 ``/work/shared/data/opencv-left`` used, and ~20x faster than SB); ``"sb"`` is ``findChessboardCornersSB``
 with ``CALIB_CB_ACCURACY``, then ``cornerSubPix``; ``"auto"`` tries classic, then SB (which finds the small,
-distant boards that the classic detector misses).
+distant boards that the classic detector misses). Corners are refined in two cornerSubPix passes (a coarse
+wide window, then OpenCV's usual 5 px one) and a grid with a corner off its neighbours' smooth grid is
+rejected (:func:`grid_is_regular`).
 """
 
 from __future__ import annotations
@@ -49,15 +51,57 @@ def _subpix_window(corners: np.ndarray, cols: int, rows: int, max_half: int) -> 
     return int(max(2, min(max_half, int(0.4 * min(d)))))
 
 
+CLASSIC_FLAGS = (cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK,
+                 cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK)
+"""findChessboardCorners flags, tried in turn: the usual ones, then without NORMALIZE_IMAGE (the whole
+image's histogram equalisation loses mid-sized boards in a bright hall: demo studio, boards of 100-200 px
+against a light floor are found only without it)."""
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+
+
+def _refine(gray: np.ndarray, c: np.ndarray, cols: int, rows: int, half_window: int, coarse_half_window: int):
+    """cornerSubPix in two passes: a coarse one with a wide window (0.4 x the corner spacing, up to
+    ``coarse_half_window``) that pulls corners found several px off (close-up boards with 35-45 px squares:
+    the classic detector leaves single corners 7-9 px off, out of reach of a 5 px window), then the fine
+    pass with up to ``half_window`` (OpenCV's usual (5, 5), which the reference figures of
+    ``/work/shared/data/opencv-left`` used; it converges to the same corner from anywhere in its reach)."""
+    c = c.reshape(-1, 1, 2).astype(np.float32)
+    coarse = _subpix_window(c.reshape(-1, 2), cols, rows, coarse_half_window)
+    fine = _subpix_window(c.reshape(-1, 2), cols, rows, half_window)
+    if coarse > fine:
+        c = cv2.cornerSubPix(gray, c, (coarse, coarse), (-1, -1), SUBPIX_CRITERIA)
+    c = cv2.cornerSubPix(gray, c, (fine, fine), (-1, -1), SUBPIX_CRITERIA)
+    return c.reshape(-1, 2).astype(np.float64)
+
+
+def grid_is_regular(corners: np.ndarray, cols: int, rows: int, *, tol_px: float = 3.0,
+                    tol_frac: float = 0.3) -> bool:
+    """False when a corner sits off the smooth grid its neighbours span: the second difference along a row
+    or column (``c[i-1] - 2 c[i] + c[i+1]``, small under perspective and lens distortion) exceeds
+    ``max(tol_px, tol_frac x the local spacing)``. Catches single corners a detector put on the wrong edge
+    (seen: 8 px off on very oblique boards), which would otherwise enter the calibration as outliers."""
+    g = corners.reshape(rows, cols, 2)
+    for a in (g, g.transpose(1, 0, 2)):
+        if a.shape[1] < 3:
+            continue
+        d2 = np.linalg.norm(a[:, :-2] - 2 * a[:, 1:-1] + a[:, 2:], axis=-1)
+        spacing = 0.5 * (np.linalg.norm(a[:, 1:-1] - a[:, :-2], axis=-1) + np.linalg.norm(a[:, 2:] - a[:, 1:-1], axis=-1))
+        if np.any(d2 > np.maximum(tol_px, tol_frac * spacing)):
+            return False
+    return True
+
+
 def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "auto",
-                   subpix_half_window: int = 5) -> np.ndarray | None:
+                   subpix_half_window: int = 5, coarse_half_window: int = 12) -> np.ndarray | None:
     """Find the inner corners of a cols x rows checkerboard.
 
     Args:
         image: (H, W) uint8 grayscale or (H, W, 3) BGR image.
         cols, rows: inner corners along the board's x and y.
         detector: one of DETECTORS (see the module docstring).
-        subpix_half_window: largest half window of cornerSubPix (px); smaller where squares are small.
+        subpix_half_window: largest half window of the fine cornerSubPix pass (px); smaller where squares
+            are small.
+        coarse_half_window: largest half window of the coarse pass before it (0.4 x the corner spacing).
     Returns:
         (cols*rows, 2) float64 px in OpenCV's order, or None when the board is not found.
     """
@@ -66,13 +110,14 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     size = (int(cols), int(rows))
     if detector in ("auto", "classic"):
-        ok, c = cv2.findChessboardCorners(
-            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
-        if ok:
-            win = _subpix_window(c.reshape(-1, 2), cols, rows, subpix_half_window)
-            c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1),
-                                 (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001))
-            return c.reshape(-1, 2).astype(np.float64)
+        for flags in CLASSIC_FLAGS:
+            ok, c = cv2.findChessboardCorners(gray, size, flags=flags)
+            if not ok:
+                continue
+            c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
+            if grid_is_regular(c, cols, rows):
+                return c
+            log.debug("classic detector: irregular grid")
         if detector == "classic":
             return None
     ok, c = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE)
@@ -80,10 +125,11 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         return None
     # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
     # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)
-    c = c.reshape(-1, 1, 2).astype(np.float32)
-    win = _subpix_window(c.reshape(-1, 2), cols, rows, subpix_half_window)
-    c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001))
-    return c.reshape(-1, 2).astype(np.float64)
+    c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
+    if not grid_is_regular(c, cols, rows):
+        log.debug("SB detector: irregular grid (a corner off its neighbours' grid), dropped")
+        return None
+    return c
 
 
 def grid_orderings(cols: int, rows: int, *, mirrors: bool = True) -> list[tuple[str, np.ndarray]]:

@@ -173,32 +173,85 @@ def _sheet_visible(cam_pos_mm: np.ndarray, T_mocap_marker: np.ndarray, sheet_mm:
     return True
 
 
+DETECT_MAX_ANGLE_DEG = 45.0
+"""A board view counts as detectable when it faces the camera within this angle ..."""
+DETECT_MIN_PX = 80.0
+"""... its sheet's shorter side spans at least this many pixels (squares >= ~11 px), it lies fully in the
+image and no obstacle hides it."""
+
+
+def _sheet_corners_px(camera, T_cam_marker: np.ndarray, sheet_mm: tuple) -> np.ndarray:
+    """The sheet's four corners (4, 2) px (marker-frame order (0,0), (w,0), (w,h), (0,h))."""
+    w, h = sheet_mm
+    pts = np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], float) @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
+    uv, _ = camera.project(pts)
+    return uv
+
+
+def board_detectable(cam: RigCamera, T_mocap_marker: np.ndarray, sheet_mm: tuple, boxes: list, *,
+                     max_angle_deg: float = DETECT_MAX_ANGLE_DEG, min_px: float = DETECT_MIN_PX) -> bool:
+    """True when a detector can be expected to find the board in ``cam``'s image: fully inside (12 px
+    margin), its front facing the camera within ``max_angle_deg``, its sheet's sides spanning >= ``min_px``
+    and unoccluded by the objects and props (``boxes``)."""
+    T_cm = invert_T(cam.T_mocap_cam) @ T_mocap_marker
+    full, facing, _ = board_view_quality(cam.camera, T_cm, sheet_mm, margin_px=12.0)
+    if not full or facing < np.cos(np.radians(max_angle_deg)):
+        return False
+    uv = _sheet_corners_px(cam.camera, T_cm, sheet_mm)
+    sides = np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1)
+    if not np.all(np.isfinite(sides)) or sides.min() < min_px:
+        return False
+    return _sheet_visible(cam.T_mocap_cam[:3, 3], T_mocap_marker, sheet_mm, boxes)
+
+
 def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tuple, objects: list[SynthObject],
-                 half_room: tuple, rng: np.random.Generator, *, boxes: list, uv_frac=(0.15, 0.85),
-                 z_range=(500.0, 2200.0), t_rest: float = 0.0, tries: int = 3000) -> list[tuple[int, np.ndarray]]:
-    """``n`` board poses, each facing camera ``k % len(cams)`` and fully in its image (a list of
-    (camera index, T_mocap_marker)); the board stays inside the room, above the floor, clear of objects
-    (whoever holds it stands beside it) and out of every obstacle box."""
+                 half_room: tuple, rng: np.random.Generator, *, boxes: list, uv_frac=(0.12, 0.88),
+                 z_range=(500.0, 2200.0), t_rest: float = 0.0, tries: int = 3000,
+                 candidates: int = 24, min_px: float = DETECT_MIN_PX) -> list[tuple[int, np.ndarray]]:
+    """``n`` board poses planned like a person walking the board around in front of each camera (a list of
+    (camera index, T_mocap_marker)).
+
+    Each pose is shown to the camera with the fewest detectable views so far (:func:`board_detectable`),
+    centred on the next cell of a 3 x 3 grid of its image and in the next third of ``dist_mm`` (so that
+    its views spread over the image and over depth), facing it or a point between it and one of its two
+    nearest neighbours. Of ``candidates`` valid poses the one detectable in the most cameras that still
+    need views wins. The board stays inside the room, 0.5-2.2 m high, clear of objects (whoever holds it
+    stands beside it) and out of every obstacle box. ``min_px``: see :func:`board_detectable` (scaled with
+    the image size)."""
     out = []
+    detectable = lambda c, T: board_detectable(c, T, sheet, boxes, min_px=min_px)  # noqa: E731
     obj_xy = [(o.path.xy_yaw(np.array([t_rest]))[0][0], footprint_radius_mm(o.mesh)) for o in objects]
     sheet = board.sheet_mm
+    n_views = np.zeros(len(cams), int)       # detectable views per camera so far
+    shown = np.zeros(len(cams), int)         # poses planned for each camera
+    need = int(np.ceil(2.0 * n / max(len(cams), 1)))
+    pos = np.array([c.T_mocap_cam[:3, 3] for c in cams])
+    neighbours = [list(np.argsort(np.linalg.norm(pos - p, axis=1))[1:3]) for p in pos]
+    cell_order = [4, 0, 8, 2, 6, 1, 7, 3, 5]  # centre, corners, edges
+    lo, hi = dist_mm
     for k in range(n):
-        ci = k % len(cams)
+        ci = int(np.lexsort((shown, n_views))[0])
         cam = cams[ci]
-        found = None
-        # every other pose faces a point between this camera and its nearest neighbour: both may see it
-        partner = None
-        if len(cams) > 1 and k % 2 == 1:
-            d = [np.linalg.norm(o.T_mocap_cam[:3, 3] - cam.T_mocap_cam[:3, 3]) if o is not cam else np.inf
-                 for o in cams]
-            partner = cams[int(np.argmin(d))]
+        j = int(shown[ci])
+        cell = cell_order[j % 9]
+        gx, gy = cell % 3, cell // 3
+        span = (uv_frac[1] - uv_frac[0]) / 3
+        third = (j + j // 3) % 3
+        d_lo, d_hi = lo + (hi - lo) * third / 3, lo + (hi - lo) * (third + 1) / 3
+        best, best_score, n_valid = None, -1.0, 0
         for attempt in range(tries):
-            uv = [rng.uniform(*uv_frac) * cam.camera.width, rng.uniform(*uv_frac) * cam.camera.height]
-            face = None
-            if partner is not None and attempt < tries // 2:
-                face = 0.5 * (cam.T_mocap_cam[:3, 3] + partner.T_mocap_cam[:3, 3])
-            T = board_pose_facing(cam.camera, cam.T_mocap_cam, uv, rng.uniform(*dist_mm), sheet, rng,
-                                  face_from_mm=face)
+            relax = attempt >= tries // 2     # anywhere in the image and the distance range
+            if relax:
+                uv = [rng.uniform(*uv_frac) * cam.camera.width, rng.uniform(*uv_frac) * cam.camera.height]
+                dist = rng.uniform(lo, hi)
+            else:
+                uv = [(uv_frac[0] + span * (gx + rng.uniform())) * cam.camera.width,
+                      (uv_frac[0] + span * (gy + rng.uniform())) * cam.camera.height]
+                dist = rng.uniform(d_lo, d_hi)
+            mode = int(rng.integers(0, 1 + len(neighbours[ci])))
+            face = None if mode == 0 else 0.5 * (cam.T_mocap_cam[:3, 3] + pos[neighbours[ci][mode - 1]])
+            T = board_pose_facing(cam.camera, cam.T_mocap_cam, uv, dist, sheet, rng, face_from_mm=face,
+                                  tilt_max_deg=25.0 if face is None else 12.0)
             corners = (np.array([[0, 0, 0, 1], [sheet[0], 0, 0, 1], [sheet[0], sheet[1], 0, 1], [0, sheet[1], 0, 1]])
                        @ T.T)[:, :3]
             centre = corners.mean(0)
@@ -208,15 +261,27 @@ def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tupl
                 continue
             if any(np.linalg.norm(centre[:2] - xy) < r + 350.0 for xy, r in obj_xy):
                 continue
-            full, facing, _ = board_view_quality(cam.camera, invert_T(cam.T_mocap_cam) @ T, sheet, margin_px=12.0)
-            if full and facing > 0.55 and _sheet_clear(T, sheet, boxes) and \
-                    _sheet_visible(cam.T_mocap_cam[:3, 3], T, sheet, boxes):
-                found = T
+            if not _sheet_clear(T, sheet, boxes) or not detectable(cam, T):
+                continue
+            score = 0.0
+            for i, c in enumerate(cams):
+                if i == ci or detectable(c, T):
+                    score += 1.0 + 2.0 * (n_views[i] < need)
+            score += 0.01 * rng.uniform()
+            if score > best_score:
+                best, best_score = T, score
+            n_valid += 1
+            if n_valid >= candidates:
                 break
-        if found is None:
+        if best is None:
             raise InputError(f"could not place board pose {k} in front of camera {cam.name} within "
-                             f"{dist_mm[0]:.0f}..{dist_mm[1]:.0f} mm; widen board_distance_mm")
-        out.append((ci, found))
+                             f"{lo:.0f}..{hi:.0f} mm; widen board_distance_mm")
+        shown[ci] += 1
+        for i, c in enumerate(cams):
+            n_views[i] += bool(i == ci or detectable(c, best))
+        out.append((ci, best))
+    log.info("board poses: detectable views per camera %s",
+             ", ".join(f"{c.name} {v}" for c, v in zip(cams, n_views)))
     return out
 
 
@@ -376,7 +441,8 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
 
     # -- board poses -----------------------------------------------------------------------------------------
     brng = _rng(seed, "board_poses")
-    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes)
+    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes,
+                         min_px=DETECT_MIN_PX * sz.scale)
     board_motion = BoardMotion(capture_t_s=capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s)
     intr_rng = _rng(seed, "intrinsics_poses")
@@ -610,21 +676,28 @@ def _sheet_mesh(board: BoardPrint) -> Mesh:
 
 def _hand_masks(out: Path, cam, cam_name: str, stem: str, objects: list[SynthObject], props: list[RenderItem],
                 poses: dict, T_cam_mocap: np.ndarray, rng: np.random.Generator, sz: SizeSpec,
-                max_objects: int = 3) -> int:
-    """Masks of up to ``max_objects`` well-visible objects of one frame; returns how many were written."""
+                max_objects: int = 4) -> int:
+    """Masks of up to ``max_objects`` well-visible objects of one frame, spread over the image (the
+    largest moving one first, then each time the candidate farthest from those already chosen); returns
+    how many were written."""
     meshes = [o.mesh for o in objects] + [p.mesh for p in props]
     Ts = [T_cam_mocap @ poses[o.name] for o in objects] + [T_cam_mocap @ p.T_world_obj for p in props]
     rr = rasterize(cam, meshes, Ts)
     min_px = 400 * sz.scale ** 2
-    cand = []
+    cand = {}
     for i, o in enumerate(objects):
         vis = rr.ids == i
         amodal = rr.masks[i].sum()
         if vis.sum() >= min_px and vis.sum() >= 0.6 * amodal:
-            cand.append((-int(o.moving), -int(vis.sum()), i))
-    n = 0
-    for _, _, i in sorted(cand)[:max_objects]:
+            ys, xs = np.nonzero(vis)
+            cand[i] = (int(o.moving), int(vis.sum()), np.array([xs.mean(), ys.mean()]))
+    chosen = []
+    if cand:
+        chosen.append(max(cand, key=lambda i: (cand[i][0], cand[i][1])))
+    while cand and len(chosen) < min(max_objects, len(cand)):
+        rest = [i for i in cand if i not in chosen]
+        chosen.append(max(rest, key=lambda i: min(np.linalg.norm(cand[i][2] - cand[j][2]) for j in chosen)))
+    for i in sorted(chosen):
         m = hand_drawn_mask(rr.ids == i, rng)
         _write_mask(out / "masks" / cam_name / f"{stem}__{objects[i].name}.png", m)
-        n += 1
-    return n
+    return len(chosen)
