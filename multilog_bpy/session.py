@@ -250,11 +250,12 @@ def load_session(root: str | Path) -> Session:
     return Session(root=root, name=name, mocap=mocap, board=board, cameras=tuple(cams), objects=tuple(objs))
 
 
-def read_timestamps(path: Path, camera: str, session_root: Path) -> list[ImageRecord]:
+def read_timestamps(path: Path, camera: str, session_root: Path, *, sort: bool = True) -> list[ImageRecord]:
     """Read ``cameras/<camera>/timestamps.csv``: header ``image,t_cam_s``; image paths relative to the
     camera folder, the first path component naming the kind (board/, intrinsics/, frames/).
 
-    Returns records sorted by (kind, t_cam_s). Raises InputError/FormatError naming file and row.
+    Returns records sorted by (kind, t_cam_s), or in file order with ``sort=False`` (for checking the file).
+    Raises InputError/FormatError naming file and row.
     """
     from .errors import FormatError
 
@@ -284,7 +285,7 @@ def read_timestamps(path: Path, camera: str, session_root: Path) -> list[ImageRe
                               row=i, column=1)
         session_rel = (path.parent / rel).relative_to(session_root).as_posix()
         out.append(ImageRecord(camera=camera, path=session_rel, kind=kind, t_cam_s=t))
-    return sorted(out, key=lambda r: (r.kind, r.t_cam_s, r.path))
+    return sorted(out, key=lambda r: (r.kind, r.t_cam_s, r.path)) if sort else out
 
 
 def mask_path(session: Session, camera: str, image_stem: str, object_name: str) -> Path:

@@ -8,7 +8,7 @@ objects.
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import cv2
@@ -44,8 +44,9 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
             continue
         if cam.intrinsics is not None and not cam.intrinsics.is_file():
             problems.append(f"{rel(cam.intrinsics)}: intrinsics file of camera {cam.name!r} not found")
+        ts_path = cdir / "timestamps.csv"
         try:
-            records = read_timestamps(cdir / "timestamps.csv", cam.name, session.root)
+            records = read_timestamps(ts_path, cam.name, session.root, sort=False)  # file order
         except MultilogError as exc:
             problems.append(str(exc))
             continue
@@ -55,23 +56,17 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
             by_kind[r.kind].append(r)
         if not by_kind.get("board"):
             problems.append(f"{rel(cdir)}: no board images listed in timestamps.csv (needed to localize it)")
-        # monotonic in file order within a kind
-        text_rows = [ln.split(",", 1)[0].strip() for ln in (cdir / "timestamps.csv").read_text().splitlines()[1:]
-                     if ln.strip()]
-        seen = set()
-        for path in text_rows:
-            if path in seen:
-                problems.append(f"{rel(cdir / 'timestamps.csv')}: image {path!r} listed twice")
-            seen.add(path)
-        order = {p: i for i, p in enumerate(text_rows)}
-        for kind, recs in by_kind.items():
-            file_order = sorted(recs, key=lambda r: order.get(Path(r.path).relative_to(
-                Path("cameras") / cam.name).as_posix(), 0))
-            ts = np.array([r.t_cam_s for r in file_order])
-            if np.any(np.diff(ts) <= 0):
-                i = int(np.argmax(np.diff(ts) <= 0))
-                problems.append(f"{rel(cdir / 'timestamps.csv')}: {kind} timestamps not strictly increasing at "
-                                f"{Path(file_order[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
+        counts = Counter(r.path for r in records)
+        for path in sorted(p for p, n in counts.items() if n > 1):
+            problems.append(f"{rel(ts_path)}: image {Path(path).relative_to(Path('cameras') / cam.name).as_posix()!r} "
+                            "listed twice")
+        for kind, recs in by_kind.items():  # strictly increasing in file order within a kind
+            ts = np.array([r.t_cam_s for r in recs])
+            bad = np.flatnonzero(np.diff(ts) <= 0)
+            if bad.size:
+                i = int(bad[0])
+                problems.append(f"{rel(ts_path)}: {kind} timestamps not strictly increasing at "
+                                f"{Path(recs[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
         sizes = defaultdict(list)
         for r in records:
             p = session.root / r.path

@@ -96,3 +96,10 @@ def test_copy_of_session_is_relocatable(session_dir, tmp_path):
     shutil.copytree(session_dir, moved)
     s = load_session(moved / "session.toml")
     assert s.root == moved.resolve() and s.objects[0].mesh == moved.resolve() / "meshes" / "klt.ply"
+
+
+def test_check_finds_duplicate_timestamp_rows(session_dir):
+    ts = session_dir / "cameras" / "cam0" / "timestamps.csv"
+    ts.write_text(ts.read_text() + "frames/000001.png,0.500000\n")
+    _, problems = check_session(session_dir)
+    assert any("image 'frames/000001.png' listed twice" in p for p in problems), problems

@@ -13,7 +13,7 @@ Nudges are applied in the OpenCV camera frame (x right, y down, z forward): ``T_
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import bpy
@@ -160,8 +160,6 @@ def save_scene_calibration(scene: bpy.types.Scene, ws: Workspace, path: str | Pa
     cal = calibration_from_scene(scene, ws.calibration)
     extra = dict(cal.extra)
     extra["tuned_in"] = "blender"
-    from dataclasses import replace
-
     cal = replace(cal, extra=extra)
     write_calibration(path, cal)
     return cal
