@@ -9,8 +9,10 @@ image at times).
 Measured, in one run:
 
 1. ``images_per_s``: our renderer (``render_jobs``, ``--workers`` processes) for visible + amodal masks +
-   depth, *including* encoding the masks and depth as PNG (``cv2.imwrite`` in a writer thread pool that
-   overlaps the renders), as ``render_annotations.py`` does; ``render_only_images_per_s`` without writing.
+   depth, *including* encoding the masks and depth as PNG with the dataset writer's encoders
+   (``dataset.bop.encode_mask`` / ``encode_depth``, in a writer thread pool that overlaps the renders) and
+   writing the files (to /dev/shm), as ``multilog annotate`` does; ``render_only_images_per_s`` without
+   writing.
 2. ``baseline_images_per_s``: the naive way, same workers: one full-frame render with every object plus
    one full-frame render per object alone (``Renderer.render_naive``), without writing.
 3. ``rss_growth_mb``: one Renderer in this process renders a long sequence (at least ``--long-renders``
@@ -88,7 +90,7 @@ def write_pngs(out: Path, i: int, r) -> None:
             put(bop.mask_name(i, k, visib), bop.encode_mask(mask))
     if r.depth_mm is not None:
         depth, _ = bop.depth_to_uint16(r.depth_mm, 0.1)
-        put(bop.depth_name(i), bop.encode_image(depth, "png"))
+        put(bop.depth_name(i), bop.encode_depth(depth))
 
 
 def run_throughput(n: int, workers: int, write: bool, method: str = "regions") -> float:

@@ -187,6 +187,64 @@ def test_regions_equal_the_naive_full_frame_renders(renderer, config):
         assert fast_renders >= 3
 
 
+def test_border_regions_equal_virtual_camera_regions(renderer):
+    """Inside the enlarged canvas a region is rendered with ``use_border`` on a camera framing the canvas;
+    beyond it, with a virtual camera of its own. Both give the same pixels (and depth to 0.01 mm)."""
+    poses = CONFIGS["occluding"]
+    for n, T in poses.items():
+        from multilog_bpy.blender.mesh import set_object_pose
+
+        set_object_pose(renderer._bobjs[n], T)
+    renderer._show(list(poses))
+    boxes = [(0, 0, CAM.width, CAM.height), (37, 21, 151, 118), (-50, -20, 60, 40), (90, 60, 93, 62)]
+    saved = renderer.canvas_factor
+    try:
+        border = [renderer._render_pinhole_region(CAM, b) for b in boxes]
+        assert renderer._frame_key[3] == renderer._canvas(CAM)  # border renders frame the whole canvas
+        renderer.canvas_factor = 0.0  # an empty canvas: every box gets a camera of its own
+        virtual = [renderer._render_pinhole_region(CAM, b) for b in boxes]
+        assert renderer._frame_key[3] == (90, 60, 98, 68)  # the region (widened to 8 px) itself
+    finally:
+        renderer.canvas_factor = saved
+    hits = 0
+    for (bi, bd), (vi, vd), b in zip(border, virtual, boxes):
+        assert bi.shape == vi.shape == (b[3] - b[1], b[2] - b[0])
+        assert np.array_equal(bi, vi)
+        np.testing.assert_allclose(bd, vd, atol=0.01)  # float32 ray arithmetic: ~5e-6 relative
+        hits += int((bi > 0).sum())
+    assert hits > 2000
+    full_index = border[0][0]
+    assert np.array_equal(border[1][0], full_index[21:118, 37:151])  # a region is a crop of the frame
+
+
+def test_disjoint_objects_are_re_rendered_together(renderer):
+    """Amodal re-renders: objects whose boxes do not overlap share one visibility state (one Cycles scene
+    update), with results equal to the naive full-frame renders."""
+    # the box in front hides the left part of the plane (behind, right) and the right part of the blob
+    poses = {"blob": T_from_euler("xyz", [20, 30, 10], [-80, 5, 700]),
+             "box": T_from_euler("xyz", [-15, 40, 25], [0, 10, 500]),
+             "plane": T_from_euler("xyz", [0, 0, 0], [1600, 0, 14000])}
+    shown = []
+    orig = renderer._show
+
+    def spy(names):
+        shown.append(sorted(names))
+        orig(names)
+
+    renderer._show = spy
+    try:
+        fast = renderer.render(CAM, poses)
+    finally:
+        renderer._show = orig
+    naive = renderer.render_naive(CAM, poses)
+    for a, b in zip(fast.instances, naive.instances):
+        assert np.array_equal(a.mask, b.mask) and np.array_equal(a.mask_visib, b.mask_visib), a.obj_name
+        assert a.px_count_all == b.px_count_all
+    blob, box, plane = fast.instances
+    assert blob.mask.sum() > blob.mask_visib.sum() > 0 and plane.mask.sum() > plane.mask_visib.sum() > 0
+    assert shown == [["blob", "box", "plane"], ["blob", "plane"]]
+
+
 def test_truncated_object_counts_on_the_enlarged_canvas(renderer):
     # the blob straddles the left border; a wider camera (same rays, shifted principal point) sees it whole
     T = T_from_euler("xyz", [20, 30, 10], [-300, 0, 700])

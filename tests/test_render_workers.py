@@ -51,3 +51,89 @@ def test_two_workers_identical_to_one():
             n_pixels += int(x.mask_visib.sum())
     assert n_pixels > 5000  # the images are not empty
     assert len(one[4][1].instances) == 1
+
+
+def test_worker_cpu_sets_partition_this_process_cpus(monkeypatch):
+    import os
+
+    from multilog_bpy.blender import workers
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3, 4, 6, 7}, raising=False)
+    sets = workers.worker_cpu_sets(3)
+    assert sets == [{0, 1, 2}, {3, 4}, {6, 7}]  # disjoint, contiguous runs, all CPUs used
+    # more workers than CPUs: one CPU each, dealt round robin (each TBB pool still sees one CPU)
+    assert workers.worker_cpu_sets(9) == [{0}, {1}, {2}, {3}, {4}, {6}, {7}, {0}, {1}]
+    monkeypatch.delattr(os, "sched_getaffinity")
+    assert workers.worker_cpu_sets(2) == [None, None]
+
+
+def test_packed_form_round_trips():
+    from multilog_bpy.dataset.types import ImageRender, InstanceRender, pack_image_render, unpack_image_render
+
+    rng = np.random.default_rng(2)
+    mask = np.zeros((40, 60), bool)
+    mask[5:20, 10:30] = rng.random((15, 20)) < 0.7
+    visib = mask & (rng.random((40, 60)) < 0.8)
+    depth = np.where(mask, rng.uniform(500, 900, (40, 60)), 0).astype(np.float32)
+    r = ImageRender("c", 60, 40, depth, (InstanceRender("a", 3, np.eye(4), mask, visib, 999, (-5, 4, 40, 17)),
+                                          InstanceRender("b", 4, np.eye(4), np.zeros((40, 60), bool),
+                                                         np.zeros((40, 60), bool), 0, (-1, -1, -1, -1))))
+    p = pack_image_render(r)
+    assert p[3][0][2].shape == (15, 20)  # cropped to the non-zero box
+    back = unpack_image_render(p)
+    assert (back.camera, back.width, back.height) == ("c", 60, 40)
+    assert np.array_equal(back.depth_mm, depth) and back.depth_mm.dtype == np.float32
+    for x, y in zip(r.instances, back.instances):
+        assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
+        assert (x.obj_name, x.obj_id, x.px_count_all, tuple(x.bbox_obj)) == \
+            (y.obj_name, y.obj_id, y.px_count_all, tuple(y.bbox_obj))
+    # overlapping depth regions are pasted in order (the renderer's regions hold equal values there)
+    q = ("c", 60, 40, [(0, 0, np.full((4, 4), 1.0, np.float32)), (2, 2, np.full((4, 4), 2.0, np.float32))], [])
+    d = unpack_image_render(q).depth_mm
+    assert d[1, 1] == 1.0 and d[3, 3] == 2.0 and d[5, 5] == 2.0 and d[6, 6] == 0.0
+
+
+def test_renderer_packed_form_is_the_render():
+    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.dataset.types import unpack_image_render
+
+    objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
+    job = _jobs()[1]
+    with Renderer(objs, threads=1) as r:
+        full = r.render(job.camera, job.T_cam_obj)
+        packed = r.render_packed(job.camera, job.T_cam_obj)
+    back = unpack_image_render(packed)
+    # crops: the masks' crops are their boxes in the image, the depth crops the rendered regions
+    assert all(sub.shape[0] < CAM.height for _, _, sub in packed[3])
+    assert np.array_equal(back.depth_mm, full.depth_mm)
+    for x, y in zip(full.instances, back.instances):
+        assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
+        assert x.mask_visib.sum() > 100
+
+
+def _shm_render_dirs():
+    import glob
+    import tempfile
+
+    return set(glob.glob("/dev/shm/multilog_render_*")) | set(glob.glob(f"{tempfile.gettempdir()}/multilog_render_*"))
+
+
+def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
+    from multilog_bpy.blender.render import RenderObject
+    from multilog_bpy.blender.workers import RenderJob, render_jobs
+    from multilog_bpy.errors import MultilogError
+
+    objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
+    before = _shm_render_dirs()
+    jobs = _jobs()
+    bad = jobs[:3] + [RenderJob(key="bad", camera=CAM, T_cam_obj={"nope": np.eye(4)})] + jobs[3:]
+    got = []
+    with pytest.raises(MultilogError, match="unknown object 'nope'"):
+        for key, _ in render_jobs(objs, bad, workers=2, threads=1, progress=False):
+            got.append(key)
+    assert got == [("img", 0), ("img", 1), ("img", 2)]  # in order up to the failing image
+    # a consumer that stops early: the workers are stopped, their pass folders removed
+    gen = render_jobs(objs, jobs, workers=2, threads=1, progress=False)
+    assert next(gen)[0] == ("img", 0)
+    gen.close()
+    assert _shm_render_dirs() == before

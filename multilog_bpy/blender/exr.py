@@ -143,9 +143,8 @@ def read_exr(path: str | Path, channels=None) -> dict[str, np.ndarray]:
     if offsets.size != n_chunks or (n_chunks and int(offsets.max()) >= len(data)):
         raise FormatError("EXR offset table is truncated or points past the end", path)
     # Gather the uncompressed scanlines, (H, row_bytes) uint8, in data-window order.
-    raw = np.empty((H, row_bytes), dtype=np.uint8)
     try:
-        _gather(data, raw, offsets, comp, lines, row_bytes, y0, H, path)
+        raw = _gather(data, offsets, comp, lines, row_bytes, y0, H, path)
     except (ValueError, struct.error):
         raise FormatError("EXR scanline data is truncated or malformed", path) from None
     out: dict[str, np.ndarray] = {}
@@ -164,34 +163,40 @@ def read_exr(path: str | Path, channels=None) -> dict[str, np.ndarray]:
     return out
 
 
-def _gather(data: bytes, raw: np.ndarray, offsets, comp: int, lines: int, row_bytes: int, y0: int, H: int,
-            path) -> None:
-    """Fill ``raw (H, row_bytes) uint8`` with the uncompressed scanlines of every chunk."""
+def _gather(data: bytes, offsets, comp: int, lines: int, row_bytes: int, y0: int, H: int,
+            path) -> np.ndarray:
+    """The uncompressed scanlines of every chunk, ``(H, row_bytes) uint8`` in data-window order (a view
+    into ``data`` for an uncompressed file written in increasing y, as Blender writes them)."""
     n_chunks = len(offsets)
     if comp == 0 and n_chunks and np.all(np.diff(offsets.astype(np.int64)) == 8 + row_bytes):
         rec = np.dtype([("y", "<i4"), ("n", "<i4"), ("d", np.uint8, (row_bytes,))])
         arr = np.frombuffer(data, dtype=rec, count=H, offset=int(offsets[0]))
         order = arr["y"] - y0
-        if np.any(arr["n"] != row_bytes) or sorted(order.tolist()) != list(range(H)):
+        if np.any(arr["n"] != row_bytes) or not np.array_equal(np.sort(order), np.arange(H)):
             raise FormatError("EXR scanline chunks are inconsistent", path)
+        if np.array_equal(order, np.arange(H)):
+            return arr["d"]  # no copy: the channels are cut out of it below
+        raw = np.empty((H, row_bytes), dtype=np.uint8)
         raw[order] = arr["d"]
-    else:
-        for off in offsets:
-            off = int(off)
-            y, size = struct.unpack_from("<ii", data, off)
-            block = data[off + 8:off + 8 + size]
-            r0 = y - y0
-            nrows = min(lines, H - r0)
-            if r0 < 0 or nrows <= 0 or len(block) != size:
-                raise FormatError(f"EXR chunk at byte {off} is out of range or truncated", path)
-            expected = nrows * row_bytes
-            if size == expected:  # stored uncompressed (also allowed for ZIP when it would not shrink)
-                dec = block
-            elif comp in (2, 3):
-                dec = _unzip(block, expected, path)
-            else:
-                raise FormatError(f"EXR chunk at byte {off} has {size} bytes, expected {expected}", path)
-            raw[r0:r0 + nrows] = np.frombuffer(dec, dtype=np.uint8).reshape(nrows, row_bytes)
+        return raw
+    raw = np.empty((H, row_bytes), dtype=np.uint8)
+    for off in offsets:
+        off = int(off)
+        y, size = struct.unpack_from("<ii", data, off)
+        block = data[off + 8:off + 8 + size]
+        r0 = y - y0
+        nrows = min(lines, H - r0)
+        if r0 < 0 or nrows <= 0 or len(block) != size:
+            raise FormatError(f"EXR chunk at byte {off} is out of range or truncated", path)
+        expected = nrows * row_bytes
+        if size == expected:  # stored uncompressed (also allowed for ZIP when it would not shrink)
+            dec = block
+        elif comp in (2, 3):
+            dec = _unzip(block, expected, path)
+        else:
+            raise FormatError(f"EXR chunk at byte {off} has {size} bytes, expected {expected}", path)
+        raw[r0:r0 + nrows] = np.frombuffer(dec, dtype=np.uint8).reshape(nrows, row_bytes)
+    return raw
 
 
 def _zip(raw: bytes) -> bytes:

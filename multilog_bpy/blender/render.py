@@ -13,16 +13,24 @@ How an image is rendered (see docs/rendering.md for the reasoning and measuremen
   mode the pinhole box's outline is distorted with ``cv2.projectPoints``), plus a margin.
 - Regions, not frames. Visible pass: objects whose boxes overlap form clusters; each cluster is rendered
   once over its union box (clipped to the image) with every object present, or box by box when the union
-  box would be mostly empty. A region is rendered through a *virtual camera*: the same K with the principal
-  point shifted by the region's corner and the resolution set to the region's size, so its pixel
-  ``(i, j)`` is the full image's pixel ``(x0 + i, y0 + j)`` exactly (what ``use_border`` +
-  ``use_crop_to_border`` do, but it also reaches outside the image, and costs only the region's pixels).
+  box would be mostly empty. The Blender camera frames the whole enlarged canvas (the same K with the
+  principal point shifted by the canvas corner) and a region is rendered with ``use_border`` +
+  ``use_crop_to_border``, so its pixel ``(i, j)`` is the full image's pixel ``(x0 + i, y0 + j)`` exactly
+  and costs only the region's pixels; changing the border costs ~0.8 ms a call, changing the camera
+  ~1.5 ms more, so the camera changes only with the image's K. Regions beyond the canvas (raw images' far
+  undistortion) get a *virtual camera* of their own (K shifted by the region's corner, resolution = the
+  region's size): the same pixels.
 - Visible masks come from the index pass (``pass_index = 1 + position in the object list``). Amodal
-  masks: an object is re-rendered alone only where it can be hidden, i.e. over the box of the intersection
-  of its projected hull polygon with those of the objects not entirely behind it (z ranges), and over the
-  strips of its box that leave the image, on the enlarged canvas (``canvas_factor`` x the image,
-  bop_toolkit's 3x). Everywhere else its amodal mask is its visible mask. This also gives the
-  truncation-free ``px_count_all`` and ``bbox_obj``.
+  masks: an object is re-rendered without the others only where it can be hidden, i.e. over the box of
+  the pixels that the visible pass shows one of its possible hiders (objects not entirely behind it whose
+  hull polygons intersect its own), and over the strips of its box that leave the image, on the enlarged
+  canvas (``canvas_factor`` x the image, bop_toolkit's 3x). Everywhere else its amodal mask is its visible
+  mask. Objects whose boxes are pairwise disjoint are re-rendered together (one visibility change, ~2 ms
+  of Cycles scene update, instead of one each). This also gives the truncation-free ``px_count_all`` and
+  ``bbox_obj``.
+- Output: :meth:`Renderer.render_packed` gives the compact form of ``dataset.types`` (mask crops over the
+  objects' boxes, depth crops = the rendered regions), built without full-size arrays; render workers send
+  it, :meth:`Renderer.render` unpacks it.
 - Depth: Cycles' Depth pass is planar (z along the optical axis), metres -> mm, 0 for background.
 - Sampling: 1 sample, box filter of width 0.01 px, so every pixel is sampled at its centre: the result is
   deterministic and independent of the thread count, the region split and the worker split.
@@ -49,7 +57,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..dataset.types import ImageRender, InstanceRender
+from ..dataset.types import ImageRender, InstanceRender, unpack_image_render
 from ..errors import GeometryError, InputError
 from ..mesh import Mesh
 from ..transforms import CV_FROM_BLENDER_CAM, validate_T
@@ -66,9 +74,10 @@ MIN_REGION_PX = 8
 """Smallest region side rendered (Blender wants a few pixels); larger regions are cut back after render."""
 BACKGROUND_DEPTH_M = 1e9
 """Depth values at or above this (Cycles writes 1e10 for background) mean 'no surface'."""
-RENDER_COST_PX = 15000
-"""The fixed cost of one render call (~3.5 ms) in rendered pixels (~0.22 us each on one core): used to
-choose between one union region and several box regions."""
+RENDER_COST_PX = 8000
+"""The fixed cost of one more render call (~1.5 ms: border change, Cycles session update, EXR write and
+read) in rendered pixels (~0.2 us each for background, ~0.5 us for a surface, on one core of the 2-core
+development machine): used to choose between one union region and several box regions."""
 EMPTY_BBOX = (-1, -1, -1, -1)
 """``bbox_obj`` of an object with no pixel on the enlarged canvas (bop_toolkit's convention)."""
 
@@ -320,6 +329,8 @@ class Renderer:
             b.hide_render = True
             self._bobjs[o.name] = b
         self._shown: set[str] = set()
+        self._frame_key = None
+        self._pass_names = None
 
     def _show(self, names) -> None:
         names = set(names)
@@ -330,26 +341,68 @@ class Renderer:
         self._shown = names
 
     # -- low level ----------------------------------------------------------------------------------
+    def _set_frame(self, pinhole: Camera, frame) -> None:
+        """Make the Blender camera render the region ``frame = (x0, y0, x1, y1)`` of ``pinhole``'s image
+        (a virtual camera: K with the principal point shifted by the corner, resolution = the frame's size).
+        Unchanged frames cost nothing; a change costs a camera update in Cycles (~1.5 ms)."""
+        key = (pinhole.K.tobytes(), pinhole.width, pinhole.height, tuple(frame))
+        if key == self._frame_key:
+            return
+        x0, y0, x1, y1 = frame
+        vcam = _virtual_camera(pinhole, x0, y0, x1 - x0, y1 - y0)
+        set_camera_intrinsics(self.cam_obj, vcam)
+        use_camera(self.scene, self.cam_obj, vcam)
+        self._frame_key = key
+
+    def _set_border(self, frame, box) -> None:
+        """Render only ``box`` of the current ``frame`` (both (x0, y0, x1, y1) px, box inside frame):
+        ``use_border`` + ``use_crop_to_border``. Blender truncates ``border * resolution`` to whole pixels,
+        so the fractions are taken at pixel centres; rows count from the bottom in Blender."""
+        r = self.scene.render
+        fx0, fy0, fx1, fy1 = frame
+        wf, hf = fx1 - fx0, fy1 - fy0
+        x0, y0, x1, y1 = box[0] - fx0, box[1] - fy0, box[2] - fx0, box[3] - fy0
+        full = (x0, y0, x1, y1) == (0, 0, wf, hf)
+        if full:
+            if r.use_border:
+                r.use_border = False
+            return
+        r.use_border = True
+        r.use_crop_to_border = True
+        r.border_min_x, r.border_max_x = (x0 + 0.5) / wf, (x1 + 0.5) / wf
+        r.border_min_y, r.border_max_y = (hf - y1 + 0.5) / hf, (hf - y0 + 0.5) / hf
+
     def _render_pinhole_region(self, pinhole: Camera, box) -> tuple[np.ndarray, np.ndarray]:
         """Render ``box = (x0, y0, x1, y1)`` (half open, pinhole px; may leave the image).
+
+        Inside the enlarged canvas the camera frames the whole canvas and only the box is rendered
+        (``use_border`` + ``use_crop_to_border``: changing the border is ~1.5 ms cheaper per call than
+        changing the camera); a box beyond the canvas (raw images' far undistortion) gets a virtual camera
+        of its own. Both give the same pixels (tests/test_render.py).
 
         Returns (index (h, w) int32 pass index, 0 = none; depth (h, w) float32 mm, 0 = none).
         """
         x0, y0, x1, y1 = box
         w, h = x1 - x0, y1 - y0
         rw, rh = max(w, MIN_REGION_PX), max(h, MIN_REGION_PX)
-        vcam = _virtual_camera(pinhole, x0, y0, rw, rh)
-        set_camera_intrinsics(self.cam_obj, vcam)
-        use_camera(self.scene, self.cam_obj, vcam)
+        region = (x0, y0, x0 + rw, y0 + rh)
+        canvas = self._canvas(pinhole)
+        frame = canvas if _clip(region, canvas) == region else region
+        self._set_frame(pinhole, frame)
+        self._set_border(frame, region)
         with _quiet_stdout(self._devnull):
             bpy.ops.render.render(write_still=True, scene=self.scene.name)
         self.n_renders += 1
         self.n_pixels += rw * rh
-        ch = read_exr(self._exr)
-        idx_name = next((k for k in ch if k.endswith(".Object Index.X") or k.endswith(".IndexOB.X")), None)
-        z_name = next((k for k in ch if k.endswith(".Depth.Z") or k == "Z"), None)
-        if idx_name is None or z_name is None:  # pragma: no cover - Blender changed its names
-            raise GeometryError(f"render passes missing in {self._exr}: got {sorted(ch)}")
+        if self._pass_names is None:  # first render: find the passes' channel names, then read only those
+            ch = read_exr(self._exr)
+            idx_name = next((k for k in ch if k.endswith(".Object Index.X") or k.endswith(".IndexOB.X")), None)
+            z_name = next((k for k in ch if k.endswith(".Depth.Z") or k == "Z"), None)
+            if idx_name is None or z_name is None:  # pragma: no cover - Blender changed its names
+                raise GeometryError(f"render passes missing in {self._exr}: got {sorted(ch)}")
+            self._pass_names = (idx_name, z_name)
+        idx_name, z_name = self._pass_names
+        ch = read_exr(self._exr, channels=self._pass_names)
         idx = ch[idx_name]
         if idx.shape != (rh, rw):  # pragma: no cover
             raise GeometryError(f"rendered {idx.shape[::-1]} px, asked for {rw}x{rh}")
@@ -463,6 +516,11 @@ class Renderer:
         Returns:
             ImageRender with one InstanceRender per posed object, in the order of the renderer's objects.
         """
+        return unpack_image_render(self.render_packed(camera, T_cam_obj))
+
+    def render_packed(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> tuple:
+        """:meth:`render` in the compact form of ``dataset.types`` (crops of the rendered regions; no
+        full-size array is made): what the render workers send."""
         W, H = camera.width, camera.height
         poses = {}
         for name, T in T_cam_obj.items():
@@ -481,41 +539,43 @@ class Renderer:
                 continue
             boxes[n] = b
         in_image = {n: _clip(b, image_box) for n, b in boxes.items() if not _empty(_clip(b, image_box))}
-        index = np.zeros((H, W), np.int32)
-        depth = np.zeros((H, W), np.float32) if self.depth else None
 
         # 1. visible: every object present, one render per cluster of overlapping boxes (or one per box
-        #    when the cluster's union box would be mostly empty)
+        #    when the cluster's union box would be mostly empty). ``home[n]`` is the rendered region that
+        #    holds all of n's box.
+        regions, home = [], {}
         if in_image:
             self._show(order)
             for names, union in _clusters(in_image):
                 members = [in_image[n] for n in names]
-                if len(members) > 1 and sum(map(_area, members)) + self.render_cost_px * (len(members) - 1) \
-                        < _area(union):
-                    regions = members
-                else:
-                    regions = [union]
-                for region in regions:
+                separate = len(members) > 1 and \
+                    sum(map(_area, members)) + self.render_cost_px * (len(members) - 1) < _area(union)
+                for region, owners in ([(in_image[n], [n]) for n in names] if separate else [(union, names)]):
                     ri, rd = self._render_region(camera, region)
-                    x0, y0, x1, y1 = region
-                    index[y0:y1, x0:x1] = ri
-                    if depth is not None:
-                        depth[y0:y1, x0:x1] = rd
+                    regions.append((region, ri, rd))
+                    for n in owners:
+                        home[n] = len(regions) - 1
 
-        # 2. amodal: re-render an object alone only where it can be hidden (its box intersected with the
-        #    boxes of objects not entirely behind it) and where it leaves the image (canvas strips)
-        instances = []
+        def visible_in(n, k, c):
+            region, ri, _ = regions[home[n]]
+            return ri[c[1] - region[1]:c[3] - region[1], c[0] - region[0]:c[2] - region[0]] == k
+
+        # 2. amodal: re-render an object without the others only where it can be hidden (its box
+        #    intersected with the boxes of objects not entirely behind it) and where it leaves the image
+        #    (canvas strips); elsewhere its amodal mask is its visible mask.
         by_name = {o.name: o for o in self.objects}
+        empty_crop = (0, 0, np.zeros((0, 0), bool))
+        done, plans = {}, []
         for n in order:
             k = self._index[n]
-            visib = index == k
             box = boxes.get(n)
+            c = in_image.get(n)
+            visib = visible_in(n, k, c) if c is not None else None
+            visib_crop = (c[0], c[1], visib) if c is not None else empty_crop
             if box is None:
-                instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
-                                                mask=np.zeros((H, W), bool), mask_visib=visib, px_count_all=0,
-                                                bbox_obj=EMPTY_BBOX))
+                done[n] = (n, by_name[n].obj_id, poses[n], empty_crop, visib_crop, 0, EMPTY_BBOX)
                 continue
-            rects = []
+            rects, hiders = [], []
             hidden = None
             for j, bj in in_image.items():
                 if j == n or z_ranges[j][0] >= z_ranges[n][1]:  # j entirely behind n: cannot hide it
@@ -529,31 +589,52 @@ class Renderer:
                     if r is None:
                         continue
                 hidden = r if hidden is None else _union(hidden, r)
+                hiders.append(self._index[j])
             if hidden is not None:
-                rects.append(hidden)
+                # n can only be hidden where the visible pass shows one of its hiders: the box of those
+                # pixels is all that needs the re-render (background there means n is absent, n means visible)
+                region, ri, _ = regions[home[n]]
+                sub = ri[hidden[1] - region[1]:hidden[3] - region[1], hidden[0] - region[0]:hidden[2] - region[0]]
+                x, y, w, h = _bbox_of(np.isin(sub, hiders), hidden[0], hidden[1])
+                if w > 0:
+                    rects.append((x, y, x + w, y + h))
             rects += _outside_strips(box, W, H)
-            if not rects:
-                instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
-                                                mask=visib, mask_visib=visib, px_count_all=int(visib.sum()),
-                                                bbox_obj=_bbox_of(visib)))
+            if not rects:  # (an object off the image always has canvas strips, so visib exists here)
+                done[n] = (n, by_name[n].obj_id, poses[n], visib_crop, visib_crop, int(visib.sum()),
+                           _bbox_of(visib, c[0], c[1]))
                 continue
             bx0, by0, bx1, by1 = box
             canvas_mask = np.zeros((by1 - by0, bx1 - bx0), bool)
-            c = _clip(box, image_box)
-            if not _empty(c):
-                canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0] = visib[c[1]:c[3], c[0]:c[2]]
-            self._show([n])
-            for r in rects:
-                ri, _ = self._render_region(camera, r)
-                sub = canvas_mask[r[1] - by0:r[3] - by0, r[0] - bx0:r[2] - bx0]
-                sub |= ri == k  # the visible part is kept: equal up to exact ties, keeps visib a subset
-            amodal = np.zeros((H, W), bool)
-            if not _empty(c):
-                amodal[c[1]:c[3], c[0]:c[2]] = canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0]
-            instances.append(InstanceRender(obj_name=n, obj_id=by_name[n].obj_id, T_cam_obj=poses[n],
-                                            mask=amodal, mask_visib=visib, px_count_all=int(canvas_mask.sum()),
-                                            bbox_obj=_bbox_of(canvas_mask, bx0, by0)))
-        return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth, instances=tuple(instances))
+            if c is not None:
+                canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0] = visib
+            plans.append((n, k, box, c, visib_crop, rects, canvas_mask))
+        # Objects whose boxes are pairwise disjoint are re-rendered together (a box bounds its object's
+        # silhouette, so inside one's box the others change nothing): fewer visibility changes, each of
+        # which costs a Cycles scene update (~2 ms). Raw images: one object at a time (their pinhole
+        # regions are not bounded by the raw boxes).
+        groups: list[list] = []
+        for plan in plans:
+            for g in groups:
+                if camera.is_pinhole and all(not _boxes_overlap(plan[2], other[2]) for other in g):
+                    g.append(plan)
+                    break
+            else:
+                groups.append([plan])
+        for g in groups:
+            self._show([plan[0] for plan in g])
+            for n, k, box, c, visib_crop, rects, canvas_mask in g:
+                bx0, by0 = box[0], box[1]
+                for r in rects:
+                    ri, _ = self._render_region(camera, r)
+                    sub = canvas_mask[r[1] - by0:r[3] - by0, r[0] - bx0:r[2] - bx0]
+                    sub |= ri == k  # the visible part is kept: equal up to exact ties, keeps visib a subset
+                amodal_crop = empty_crop if c is None else \
+                    (c[0], c[1], np.ascontiguousarray(canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0]))
+                done[n] = (n, by_name[n].obj_id, poses[n], amodal_crop, visib_crop, int(canvas_mask.sum()),
+                           _bbox_of(canvas_mask, bx0, by0))
+        instances = [done[n] for n in order]
+        depth = [(region[0], region[1], rd) for region, _, rd in regions] if self.depth else None
+        return (camera.name, W, H, depth, instances)
 
     def render_naive(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
         """The naive way, for comparison (benchmark baseline, tests): one full-frame render with every

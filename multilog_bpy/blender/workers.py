@@ -3,7 +3,14 @@
 ``render_jobs`` yields ``(key, ImageRender)`` in job order whatever the number of workers; the results are
 identical to ``workers = 1`` because every pixel is sampled at its centre (see ``render.py``). Jobs are
 dealt round-robin (job i to worker i mod N) and each worker streams its results back through a pipe, so
-memory stays bounded (a worker blocks when the consumer lags).
+memory stays bounded (a reader thread per worker takes up to ``READ_AHEAD`` results ahead of the consumer;
+beyond that a worker blocks).
+
+Each worker is pinned to its own share of this process's CPUs (``worker_cpu_sets``) before it imports bpy:
+Blender's TBB pool sizes itself from the affinity mask, and unpinned workers each keep idle pool threads
+spinning (``sched_yield``) against the other workers' renders; on the 2-core development machine that was
+a third of the CPU time (2 workers, render only: 13.2 -> 17.7 images/s from pinning alone). Workers send the renderer's
+compact form (``Renderer.render_packed``: crops, ~1 MB an image) and the parent unpacks it.
 
 Workers are started with the 'spawn' method and need a Python that can ``import bpy`` (pip bpy). Inside a
 Blender binary (``blender -b -P``), ``sys.executable`` is Blender's bundled Python without ``bpy`` as a
@@ -15,13 +22,15 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import queue
+import shutil
 import sys
+import tempfile
+import threading
 from contextlib import contextmanager
 from typing import Iterable, Iterator, Sequence
 
-import numpy as np
-
-from ..dataset.types import ImageRender, InstanceRender
+from ..dataset.types import ImageRender, pack_image_render, unpack_image_render
 from ..errors import InputError, MultilogError
 from .jobs import RenderJob  # noqa: F401  (re-exported)
 
@@ -33,47 +42,42 @@ def default_threads(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
-def _crop(a: np.ndarray) -> tuple:
-    """(x, y, sub-array) of the bounding box of the non-zero entries of ``a`` (an empty crop when none)."""
-    rows = np.flatnonzero(a.any(1))
-    if rows.size == 0:
-        return 0, 0, a[:0, :0].copy()
-    cols = np.flatnonzero(a.any(0))
-    return int(cols[0]), int(rows[0]), np.ascontiguousarray(a[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1])
+def worker_cpu_sets(workers: int) -> list:
+    """This process's CPUs dealt into ``workers`` disjoint sets (contiguous runs); with fewer CPUs than
+    workers, one CPU each, dealt round robin; ``None`` per worker where the affinity is unknown."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return [None] * workers
+    if len(cpus) < workers:  # more workers than CPUs: one CPU each, round robin
+        return [{cpus[w % len(cpus)]} for w in range(workers)]
+    per, extra = divmod(len(cpus), workers)
+    sets, i = [], 0
+    for w in range(workers):
+        n = per + (1 if w < extra else 0)
+        sets.append(set(cpus[i:i + n]))
+        i += n
+    return sets
 
 
-def _uncrop(c: tuple, H: int, W: int, dtype) -> np.ndarray:
-    x, y, sub = c
-    out = np.zeros((H, W), dtype)
-    out[y:y + sub.shape[0], x:x + sub.shape[1]] = sub
-    return out
-
-
-def _pack(r: ImageRender) -> tuple:
-    """A compact picklable form of an ImageRender: masks and depth cropped to their non-zero boxes."""
-    insts = [(i.obj_name, i.obj_id, i.T_cam_obj, _crop(i.mask), _crop(i.mask_visib), i.px_count_all,
-              tuple(i.bbox_obj)) for i in r.instances]
-    depth = None if r.depth_mm is None else _crop(r.depth_mm)
-    return (r.camera, r.width, r.height, depth, insts)
-
-
-def _unpack(p: tuple) -> ImageRender:
-    camera, W, H, depth, insts = p
-    return ImageRender(camera=camera, width=W, height=H,
-                       depth_mm=None if depth is None else _uncrop(depth, H, W, np.float32),
-                       instances=tuple(InstanceRender(obj_name=a, obj_id=b, T_cam_obj=T, mask=_uncrop(m, H, W, bool),
-                                                      mask_visib=_uncrop(mv, H, W, bool), px_count_all=c,
-                                                      bbox_obj=bb) for a, b, T, m, mv, c, bb in insts))
-
-
-def _worker_main(conn, objects, jobs, renderer_kwargs, method="regions") -> None:  # pragma: no cover - child
+def _worker_main(conn, objects, jobs, renderer_kwargs, method="regions", cpus=None) -> None:  # pragma: no cover
+    if cpus:
+        # before bpy is imported: TBB sizes its thread pool from the affinity mask, so a worker pinned to its
+        # share of the cores has no idle pool threads spinning (sched_yield) against the other workers
+        try:
+            os.sched_setaffinity(0, cpus)
+        except (AttributeError, OSError):
+            pass
     from .render import Renderer
 
     try:
         with Renderer(objects, **renderer_kwargs) as renderer:
-            fn = renderer.render if method == "regions" else renderer.render_naive
             for job in jobs:
-                conn.send(("ok", job.key, _pack(fn(job.camera, job.T_cam_obj))))
+                if method == "regions":  # the compact form straight from the rendered regions
+                    packed = renderer.render_packed(job.camera, job.T_cam_obj)
+                else:
+                    packed = pack_image_render(renderer.render_naive(job.camera, job.T_cam_obj))
+                conn.send(("ok", job.key, packed))
     except MultilogError as exc:
         conn.send(("error", type(exc).__name__, str(exc)))
     except BaseException as exc:  # report, then die
@@ -105,6 +109,27 @@ def _inside_blender_binary() -> bool:
     import bpy
 
     return not getattr(bpy.app, "module", False)
+
+
+READ_AHEAD = 4
+"""Results each worker may have finished ahead of the consumer (bounded memory: ~1 MB each)."""
+
+
+def _drain(conn, q: "queue.Queue", stop: threading.Event) -> None:
+    """Receive a worker's messages into ``q`` until it closes its end (then ``("eof",)``) or ``stop``."""
+    while not stop.is_set():
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            msg = ("eof",)
+        while not stop.is_set():
+            try:
+                q.put(msg, timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        if msg[0] in ("eof", "error", "crash"):
+            return
 
 
 def render_jobs(objects: Sequence, jobs: Iterable[RenderJob], *, workers: int = 1, threads: int | None = None,
@@ -155,37 +180,58 @@ def render_jobs(objects: Sequence, jobs: Iterable[RenderJob], *, workers: int = 
             raise InputError("--workers > 1 needs the pip bpy module (python scripts/render_annotations.py ...); "
                              "inside a Blender binary use --workers 1")
         ctx = mp.get_context("spawn")
-        conns, procs = [], []
-        with _child_sys_path():
-            for w in range(workers):
-                parent, child = ctx.Pipe(duplex=False)
-                p = ctx.Process(target=_worker_main, args=(child, list(objects), jobs[w::workers], kwargs, method),
-                                name=f"multilog-render-{w}", daemon=True)
-                p.start()
-                child.close()
-                conns.append(parent)
-                procs.append(p)
+        cpu_sets = worker_cpu_sets(workers)
+        shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+        work_dirs = [tempfile.mkdtemp(prefix="multilog_render_", dir=shm) for _ in range(workers)]
+        conns, procs, readers = [], [], []
+        finished = False
+        stop = threading.Event()
+        queues = [queue.Queue(maxsize=READ_AHEAD) for _ in range(workers)]
         try:
+            with _child_sys_path():
+                for w in range(workers):
+                    parent, child = ctx.Pipe(duplex=False)
+                    p = ctx.Process(target=_worker_main,
+                                    args=(child, list(objects), jobs[w::workers],
+                                          dict(kwargs, work_dir=work_dirs[w]), method, cpu_sets[w]),
+                                    name=f"multilog-render-{w}", daemon=True)
+                    p.start()
+                    child.close()
+                    conns.append(parent)
+                    procs.append(p)
+            # One reader thread per worker drains its pipe into a small queue: a worker never waits for the
+            # consumer to reach its turn in job order (a ~1 MB message does not fit a pipe's buffer), so the
+            # workers do not run in lock step with the slower of them (measured: ~7 % of the CPUs idle).
+            for w, (c, q) in enumerate(zip(conns, queues)):
+                t = threading.Thread(target=_drain, args=(c, q, stop), name=f"multilog-render-reader-{w}",
+                                     daemon=True)
+                t.start()
+                readers.append(t)
             for i, job in enumerate(jobs):
-                conn = conns[i % workers]
-                try:
-                    msg = conn.recv()
-                except EOFError:
-                    raise MultilogError(f"render worker {i % workers} died (exit code "
-                                        f"{procs[i % workers].exitcode})") from None
+                w = i % workers
+                msg = queues[w].get()
+                if msg[0] == "eof":
+                    procs[w].join(timeout=5)
+                    raise MultilogError(f"render worker {w} died (exit code {procs[w].exitcode})")
                 if msg[0] == "error":
                     raise MultilogError(msg[2])
                 if msg[0] == "crash":
-                    raise RuntimeError(f"render worker {i % workers} crashed:\n{msg[2]}")
-                yield msg[1], _unpack(msg[2])
+                    raise RuntimeError(f"render worker {w} crashed:\n{msg[2]}")
+                yield msg[1], unpack_image_render(msg[2])
                 bar.update(1)
+            finished = True
         finally:
-            for c in conns:
-                c.close()
-            for p in procs:
-                p.join(timeout=5)
+            stop.set()
+            for p in procs:  # all consumed: the workers are exiting; else they are stopped now
+                p.join(timeout=5 if finished else 0)
                 if p.is_alive():
                     p.terminate()
                     p.join()
+            for t in readers:  # their pipes are closed at the other end: they return
+                t.join(timeout=5)
+            for c in conns:
+                c.close()
+            for d in work_dirs:  # the workers' pass folders (a terminated worker cannot remove its own)
+                shutil.rmtree(d, ignore_errors=True)
     finally:
         bar.close()

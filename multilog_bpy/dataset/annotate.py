@@ -710,7 +710,7 @@ def _finish_image(job: _Job, inp: SessionInput, cm: _CameraModel, render: ImageR
                         r.path, n_over, 65535 * options.depth_scale, options.depth_scale)
         depth_valid = d16 > 0
         drel = bop.depth_name(job.im_id)
-        bop.write_if_changed(sdir / drel, bop.encode_image(d16, "png"))
+        bop.write_if_changed(sdir / drel, bop.encode_depth(d16))
         files.append(drel)
     # Masks, gt, gt_info, COCO
     gts, infos, anns = [], [], []
