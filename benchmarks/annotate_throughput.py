@@ -147,6 +147,18 @@ def run_long(min_renders: int, threads: int) -> dict:
         r.close()
 
 
+def cycles_reference_ms_in_child() -> float:
+    """:func:`cycles_reference_ms` in a process of its own: this process stays free of a bpy session of its
+    own, as the consumer of ``multilog annotate --render-workers N`` is (a rendering parent measured up to
+    ~10 % slower throughput afterwards)."""
+    import multiprocessing as mp
+
+    from multilog_bpy.blender.workers import _child_sys_path
+
+    with _child_sys_path(), mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply(cycles_reference_ms)
+
+
 def cycles_reference_ms() -> float:
     """Median time of an empty 300 x 300 Cycles render on one thread: a gauge of how busy the machine is
     (about 15 ms on an idle core of the 2-core development machine)."""
@@ -177,7 +189,7 @@ def main() -> int:
     args = p.parse_args()
     res = {"workers": args.workers, "cpu_count": os.cpu_count(), "width": 1296, "height": 1024, "objects": 4,
            "load_avg_1min_start": os.getloadavg()[0]}
-    ref0 = cycles_reference_ms()
+    ref0 = cycles_reference_ms_in_child()
     ips = run_throughput(args.images, args.workers, write=True)
     print(f"ours (render + PNG writing): {ips:.2f} images/s", file=sys.stderr)
     ips_render = run_throughput(args.images, args.workers, write=False)
