@@ -12,7 +12,6 @@ finished synthetic session and dataset (both are deterministic and resumable).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -57,11 +56,7 @@ def main(argv=None) -> int:
     step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])
     step("tune (from joint)", ["tune", str(session), "--calibration", str(cal_joint), "--out", str(cal_tuned)])
     step("evaluate (tuned vs truth)", ["evaluate", str(session), str(cal_tuned)])
-    # one render process per core (pinned; identical results to one process, about twice as fast on 2 cores)
-    render_workers = str(max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                                    else (os.cpu_count() or 1))))
-    step("annotate", ["annotate", str(session), "--calibration", str(cal_tuned), "--out", str(dataset),
-                      "--render-workers", render_workers])
+    step("annotate", ["annotate", str(session), "--calibration", str(cal_tuned), "--out", str(dataset)])
     step("validate", ["validate", str(dataset)])
     step("report", ["report", str(dataset), "--out", str(dataset / "report.html")])
     step("Blender scene", ["scene", str(session), "--calibration", str(cal_tuned), "--out", str(blend)])

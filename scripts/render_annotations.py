@@ -8,8 +8,8 @@ The same code path as ``multilog annotate`` (this script passes its arguments to
 ``multilog annotate --help`` lists the options. Inside a Blender binary, Blender's Python must find
 multilog_bpy and the dependencies Blender does not ship (opencv-python-headless, scipy, tqdm; numpy ships
 with Blender): install the add-on (it bundles them as wheels) or set e.g.
-``PYTHONPATH=.venv/lib/python3.11/site-packages`` (Blender 5.0 bundles Python 3.11). ``--render-workers`` > 1
-needs pip bpy (the first form).
+``PYTHONPATH=.venv/lib/python3.11/site-packages`` (Blender 5.0 bundles Python 3.11). Render processes
+(``--render-workers``): one per core by default with pip bpy (the first form), 1 inside a Blender binary.
 """
 
 from __future__ import annotations

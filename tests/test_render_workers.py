@@ -137,3 +137,16 @@ def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
     assert next(gen)[0] == ("img", 0)
     gen.close()
     assert _shm_render_dirs() == before
+
+
+def test_default_render_workers_is_one_per_cpu(monkeypatch):
+    import os
+
+    from multilog_bpy.blender import workers
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    assert workers.default_render_workers() == 3  # this is pip bpy, not a Blender binary
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(64)), raising=False)
+    assert workers.default_render_workers() == workers.MAX_DEFAULT_WORKERS
+    monkeypatch.setattr(workers, "_inside_blender_binary", lambda: True)
+    assert workers.default_render_workers() == 1

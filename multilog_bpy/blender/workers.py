@@ -42,6 +42,22 @@ def default_threads(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
+MAX_DEFAULT_WORKERS = 8
+"""The default number of render processes is capped here (each holds a bpy session, ~0.4 GB)."""
+
+
+def default_render_workers() -> int:
+    """One render process per CPU of this process (at most ``MAX_DEFAULT_WORKERS``); 1 inside a Blender
+    binary, whose Python cannot start workers that import bpy."""
+    if _inside_blender_binary():
+        return 1
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(MAX_DEFAULT_WORKERS, n))
+
+
 def worker_cpu_sets(workers: int) -> list:
     """This process's CPUs dealt into ``workers`` disjoint sets (contiguous runs); with fewer CPUs than
     workers, one CPU each, dealt round robin; ``None`` per worker where the affinity is unknown."""

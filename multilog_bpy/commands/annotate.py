@@ -27,8 +27,9 @@ def register(sub) -> None:
     p.add_argument("--keep-empty", action="store_true", help="keep images left without any instance")
     p.add_argument("--rgb-format", choices=("auto", "png", "jpg"), default="auto")
     p.add_argument("--workers", type=int, default=2, help="writer threads (default 2)")
-    p.add_argument("--render-workers", type=int, default=1,
-                   help="Blender render processes (default 1; > 1 needs the pip bpy module)")
+    p.add_argument("--render-workers", type=int, default=0,
+                   help="Blender render processes, each pinned to its share of the cores (default 0: one per "
+                        "core, at most 8, with pip bpy; 1 inside a Blender binary); same output for any N")
     p.add_argument("--renderer", choices=("blender", "numpy"), default="blender",
                    help="blender: Cycles ID/Z passes (default); numpy: the CPU rasteriser (no bpy)")
     p.add_argument("--overwrite", action="store_true",
@@ -53,8 +54,10 @@ def run(args) -> int:
         close = (lambda: None)
     else:
         from ..blender.annotate_hook import blender_render_fn
+        from ..blender.workers import default_render_workers
 
-        render_fn, close = blender_render_fn(objects, depth=args.depth == "real", render_workers=args.render_workers)
+        n = args.render_workers if args.render_workers > 0 else default_render_workers()
+        render_fn, close = blender_render_fn(objects, depth=args.depth == "real", render_workers=n)
     try:
         res = annotate(inputs, args.out, render_fn, options, overwrite=args.overwrite)
     finally:
