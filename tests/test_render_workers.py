@@ -93,20 +93,23 @@ def test_packed_form_round_trips():
     assert d[1, 1] == 1.0 and d[3, 3] == 2.0 and d[5, 5] == 2.0 and d[6, 6] == 0.0
 
 
-def test_renderer_packed_form_is_the_render():
+def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
+    """The workers' compact form: crops only (no full-size array), and unpacked it equals the naive
+    full-frame renders (an independent path: one full frame with all objects, one per object alone)."""
     from multilog_bpy.blender.render import RenderObject, Renderer
     from multilog_bpy.dataset.types import unpack_image_render
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
-    job = _jobs()[1]
+    job = _jobs()[1]  # pinhole, both objects, overlapping boxes
     with Renderer(objs, threads=1) as r:
-        full = r.render(job.camera, job.T_cam_obj)
         packed = r.render_packed(job.camera, job.T_cam_obj)
+        naive = r.render_naive(job.camera, job.T_cam_obj)
+    crops = list(packed[3]) + [c for inst in packed[4] for c in inst[3:5]]
+    assert crops and all(sub.size < CAM.width * CAM.height / 2 for _, _, sub in crops)
     back = unpack_image_render(packed)
-    # crops: the masks' crops are their boxes in the image, the depth crops the rendered regions
-    assert all(sub.shape[0] < CAM.height for _, _, sub in packed[3])
-    assert np.array_equal(back.depth_mm, full.depth_mm)
-    for x, y in zip(full.instances, back.instances):
+    np.testing.assert_allclose(back.depth_mm, naive.depth_mm, atol=0.01)
+    for x, y in zip(back.instances, naive.instances):
+        assert x.obj_name == y.obj_name
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert x.mask_visib.sum() > 100
 

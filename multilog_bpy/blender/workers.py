@@ -8,8 +8,8 @@ beyond that a worker blocks).
 
 Each worker is pinned to its own share of this process's CPUs (``worker_cpu_sets``) before it imports bpy:
 Blender's TBB pool sizes itself from the affinity mask, and unpinned workers each keep idle pool threads
-spinning (``sched_yield``) against the other workers' renders; on the 2-core development machine that was
-a third of the CPU time (2 workers, render only: 13.2 -> 17.7 images/s from pinning alone). Workers send the renderer's
+spinning (``sched_yield``) against the other workers' renders; on the 2-core development machine a process
+spent ~40 % of its CPU time in the kernel (2 workers, render only: 13.2 -> 17.7 images/s from pinning alone). Workers send the renderer's
 compact form (``Renderer.render_packed``: crops, ~1 MB an image) and the parent unpacks it.
 
 Workers are started with the 'spawn' method and need a Python that can ``import bpy`` (pip bpy). Inside a

@@ -89,8 +89,8 @@ def write_text_if_changed(path: Path, text: str) -> bool:
 def encode_image(image: np.ndarray, ext: str, jpeg_quality: int = 95) -> bytes:
     """Encode ``image`` (H, W[, 3]) uint8/uint16 as PNG or JPEG bytes (deterministic)."""
     # PNG: OpenCV's default flags (fast zlib level + RLE-friendly strategy) are 3-5x faster than any explicit
-    # IMWRITE_PNG_COMPRESSION and give smaller files for masks and depth (measured: mask 4 vs 11 ms, depth
-    # 6 vs 30 ms at 1296 x 1024).
+    # IMWRITE_PNG_COMPRESSION (measured at 1296 x 1024: 4 vs 11 ms for a mask). Masks and depth maps go
+    # through ``png`` instead (encode_mask / encode_depth), which skips their all-zero rows.
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext in ("jpg", "jpeg") else []
     ok, buf = cv2.imencode(f".{ext}", image, params)
     if not ok:
@@ -116,11 +116,12 @@ def depth_to_uint16(depth_mm: np.ndarray, depth_scale: float) -> tuple[np.ndarra
     Returns (depth (H, W) uint16, number of overflowing pixels).
     """
     src = np.asarray(depth_mm)
+    if src.ndim != 2:
+        raise ValueError(f"depth_to_uint16 wants an (H, W) depth map, got shape {src.shape}")
     out = np.zeros(src.shape, np.uint16)
-    rows = np.flatnonzero(src.any(1)) if src.ndim == 2 else np.arange(len(src))  # NaN counts as non-zero
-    if rows.size == 0:
+    r0, r1 = png.row_band(src)  # only the band of rows holding surfaces is looked at (NaN is non-zero)
+    if r1 == r0:
         return out, 0
-    r0, r1 = int(rows[0]), int(rows[-1]) + 1  # only the band of rows holding surfaces is looked at
     band = src[r0:r1]
     ok = (band > 0) & np.isfinite(band)  # NaN, inf, <= 0: no surface
     q = np.round(band[ok].astype(np.float64) / float(depth_scale))  # float64 on the surface pixels only

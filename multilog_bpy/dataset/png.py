@@ -7,8 +7,9 @@ made once per row length and count and reused: a deflate stream may be cut into 
 segments, each ended by a sync flush (byte aligned, not final), followed by one empty final block. Every
 row uses PNG filter 0 (none), zlib level 1 with the run-length strategy, as OpenCV's default flags.
 
-The files are ordinary PNG (``IHDR`` grayscale, ``IDAT``, ``IEND``); ``cv2.imread(..., IMREAD_UNCHANGED)``
-and PIL read back exactly the array written (tests/test_png.py). Output is deterministic.
+The files are ordinary PNG (``IHDR`` grayscale, ``IDAT``, ``IEND``): libpng (``cv2.imdecode(...,
+IMREAD_UNCHANGED)``) and a strict reading by hand (chunk CRCs, zlib's adler32, filter bytes) give back exactly
+the array written (tests/test_png.py). Output is deterministic.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
-def _row_band(a: np.ndarray) -> tuple[int, int]:
+def row_band(a: np.ndarray) -> tuple[int, int]:
     """First and one-past-last row of ``a`` holding a non-zero value ((0, 0) when none)."""
     rows = np.flatnonzero(a.any(1))
     return (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
@@ -74,7 +75,7 @@ def encode_gray_png(image: np.ndarray) -> bytes:
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16) or 0 in img.shape:
         raise ValueError(f"encode_gray_png wants a non-empty (H, W) uint8 or uint16 array, got "
                          f"{img.shape} {img.dtype}")
-    r0, r1 = _row_band(img)
+    r0, r1 = row_band(img)
     return encode_band_png(img[r0:r1], r0, img.shape[0])
 
 
@@ -84,7 +85,7 @@ def encode_mask_png(mask: np.ndarray) -> bytes:
     m = np.asarray(mask)
     if m.ndim != 2 or 0 in m.shape:
         raise ValueError(f"encode_mask_png wants a non-empty (H, W) array, got {m.shape}")
-    r0, r1 = _row_band(m)
+    r0, r1 = row_band(m)
     band = m[r0:r1]
     band = (band.view(np.uint8) if band.dtype == np.bool_ else (band != 0).view(np.uint8)) * np.uint8(255)
     return encode_band_png(band, r0, m.shape[0])
