@@ -9,10 +9,10 @@ image at times).
 Measured, in one run:
 
 1. ``images_per_s``: our renderer (``render_jobs``, ``--workers`` processes) for visible + amodal masks +
-   depth, *including* encoding the masks and depth as PNG with the dataset writer's encoders
-   (``dataset.bop.encode_mask`` / ``encode_depth``, in a writer thread pool that overlaps the renders) and
-   writing the files (to /dev/shm), as ``multilog annotate`` does; ``render_only_images_per_s`` without
-   writing.
+   depth, *including* encoding the masks and depth as PNG with the dataset writer's encoders, from the
+   renderer's crops (``dataset.bop.encode_mask`` / ``encode_depth``, in a writer thread pool that overlaps
+   the renders) and writing the files (to /dev/shm), as ``multilog annotate`` does;
+   ``render_only_images_per_s`` without writing.
 2. ``baseline_images_per_s``: the naive way, same workers: one full-frame render with every object plus
    one full-frame render per object alone (``Renderer.render_naive``), without writing.
 3. ``rss_growth_mb``: one Renderer in this process renders a long sequence (at least ``--long-renders``
@@ -76,8 +76,9 @@ def demo_jobs(n: int, seed: int = 0):
 
 
 def write_pngs(out: Path, i: int, r) -> None:
-    """What the dataset writer encodes per image: both masks of every instance and the depth PNG (with its
-    encoders, ``multilog_bpy.dataset.bop``)."""
+    """What the dataset writer encodes per image (``dataset.annotate._finish_image``, with its encoders
+    ``multilog_bpy.dataset.bop``): both masks of every instance, from their crops, and the depth PNG, from
+    the depth's row band."""
     from multilog_bpy.dataset import bop
 
     def put(name: str, data: bytes) -> None:
@@ -86,11 +87,12 @@ def write_pngs(out: Path, i: int, r) -> None:
         path.write_bytes(data)
 
     for k, inst in enumerate(r.instances):
-        for visib, mask in ((False, inst.mask), (True, inst.mask_visib)):
+        for visib, mask in ((False, inst.mask_crop), (True, inst.visib_crop)):
             put(bop.mask_name(i, k, visib), bop.encode_mask(mask))
-    if r.depth_mm is not None:
-        depth, _ = bop.depth_to_uint16(r.depth_mm, 0.1)
-        put(bop.depth_name(i), bop.encode_depth(depth))
+    band = r.depth_band()
+    if band is not None:
+        depth, _ = bop.depth_to_uint16(band[1], 0.1)
+        put(bop.depth_name(i), bop.encode_depth(depth, band[0], r.height))
 
 
 def run_throughput(n: int, workers: int, write: bool, method: str = "regions") -> float:

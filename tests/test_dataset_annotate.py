@@ -167,11 +167,24 @@ def test_validate_passes_and_corruptions_fail(ds, tmp_path, capsys):
     c = bad2 / "train" / "000002" / "scene_gt_coco.json"
     doc = json.loads(c.read_text())
     doc["annotations"][0]["bbox"][3] += 1
+    # the second annotation's visible mask moved down by one pixel (same area), the third's RLE written with
+    # zero-length runs (not canonical, the same mask: no violation)
+    counts = doc["annotations"][1]["segmentation"]["counts"]
+    counts[0] += 1
+    counts[-1] -= 1
+    third = doc["annotations"][2]["segmentation"]["counts"]
+    third[1:1] = [0, 0]
     c.write_text(json.dumps(doc))
+    info["0"][0]["px_count_valid"] += 1
+    p.write_text(json.dumps(info))
     v = validate_dataset(bad2)
     assert any("bbox_visib" in x for x in v["violations"]), v["violations"]
     assert any("bbox_obj" in x and "image 1, gt 0" in x for x in v["violations"]), v["violations"]
     assert any("annotation 1: bbox" in x for x in v["violations"]), v["violations"]
+    ids = [a["id"] for a in doc["annotations"]]
+    assert any(f"annotation {ids[1]}: RLE differs" in x for x in v["violations"]), v["violations"]
+    assert not any(f"annotation {ids[2]}:" in x for x in v["violations"]), v["violations"]
+    assert any("image 0, gt 0: px_count_valid" in x for x in v["violations"]), v["violations"]
     # A non-rotation.
     bad3 = tmp_path / "bad3"
     shutil.copytree(out, bad3)

@@ -190,3 +190,81 @@ def test_validate_and_report_a_foreign_bop_folder(tmp_path):
     assert any("visib_fract" in x for x in v)
     with pytest.raises(InputError, match="no BOP scene"):
         validate_dataset(tmp_path / "bop" / "models")
+
+
+def _rle_by_flat_scan(m: np.ndarray) -> list:
+    """The reference: runs over the column-major flattening, written out plainly."""
+    flat = m.ravel(order="F")
+    counts, value, run = [], False, 0
+    for px in flat:
+        if bool(px) == value:
+            run += 1
+        else:
+            counts.append(run)
+            value, run = bool(px), 1
+    counts.append(run)
+    return counts
+
+
+def test_rle_of_crops_equals_the_flat_scan():
+    """rle_encode works from the mask's crop: columns that end set and a next column that starts set (a crop
+    spanning the whole height) make one run, a set last pixel ends the last run."""
+    from multilog_bpy.dataset.types import MaskCrop
+
+    rng = np.random.default_rng(8)
+    for k in range(300):
+        H, W = (int(v) for v in rng.integers(1, 9, 2))
+        m = rng.random((H, W)) < rng.random()
+        if k % 3 == 0:
+            m[:, :] = (rng.random((1, W)) < 0.5) | m[:1]  # whole columns set: runs across column ends
+        want = _rle_by_flat_scan(m)
+        assert coco.rle_encode(m)["counts"] == want
+        y0, x0 = int(rng.integers(0, H)), int(rng.integers(0, W))
+        if not m[:y0].any() and not m[:, :x0].any():  # any crop holding all the set pixels
+            assert coco.rle_encode(MaskCrop(x0, y0, m[y0:, x0:], H, W))["counts"] == want
+        own = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
+        assert np.array_equal(mask_utils.decode(mask_utils.frPyObjects(coco.rle_encode(m), H, W)),
+                              mask_utils.decode(own))
+
+
+def test_mask_crop_counts_boxes_and_full_array():
+    from multilog_bpy.dataset.types import MaskCrop, as_mask_crop
+
+    m = np.zeros((10, 12), bool)
+    m[2:5, 3:7] = True
+    m[4, 3] = False
+    c = as_mask_crop(m)
+    assert (c.x, c.y, c.data.shape, c.shape) == (3, 2, (3, 4), (10, 12))
+    assert c.count() == 11 and c.any() and np.array_equal(c.full(), m)
+    padded = MaskCrop(1, 1, m[1:8, 1:10], 10, 12)  # empty border rows and columns
+    assert np.array_equal(padded.full(), m) and padded.trimmed().data.shape == (3, 4)
+    other = np.zeros_like(m)
+    other[4, :] = True
+    assert c.and_count(as_mask_crop(other)) == int((m & other).sum()) == 3
+    assert c.and_count(MaskCrop(0, 8, np.ones((2, 12), bool), 10, 12)) == 0
+    with pytest.raises(ValueError, match="does not fit"):
+        MaskCrop(10, 0, np.ones((2, 3), bool), 10, 12)
+    empty = as_mask_crop(np.zeros((4, 5), bool))
+    assert empty.count() == 0 and not empty.any() and empty.full().shape == (4, 5)
+
+
+def test_gt_info_and_coco_of_crops_equal_those_of_full_masks():
+    """The writer passes crops (as the renderer holds them); full-size masks give the same entries."""
+    from multilog_bpy.dataset.types import MaskCrop
+
+    rng = np.random.default_rng(6)
+    m = np.zeros((60, 80), bool)
+    m[10:40, 20:70] = rng.random((30, 50)) < 0.8
+    v = m & (rng.random(m.shape) < 0.7)
+    valid = np.zeros_like(m)
+    valid[25:60, :] = True
+    full = InstanceRender("o", 1, np.eye(4), m, v, 2000, (15, 8, 60, 36))
+    crops = InstanceRender("o", 1, np.eye(4), MaskCrop(20, 10, m[10:40, 20:70], 60, 80),
+                           MaskCrop(0, 0, v[:45], 60, 80), 2000, (15, 8, 60, 36))
+    assert np.array_equal(crops.mask, m) and np.array_equal(crops.mask_visib, v)
+    e_full = gt_info_entry(full, valid)
+    assert gt_info_entry(crops, MaskCrop(0, 25, valid[25:], 60, 80)) == e_full
+    assert e_full["px_count_valid"] == int((m & valid).sum()) and e_full["px_count_visib"] == int(v.sum())
+    a_full = coco.annotation_info(0, 3, 1, v, m, e_full["visib_fract"])
+    assert coco.annotation_info(0, 3, 1, crops.visib_crop, crops.mask_crop, e_full["visib_fract"]) == a_full
+    assert a_full["segmentation"]["counts"] == _rle_by_flat_scan(v)

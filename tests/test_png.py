@@ -97,3 +97,63 @@ def test_depth_quantisation_touches_only_the_band():
     q, n_over = bop.depth_to_uint16(d, 1.0)
     assert n_over == 0 and q.dtype == np.uint16
     assert q[10:12, 5:9].tolist() == [[1000, 1001, 0, 0]] * 2 and q.sum() == 2 * 2001
+
+
+def _mask_cases():
+    rng = np.random.default_rng(11)
+    yield np.ones((3, 4), bool)                       # every row ends inside a run of 255
+    one = np.zeros((5, 7), bool)
+    one[4, 6] = True                                  # the last pixel only
+    yield one
+    wide = np.zeros((40, 1296), bool)
+    wide[3:30, 1:1296] = True                         # runs far longer than one 258-byte match
+    wide[10, :] = True
+    wide[20, ::2] = True                              # runs of one pixel
+    yield wide
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(1, 60, 2))
+        yield rng.random((h, w)) < rng.random()
+    blob = np.zeros((1024, 1296), bool)
+    cv2.circle(blob.view(np.uint8), (700, 500), 260, 1, -1)
+    yield blob
+
+
+@pytest.mark.parametrize("k", range(len(list(_mask_cases()))))
+def test_mask_png_deflated_from_runs_round_trips(k):
+    """Masks are deflated from their runs (our own Huffman code and adler32): zlib's inflate (which checks the
+    adler32 trailer) and libpng give back the exact 0/255 pixels."""
+    m = list(_mask_cases())[k]
+    want = np.where(m, 255, 0).astype(np.uint8)
+    data = bop.encode_mask(m)
+    assert np.array_equal(_read_png_by_hand(data), want)
+    back = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(back.reshape(m.shape), want)
+
+
+def test_mask_png_of_a_crop_equals_that_of_the_full_mask():
+    from multilog_bpy.dataset.types import MaskCrop
+
+    rng = np.random.default_rng(3)
+    full = np.zeros((300, 400), bool)
+    full[120:180, 250:330] = rng.random((60, 80)) < 0.6
+    full[120, 250] = full[179, 329] = True
+    data = bop.encode_mask(full)
+    # the crop, with and without empty border rows and columns, at its place in the image
+    for x0, y0, x1, y1 in ((250, 120, 330, 180), (240, 100, 400, 200), (0, 0, 400, 300)):
+        crop = MaskCrop(x0, y0, full[y0:y1, x0:x1], 300, 400)
+        assert bop.encode_mask(crop) == data
+    assert np.array_equal(_read_png_by_hand(bop.encode_mask(MaskCrop(0, 0, np.zeros((0, 0), bool), 6, 4))),
+                          np.zeros((6, 4), np.uint8))
+    with pytest.raises(ValueError, match="does not fit"):
+        png.encode_mask_crop_png(np.ones((3, 3), bool), 398, 0, 300, 400)
+
+
+def test_depth_band_png_equals_the_full_image_png():
+    rng = np.random.default_rng(4)
+    d = np.zeros((200, 150), np.uint16)
+    d[60:90, 20:100] = rng.integers(1, 65536, (30, 80), dtype=np.uint16)
+    band = d[40:120]                                  # a band with zero rows of its own at both ends
+    assert bop.encode_depth(band, 40, 200) == bop.encode_depth(d)
+    assert np.array_equal(_read_png_by_hand(bop.encode_depth(band, 40, 200)), d)
+    empty = bop.encode_depth(np.zeros((0, 150), np.uint16), 0, 200)
+    assert np.array_equal(_read_png_by_hand(empty), np.zeros((200, 150), np.uint16))

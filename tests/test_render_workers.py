@@ -91,6 +91,13 @@ def test_packed_form_round_trips():
     q = ("c", 60, 40, [(0, 0, np.full((4, 4), 1.0, np.float32)), (2, 2, np.full((4, 4), 2.0, np.float32))], [])
     d = unpack_image_render(q).depth_mm
     assert d[1, 1] == 1.0 and d[3, 3] == 2.0 and d[5, 5] == 2.0 and d[6, 6] == 0.0
+    # unpacked, the render holds the crops (the writer encodes them); the depth's row band equals its rows
+    assert back.instances[0].mask_crop.data.shape == (15, 20) and back.instances[1].mask_crop.data.size == 0
+    r0, band = unpack_image_render(q).depth_band()
+    assert r0 == 0 and band.shape == (6, 60) and np.array_equal(band, d[:6]) and not d[6:].any()
+    r0, band = back.depth_band()
+    assert np.array_equal(band, depth[r0:r0 + len(band)]) and not depth[:r0].any()
+    assert not depth[r0 + len(band):].any()
 
 
 def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():

@@ -51,7 +51,7 @@ from ..mesh import Mesh, read_ply
 from ..session import ImageRecord, Session
 from . import bop, coco
 from .gt_info import gt_info_entry, inclusive_bbox_from_mask
-from .types import ImageRender, InstanceRender
+from .types import ImageRender, InstanceRender, MaskCrop
 
 log = logging.getLogger(__name__)
 
@@ -571,8 +571,8 @@ def _check_render(render: ImageRender, camera: Camera, job: _Job) -> None:
         raise MultilogError(f"renderer returned no instance for {', '.join(sorted(missing))} "
                             f"({job.record.path})")
     for inst in render.instances:
-        if inst.mask.shape != (camera.height, camera.width) or inst.mask_visib.shape != inst.mask.shape:
-            raise MultilogError(f"renderer returned a mask of shape {inst.mask.shape} for {inst.obj_name}")
+        if inst.mask_crop.shape != (camera.height, camera.width):
+            raise MultilogError(f"renderer returned a mask of shape {inst.mask_crop.shape} for {inst.obj_name}")
 
 
 def _record_complete(rec_path: Path, out_dir: Path, split: str) -> bool:
@@ -596,7 +596,7 @@ def _warp_instance(inst: InstanceRender, cm: _CameraModel) -> InstanceRender:
     mask = cv2.remap(inst.mask.astype(np.uint8), mx, my, cv2.INTER_NEAREST, borderValue=0) > 0
     visib = cv2.remap(inst.mask_visib.astype(np.uint8), mx, my, cv2.INTER_NEAREST, borderValue=0) > 0
     visib &= mask
-    n_in = int(inst.mask.sum())
+    n_in = inst.mask_crop.count()
     if inst.px_count_all <= n_in:          # untruncated in the pinhole render
         px_all = int(mask.sum())
         bbox = inclusive_bbox_from_mask(mask)
@@ -641,19 +641,20 @@ def _finish_image(job: _Job, inp: SessionInput, cm: _CameraModel, render: ImageR
             image_drop = (f"image is {src.shape[1]}x{src.shape[0]}, the calibration says "
                           f"{cm.raw.width}x{cm.raw.height}")
     kept_inst: list[InstanceRender] = []
-    depth_mm = None
+    depth_band = None  # (r0, float32 (n, W) mm): the rows [r0, r0 + n) of the depth image, zero elsewhere
     if image_drop is None and render is not None:
         by_name = {i.obj_name: i for i in render.instances}
-        depth_mm = render.depth_mm
         insts = [by_name[o.name] for o in session.objects if o.name in job.poses]
         if cm.distort_maps is not None:
             insts = [_warp_instance(i, cm) for i in insts]
-            if depth_mm is not None:
+            if render.depth_crops is not None:
                 mx, my = cm.distort_maps
-                depth_mm = cv2.remap(np.asarray(depth_mm, np.float32), mx, my, cv2.INTER_NEAREST, borderValue=0)
+                depth_band = (0, cv2.remap(render.depth_mm, mx, my, cv2.INTER_NEAREST, borderValue=0))
+        else:
+            depth_band = render.depth_band()  # from the renderer's crops: no full-size array
         for inst in insts:
-            n_vis = int(inst.mask_visib.sum())
-            if not inst.mask.any():
+            n_vis = inst.visib_crop.count()
+            if not inst.mask_crop.any():
                 why = "projection outside the image"
             elif n_vis < options.min_px_visib:
                 why = f"{n_vis} visible px < {options.min_px_visib}"
@@ -690,39 +691,40 @@ def _finish_image(job: _Job, inp: SessionInput, cm: _CameraModel, render: ImageR
     # Depth
     depth_valid = None
     mode = options.depth
-    if mode == "real" and depth_mm is None and kept_inst:
+    if mode == "real" and depth_band is None and kept_inst:
         if "no-depth" not in warned:
             warned.add("no-depth")
             log.warning("the renderer gave no depth; writing mock depth instead")
         mode = "mock"
     if mode != "none":
         H, W = cm.out.height, cm.out.width
-        if mode == "mock" or depth_mm is None:
+        if mode == "mock" or depth_band is None:
             union = np.zeros((H, W), bool)
             for inst in kept_inst:
-                union |= inst.mask_visib
-            dmm = np.where(union, options.mock_depth_mm, 0.0)
+                v = inst.visib_crop
+                union[v.y:v.y + v.data.shape[0], v.x:v.x + v.data.shape[1]] |= v.data
+            r0, dmm = 0, np.where(union, options.mock_depth_mm, 0.0)
         else:
-            dmm = depth_mm
+            r0, dmm = depth_band
         d16, n_over = bop.depth_to_uint16(dmm, options.depth_scale)
         if n_over:
             log.warning("%s: %d depth px beyond %.0f mm cannot be stored with depth_scale %g; set to 0",
                         r.path, n_over, 65535 * options.depth_scale, options.depth_scale)
-        depth_valid = d16 > 0
+        depth_valid = MaskCrop(0, r0, d16 > 0, H, W)
         drel = bop.depth_name(job.im_id)
-        bop.write_if_changed(sdir / drel, bop.encode_depth(d16))
+        bop.write_if_changed(sdir / drel, bop.encode_depth(d16, r0, H))
         files.append(drel)
     # Masks, gt, gt_info, COCO
     gts, infos, anns = [], [], []
     for gt_id, inst in enumerate(kept_inst):
         for visib in (False, True):
             rel = bop.mask_name(job.im_id, gt_id, visib)
-            bop.write_if_changed(sdir / rel, bop.encode_mask(inst.mask_visib if visib else inst.mask))
+            bop.write_if_changed(sdir / rel, bop.encode_mask(inst.visib_crop if visib else inst.mask_crop))
             files.append(rel)
         gts.append(bop.scene_gt_entry(inst.T_cam_obj, inst.obj_id))
         info = gt_info_entry(inst, depth_valid)
         infos.append(info)
-        ann = coco.annotation_info(0, job.im_id, inst.obj_id, inst.mask_visib, inst.mask, info["visib_fract"])
+        ann = coco.annotation_info(0, job.im_id, inst.obj_id, inst.visib_crop, inst.mask_crop, info["visib_fract"])
         if ann is not None:
             ann["bop_gt_id"] = gt_id
         anns.append(ann)

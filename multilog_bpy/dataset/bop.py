@@ -31,6 +31,7 @@ from ..errors import MultilogError
 from ..fileio import atomic_write_bytes
 from ..mesh import Mesh, write_ply
 from . import png
+from .types import MaskCrop
 
 log = logging.getLogger(__name__)
 
@@ -98,15 +99,23 @@ def encode_image(image: np.ndarray, ext: str, jpeg_quality: int = 95) -> bytes:
     return buf.tobytes()
 
 
-def encode_mask(mask: np.ndarray) -> bytes:
-    """A BOP mask PNG: (H, W) uint8, 255 inside, 0 outside (``png.encode_mask_png``: only the rows that hold
-    the object are deflated, ~5x faster than OpenCV's encoder)."""
+def encode_mask(mask) -> bytes:
+    """A BOP mask PNG: (H, W) uint8, 255 inside, 0 outside, of a (H, W) mask or a
+    :class:`~multilog_bpy.dataset.types.MaskCrop` (``png``: only the rows that hold the object are deflated,
+    ~5x faster than OpenCV's encoder; a crop is encoded without a full-size array)."""
+    if isinstance(mask, MaskCrop):
+        return png.encode_mask_crop_png(mask.data, mask.x, mask.y, mask.height, mask.width)
     return png.encode_mask_png(mask)
 
 
-def encode_depth(depth: np.ndarray) -> bytes:
-    """A BOP depth PNG from a (H, W) uint16 image (``png.encode_gray_png``, zero rows skipped)."""
-    return png.encode_gray_png(depth)
+def encode_depth(depth: np.ndarray, r0: int = 0, height: int | None = None) -> bytes:
+    """A BOP depth PNG from a (H, W) uint16 image (``png.encode_gray_png``, zero rows skipped), or from the
+    rows ``[r0, r0 + len(depth))`` of an image of ``height`` rows that is zero elsewhere (a band, as
+    :func:`depth_to_uint16` makes from ``ImageRender.depth_band``)."""
+    if height is None:
+        return png.encode_gray_png(depth)
+    b0, b1 = png.row_band(depth)
+    return png.encode_band_png(depth[b0:b1], int(r0) + b0 if b1 > b0 else 0, height)
 
 
 def depth_to_uint16(depth_mm: np.ndarray, depth_scale: float) -> tuple[np.ndarray, int]:

@@ -18,27 +18,39 @@ from __future__ import annotations
 import numpy as np
 
 from .gt_info import coco_bbox_from_mask
+from .types import as_mask_crop
 
 IGNORE_VISIB_FRACT = 0.1
 """Instances less visible than this get ``ignore: true`` (bop_toolkit ``calc_gt_coco.py``)."""
 
 
-def rle_encode(mask: np.ndarray) -> dict:
-    """Uncompressed COCO RLE of ``mask (H, W) bool``: ``{"counts": [int, ...], "size": [H, W]}``.
+def rle_encode(mask) -> dict:
+    """Uncompressed COCO RLE of ``mask`` ((H, W) bool or :class:`MaskCrop`):
+    ``{"counts": [int, ...], "size": [H, W]}``.
 
     Runs alternate zeros/ones over the column-major (Fortran) flattening, the first run counting zeros
     (0 when the first pixel is set), exactly as pycocotools and ``pycoco_utils.binary_mask_to_rle``.
+    Computed from the mask's crop: only its columns are looked at.
     """
-    m = np.asarray(mask, dtype=bool)
-    flat = m.ravel(order="F")
-    counts: list[int] = []
-    if flat.size:
-        if flat[0]:
-            counts.append(0)
-        change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
-        edges = np.concatenate(([0], change, [flat.size]))
-        counts.extend(np.diff(edges).astype(int).tolist())
-    return {"counts": counts, "size": [int(m.shape[0]), int(m.shape[1])]}
+    c = as_mask_crop(mask)
+    H, W = c.shape
+    if H * W == 0:
+        return {"counts": [], "size": [H, W]}
+    d = c.data
+    # each crop column padded with False above and below (the image is False there); the transitions of
+    # the padded columns, at flat column-major positions (x + j) * H + y + i, are all the image's transitions
+    h, w = d.shape
+    col = np.zeros((w, h + 2), bool)
+    col[:, 1:-1] = d.T
+    j, i = np.nonzero(col[:, 1:] != col[:, :-1])
+    change = (c.x + j) * H + c.y + i
+    if c.y == 0 and h == H:  # a column ending set and the next one starting set: no transition between them
+        same = np.flatnonzero(change[1:] == change[:-1])
+        change = np.delete(change, np.concatenate([same, same + 1]))
+    change = change[change < H * W]  # a set last pixel ends the last run, not a new one
+    edges = np.concatenate(([0], change, [H * W]))
+    counts = np.diff(edges).astype(int).tolist()  # a mask whose first pixel is set starts with a 0 count
+    return {"counts": counts, "size": [int(H), int(W)]}
 
 
 def rle_decode(rle: dict) -> np.ndarray:
@@ -64,23 +76,24 @@ def image_info(image_id: int, file_name: str, width: int, height: int, **extra) 
     return d
 
 
-def annotation_info(ann_id: int, image_id: int, obj_id: int, mask_visib: np.ndarray, mask: np.ndarray,
+def annotation_info(ann_id: int, image_id: int, obj_id: int, mask_visib, mask,
                     visib_fract: float) -> dict | None:
     """A COCO ``annotations`` entry (``pycoco_utils.create_annotation_info`` with RLE, amodal bbox).
 
     Args:
-        mask_visib: (H, W) bool visible mask (the segmentation and the area).
-        mask: (H, W) bool amodal mask clipped to the image (the bbox).
+        mask_visib: visible mask, (H, W) bool or :class:`MaskCrop` (the segmentation and the area).
+        mask: amodal mask clipped to the image, likewise (the bbox).
         visib_fract: BOP visible fraction (``ignore`` when below :data:`IGNORE_VISIB_FRACT`).
     Returns:
         the dict, or None when the visible mask is empty (bop_toolkit skips those).
     """
-    area = int(np.count_nonzero(mask_visib))
-    if area < 1 or not np.any(mask):
+    visib, amodal = as_mask_crop(mask_visib), as_mask_crop(mask)
+    area = visib.count()
+    if area < 1 or not amodal.any():
         return None
-    h, w = mask_visib.shape
+    h, w = visib.shape
     return {"id": int(ann_id), "image_id": int(image_id), "category_id": int(obj_id), "iscrowd": 0,
-            "area": area, "bbox": coco_bbox_from_mask(mask), "segmentation": rle_encode(mask_visib),
+            "area": area, "bbox": coco_bbox_from_mask(amodal), "segmentation": rle_encode(visib),
             "width": int(w), "height": int(h), "ignore": bool(visib_fract < IGNORE_VISIB_FRACT)}
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .types import InstanceRender
+from .types import InstanceRender, MaskCrop, as_mask_crop
 
 NO_BOX = [-1, -1, -1, -1]
 
@@ -47,14 +47,17 @@ def bbox_from_mask(mask: np.ndarray, offset_xy: tuple[int, int] = (0, 0)) -> lis
     return calc_2d_bbox(xs + int(offset_xy[0]), ys + int(offset_xy[1]))
 
 
-def coco_bbox_from_mask(mask: np.ndarray) -> list[int]:
-    """COCO box of ``mask (H, W) bool`` as bop_toolkit's ``pycoco_utils.bbox_from_binary_mask``:
-    ``[x_min, y_min, x_max - x_min + 1, y_max - y_min + 1]``; ``NO_BOX`` if empty."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
+def coco_bbox_from_mask(mask) -> list[int]:
+    """COCO box of ``mask`` ((H, W) bool or :class:`MaskCrop`) as bop_toolkit's
+    ``pycoco_utils.bbox_from_binary_mask``: ``[x_min, y_min, x_max - x_min + 1, y_max - y_min + 1]``;
+    ``NO_BOX`` if empty."""
+    x0, y0 = (mask.x, mask.y) if isinstance(mask, MaskCrop) else (0, 0)
+    m = mask.data if isinstance(mask, MaskCrop) else mask
+    rows = np.flatnonzero(m.any(axis=1))
+    cols = np.flatnonzero(m.any(axis=0))
     if rows.size == 0:
         return list(NO_BOX)
-    return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
+    return [int(cols[0]) + x0, int(rows[0]) + y0, int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
 def inclusive_bbox_from_mask(mask: np.ndarray, offset_xy: tuple[int, int] = (0, 0)) -> tuple:
@@ -73,25 +76,26 @@ def bop_bbox_from_inclusive(bbox) -> list[int]:
     return [x, y, w - 1, h - 1]
 
 
-def gt_info_entry(inst: InstanceRender, depth_valid: np.ndarray | None) -> dict:
+def gt_info_entry(inst: InstanceRender, depth_valid=None) -> dict:
     """The ``scene_gt_info.json`` entry of one instance (bop_toolkit ``calc_gt_info.py`` semantics).
 
     Args:
-        inst: the rendered instance (``mask``, ``mask_visib`` (H, W) bool in the output image;
-            ``px_count_all`` and ``bbox_obj`` (inclusive extents) from the enlarged canvas).
-        depth_valid: (H, W) bool, pixels of the written depth image that are non-zero; None when the
-            dataset has no depth (``px_count_valid`` is then 0).
+        inst: the rendered instance (its masks in the output image, used as crops; ``px_count_all`` and
+            ``bbox_obj`` (inclusive extents) from the enlarged canvas).
+        depth_valid: pixels of the written depth image that are non-zero, (H, W) bool or
+            :class:`MaskCrop`; None when the dataset has no depth (``px_count_valid`` is then 0).
     Returns:
         dict with ``bbox_obj``, ``bbox_visib`` ([x, y, w, h] int), ``px_count_all``, ``px_count_valid``,
         ``px_count_visib`` (int) and ``visib_fract`` (float, ``px_count_visib / px_count_all``).
     """
+    visib = inst.visib_crop
     px_all = int(inst.px_count_all)
-    px_visib = int(np.count_nonzero(inst.mask_visib))
-    px_valid = 0 if depth_valid is None else int(np.count_nonzero(depth_valid & inst.mask))
+    px_visib = visib.count()
+    px_valid = 0 if depth_valid is None else as_mask_crop(depth_valid).and_count(inst.mask_crop)
     visib_fract = float(px_visib) / float(px_all) if px_all > 0 else 0.0
     if px_visib > 0:
         bbox_obj = bop_bbox_from_inclusive(inst.bbox_obj)
-        bbox_visib = bbox_from_mask(inst.mask_visib)
+        bbox_visib = bbox_from_mask(visib.data, (visib.x, visib.y))
     else:
         bbox_obj, bbox_visib = list(NO_BOX), list(NO_BOX)
     return {"bbox_obj": bbox_obj, "bbox_visib": bbox_visib, "px_count_all": px_all,

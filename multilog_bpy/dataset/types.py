@@ -7,12 +7,77 @@ COCO files. Frames and units follow docs/CONVENTIONS: millimetres, OpenCV camera
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 
-@dataclass(frozen=True, eq=False)
+class MaskCrop:
+    """A ``(height, width)`` bool mask that is False outside the box of ``data`` placed at ``(x, y)``.
+
+    The renderer's masks cover a few percent of the image; holding them as crops lets the dataset writer
+    count, box, run-length encode and PNG-encode them without ever making (or scanning) a full-size array.
+    ``data`` may have all-False rows or columns at its border. :meth:`full` makes the full-size array.
+    """
+
+    __slots__ = ("x", "y", "data", "height", "width")
+
+    def __init__(self, x: int, y: int, data: np.ndarray, height: int, width: int):
+        data = np.asarray(data)
+        if data.dtype != np.bool_:
+            data = data != 0
+        x, y, height, width = int(x), int(y), int(height), int(width)
+        h, w = data.shape if data.ndim == 2 else (-1, -1)
+        if h < 0 or (data.size and (x < 0 or y < 0 or x + w > width or y + h > height)):
+            raise ValueError(f"MaskCrop: a {data.shape} crop at ({x}, {y}) does not fit a {width}x{height} image")
+        self.x, self.y, self.data, self.height, self.width = x, y, data, height, width
+
+    @classmethod
+    def from_array(cls, mask: np.ndarray) -> "MaskCrop":
+        """The crop of a full-size ``(H, W)`` mask (non-zero = inside) to its non-zero box."""
+        m = np.asarray(mask)
+        if m.ndim != 2:
+            raise ValueError(f"MaskCrop.from_array wants an (H, W) mask, got shape {m.shape}")
+        x, y, sub = crop_nonzero(m)
+        return cls(x, y, sub, m.shape[0], m.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    def full(self) -> np.ndarray:
+        """The full-size ``(height, width)`` bool array."""
+        return paste_crops([(self.x, self.y, self.data)], self.height, self.width, bool)
+
+    def count(self) -> int:
+        return int(np.count_nonzero(self.data))
+
+    def any(self) -> bool:
+        return bool(self.data.any())
+
+    def trimmed(self) -> "MaskCrop":
+        """The same mask with ``data`` cut to its true pixels' box (an empty crop when none)."""
+        x, y, sub = crop_nonzero(self.data)
+        if sub.shape == self.data.shape:
+            return self
+        return MaskCrop(self.x + x, self.y + y, sub, self.height, self.width) if sub.size else \
+            MaskCrop(0, 0, sub, self.height, self.width)
+
+    def and_count(self, other: "MaskCrop") -> int:
+        """Number of pixels true in both masks (of the same size)."""
+        x0, y0 = max(self.x, other.x), max(self.y, other.y)
+        x1 = min(self.x + self.data.shape[1], other.x + other.data.shape[1])
+        y1 = min(self.y + self.data.shape[0], other.y + other.data.shape[0])
+        if x1 <= x0 or y1 <= y0:
+            return 0
+        a = self.data[y0 - self.y:y1 - self.y, x0 - self.x:x1 - self.x]
+        b = other.data[y0 - other.y:y1 - other.y, x0 - other.x:x1 - other.x]
+        return int(np.count_nonzero(a & b))
+
+
+def as_mask_crop(mask) -> MaskCrop:
+    """``mask`` as a :class:`MaskCrop` (a full-size (H, W) array is cropped to its non-zero box)."""
+    return mask if isinstance(mask, MaskCrop) else MaskCrop.from_array(mask)
+
+
 class InstanceRender:
     """One object instance as rendered into one image.
 
@@ -22,6 +87,8 @@ class InstanceRender:
         T_cam_obj: (4, 4) float64, mm; model frame -> OpenCV camera frame of the output image.
         mask: (H, W) bool, amodal (full) silhouette clipped to the image.
         mask_visib: (H, W) bool, visible part (subset of ``mask``).
+        mask_crop, visib_crop: the same two masks as :class:`MaskCrop` (how they are held: ``mask`` and
+            ``mask_visib`` are made from them on first use; the dataset writer uses the crops).
         px_count_all: amodal pixel count on an enlarged canvas (truncation-free).
         bbox_obj: (x, y, w, h) int, amodal box on the enlarged canvas, in image pixel coordinates
             (x, y may be negative, x + w may exceed the width). Inclusive extents, as COCO and
@@ -29,18 +96,41 @@ class InstanceRender:
             (-1, -1, -1, -1) when the object has no pixel. The writer converts it to bop_toolkit's
             ``calc_2d_bbox`` (``w = x_max - x_min``) for ``scene_gt_info.json``
             (:func:`multilog_bpy.dataset.gt_info.bop_bbox_from_inclusive`).
+
+    ``mask`` and ``mask_visib`` are given as full-size arrays or as :class:`MaskCrop`.
     """
 
-    obj_name: str
-    obj_id: int
-    T_cam_obj: np.ndarray
-    mask: np.ndarray
-    mask_visib: np.ndarray
-    px_count_all: int
-    bbox_obj: tuple
+    def __init__(self, obj_name: str, obj_id: int, T_cam_obj: np.ndarray, mask, mask_visib, px_count_all: int,
+                 bbox_obj: tuple):
+        self.obj_name = obj_name
+        self.obj_id = obj_id
+        self.T_cam_obj = T_cam_obj
+        self.mask_crop = as_mask_crop(mask)
+        self.visib_crop = as_mask_crop(mask_visib)
+        if self.visib_crop.shape != self.mask_crop.shape:
+            raise ValueError(f"InstanceRender {obj_name!r}: mask {self.mask_crop.shape} and mask_visib "
+                             f"{self.visib_crop.shape} differ in size")
+        self.px_count_all = px_count_all
+        self.bbox_obj = bbox_obj
+        self._full: dict = {}
+
+    @property
+    def mask(self) -> np.ndarray:
+        if "mask" not in self._full:
+            self._full["mask"] = self.mask_crop.full()
+        return self._full["mask"]
+
+    @property
+    def mask_visib(self) -> np.ndarray:
+        if "visib" not in self._full:
+            self._full["visib"] = self.visib_crop.full()
+        return self._full["visib"]
+
+    def __repr__(self) -> str:
+        return (f"InstanceRender({self.obj_name!r}, obj_id={self.obj_id}, px_visib={self.visib_crop.count()}, "
+                f"px_count_all={self.px_count_all}, bbox_obj={tuple(self.bbox_obj)})")
 
 
-@dataclass(frozen=True, eq=False)
 class ImageRender:
     """Everything rendered for one output image.
 
@@ -48,14 +138,52 @@ class ImageRender:
         camera: camera name.
         width, height: image size in px.
         depth_mm: (H, W) float32 planar depth (z) in mm, 0 where background; None = no depth.
+        depth_crops: the same as crops ``[(x, y, float32 (h, w) mm), ...]`` pasted in order onto a zero image
+            (how it is held when the renderer gave crops; ``depth_mm`` is then made on first use).
         instances: tuple[InstanceRender, ...].
+
+    ``depth_mm`` is given as a full-size array, as such a list of crops, or None.
     """
 
-    camera: str
-    width: int
-    height: int
-    depth_mm: np.ndarray | None
-    instances: tuple
+    def __init__(self, camera: str, width: int, height: int, depth_mm, instances):
+        self.camera = camera
+        self.width = int(width)
+        self.height = int(height)
+        self.instances = tuple(instances)
+        self._depth_full = None
+        if depth_mm is None:
+            self.depth_crops = None
+        elif isinstance(depth_mm, (list, tuple)):
+            self.depth_crops = [(int(x), int(y), np.asarray(sub, np.float32)) for x, y, sub in depth_mm]
+        else:
+            d = np.asarray(depth_mm, np.float32)
+            if d.shape != (self.height, self.width):
+                raise ValueError(f"ImageRender {camera!r}: depth of shape {d.shape}, expected "
+                                 f"{(self.height, self.width)}")
+            self._depth_full = d
+            self.depth_crops = [(0, 0, d)]
+
+    @property
+    def depth_mm(self) -> np.ndarray | None:
+        if self.depth_crops is None:
+            return None
+        if self._depth_full is None:
+            self._depth_full = paste_crops(self.depth_crops, self.height, self.width, np.float32)
+        return self._depth_full
+
+    def depth_band(self) -> tuple[int, np.ndarray] | None:
+        """``(r0, band)``: the depth's rows ``[r0, r0 + len(band))`` as a float32 (n, W) array, every other
+        row being zero (made from the crops without a full-size array); None without depth."""
+        if self.depth_crops is None:
+            return None
+        crops = [c for c in self.depth_crops if c[2].size]
+        if not crops:
+            return 0, np.zeros((0, self.width), np.float32)
+        if self._depth_full is not None:
+            return 0, self._depth_full
+        r0 = min(y for _, y, _ in crops)
+        r1 = max(y + sub.shape[0] for _, y, sub in crops)
+        return r0, paste_crops([(x, y - r0, sub) for x, y, sub in crops], r1 - r0, self.width, np.float32)
 
 
 # -- a compact form of ImageRender: what render workers send through their pipes -----------------------
@@ -65,8 +193,9 @@ class ImageRender:
 #          (regions may overlap: they then hold the same values);
 #   instances: ``(obj_name, obj_id, T_cam_obj, mask_crop, visib_crop, px_count_all, bbox_obj)`` with crops
 #          ``(x, y, bool (h, w))``.
-# The renderer builds it from its rendered regions without ever allocating full-size arrays; a full-size
-# ImageRender is made once, where the dataset writer needs it (``unpack_image_render``).
+# The renderer builds it from its rendered regions without ever allocating full-size arrays, and the
+# ImageRender made of it (``unpack_image_render``) holds the same crops: the dataset writer encodes them
+# directly; a full-size array is made only where a caller asks for ``mask`` / ``mask_visib`` / ``depth_mm``.
 
 
 def crop_nonzero(a: np.ndarray) -> tuple:
@@ -87,19 +216,21 @@ def paste_crops(crops, height: int, width: int, dtype) -> np.ndarray:
 
 
 def pack_image_render(r: ImageRender) -> tuple:
-    """The compact form of a full-size ImageRender (masks and depth cropped to their non-zero boxes)."""
-    insts = [(i.obj_name, i.obj_id, i.T_cam_obj, crop_nonzero(i.mask), crop_nonzero(i.mask_visib), i.px_count_all,
+    """The compact form of an ImageRender (masks as their crops, trimmed to their non-zero boxes)."""
+    def crop(c: MaskCrop) -> tuple:
+        c = c.trimmed()
+        return c.x, c.y, c.data
+
+    insts = [(i.obj_name, i.obj_id, i.T_cam_obj, crop(i.mask_crop), crop(i.visib_crop), i.px_count_all,
               tuple(i.bbox_obj)) for i in r.instances]
-    depth = None if r.depth_mm is None else [crop_nonzero(r.depth_mm)]
+    depth = None if r.depth_crops is None else \
+        ([crop_nonzero(r.depth_mm)] if r._depth_full is not None else list(r.depth_crops))
     return (r.camera, r.width, r.height, depth, insts)
 
 
 def unpack_image_render(p: tuple) -> ImageRender:
-    """The full-size ImageRender of a compact form."""
+    """The ImageRender of a compact form (it holds the crops: no full-size array is made here)."""
     camera, W, H, depth, insts = p
-    return ImageRender(camera=camera, width=W, height=H,
-                       depth_mm=None if depth is None else paste_crops(depth, H, W, np.float32),
-                       instances=tuple(InstanceRender(obj_name=a, obj_id=b, T_cam_obj=T,
-                                                      mask=paste_crops([m], H, W, bool),
-                                                      mask_visib=paste_crops([mv], H, W, bool), px_count_all=c,
-                                                      bbox_obj=bb) for a, b, T, m, mv, c, bb in insts))
+    return ImageRender(camera=camera, width=W, height=H, depth_mm=None if depth is None else list(depth),
+                       instances=tuple(InstanceRender(a, b, T, MaskCrop(*m, H, W), MaskCrop(*mv, H, W), c, bb)
+                                       for a, b, T, m, mv, c, bb in insts))

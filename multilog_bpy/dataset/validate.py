@@ -26,8 +26,9 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from .coco import rle_area, rle_decode
+from .coco import rle_area, rle_decode, rle_encode
 from .gt_info import NO_BOX, bbox_from_mask, coco_bbox_from_mask
+from .types import MaskCrop
 
 SCENE_RE = re.compile(r"^\d{6}$")
 RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -152,7 +153,8 @@ def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
     return {"images": n_images, "instances": n_inst, "violations": problems}
 
 
-def _read_mask(path: Path, size, problems, rel) -> np.ndarray | None:
+def _read_mask(path: Path, size, problems, rel) -> MaskCrop | None:
+    """The mask file as a :class:`MaskCrop` (non-zero = inside; every later check works on the crop)."""
     if not path.is_file():
         problems.append(f"{rel(path)}: missing")
         return None
@@ -166,10 +168,11 @@ def _read_mask(path: Path, size, problems, rel) -> np.ndarray | None:
     if (m.shape[1], m.shape[0]) != size:
         problems.append(f"{rel(path)}: size {m.shape[1]}x{m.shape[0]} != image size {size[0]}x{size[1]}")
         return None
-    vals = np.unique(m)
-    if not set(vals.tolist()) <= {0, 255}:
-        problems.append(f"{rel(path)}: values {vals[:6].tolist()} are not only 0/255")
-    return m > 0
+    # only 0 and 255 <=> as many non-zero pixels as pixels at 255 (two counting passes, ~20x faster than
+    # np.unique's sort of a 1296 x 1024 mask)
+    if np.count_nonzero(m) != np.count_nonzero(m == 255):
+        problems.append(f"{rel(path)}: values {np.unique(m)[:6].tolist()} are not only 0/255")
+    return MaskCrop.from_array(m)
 
 
 def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: bool) -> tuple[int, int]:
@@ -182,6 +185,7 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
     has_depth = (sd / "depth").is_dir()
     n_inst = 0
     sizes = {}
+    crops: dict[tuple, tuple] = {}  # (im_id, gt_id) -> (mask, mask_visib) crops, for the COCO check
     for key in sorted(gt, key=lambda k: int(k) if k.isdigit() else -1):
         where = f"{rel(sd / 'scene_gt.json')}: image {key}"
         if not key.isdigit():
@@ -217,7 +221,7 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
             if size is None:
                 problems.append(f"{rel(rgb)}: unreadable")
         sizes[im_id] = size
-        depth = None
+        depth = None  # the depth image's non-zero pixels (MaskCrop)
         if has_depth:
             dp = sd / "depth" / f"{im_id:06d}.png"
             if not dp.is_file():
@@ -233,7 +237,7 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
                         problems.append(f"{rel(dp)}: size {d.shape[1]}x{d.shape[0]} != image size "
                                         f"{size[0]}x{size[1]}")
                     else:
-                        depth = d
+                        depth = MaskCrop.from_array(d)
         inst_list = gt[key] if isinstance(gt[key], list) else []
         infos = info.get(key) if isinstance(info, dict) else None
         if isinstance(info, dict):
@@ -266,9 +270,11 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
                     if not check_pixels and not p.is_file():
                         problems.append(f"{rel(p)}: missing")
             m, mv = masks.get("mask"), masks.get("mask_visib")
-            if m is not None and mv is not None and np.any(mv & ~m):
+            crops[(im_id, gt_id)] = (m, mv)
+            outside = mv.count() - mv.and_count(m) if m is not None and mv is not None else 0
+            if outside:
                 problems.append(f"{rel(sd)}/mask_visib/{im_id:06d}_{gt_id:06d}.png: "
-                                f"{int((mv & ~m).sum())} px outside mask/{im_id:06d}_{gt_id:06d}.png")
+                                f"{outside} px outside mask/{im_id:06d}_{gt_id:06d}.png")
             if infos is not None and check_pixels:
                 _check_info(infos[gt_id], m, mv, depth, size, f"{rel(sd / 'scene_gt_info.json')}: image {key}, "
                             f"gt {gt_id}", problems)
@@ -283,7 +289,7 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
                 if key not in gt:
                     problems.append(f"{rel(src)}: image {key} is not in scene_gt.json")
     if (sd / "scene_gt_coco.json").exists():
-        _validate_scene_coco(sd, sizes, problems, rel, check_pixels)
+        _validate_scene_coco(sd, sizes, crops, problems, rel, check_pixels)
     return len(gt), n_inst
 
 
@@ -297,10 +303,10 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
         problems.append(f"{where}: missing {', '.join(missing)}")
         return
     if mv is not None:
-        n_vis = int(mv.sum())
+        n_vis = mv.count()
         if e["px_count_visib"] != n_vis:
             problems.append(f"{where}: px_count_visib {e['px_count_visib']} != {n_vis} px in mask_visib")
-        box = bbox_from_mask(mv)
+        box = bbox_from_mask(mv.data, (mv.x, mv.y))
         if list(e["bbox_visib"]) != box:
             problems.append(f"{where}: bbox_visib {e['bbox_visib']} != {box} from mask_visib")
         px_all = e["px_count_all"]
@@ -308,11 +314,11 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
         if abs(float(e["visib_fract"]) - want) > 1e-6:
             problems.append(f"{where}: visib_fract {e['visib_fract']} != px_count_visib / px_count_all = {want:.6f}")
     if m is not None:
-        n_m = int(m.sum())
+        n_m = m.count()
         if e["px_count_all"] < n_m:
             problems.append(f"{where}: px_count_all {e['px_count_all']} < {n_m} px in mask")
         bo = list(e["bbox_obj"])
-        mb = bbox_from_mask(m)
+        mb = bbox_from_mask(m.data, (m.x, m.y))
         visible = e["px_count_visib"] > 0
         if visible and mb != NO_BOX:
             x, y, w, h = bo
@@ -328,12 +334,12 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
         elif not visible and bo != NO_BOX:
             problems.append(f"{where}: bbox_obj {bo} should be {NO_BOX} (no visible pixel)")
         if depth is not None:
-            n_valid = int(np.count_nonzero(m & (depth > 0)))
+            n_valid = m.and_count(depth)
             if e["px_count_valid"] != n_valid:
                 problems.append(f"{where}: px_count_valid {e['px_count_valid']} != {n_valid} mask px with depth")
 
 
-def _validate_scene_coco(sd: Path, sizes: dict, problems: list, rel, check_pixels: bool) -> None:
+def _validate_scene_coco(sd: Path, sizes: dict, crops: dict, problems: list, rel, check_pixels: bool) -> None:
     path = sd / "scene_gt_coco.json"
     doc = _load_json(path, problems, rel)
     if not isinstance(doc, dict):
@@ -377,17 +383,25 @@ def _validate_scene_coco(sd: Path, sizes: dict, problems: list, rel, check_pixel
             problems.append(f"{aw}: RLE area {area} != area {a.get('area')}")
         gid = a.get("bop_gt_id")
         if check_pixels and isinstance(gid, int):
+            # the masks as read for the BOP checks (crops); files no scene_gt entry names are read here
+            m, mv = crops.get((int(im["id"]), gid), (None, None))
             mp = sd / "mask_visib" / f"{int(im['id']):06d}_{gid:06d}.png"
-            mv = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE)
-            if mv is not None and mv.shape == (im["height"], im["width"]):
-                if not np.array_equal(rle_decode(seg), mv > 0):
-                    problems.append(f"{aw}: RLE differs from {rel(mp)}")
             fp = sd / "mask" / f"{int(im['id']):06d}_{gid:06d}.png"
-            mf = cv2.imread(str(fp), cv2.IMREAD_GRAYSCALE) if fp.is_file() else None
-            if mf is not None and mf.shape == (im["height"], im["width"]):
-                box = coco_bbox_from_mask(mf > 0)
+            mv = mv if mv is not None else _read_gray_crop(mp)
+            m = m if m is not None else _read_gray_crop(fp)
+            if mv is not None and mv.shape == (im["height"], im["width"]):
+                # equal counts mean equal masks; a foreign RLE with zero-length runs is decoded instead
+                if rle_encode(mv)["counts"] != seg["counts"] and not np.array_equal(rle_decode(seg), mv.full()):
+                    problems.append(f"{aw}: RLE differs from {rel(mp)}")
+            if m is not None and m.shape == (im["height"], im["width"]):
+                box = coco_bbox_from_mask(m)
                 if list(a.get("bbox", [])) != box:
                     problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
+
+
+def _read_gray_crop(path: Path) -> MaskCrop | None:
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+    return None if m is None else MaskCrop.from_array(m)
 
 
 def _validate_merged_coco(path: Path, problems: list, rel) -> None:
