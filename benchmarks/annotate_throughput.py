@@ -17,6 +17,8 @@ Measured, in one run:
    one full-frame render per object alone (``Renderer.render_naive``), without writing.
 3. ``rss_growth_mb``: one Renderer in this process renders a long sequence (at least ``--long-renders``
    Cycles renders); RSS at image 100 versus at the last image.
+4. ``write_cpu_ms_per_image``: the writing of ``images_per_s`` alone, CPU time per image on the long run's
+   first 50 renders (while no worker renders).
 
 The last stdout line is JSON: ``{"images_per_s", "baseline_images_per_s", "ratio", "rss_growth_mb", ...}``.
 Usage: ``python benchmarks/annotate_throughput.py --json [--workers 2] [--images 200]``.
@@ -132,21 +134,41 @@ def run_long(min_renders: int, threads: int) -> dict:
     objs, jobs = demo_jobs(20000, seed=2)
     r = Renderer(objs, threads=threads)
     rss_100, i = None, 0
+    kept = []  # the first renders, for the writer's own cost below
     t0 = time.perf_counter()
     try:
         while (r.n_renders < min_renders or i < 200) and i < len(jobs):
-            r.render(jobs[i].camera, jobs[i].T_cam_obj)
+            res = r.render(jobs[i].camera, jobs[i].T_cam_obj)
+            if len(kept) < 50:
+                kept.append(res)
             i += 1
             if i == 100:
                 rss_100 = rss_mb()
         elapsed = time.perf_counter() - t0
         end = rss_mb()
-        return {"long_images": i, "long_renders": r.n_renders, "rss_at_100_mb": round(rss_100, 1),
-                "rss_at_end_mb": round(end, 1), "rss_growth_mb": round(end - rss_100, 1),
-                "long_images_per_s_one_process": round(i / elapsed, 2),
-                "mean_rendered_px_per_image": int(r.n_pixels / i), "renders_per_image": round(r.n_renders / i, 2)}
     finally:
         r.close()
+    return {"long_images": i, "long_renders": r.n_renders, "rss_at_100_mb": round(rss_100, 1),
+            "rss_at_end_mb": round(end, 1), "rss_growth_mb": round(end - rss_100, 1),
+            "long_images_per_s_one_process": round(i / elapsed, 2),
+            "mean_rendered_px_per_image": int(r.n_pixels / i), "renders_per_image": round(r.n_renders / i, 2),
+            "write_cpu_ms_per_image": writer_cpu_ms(kept)}
+
+
+def writer_cpu_ms(renders) -> float:
+    """CPU time of :func:`write_pngs` per image (the writer alone, on an otherwise idle core): the best of
+    three passes over ``renders``."""
+    tmp = Path(tempfile.mkdtemp(prefix="multilog_bench_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
+    try:
+        best = float("inf")
+        for _ in range(3):
+            t = time.process_time()
+            for k, res in enumerate(renders):
+                write_pngs(tmp, k, res)
+            best = min(best, (time.process_time() - t) / len(renders))
+        return round(1000 * best, 2)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def cycles_reference_ms_in_child() -> float:

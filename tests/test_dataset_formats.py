@@ -188,6 +188,11 @@ def test_validate_and_report_a_foreign_bop_folder(tmp_path):
     assert any("outside mask/000003_000000.png" in x for x in v)
     assert any("px_count_all 39 < 40" in x for x in v)
     assert any("visib_fract" in x for x in v)
+    # a 16-bit mask (values 0/255): BOP masks are 8-bit
+    m16 = cv2.imread(str(sd / "mask" / "000003_000000.png"), 0).astype(np.uint16)
+    cv2.imwrite(str(sd / "mask" / "000003_000000.png"), m16)
+    v = validate_dataset(tmp_path / "bop")["violations"]
+    assert any("mask/000003_000000.png: mask is uint16, expected 8-bit" in x for x in v), v
     with pytest.raises(InputError, match="no BOP scene"):
         validate_dataset(tmp_path / "bop" / "models")
 
@@ -268,3 +273,20 @@ def test_gt_info_and_coco_of_crops_equal_those_of_full_masks():
     a_full = coco.annotation_info(0, 3, 1, v, m, e_full["visib_fract"])
     assert coco.annotation_info(0, 3, 1, crops.visib_crop, crops.mask_crop, e_full["visib_fract"]) == a_full
     assert a_full["segmentation"]["counts"] == _rle_by_flat_scan(v)
+
+
+def test_render_types_reject_bad_shapes_and_keep_the_depth_dtype():
+    from multilog_bpy.dataset.types import ImageRender
+    from multilog_bpy.errors import MultilogError
+
+    with pytest.raises(MultilogError, match="masks of"):
+        InstanceRender("o", 1, np.eye(4), np.zeros((4, 5), bool), np.zeros((4, 6), bool), 0, NO_BOX)
+    with pytest.raises(MultilogError, match="depth map of shape"):
+        ImageRender("c", 5, 4, np.zeros((5, 4), np.float32), ())
+    d = np.zeros((4, 5))
+    d[1:3, 2] = [1000.05, 999.95]                      # float64 from a custom renderer stays float64
+    r = ImageRender("c", 5, 4, d, ())
+    r0, band = r.depth_band()
+    assert band.dtype == np.float64 and np.array_equal(band[1 - r0:3 - r0, 2], [1000.05, 999.95])
+    crops = ImageRender("c", 5, 4, [(2, 1, d[1:3, 2:3])], ())
+    assert crops.depth_mm.dtype == np.float64 and np.array_equal(crops.depth_mm, d)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import MultilogError
+
 
 class MaskCrop:
     """A ``(height, width)`` bool mask that is False outside the box of ``data`` placed at ``(x, y)``.
@@ -108,8 +110,8 @@ class InstanceRender:
         self.mask_crop = as_mask_crop(mask)
         self.visib_crop = as_mask_crop(mask_visib)
         if self.visib_crop.shape != self.mask_crop.shape:
-            raise ValueError(f"InstanceRender {obj_name!r}: mask {self.mask_crop.shape} and mask_visib "
-                             f"{self.visib_crop.shape} differ in size")
+            raise MultilogError(f"renderer returned masks of {self.mask_crop.shape} and {self.visib_crop.shape} "
+                                f"(mask, mask_visib) for {obj_name}")
         self.px_count_all = px_count_all
         self.bbox_obj = bbox_obj
         self._full: dict = {}
@@ -154,12 +156,12 @@ class ImageRender:
         if depth_mm is None:
             self.depth_crops = None
         elif isinstance(depth_mm, (list, tuple)):
-            self.depth_crops = [(int(x), int(y), np.asarray(sub, np.float32)) for x, y, sub in depth_mm]
+            self.depth_crops = [(int(x), int(y), np.asarray(sub)) for x, y, sub in depth_mm]
         else:
-            d = np.asarray(depth_mm, np.float32)
+            d = np.asarray(depth_mm)  # kept as given (float32 from our renderers)
             if d.shape != (self.height, self.width):
-                raise ValueError(f"ImageRender {camera!r}: depth of shape {d.shape}, expected "
-                                 f"{(self.height, self.width)}")
+                raise MultilogError(f"renderer returned a depth map of shape {d.shape} for camera {camera}, "
+                                    f"expected {(self.height, self.width)}")
             self._depth_full = d
             self.depth_crops = [(0, 0, d)]
 
@@ -168,22 +170,27 @@ class ImageRender:
         if self.depth_crops is None:
             return None
         if self._depth_full is None:
-            self._depth_full = paste_crops(self.depth_crops, self.height, self.width, np.float32)
+            self._depth_full = paste_crops(self.depth_crops, self.height, self.width, self._depth_dtype())
         return self._depth_full
 
+    def _depth_dtype(self):
+        return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops))
+
     def depth_band(self) -> tuple[int, np.ndarray] | None:
-        """``(r0, band)``: the depth's rows ``[r0, r0 + len(band))`` as a float32 (n, W) array, every other
-        row being zero (made from the crops without a full-size array); None without depth."""
+        """``(r0, band)``: the depth's rows ``[r0, r0 + len(band))`` as an (n, W) array (float32 for our
+        renderers), every other row being zero (made from the crops without a full-size array); None without
+        depth."""
         if self.depth_crops is None:
             return None
         crops = [c for c in self.depth_crops if c[2].size]
         if not crops:
-            return 0, np.zeros((0, self.width), np.float32)
+            return 0, np.zeros((0, self.width), self._depth_dtype())
         if self._depth_full is not None:
             return 0, self._depth_full
         r0 = min(y for _, y, _ in crops)
         r1 = max(y + sub.shape[0] for _, y, sub in crops)
-        return r0, paste_crops([(x, y - r0, sub) for x, y, sub in crops], r1 - r0, self.width, np.float32)
+        return r0, paste_crops([(x, y - r0, sub) for x, y, sub in crops], r1 - r0, self.width,
+                               self._depth_dtype())
 
 
 # -- a compact form of ImageRender: what render workers send through their pipes -----------------------

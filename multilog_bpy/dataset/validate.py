@@ -168,6 +168,8 @@ def _read_mask(path: Path, size, problems, rel) -> MaskCrop | None:
     if (m.shape[1], m.shape[0]) != size:
         problems.append(f"{rel(path)}: size {m.shape[1]}x{m.shape[0]} != image size {size[0]}x{size[1]}")
         return None
+    if m.dtype != np.uint8:
+        problems.append(f"{rel(path)}: mask is {m.dtype}, expected 8-bit")
     # only 0 and 255 <=> as many non-zero pixels as pixels at 255 (two counting passes, ~20x faster than
     # np.unique's sort of a 1296 x 1024 mask)
     if np.count_nonzero(m) != np.count_nonzero(m == 255):
