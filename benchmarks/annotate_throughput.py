@@ -157,15 +157,16 @@ def run_long(min_renders: int, threads: int) -> dict:
 
 def writer_cpu_ms(renders) -> float:
     """CPU time of :func:`write_pngs` per image (the writer alone, on an otherwise idle core): the best of
-    three passes over ``renders``."""
+    three passes over ``renders``, on this thread's clock (the process clock also counts Blender's idle
+    pool threads)."""
     tmp = Path(tempfile.mkdtemp(prefix="multilog_bench_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None))
     try:
         best = float("inf")
         for _ in range(3):
-            t = time.process_time()
+            t = time.thread_time()
             for k, res in enumerate(renders):
                 write_pngs(tmp, k, res)
-            best = min(best, (time.process_time() - t) / len(renders))
+            best = min(best, (time.thread_time() - t) / len(renders))
         return round(1000 * best, 2)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
