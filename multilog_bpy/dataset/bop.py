@@ -114,8 +114,7 @@ def encode_depth(depth: np.ndarray, r0: int = 0, height: int | None = None) -> b
     :func:`depth_to_uint16` makes from ``ImageRender.depth_band``)."""
     if height is None:
         return png.encode_gray_png(depth)
-    b0, b1 = png.row_band(depth)
-    return png.encode_band_png(depth[b0:b1], int(r0) + b0 if b1 > b0 else 0, height)
+    return png.encode_gray_band_png(depth, r0, height)
 
 
 def depth_to_uint16(depth_mm: np.ndarray, depth_scale: float) -> tuple[np.ndarray, int]:

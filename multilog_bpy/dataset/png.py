@@ -6,8 +6,9 @@ the first and the last non-zero row are deflated. The all-zero rows above and be
 made once per row length and count and reused: a deflate stream may be cut into independently compressed
 segments, each ended by a sync flush (byte aligned, not final), followed by one empty final block. Every
 row uses PNG filter 0 (none). The band of a depth map is deflated by zlib (level 1, default strategy); the
-band of a mask is deflated from its runs of 0 and 255 directly (:func:`encode_mask_crop_png`, ~0.3 ms
-against ~0.45 ms with zlib for a demo mask, files ~3 % larger), from a crop: no full-size mask is made.
+band of a mask is deflated from its runs of 0 and 255 directly (:func:`encode_mask_crop_png`, 0.29 ms
+against 0.39 ms with zlib Z_RLE for a demo mask, files 3 % larger; ``benchmarks/png_encode.py``), from a
+crop: no full-size mask is made.
 
 The files are ordinary PNG (``IHDR`` grayscale, ``IDAT``, ``IEND``): libpng (``cv2.imdecode(...,
 IMREAD_UNCHANGED)``) and a strict reading by hand (chunk CRCs, zlib's adler32, filter bytes) give back exactly
@@ -28,8 +29,9 @@ _FINAL_EMPTY_BLOCK = zlib.compressobj(_LEVEL, zlib.DEFLATED, -15).flush()  # b"\
 
 
 def _deflate_segment(data, strategy: int = zlib.Z_DEFAULT_STRATEGY) -> bytes:
-    """Level 1. Image rows use the default strategy: on the demo's depth bands 3.4 ms and 66 KB an image,
-    against 4.6 ms and 152 KB with Z_RLE (OpenCV's default), which finds no repeats in 16-bit samples.
+    """Level 1. Image rows use the default strategy: on the demo's depth bands 2.6 ms and 76 KB an image,
+    against 3.0 ms and 158 KB with Z_RLE (OpenCV's default), which finds no repeats in 16-bit samples
+    (``benchmarks/png_encode.py``).
     The cached all-zero rows use Z_RLE (a third of the default strategy's size)."""
     c = zlib.compressobj(_LEVEL, zlib.DEFLATED, -15, 8, strategy)
     return c.compress(data) + c.flush(zlib.Z_SYNC_FLUSH)
@@ -76,8 +78,14 @@ def encode_gray_png(image: np.ndarray) -> bytes:
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16) or 0 in img.shape:
         raise ValueError(f"encode_gray_png wants a non-empty (H, W) uint8 or uint16 array, got "
                          f"{img.shape} {img.dtype}")
-    r0, r1 = row_band(img)
-    return encode_band_png(img[r0:r1], r0, img.shape[0])
+    return encode_gray_band_png(img, 0, img.shape[0])
+
+
+def encode_gray_band_png(band: np.ndarray, r0: int, height: int) -> bytes:
+    """PNG of a (height, W) grayscale image that is zero except rows ``[r0, r0 + len(band))`` = ``band``
+    ((n, W) uint8 or uint16), whose own all-zero rows at either end are left out of the deflated band."""
+    b0, b1 = row_band(band)
+    return encode_band_png(band[b0:b1], int(r0) + b0 if b1 > b0 else 0, height)
 
 
 def encode_mask_png(mask: np.ndarray) -> bytes:
@@ -136,9 +144,9 @@ def _canonical_codes(lengths: dict[int, int]) -> dict[int, tuple[int, int]]:
     bl_count = [0] * (max_len + 1)
     for n in lengths.values():
         bl_count[n] += 1
-    code, next_code = 0, [0] * (max_len + 2)
-    for bits in range(1, max_len + 1):
-        code = (code + bl_count[bits - 1]) << 1 if bits > 1 else 0
+    code, next_code = 0, [0] * (max_len + 1)
+    for bits in range(1, max_len + 1):  # bl_count[0] is 0: no symbol has length 0 here
+        code = (code + bl_count[bits - 1]) << 1
         next_code[bits] = code
     out = {}
     for sym in sorted(lengths):
