@@ -42,7 +42,9 @@ def calibrated_demo(root: Path):
     from multilog_bpy.mesh import write_ply
     from multilog_bpy.mocap import trajectory_from_arrays, write_motive_csv
     from multilog_bpy.transforms import invert_T, quat_xyzw_from_T
-    from test_dataset_kit import OBJECTS, RasterObject, T_mocap_model, box_mesh
+    from test_dataset_kit import OBJECTS, T_mocap_model, box_mesh
+
+    from multilog_bpy.dataset.types import RenderObject
 
     clock = {"cam0": 0.0, "cam1": 0.12, "cam2": -0.07}
     rig = simulate_rig(n_cameras=3, n_views=12, width=640, height=480, f_px=600, radius_mm=4000,
@@ -67,7 +69,7 @@ def calibrated_demo(root: Path):
     for name, (obj_id, cls, size, body, *_r) in OBJECTS.items():
         T = np.stack([T_mocap_model(name, max(0.0, tt - t0)) for tt in times])
         trajs[body] = trajectory_from_arrays(body, times, quat_xyzw_from_T(T), T[:, :3, 3])
-        objects[name] = RasterObject(name, obj_id, box_mesh(size))
+        objects[name] = RenderObject(name, obj_id, box_mesh(size))
     (root / "mocap").mkdir(parents=True, exist_ok=True)
     write_motive_csv(root / "mocap" / "take.csv", trajs, up_axis="y", units="mm")
     (root / "meshes").mkdir(exist_ok=True)
@@ -115,18 +117,18 @@ def calibrated_demo(root: Path):
 
 
 
-def make_render_fn(kind: str, inputs):
-    """The render_fn that ``multilog annotate --renderer KIND`` uses."""
+def make_backend(kind: str, inputs):
+    """The RenderBackend that ``multilog annotate --renderer KIND`` uses."""
     from multilog_bpy.dataset.annotate import annotation_objects
 
     objects = annotation_objects(inputs)
     if kind == "numpy":
-        from multilog_bpy.dataset.raster import RasterObject, make_render_fn as raster_fn
+        from multilog_bpy.dataset.raster import RasterBackend
 
-        return raster_fn({n: RasterObject(n, i, m) for n, i, m in objects}), (lambda: None)
-    from multilog_bpy.blender.annotate_hook import blender_render_fn
+        return RasterBackend(objects)
+    from multilog_bpy.blender.annotate_hook import blender_backend
 
-    return blender_render_fn(objects)
+    return blender_backend(objects)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
@@ -158,11 +160,11 @@ def main() -> None:
     opts = AnnotateOptions(progress=False)
     for label, cal in (("truth", truth), ("estimate", est)):
         inp = [SessionInput(session, cal)]
-        fn, close = make_render_fn(args.renderer, inp)
+        backend = make_backend(args.renderer, inp)
         try:
-            annotate(inp, tmp / label, fn, opts, overwrite=True)
+            annotate(inp, tmp / label, backend, opts, overwrite=True)
         finally:
-            close()
+            backend.close()
     for sub in ("mask_visib", "mask"):
         r = compare_datasets(tmp / "truth", tmp / "estimate", sub=sub)
         print(f"{sub}: {json.dumps(r, sort_keys=True)}")

@@ -46,7 +46,7 @@ from multilog_bpy.transforms import T_from_euler, invert_T, look_at  # noqa: E40
 
 
 def demo_objects():
-    from multilog_bpy.blender.jobs import RenderObject
+    from multilog_bpy.dataset.types import RenderObject
     from multilog_bpy.synth.meshes import cardboard_box, mobile_robot, pallet, small_load_carrier
 
     return [RenderObject("pallet_1", 1, pallet()), RenderObject("box_1", 2, cardboard_box()),
@@ -60,7 +60,7 @@ def demo_camera() -> tuple[Camera, np.ndarray]:
 
 
 def demo_jobs(n: int, seed: int = 0):
-    from multilog_bpy.blender.jobs import RenderJob
+    from multilog_bpy.dataset.types import RenderJob
 
     cam, T_cam_world = demo_camera()
     objs = demo_objects()
@@ -78,7 +78,7 @@ def demo_jobs(n: int, seed: int = 0):
 
 
 def write_pngs(out: Path, i: int, r) -> None:
-    """What the dataset writer encodes per image (``dataset.annotate._finish_image``, with its encoders
+    """What the dataset writer encodes per image (``dataset.annotate.writing.finish_image``, with its encoders
     ``multilog_bpy.dataset.bop``): both masks of every instance, from their crops, and the depth PNG, from
     the depth's row band."""
     from multilog_bpy.dataset import bop

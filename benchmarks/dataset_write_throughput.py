@@ -38,14 +38,30 @@ def main() -> None:
         print(f"scenario: 3 cameras x {args.frames} frames, {320 * args.scale}x{240 * args.scale} px "
               f"({time.perf_counter() - t0:.1f} s to make)")
         inp = [SessionInput(sc.session, sc.calibration)]
-        raster = sc.render_fn()
+        raster = sc.backend()
         cache = {}
 
-        def cached(cam, poses, model):
-            key = (cam, tuple(sorted((k, v.tobytes()) for k, v in poses.items())))
-            if key not in cache:
-                cache[key] = raster(cam, poses, model)
-            return cache[key]
+        class Cached:
+            """The rasteriser's renders, made once (``delay_s`` simulates the render time)."""
+
+            name, accepts_distorted = raster.name, raster.accepts_distorted
+
+            def __init__(self, delay_s: float = 0.0):
+                self.delay_s = delay_s
+
+            def render_many(self, jobs):
+                for job in jobs:
+                    key = (job.camera.name, tuple(sorted((k, v.tobytes()) for k, v in job.T_cam_obj.items())))
+                    if key not in cache:
+                        cache[key] = raster.render(job.camera, job.T_cam_obj)
+                    if self.delay_s:
+                        time.sleep(self.delay_s)
+                    yield job.key, cache[key]
+
+            def close(self):
+                return None
+
+        cached = Cached()
 
         annotate(inp, tmp / "warm", cached, AnnotateOptions(progress=False))       # fill the cache
         n = 3 * args.frames
@@ -55,9 +71,7 @@ def main() -> None:
         print(f"core + writing only (1 worker): {t_write:.2f} s, {n / t_write:.1f} images/s, "
               f"{1000 * t_write / n:.1f} ms/image")
 
-        def slow(cam, poses, model):
-            time.sleep(args.render_s)
-            return cached(cam, poses, model)
+        slow = Cached(args.render_s)
 
         for w in (int(x) for x in args.workers.split(",")):
             t0 = time.perf_counter()
@@ -68,16 +82,16 @@ def main() -> None:
             print(f"render {args.render_s:.2f} s/image, {w} writer thread(s): {wall:.2f} s wall, "
                   f"{n / wall:.2f} images/s; serial would be {serial:.2f} s; overlap {serial / wall:.2f}")
         if args.blender:
-            from multilog_bpy.blender.annotate_hook import blender_render_fn
+            from multilog_bpy.blender.annotate_hook import blender_backend
             from multilog_bpy.dataset.annotate import annotation_objects
 
-            fn, close = blender_render_fn(annotation_objects(inp))
+            backend = blender_backend(annotation_objects(inp))
             try:
                 t0 = time.perf_counter()
-                annotate(inp, tmp / "blender", fn, AnnotateOptions(progress=False, workers=2))
+                annotate(inp, tmp / "blender", backend, AnnotateOptions(progress=False, workers=2))
                 wall = time.perf_counter() - t0
             finally:
-                close()
+                backend.close()
             print(f"Blender Cycles renderer, 2 writer threads: {wall:.2f} s wall, {n / wall:.2f} images/s")
         t0 = time.perf_counter()
         res = annotate(inp, last, slow, AnnotateOptions(progress=False, workers=w, max_pending=2 * w))

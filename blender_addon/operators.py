@@ -190,14 +190,11 @@ class MULTILOG_OT_save_calibration(bpy.types.Operator):
         return _run(self, go)
 
 
-_PROGRESS = re.compile(r"(\d+)/(\d+)")
-
-
 def _annotate_command(calibration: str, session: str, out: str, layout: str, image_model: str) -> list:
     """The child process running ``multilog annotate`` (the CLI's code path): pip bpy runs it with this
     Python, a Blender binary with itself in background mode."""
     args = ["annotate", session, "--calibration", calibration, "--out", out, "--layout", layout,
-            "--image-model", image_model]
+            "--image-model", image_model, "--no-progress", "--progress-json"]
     if bpy.app.binary_path:  # a Blender binary (pip bpy has no binary path)
         expr = "import sys; from multilog_bpy.cli import main; sys.exit(main(sys.argv[sys.argv.index('--') + 1:]))"
         return [bpy.app.binary_path, "-b", "--factory-startup", "--python-expr", expr, "--"] + args
@@ -261,10 +258,12 @@ class MULTILOG_OT_render_annotations(bpy.types.Operator):
             self._lines.append(buf.decode("utf-8", "replace"))
 
     def _update(self, context) -> None:
+        from multilog_bpy.commands.annotate import parse_progress
+
         for line in reversed(self._lines[-5:]):
-            m = _PROGRESS.search(line)
-            if m and int(m.group(2)):
-                _settings(context).progress = 100.0 * int(m.group(1)) / int(m.group(2))
+            p = parse_progress(line)
+            if p is not None and p["total"]:
+                _settings(context).progress = 100.0 * p["done"] / p["total"]
                 break
 
     def _finish(self, context):

@@ -3,6 +3,13 @@
 import bpy
 from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
+from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_METHOD, Choices
+
+
+def _enum(choices: Choices, name: str):
+    """An EnumProperty of ``choices`` (values, labels, descriptions and default from multilog_bpy.choices)."""
+    return EnumProperty(name=name, items=[(v, label, d[:1].upper() + d[1:]) for v, label, d in choices.items],
+                        default=choices.default)
 
 
 class MULTILOG_PG_camera(bpy.types.PropertyGroup):
@@ -29,14 +36,9 @@ class MULTILOG_PG_settings(bpy.types.PropertyGroup):
                             description="Rotation step (degrees, about the camera axes)")
     step_ms: FloatProperty(name="Step", default=5.0, min=0.1, soft_max=100.0,
                            description="Clock offset step (milliseconds)")
-    tune_method: EnumProperty(name="Method", items=[("optimize", "Optimize", "Continuous coarse-to-fine search"),
-                                                     ("grid", "Grid", "The paper's grid search")],
-                              default="optimize")
-    image_model: EnumProperty(name="Images", items=[("undistorted", "Undistorted", "Undistort the photos"),
-                                                     ("raw", "Raw", "Keep the photos, warp the masks")],
-                              default="undistorted")
-    layout: EnumProperty(name="Layout", items=[("snap", "Snap", "One BOP scene per simultaneous capture"),
-                                                ("camera", "Camera", "One BOP scene per camera")], default="snap")
+    tune_method: _enum(TUNE_METHOD, "Method")
+    image_model: _enum(IMAGE_MODEL, "Images")
+    layout: _enum(LAYOUT, "Layout")
     status: StringProperty(name="Status", default="")
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=100.0, subtype="PERCENTAGE")
 

@@ -44,7 +44,7 @@ def scen(tmp_path_factory):
 @pytest.fixture(scope="module")
 def ds(scen, tmp_path_factory):
     out = tmp_path_factory.mktemp("ds") / "dataset"
-    res = annotate([SessionInput(scen.session, scen.calibration)], out, scen.render_fn(), AnnotateOptions(**QUIET))
+    res = annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(), AnnotateOptions(**QUIET))
     return out, res
 
 
@@ -224,41 +224,48 @@ def test_rerun_changes_no_byte_and_resume_is_exact(scen, ds, tmp_path):
     out, _ = ds
     before = _hashes(out)
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
-    res = annotate([SessionInput(scen.session, scen.calibration)], out, scen.render_fn(), AnnotateOptions(**QUIET))
+    res = annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(), AnnotateOptions(**QUIET))
     assert res.rendered_now == 0 and res.skipped_done == 12
     assert _hashes(out) == before
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == mtimes
 
     # Interrupted after 5 renders, then resumed: the same dataset (timings aside).
     calls = {"n": 0}
-    inner = scen.render_fn()
+    inner = scen.backend()
 
-    def flaky(cam, poses, model):
-        calls["n"] += 1
-        if calls["n"] == 6:
-            raise KeyboardInterrupt
-        return inner(cam, poses, model)
+    class Flaky:
+        name, accepts_distorted = inner.name, inner.accepts_distorted
 
-    flaky.renderer_name = inner.renderer_name
+        def render_many(self, jobs):
+            for key, render in inner.render_many(jobs):
+                calls["n"] += 1
+                if calls["n"] == 6:
+                    raise KeyboardInterrupt
+                yield key, render
+
+        def close(self):
+            return None
+
+    flaky = Flaky()
 
     out2 = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         annotate([SessionInput(scen.session, scen.calibration)], out2, flaky, AnnotateOptions(**QUIET))
-    res2 = annotate([SessionInput(scen.session, scen.calibration)], out2, scen.render_fn(),
+    res2 = annotate([SessionInput(scen.session, scen.calibration)], out2, scen.backend(),
                     AnnotateOptions(**QUIET))
     assert 0 < res2.skipped_done <= 5 and res2.rendered_now == 12 - res2.skipped_done
     skip = (".multilog/records", "stats.json", "stats.md")
     assert _hashes(out2, skip) == _hashes(out, skip)
     # Another option into the same folder is refused.
     with pytest.raises(InputError, match="other options"):
-        annotate([SessionInput(scen.session, scen.calibration)], out2, scen.render_fn(),
+        annotate([SessionInput(scen.session, scen.calibration)], out2, scen.backend(),
                  AnnotateOptions(depth="mock", **QUIET))
 
 
 def test_camera_layout_same_poses(scen, ds, tmp_path):
     out, _ = ds
     out2 = tmp_path / "bycam"
-    annotate([SessionInput(scen.session, scen.calibration)], out2, scen.render_fn(),
+    annotate([SessionInput(scen.session, scen.calibration)], out2, scen.backend(),
              AnnotateOptions(layout="camera", **QUIET))
     scenes = sorted(p.name for p in (out2 / "train").iterdir())
     assert scenes == ["000001", "000002", "000003"]
@@ -275,7 +282,7 @@ def test_camera_layout_same_poses(scen, ds, tmp_path):
 
 def test_raw_images_and_mock_depth(scen, ds, tmp_path):
     out = tmp_path / "raw"
-    annotate([SessionInput(scen.session, scen.calibration)], out, scen.render_fn(),
+    annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(),
              AnnotateOptions(image_model="raw", depth="mock", mock_depth_mm=1500.0, **QUIET))
     assert validate_dataset(out)["violations"] == []
     n_c = 0
@@ -313,7 +320,7 @@ def test_calibration_error_lowers_iou(scen, ds, tmp_path):
         T = cal[name].T_mocap_cam @ T_from_euler("xyz", [0.1, -0.1, 0.05], [3.0, -2.0, 4.0])
         cal = cal.with_camera(name, T_mocap_cam=T)
     out = tmp_path / "perturbed"
-    annotate([SessionInput(scen.session, cal)], out, scen.render_fn(), AnnotateOptions(**QUIET))
+    annotate([SessionInput(scen.session, cal)], out, scen.backend(), AnnotateOptions(**QUIET))
     cmp = compare_datasets(ds[0], out)
     assert cmp["images"] == 12 and cmp["instances"] >= 28
     assert 0.8 < cmp["mean_iou"] < 1.0
@@ -346,7 +353,7 @@ def test_two_sessions_one_dataset_and_cli(scen, tmp_path, capsys):
 def test_min_visible_pixels_empty_images_and_overwrite(scen, tmp_path):
     inp = [SessionInput(scen.session, scen.calibration)]
     out = tmp_path / "strict"
-    res = annotate(inp, out, scen.render_fn(), AnnotateOptions(min_px_visib=6000, **QUIET))
+    res = annotate(inp, out, scen.backend(), AnnotateOptions(min_px_visib=6000, **QUIET))
     rep = json.loads((out / "report.json").read_text())
     small = [d for d in rep["drops"] if "visible px < 6000" in d["reason"]]
     empty = [d for d in rep["drops"] if d["reason"] == "no instance left"]
@@ -356,7 +363,7 @@ def test_min_visible_pixels_empty_images_and_overwrite(scen, tmp_path):
     assert res.images_dropped == len(empty) > 0 and res.images_written == 12 - len(empty)
     assert validate_dataset(out)["violations"] == []
     # Overwriting with keep_empty: the empty images come back, without instances.
-    res2 = annotate(inp, out, scen.render_fn(), AnnotateOptions(min_px_visib=6000, keep_empty=True, **QUIET),
+    res2 = annotate(inp, out, scen.backend(), AnnotateOptions(min_px_visib=6000, keep_empty=True, **QUIET),
                     overwrite=True)
     assert res2.images_written == 12 and res2.images_dropped == 0 and res2.instances == res.instances
     gt_all = {}

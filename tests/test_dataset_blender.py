@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("bpy")
 
-from multilog_bpy.blender.annotate_hook import blender_render_fn  # noqa: E402
+from multilog_bpy.blender.annotate_hook import blender_backend  # noqa: E402
 from multilog_bpy.dataset.annotate import annotation_objects  # noqa: E402
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
@@ -21,12 +21,12 @@ pytestmark = pytest.mark.bpy
 def test_blender_renderer_matches_rasteriser(tmp_path, image_model, min_mean_iou):
     sc = make_scenario(tmp_path / "s", n_frames=2)
     inp = [SessionInput(sc.session, sc.calibration)]
-    fn, close = blender_render_fn(annotation_objects(inp))
+    backend = blender_backend(annotation_objects(inp))
     try:
-        rb = annotate(inp, tmp_path / "bl", fn, AnnotateOptions(progress=False, image_model=image_model))
+        rb = annotate(inp, tmp_path / "bl", backend, AnnotateOptions(progress=False, image_model=image_model))
     finally:
-        close()
-    rn = annotate(inp, tmp_path / "np", sc.render_fn(), AnnotateOptions(progress=False, image_model=image_model))
+        backend.close()
+    rn = annotate(inp, tmp_path / "np", sc.backend(), AnnotateOptions(progress=False, image_model=image_model))
     assert validate_dataset(tmp_path / "bl")["violations"] == []
     assert (rb.images_written, rb.instances, rb.instances_dropped) == (rn.images_written, rn.instances,
                                                                        rn.instances_dropped)
@@ -38,18 +38,18 @@ def test_blender_renderer_matches_rasteriser(tmp_path, image_model, min_mean_iou
 
 
 def test_blender_render_workers_give_the_same_dataset(tmp_path):
-    """Two Blender worker processes (render_many) make the same files as one in-process renderer."""
+    """Two Blender worker processes (WorkerPoolBackend) make the same files as one in-process renderer."""
     import hashlib
 
     sc = make_scenario(tmp_path / "s", n_frames=1)
     inp = [SessionInput(sc.session, sc.calibration)]
     outs = []
     for w in (1, 2):
-        fn, close = blender_render_fn(annotation_objects(inp), render_workers=w)
+        backend = blender_backend(annotation_objects(inp), render_workers=w)
         try:
-            annotate(inp, tmp_path / f"w{w}", fn, AnnotateOptions(progress=False))
+            annotate(inp, tmp_path / f"w{w}", backend, AnnotateOptions(progress=False))
         finally:
-            close()
+            backend.close()
         outs.append({p.relative_to(tmp_path / f"w{w}").as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
                      for p in (tmp_path / f"w{w}").rglob("*") if p.is_file()
                      and not p.relative_to(tmp_path / f"w{w}").as_posix().startswith((".multilog", "stats"))})

@@ -13,7 +13,8 @@ from multilog_bpy.camera import Camera
 from multilog_bpy.dataset import bop, coco
 from multilog_bpy.dataset.gt_info import (NO_BOX, bbox_from_mask, bop_bbox_from_inclusive, calc_2d_bbox,
                                           coco_bbox_from_mask, gt_info_entry, inclusive_bbox_from_mask)
-from multilog_bpy.dataset.raster import RasterObject, rasterize
+from multilog_bpy.dataset.raster import rasterize
+from multilog_bpy.dataset.types import RenderObject
 from multilog_bpy.dataset.types import InstanceRender
 from multilog_bpy.dataset.validate import image_size
 from multilog_bpy.errors import InputError
@@ -105,7 +106,7 @@ def test_gt_info_entry_by_hand():
 def test_rasterizer_against_projection_and_truncation():
     cam = Camera("c", 160, 120, np.array([[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]]))
     mesh = box_mesh((400.0, 300.0, 200.0))
-    objs = {"a": RasterObject("a", 1, mesh), "b": RasterObject("b", 2, mesh)}
+    objs = {"a": RenderObject("a", 1, mesh), "b": RenderObject("b", 2, mesh)}
     Ta = T_from_euler("xyz", [20, 30, 10], [0, 0, 2000.0])
     Tb = T_from_euler("xyz", [0, 0, 45], [-1000, 0, 2600.0])          # half out of the left border
     r = rasterize(cam, objs, {"a": Ta, "b": Tb})

@@ -22,7 +22,8 @@ from multilog_bpy.mesh import Mesh, write_ply
 from multilog_bpy.mocap import Trajectory, write_motive_csv
 from multilog_bpy.session import load_session
 from multilog_bpy.transforms import T_from_euler, invert_T, make_T
-from multilog_bpy.dataset.raster import RasterObject, make_render_fn, rasterize
+from multilog_bpy.dataset.raster import RasterBackend, rasterize
+from multilog_bpy.dataset.types import RenderObject
 
 SIZE = (320, 240)
 RATE_HZ = 100.0
@@ -66,7 +67,7 @@ class Scenario:
     session: object
     calibration: Calibration
     calibration_path: Path
-    objects: dict            # name -> RasterObject
+    objects: dict            # name -> RenderObject
     trajectories: dict       # body -> Trajectory (in memory, what was written)
     frame_t_mocap: dict      # camera -> (N,) mocap times of its frames
     marker_model: dict       # name -> T_marker_model (as in session.toml)
@@ -75,8 +76,8 @@ class Scenario:
         cal = self.calibration[camera]
         return invert_T(cal.T_mocap_cam) @ T_mocap_model(name, t_mocap_s)
 
-    def render_fn(self):
-        return make_render_fn(self.objects)
+    def backend(self) -> RasterBackend:
+        return RasterBackend(list(self.objects.values()))
 
 
 def cameras(scale: int = 1) -> dict[str, tuple[Camera, np.ndarray]]:
@@ -125,7 +126,7 @@ def make_scenario(root: Path, *, n_frames: int = 4, name: str = "scen1", marker_
     for oname, (obj_id, cls, size, body, *_rest) in OBJECTS.items():
         mesh = box_mesh(size)
         write_ply(root / "meshes" / f"{cls}.ply", mesh)
-        objects[oname] = RasterObject(oname, obj_id, mesh)
+        objects[oname] = RenderObject(oname, obj_id, mesh)
         M = marker_model[oname]
         obj_toml.append(f'[[objects]]\nname = "{oname}"\nobj_id = {obj_id}\nclass = "{cls}"\n'
                         f'mesh = "meshes/{cls}.ply"\nbody = "{body}"\n'

@@ -79,7 +79,8 @@ def _bbox(mask):
 
 @pytest.fixture(scope="module")
 def renderer():
-    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.blender.render import Renderer
+    from multilog_bpy.dataset.types import RenderObject
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25)),
             RenderObject("plane", 3, plane_mesh(1200.0))]
@@ -200,7 +201,10 @@ def test_border_regions_equal_virtual_camera_regions(renderer):
     saved = renderer.canvas_factor
     try:
         border = [renderer._render_pinhole_region(CAM, b) for b in boxes]
-        assert renderer._frame_key[3] == renderer._canvas(CAM)  # border renders frame the whole canvas
+        from multilog_bpy.geometry.regions import canvas_box
+
+        # border renders frame the whole canvas
+        assert renderer._frame_key[3] == canvas_box(CAM.width, CAM.height, renderer.canvas_factor)
         renderer.canvas_factor = 0.0  # an empty canvas: every box gets a camera of its own
         virtual = [renderer._render_pinhole_region(CAM, b) for b in boxes]
         assert renderer._frame_key[3] == (90, 60, 98, 68)  # the region (widened to 8 px) itself
@@ -313,7 +317,8 @@ def test_renderer_without_reset_keeps_the_users_file(renderer):
     """reset=False (the add-on's case): a separate scene, same results, everything removed on close."""
     import bpy
 
-    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.blender.render import Renderer
+    from multilog_bpy.dataset.types import RenderObject
 
     poses = CONFIGS["occluding"]
     want = renderer.render(CAM, poses)

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.bpy
 
 
 def _jobs():
-    from multilog_bpy.blender.workers import RenderJob
+    from multilog_bpy.dataset.types import RenderJob
 
     raw = CAM.with_(name="raw", dist=np.array([-0.2, 0.05, 0.0, 0.0, 0.0]))
     jobs = []
@@ -31,7 +31,7 @@ def _jobs():
 
 
 def test_two_workers_identical_to_one():
-    from multilog_bpy.blender.render import RenderObject
+    from multilog_bpy.dataset.types import RenderObject
     from multilog_bpy.blender.workers import render_jobs
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
@@ -67,33 +67,45 @@ def test_worker_cpu_sets_partition_this_process_cpus(monkeypatch):
     assert workers.worker_cpu_sets(2) == [None, None]
 
 
-def test_packed_form_round_trips():
-    from multilog_bpy.dataset.types import ImageRender, InstanceRender, pack_image_render, unpack_image_render
+def test_image_render_crosses_processes_as_its_crops():
+    """What workers send: the ImageRender itself, pickled; a crop-held render travels without the full-size
+    arrays made on demand, and ``compact()`` cuts a full-size render to its crops."""
+    import pickle
+
+    from multilog_bpy.dataset.types import ImageRender, InstanceRender
 
     rng = np.random.default_rng(2)
-    mask = np.zeros((40, 60), bool)
+    mask = np.zeros((400, 600), bool)
     mask[5:20, 10:30] = rng.random((15, 20)) < 0.7
-    visib = mask & (rng.random((40, 60)) < 0.8)
-    depth = np.where(mask, rng.uniform(500, 900, (40, 60)), 0).astype(np.float32)
-    r = ImageRender("c", 60, 40, depth, (InstanceRender("a", 3, np.eye(4), mask, visib, 999, (-5, 4, 40, 17)),
-                                          InstanceRender("b", 4, np.eye(4), np.zeros((40, 60), bool),
-                                                         np.zeros((40, 60), bool), 0, (-1, -1, -1, -1))))
-    p = pack_image_render(r)
-    assert p[3][0][2].shape == (15, 20)  # cropped to the non-zero box
-    back = unpack_image_render(p)
-    assert (back.camera, back.width, back.height) == ("c", 60, 40)
+    visib = mask & (rng.random((400, 600)) < 0.8)
+    depth = np.where(mask, rng.uniform(500, 900, (400, 600)), 0).astype(np.float32)
+    r = ImageRender("c", 600, 400, depth, (InstanceRender("a", 3, np.eye(4), mask, visib, 999, (-5, 4, 40, 17)),
+                                            InstanceRender("b", 4, np.eye(4), np.zeros((400, 600), bool),
+                                                           np.zeros((400, 600), bool), 0, (-1, -1, -1, -1))))
+    c = r.compact()
+    assert c.depth_crops[0][2].shape == (15, 20)  # cut to the non-zero box
+    assert c.instances[0].mask_crop.data.shape == (15, 20) and c.instances[1].mask_crop.data.size == 0
+    for x in (r, c):
+        x.instances[0].mask, x.instances[0].mask_visib  # noqa: B018  (make the full-size caches)
+    x.depth_mm  # noqa: B018
+    blob = pickle.dumps(c)
+    assert len(blob) < 600 * 400 / 10  # neither the (400, 600) masks nor the depth map travel
+    back = pickle.loads(blob)
+    assert (back.camera, back.width, back.height) == ("c", 600, 400)
     assert np.array_equal(back.depth_mm, depth) and back.depth_mm.dtype == np.float32
     for x, y in zip(r.instances, back.instances):
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert (x.obj_name, x.obj_id, x.px_count_all, tuple(x.bbox_obj)) == \
             (y.obj_name, y.obj_id, y.px_count_all, tuple(y.bbox_obj))
+    # a render given full-size depth keeps it (one array, not two) across the boundary
+    full = pickle.loads(pickle.dumps(r))
+    assert np.array_equal(full.depth_mm, depth) and full.depth_band()[1].shape == (400, 600)
     # overlapping depth regions are pasted in order (the renderer's regions hold equal values there)
-    q = ("c", 60, 40, [(0, 0, np.full((4, 4), 1.0, np.float32)), (2, 2, np.full((4, 4), 2.0, np.float32))], [])
-    d = unpack_image_render(q).depth_mm
+    q = ImageRender("c", 60, 40, [(0, 0, np.full((4, 4), 1.0, np.float32)),
+                                  (2, 2, np.full((4, 4), 2.0, np.float32))], [])
+    d = pickle.loads(pickle.dumps(q)).depth_mm
     assert d[1, 1] == 1.0 and d[3, 3] == 2.0 and d[5, 5] == 2.0 and d[6, 6] == 0.0
-    # unpacked, the render holds the crops (the writer encodes them); the depth's row band equals its rows
-    assert back.instances[0].mask_crop.data.shape == (15, 20) and back.instances[1].mask_crop.data.size == 0
-    r0, band = unpack_image_render(q).depth_band()
+    r0, band = q.depth_band()
     assert r0 == 0 and band.shape == (6, 60) and np.array_equal(band, d[:6]) and not d[6:].any()
     r0, band = back.depth_band()
     assert np.array_equal(band, depth[r0:r0 + len(band)]) and not depth[:r0].any()
@@ -101,21 +113,21 @@ def test_packed_form_round_trips():
 
 
 def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
-    """The workers' compact form: crops only (no full-size array), and unpacked it equals the naive
-    full-frame renders (an independent path: one full frame with all objects, one per object alone)."""
-    from multilog_bpy.blender.render import RenderObject, Renderer
-    from multilog_bpy.dataset.types import unpack_image_render
+    """What the workers send: crops only (no full-size array), equal to the naive full-frame renders (an
+    independent path: one full frame with all objects, one per object alone)."""
+    from multilog_bpy.blender.render import Renderer
+    from multilog_bpy.dataset.types import RenderObject
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
     job = _jobs()[1]  # pinhole, both objects, overlapping boxes
     with Renderer(objs, threads=1) as r:
         packed = r.render_packed(job.camera, job.T_cam_obj)
         naive = r.render_naive(job.camera, job.T_cam_obj)
-    crops = list(packed[3]) + [c for inst in packed[4] for c in inst[3:5]]
-    assert crops and all(sub.size < CAM.width * CAM.height / 2 for _, _, sub in crops)
-    back = unpack_image_render(packed)
-    np.testing.assert_allclose(back.depth_mm, naive.depth_mm, atol=0.01)
-    for x, y in zip(back.instances, naive.instances):
+    crops = [sub for _, _, sub in packed.depth_crops] + \
+        [c.data for inst in packed.instances for c in (inst.mask_crop, inst.visib_crop)]
+    assert crops and all(sub.size < CAM.width * CAM.height / 2 for sub in crops)
+    np.testing.assert_allclose(packed.depth_mm, naive.depth_mm, atol=0.01)
+    for x, y in zip(packed.instances, naive.instances):
         assert x.obj_name == y.obj_name
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert x.mask_visib.sum() > 100
@@ -129,8 +141,9 @@ def _shm_render_dirs():
 
 
 def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
-    from multilog_bpy.blender.render import RenderObject
-    from multilog_bpy.blender.workers import RenderJob, render_jobs
+    from multilog_bpy.dataset.types import RenderObject
+    from multilog_bpy.blender.workers import render_jobs
+    from multilog_bpy.dataset.types import RenderJob
     from multilog_bpy.errors import MultilogError
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]

@@ -1,45 +1,42 @@
-"""The Blender renderer as the ``render_fn`` of :func:`multilog_bpy.dataset.annotate.annotate`.
+"""The Blender renderer as the :class:`~multilog_bpy.dataset.types.RenderBackend` of
+:func:`multilog_bpy.dataset.annotate.annotate`.
 
 ``multilog annotate``, ``scripts/render_annotations.py`` (plain Python or ``blender -b -P``) and the add-on's
-Render button all go through :func:`blender_render_fn`: one code path.
+Render button all go through :func:`blender_backend`: one code path.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Iterable, Iterator, Sequence
 
-from .jobs import RenderJob
-from .render import RenderObject, Renderer
+from ..dataset.types import ImageRender, RenderBackend, RenderJob, RenderObject
+from .render import Renderer
+from .workers import BACKEND_NAME
 
 
-def blender_render_fn(objects: Sequence[tuple], *, depth: bool = True, render_workers: int = 1):
-    """A render_fn over ``objects`` (``(name, obj_id, Mesh)`` each; see ``dataset.annotate.annotation_objects``).
+class CyclesBackend:
+    """One :class:`~multilog_bpy.blender.render.Renderer` in this process."""
 
-    ``render_workers`` > 1 renders in that many processes (``blender.workers.render_jobs``, pip bpy only),
-    through the ``render_many`` batch hook. Returns ``(render_fn, close)``; ``close()`` releases the renderer.
-    """
-    robjs = [RenderObject(n, i, m) for n, i, m in objects]
+    name = BACKEND_NAME
+    accepts_distorted = True  # the Renderer renders raw (distorted) cameras itself
+
+    def __init__(self, objects: Sequence[RenderObject], *, depth: bool = True, **renderer_kwargs):
+        self.renderer = Renderer(objects, depth=depth, **renderer_kwargs)
+
+    def render_many(self, jobs: Iterable[RenderJob]) -> Iterator[tuple[object, ImageRender]]:
+        for job in jobs:
+            yield job.key, self.renderer.render(job.camera, job.T_cam_obj)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def blender_backend(objects: Sequence[RenderObject], *, depth: bool = True, render_workers: int = 1
+                    ) -> RenderBackend:
+    """The Cycles backend over ``objects`` (``dataset.annotate.annotation_objects``): in this process, or with
+    ``render_workers`` > 1 in that many processes (``blender.workers.WorkerPoolBackend``, pip bpy only)."""
     if render_workers > 1:
-        from .workers import render_jobs
+        from .workers import WorkerPoolBackend
 
-        def render_fn(camera_name, T_cam_obj_by_instance, image_model):
-            raise RuntimeError("with several render workers, annotate() calls render_fn.render_many")
-
-        def render_many(items):
-            jobs = [RenderJob(key=k, camera=m.with_(name=c), T_cam_obj=p) for k, c, p, m in items]
-            return render_jobs(robjs, jobs, workers=render_workers, depth=depth, progress=False)
-
-        render_fn.render_many = render_many
-
-        def close():
-            return None
-    else:
-        renderer = Renderer(robjs, depth=depth)
-
-        def render_fn(camera_name, T_cam_obj_by_instance, image_model):
-            return renderer.render(image_model.with_(name=camera_name), T_cam_obj_by_instance)
-
-        close = renderer.close
-    render_fn.accepts_distorted = True  # the Renderer renders raw (distorted) cameras itself
-    render_fn.renderer_name = "blender-cycles"
-    return render_fn, close
+        return WorkerPoolBackend(objects, workers=render_workers, depth=depth)
+    return CyclesBackend(objects, depth=depth)

@@ -57,13 +57,15 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..dataset.types import ImageRender, InstanceRender, unpack_image_render
+from ..dataset.types import ImageRender, InstanceRender, MaskCrop, RenderObject
 from ..errors import GeometryError, InputError
-from ..mesh import Mesh
+from ..geometry.boxes import EMPTY_BBOX, clip_box, mask_bbox
+from ..geometry.hull import hull_vertices
+from ..geometry.regions import (AmodalJob, RegionPlan, amodal_rects, canvas_box, group_disjoint, hider_window,
+                                plan_regions)
 from ..transforms import CV_FROM_BLENDER_CAM, validate_T
 from .camera import CLIP_START_M, set_camera_intrinsics, use_camera
 from .exr import read_exr
-from .jobs import RenderObject  # noqa: F401  (re-exported: the renderer's input type)
 from .mesh import create_mesh_object, set_object_pose
 from .scene_reset import reset_scene
 
@@ -78,8 +80,8 @@ RENDER_COST_PX = 8000
 """The fixed cost of one more render call (~1.5 ms: border change, Cycles session update, EXR write and
 read) in rendered pixels (~0.2 us each for background, ~0.5 us for a surface, on one core of the 2-core
 development machine): used to choose between one union region and several box regions."""
-EMPTY_BBOX = (-1, -1, -1, -1)
-"""``bbox_obj`` of an object with no pixel on the enlarged canvas (bop_toolkit's convention)."""
+_EMPTY = np.zeros((0, 0), bool)
+_EMPTY.flags.writeable = False
 
 
 @contextmanager
@@ -97,109 +99,12 @@ def _quiet_stdout(devnull_fd):
         os.close(saved)
 
 
-def _hull_vertices(mesh: Mesh) -> np.ndarray:
-    """Vertices of the convex hull (N, 3) float64 mm: their projections bound the silhouette's box."""
-    v = mesh.vertices_mm
-    if len(v) > 8:
-        try:
-            from scipy.spatial import ConvexHull
-
-            return v[ConvexHull(v).vertices]
-        except Exception:  # flat or degenerate mesh: all vertices
-            pass
-    return v
-
-
 def _virtual_camera(pinhole: Camera, x0: int, y0: int, w: int, h: int) -> Camera:
     """The pinhole camera whose image is the region ``[x0, x0 + w) x [y0, y0 + h)`` of ``pinhole``'s."""
     K = np.array(pinhole.K)
     K[0, 2] -= x0
     K[1, 2] -= y0
     return Camera(name=pinhole.name, width=w, height=h, K=K)
-
-
-def _boxes_overlap(a, b) -> bool:
-    """Half-open integer boxes (x0, y0, x1, y1)."""
-    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
-
-
-def _union(a, b):
-    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
-
-
-def _clip(box, lim):
-    return (max(box[0], lim[0]), max(box[1], lim[1]), min(box[2], lim[2]), min(box[3], lim[3]))
-
-
-def _empty(box) -> bool:
-    return box[2] <= box[0] or box[3] <= box[1]
-
-
-def _area(box) -> int:
-    return 0 if _empty(box) else (box[2] - box[0]) * (box[3] - box[1])
-
-
-def _polygon_overlap_box(a: np.ndarray, b: np.ndarray, margin: int, limit):
-    """Integer box (with margin, clipped to ``limit``) of the intersection of convex polygons ``a``, ``b``
-    (float32 (M, 2) px), or None when they do not intersect."""
-    area, inter = cv2.intersectConvexConvex(a, b)
-    if inter is None or len(inter) == 0:
-        return None
-    inter = inter.reshape(-1, 2)
-    lo, hi = inter.min(0), inter.max(0)
-    box = (int(np.floor(lo[0])) - margin, int(np.floor(lo[1])) - margin,
-           int(np.ceil(hi[0])) + 1 + margin, int(np.ceil(hi[1])) + 1 + margin)
-    box = _clip(box, limit)
-    return None if _empty(box) else box
-
-
-def _outside_strips(box, W: int, H: int) -> list:
-    """The parts of ``box`` outside the image ``[0, W) x [0, H)`` as disjoint rectangles (top, bottom,
-    left, right strips)."""
-    x0, y0, x1, y1 = box
-    out = []
-    if y0 < 0:
-        out.append((x0, y0, x1, min(y1, 0)))
-    if y1 > H:
-        out.append((x0, max(y0, H), x1, y1))
-    ym0, ym1 = max(y0, 0), min(y1, H)
-    if ym1 > ym0:
-        if x0 < 0:
-            out.append((x0, ym0, min(x1, 0), ym1))
-        if x1 > W:
-            out.append((max(x0, W), ym0, x1, ym1))
-    return [r for r in out if not _empty(r)]
-
-
-def _clusters(boxes: dict[str, tuple]) -> list[tuple[list[str], tuple]]:
-    """Group boxes (key -> (x0, y0, x1, y1)) into clusters whose union boxes do not overlap.
-
-    Returns [(sorted keys, union box)], sorted by their first key (deterministic).
-    """
-    groups = [([k], b) for k, b in sorted(boxes.items())]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(groups)):
-            for j in range(i + 1, len(groups)):
-                if _boxes_overlap(groups[i][1], groups[j][1]):
-                    keys = sorted(groups[i][0] + groups[j][0])
-                    groups[i] = (keys, _union(groups[i][1], groups[j][1]))
-                    del groups[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return sorted(groups, key=lambda g: g[0][0])
-
-
-def _bbox_of(mask: np.ndarray, x0: int = 0, y0: int = 0) -> tuple:
-    """(x, y, w, h) of the True pixels of ``mask`` offset by (x0, y0); EMPTY_BBOX when none."""
-    rows = np.flatnonzero(mask.any(1))
-    if rows.size == 0:
-        return EMPTY_BBOX
-    cols = np.flatnonzero(mask.any(0))
-    return (int(cols[0] + x0), int(rows[0] + y0), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
 
 
 class Renderer:
@@ -235,7 +140,8 @@ class Renderer:
         self.margin_px = max(1, int(margin_px))
         self.canvas_factor = float(canvas_factor)
         self._index = {o.name: i + 1 for i, o in enumerate(self.objects)}
-        self._hulls = {o.name: _hull_vertices(o.mesh) for o in self.objects}
+        self._obj_ids = {o.name: o.obj_id for o in self.objects}
+        self._hulls = {o.name: hull_vertices(o.mesh.vertices_mm, min_points=9) for o in self.objects}
         self._own_dir = work_dir is None
         if work_dir is None:
             base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
@@ -386,8 +292,8 @@ class Renderer:
         w, h = x1 - x0, y1 - y0
         rw, rh = max(w, MIN_REGION_PX), max(h, MIN_REGION_PX)
         region = (x0, y0, x0 + rw, y0 + rh)
-        canvas = self._canvas(pinhole)
-        frame = canvas if _clip(region, canvas) == region else region
+        canvas = canvas_box(pinhole.width, pinhole.height, self.canvas_factor)
+        frame = canvas if clip_box(region, canvas) == region else region
         self._set_frame(pinhole, frame)
         self._set_border(frame, region)
         with _quiet_stdout(self._devnull):
@@ -454,57 +360,6 @@ class Renderer:
         depth[ok] = pin_depth[sy, sx]
         return index, depth
 
-    # -- boxes --------------------------------------------------------------------------------------
-    def _canvas(self, camera: Camera) -> tuple:
-        f = self.canvas_factor
-        W, H = camera.width, camera.height
-        return (int(np.floor(-(f - 1) / 2 * W)), int(np.floor(-(f - 1) / 2 * H)),
-                int(np.ceil((f + 1) / 2 * W)), int(np.ceil((f + 1) / 2 * H)))
-
-    def _object_box(self, camera: Camera, name: str, T_cam_obj: np.ndarray):
-        """(box, (z_min, z_max), polygon): the integer half-open box (x0, y0, x1, y1) on the enlarged canvas
-        bounding ``name``'s silhouette (with margin), or None when the object lies entirely behind the
-        camera's near plane; the z range (mm) of its hull in the camera frame; and the convex polygon
-        (M, 2) float32 px containing the silhouette (pinhole cameras with the object in front only, else
-        None)."""
-        hull = self._hulls[name]
-        p = hull @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
-        z_range = (float(p[:, 2].min()), float(p[:, 2].max()))
-        canvas = self._canvas(camera)
-        front = p[:, 2] > CLIP_START_MM
-        if not front.any():
-            return None, z_range, None
-        if not front.all():  # straddles the near plane: the projection is unbounded
-            return canvas, z_range, None
-        uv = p[:, :2] / p[:, 2:3] * np.array([camera.fx, camera.fy]) + np.array([camera.cx, camera.cy])
-        uv[:, 0] += camera.K[0, 1] * p[:, 1] / p[:, 2]
-        lo, hi = uv.min(0), uv.max(0)
-        polygon = None
-        if not camera.is_pinhole:
-            # distort the outline of the pinhole box: bounds the distorted silhouette
-            lo, hi = self._distorted_box(camera, lo, hi)
-            if lo is None:
-                return canvas, z_range, None
-        else:
-            polygon = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
-        m = self.margin_px
-        box = (int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m,
-               int(np.ceil(hi[0])) + 1 + m, int(np.ceil(hi[1])) + 1 + m)
-        return _clip(box, canvas), z_range, polygon
-
-    def _distorted_box(self, camera: Camera, lo, hi):
-        n = 64
-        xs = np.linspace(lo[0], hi[0], n)
-        ys = np.linspace(lo[1], hi[1], n)
-        outline = np.concatenate([np.stack([xs, np.full(n, lo[1])], -1), np.stack([xs, np.full(n, hi[1])], -1),
-                                  np.stack([np.full(n, lo[0]), ys], -1), np.stack([np.full(n, hi[0]), ys], -1)])
-        xn = (outline - [camera.cx, camera.cy]) / [camera.fx, camera.fy]
-        pts = np.concatenate([xn, np.ones((len(xn), 1))], 1)
-        uv = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), camera.K, camera.dist)[0].reshape(-1, 2)
-        if not np.all(np.isfinite(uv)):
-            return None, None
-        return uv.min(0), uv.max(0)
-
     # -- public -------------------------------------------------------------------------------------
     def render(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
         """Render one image.
@@ -516,125 +371,115 @@ class Renderer:
         Returns:
             ImageRender with one InstanceRender per posed object, in the order of the renderer's objects.
         """
-        return unpack_image_render(self.render_packed(camera, T_cam_obj))
+        return self.render_packed(camera, T_cam_obj)
 
-    def render_packed(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> tuple:
-        """:meth:`render` in the compact form of ``dataset.types`` (crops of the rendered regions; no
-        full-size array is made): what the render workers send."""
-        W, H = camera.width, camera.height
+    def render_packed(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
+        """:meth:`render` holding crops only (mask crops over the objects' boxes, depth crops = the rendered
+        regions; no full-size array is made): what the render workers send."""
+        poses = self._poses(T_cam_obj)
+        order = [o.name for o in self.objects if o.name in poses]
+        for n in order:
+            set_object_pose(self._bobjs[n], poses[n])
+        plan = plan_regions(camera, self._hulls, poses, order, canvas_factor=self.canvas_factor,
+                            margin_px=self.margin_px, near_mm=CLIP_START_MM, render_cost_px=self.render_cost_px)
+        for n in order:
+            if n not in plan.boxes:
+                log.debug("%s: object %r is behind the camera or off the canvas: empty masks", camera.name, n)
+        regions, home = self._render_visible(camera, plan)
+        visible = {n: self._crop_of(regions, home, n, c) == self._index[n] for n, c in plan.in_image.items()}
+        jobs, done = [], {}
+        for n in order:
+            job = self._amodal_job(plan, regions, home, n)
+            if job is None:
+                done[n] = self._instance(camera, n, poses[n], plan, visible, None)
+            else:
+                jobs.append(job)
+        for group in group_disjoint(jobs, pinhole=camera.is_pinhole):
+            self._show([job.name for job in group])
+            for job in group:
+                done[job.name] = self._instance(camera, job.name, poses[job.name], plan, visible,
+                                                self._render_amodal(camera, job, visible.get(job.name)))
+        depth = [(r.box[0], r.box[1], rd) for r, (_, rd) in regions] if self.depth else None
+        return ImageRender(camera=camera.name, width=camera.width, height=camera.height, depth_mm=depth,
+                           instances=tuple(done[n] for n in order))
+
+    def _poses(self, T_cam_obj: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         poses = {}
         for name, T in T_cam_obj.items():
             if name not in self._index:
                 raise InputError(f"renderer: unknown object {name!r} (known: {', '.join(self._index)})")
             poses[name] = validate_T(T, what=f"T_cam_obj of {name!r}")
-        order = [o.name for o in self.objects if o.name in poses]
-        for n in order:
-            set_object_pose(self._bobjs[n], poses[n])
-        image_box = (0, 0, W, H)
-        boxes, z_ranges, polygons = {}, {}, {}
-        for n in order:
-            b, z_ranges[n], polygons[n] = self._object_box(camera, n, poses[n])
-            if b is None or _empty(b):
-                log.debug("%s: object %r is behind the camera or off the canvas: empty masks", camera.name, n)
-                continue
-            boxes[n] = b
-        in_image = {n: _clip(b, image_box) for n, b in boxes.items() if not _empty(_clip(b, image_box))}
+        return poses
 
-        # 1. visible: every object present, one render per cluster of overlapping boxes (or one per box
-        #    when the cluster's union box would be mostly empty). ``home[n]`` is the rendered region that
-        #    holds all of n's box.
+    def _render_visible(self, camera: Camera, plan: RegionPlan) -> tuple[list, dict]:
+        """Render the plan's visible regions with every posed object: ``[(Region, (index, depth))]`` and
+        ``home``: name -> the position of the region that holds all of name's box."""
         regions, home = [], {}
-        if in_image:
-            self._show(order)
-            for names, union in _clusters(in_image):
-                members = [in_image[n] for n in names]
-                separate = len(members) > 1 and \
-                    sum(map(_area, members)) + self.render_cost_px * (len(members) - 1) < _area(union)
-                for region, owners in ([(in_image[n], [n]) for n in names] if separate else [(union, names)]):
-                    ri, rd = self._render_region(camera, region)
-                    regions.append((region, ri, rd))
-                    for n in owners:
-                        home[n] = len(regions) - 1
+        if plan.visible:
+            self._show(plan.order)
+        for i, region in enumerate(plan.visible):
+            regions.append((region, self._render_region(camera, region.box)))
+            for n in region.owners:
+                home[n] = i
+        return regions, home
 
-        def visible_in(n, k, c):
-            region, ri, _ = regions[home[n]]
-            return ri[c[1] - region[1]:c[3] - region[1], c[0] - region[0]:c[2] - region[0]] == k
+    @staticmethod
+    def _crop_of(regions: list, home: dict, name: str, box) -> np.ndarray:
+        """The visible pass's index over ``box`` (inside the region that holds ``name``'s box)."""
+        region, (ri, _) = regions[home[name]]
+        rb = region.box
+        return ri[box[1] - rb[1]:box[3] - rb[1], box[0] - rb[0]:box[2] - rb[0]]
 
-        # 2. amodal: re-render an object without the others only where it can be hidden (its box
-        #    intersected with the boxes of objects not entirely behind it) and where it leaves the image
-        #    (canvas strips); elsewhere its amodal mask is its visible mask.
-        by_name = {o.name: o for o in self.objects}
-        empty_crop = (0, 0, np.zeros((0, 0), bool))
-        done, plans = {}, []
-        for n in order:
-            k = self._index[n]
-            box = boxes.get(n)
-            c = in_image.get(n)
-            visib = visible_in(n, k, c) if c is not None else None
-            visib_crop = (c[0], c[1], visib) if c is not None else empty_crop
-            if box is None:
-                done[n] = (n, by_name[n].obj_id, poses[n], empty_crop, visib_crop, 0, EMPTY_BBOX)
-                continue
-            rects, hiders = [], []
-            hidden = None
-            for j, bj in in_image.items():
-                if j == n or z_ranges[j][0] >= z_ranges[n][1]:  # j entirely behind n: cannot hide it
-                    continue
-                r = _clip(_clip(box, bj), image_box)
-                if _empty(r):
-                    continue
-                if polygons[n] is not None and polygons[j] is not None:
-                    # the silhouettes lie inside the convex polygons: only their intersection can be hidden
-                    r = _polygon_overlap_box(polygons[n], polygons[j], self.margin_px, r)
-                    if r is None:
-                        continue
-                hidden = r if hidden is None else _union(hidden, r)
-                hiders.append(self._index[j])
-            if hidden is not None:
-                # n can only be hidden where the visible pass shows one of its hiders: the box of those
-                # pixels is all that needs the re-render (background there means n is absent, n means visible)
-                region, ri, _ = regions[home[n]]
-                sub = ri[hidden[1] - region[1]:hidden[3] - region[1], hidden[0] - region[0]:hidden[2] - region[0]]
-                x, y, w, h = _bbox_of(np.isin(sub, hiders), hidden[0], hidden[1])
-                if w > 0:
-                    rects.append((x, y, x + w, y + h))
-            rects += _outside_strips(box, W, H)
-            if not rects:  # (an object off the image always has canvas strips, so visib exists here)
-                done[n] = (n, by_name[n].obj_id, poses[n], visib_crop, visib_crop, int(visib.sum()),
-                           _bbox_of(visib, c[0], c[1]))
-                continue
-            bx0, by0, bx1, by1 = box
-            canvas_mask = np.zeros((by1 - by0, bx1 - bx0), bool)
-            if c is not None:
-                canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0] = visib
-            plans.append((n, k, box, c, visib_crop, rects, canvas_mask))
-        # Objects whose boxes are pairwise disjoint are re-rendered together (a box bounds its object's
-        # silhouette, so inside one's box the others change nothing): fewer visibility changes, each of
-        # which costs a Cycles scene update (~2 ms). Raw images: one object at a time (their pinhole
-        # regions are not bounded by the raw boxes).
-        groups: list[list] = []
-        for plan in plans:
-            for g in groups:
-                if camera.is_pinhole and all(not _boxes_overlap(plan[2], other[2]) for other in g):
-                    g.append(plan)
-                    break
-            else:
-                groups.append([plan])
-        for g in groups:
-            self._show([plan[0] for plan in g])
-            for n, k, box, c, visib_crop, rects, canvas_mask in g:
-                bx0, by0 = box[0], box[1]
-                for r in rects:
-                    ri, _ = self._render_region(camera, r)
-                    sub = canvas_mask[r[1] - by0:r[3] - by0, r[0] - bx0:r[2] - bx0]
-                    sub |= ri == k  # the visible part is kept: equal up to exact ties, keeps visib a subset
-                amodal_crop = empty_crop if c is None else \
-                    (c[0], c[1], np.ascontiguousarray(canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0]))
-                done[n] = (n, by_name[n].obj_id, poses[n], amodal_crop, visib_crop, int(canvas_mask.sum()),
-                           _bbox_of(canvas_mask, bx0, by0))
-        instances = [done[n] for n in order]
-        depth = [(region[0], region[1], rd) for region, _, rd in regions] if self.depth else None
-        return (camera.name, W, H, depth, instances)
+    def _amodal_job(self, plan: RegionPlan, regions: list, home: dict, n: str) -> AmodalJob | None:
+        """What ``n`` needs re-rendered alone (None: its amodal mask is its visible mask, or it has no box)."""
+        if n not in plan.boxes:
+            return None
+        window, hiders = hider_window(plan, n, self.margin_px)
+        hidden_px = None
+        if window is not None:
+            # n can only be hidden where the visible pass shows one of its hiders: the box of those pixels
+            # is all that needs the re-render (background there means n is absent, n means visible)
+            sub = self._crop_of(regions, home, n, window)
+            x, y, w, h = mask_bbox(np.isin(sub, [self._index[j] for j in hiders]), window[0], window[1])
+            if w > 0:
+                hidden_px = (x, y, x + w, y + h)
+        rects = amodal_rects(plan, n, hidden_px)
+        # (an object off the image always has canvas strips, so it has a visible crop when rects is empty)
+        return AmodalJob(n, plan.boxes[n], plan.in_image.get(n), rects) if rects else None
+
+    def _render_amodal(self, camera: Camera, job: AmodalJob, visib) -> np.ndarray:
+        """The amodal mask over ``job.box``: the visible mask, plus where ``job.name`` alone shows in its rects
+        (the visible part is kept: equal up to exact ties, keeps visib a subset)."""
+        bx0, by0, bx1, by1 = job.box
+        canvas_mask = np.zeros((by1 - by0, bx1 - bx0), bool)
+        c = job.in_image
+        if c is not None:
+            canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0] = visib
+        k = self._index[job.name]
+        for r in job.rects:
+            ri, _ = self._render_region(camera, r)
+            sub = canvas_mask[r[1] - by0:r[3] - by0, r[0] - bx0:r[2] - bx0]
+            sub |= ri == k
+        return canvas_mask
+
+    def _instance(self, camera: Camera, n: str, T_cam_obj: np.ndarray, plan: RegionPlan, visible: dict,
+                  canvas_mask: np.ndarray | None) -> InstanceRender:
+        """The InstanceRender of ``n`` from its visible crop and (when re-rendered) its amodal canvas mask."""
+        W, H = camera.width, camera.height
+        c = plan.in_image.get(n)
+        visib = MaskCrop(c[0], c[1], visible[n], H, W) if c is not None else MaskCrop(0, 0, _EMPTY, H, W)
+        if n not in plan.boxes:
+            return InstanceRender(n, self._obj_ids[n], T_cam_obj, MaskCrop(0, 0, _EMPTY, H, W), visib, 0,
+                                  EMPTY_BBOX)
+        if canvas_mask is None:
+            return InstanceRender(n, self._obj_ids[n], T_cam_obj, visib, visib, int(visible[n].sum()),
+                                  mask_bbox(visible[n], c[0], c[1]))
+        bx0, by0 = plan.boxes[n][:2]
+        amodal = _EMPTY if c is None else \
+            np.ascontiguousarray(canvas_mask[c[1] - by0:c[3] - by0, c[0] - bx0:c[2] - bx0])
+        mask = MaskCrop(0, 0, amodal, H, W) if c is None else MaskCrop(c[0], c[1], amodal, H, W)
+        return InstanceRender(n, self._obj_ids[n], T_cam_obj, mask, visib, int(canvas_mask.sum()),
+                              mask_bbox(canvas_mask, bx0, by0))
 
     def render_naive(self, camera: Camera, T_cam_obj: Mapping[str, np.ndarray]) -> ImageRender:
         """The naive way, for comparison (benchmark baseline, tests): one full-frame render with every
@@ -662,7 +507,7 @@ class Renderer:
             amodal = (solo == k) | visib
             instances.append(InstanceRender(obj_name=o.name, obj_id=o.obj_id, T_cam_obj=poses[o.name],
                                             mask=amodal, mask_visib=visib, px_count_all=int(amodal.sum()),
-                                            bbox_obj=_bbox_of(amodal)))
+                                            bbox_obj=mask_bbox(amodal)))
         return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth if self.depth else None,
                            instances=tuple(instances))
 

@@ -1,6 +1,6 @@
 """Render many images, in this process or split over N worker processes (each with its own bpy).
 
-``render_jobs`` yields ``(key, ImageRender)`` in job order whatever the number of workers; the results are
+``render_jobs`` (and :class:`WorkerPoolBackend`, its ``RenderBackend`` for ``annotate``) yields ``(key, ImageRender)`` in job order whatever the number of workers; the results are
 identical to ``workers = 1`` because every pixel is sampled at its centre (see ``render.py``). Jobs are
 dealt round-robin (job i to worker i mod N) and each worker streams its results back through a pipe, so
 memory stays bounded (a reader thread per worker takes up to ``READ_AHEAD`` results ahead of the consumer;
@@ -8,9 +8,9 @@ beyond that a worker blocks).
 
 Each worker is pinned to its own share of this process's CPUs (``worker_cpu_sets``) before it imports bpy:
 Blender's TBB pool sizes itself from the affinity mask, and unpinned workers each keep idle pool threads
-spinning (``sched_yield``) against the other workers' renders; on the 2-core development machine a process
-spent ~40 % of its CPU time in the kernel (2 workers, render only: 13.2 -> 17.7 images/s from pinning alone). Workers send the renderer's
-compact form (``Renderer.render_packed``: crops, ~1 MB an image) and the parent unpacks it.
+spinning (``sched_yield``) against the other workers' renders (benchmarks/annotate_throughput.py measures
+the effect). Workers send the :class:`~multilog_bpy.dataset.types.ImageRender` itself, pickled: its crops
+only (``Renderer.render_packed``; a naive full-frame render is sent ``ImageRender.compact()``).
 
 Workers are started with the 'spawn' method and need a Python that can ``import bpy`` (pip bpy). Inside a
 Blender binary (``blender -b -P``), ``sys.executable`` is Blender's bundled Python without ``bpy`` as a
@@ -30,11 +30,13 @@ import threading
 from contextlib import contextmanager
 from typing import Iterable, Iterator, Sequence
 
-from ..dataset.types import ImageRender, pack_image_render, unpack_image_render
+from ..dataset.types import ImageRender, RenderJob, RenderObject
 from ..errors import InputError, MultilogError
-from .jobs import RenderJob  # noqa: F401  (re-exported)
 
 log = logging.getLogger(__name__)
+
+BACKEND_NAME = "blender-cycles"
+"""The fingerprint name of the Cycles renderer, in this process or in workers (the same pixels)."""
 
 
 def default_threads(workers: int) -> int:
@@ -89,11 +91,11 @@ def _worker_main(conn, objects, jobs, renderer_kwargs, method="regions", cpus=No
     try:
         with Renderer(objects, **renderer_kwargs) as renderer:
             for job in jobs:
-                if method == "regions":  # the compact form straight from the rendered regions
-                    packed = renderer.render_packed(job.camera, job.T_cam_obj)
+                if method == "regions":  # crops straight from the rendered regions
+                    result = renderer.render_packed(job.camera, job.T_cam_obj)
                 else:
-                    packed = pack_image_render(renderer.render_naive(job.camera, job.T_cam_obj))
-                conn.send(("ok", job.key, packed))
+                    result = renderer.render_naive(job.camera, job.T_cam_obj).compact()
+                conn.send(("ok", job.key, result))
     except MultilogError as exc:
         conn.send(("error", type(exc).__name__, str(exc)))
     except BaseException as exc:  # report, then die
@@ -128,7 +130,7 @@ def _inside_blender_binary() -> bool:
 
 
 READ_AHEAD = 4
-"""Results each worker may have finished ahead of the consumer (bounded memory: ~1 MB each)."""
+"""Results each worker may have finished ahead of the consumer (bounded memory: one image's crops each)."""
 
 
 def _drain(conn, q: "queue.Queue", stop: threading.Event) -> None:
@@ -233,7 +235,7 @@ def render_jobs(objects: Sequence, jobs: Iterable[RenderJob], *, workers: int = 
                     raise MultilogError(msg[2])
                 if msg[0] == "crash":
                     raise RuntimeError(f"render worker {w} crashed:\n{msg[2]}")
-                yield msg[1], unpack_image_render(msg[2])
+                yield msg[1], msg[2]
                 bar.update(1)
             finished = True
         finally:
@@ -251,3 +253,22 @@ def render_jobs(objects: Sequence, jobs: Iterable[RenderJob], *, workers: int = 
                 shutil.rmtree(d, ignore_errors=True)
     finally:
         bar.close()
+
+
+class WorkerPoolBackend:
+    """The :class:`~multilog_bpy.dataset.types.RenderBackend` of :func:`render_jobs` over ``workers``
+    processes (the same pixels as one in-process Renderer)."""
+
+    name = BACKEND_NAME
+    accepts_distorted = True
+
+    def __init__(self, objects: Sequence[RenderObject], *, workers: int, depth: bool = True):
+        self.objects = list(objects)
+        self.workers = int(workers)
+        self.depth = bool(depth)
+
+    def render_many(self, jobs: Iterable[RenderJob]) -> Iterator[tuple[object, ImageRender]]:
+        return render_jobs(self.objects, jobs, workers=self.workers, depth=self.depth, progress=False)
+
+    def close(self) -> None:
+        return None

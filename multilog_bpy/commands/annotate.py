@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+
+from ..choices import DEPTH, IMAGE_MODEL, LAYOUT, RENDERER, RGB_FORMAT
 
 
 def register(sub) -> None:
@@ -12,29 +15,27 @@ def register(sub) -> None:
                    help="calibration JSON; once for all sessions, or once per session in order "
                         "(default: calibration.json beside each session.toml)")
     p.add_argument("--out", required=True, help="dataset folder (an unfinished run there is resumed)")
-    p.add_argument("--layout", choices=("snap", "camera"), default="snap",
-                   help="snap: one scene per snap, im_id = camera index (default, the paper's); "
-                        "camera: one scene per camera, im_id = frame index")
-    p.add_argument("--depth", choices=("real", "mock", "none"), default="real",
-                   help="real: rendered Z (default); mock: masks at a fixed distance (the paper's); none")
-    p.add_argument("--image-model", choices=("undistorted", "raw"), default="undistorted",
-                   help="undistorted images (default) or the raw photos with masks warped onto them")
+    p.add_argument("--layout", choices=LAYOUT.values, default=LAYOUT.default, help=LAYOUT.help())
+    p.add_argument("--depth", choices=DEPTH.values, default=DEPTH.default, help=DEPTH.help())
+    p.add_argument("--image-model", choices=IMAGE_MODEL.values, default=IMAGE_MODEL.default,
+                   help=IMAGE_MODEL.help())
     p.add_argument("--alpha", type=float, default=0.0, help="undistortion alpha (0: no black border)")
     p.add_argument("--split", default="train", help="BOP split folder (default train)")
     p.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth unit (default 1.0)")
     p.add_argument("--mock-depth-mm", type=float, default=1000.0, help="distance of mock depth (mm)")
     p.add_argument("--min-px-visib", type=int, default=1, help="drop instances with fewer visible pixels")
     p.add_argument("--keep-empty", action="store_true", help="keep images left without any instance")
-    p.add_argument("--rgb-format", choices=("auto", "png", "jpg"), default="auto")
+    p.add_argument("--rgb-format", choices=RGB_FORMAT.values, default=RGB_FORMAT.default, help=RGB_FORMAT.help())
     p.add_argument("--workers", type=int, default=2, help="writer threads (default 2)")
     p.add_argument("--render-workers", type=int, default=0,
                    help="Blender render processes, each pinned to its share of the cores (default 0: one per "
                         "core, at most 8, with pip bpy; 1 inside a Blender binary); same output for any N")
-    p.add_argument("--renderer", choices=("blender", "numpy"), default="blender",
-                   help="blender: Cycles ID/Z passes (default); numpy: the CPU rasteriser (no bpy)")
+    p.add_argument("--renderer", choices=RENDERER.values, default=RENDERER.default, help=RENDERER.help())
     p.add_argument("--overwrite", action="store_true",
                    help="accept a dataset folder made with other options (its records are discarded)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--progress-json", action="store_true",
+                   help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the add-on reads)")
     p.set_defaults(func=run)
 
 
@@ -46,23 +47,44 @@ def run(args) -> int:
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
     inputs = session_inputs(args.sessions, args.calibration)
-    objects = annotation_objects(inputs)
-    if args.renderer == "numpy":
-        from ..dataset.raster import RasterObject, make_render_fn
-
-        render_fn = make_render_fn({n: RasterObject(n, i, m) for n, i, m in objects}, with_depth=args.depth == "real")
-        close = (lambda: None)
-    else:
-        from ..blender.annotate_hook import blender_render_fn
-        from ..blender.workers import default_render_workers
-
-        n = args.render_workers if args.render_workers > 0 else default_render_workers()
-        render_fn, close = blender_render_fn(objects, depth=args.depth == "real", render_workers=n)
+    renderer = _backend(args, annotation_objects(inputs))
     try:
-        res = annotate(inputs, args.out, render_fn, options, overwrite=args.overwrite)
+        res = annotate(inputs, args.out, renderer, options, overwrite=args.overwrite,
+                       progress=_print_progress if args.progress_json else None)
     finally:
-        close()
+        renderer.close()
     print(f"dataset: {res.out_dir} ({res.scenes} scenes, {res.images_written} images, {res.instances} instances; "
           f"dropped {res.images_dropped} images, {res.instances_dropped} instances, reasons in "
           f"{Path(res.out_dir) / 'report.json'}; rendered {res.rendered_now}, already done {res.skipped_done})")
     return 0
+
+
+def _print_progress(p) -> None:
+    print(PROGRESS_PREFIX + json.dumps(p.to_dict(), sort_keys=True), flush=True)
+
+
+PROGRESS_PREFIX = "progress: "
+"""Lines ``progress: {"done": ..., "stage": ..., "total": ...}`` on stdout (``--progress-json``)."""
+
+
+def parse_progress(line: str) -> dict | None:
+    """The progress dict of a ``--progress-json`` line, else None (what the add-on reads)."""
+    if not line.startswith(PROGRESS_PREFIX):
+        return None
+    try:
+        d = json.loads(line[len(PROGRESS_PREFIX):])
+    except ValueError:
+        return None
+    return d if isinstance(d, dict) and {"done", "total"} <= set(d) else None
+
+
+def _backend(args, objects):
+    if args.renderer == "numpy":
+        from ..dataset.raster import RasterBackend
+
+        return RasterBackend(objects, with_depth=args.depth == "real")
+    from ..blender.annotate_hook import blender_backend
+    from ..blender.workers import default_render_workers
+
+    n = args.render_workers if args.render_workers > 0 else default_render_workers()
+    return blender_backend(objects, depth=args.depth == "real", render_workers=n)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..choices import TUNE_METHOD
+
 
 def register(sub) -> None:
     p = sub.add_parser("tune", help="tune camera poses and clock offsets against hand-drawn object masks",
@@ -12,9 +14,8 @@ def register(sub) -> None:
     p.add_argument("session", help="session folder (with session.toml)")
     p.add_argument("--calibration", required=True, help="input calibration JSON (multilog calibrate)")
     p.add_argument("--out", required=True, help="tuned calibration JSON to write")
-    p.add_argument("--method", choices=("optimize", "grid"), default="optimize",
-                   help="optimize: coarse-to-fine pattern search over 6 DoF + clock offset (default); "
-                        "grid: the paper's grid of offsets around the initial pose, accepted above --threshold")
+    p.add_argument("--method", choices=TUNE_METHOD.values, default=TUNE_METHOD.default,
+                   help=TUNE_METHOD.help() + " (grid: offsets around the initial pose, accepted above --threshold)")
     p.add_argument("--cameras", help="comma-separated cameras to tune (default: all in the calibration)")
     p.add_argument("--holdout", type=float, default=0.25, metavar="FRACTION",
                    help="fraction of the masked images kept out of the fit (default 0.25)")

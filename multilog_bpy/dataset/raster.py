@@ -15,15 +15,14 @@ touching the camera.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from ..camera import Camera
-from ..mesh import Mesh
 from ..raster import fill, project_faces, select_faces, to_camera
 from .gt_info import inclusive_bbox_from_mask
-from .types import ImageRender, InstanceRender
+from .types import ImageRender, InstanceRender, RenderJob, RenderObject
 
 log = logging.getLogger(__name__)
 
@@ -31,22 +30,13 @@ EDGE_TOL = 1e-9
 """Pixel centres this far (in barycentric weight) outside a triangle still count as inside."""
 
 
-@dataclass(frozen=True, eq=False)
-class RasterObject:
-    """A mesh to rasterise: instance name, BOP obj_id, mesh (model frame, mm)."""
-
-    name: str
-    obj_id: int
-    mesh: Mesh
-
-
-def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_instance: dict[str, np.ndarray],
+def rasterize(camera: Camera, objects: dict[str, RenderObject], T_cam_obj_by_instance: dict[str, np.ndarray],
               *, canvas_factor: int = 3, near_mm: float = 1.0, with_depth: bool = True) -> ImageRender:
     """Render instance masks and planar depth with a z-buffer.
 
     Args:
         camera: the output image's camera; must be pinhole (``camera.is_pinhole``).
-        objects: instance name -> RasterObject.
+        objects: instance name -> RenderObject.
         T_cam_obj_by_instance: instance name -> (4, 4) float64 mm, model -> OpenCV camera frame. Only these
             instances are rendered, in sorted name order.
         canvas_factor: odd size factor of the amodal canvas (3 as bop_toolkit).
@@ -113,12 +103,22 @@ def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_ins
     return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth, instances=tuple(instances))
 
 
-def make_render_fn(objects: dict[str, RasterObject], **kwargs):
-    """A ``render_fn(camera_name, T_cam_obj_by_instance, image_model) -> ImageRender`` for
-    :func:`multilog_bpy.dataset.annotate.annotate`, backed by :func:`rasterize`."""
+class RasterBackend:
+    """The :class:`~multilog_bpy.dataset.types.RenderBackend` of :func:`rasterize` (pinhole cameras only)."""
 
-    def render_fn(camera_name: str, T_cam_obj_by_instance: dict, image_model: Camera) -> ImageRender:
-        return rasterize(image_model.with_(name=camera_name), objects, T_cam_obj_by_instance, **kwargs)
+    name = "numpy-raster"
+    accepts_distorted = False
 
-    render_fn.renderer_name = "numpy-raster"
-    return render_fn
+    def __init__(self, objects: Sequence[RenderObject], **kwargs):
+        self.objects = {o.name: o for o in objects}
+        self.kwargs = kwargs
+
+    def render(self, camera: Camera, T_cam_obj: dict) -> ImageRender:
+        return rasterize(camera, self.objects, T_cam_obj, **self.kwargs)
+
+    def render_many(self, jobs: Iterable[RenderJob]) -> Iterator[tuple[object, ImageRender]]:
+        for job in jobs:
+            yield job.key, self.render(job.camera, job.T_cam_obj)
+
+    def close(self) -> None:
+        return None

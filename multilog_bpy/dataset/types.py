@@ -2,14 +2,57 @@
 
 The renderer (``multilog_bpy.blender``) produces one :class:`ImageRender` per output image; the
 dataset writer (``multilog_bpy.dataset``) turns it, the source photo and its provenance into BOP and
-COCO files. Frames and units follow docs/CONVENTIONS: millimetres, OpenCV camera frame.
+COCO files. Frames and units follow docs/conventions.md: millimetres, OpenCV camera frame.
+
+The renderer's input is plain data too: :class:`RenderObject` (what can appear) and :class:`RenderJob`
+(one image), shared by every renderer (Cycles, the worker pool, the numpy rasteriser). An
+:class:`ImageRender` crosses process boundaries as itself (pickled: its crops only, never the full-size
+arrays made on demand).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Protocol, runtime_checkable
+
 import numpy as np
 
+from ..camera import Camera
 from ..errors import MultilogError
+from ..geometry.boxes import mask_extent
+from ..mesh import Mesh
+
+
+@dataclass(frozen=True, eq=False)
+class RenderObject:
+    """One object instance a renderer knows.
+
+    Attributes:
+        name: instance name (unique within a renderer).
+        obj_id: BOP object id (>= 1).
+        mesh: the model (mm, model frame).
+    """
+
+    name: str
+    obj_id: int
+    mesh: Mesh
+
+
+@dataclass(frozen=True, eq=False)
+class RenderJob:
+    """One image to render.
+
+    Attributes:
+        key: the caller's tag for the image (picklable), returned with its result.
+        camera: the output image's camera (pinhole = undistorted image, with distortion = raw image).
+        T_cam_obj: object name -> (4, 4) float64 mm, model frame to the OpenCV camera frame.
+        t_mocap_s: the image's instant on the mocap clock (information only).
+    """
+
+    key: object
+    camera: Camera
+    T_cam_obj: dict = field(default_factory=dict)
+    t_mocap_s: float = float("nan")
 
 
 class MaskCrop:
@@ -128,6 +171,11 @@ class InstanceRender:
             self._full["visib"] = self.visib_crop.full()
         return self._full["visib"]
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_full"] = {}  # the full-size arrays are remade on demand: only the crops travel
+        return state
+
     def __repr__(self) -> str:
         return (f"InstanceRender({self.obj_name!r}, obj_id={self.obj_id}, px_visib={self.visib_crop.count()}, "
                 f"px_count_all={self.px_count_all}, bbox_obj={tuple(self.bbox_obj)})")
@@ -173,6 +221,28 @@ class ImageRender:
             self._depth_full = paste_crops(self.depth_crops, self.height, self.width, self._depth_dtype())
         return self._depth_full
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        given_full = self.depth_crops is not None and len(self.depth_crops) == 1 and \
+            self.depth_crops[0][2] is self._depth_full
+        if not given_full:
+            state["_depth_full"] = None  # made from the crops on demand: only the crops travel
+        return state
+
+    def compact(self) -> "ImageRender":
+        """The same render holding crops only: masks trimmed to their true pixels, a full-size depth map
+        cut to its non-zero box (what a worker sends for a render made of full-size arrays)."""
+        if self.depth_crops is None:
+            depth = None
+        elif len(self.depth_crops) == 1 and self.depth_crops[0][2] is self._depth_full:
+            depth = [crop_nonzero(self._depth_full)]
+        else:
+            depth = list(self.depth_crops)
+        return ImageRender(self.camera, self.width, self.height, depth,
+                           [InstanceRender(i.obj_name, i.obj_id, i.T_cam_obj, i.mask_crop.trimmed(),
+                                           i.visib_crop.trimmed(), i.px_count_all, tuple(i.bbox_obj))
+                            for i in self.instances])
+
     def _depth_dtype(self):
         return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops))
 
@@ -193,25 +263,13 @@ class ImageRender:
                                self._depth_dtype())
 
 
-# -- a compact form of ImageRender: what render workers send through their pipes -----------------------
-#
-# ``(camera, width, height, depth, instances)`` with
-#   depth: None, or a list of crops ``(x, y, float32 (h, w) mm)`` that are pasted in order onto a zero image
-#          (regions may overlap: they then hold the same values);
-#   instances: ``(obj_name, obj_id, T_cam_obj, mask_crop, visib_crop, px_count_all, bbox_obj)`` with crops
-#          ``(x, y, bool (h, w))``.
-# The renderer builds it from its rendered regions without ever allocating full-size arrays, and the
-# ImageRender made of it (``unpack_image_render``) holds the same crops: the dataset writer encodes them
-# directly; a full-size array is made only where a caller asks for ``mask`` / ``mask_visib`` / ``depth_mm``.
-
-
 def crop_nonzero(a: np.ndarray) -> tuple:
     """``(x, y, sub)``: the bounding box of the non-zero entries of ``a`` (an empty crop when none)."""
-    rows = np.flatnonzero(a.any(1))
-    if rows.size == 0:
+    e = mask_extent(a)
+    if e is None:
         return 0, 0, a[:0, :0].copy()
-    cols = np.flatnonzero(a.any(0))
-    return int(cols[0]), int(rows[0]), np.ascontiguousarray(a[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1])
+    x0, y0, x1, y1 = e
+    return x0, y0, np.ascontiguousarray(a[y0:y1 + 1, x0:x1 + 1])
 
 
 def paste_crops(crops, height: int, width: int, dtype) -> np.ndarray:
@@ -222,22 +280,25 @@ def paste_crops(crops, height: int, width: int, dtype) -> np.ndarray:
     return out
 
 
-def pack_image_render(r: ImageRender) -> tuple:
-    """The compact form of an ImageRender (masks as their crops, trimmed to their non-zero boxes)."""
-    def crop(c: MaskCrop) -> tuple:
-        c = c.trimmed()
-        return c.x, c.y, c.data
+@runtime_checkable
+class RenderBackend(Protocol):
+    """What :func:`multilog_bpy.dataset.annotate.annotate` renders with: the Cycles renderer
+    (``blender.annotate_hook.CyclesBackend``), the Cycles worker pool (``blender.workers.WorkerPoolBackend``)
+    and the numpy rasteriser (``dataset.raster.RasterBackend``).
 
-    insts = [(i.obj_name, i.obj_id, i.T_cam_obj, crop(i.mask_crop), crop(i.visib_crop), i.px_count_all,
-              tuple(i.bbox_obj)) for i in r.instances]
-    depth = None if r.depth_crops is None else \
-        ([crop_nonzero(r.depth_mm)] if r._depth_full is not None else list(r.depth_crops))
-    return (r.camera, r.width, r.height, depth, insts)
+    Attributes:
+        name: enters the dataset's fingerprint (a folder is not resumed with another renderer).
+        accepts_distorted: renders cameras with distortion (raw images) exactly itself; else ``annotate``
+            gives it a pinhole covering the raw image and warps the result.
+    """
 
+    name: str
+    accepts_distorted: bool
 
-def unpack_image_render(p: tuple) -> ImageRender:
-    """The ImageRender of a compact form (it holds the crops: no full-size array is made here)."""
-    camera, W, H, depth, insts = p
-    return ImageRender(camera=camera, width=W, height=H, depth_mm=None if depth is None else list(depth),
-                       instances=tuple(InstanceRender(a, b, T, MaskCrop(*m, H, W), MaskCrop(*mv, H, W), c, bb)
-                                       for a, b, T, m, mv, c, bb in insts))
+    def render_many(self, jobs: Iterable[RenderJob]) -> Iterator[tuple[object, ImageRender]]:
+        """``(job.key, ImageRender)`` for every job, in job order, lazily (called from one thread)."""
+        ...
+
+    def close(self) -> None:
+        """Release what the backend holds (processes, a bpy scene); idempotent."""
+        ...

@@ -1,0 +1,48 @@
+"""Option choices shared by the CLI (argparse, ``multilog_bpy/commands/``) and the add-on's properties.
+
+Each :class:`Choices` is defined once here: its values (argparse ``choices``, the core's validation), its
+default and, for the add-on's ``EnumProperty``, a label and a description per value. No bpy here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Choices:
+    """One option's allowed values: ``items`` are ``(value, label, description)``; ``default`` is a value."""
+
+    name: str
+    items: tuple[tuple[str, str, str], ...]
+    default: str
+
+    @property
+    def values(self) -> tuple[str, ...]:
+        return tuple(v for v, _, _ in self.items)
+
+    def help(self) -> str:
+        """``value: description`` for each value (argparse help), the default marked."""
+        return "; ".join(f"{v}: {d}" + (" (default)" if v == self.default else "") for v, _, d in self.items)
+
+
+LAYOUT = Choices("layout", (
+    ("snap", "Snap", "one scene per snap (simultaneous capture), im_id = camera index, the paper's"),
+    ("camera", "Camera", "one scene per camera, im_id = frame index")), "snap")
+DEPTH = Choices("depth", (
+    ("real", "Real", "the renderer's Z pass"),
+    ("mock", "Mock", "visible masks at a fixed distance, the paper's"),
+    ("none", "None", "no depth images")), "real")
+IMAGE_MODEL = Choices("image_model", (
+    ("undistorted", "Undistorted", "undistort the photos"),
+    ("raw", "Raw", "keep the photos, warp the masks onto them")), "undistorted")
+RGB_FORMAT = Choices("rgb_format", (
+    ("auto", "Auto", "JPEG sources stay JPEG, others PNG"),
+    ("png", "PNG", "PNG"),
+    ("jpg", "JPEG", "JPEG")), "auto")
+RENDERER = Choices("renderer", (
+    ("blender", "Blender", "Cycles ID/Z passes"),
+    ("numpy", "numpy", "the CPU rasteriser (no bpy)")), "blender")
+TUNE_METHOD = Choices("tune_method", (
+    ("optimize", "Optimize", "continuous coarse-to-fine search"),
+    ("grid", "Grid", "the paper's grid search")), "optimize")

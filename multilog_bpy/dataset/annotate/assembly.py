@@ -1,0 +1,119 @@
+"""Assembly: the dataset-level files written from the planned camera models and the per-image records
+(camera files, calibrations, scene JSON files, COCO, dataset_info, report, statistics); each is written
+only when its bytes change."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Sequence
+
+from ...calibration import write_calibration
+from ...fileio import dumps_json
+from .. import bop, coco
+from .options import DATASET_FORMAT, AnnotateOptions, AnnotateResult, SessionInput
+
+log = logging.getLogger(__name__)
+
+
+def write_cameras(out_dir: Path, cam_models: dict, inputs: Sequence[SessionInput], options: AnnotateOptions) -> None:
+    """``camera_<name>.json`` per camera name (the first session's model), ``camera.json`` (the first
+    camera's) and ``calibration/<session>.json`` per session."""
+    first_cam = {}
+    for (_, cam_name), cm in sorted(cam_models.items()):
+        first_cam.setdefault(cam_name, cm.out)
+    for cam_name, cam in sorted(first_cam.items()):
+        bop.write_text_if_changed(out_dir / f"camera_{cam_name}.json",
+                                  bop.dumps_bop_json(bop.camera_json(cam, options.depth_scale)))
+    if first_cam:
+        cam0 = first_cam[sorted(first_cam)[0]]
+        bop.write_text_if_changed(out_dir / "camera.json",
+                                  bop.dumps_bop_json(bop.camera_json(cam0, options.depth_scale)))
+    state_dir = out_dir / ".multilog"
+    for inp in inputs:
+        tmp = state_dir / f"calibration_{inp.session.name}.json"
+        write_calibration(tmp, inp.calibration)
+        bop.write_if_changed(out_dir / "calibration" / f"{inp.session.name}.json", tmp.read_bytes())
+        tmp.unlink()
+
+
+def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, recs: list[dict], cats) -> dict:
+    """Write one scene's JSON files; returns its COCO document."""
+    sdir = bop.scene_dir(out_dir, options.split, sid)
+    cam = {rec["im_id"]: rec["scene_camera"] for rec in recs}
+    gt = {rec["im_id"]: rec["gt"] for rec in recs}
+    info = {rec["im_id"]: rec["gt_info"] for rec in recs}
+    src = {rec["im_id"]: {"camera": rec["camera"], "image": rec["image"], "session": rec["session"],
+                          "t_cam_s": rec["t_cam_s"], "t_mocap_s": rec["t_mocap_s"]} for rec in recs}
+    images, anns = [], []
+    for rec in recs:
+        rgb = next(f for f in rec["files"] if f.startswith("rgb/"))
+        images.append(coco.image_info(rec["im_id"], rgb, rec["width"], rec["height"]))
+        for a in rec["coco"]:
+            if a is None:
+                continue
+            b = dict(a)
+            b["id"] = len(anns) + 1
+            anns.append(b)
+    doc = coco.coco_document(f"{options.dataset_name}_{options.split}_{sid:06d}", cats, images, anns)
+    for name, content in (("scene_camera.json", cam), ("scene_gt.json", gt), ("scene_gt_info.json", info),
+                          ("scene_source.json", src)):
+        bop.write_text_if_changed(sdir / name, bop.dumps_bop_json(content))
+    bop.write_text_if_changed(sdir / "scene_gt_coco.json", dumps_json(doc, indent=None))
+    return doc
+
+
+def write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], obj_classes: dict) -> list[int]:
+    """Every scene's files and the merged ``coco_<split>.json``; returns the scene ids written."""
+    by_scene: dict[int, list[dict]] = {}
+    for rec in records:
+        if rec["kept"]:
+            by_scene.setdefault(rec["scene_id"], []).append(rec)
+    cats = coco.categories(obj_classes, options.dataset_name)
+    scene_docs = []
+    for sid in sorted(by_scene):
+        doc = _scene_doc(out_dir, options, sid, sorted(by_scene[sid], key=lambda x: x["im_id"]), cats)
+        scene_docs.append((sid, f"{options.split}/{sid:06d}", doc))
+    merged = coco.merge_scenes(scene_docs, f"{options.dataset_name}_{options.split}", cats)
+    bop.write_text_if_changed(out_dir / f"coco_{options.split}.json", dumps_json(merged, indent=None))
+    return sorted(by_scene)
+
+
+def _write_reports(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
+                   all_drops: list[dict], obj_classes: dict) -> None:
+    """``report.json`` (filtering), statistics, and the summary line in the log."""
+    from .. import filtering
+    from ..stats import compute_stats, write_stats
+
+    filtering.write_report(out_dir, records, all_drops, options)
+    write_stats(out_dir, compute_stats(records, [i.session.name for i in inputs], obj_classes))
+    summary = filtering.summarize(records, all_drops)
+    log.info("%s: %d images, %d instances written; dropped %d images %s and %d instances %s", out_dir,
+             summary["images_written"], summary["instances_written"], summary["images_dropped"],
+             summary["image_drops_by_reason"] or "", summary["instances_dropped"],
+             summary["instance_drops_by_reason"] or "")
+
+
+def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
+             pre_drops: list[dict], obj_classes: dict, *, rendered: int, skipped: int) -> AnnotateResult:
+    """Scene files, COCO, dataset_info, report and statistics from the records; the run's result."""
+    scene_ids = write_scenes(out_dir, options, records, obj_classes)
+    info = {"format": DATASET_FORMAT, "layout": options.layout, "split": options.split,
+            "image_model": options.image_model, "depth": options.depth, "depth_scale": options.depth_scale,
+            "options": options.fingerprint_dict(),
+            "objects": {str(k): {"class": v} for k, v in sorted(obj_classes.items())},
+            "sessions": [{"name": inp.session.name, "root": str(inp.session.root),
+                          "calibration": f"calibration/{inp.session.name}.json",
+                          "calibration_source": inp.calibration_path,
+                          "cameras": [c.name for c in inp.session.cameras],
+                          "scene_ids": sorted({r["scene_id"] for r in records
+                                               if r["session"] == inp.session.name and r["kept"]})}
+                         for inp in inputs]}
+    bop.write_text_if_changed(out_dir / "dataset_info.json", dumps_json(info))
+    all_drops = pre_drops + [d for r in records for d in r["drops"]]
+    _write_reports(out_dir, inputs, options, records, all_drops, obj_classes)
+    kept = [r for r in records if r["kept"]]
+    return AnnotateResult(out_dir=out_dir, images_written=len(kept), images_dropped=len(records) - len(kept),
+                          instances=sum(len(r["gt"]) for r in kept),
+                          instances_dropped=sum(1 for d in all_drops if d.get("object")),
+                          rendered_now=rendered, skipped_done=skipped, scenes=len(scene_ids))

@@ -1,0 +1,122 @@
+"""What ``annotate`` is asked for and what it answers: options, inputs, result, progress."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+from ...calibration import Calibration
+from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, RGB_FORMAT
+from ...errors import InputError
+from ...session import Session
+
+DATASET_FORMAT = "multilog-dataset/1"
+RECORD_VERSION = 1
+LAYOUTS = LAYOUT.values
+DEPTH_MODES = DEPTH.values
+IMAGE_MODELS = IMAGE_MODEL.values
+RGB_FORMATS = RGB_FORMAT.values
+
+
+@dataclass(frozen=True)
+class AnnotateOptions:
+    """What ``annotate`` makes. Everything but ``workers``, ``max_pending`` and ``progress`` is part of
+    the dataset's fingerprint: a rerun with other values into the same folder is refused.
+
+    Attributes:
+        layout: 'snap' (one scene per snap, im_id = camera index in the rig) or 'camera' (one scene per
+            camera, im_id = frame index in time order).
+        depth: 'real' (the renderer's Z pass), 'mock' (the paper's: the union of visible masks at
+            ``mock_depth_mm``) or 'none' (no depth images; px_count_valid = 0).
+        image_model: 'undistorted' (images resampled to the pinhole ``Camera.pinhole(alpha)``) or 'raw'
+            (the photos as taken; masks warped onto them; ``cam_K`` is the raw K and ``cam_dist`` its
+            distortion).
+        alpha: ``Camera.pinhole`` alpha of the undistorted model (0: no black border).
+        split: BOP split folder name.
+        depth_scale: mm per depth unit (BOP ``depth_scale``); 1.0 stores up to 65.5 m.
+        mock_depth_mm: the fixed distance of mock depth.
+        min_px_visib: instances with fewer visible pixels are dropped (after the outside-image filter).
+        keep_empty: keep images left without any instance (else dropped, with their reason).
+        rgb_format: 'auto' (JPEG sources stay JPEG, others PNG), 'png' or 'jpg'.
+        jpeg_quality: quality of re-encoded JPEGs.
+        snap_tolerance_s: passed to ``group_snaps`` (None: its default).
+        max_gap_s: longest mocap gap to interpolate across (None: the session's ``mocap.max_gap_s``).
+        dataset_name: COCO supercategory / description.
+        workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
+    """
+
+    layout: str = LAYOUT.default
+    depth: str = DEPTH.default
+    image_model: str = IMAGE_MODEL.default
+    alpha: float = 0.0
+    split: str = "train"
+    depth_scale: float = 1.0
+    mock_depth_mm: float = 1000.0
+    min_px_visib: int = 1
+    keep_empty: bool = False
+    rgb_format: str = RGB_FORMAT.default
+    jpeg_quality: int = 95
+    snap_tolerance_s: float | None = None
+    max_gap_s: float | None = None
+    dataset_name: str = "multilog"
+    workers: int = 2
+    max_pending: int = 6
+    progress: bool = True
+
+    def __post_init__(self):
+        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT):
+            value = getattr(self, choices.name)
+            if value not in choices.values:
+                raise InputError(f"option {choices.name}={value!r} is not one of {', '.join(choices.values)}")
+        if not self.depth_scale > 0 or not self.mock_depth_mm > 0:
+            raise InputError("depth_scale and mock_depth_mm must be > 0")
+        if self.workers < 1 or self.max_pending < 1:
+            raise InputError("workers and max_pending must be >= 1")
+
+    def fingerprint_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("workers", "max_pending", "progress"):
+            d.pop(k)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class SessionInput:
+    """One session to annotate: the session, its calibration, and optionally its trajectories (body ->
+    ``Trajectory``; None = ``mocap.load_session_trajectories(session)``)."""
+
+    session: Session
+    calibration: Calibration
+    trajectories: dict | None = None
+    calibration_path: str | None = None
+
+
+@dataclass(frozen=True)
+class AnnotateResult:
+    """What happened: the dataset folder, counts, and how many images were rendered in this run."""
+
+    out_dir: Path
+    images_written: int
+    images_dropped: int
+    instances: int
+    instances_dropped: int
+    rendered_now: int
+    skipped_done: int
+    scenes: int
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A progress report: ``done`` of ``total`` images finished (written, dropped or found done)."""
+
+    done: int
+    total: int
+    stage: str = "annotate"
+
+    def to_dict(self) -> dict:
+        return {"stage": self.stage, "done": self.done, "total": self.total}
+
+
+ProgressFn = Callable[[Progress], None]
+"""Called from the annotating thread after each finished image (and once at the start)."""
