@@ -1,8 +1,15 @@
 """The add-on's settings, stored on the scene (``scene.multilog``) so that a saved .blend keeps them."""
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
 from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_METHOD, Choices
 
 

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from .errors import GeometryError
+from .transforms import transform_points
 
 SENSOR_SIZE_MM = 36.0
 """Sensor size we give Blender cameras along the fitted axis; only the ratio lens / sensor matters."""
@@ -124,7 +125,7 @@ class Camera:
         """Project world points with the camera's extrinsics ``T_cam_world (4, 4)``; see :meth:`project`."""
         T = np.asarray(T_cam_world, dtype=np.float64)
         p = np.asarray(points_world_mm, dtype=np.float64).reshape(-1, 3)
-        return self.project(p @ T[:3, :3].T + T[:3, 3], distort=distort)
+        return self.project(transform_points(T, p), distort=distort)
 
     # -- undistortion -----------------------------------------------------------------------------------
     def pinhole(self, alpha: float = 0.0) -> "Camera":

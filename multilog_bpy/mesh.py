@@ -51,14 +51,9 @@ class Mesh:
 
     def diameter_mm(self) -> float:
         """Largest distance between two vertices (BOP's ``diameter``), computed on the convex hull."""
-        v = self.vertices_mm
-        if len(v) > 3:
-            try:
-                from scipy.spatial import ConvexHull
+        from .geometry.hull import hull_vertices
 
-                v = v[ConvexHull(v).vertices]
-            except Exception:  # degenerate (flat) meshes: use all vertices
-                pass
+        v = hull_vertices(self.vertices_mm, min_points=4)
         best = 0.0
         for i in range(0, len(v), 512):
             d = np.linalg.norm(v[i:i + 512, None, :] - v[None, :, :], axis=-1)
@@ -234,3 +229,13 @@ def write_ply(path: str | Path, mesh: Mesh, *, binary: bool = True) -> None:
         payload = header + ("\n".join(lines) + "\n").encode("ascii")
     with atomic_path(path) as tmp:
         tmp.write_bytes(payload)
+
+
+def box_mesh(size_mm, centre_mm=(0.0, 0.0, 0.0)) -> Mesh:
+    """An axis-aligned box (12 triangles, outward winding) of ``size_mm (3,)`` around ``centre_mm``."""
+    s = np.asarray(size_mm, dtype=np.float64) / 2
+    c = np.asarray(centre_mm, dtype=np.float64)
+    v = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], dtype=np.float64) * s + c
+    f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    return Mesh(v, f)

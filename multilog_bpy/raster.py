@@ -19,7 +19,9 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera
+from .geometry.distortion import fold_back_radius
 from .mesh import Mesh
+from .transforms import transform_points
 
 NEAR_MM = 50.0
 """Default near plane (mm): triangles with a vertex at or behind it are skipped."""
@@ -27,21 +29,13 @@ NEAR_MM = 50.0
 
 def to_camera(mesh: Mesh, T_cam_obj: np.ndarray) -> np.ndarray:
     """``(N, 3) float64`` vertices of ``mesh`` in the camera frame (mm); ``T_cam_obj (4, 4)``: model -> camera."""
-    T = np.asarray(T_cam_obj, dtype=np.float64)
-    return mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T_cam_obj, mesh.vertices_mm)
 
 
 def monotonic_radius(camera: Camera, r_max: float = 5.0) -> float:
-    """Largest undistorted radius (normalised, x/z) up to which the radial distortion ``r (1 + k1 r^2 +
-    k2 r^4 + k3 r^6) / (1 + k4 r^2 + ...)`` keeps increasing; beyond it, points fold back into the image."""
-    d = np.zeros(8)
-    d[:min(8, camera.dist.size)] = camera.dist[:8]
-    k1, k2, _, _, k3, k4, k5, k6 = d
-    r = np.linspace(0.0, r_max, 20001)
-    r2 = r * r
-    rd = r * (1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3) / (1 + k4 * r2 + k5 * r2 ** 2 + k6 * r2 ** 3)
-    bad = np.nonzero(np.diff(rd) <= 0)[0]
-    return float(r[bad[0]]) if bad.size else float("inf")
+    """Largest undistorted radius (normalised, x/z) up to which the radial distortion keeps increasing
+    (:func:`multilog_bpy.geometry.distortion.fold_back_radius`); beyond it, points fold back into the image."""
+    return fold_back_radius(camera.dist, r_max)
 
 
 def select_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray, *, near_mm: float = NEAR_MM,

@@ -8,17 +8,14 @@ import cv2
 import numpy as np
 
 from multilog_bpy.mesh import Mesh, write_ply
+from multilog_bpy.mesh import box_mesh as mesh_box  # the one box
 
 BOX_MM = (600.0, 400.0, 280.0)
 
 
 def box_mesh(size_mm=BOX_MM) -> Mesh:
-    """An axis-aligned box centred at the origin (8 vertices, 12 triangles)."""
-    sx, sy, sz = np.asarray(size_mm) / 2
-    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
-    f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
-    return Mesh(v, np.array(f))
+    """An axis-aligned box centred at the origin (8 vertices, 12 triangles): :func:`multilog_bpy.mesh.box_mesh`."""
+    return mesh_box(size_mm)
 
 
 def motive_csv(bodies: list[str], n_frames: int = 30, rate_hz: float = 120.0) -> str:

@@ -18,7 +18,7 @@ import numpy as np
 
 from multilog_bpy.calibration import Calibration, CameraCalibration, write_calibration
 from multilog_bpy.camera import Camera
-from multilog_bpy.mesh import Mesh, write_ply
+from multilog_bpy.mesh import box_mesh, write_ply
 from multilog_bpy.mocap import Trajectory, write_motive_csv
 from multilog_bpy.session import load_session
 from multilog_bpy.transforms import T_from_euler, invert_T, make_T
@@ -35,14 +35,6 @@ OBJECTS = {  # name: (obj_id, class, size_mm, body, p0_mm, v_mm_s, yaw0_deg, yaw
     "far_box": (3, "far", (300.0, 300.0, 300.0), "FAR", (20000.0, 0.0, 150.0), (0.0, 0.0, 0.0), 0.0, 0.0),
 }
 LOST = ("KLT2", 0.28, 0.52)      # body, lost from, to (s)
-
-
-def box_mesh(size_mm) -> Mesh:
-    sx, sy, sz = np.asarray(size_mm) / 2
-    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
-    f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
-    return Mesh(v, np.array(f))
 
 
 def look_at(pos_mm, target_mm) -> np.ndarray:

@@ -13,6 +13,7 @@ import cv2  # noqa: E402
 
 from multilog_bpy.camera import Camera  # noqa: E402
 from multilog_bpy.mesh import Mesh  # noqa: E402
+from multilog_bpy.mesh import box_mesh as mesh_box  # noqa: E402
 from multilog_bpy.transforms import T_from_euler  # noqa: E402
 
 pytestmark = pytest.mark.bpy
@@ -22,8 +23,8 @@ CAM = Camera("cam0", 200, 150, np.array([[210.0, 0.0, 97.3], [0.0, 190.0, 71.8],
 
 
 def box_mesh(sx, sy, sz) -> Mesh:
-    v = np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)], float)
-    return Mesh(v, ConvexHull(v).simplices)
+    """A box of half sizes ``sx, sy, sz`` mm."""
+    return mesh_box((2 * sx, 2 * sy, 2 * sz))
 
 
 def blob_mesh(seed=0, radius=80.0, n=200) -> Mesh:

@@ -7,7 +7,6 @@ import pytest
 
 pytest.importorskip("bpy", reason="bpy is a hard dependency")
 
-from multilog_bpy.camera import Camera  # noqa: E402
 from multilog_bpy.transforms import T_from_euler  # noqa: E402
 
 from test_render import CAM, blob_mesh, box_mesh  # noqa: E402

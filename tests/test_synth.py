@@ -19,13 +19,14 @@ import pytest
 from multilog_bpy.calib.board import detect_corners
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.errors import InputError
+from multilog_bpy.geometry.boxes import mask_iou as iou
 from multilog_bpy.mesh import read_ply
 from multilog_bpy.session import load_session
 from multilog_bpy.session_check import check_session
 from multilog_bpy.synth import generate, load_studio
 from multilog_bpy.synth.masks import hand_drawn_mask, signed_distance
 from multilog_bpy.synth.meshes import MODEL_BUILDERS, make_model
-from multilog_bpy.synth.raster import iou, rasterize
+from multilog_bpy.synth.raster import rasterize_scene
 from multilog_bpy.transforms import T_from_list, invert_T, pose_error
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,7 +144,7 @@ def test_detected_board_corners_match_true_projection(tiny):
 def test_truth_poses_fall_on_cycles_object_index_render(tiny):
     """Meshes at their true poses through the true (distorted) cameras cover exactly what Cycles renders."""
     from multilog_bpy.blender.synth_render import StudioRenderer
-    from multilog_bpy.synth.scene import RenderItem, RenderJob, RenderScene
+    from multilog_bpy.synth.scene import RenderItem, RenderScene, SynthJob
     from multilog_bpy.synth.spec import LightSpec
 
     session = load_session(tiny)
@@ -156,9 +157,9 @@ def test_truth_poses_fall_on_cycles_object_index_render(tiny):
         for d in (lines[0], lines[-1]):
             cc = calib[d["camera"]]
             poses = {n: T_from_list(T) for n, T in d["T_mocap_obj"].items()}
-            idx = r.render(RenderJob(d["image"], cc.camera, cc.T_mocap_cam, poses), "index")
+            idx = r.render(SynthJob(d["image"], cc.camera, cc.T_mocap_cam, poses), "index")
             names = [o.name for o in session.objects]
-            rr = rasterize(cc.camera, [meshes[n] for n in names], [cc.T_cam_mocap @ poses[n] for n in names])
+            rr = rasterize_scene(cc.camera, [meshes[n] for n in names], [cc.T_cam_mocap @ poses[n] for n in names])
             for i, n in enumerate(names):
                 truth = rr.ids == i
                 if truth.sum() < 150:
@@ -171,8 +172,8 @@ def test_truth_poses_fall_on_cycles_object_index_render(tiny):
         cc = calib[d["camera"]]
         pin = cc.camera.with_(dist=np.zeros(0))
         poses = {n: T_from_list(T) for n, T in d["T_mocap_obj"].items()}
-        idx = r.render(RenderJob("pinhole", pin, cc.T_mocap_cam, poses), "index")
-        rr = rasterize(pin, [meshes[n] for n in names], [cc.T_cam_mocap @ poses[n] for n in names])
+        idx = r.render(SynthJob("pinhole", pin, cc.T_mocap_cam, poses), "index")
+        rr = rasterize_scene(pin, [meshes[n] for n in names], [cc.T_cam_mocap @ poses[n] for n in names])
         for i, n in enumerate(names):
             if (rr.ids == i).sum() >= 150:
                 assert iou(idx == i + 1, rr.ids == i) >= 0.99, (n, "pinhole")

@@ -154,7 +154,8 @@ def test_visible_masks_of_overlapping_objects():
 def test_enclosed_holes_are_filled_like_an_annotator_would():
     # A square frame (four 40 mm bars around a 120 mm hole) at 2000 mm: 100 px outside, 60 px hole.
     # The hand mask outlines the whole frame, hole included.
-    from multilog_bpy.tuning.synthetic import box_mesh, merge_meshes
+    from multilog_bpy.mesh import box_mesh
+    from multilog_bpy.tuning.synthetic import merge_meshes
     bars = [box_mesh((200, 40, 10), (0, y, 0)) for y in (-80, 80)] + \
            [box_mesh((40, 200, 10), (x, 0, 0)) for x in (-80, 80)]
     obj = TrackedObject("sq", prepare_mesh(merge_meshes(*bars)), static_track(translation_T([0, 0, 2000.0])))

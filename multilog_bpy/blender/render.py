@@ -61,8 +61,15 @@ from ..dataset.types import ImageRender, InstanceRender, MaskCrop, RenderObject
 from ..errors import GeometryError, InputError
 from ..geometry.boxes import EMPTY_BBOX, clip_box, mask_bbox
 from ..geometry.hull import hull_vertices
-from ..geometry.regions import (AmodalJob, RegionPlan, amodal_rects, canvas_box, group_disjoint, hider_window,
-                                plan_regions)
+from ..geometry.regions import (
+    AmodalJob,
+    RegionPlan,
+    amodal_rects,
+    canvas_box,
+    group_disjoint,
+    hider_window,
+    plan_regions,
+)
 from ..transforms import CV_FROM_BLENDER_CAM, validate_T
 from .camera import CLIP_START_M, set_camera_intrinsics, use_camera
 from .exr import read_exr

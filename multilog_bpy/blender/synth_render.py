@@ -1,6 +1,6 @@
 """Cycles renders of the synthetic studio: textured, lit, through each camera's true (distorted) lens.
 
-Input is plain data (:mod:`multilog_bpy.synth.scene`): a RenderScene built once, then one RenderJob per
+Input is plain data (:mod:`multilog_bpy.synth.scene`): a RenderScene built once, then one SynthJob per
 image. Cameras are made with :func:`multilog_bpy.blender.camera.create_camera` (pinhole K: lens, shift,
 pixel aspect) and, for ``lens='exact'`` (the default), switched to a Cycles *custom camera*: a small OSL
 shader, generated per camera with its K and OpenCV distortion baked in, that maps each sensor position to
@@ -30,7 +30,7 @@ import bpy
 import numpy as np
 
 from ..camera import Camera
-from ..synth.scene import RenderJob, RenderScene
+from ..synth.scene import RenderScene, SynthJob
 from .camera import create_camera, set_camera_pose, use_camera
 from .exr import read_exr
 from .mesh import create_mesh_object, set_object_pose
@@ -358,7 +358,7 @@ class StudioRenderer:
             self.scene.render.use_compositing = True
         self._mode = mode
 
-    def render(self, job: RenderJob, mode: str = "rgb") -> np.ndarray:
+    def render(self, job: SynthJob, mode: str = "rgb") -> np.ndarray:
         """Render one job: 'rgb' -> (h, w, 3) float32 linear RGB; 'index' -> (h, w) int32 Object Index
         (pass_index, 0 = background), over the job's region (the whole image when None)."""
         if mode not in ("rgb", "index"):
@@ -411,7 +411,7 @@ class StudioRenderer:
         return arr
 
 
-def render_jobs(scene_spec: RenderScene, jobs: list[RenderJob], on_result: Callable[[RenderJob, np.ndarray], None],
+def render_synth_jobs(scene_spec: RenderScene, jobs: list[SynthJob], on_result: Callable[[SynthJob, np.ndarray], None],
                 *, mode: str = "rgb", samples: int = 8, lens: str = "exact", seed: int = 0, progress: bool = True
                 ) -> None:
     """Render every job and hand each result to ``on_result`` (see :class:`StudioRenderer`)."""

@@ -26,8 +26,16 @@ import numpy as np
 
 from ..camera import Camera
 from ..transforms import transform_points
-from .boxes import (Box, box_area, box_is_empty, boxes_overlap, clip_box, cluster_boxes, outside_strips,
-                    union_box)
+from .boxes import (
+    Box,
+    box_area,
+    box_is_empty,
+    boxes_overlap,
+    clip_box,
+    cluster_boxes,
+    outside_strips,
+    union_box,
+)
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import InputError
+from ..transforms import transform_points
 
 DEFAULT_MAX_GAP_S = 0.05
 """Longest gap (s) between two valid samples that :meth:`Trajectory.sample` interpolates across."""
@@ -264,7 +265,7 @@ def trajectory_from_arrays(body: str, t_mocap_s, quat_xyzw, t_mm, valid=None, *,
     if T_world_fix is not None:
         F = np.asarray(T_world_fix, dtype=np.float64)
         R = F[:3, :3] @ R
-        pp = p @ F[:3, :3].T + F[:3, 3]
+        pp = transform_points(F, p)
     T = np.empty((t.size, 4, 4))
     T[:, :3, :3] = R
     T[:, :3, 3] = pp

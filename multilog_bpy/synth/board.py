@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..transforms import make_T
+from ..transforms import make_T, transform_points
 from .spec import BoardStudioSpec, LightSpec
 
 PAPER_ALBEDO = 0.82
@@ -155,7 +155,7 @@ def composite_board(background_lin: np.ndarray, camera: Camera, und_map: np.ndar
     outline = np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], dtype=np.float64)
     s = np.linspace(0, 1, 17)[:, None]
     pts = np.concatenate([outline[i] + s * (outline[(i + 1) % 4] - outline[i]) for i in range(4)])
-    pc = pts @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
+    pc = transform_points(T_cam_marker, pts)
     if np.all(pc[:, 2] <= 0):
         return out, cover
     uv, front = camera.project(pc[pc[:, 2] > 1.0])

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..camera import Camera
 from ..mesh import Mesh
-from ..transforms import invert_T, make_T
+from ..transforms import invert_T, make_T, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -285,7 +285,7 @@ def board_view_quality(camera: Camera, T_cam_marker: np.ndarray, sheet_mm: tuple
     ``facing_cos`` is the cosine between the sheet's front normal (-z) and the direction to the camera.
     """
     pts = sheet_corners_marker(sheet_mm)
-    pc = pts @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
+    pc = transform_points(T_cam_marker, pts)
     centre = pc.mean(0)
     normal_front = -T_cam_marker[:3, 2]
     facing = float(np.dot(normal_front, -centre / np.linalg.norm(centre)))

@@ -37,7 +37,7 @@ def rasterize_depth(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, cull: 
     return depth_image(camera, mesh, T_cam_obj, near_mm=NEAR_MM, cull=cull)
 
 
-def rasterize(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], *, cull: bool = True) -> RasterResult:
+def rasterize_scene(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], *, cull: bool = True) -> RasterResult:
     """Rasterise several meshes (``T_cam_objs[i]``: model -> OpenCV camera, mm) with a shared z-buffer."""
     H, W = camera.height, camera.width
     zbuf = np.full((H, W), np.inf)
@@ -54,9 +54,3 @@ def rasterize(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], 
             zbuf[ys, xs] = d[ys, xs]
             ids[ys, xs] = i
     return RasterResult(ids=ids, depth_mm=zbuf.astype(np.float32), masks=tuple(masks))
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two boolean masks (1.0 when both are empty)."""
-    union = np.logical_or(a, b).sum()
-    return 1.0 if union == 0 else float(np.logical_and(a, b).sum() / union)

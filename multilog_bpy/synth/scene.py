@@ -1,7 +1,7 @@
 """What the synthetic studio asks a renderer to draw, as plain data (no bpy).
 
 The renderer (``multilog_bpy.blender.synth_render``) builds the scene once from a :class:`RenderScene`
-and renders one image per :class:`RenderJob`; it knows nothing of sessions or truth files. The room
+and renders one image per :class:`SynthJob`; it knows nothing of sessions or truth files. The room
 geometry (floor, walls, lane markings) and the untracked props are built here as meshes too.
 """
 
@@ -49,7 +49,7 @@ class RenderScene:
 
 
 @dataclass(frozen=True, eq=False)
-class RenderJob:
+class SynthJob:
     """One image to render.
 
     Attributes:

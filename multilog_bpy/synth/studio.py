@@ -42,16 +42,33 @@ from tqdm import tqdm
 from ..calibration import Calibration, CameraCalibration, write_calibration
 from ..errors import InputError
 from ..fileio import atomic_path, atomic_write_text, dumps_json, write_json
+from ..geometry.boxes import merge_boxes
 from ..mesh import Mesh, write_ply
-from ..transforms import T_to_list, invert_T, make_T
-from .board import BoardPrint, composite_board, make_board_print, sensor, sun_irradiance, undistortion_map
+from ..transforms import T_to_list, invert_T, make_T, transform_points
+from .board import (
+    BoardPrint,
+    composite_board,
+    make_board_print,
+    sensor,
+    sun_irradiance,
+    undistortion_map,
+)
 from .masks import hand_drawn_mask
 from .meshes import MATERIALS, make_model
-from .motion import (RAMP_S, BoardMotion, ObjectPath, board_pose_facing, board_view_quality, footprint_radius_mm,
-                     marker_poses, mocap_samples, plan_paths)
-from .raster import rasterize, rasterize_depth
+from .motion import (
+    RAMP_S,
+    BoardMotion,
+    ObjectPath,
+    board_pose_facing,
+    board_view_quality,
+    footprint_radius_mm,
+    marker_poses,
+    mocap_samples,
+    plan_paths,
+)
+from .raster import rasterize_depth, rasterize_scene
 from .rig import RigCamera, make_rig
-from .scene import RenderItem, RenderJob, RenderScene, room_items
+from .scene import RenderItem, RenderScene, SynthJob, room_items
 from .spec import SizeSpec, StudioSpec
 
 log = logging.getLogger(__name__)
@@ -146,7 +163,7 @@ def _obstacle_boxes(objects: list[SynthObject], props: list[RenderItem], t_rest:
 def _sheet_clear(T_mocap_marker: np.ndarray, sheet_mm: tuple, boxes: list, margin_mm: float = 80.0) -> bool:
     """True when no point of the sheet (a 9 x 12 grid) lies inside any obstacle box (grown by margin)."""
     u, v = np.meshgrid(np.linspace(0, sheet_mm[0], 9), np.linspace(0, sheet_mm[1], 12))
-    pts = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1) @ T_mocap_marker[:3, :3].T + T_mocap_marker[:3, 3]
+    pts = transform_points(T_mocap_marker, np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1))
     for T, lo, hi in boxes:
         q = (pts - T[:3, 3]) @ T[:3, :3]
         if np.any(np.all((q >= lo - margin_mm) & (q <= hi + margin_mm), axis=1)):
@@ -158,7 +175,7 @@ def _sheet_visible(cam_pos_mm: np.ndarray, T_mocap_marker: np.ndarray, sheet_mm:
     """True when the lines of sight from the camera centre to a 5 x 7 grid of sheet points miss every
     obstacle box (slab test in each box's frame)."""
     u, v = np.meshgrid(np.linspace(0, sheet_mm[0], 5), np.linspace(0, sheet_mm[1], 7))
-    pts = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1) @ T_mocap_marker[:3, :3].T + T_mocap_marker[:3, 3]
+    pts = transform_points(T_mocap_marker, np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], -1))
     for T, lo, hi in boxes:
         o = (np.asarray(cam_pos_mm, float) - T[:3, 3]) @ T[:3, :3]
         d = (pts - T[:3, 3]) @ T[:3, :3] - o
@@ -183,7 +200,7 @@ image and no obstacle hides it."""
 def _sheet_corners_px(camera, T_cam_marker: np.ndarray, sheet_mm: tuple) -> np.ndarray:
     """The sheet's four corners (4, 2) px (marker-frame order (0,0), (w,0), (w,h), (0,h))."""
     w, h = sheet_mm
-    pts = np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], float) @ T_cam_marker[:3, :3].T + T_cam_marker[:3, 3]
+    pts = transform_points(T_cam_marker, np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0]], float))
     uv, _ = camera.project(pts)
     return uv
 
@@ -317,24 +334,6 @@ def _bbox_px(camera, pts_cam: np.ndarray):
     if x0 >= x1 or y0 >= y1:
         return None
     return int(x0), int(y0), int(x1), int(y1)
-
-
-def _merge_boxes(boxes: list) -> list:
-    boxes = [b for b in boxes if b is not None]
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, b = boxes[i], boxes[j]
-                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
-                    boxes[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
-                    del boxes[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return sorted(boxes)
 
 
 def _paste(dst: np.ndarray, crop: np.ndarray, box: tuple) -> None:
@@ -606,16 +605,16 @@ def _camera_images(out: Path, spec: StudioSpec, sz: SizeSpec, c: RigCamera, obje
         img = background.copy()
         boxes = []
         for o in moving:
-            v = o.mesh.vertices_mm @ poses[o.name][:3, :3].T + poses[o.name][:3, 3]
+            v = transform_points(poses[o.name], o.mesh.vertices_mm)
             pts = np.concatenate([v, _shadow_points(v, spec.light.sun_direction)])
-            boxes.append(_bbox_px(cam, pts @ T_cam_mocap[:3, :3].T + T_cam_mocap[:3, 3]))
-        for k, box in enumerate(_merge_boxes(boxes)):
-            crop = renderer.render(RenderJob(f"{c.name}/{key}/{k}", cam, c.T_mocap_cam, poses, region=box), "rgb")
+            boxes.append(_bbox_px(cam, transform_points(T_cam_mocap, pts)))
+        for k, box in enumerate(merge_boxes(boxes, touching=True)):
+            crop = renderer.render(SynthJob(f"{c.name}/{key}/{k}", cam, c.T_mocap_cam, poses, region=box), "rgb")
             _paste(img, crop, box)
         return img
 
     # the static room (moving objects hidden), then the room at rest for board and intrinsics images
-    background = renderer.render(RenderJob(f"{c.name}/static", cam, c.T_mocap_cam, rest, hidden=moving_names), "rgb")
+    background = renderer.render(SynthJob(f"{c.name}/static", cam, c.T_mocap_cam, rest, hidden=moving_names), "rgb")
     at_rest = frame_image(rest, "rest")
     occluders = [(o.mesh, T_cam_mocap @ rest[o.name]) for o in objects] + \
                 [(p.mesh, T_cam_mocap @ p.T_world_obj) for p in props]
@@ -682,7 +681,7 @@ def _hand_masks(out: Path, cam, cam_name: str, stem: str, objects: list[SynthObj
     how many were written."""
     meshes = [o.mesh for o in objects] + [p.mesh for p in props]
     Ts = [T_cam_mocap @ poses[o.name] for o in objects] + [T_cam_mocap @ p.T_world_obj for p in props]
-    rr = rasterize(cam, meshes, Ts)
+    rr = rasterize_scene(cam, meshes, Ts)
     min_px = 400 * sz.scale ** 2
     cand = {}
     for i, o in enumerate(objects):

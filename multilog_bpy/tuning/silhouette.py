@@ -30,7 +30,9 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import GeometryError
+from ..geometry.distortion import distort_normalised, fold_back_radius
 from ..mesh import Mesh
+from ..transforms import transform_points
 
 log = logging.getLogger(__name__)
 
@@ -66,19 +68,6 @@ class Projector:
         return project_clamped(self.camera, points_cam_mm, self.r_limit)
 
 
-def _distort_normalised(dist: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's distortion of normalised coordinates (k1, k2, p1, p2[, k3[, k4, k5, k6]])."""
-    d = np.zeros(8)
-    d[:min(8, dist.size)] = dist[:8]
-    k1, k2, p1, p2, k3, k4, k5, k6 = d
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xy = x * y
-    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
-    return xd, yd
-
-
 def _radius_limit(camera: Camera) -> float:
     """See :class:`Projector`: the normalised radius where the clamped projection turns linear."""
     W, H = camera.width, camera.height
@@ -89,11 +78,8 @@ def _radius_limit(camera: Camera) -> float:
         return float(1.25 * np.linalg.norm(n, axis=1).max())
     if camera.dist.size > 8:
         return float("inf")  # thin prism / tilt: projected by OpenCV, without the clamp
-    # Radius where r_d(r) = r * radial(r) stops increasing (along the worst direction: radial only).
-    r = np.linspace(0.0, 10.0, 20001)
-    xd, _ = _distort_normalised(camera.dist, r, np.zeros_like(r))
-    turn = np.flatnonzero(np.diff(xd) <= 0)
-    r_mono = float(r[turn[0]]) if turn.size else float("inf")
+    # Radius where r_d(r) = r * radial(r) stops increasing (radial only)
+    r_mono = fold_back_radius(camera.dist, r_max=10.0)
     und = cv2.undistortPointsIter(border.reshape(-1, 1, 2), camera.K, camera.dist, None, None,
                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)).reshape(-1, 2)
     r_img = float(np.linalg.norm(und, axis=1).max()) if np.all(np.isfinite(und)) else r_mono
@@ -121,11 +107,11 @@ def project_clamped(camera: Camera, points_cam_mm: np.ndarray, r_limit: float) -
         if far.any():
             s = np.ones_like(r)
             s[far] = r_limit / r[far]
-            xd, yd = _distort_normalised(camera.dist, x * s, y * s)
+            xd, yd = distort_normalised(camera.dist, x * s, y * s)
             xd[far] /= s[far]
             yd[far] /= s[far]
         else:
-            xd, yd = _distort_normalised(camera.dist, x, y)
+            xd, yd = distort_normalised(camera.dist, x, y)
     K = camera.K
     return np.stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]], -1)
 
@@ -344,8 +330,7 @@ def rasterize_triangles(tri_px: np.ndarray, region: Rect) -> np.ndarray:
 def project_triangles(projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray,
                       z_near_mm: float = Z_NEAR_MM) -> np.ndarray:
     """Image triangles ``(M', 3, 2) float64`` px of ``mesh`` at pose ``T_cam_obj (4, 4)`` mm (near-clipped)."""
-    T = np.asarray(T_cam_obj, dtype=np.float64)
-    pts = mesh.vertices_mm @ T[:3, :3].T + T[:3, 3]
+    pts = transform_points(T_cam_obj, mesh.vertices_mm)
     if np.all(pts[:, 2] >= z_near_mm):
         tri = projector.project(pts)[mesh.faces]
     else:

@@ -16,21 +16,11 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..mesh import Mesh
+from ..mesh import Mesh, box_mesh
 from ..mocap.trajectory import Trajectory
-from ..transforms import T_from_euler, invert_T, look_at  # noqa: F401  (look_at: re-exported for callers)
+from ..transforms import T_from_euler, invert_T, look_at, transform_points  # noqa: F401  (look_at: re-exported for callers)
 from .objective import MaskObservation, TrackedObject
 from .silhouette import prepare_mesh, subdivide
-
-
-def box_mesh(size_mm, centre_mm=(0.0, 0.0, 0.0)) -> Mesh:
-    """An axis-aligned box (12 triangles, outward winding) of ``size_mm (3,)`` around ``centre_mm``."""
-    s = np.asarray(size_mm, dtype=np.float64) / 2
-    c = np.asarray(centre_mm, dtype=np.float64)
-    v = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], dtype=np.float64) * s + c
-    f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
-    return Mesh(v, f)
 
 
 def merge_meshes(*meshes: Mesh) -> Mesh:
@@ -79,7 +69,7 @@ def _reference_silhouette(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, sup
     finer grid (OpenCV's fill includes the edges, about half a fine pixel of outward bias) and reduced
     by area: a pixel is set when at least half of it is covered."""
     v, f = subdivide(mesh.vertices_mm, mesh.faces, 60.0)
-    p = v @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+    p = transform_points(T_cam_obj, v)
     uv, _ = camera.project(p)
     W, H, S = camera.width, camera.height, supersample
     lo = np.clip(np.floor(uv.min(0)) - 2, 0, [W, H]).astype(int)

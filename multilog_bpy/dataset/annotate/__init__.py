@@ -25,8 +25,18 @@ before rendering), :mod:`.resume` (fingerprint, records), :mod:`.writing` (one i
 :mod:`.assembly` (scene files, COCO, reports, statistics), :mod:`.run` (``annotate`` itself).
 """
 
-from .options import (DATASET_FORMAT, DEPTH_MODES, IMAGE_MODELS, LAYOUTS, RECORD_VERSION, RGB_FORMATS,
-                      AnnotateOptions, AnnotateResult, Progress, SessionInput)
+from .options import (
+                      DATASET_FORMAT,
+                      DEPTH_MODES,
+                      IMAGE_MODELS,
+                      LAYOUTS,
+                      RECORD_VERSION,
+                      RGB_FORMATS,
+                      AnnotateOptions,
+                      AnnotateResult,
+                      Progress,
+                      SessionInput,
+)
 from .planning import annotation_objects, session_inputs
 from .run import annotate
 
