@@ -176,83 +176,100 @@ def render_jobs(objects: Sequence, jobs: Iterable[RenderJob], *, workers: int = 
     workers = max(1, min(int(workers), len(jobs)))
     threads = default_threads(workers) if threads is None else int(threads)
     kwargs = dict(depth=depth, margin_px=margin_px, threads=threads)
+    if workers > 1 and renderer is not None:
+        raise InputError("render_jobs: an existing renderer can only be used with workers = 1")
+    if workers > 1 and _inside_blender_binary():
+        raise InputError("--workers > 1 needs the pip bpy module (python scripts/render_annotations.py ...); "
+                         "inside a Blender binary use --workers 1")
     bar = tqdm(total=len(jobs), desc="render", unit="img", disable=not progress, leave=False)
     try:
-        if workers == 1:
-            from .render import Renderer
-
-            own = renderer is None
-            r = Renderer(objects, **kwargs) if own else renderer
-            try:
-                fn = r.render if method == "regions" else r.render_naive
-                for job in jobs:
-                    yield job.key, fn(job.camera, job.T_cam_obj)
-                    bar.update(1)
-            finally:
-                if own:
-                    r.close()
-            return
-        if renderer is not None:
-            raise InputError("render_jobs: an existing renderer can only be used with workers = 1")
-        if _inside_blender_binary():
-            raise InputError("--workers > 1 needs the pip bpy module (python scripts/render_annotations.py ...); "
-                             "inside a Blender binary use --workers 1")
-        ctx = mp.get_context("spawn")
-        cpu_sets = worker_cpu_sets(workers)
-        shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
-        work_dirs = [tempfile.mkdtemp(prefix="multilog_render_", dir=shm) for _ in range(workers)]
-        conns, procs, readers = [], [], []
-        finished = False
-        stop = threading.Event()
-        queues = [queue.Queue(maxsize=READ_AHEAD) for _ in range(workers)]
-        try:
-            with _child_sys_path():
-                for w in range(workers):
-                    parent, child = ctx.Pipe(duplex=False)
-                    p = ctx.Process(target=_worker_main,
-                                    args=(child, list(objects), jobs[w::workers],
-                                          dict(kwargs, work_dir=work_dirs[w]), method, cpu_sets[w]),
-                                    name=f"multilog-render-{w}", daemon=True)
-                    p.start()
-                    child.close()
-                    conns.append(parent)
-                    procs.append(p)
-            # One reader thread per worker drains its pipe into a small queue: a worker never waits for the
-            # consumer to reach its turn in job order (a ~1 MB message does not fit a pipe's buffer), so the
-            # workers do not run in lock step with the slower of them (measured: ~7 % of the CPUs idle).
-            for w, (c, q) in enumerate(zip(conns, queues)):
-                t = threading.Thread(target=_drain, args=(c, q, stop), name=f"multilog-render-reader-{w}",
-                                     daemon=True)
-                t.start()
-                readers.append(t)
-            for i, job in enumerate(jobs):
-                w = i % workers
-                msg = queues[w].get()
-                if msg[0] == "eof":
-                    procs[w].join(timeout=5)
-                    raise MultilogError(f"render worker {w} died (exit code {procs[w].exitcode})")
-                if msg[0] == "error":
-                    raise MultilogError(msg[2])
-                if msg[0] == "crash":
-                    raise RuntimeError(f"render worker {w} crashed:\n{msg[2]}")
-                yield msg[1], msg[2]
-                bar.update(1)
-            finished = True
-        finally:
-            stop.set()
-            for p in procs:  # all consumed: the workers are exiting; else they are stopped now
-                p.join(timeout=5 if finished else 0)
-                if p.is_alive():
-                    p.terminate()
-                    p.join()
-            for t in readers:  # their pipes are closed at the other end: they return
-                t.join(timeout=5)
-            for c in conns:
-                c.close()
-            for d in work_dirs:  # the workers' pass folders (a terminated worker cannot remove its own)
-                shutil.rmtree(d, ignore_errors=True)
+        results = _render_here(objects, jobs, kwargs, renderer, method) if workers == 1 else \
+            _render_in_workers(objects, jobs, workers, kwargs, method)
+        for item in results:
+            yield item
+            bar.update(1)
     finally:
         bar.close()
+
+
+def _render_here(objects, jobs: list, kwargs: dict, renderer, method: str):
+    from .render import Renderer
+
+    own = renderer is None
+    r = Renderer(objects, **kwargs) if own else renderer
+    try:
+        fn = r.render if method == "regions" else r.render_naive
+        for job in jobs:
+            yield job.key, fn(job.camera, job.T_cam_obj)
+    finally:
+        if own:
+            r.close()
+
+
+def _start_workers(ctx, objects, jobs: list, workers: int, kwargs: dict, method: str, work_dirs: list,
+                   conns: list, procs: list) -> None:
+    """Start the worker processes (job i to worker i mod N), appending their pipes and processes (so that
+    a failed start leaves the started ones to clean up)."""
+    cpu_sets = worker_cpu_sets(workers)
+    with _child_sys_path():
+        for w in range(workers):
+            parent, child = ctx.Pipe(duplex=False)
+            p = ctx.Process(target=_worker_main,
+                            args=(child, list(objects), jobs[w::workers], dict(kwargs, work_dir=work_dirs[w]),
+                                  method, cpu_sets[w]),
+                            name=f"multilog-render-{w}", daemon=True)
+            p.start()
+            child.close()
+            conns.append(parent)
+            procs.append(p)
+
+
+def _result(msg: tuple, w: int, proc) -> tuple[object, ImageRender]:
+    """``(key, ImageRender)`` of a worker's message; its errors raised here."""
+    if msg[0] == "eof":
+        proc.join(timeout=5)
+        raise MultilogError(f"render worker {w} died (exit code {proc.exitcode})")
+    if msg[0] == "error":
+        raise MultilogError(msg[2])
+    if msg[0] == "crash":
+        raise RuntimeError(f"render worker {w} crashed:\n{msg[2]}")
+    return msg[1], msg[2]
+
+
+def _render_in_workers(objects, jobs: list, workers: int, kwargs: dict, method: str):
+    ctx = mp.get_context("spawn")
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+    work_dirs = [tempfile.mkdtemp(prefix="multilog_render_", dir=shm) for _ in range(workers)]
+    conns, procs, readers = [], [], []
+    finished = False
+    stop = threading.Event()
+    queues = [queue.Queue(maxsize=READ_AHEAD) for _ in range(workers)]
+    try:
+        _start_workers(ctx, objects, jobs, workers, kwargs, method, work_dirs, conns, procs)
+        # One reader thread per worker drains its pipe into a small queue: a worker never waits for the
+        # consumer to reach its turn in job order (a message does not fit a pipe's buffer), so the workers
+        # do not run in lock step with the slower of them.
+        for w, (c, q) in enumerate(zip(conns, queues)):
+            t = threading.Thread(target=_drain, args=(c, q, stop), name=f"multilog-render-reader-{w}", daemon=True)
+            t.start()
+            readers.append(t)
+        for i in range(len(jobs)):
+            w = i % workers
+            yield _result(queues[w].get(), w, procs[w])
+        finished = True
+    finally:
+        stop.set()
+        for p in procs:  # all consumed: the workers are exiting; else they are stopped now
+            p.join(timeout=5 if finished else 0)
+            if p.is_alive():
+                p.terminate()
+                p.join()
+        for t in readers:  # their pipes are closed at the other end: they return
+            t.join(timeout=5)
+        for c in conns:
+            c.close()
+        for d in work_dirs:  # the workers' pass folders (a terminated worker cannot remove its own)
+            shutil.rmtree(d, ignore_errors=True)
 
 
 class WorkerPoolBackend:

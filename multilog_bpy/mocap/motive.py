@@ -17,6 +17,7 @@ guessed. Motive's world is Y-up unless told otherwise; it is converted to our Z-
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,13 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FormatError, InputError
 from ..fileio import atomic_write_text
-from ._table import LENGTH_TO_MM, parse_numeric_rows, read_text, resolve_units, split_csv_line
+from ._table import (
+    LENGTH_TO_MM,
+    parse_numeric_rows,
+    read_text,
+    resolve_units,
+    split_csv_line,
+)
 from .trajectory import C_ZUP_FROM_YUP, Trajectory, trajectory_from_arrays
 
 log = logging.getLogger(__name__)
@@ -66,16 +73,56 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
     lines = text.split("\n")
     if not lines or not is_motive(lines[0]):
         raise FormatError("not a Motive CSV export: row 1 must start with 'Format Version'", path, row=1)
-    meta_cells = split_csv_line(lines[0])
-    meta = {}
-    meta_col = {}
-    for k in range(0, len(meta_cells) - 1, 2):
-        if meta_cells[k]:
-            meta[meta_cells[k]] = meta_cells[k + 1]
-            meta_col[meta_cells[k]] = k + 2
+    meta, meta_col = _metadata(lines[0])
+    h = _header(lines, path)
+    bodies = _body_columns(h, path)
+    rot_type, scale, fix = _conventions(meta, meta_col, units, up_axis, path)
+    data_lines = lines[h.frame_row + 1:]
+    while data_lines and not data_lines[-1].strip(", "):
+        data_lines.pop()
+    plan, usecols = _column_plan(bodies, rot_type, meta_col, h.frame_row, path)
+    labels = [f"{h.names[c]} {h.props[c]} {h.frame_cells[c]}".strip() if c >= 2 else h.frame_cells[c]
+              for c in range(len(h.frame_cells))]
+    arr = parse_numeric_rows(data_lines, h.frame_row + 2, len(h.frame_cells), usecols, path, labels=labels,
+                             required=[1])
+    t = arr[:, 0]
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise FormatError(f"time {t[i]:.6f} s does not increase (previous {t[i - 1]:.6f} s)", path,
+                          row=h.frame_row + 2 + i, column="2 (Time)")
+    out = {}
+    for name, (kind, k0, rc, pc) in plan.items():
+        out[name] = _trajectory(name, kind, arr, k0, rc, scale, fix, path, h.frame_row, labels)
+    return out
 
-    # -- header rows, by content ---------------------------------------------------------------------------
-    frame_row = None
+
+def _metadata(first_line: str) -> tuple[dict, dict]:
+    """The metadata row's key -> value and key -> 1-based column of its value."""
+    cells = split_csv_line(first_line)
+    meta, meta_col = {}, {}
+    for k in range(0, len(cells) - 1, 2):
+        if cells[k]:
+            meta[cells[k]] = cells[k + 1]
+            meta_col[cells[k]] = k + 2
+    return meta, meta_col
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The header rows: the 'Frame, Time' row (0-based index and cells) and the per-column type, name, id
+    and property cells; ``name_row`` is the 1-based row of the names."""
+
+    frame_row: int
+    frame_cells: list
+    types: list
+    names: list
+    ids: list
+    props: list
+    name_row: int
+
+
+def _classify_header_rows(lines: list[str]):
+    """Scan the header rows by content: ``(frame row or None, its cells, labelled rows, unlabelled rows)``."""
     header: dict[str, tuple[int, list[str]]] = {}
     unlabelled: list[tuple[int, list[str]]] = []
     for i in range(1, min(len(lines), 64)):
@@ -83,9 +130,7 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         if not any(cells):
             continue
         if _norm(cells[0]) == "frame" and len(cells) > 1 and _norm(cells[1]).startswith("time"):
-            frame_row = i
-            frame_cells = cells
-            break
+            return i, cells, header, unlabelled
         label = _LABELS.get(_norm(cells[0])) or (_LABELS.get(_norm(cells[1])) if len(cells) > 1 else None)
         body_cells = {_norm(c) for c in cells[2:] if c}
         if label:
@@ -96,6 +141,11 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
             header["type"] = (i, cells)
         else:
             unlabelled.append((i, cells))
+    return None, None, header, unlabelled
+
+
+def _header(lines: list[str], path: Path) -> _Header:
+    frame_row, frame_cells, header, unlabelled = _classify_header_rows(lines)
     if frame_row is None:
         expected = max([i for i, _ in header.values()], default=0) + 2  # after the last header row
         raise FormatError("missing header row 'Frame, Time (Seconds), ...'", path, row=expected)
@@ -110,35 +160,38 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         if len(cells) != n_cols:
             raise FormatError(f"header row has {len(cells)} cells, the 'Frame' row has {n_cols}", path,
                               row=i + 1, column=min(len(cells), n_cols) + 1)
-    types = header["type"][1]
-    names = header["name"][1]
     ids = header["id"][1] if "id" in header else [""] * n_cols
-    props = header["property"][1]
-    name_row = header["name"][0] + 1
+    return _Header(frame_row, frame_cells, header["type"][1], header["name"][1], ids, header["property"][1],
+                   header["name"][0] + 1)
 
-    # -- rigid-body columns ----------------------------------------------------------------------------
+
+def _body_columns(h: _Header, path: Path) -> dict[str, dict]:
+    """Rigid body name -> {"id", "cols": (property, axis) -> column, "first": its first column}."""
     bodies: dict[str, dict] = {}
-    for c in range(2, n_cols):
-        if _norm(types[c]) not in ("rigid body", "rigidbody"):
+    for c in range(2, len(h.frame_cells)):
+        if _norm(h.types[c]) not in ("rigid body", "rigidbody"):
             continue
-        prop = _norm(props[c])
+        prop = _norm(h.props[c])
         if prop not in ("rotation", "position"):
             continue
-        name = names[c]
+        name = h.names[c]
         if not name:
-            raise FormatError("rigid-body column without a name", path, row=name_row, column=c + 1)
-        axis = frame_cells[c].upper()
+            raise FormatError("rigid-body column without a name", path, row=h.name_row, column=c + 1)
+        axis = h.frame_cells[c].upper()
         if axis not in ("X", "Y", "Z", "W") or (prop == "position" and axis == "W"):
-            raise FormatError(f"unexpected {prop} axis label {frame_cells[c]!r}", path, row=frame_row + 1,
+            raise FormatError(f"unexpected {prop} axis label {h.frame_cells[c]!r}", path, row=h.frame_row + 1,
                               column=c + 1)
-        b = bodies.setdefault(name, {"id": ids[c], "cols": {}, "first": c})
-        if (prop, axis) in b["cols"] or b["id"] != ids[c]:
-            raise FormatError(f"duplicated rigid-body name {name!r}", path, row=name_row, column=c + 1)
+        b = bodies.setdefault(name, {"id": h.ids[c], "cols": {}, "first": c})
+        if (prop, axis) in b["cols"] or b["id"] != h.ids[c]:
+            raise FormatError(f"duplicated rigid-body name {name!r}", path, row=h.name_row, column=c + 1)
         b["cols"][(prop, axis)] = c
     if not bodies:
         log.warning("%s: no rigid-body columns", path)
+    return bodies
 
-    # -- rotation type, units, up axis -------------------------------------------------------------------
+
+def _conventions(meta: dict, meta_col: dict, units: str, up_axis: str, path: Path):
+    """``(rotation type or None, mm per file unit, T_world_fix or None)`` from the metadata and options."""
     rot_type = meta.get("Rotation Type")
     if rot_type is None:
         log.info("%s: no 'Rotation Type' in the metadata; using the exporter's default (Euler XYZ, deg) "
@@ -155,85 +208,82 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         if file_units is None:
             raise FormatError(f"unknown Length Units {meta['Length Units']!r}", path, row=1,
                               column=meta_col["Length Units"])
-    unit = resolve_units(file_units, units, path)
-    scale = LENGTH_TO_MM[unit]
+    scale = LENGTH_TO_MM[resolve_units(file_units, units, path)]
     if up_axis not in ("auto", "y", "z"):
         raise InputError(f"unknown up axis {up_axis!r} (use y or z)", path)
     fix = C_ZUP_FROM_YUP if up_axis in ("auto", "y") else None
     space = meta.get("Coordinate Space", "Global")
     if _norm(space) != "global":
         log.warning("%s: Coordinate Space is %r, not Global; poses are read as given", path, space)
+    return rot_type, scale, fix
 
-    # -- data --------------------------------------------------------------------------------------------
-    data_lines = lines[frame_row + 1:]
-    while data_lines and not data_lines[-1].strip(", "):
-        data_lines.pop()
+
+def _rotation_columns(name: str, b: dict, rot_type, meta_col: dict, frame_row: int, path: Path):
+    """``(rotation kind, rotation columns)`` of one body: 'Quaternion' (X, Y, Z, W) or an Euler order."""
+    cols = b["cols"]
+    rot_axes = sorted(a for p, a in cols if p == "rotation")
+    if rot_axes == ["W", "X", "Y", "Z"]:
+        if rot_type not in (None, "Quaternion"):
+            raise FormatError(f"rigid body {name!r} has 4 rotation columns but Rotation Type is "
+                              f"{rot_type!r}", path, row=1, column=meta_col.get("Rotation Type"))
+        return "Quaternion", [cols[("rotation", a)] for a in "XYZW"]
+    if rot_axes == ["X", "Y", "Z"]:
+        kind = rot_type or "XYZ"
+        if kind == "Quaternion":
+            raise FormatError(f"rigid body {name!r} has 3 rotation columns but Rotation Type is "
+                              "Quaternion", path, row=1, column=meta_col.get("Rotation Type"))
+        return kind, [cols[("rotation", a)] for a in "XYZ"]
+    raise FormatError(f"rigid body {name!r}: rotation columns {rot_axes} are neither X, Y, Z, W "
+                      "(quaternion) nor X, Y, Z (Euler)", path, row=frame_row + 1, column=b["first"] + 1)
+
+
+def _column_plan(bodies: dict, rot_type, meta_col: dict, frame_row: int, path: Path):
+    """Body -> (rotation kind, first column in the parsed array, rotation columns, position columns), and
+    the file columns to parse (time first)."""
     usecols = [1]
     plan = {}
     for name, b in bodies.items():
-        cols = b["cols"]
-        rot_axes = sorted(a for p, a in cols if p == "rotation")
-        pos_axes = sorted(a for p, a in cols if p == "position")
-        if pos_axes != ["X", "Y", "Z"]:
+        if sorted(a for p, a in b["cols"] if p == "position") != ["X", "Y", "Z"]:
             raise FormatError(f"rigid body {name!r} needs Position X, Y, Z", path, row=frame_row + 1,
                               column=b["first"] + 1)
-        if rot_axes == ["W", "X", "Y", "Z"]:
-            kind = "Quaternion"
-            if rot_type not in (None, "Quaternion"):
-                raise FormatError(f"rigid body {name!r} has 4 rotation columns but Rotation Type is "
-                                  f"{rot_type!r}", path, row=1, column=meta_col.get("Rotation Type"))
-            rc = [cols[("rotation", a)] for a in "XYZW"]
-        elif rot_axes == ["X", "Y", "Z"]:
-            kind = rot_type or "XYZ"
-            if kind == "Quaternion":
-                raise FormatError(f"rigid body {name!r} has 3 rotation columns but Rotation Type is "
-                                  "Quaternion", path, row=1, column=meta_col.get("Rotation Type"))
-            rc = [cols[("rotation", a)] for a in "XYZ"]
-        else:
-            raise FormatError(f"rigid body {name!r}: rotation columns {rot_axes} are neither X, Y, Z, W "
-                              "(quaternion) nor X, Y, Z (Euler)", path, row=frame_row + 1,
-                              column=b["first"] + 1)
-        pc = [cols[("position", a)] for a in "XYZ"]
+        kind, rc = _rotation_columns(name, b, rot_type, meta_col, frame_row, path)
+        pc = [b["cols"][("position", a)] for a in "XYZ"]
         plan[name] = (kind, len(usecols), rc, pc)
         usecols.extend(rc + pc)
-    labels = [f"{names[c]} {props[c]} {frame_cells[c]}".strip() if c >= 2 else frame_cells[c]
-              for c in range(n_cols)]
-    arr = parse_numeric_rows(data_lines, frame_row + 2, n_cols, usecols, path, labels=labels, required=[1])
-    t = arr[:, 0]
-    if t.size > 1 and np.any(np.diff(t) <= 0):
-        i = int(np.argmax(np.diff(t) <= 0)) + 1
-        raise FormatError(f"time {t[i]:.6f} s does not increase (previous {t[i - 1]:.6f} s)", path,
-                          row=frame_row + 2 + i, column="2 (Time)")
+    return plan, usecols
 
-    out = {}
-    for name, (kind, k0, rc, pc) in plan.items():
-        nr = len(rc)
-        rot = arr[:, k0:k0 + nr]
-        pos = arr[:, k0 + nr:k0 + nr + 3] * scale
-        valid = np.all(np.isfinite(rot), axis=1) & np.all(np.isfinite(pos), axis=1)
-        partial = ~valid & np.any(np.isfinite(np.hstack([rot, pos])), axis=1)
-        if partial.any():
-            log.warning("%s: body %r: %d row(s) with some blank cells treated as lost tracking", path, name,
-                        int(partial.sum()))
-        if kind == "Quaternion":
-            q = rot
-            norm = np.linalg.norm(np.where(valid[:, None], q, 1.0), axis=1)
-            bad = valid & (norm < 1e-9)
-            if bad.any():
-                i = int(np.argmax(bad))
-                raise FormatError(f"zero-norm quaternion of rigid body {name!r}", path, row=frame_row + 2 + i,
-                                  column=f"{rc[0] + 1} ({labels[rc[0]]})")
-        else:
-            q = np.full((t.size, 4), np.nan)
-            if valid.any():
-                # Columns are X, Y, Z; the Rotation Type names the order of the elementary rotations.
-                order = ["XYZ".index(a) for a in kind]
-                q[valid] = Rotation.from_euler(kind, rot[valid][:, order], degrees=True).as_quat()
-        out[name] = trajectory_from_arrays(name, t, q, pos, valid, source=str(path), T_world_fix=fix)
-        n_lost = int((~valid).sum())
-        if n_lost:
-            log.info("%s: body %r: %d of %d frames without tracking (invalid)", path, name, n_lost, t.size)
-    return out
+
+def _trajectory(name: str, kind: str, arr: np.ndarray, k0: int, rc: list, scale: float, fix, path: Path,
+                frame_row: int, labels: list) -> Trajectory:
+    """One body's Trajectory from its parsed columns ``arr[:, k0:]`` (rotation, then position)."""
+    t = arr[:, 0]
+    nr = len(rc)
+    rot = arr[:, k0:k0 + nr]
+    pos = arr[:, k0 + nr:k0 + nr + 3] * scale
+    valid = np.all(np.isfinite(rot), axis=1) & np.all(np.isfinite(pos), axis=1)
+    partial = ~valid & np.any(np.isfinite(np.hstack([rot, pos])), axis=1)
+    if partial.any():
+        log.warning("%s: body %r: %d row(s) with some blank cells treated as lost tracking", path, name,
+                    int(partial.sum()))
+    if kind == "Quaternion":
+        q = rot
+        norm = np.linalg.norm(np.where(valid[:, None], q, 1.0), axis=1)
+        bad = valid & (norm < 1e-9)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise FormatError(f"zero-norm quaternion of rigid body {name!r}", path, row=frame_row + 2 + i,
+                              column=f"{rc[0] + 1} ({labels[rc[0]]})")
+    else:
+        q = np.full((t.size, 4), np.nan)
+        if valid.any():
+            # Columns are X, Y, Z; the Rotation Type names the order of the elementary rotations.
+            order = ["XYZ".index(a) for a in kind]
+            q[valid] = Rotation.from_euler(kind, rot[valid][:, order], degrees=True).as_quat()
+    traj = trajectory_from_arrays(name, t, q, pos, valid, source=str(path), T_world_fix=fix)
+    n_lost = int((~valid).sum())
+    if n_lost:
+        log.info("%s: body %r: %d of %d frames without tracking (invalid)", path, name, n_lost, t.size)
+    return traj
 
 
 def write_motive_csv(path: str | Path, trajectories: dict[str, Trajectory], *, up_axis: str = "y",
