@@ -20,7 +20,9 @@ from __future__ import annotations
 import json
 import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -177,7 +179,135 @@ def _read_mask(path: Path, size, problems, rel) -> MaskCrop | None:
     return MaskCrop.from_array(m)
 
 
+@dataclass(frozen=True, eq=False)
+class _Scene:
+    """One scene folder being checked: where, how file names are shown, where problems go, and whether
+    pixels are read."""
+
+    sd: Path
+    rel: Callable
+    problems: list
+    check_pixels: bool
+
+    def file(self, name: str) -> str:
+        return self.rel(self.sd / name)
+
+
+def _check_scene_camera(sc: _Scene, key: str, c) -> None:
+    if c is None:
+        sc.problems.append(f"{sc.file('scene_camera.json')}: no entry for image {key}")
+        return
+    where = f"{sc.file('scene_camera.json')}: image {key}"
+    K = _flat(c.get("cam_K"), 9)
+    if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
+        sc.problems.append(f"{where}: cam_K is not a valid 3x3 matrix")
+    depth_scale = c.get("depth_scale", 1.0)
+    if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+        sc.problems.append(f"{where}: depth_scale must be > 0")
+    if "cam_R_w2c" in c:
+        R = _flat(c["cam_R_w2c"], 9)
+        t = _flat(c.get("cam_t_w2c"), 3)
+        if R is None or not _is_rotation(R.reshape(3, 3)):
+            sc.problems.append(f"{where}: cam_R_w2c is not a rotation")
+        if t is None or not np.all(np.isfinite(t)):
+            sc.problems.append(f"{where}: cam_t_w2c is not 3 finite numbers")
+
+
+def _image_size(sc: _Scene, im_id: int):
+    """The (width, height) of image ``im_id``'s RGB (or gray) file; None when missing or unreadable."""
+    sd = sc.sd
+    rgb = next((sd / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
+                if (sd / sub / f"{im_id:06d}{e}").is_file()), None)
+    if rgb is None:
+        sc.problems.append(f"{sc.rel(sd)}/rgb/{im_id:06d}.png|jpg: missing")
+        return None
+    size = image_size(rgb)
+    if size is None:
+        sc.problems.append(f"{sc.rel(rgb)}: unreadable")
+    return size
+
+
+def _depth_valid(sc: _Scene, im_id: int, size) -> MaskCrop | None:
+    """The depth image's non-zero pixels (None without a readable depth image of the right size)."""
+    dp = sc.sd / "depth" / f"{im_id:06d}.png"
+    if not dp.is_file():
+        sc.problems.append(f"{sc.rel(dp)}: missing")
+        return None
+    if not sc.check_pixels:
+        return None
+    d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
+    if d is None or d.ndim != 2:
+        sc.problems.append(f"{sc.rel(dp)}: not a single-channel image")
+        return None
+    if d.dtype != np.uint16:
+        sc.problems.append(f"{sc.rel(dp)}: depth is {d.dtype}, expected uint16")
+    if size is not None and (d.shape[1], d.shape[0]) != size:
+        sc.problems.append(f"{sc.rel(dp)}: size {d.shape[1]}x{d.shape[0]} != image size {size[0]}x{size[1]}")
+        return None
+    return MaskCrop.from_array(d)
+
+
+def _image_infos(sc: _Scene, info, key: str, n_inst: int):
+    """The image's scene_gt_info entries when they match its instances, else None (a problem when the
+    file exists)."""
+    if not isinstance(info, dict):
+        return None
+    infos = info.get(key)
+    if not isinstance(infos, list) or len(infos) != n_inst:
+        sc.problems.append(f"{sc.file('scene_gt_info.json')}: image {key}: "
+                           f"{'no entry' if infos is None else f'{len(infos)} entries'} for {n_inst} instances")
+        return None
+    return infos
+
+
+def _check_gt_entry(sc: _Scene, gw: str, g, obj_ids: set) -> None:
+    oid = g.get("obj_id") if isinstance(g, dict) else None
+    if not isinstance(oid, int) or oid < 1:
+        sc.problems.append(f"{gw}: obj_id {oid!r} is not a positive integer")
+    else:
+        obj_ids.add(oid)
+    R = _flat(g.get("cam_R_m2c"), 9) if isinstance(g, dict) else None
+    t = _flat(g.get("cam_t_m2c"), 3) if isinstance(g, dict) else None
+    if R is None or not _is_rotation(R.reshape(3, 3)):
+        sc.problems.append(f"{gw}: cam_R_m2c is not a rotation")
+    if t is None or not np.all(np.isfinite(t)):
+        sc.problems.append(f"{gw}: cam_t_m2c is not 3 finite numbers")
+
+
+def _instance_masks(sc: _Scene, im_id: int, gt_id: int, size):
+    """(mask, mask_visib) crops of one instance (None where not read); visible pixels outside the amodal
+    mask are a problem."""
+    sd, masks = sc.sd, {}
+    for sub in ("mask", "mask_visib"):
+        if (sd / sub).is_dir():
+            p = sd / sub / f"{im_id:06d}_{gt_id:06d}.png"
+            masks[sub] = _read_mask(p, size, sc.problems, sc.rel) if sc.check_pixels else None
+            if not sc.check_pixels and not p.is_file():
+                sc.problems.append(f"{sc.rel(p)}: missing")
+    m, mv = masks.get("mask"), masks.get("mask_visib")
+    outside = mv.count() - mv.and_count(m) if m is not None and mv is not None else 0
+    if outside:
+        sc.problems.append(f"{sc.rel(sd)}/mask_visib/{im_id:06d}_{gt_id:06d}.png: "
+                           f"{outside} px outside mask/{im_id:06d}_{gt_id:06d}.png")
+    return m, mv
+
+
+def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
+    """Images in scene_gt_info.json or scene_source.json that scene_gt.json does not have."""
+    for key in (info or {}):
+        if key not in gt:
+            sc.problems.append(f"{sc.file('scene_gt_info.json')}: image {key} is not in scene_gt.json")
+    src = sc.sd / "scene_source.json"
+    if src.exists():
+        s = _load_json(src, sc.problems, sc.rel)
+        if isinstance(s, dict):
+            for key in s:
+                if key not in gt:
+                    sc.problems.append(f"{sc.rel(src)}: image {key} is not in scene_gt.json")
+
+
 def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: bool) -> tuple[int, int]:
+    sc = _Scene(sd, rel, problems, check_pixels)
     gt = _load_json(sd / "scene_gt.json", problems, rel)
     cam = _load_json(sd / "scene_camera.json", problems, rel)
     info = _load_json(sd / "scene_gt_info.json", problems, rel) if (sd / "scene_gt_info.json").exists() else None
@@ -189,107 +319,25 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
     sizes = {}
     crops: dict[tuple, tuple] = {}  # (im_id, gt_id) -> (mask, mask_visib) crops, for the COCO check
     for key in sorted(gt, key=lambda k: int(k) if k.isdigit() else -1):
-        where = f"{rel(sd / 'scene_gt.json')}: image {key}"
         if not key.isdigit():
-            problems.append(f"{rel(sd / 'scene_gt.json')}: key {key!r} is not an image id")
+            problems.append(f"{sc.file('scene_gt.json')}: key {key!r} is not an image id")
             continue
         im_id = int(key)
-        c = cam.get(key)
-        depth_scale = 1.0
-        if c is None:
-            problems.append(f"{rel(sd / 'scene_camera.json')}: no entry for image {key}")
-        else:
-            K = _flat(c.get("cam_K"), 9)
-            if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
-                problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_K is not a valid 3x3 matrix")
-            depth_scale = c.get("depth_scale", 1.0)
-            if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
-                problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: depth_scale must be > 0")
-                depth_scale = 1.0
-            if "cam_R_w2c" in c:
-                R = _flat(c["cam_R_w2c"], 9)
-                t = _flat(c.get("cam_t_w2c"), 3)
-                if R is None or not _is_rotation(R.reshape(3, 3)):
-                    problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_R_w2c is not a rotation")
-                if t is None or not np.all(np.isfinite(t)):
-                    problems.append(f"{rel(sd / 'scene_camera.json')}: image {key}: cam_t_w2c is not 3 finite numbers")
-        rgb = next((sd / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
-                    if (sd / sub / f"{im_id:06d}{e}").is_file()), None)
-        if rgb is None:
-            problems.append(f"{rel(sd)}/rgb/{im_id:06d}.png|jpg: missing")
-            size = None
-        else:
-            size = image_size(rgb)
-            if size is None:
-                problems.append(f"{rel(rgb)}: unreadable")
-        sizes[im_id] = size
-        depth = None  # the depth image's non-zero pixels (MaskCrop)
-        if has_depth:
-            dp = sd / "depth" / f"{im_id:06d}.png"
-            if not dp.is_file():
-                problems.append(f"{rel(dp)}: missing")
-            elif check_pixels:
-                d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
-                if d is None or d.ndim != 2:
-                    problems.append(f"{rel(dp)}: not a single-channel image")
-                else:
-                    if d.dtype != np.uint16:
-                        problems.append(f"{rel(dp)}: depth is {d.dtype}, expected uint16")
-                    if size is not None and (d.shape[1], d.shape[0]) != size:
-                        problems.append(f"{rel(dp)}: size {d.shape[1]}x{d.shape[0]} != image size "
-                                        f"{size[0]}x{size[1]}")
-                    else:
-                        depth = MaskCrop.from_array(d)
+        _check_scene_camera(sc, key, cam.get(key))
+        size = sizes[im_id] = _image_size(sc, im_id)
+        depth = _depth_valid(sc, im_id, size) if has_depth else None
         inst_list = gt[key] if isinstance(gt[key], list) else []
-        infos = info.get(key) if isinstance(info, dict) else None
-        if isinstance(info, dict):
-            if not isinstance(infos, list) or len(infos) != len(inst_list):
-                problems.append(f"{rel(sd / 'scene_gt_info.json')}: image {key}: "
-                                f"{'no entry' if infos is None else f'{len(infos)} entries'} for "
-                                f"{len(inst_list)} instances")
-                infos = None
+        infos = _image_infos(sc, info, key, len(inst_list))
         for gt_id, g in enumerate(inst_list):
             n_inst += 1
-            gw = f"{where}, gt {gt_id}"
-            oid = g.get("obj_id") if isinstance(g, dict) else None
-            if not isinstance(oid, int) or oid < 1:
-                problems.append(f"{gw}: obj_id {oid!r} is not a positive integer")
-            else:
-                obj_ids.add(oid)
-            R = _flat(g.get("cam_R_m2c"), 9) if isinstance(g, dict) else None
-            t = _flat(g.get("cam_t_m2c"), 3) if isinstance(g, dict) else None
-            if R is None or not _is_rotation(R.reshape(3, 3)):
-                problems.append(f"{gw}: cam_R_m2c is not a rotation")
-            if t is None or not np.all(np.isfinite(t)):
-                problems.append(f"{gw}: cam_t_m2c is not 3 finite numbers")
+            _check_gt_entry(sc, f"{sc.file('scene_gt.json')}: image {key}, gt {gt_id}", g, obj_ids)
             if size is None:
                 continue
-            masks = {}
-            for sub in ("mask", "mask_visib"):
-                if (sd / sub).is_dir():
-                    p = sd / sub / f"{im_id:06d}_{gt_id:06d}.png"
-                    masks[sub] = _read_mask(p, size, problems, rel) if check_pixels else None
-                    if not check_pixels and not p.is_file():
-                        problems.append(f"{rel(p)}: missing")
-            m, mv = masks.get("mask"), masks.get("mask_visib")
-            crops[(im_id, gt_id)] = (m, mv)
-            outside = mv.count() - mv.and_count(m) if m is not None and mv is not None else 0
-            if outside:
-                problems.append(f"{rel(sd)}/mask_visib/{im_id:06d}_{gt_id:06d}.png: "
-                                f"{outside} px outside mask/{im_id:06d}_{gt_id:06d}.png")
+            m, mv = crops[(im_id, gt_id)] = _instance_masks(sc, im_id, gt_id, size)
             if infos is not None and check_pixels:
-                _check_info(infos[gt_id], m, mv, depth, size, f"{rel(sd / 'scene_gt_info.json')}: image {key}, "
+                _check_info(infos[gt_id], m, mv, depth, size, f"{sc.file('scene_gt_info.json')}: image {key}, "
                             f"gt {gt_id}", problems)
-    for key in (info or {}):
-        if key not in gt:
-            problems.append(f"{rel(sd / 'scene_gt_info.json')}: image {key} is not in scene_gt.json")
-    src = sd / "scene_source.json"
-    if src.exists():
-        s = _load_json(src, problems, rel)
-        if isinstance(s, dict):
-            for key in s:
-                if key not in gt:
-                    problems.append(f"{rel(src)}: image {key} is not in scene_gt.json")
+    _check_stray_keys(sc, gt, info)
     if (sd / "scene_gt_coco.json").exists():
         _validate_scene_coco(sd, sizes, crops, problems, rel, check_pixels)
     return len(gt), n_inst
