@@ -115,11 +115,12 @@ def calibration_from_dict(d: dict, source: str | Path | None = None) -> Calibrat
             raise InputError(f"cameras.{name}: {exc}", source) from None
     board = d.get("board", {})
     try:
-        T_mc = T_from_list(board.get("T_marker_corner0", np.eye(4).tolist()), what="board.T_marker_corner0")
+        T_marker_corner0 = T_from_list(board.get("T_marker_corner0", np.eye(4).tolist()),
+                                       what="board.T_marker_corner0")
     except MultilogError as exc:
         raise InputError(exc.message, source) from None
     extra = {k: v for k, v in d.items() if k not in ("format", "cameras", "board")}
-    return Calibration(cameras=cams, T_marker_corner0=T_mc, extra=extra)
+    return Calibration(cameras=cams, T_marker_corner0=T_marker_corner0, extra=extra)
 
 
 def read_calibration(path: str | Path) -> Calibration:

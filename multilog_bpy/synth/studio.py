@@ -210,11 +210,11 @@ def board_detectable(cam: RigCamera, T_mocap_marker: np.ndarray, sheet_mm: tuple
     """True when a detector can be expected to find the board in ``cam``'s image: fully inside (12 px
     margin), its front facing the camera within ``max_angle_deg``, its sheet's sides spanning >= ``min_px``
     and unoccluded by the objects and props (``boxes``)."""
-    T_cm = invert_T(cam.T_mocap_cam) @ T_mocap_marker
-    full, facing, _ = board_view_quality(cam.camera, T_cm, sheet_mm, margin_px=12.0)
+    T_cam_marker = invert_T(cam.T_mocap_cam) @ T_mocap_marker
+    full, facing, _ = board_view_quality(cam.camera, T_cam_marker, sheet_mm, margin_px=12.0)
     if not full or facing < np.cos(np.radians(max_angle_deg)):
         return False
-    uv = _sheet_corners_px(cam.camera, T_cm, sheet_mm)
+    uv = _sheet_corners_px(cam.camera, T_cam_marker, sheet_mm)
     sides = np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1)
     if not np.all(np.isfinite(sides)) or sides.min() < min_px:
         return False
@@ -391,105 +391,31 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     if renderer_factory is None:
         raise InputError("generate() needs a renderer_factory (multilog_bpy.blender.synth_render.StudioRenderer)")
     out = Path(out_dir)
-    if (out / "session.toml").exists():
-        if not overwrite:
-            raise InputError("a session already exists here (use --force to overwrite)", out)
-        if not (out / "truth/studio.json").is_file():
-            raise InputError("refusing to overwrite a session that multilog synth did not write", out)
-        for sub in GENERATED:                # a smaller run must not leave images of a bigger one behind
-            if (out / sub).is_dir():
-                shutil.rmtree(out / sub)
+    _clear_output(out, overwrite)
     sz: SizeSpec = spec.size(size)
     rig_all = make_rig(spec.cameras, spec.room, _rng(seed, "rig"), scale=sz.scale, exact_clocks=no_noise)
     names = list(sz.cameras) or [c.name for c in rig_all]
     cams = [c for c in rig_all if c.name in names]
     result = SynthResult(root=out, cameras=[c.name for c in cams])
-    hx, hy = spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2
-    fps = spec.cameras.fps
-
-    # -- models and objects -------------------------------------------------------------------------------
+    half_room = (spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2)
     models: dict[int, Mesh] = {}
     for o in spec.objects:
         if o.obj_id not in models:
             models[o.obj_id] = make_model(o.model)
     board = make_board_print(spec.board, _rng(seed, "board_print"))
-    n_board = sz.board_captures
-    t_first = 1.0 + spec.board.move_s
-    capture_t = t_first + np.arange(n_board) * (spec.board.hold_s + spec.board.move_s) + spec.board.hold_s / 2
-    board_end = float(capture_t[-1] + spec.board.hold_s / 2 + 0.5)
-    t_rec0 = board_end + 1.0
-    snap_t = t_rec0 + RAMP_S + 0.5 + np.arange(sz.snaps) / fps
-    t_end = float(snap_t[-1] + 1.0)
-    mrng = _rng(seed, "markers")
-    paths = plan_paths([o.motion for o in spec.objects], [models[o.obj_id] for o in spec.objects],
-                       [o.max_speed_mm_s for o in spec.objects], (hx - REGION_INSET_MM, hy - REGION_INSET_MM),
-                       t_rec0, t_end, _rng(seed, "paths"))
-    objects = []
-    for i, (o, p) in enumerate(zip(spec.objects, paths)):
-        if p.kind != o.motion:
-            result.dropped.append(f"object {o.name}: no room for a {o.motion} path, it stands still")
-        objects.append(SynthObject(name=o.name, object_class=o.object_class, obj_id=o.obj_id, mesh=models[o.obj_id],
-                                   mesh_rel=f"models/obj_{o.obj_id:06d}.ply", body=o.name,
-                                   T_marker_model=_marker_offset(models[o.obj_id], mrng), path=p,
-                                   material=MATERIALS[o.model], pass_index=i + 1))
-    moving = [o for o in objects if o.moving]
-
+    tl = _timeline(spec, sz)
+    objects = _place_objects(spec, models, tl, half_room, seed, result)
     items = room_items(spec.room, _rng(seed, "room"))
     props = [it for it in items if it.name.startswith("prop_")]
     boxes = _obstacle_boxes(objects, props)
-
-    # -- board poses -----------------------------------------------------------------------------------------
-    brng = _rng(seed, "board_poses")
-    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes,
-                         min_px=DETECT_MIN_PX * sz.scale)
-    board_motion = BoardMotion(capture_t_s=capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
+    poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, objects, half_room,
+                         _rng(seed, "board_poses"), boxes=boxes, min_px=DETECT_MIN_PX * sz.scale)
+    board_motion = BoardMotion(capture_t_s=tl.capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s)
     intr_rng = _rng(seed, "intrinsics_poses")
-    intr_poses = {}
-    for c in cams:
-        views = []
-        for i in range(sz.intrinsics_views):
-            # cycle the board centre over a 3 x 3 grid of the image so that the corners get covered
-            gx, gy = i % 3, (i // 3) % 3
-            frac = ((0.12 + 0.29 * gx, 0.12 + 0.29 * gx + 0.18), (0.12 + 0.29 * gy, 0.12 + 0.29 * gy + 0.18))
-            found = None
-            for _ in range(3000):
-                uv = [intr_rng.uniform(*frac[0]) * c.camera.width, intr_rng.uniform(*frac[1]) * c.camera.height]
-                T = board_pose_facing(c.camera, c.T_mocap_cam, uv, intr_rng.uniform(1700.0, 3200.0), board.sheet_mm,
-                                      intr_rng, tilt_max_deg=45.0)
-                full, facing, _ = board_view_quality(c.camera, invert_T(c.T_mocap_cam) @ T, board.sheet_mm, 6.0)
-                corners_z = (T[:3, :3] @ np.array([[0, 0, 0], [board.sheet_mm[0], 0, 0], [0, board.sheet_mm[1], 0],
-                                                    list(board.sheet_mm) + [0]]).T).T[:, 2] + T[2, 3]
-                if full and facing > 0.45 and corners_z.min() > 100 and _sheet_clear(T, board.sheet_mm, boxes) \
-                        and _sheet_visible(c.T_mocap_cam[:3, 3], T, board.sheet_mm, boxes):
-                    found = T
-                    break
-            if found is not None:
-                views.append(found)
-            else:
-                result.dropped.append(f"{c.name}: intrinsics view {i} could not be placed")
-        intr_poses[c.name] = views
-
-    # -- captures (true instants) ----------------------------------------------------------------------------
-    jrng = _rng(seed, "jitter")
-    jitter = 0.0 if no_noise else spec.cameras.jitter_s
-    caps: dict[str, list[Capture]] = {c.name: [] for c in cams}
-    for c in cams:
-        t0 = -60.0 - 3.0 * len(intr_poses[c.name])
-        for i, T in enumerate(intr_poses[c.name]):
-            caps[c.name].append(Capture(c.name, "intrinsics", f"intrinsics/intr_{i:04d}.png", t0 + 3.0 * i, i, T))
-    for k, (ci, T) in enumerate(poses):
-        for c in cams:
-            T_cm = invert_T(c.T_mocap_cam) @ T
-            _, facing, any_in = board_view_quality(c.camera, T_cm, board.sheet_mm, 0.0)
-            if not any_in or facing < 0.15:
-                continue
-            t = float(capture_t[k] + c.trigger_phase_s + jrng.normal(0.0, jitter))
-            caps[c.name].append(Capture(c.name, "board", f"board/board_{k:04d}.png", t, k, T))
-    for n, tn in enumerate(snap_t):
-        for c in cams:
-            t = float(tn + c.trigger_phase_s + jrng.normal(0.0, jitter))
-            caps[c.name].append(Capture(c.name, "frames", f"frames/frame_{n:06d}{FRAME_SUFFIX}", t, n))
+    intr_poses = {c.name: _intrinsics_views(c, sz.intrinsics_views, board, boxes, intr_rng, result) for c in cams}
+    caps = _captures(cams, intr_poses, poses, board, tl, 0.0 if no_noise else spec.cameras.jitter_s,
+                     _rng(seed, "jitter"))
 
     # -- static files: models, session.toml, mocap -------------------------------------------------------------
     out.mkdir(parents=True, exist_ok=True)
@@ -498,31 +424,156 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
                                 _rng(seed, "nominal"))
     _write_session_toml(out, spec, cams, objects, T_nominal)
-    _write_mocap(out, spec, objects, board_motion, t_end, seed, no_noise)
+    _write_mocap(out, spec, objects, board_motion, tl.t_end, seed, no_noise)
 
-    # -- images -------------------------------------------------------------------------------------------------
     items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
     renderer = renderer_factory(RenderScene(light=spec.light, items=tuple(items)), sz.samples)
+    shoot = _Shoot(out, spec, sz, objects, props, board, renderer, seed, result, tl.snap_t)
+    truth_lines = _render_images(shoot, cams, caps, progress)
+    _write_truth(out, spec, cams, board, board_motion, tl, T_nominal, objects, result, truth_lines,
+                 size=size, seed=seed, no_noise=no_noise)
+    for msg in result.dropped:
+        log.info("dropped: %s", msg)
+    return result
+
+
+def _clear_output(out: Path, overwrite: bool) -> None:
+    """Refuse an existing session unless ``overwrite`` (and it was written by us); remove its images."""
+    if not (out / "session.toml").exists():
+        return
+    if not overwrite:
+        raise InputError("a session already exists here (use --force to overwrite)", out)
+    if not (out / "truth/studio.json").is_file():
+        raise InputError("refusing to overwrite a session that multilog synth did not write", out)
+    for sub in GENERATED:                # a smaller run must not leave images of a bigger one behind
+        if (out / sub).is_dir():
+            shutil.rmtree(out / sub)
+
+
+@dataclass(frozen=True)
+class _Timeline:
+    """The take's instants (mocap clock, s): board captures, end of the board part, start of the recording,
+    the snaps and the end of the take."""
+
+    capture_t: np.ndarray
+    board_end: float
+    t_rec0: float
+    snap_t: np.ndarray
+    t_end: float
+
+
+def _timeline(spec: StudioSpec, sz: SizeSpec) -> _Timeline:
+    b = spec.board
+    t_first = 1.0 + b.move_s
+    capture_t = t_first + np.arange(sz.board_captures) * (b.hold_s + b.move_s) + b.hold_s / 2
+    board_end = float(capture_t[-1] + b.hold_s / 2 + 0.5)
+    t_rec0 = board_end + 1.0
+    snap_t = t_rec0 + RAMP_S + 0.5 + np.arange(sz.snaps) / spec.cameras.fps
+    return _Timeline(capture_t, board_end, t_rec0, snap_t, float(snap_t[-1] + 1.0))
+
+
+def _place_objects(spec: StudioSpec, models: dict, tl: _Timeline, half_room, seed: int,
+                   result: SynthResult) -> list[SynthObject]:
+    """The tracked objects with their paths over the recording and their marker offsets."""
+    hx, hy = half_room
+    mrng = _rng(seed, "markers")
+    paths = plan_paths([o.motion for o in spec.objects], [models[o.obj_id] for o in spec.objects],
+                       [o.max_speed_mm_s for o in spec.objects], (hx - REGION_INSET_MM, hy - REGION_INSET_MM),
+                       tl.t_rec0, tl.t_end, _rng(seed, "paths"))
+    objects = []
+    for i, (o, p) in enumerate(zip(spec.objects, paths)):
+        if p.kind != o.motion:
+            result.dropped.append(f"object {o.name}: no room for a {o.motion} path, it stands still")
+        objects.append(SynthObject(name=o.name, object_class=o.object_class, obj_id=o.obj_id, mesh=models[o.obj_id],
+                                   mesh_rel=f"models/obj_{o.obj_id:06d}.ply", body=o.name,
+                                   T_marker_model=_marker_offset(models[o.obj_id], mrng), path=p,
+                                   material=MATERIALS[o.model], pass_index=i + 1))
+    return objects
+
+
+def _intrinsics_view(c: RigCamera, board: BoardPrint, boxes, frac, rng: np.random.Generator,
+                     tries: int = 3000) -> np.ndarray | None:
+    """A board pose ``T_mocap_marker`` whose centre falls in the image fraction ``frac`` ((x0, x1), (y0, y1))
+    of camera ``c``, fully in view, facing it, clear of obstacles and visible; None after ``tries``."""
+    sheet = board.sheet_mm
+    corners = np.array([[0, 0, 0], [sheet[0], 0, 0], [0, sheet[1], 0], list(sheet) + [0]])
+    for _ in range(tries):
+        uv = [rng.uniform(*frac[0]) * c.camera.width, rng.uniform(*frac[1]) * c.camera.height]
+        T = board_pose_facing(c.camera, c.T_mocap_cam, uv, rng.uniform(1700.0, 3200.0), sheet, rng,
+                              tilt_max_deg=45.0)
+        full, facing, _ = board_view_quality(c.camera, invert_T(c.T_mocap_cam) @ T, sheet, 6.0)
+        corners_z = (T[:3, :3] @ corners.T).T[:, 2] + T[2, 3]
+        if full and facing > 0.45 and corners_z.min() > 100 and _sheet_clear(T, sheet, boxes) \
+                and _sheet_visible(c.T_mocap_cam[:3, 3], T, sheet, boxes):
+            return T
+    return None
+
+
+def _intrinsics_views(c: RigCamera, n: int, board: BoardPrint, boxes, rng: np.random.Generator,
+                      result: SynthResult) -> list[np.ndarray]:
+    """``n`` board poses for camera ``c``'s intrinsics images, their centres cycling over a 3 x 3 grid of the
+    image so that the corners get covered (views that cannot be placed are dropped, with a note)."""
+    views = []
+    for i in range(n):
+        gx, gy = i % 3, (i // 3) % 3
+        frac = ((0.12 + 0.29 * gx, 0.12 + 0.29 * gx + 0.18), (0.12 + 0.29 * gy, 0.12 + 0.29 * gy + 0.18))
+        T = _intrinsics_view(c, board, boxes, frac, rng)
+        if T is not None:
+            views.append(T)
+        else:
+            result.dropped.append(f"{c.name}: intrinsics view {i} could not be placed")
+    return views
+
+
+def _captures(cams: list[RigCamera], intr_poses: dict, poses: list, board: BoardPrint, tl: _Timeline,
+              jitter_s: float, jrng: np.random.Generator) -> dict[str, list[Capture]]:
+    """Every image's true instant and content per camera: intrinsics views (before the take), board
+    captures where the board faces the camera, and the snaps."""
+    caps: dict[str, list[Capture]] = {c.name: [] for c in cams}
+    for c in cams:
+        t0 = -60.0 - 3.0 * len(intr_poses[c.name])
+        for i, T in enumerate(intr_poses[c.name]):
+            caps[c.name].append(Capture(c.name, "intrinsics", f"intrinsics/intr_{i:04d}.png", t0 + 3.0 * i, i, T))
+    for k, (_, T) in enumerate(poses):
+        for c in cams:
+            T_cam_marker = invert_T(c.T_mocap_cam) @ T
+            _, facing, any_in = board_view_quality(c.camera, T_cam_marker, board.sheet_mm, 0.0)
+            if not any_in or facing < 0.15:
+                continue
+            t = float(tl.capture_t[k] + c.trigger_phase_s + jrng.normal(0.0, jitter_s))
+            caps[c.name].append(Capture(c.name, "board", f"board/board_{k:04d}.png", t, k, T))
+    for n, tn in enumerate(tl.snap_t):
+        for c in cams:
+            t = float(tn + c.trigger_phase_s + jrng.normal(0.0, jitter_s))
+            caps[c.name].append(Capture(c.name, "frames", f"frames/frame_{n:06d}{FRAME_SUFFIX}", t, n))
+    return caps
+
+
+def _render_images(shoot: "_Shoot", cams: list[RigCamera], caps: dict, progress: bool) -> list[dict]:
+    """Render and write every camera's images; returns the truth lines (counts go into ``shoot.result``)."""
     truth_lines = []
     n_img = {"intrinsics": 0, "board": 0, "frames": 0}
     try:
-        total = sum(len(v) for v in caps.values())
-        bar = tqdm(total=total, desc="synth images", unit="img", disable=not progress)
+        bar = tqdm(total=sum(len(v) for v in caps.values()), desc="synth images", unit="img", disable=not progress)
         for c in cams:
-            n_img_c, lines, n_masks = _camera_images(out, spec, sz, c, objects, moving, props, board, caps[c.name],
-                                                     renderer, seed, bar, result, snap_t)
+            n_img_c, lines, n_masks = _camera_images(shoot, c, caps[c.name], bar)
             for k, v in n_img_c.items():
                 n_img[k] += v
             truth_lines += lines
-            result.n_masks += n_masks
+            shoot.result.n_masks += n_masks
         bar.close()
     finally:
-        close = getattr(renderer, "close", None)
+        close = getattr(shoot.renderer, "close", None)
         if close is not None:
             close()
-    result.n_images = n_img
+    shoot.result.n_images = n_img
+    return truth_lines
 
-    # -- truth ----------------------------------------------------------------------------------------------------
+
+def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: BoardPrint, board_motion: BoardMotion,
+                 tl: _Timeline, T_nominal: np.ndarray, objects: list[SynthObject], result: SynthResult,
+                 truth_lines: list[dict], *, size: str, seed: int, no_noise: bool) -> None:
+    """``truth/``: the true calibration, board poses, image poses and the studio's summary."""
     calib = Calibration(
         cameras={c.name: CameraCalibration(camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=c.clock_offset_s,
                                            rms_px=0.0, n_views=0, extra={"trigger_phase_s": c.trigger_phase_s})
@@ -532,20 +583,17 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     write_calibration(out / "truth/calibration.json", calib)
     write_json(out / "truth/board_poses.json",
                [{"t_mocap_s": float(t), "T_mocap_marker": T_to_list(T)}
-                for t, T in zip(capture_t, board_motion.T_mocap_marker)])
+                for t, T in zip(tl.capture_t, board_motion.T_mocap_marker)])
     truth_lines.sort(key=lambda d: (d["camera"], d["image"]))
     atomic_write_text(out / "truth/image_poses.jsonl", "".join(dumps_json(d, indent=None) for d in truth_lines))
     write_json(out / "truth/studio.json", {
         "studio": spec.name, "size": size, "seed": int(seed), "no_noise": bool(no_noise),
-        "cameras": result.cameras, "images": n_img, "masks": result.n_masks, "dropped": result.dropped,
-        "board": {"T_marker_corner0_nominal": T_to_list(T_nominal), "capture_t_s": [float(t) for t in capture_t],
+        "cameras": result.cameras, "images": result.n_images, "masks": result.n_masks, "dropped": result.dropped,
+        "board": {"T_marker_corner0_nominal": T_to_list(T_nominal), "capture_t_s": [float(t) for t in tl.capture_t],
                   "leaves_volume_s": board_motion.end_s, "markers_mm": board.markers_mm.tolist()},
-        "take": {"t_end_s": t_end, "recording_start_s": t_rec0, "snap_t_s": [float(t) for t in snap_t]},
+        "take": {"t_end_s": tl.t_end, "recording_start_s": tl.t_rec0, "snap_t_s": [float(t) for t in tl.snap_t]},
         "objects": {o.name: {"motion": o.path.kind, "moving": o.moving, "T_marker_model": T_to_list(o.T_marker_model)}
                     for o in objects}})
-    for msg in result.dropped:
-        log.info("dropped: %s", msg)
-    return result
 
 
 def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], objects: list[SynthObject],
@@ -587,10 +635,31 @@ def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_
                      take_name=spec.name)
 
 
-def _camera_images(out: Path, spec: StudioSpec, sz: SizeSpec, c: RigCamera, objects: list[SynthObject],
-                   moving: list[SynthObject], props: list[RenderItem], board: BoardPrint, caps: list[Capture],
-                   renderer, seed: int, bar, result: SynthResult, snap_t: np.ndarray):
+@dataclass(frozen=True, eq=False)
+class _Shoot:
+    """What every camera's images share: the output folder, studio, size, tracked objects, props, board
+    print, the renderer, the seed, the result being filled and the snap instants."""
+
+    out: Path
+    spec: StudioSpec
+    sz: SizeSpec
+    objects: list[SynthObject]
+    props: list[RenderItem]
+    board: BoardPrint
+    renderer: object
+    seed: int
+    result: SynthResult
+    snap_t: np.ndarray
+
+    @property
+    def moving(self) -> list[SynthObject]:
+        return [o for o in self.objects if o.moving]
+
+
+def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
     """Render and write every image of camera ``c``; returns (counts per kind, truth lines, masks written)."""
+    out, spec, sz, objects, props, board = shoot.out, shoot.spec, shoot.sz, shoot.objects, shoot.props, shoot.board
+    renderer, seed, snap_t, moving = shoot.renderer, shoot.seed, shoot.snap_t, shoot.moving
     cam = c.camera
     T_cam_mocap = invert_T(c.T_mocap_cam)
     cdir = out / "cameras" / c.name
@@ -626,19 +695,19 @@ def _camera_images(out: Path, spec: StudioSpec, sz: SizeSpec, c: RigCamera, obje
     for cap in sorted(caps, key=lambda q: (q.kind, q.index)):
         path = cdir / cap.rel
         srng = np.random.default_rng([seed, srng_base, {"intrinsics": 1, "board": 2, "frames": 3}[cap.kind], cap.index])
-        T_marker = None
+        T_mocap_marker = None
         if cap.kind in ("board", "intrinsics"):
             if und is None:
                 und = undistortion_map(cam)
                 rest_depth = np.full((cam.height, cam.width), np.inf)
                 for mesh, T in occluders:
                     np.minimum(rest_depth, rasterize_depth(cam, mesh, T), out=rest_depth)
-            T_marker = cap.T_mocap_marker
-            T_cm = T_cam_mocap @ T_marker
-            board_depth = rasterize_depth(cam, _sheet_mesh(board), T_cm, cull=False)
+            T_mocap_marker = cap.T_mocap_marker
+            T_cam_marker = T_cam_mocap @ T_mocap_marker
+            board_depth = rasterize_depth(cam, _sheet_mesh(board), T_cam_marker, cull=False)
             occl = rest_depth < board_depth
-            irr = sun_irradiance(-T_marker[:3, 2], spec.light)
-            lin, cover = composite_board(at_rest, cam, und, board, T_cm, irr, occluder_mask=occl)
+            irr = sun_irradiance(-T_mocap_marker[:3, 2], spec.light)
+            lin, cover = composite_board(at_rest, cam, und, board, T_cam_marker, irr, occluder_mask=occl)
             poses = rest
         else:
             poses = poses_at(cap.t_mocap_s)
@@ -649,7 +718,7 @@ def _camera_images(out: Path, spec: StudioSpec, sz: SizeSpec, c: RigCamera, obje
         counts[cap.kind] += 1
         lines.append({"camera": c.name, "image": f"cameras/{c.name}/{cap.rel}", "t_mocap_s": cap.t_mocap_s,
                       "T_mocap_obj": {o.name: T_to_list(poses[o.name]) for o in objects},
-                      "T_mocap_marker": None if T_marker is None else T_to_list(T_marker)})
+                      "T_mocap_marker": None if T_mocap_marker is None else T_to_list(T_mocap_marker)})
         if cap.kind == "frames" and cap.index in mask_frames:
             n_masks += _hand_masks(out, cam, c.name, Path(cap.rel).stem, objects, props, poses, T_cam_mocap, srng, sz)
         bar.update(1)
