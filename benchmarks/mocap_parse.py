@@ -55,7 +55,7 @@ def main() -> None:
                 wall.append(time.perf_counter() - t0)
                 cpu.append(time.process_time() - c0)
             n = len(next(iter(trajs.values())))
-            err = max(np.nanmax(np.abs(trajs[k].T_mocap_body - take[k].T_mocap_body)) for k in take)
+            err = max(np.nanmax(np.abs(trajs[k].T_mocap_marker - take[k].T_mocap_marker)) for k in take)
             print(f"motive parse, {what}: {n} frames x {len(trajs)} bodies, {size_mb:.0f} MB: "
                   f"wall best {min(wall):.2f} s / median {np.median(wall):.2f} s, "
                   f"CPU best {min(cpu):.2f} s (goal < 3 s); max |dT| {err:.1e} mm")

@@ -235,13 +235,13 @@ def test_still_board_pose_is_averaged_moving_one_is_not():
     q = (noise_rot * Rotation.from_matrix(T_true[:3, :3])).as_quat()
     p = T_true[:3, 3] + rng.normal(scale=0.3, size=(t.size, 3))
     still = trajectory_from_arrays("Board", t, q, p)
-    T_at = still.sample([1.0]).T_mocap_body[0]
+    T_at = still.sample([1.0]).T_mocap_marker[0]
     T_avg, averaged = board_pose_at(still, 1.0, T_at, 0.05)
     assert averaged
     e_at, e_avg = pose_error(T_at, T_true), pose_error(T_avg, T_true)
     assert e_avg[0] < 0.25 and e_avg[1] < 0.025 and e_avg[0] < e_at[0]
     moving = trajectory_from_arrays("Board", t, q, p + np.outer(t, [50.0, 0, 0]))  # 50 mm/s: 10 mm in 0.2 s
-    T_at = moving.sample([1.0]).T_mocap_body[0]
+    T_at = moving.sample([1.0]).T_mocap_marker[0]
     T_m, averaged = board_pose_at(moving, 1.0, T_at, 0.05)
     assert not averaged and T_m is T_at
     assert board_pose_at(still, 1.0, T_at, 0.05, average_s=0.0) == (T_at, False)

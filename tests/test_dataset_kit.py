@@ -106,8 +106,8 @@ def make_scenario(root: Path, *, n_frames: int = 4, name: str = "scen1", marker_
         valid = np.ones(t.size, bool)
         if body == LOST[0]:
             valid = ~((t > LOST[1]) & (t < LOST[2]))
-        trajs[body] = Trajectory(body=body, t_mocap_s=t, T_mocap_body=T, valid=valid)
-    trajs["Board"] = Trajectory(body="Board", t_mocap_s=t, T_mocap_body=np.repeat(np.eye(4)[None], t.size, 0),
+        trajs[body] = Trajectory(body=body, t_mocap_s=t, T_mocap_marker=T, valid=valid)
+    trajs["Board"] = Trajectory(body="Board", t_mocap_s=t, T_mocap_marker=np.repeat(np.eye(4)[None], t.size, 0),
                                 valid=np.ones(t.size, bool))
     (root / "mocap").mkdir(exist_ok=True)
     write_motive_csv(root / "mocap" / "take.csv", trajs, up_axis="y", units="mm")

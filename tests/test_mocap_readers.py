@@ -54,11 +54,11 @@ def test_every_layout_reads_the_same_motion(name):
         np.testing.assert_allclose(tr.t_mocap_s, TIMES, atol=1e-12)
         expect_valid = np.array([not (body == "Box" and k == 3) for k in range(8)])
         np.testing.assert_array_equal(tr.valid, expect_valid)
-        assert np.all(np.isnan(tr.T_mocap_body[~tr.valid]))  # lost tracking: NaN, never zeros
+        assert np.all(np.isnan(tr.T_mocap_marker[~tr.valid]))  # lost tracking: NaN, never zeros
         for k in np.flatnonzero(tr.valid):
             T = truth(body, TIMES[k])
-            assert np.abs(tr.T_mocap_body[k, :3, 3] - T[:3, 3]).max() < 1e-6  # mm
-            ang = rotation_angle_deg(tr.T_mocap_body[k, :3, :3].T @ T[:3, :3])
+            assert np.abs(tr.T_mocap_marker[k, :3, 3] - T[:3, 3]).max() < 1e-6  # mm
+            ang = rotation_angle_deg(tr.T_mocap_marker[k, :3, :3].T @ T[:3, :3])
             assert np.radians(ang) < 1e-6
         assert tr.source.endswith(name)
 
@@ -70,7 +70,7 @@ def test_tum_files_read_the_same_motion_with_a_missing_line():
         np.testing.assert_allclose(tr.t_mocap_s, TIMES[keep], atol=1e-12)
         for j, k in enumerate(keep):
             T = truth(body, TIMES[k])
-            assert np.abs(tr.T_mocap_body[j] - T).max() < 1e-6
+            assert np.abs(tr.T_mocap_marker[j] - T).max() < 1e-6
     # default body name is the stem
     assert list(read_mocap(DATA / "tum_Box.txt")) == ["tum_Box"]
 
@@ -81,7 +81,7 @@ def test_layouts_agree_with_each_other():
         other = _read_all(name)
         for body in ref:
             v = ref[body].valid
-            d = np.abs(other[body].T_mocap_body[v] - ref[body].T_mocap_body[v]).max()
+            d = np.abs(other[body].T_mocap_marker[v] - ref[body].T_mocap_marker[v]).max()
             assert d < 1e-6, (name, body, d)
 
 
@@ -106,12 +106,12 @@ def test_y_up_conversion_by_hand(tmp_path):
                  ",Name,B,B,B,B,B,B,B\n,ID,1,1,1,1,1,1,1\n"
                  ",,Rotation,Rotation,Rotation,Rotation,Position,Position,Position\n"
                  "Frame,Time (Seconds),X,Y,Z,W,X,Y,Z\n0,0.0,0,0,0,1,1,2,3\n")
-    T = read_mocap(p)["B"].T_mocap_body[0]
+    T = read_mocap(p)["B"].T_mocap_marker[0]
     np.testing.assert_allclose(T[:3, 3], [1000.0, -3000.0, 2000.0])
     np.testing.assert_allclose(T[:3, :3], [[1, 0, 0], [0, 0, -1], [0, 1, 0]])
     np.testing.assert_allclose(C_ZUP_FROM_YUP[:3, :3] @ [1, 2, 3], [1, -3, 2])
     # up_axis='z' keeps the file's world
-    T = read_mocap(p, up_axis="z")["B"].T_mocap_body[0]
+    T = read_mocap(p, up_axis="z")["B"].T_mocap_marker[0]
     np.testing.assert_allclose(T, [[1, 0, 0, 1000], [0, 1, 0, 2000], [0, 0, 1, 3000], [0, 0, 0, 1]])
 
 
@@ -122,8 +122,8 @@ def test_units_never_guessed():
     with pytest.raises(InputError, match="states length units 'm' but 'mm' was given"):
         read_mocap(DATA / "motive_quat_m_yup.csv", units="mm")
     # stated and given alike is fine; mm vs cm scales by 10
-    a = read_mocap(DATA / "motive_euler_default_nounits.csv", units="cm")["Board"].T_mocap_body[0, :3, 3]
-    b = read_mocap(DATA / "motive_euler_default_nounits.csv", units="mm")["Board"].T_mocap_body[0, :3, 3]
+    a = read_mocap(DATA / "motive_euler_default_nounits.csv", units="cm")["Board"].T_mocap_marker[0, :3, 3]
+    b = read_mocap(DATA / "motive_euler_default_nounits.csv", units="mm")["Board"].T_mocap_marker[0, :3, 3]
     np.testing.assert_allclose(a, 10 * b)
 
 
@@ -144,14 +144,14 @@ def test_real_motive_122_export():
         assert abs(tr.duration_s - 3.766667) < 1e-9
     # Frame 0 of RigidBody 01, by hand: Euler XYZ (deg) -5.911591, 29.923708, 2.317891, position
     # (-10.650912, 155.687256, -27.749178), Y-up -> Z-up.
-    T = trajs["RigidBody 01"].T_mocap_body[0]
+    T = trajs["RigidBody 01"].T_mocap_marker[0]
     R_yup = Rotation.from_euler("XYZ", [-5.911591, 29.923708, 2.317891], degrees=True).as_matrix()
     np.testing.assert_allclose(T[:3, :3], C_ZUP_FROM_YUP[:3, :3] @ R_yup, atol=1e-12)
     np.testing.assert_allclose(T[:3, 3], [-10.650912, 27.749178, 155.687256], atol=1e-9)
 
 
 def test_real_export_euler_convention_makes_markers_rigid():
-    """The body's own markers, mapped into the body frame with our reading of Motive's Euler XYZ
+    """The body's own markers, mapped into the marker frame with our reading of Motive's Euler XYZ
     (R = Rx Ry Rz), stay put over the take (<= 0.005 units); the other readings wobble more."""
     rows = list(csv.reader(REAL.read_text().splitlines()))
     names, axes = rows[3], rows[6]
@@ -159,7 +159,7 @@ def test_real_export_euler_convention_makes_markers_rigid():
     tr = read_mocap(REAL, units="mm")["RigidBody 01"]
     cols = [c for c in range(len(names)) if names[c].startswith("RigidBody 01:") and axes[c] == "X"]
     assert len(cols) == 4
-    R_inv = np.linalg.inv(tr.T_mocap_body)
+    R_inv = np.linalg.inv(tr.T_mocap_marker)
     spread = []
     for c in cols:
         p = data[:, c:c + 3] @ C_ZUP_FROM_YUP[:3, :3].T  # markers into our world (mm)
@@ -191,7 +191,7 @@ def test_load_session_trajectories_tum_and_units(tmp_path):
         load_session_trajectories(s)
     s = _session(tmp_path, '[mocap]\nfiles = ["motive_euler_default_nounits.csv"]\nunits = "cm"\n')
     trajs = load_session_trajectories(s)
-    np.testing.assert_allclose(trajs["Board"].T_mocap_body[1], truth("Board", 0.01), atol=1e-6)
+    np.testing.assert_allclose(trajs["Board"].T_mocap_marker[1], truth("Board", 0.01), atol=1e-6)
     s = _session(tmp_path, '[mocap]\nfiles = ["tum_Board.txt", "motive_euler_default_nounits.csv"]\n'
                            'units = "cm"\nbodies = ["Board"]\n')
     with pytest.raises(InputError, match="mocap body 'Board' also in"):

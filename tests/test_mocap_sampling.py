@@ -22,7 +22,7 @@ def analytic(t):
 
 
 def _traj(t, T, valid=None, body="b"):
-    return Trajectory(body=body, t_mocap_s=t, T_mocap_body=T,
+    return Trajectory(body=body, t_mocap_s=t, T_mocap_marker=T,
                       valid=np.ones(t.size, bool) if valid is None else valid)
 
 
@@ -32,7 +32,7 @@ def test_slerp_against_constant_angular_velocity_120hz():
     q = np.random.default_rng(0).uniform(0, 2.0, 2000)
     ps = tr.sample(q)
     assert ps.valid.all() and all(r is None for r in ps.reasons)
-    dt, dr = pose_error(ps.T_mocap_body, analytic(q))
+    dt, dr = pose_error(ps.T_mocap_marker, analytic(q))
     assert dr.max() < 0.01 and dt.max() < 0.01
     # SLERP is exact for a constant angular velocity; the circle's chord error is r (w dt)^2 / 8 = 4.3 um
     assert dr.max() < 1e-9
@@ -46,9 +46,9 @@ def test_exact_sample_and_ends():
     ps = tr.sample([0.0, 0.04, -1e-3, 0.0401, 0.02 + 1e-12])
     np.testing.assert_array_equal(ps.valid, [True, True, False, False, True])
     assert ps.reasons[2] == "before start" and ps.reasons[3] == "after end"
-    np.testing.assert_array_equal(ps.T_mocap_body[0], T[0])
-    np.testing.assert_array_equal(ps.T_mocap_body[1], T[4])
-    assert np.isnan(ps.T_mocap_body[2]).all()
+    np.testing.assert_array_equal(ps.T_mocap_marker[0], T[0])
+    np.testing.assert_array_equal(ps.T_mocap_marker[1], T[4])
+    assert np.isnan(ps.T_mocap_marker[2]).all()
 
 
 def test_gap_limit_and_lost_tracking():
@@ -66,7 +66,7 @@ def test_gap_limit_and_lost_tracking():
     assert ps.valid[0]
     # linear between the neighbours 0.04 and 0.15
     u = (0.1 - 0.04) / 0.11
-    np.testing.assert_allclose(ps.T_mocap_body[0, :3, 3], (1 - u) * T[4, :3, 3] + u * T[15, :3, 3])
+    np.testing.assert_allclose(ps.T_mocap_marker[0, :3, 3], (1 - u) * T[4, :3, 3] + u * T[15, :3, 3])
     # a gap in the time stamps (no invalid sample) says so without "lost tracking"
     tr2 = _traj(np.array([0.0, 0.01, 0.2, 0.21]), analytic(np.array([0.0, 0.01, 0.2, 0.21])))
     assert tr2.sample([0.1]).reasons[0] == "gap of 0.190 s > 0.050 s"
@@ -81,7 +81,7 @@ def test_slerp_takes_the_shorter_arc_across_180_degrees():
     T = np.zeros((2, 4, 4))
     T[:, :3, :3] = R
     T[:, 3, 3] = 1
-    mid = _traj(t, T).sample([0.005]).T_mocap_body[0]
+    mid = _traj(t, T).sample([0.005]).T_mocap_marker[0]
     np.testing.assert_allclose(mid[:3, :3], Rotation.from_euler("z", 180, degrees=True).as_matrix(), atol=1e-12)
 
 
@@ -108,7 +108,7 @@ def test_write_motive_round_trip(tmp_path, up, units, rotation):
         b = back[name]
         np.testing.assert_array_equal(b.valid, tr.valid)
         np.testing.assert_allclose(b.t_mocap_s, t, atol=1e-10)
-        dt, dr = pose_error(b.T_mocap_body[tr.valid], tr.T_mocap_body[tr.valid])
+        dt, dr = pose_error(b.T_mocap_marker[tr.valid], tr.T_mocap_marker[tr.valid])
         assert dt.max() < 1e-6 and np.radians(dr.max()) < 1e-6
     assert "Rotation Type," + ("Quaternion" if rotation == "quaternion" else rotation) in p.read_text()
     # deterministic output
@@ -120,5 +120,5 @@ def test_write_motive_round_trip(tmp_path, up, units, rotation):
 def test_trajectory_from_arrays_world_fix():
     from multilog_bpy.mocap import C_ZUP_FROM_YUP
     tr = trajectory_from_arrays("b", [0.0], [[0, 0, 0, 2.0]], [[1.0, 2.0, 3.0]], T_world_fix=C_ZUP_FROM_YUP)
-    np.testing.assert_allclose(tr.T_mocap_body[0], C_ZUP_FROM_YUP @ np.array(
+    np.testing.assert_allclose(tr.T_mocap_marker[0], C_ZUP_FROM_YUP @ np.array(
         [[1, 0, 0, 1], [0, 1, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1.0]]))

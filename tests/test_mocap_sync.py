@@ -62,13 +62,13 @@ def test_cli_sample_json_contract(capsys):
             "--body", "Box", "--times", "0.03,0.035,-1", "--json"]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
-    T = out["T_mocap_body"]
+    T = out["T_mocap_marker"]
     assert len(T) == 3 and T[2] is None and out["reasons"][2] == "before start"
     # Box at 0.03 s (lost frame) interpolated from 0.02 and 0.04: position linear in t, truth is linear
     np.testing.assert_allclose(np.array(T[0])[:3, 3], [-300 - 50 * 0.03, 500 + 10 * 0.03, 150 + 200 * 0.03],
                                atol=1e-6)
     assert main(args[:-3] + ["--times", "0.03", "--max-gap-s", "0.01", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["T_mocap_body"] == [None] and out["reasons"] == ["gap of 0.020 s > 0.010 s (lost tracking)"]
+    assert out["T_mocap_marker"] == [None] and out["reasons"] == ["gap of 0.020 s > 0.010 s (lost tracking)"]
     assert main(["mocap", "sample", str(DATA / "vicon_tracker.csv"), "--body", "Nope", "--times", "0"]) == 2
     assert "no rigid body 'Nope'" in capsys.readouterr().err

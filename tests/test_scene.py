@@ -86,14 +86,14 @@ def test_object_keys_follow_the_trajectory(built):
     T_marker_model = session.objects[0].T_marker_model
     for i in (0, 7, 19, 26, 59):  # sample instants: exact
         scene.frame_set(int(round(frame_from_t_mocap(traj.t_mocap_s[i], 0.02, RATE))))
-        np.testing.assert_allclose(_T_mm(obj), traj.T_mocap_body[i] @ T_marker_model, atol=1e-3)
+        np.testing.assert_allclose(_T_mm(obj), traj.T_mocap_marker[i] @ T_marker_model, atol=1e-3)
         assert not obj.hide_render
     for i in (20, 25):  # lost tracking: hidden
         scene.frame_set(int(round(frame_from_t_mocap(traj.t_mocap_s[i], 0.02, RATE))))
         assert obj.hide_render and obj.hide_viewport
     # between samples (sub-frame): close to the exact SLERP pose
     scene.frame_set(10, subframe=0.5)
-    want = traj.sample(0.02 + 9.5 / RATE).T_mocap_body[0] @ T_marker_model
+    want = traj.sample(0.02 + 9.5 / RATE).T_mocap_marker[0] @ T_marker_model
     got = _T_mm(obj)
     np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=1e-3)
     np.testing.assert_allclose(got[:3, :3], want[:3, :3], atol=1e-4)
@@ -105,7 +105,7 @@ def test_board_and_backgrounds(built):
     scene, session, cal, trajs, root, bg = built
     board = bpy.data.objects["Board"]
     scene.frame_set(5)
-    np.testing.assert_allclose(_T_mm(board), trajs["Board"].T_mocap_body[4] @ cal.T_marker_corner0, atol=1e-3)
+    np.testing.assert_allclose(_T_mm(board), trajs["Board"].T_mocap_marker[4] @ cal.T_marker_corner0, atol=1e-3)
     assert len(board.data.vertices) == 4 * (9 + 1) * (6 + 1)
     data = bpy.data.objects["cam0"].data
     recs = session.images("cam0", "frames")

@@ -195,7 +195,7 @@ def test_motive_export_reads_back_to_truth_within_noise(tiny):
             if not s.valid[k]:
                 continue
             T_true_marker = T_from_list(d["T_mocap_obj"][o.name]) @ invert_T(o.T_marker_model)
-            dt, dr = pose_error(s.T_mocap_body[k], T_true_marker)
+            dt, dr = pose_error(s.T_mocap_marker[k], T_true_marker)
             dts.append(dt)
             drs.append(dr)
     dts, drs = np.array(dts), np.array(drs)
@@ -227,7 +227,7 @@ def test_no_noise_chain_is_exact(flat_exact):
             for o in session.objects:
                 s = trajs[o.body].sample(np.array([rec.t_cam_s]))
                 assert s.valid[0]
-                T_obj = s.T_mocap_body[0] @ o.T_marker_model
+                T_obj = s.T_mocap_marker[0] @ o.T_marker_model
                 dt, dr = pose_error(T_obj, T_from_list(d["T_mocap_obj"][o.name]))
                 worst_t, worst_r = max(worst_t, float(dt[()])), max(worst_r, float(dr[()]))
     assert worst_t < 0.05 and worst_r < 1e-3, (worst_t, worst_r)

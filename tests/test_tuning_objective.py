@@ -16,7 +16,7 @@ CAM = Camera("cam", 640, 480, [[1000.0, 0, 319.5], [0, 1000.0, 239.5], [0, 0, 1]
 
 
 def square_object(track):
-    # a flat 200 x 200 mm square facing the camera (model frame = mocap body frame)
+    # a flat 200 x 200 mm square facing the camera (model frame = marker frame)
     v = np.array([[-100.0, -100.0, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
     return TrackedObject("sq", prepare_mesh(Mesh(v, [[0, 1, 2], [0, 2, 3]])), track)
 

@@ -6,7 +6,7 @@ and the recording's photos as camera backgrounds (``multilog scene``).
   images (``Camera.pinhole(alpha)``) at ``T_mocap_cam``. Scene resolution follows the first camera; the
   camera object carries its own (``multilog_resolution``) for ``blender.camera.use_camera``.
 - One mesh object per object instance (named as the instance, ``pass_index`` = 1 + its position in the
-  session), keyed along ``T_mocap_body @ T_marker_model``; the board as a checker plane keyed along
+  session), keyed along ``T_mocap_marker @ T_marker_model``; the board as a checker plane keyed along
   ``T_mocap_marker @ T_marker_corner0`` (calibration's offset). Collections: Cameras, Objects, Board.
 - Scene fps = mocap rate; frame <-> ``t_mocap_s`` as in ``animation.py`` (custom props on the scene).
 - Background images: the photos of each camera (``kind``), undistorted to the camera's pinhole K and
@@ -150,7 +150,7 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
         if traj is None:
             log.warning("object %r: no trajectory for body %r: not animated", o.name, o.body)
             continue
-        n = keyframe_trajectory(obj, traj.t_mocap_s, traj.T_mocap_body @ o.T_marker_model, traj.valid, t0, rate)
+        n = keyframe_trajectory(obj, traj.t_mocap_s, traj.T_mocap_marker @ o.T_marker_model, traj.valid, t0, rate)
         log.info("object %r: %d keyframes (%d samples invalid)", o.name, n, len(traj) - n)
 
     # board
@@ -161,7 +161,7 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
     if btraj is None:
         log.warning("board body %r has no trajectory: the board is not animated", b.body)
     else:
-        keyframe_trajectory(bobj, btraj.t_mocap_s, btraj.T_mocap_body @ calibration.T_marker_corner0,
+        keyframe_trajectory(bobj, btraj.t_mocap_s, btraj.T_mocap_marker @ calibration.T_marker_corner0,
                             btraj.valid, t0, rate)
 
     # backgrounds

@@ -2,7 +2,7 @@
 
 JSON output is a contract (other tools read it):
 ``info --json``: ``{"bodies": {"<name>": {"frames", "valid", "rate_hz", "duration_s", "longest_gap_s"}}}``;
-``sample --json``: ``{"T_mocap_body": [4x4 or null, ...], "reasons": [null or str, ...]}`` (our Z-up world, mm).
+``sample --json``: ``{"T_mocap_marker": [4x4 or null, ...], "reasons": [null or str, ...]}`` (our Z-up world, mm).
 """
 
 from __future__ import annotations
@@ -78,9 +78,9 @@ def run_sample(args) -> int:
     if args.body not in trajs:
         raise InputError(f"no rigid body {args.body!r} (bodies: {', '.join(trajs) or 'none'})", args.file)
     ps = trajs[args.body].sample(times, max_gap_s=args.max_gap_s)
-    mats = [T_to_list(ps.T_mocap_body[k]) if ps.valid[k] else None for k in range(len(times))]
+    mats = [T_to_list(ps.T_mocap_marker[k]) if ps.valid[k] else None for k in range(len(times))]
     if args.json:
-        print(dumps_json({"T_mocap_body": mats, "reasons": list(ps.reasons)}, indent=None), end="")
+        print(dumps_json({"T_mocap_marker": mats, "reasons": list(ps.reasons)}, indent=None), end="")
         return 0
     for t, m, r in zip(times, mats, ps.reasons):
         if m is None:

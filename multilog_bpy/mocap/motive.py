@@ -344,7 +344,7 @@ def write_motive_csv(path: str | Path, trajectories: dict[str, Trajectory], *, u
         prop_row += ["Rotation"] * n_rot + ["Position"] * 3
         axis_row += rot_axes + ["X", "Y", "Z"]
         tr = trajectories[n]
-        T = tr.T_mocap_body
+        T = tr.T_mocap_marker
         if up_axis == "y":
             T = C_inv @ T
         block = np.full((t.size, n_rot + 3), np.nan)

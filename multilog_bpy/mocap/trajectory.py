@@ -29,23 +29,29 @@ C_ZUP_FROM_YUP = np.array([[1.0, 0.0, 0.0, 0.0],
                            [0.0, 1.0, 0.0, 0.0],
                            [0.0, 0.0, 0.0, 1.0]])
 """``C = T_zup_yup``: our Z-up world from a Y-up export's world, ``p_zup = C p_yup = (x, -z, y)``.
-Applied to the world only: ``T_mocap_body = C @ T_yup_body`` (the body's own frame is kept)."""
+Applied to the world only: ``T_mocap_marker = C @ T_yup_marker`` (the marker frame itself is kept)."""
 
 
 @dataclass(frozen=True, eq=False)
 class PoseSamples:
-    """Poses of one body at requested instants.
+    """Poses of one tracked body's marker frame at requested instants.
 
     Attributes:
-        T_mocap_body: (M, 4, 4) float64, mm, our Z-up world; NaN where invalid.
+        T_mocap_marker: (M, 4, 4) float64, mm: the marker frame (the rigid body the mocap tracks) in our
+            Z-up world; NaN where invalid.
         valid: (M,) bool.
         reasons: M entries, ``None`` where valid, else why not: "before start", "after end",
             "gap of 0.120 s > 0.050 s", "lost tracking", "no valid sample".
     """
 
-    T_mocap_body: np.ndarray
+    T_mocap_marker: np.ndarray
     valid: np.ndarray
     reasons: tuple
+
+    @property
+    def T_mocap_body(self) -> np.ndarray:
+        """The old name of :attr:`T_mocap_marker` (read by ``calib/`` until it is renamed there)."""
+        return self.T_mocap_marker
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,22 +59,27 @@ class Trajectory:
     """One rigid body's samples.
 
     Attributes:
-        body: rigid-body name as the export spells it.
+        body: rigid-body name as the export spells it (the tracked thing; its frame is the *marker* frame).
         t_mocap_s: (N,) float64 s on the mocap clock, strictly increasing.
-        T_mocap_body: (N, 4, 4) float64, mm, our Z-up world; NaN rows where invalid.
+        T_mocap_marker: (N, 4, 4) float64, mm: the marker frame in our Z-up world; NaN rows where invalid.
         valid: (N,) bool; lost tracking is False (never zeros).
         source: the file it came from ("" if built in memory).
     """
 
     body: str
     t_mocap_s: np.ndarray
-    T_mocap_body: np.ndarray
+    T_mocap_marker: np.ndarray
     valid: np.ndarray
     source: str = ""
 
+    @property
+    def T_mocap_body(self) -> np.ndarray:
+        """The old name of :attr:`T_mocap_marker` (read by ``calib/`` until it is renamed there)."""
+        return self.T_mocap_marker
+
     def __post_init__(self):
         t = np.asarray(self.t_mocap_s, dtype=np.float64)
-        T = np.asarray(self.T_mocap_body, dtype=np.float64)
+        T = np.asarray(self.T_mocap_marker, dtype=np.float64)
         v = np.asarray(self.valid, dtype=bool)
         where = f"trajectory {self.body!r}"
         if t.ndim != 1 or T.shape != (t.size, 4, 4) or v.shape != t.shape:
@@ -87,7 +98,7 @@ class Trajectory:
             T = T.copy()
             T[~v] = np.nan
         object.__setattr__(self, "t_mocap_s", t)
-        object.__setattr__(self, "T_mocap_body", T)
+        object.__setattr__(self, "T_mocap_marker", T)
         object.__setattr__(self, "valid", v)
 
     def __len__(self) -> int:
@@ -136,7 +147,7 @@ class Trajectory:
         """(V, 4) unit quaternions of the valid samples (computed once, on first use)."""
         if self._valid_index.size == 0:
             return np.zeros((0, 4))
-        return Rotation.from_matrix(self.T_mocap_body[self._valid_index, :3, :3]).as_quat()
+        return Rotation.from_matrix(self.T_mocap_marker[self._valid_index, :3, :3]).as_quat()
 
     def sample(self, t_mocap_s, max_gap_s: float = DEFAULT_MAX_GAP_S) -> PoseSamples:
         """Poses at ``t_mocap_s: (M,) float64 s`` (a scalar gives M = 1).
@@ -174,7 +185,7 @@ class Trajectory:
         interp = inside & (gap <= max_gap_s + TIME_EPS_S)
 
         # Exact hits.
-        out[exact] = self.T_mocap_body[idx_valid[exact_idx[exact]]]
+        out[exact] = self.T_mocap_marker[idx_valid[exact_idx[exact]]]
         ok[exact] = True
 
         # Interpolated.
@@ -183,8 +194,8 @@ class Trajectory:
             u = (qc[interp] - tv[ja]) / (tv[jb] - tv[ja])
             quats = self._valid_quat_xyzw
             q = slerp_quat_xyzw(quats[ja], quats[jb], u)
-            p0 = self.T_mocap_body[idx_valid[ja], :3, 3]
-            p1 = self.T_mocap_body[idx_valid[jb], :3, 3]
+            p0 = self.T_mocap_marker[idx_valid[ja], :3, 3]
+            p1 = self.T_mocap_marker[idx_valid[jb], :3, 3]
             Ti = np.zeros((u.size, 4, 4))
             Ti[:, :3, :3] = Rotation.from_quat(q).as_matrix()
             Ti[:, :3, 3] = (1.0 - u)[:, None] * p0 + u[:, None] * p1
@@ -246,7 +257,7 @@ def trajectory_from_arrays(body: str, t_mocap_s, quat_xyzw, t_mm, valid=None, *,
                            T_world_fix: np.ndarray | None = None) -> Trajectory:
     """Build a :class:`Trajectory` from ``t_mocap_s (N,)``, ``quat_xyzw (N, 4)`` and ``t_mm (N, 3)``
     (both in the export's world), optionally mapping the world by ``T_world_fix (4, 4)`` (e.g.
-    :data:`C_ZUP_FROM_YUP`) as ``T_mocap_body = T_world_fix @ T_export_body``.
+    :data:`C_ZUP_FROM_YUP`) as ``T_mocap_marker = T_world_fix @ T_export_marker``.
 
     ``valid (N,)`` defaults to "all entries finite"; invalid rows may hold anything (NaN).
     Quaternions are normalised; callers must reject zero-norm ones first (with the file's row).
@@ -273,4 +284,4 @@ def trajectory_from_arrays(body: str, t_mocap_s, quat_xyzw, t_mm, valid=None, *,
     T[:, 3, 3] = 1.0
     if not valid.all():
         T[~valid] = np.nan
-    return Trajectory(body=body, t_mocap_s=t, T_mocap_body=T, valid=valid, source=source)
+    return Trajectory(body=body, t_mocap_s=t, T_mocap_marker=T, valid=valid, source=source)

@@ -88,7 +88,7 @@ def write_tum(path: str | Path, trajectory: Trajectory) -> None:
     from ..fileio import atomic_write_text
 
     v = trajectory.valid
-    T = trajectory.T_mocap_body[v]
+    T = trajectory.T_mocap_marker[v]
     q = Rotation.from_matrix(T[:, :3, :3]).as_quat() if v.any() else np.zeros((0, 4))
     p = T[:, :3, 3] / 1000.0
     lines = [f"# body {trajectory.body}: timestamp tx ty tz qx qy qz qw (m)"]

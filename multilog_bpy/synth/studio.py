@@ -626,11 +626,11 @@ def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_
     trajs = {}
     T_b, in_vol = board_motion.T_at(t)
     T, valid = mocap_samples(t, T_b, in_vol, rng, **kw)
-    trajs[spec.board.body] = Trajectory(body=spec.board.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
+    trajs[spec.board.body] = Trajectory(body=spec.board.body, t_mocap_s=t, T_mocap_marker=T, valid=valid)
     for o in objects:
         T_true = marker_poses(o.path.T_at(t), o.T_marker_model)
         T, valid = mocap_samples(t, T_true, np.ones(n, bool), rng, **kw)
-        trajs[o.body] = Trajectory(body=o.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
+        trajs[o.body] = Trajectory(body=o.body, t_mocap_s=t, T_mocap_marker=T, valid=valid)
     write_motive_csv(out / m.file, trajs, up_axis=m.up_axis, units=m.units, capture_rate_hz=m.rate_hz,
                      take_name=spec.name)
 

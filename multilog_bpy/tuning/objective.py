@@ -2,7 +2,7 @@
 same objects at their mocap poses, for a given camera pose ``T_mocap_cam`` and clock offset.
 
 Units and frames: mm, s; ``T_mocap_cam`` maps OpenCV camera-frame points into the mocap frame; object poses
-are ``T_mocap_obj = T_mocap_body(t_cam_s + clock_offset_s) @ T_marker_model``. Masks are bool images of the
+are ``T_mocap_obj = T_mocap_marker(t_cam_s + clock_offset_s) @ T_marker_model``. Masks are bool images of the
 raw (distorted) recording photos, so silhouettes are projected with the camera's distortion.
 
 :class:`CameraObjective` is what both the searches and the Blender add-on call: ``mean_iou(T_mocap_cam,
@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 class PoseTrack(Protocol):
     """Anything that gives a body's poses at mocap times, like :class:`multilog_bpy.mocap.Trajectory`."""
 
-    def sample(self, t_mocap_s, max_gap_s: float = 0.05): ...  # -> PoseSamples (T_mocap_body, valid, reasons)
+    def sample(self, t_mocap_s, max_gap_s: float = 0.05): ...  # -> PoseSamples (T_mocap_marker, valid, reasons)
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,7 +236,7 @@ class CameraObjective:
         for name, idx in self._by_object.items():
             obj = self.objects[name]
             s = obj.track.sample(self._t_cam[idx] + key, max_gap_s=self.max_gap_s)
-            T[idx] = np.asarray(s.T_mocap_body) @ obj.T_marker_model
+            T[idx] = np.asarray(s.T_mocap_marker) @ obj.T_marker_model
             valid[idx] = np.asarray(s.valid, dtype=bool)
         T.setflags(write=False)
         valid.setflags(write=False)

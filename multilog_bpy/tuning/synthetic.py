@@ -119,8 +119,8 @@ def make_problem(*, n_images: int = 8, ragged_px: float = 2.5, seed: int = 0, cl
         xy = np.asarray(starts[name]) + np.outer(t, vel[name])
         T_mocap_model = T_from_euler("xyz", np.stack([np.zeros_like(t), np.zeros_like(t), yaw_rate[name] * t], 1),
                                      np.concatenate([xy, np.full((len(t), 1), heights[name])], 1))
-        T_mocap_body = T_mocap_model @ invert_T(T_marker_model[name])
-        tracks[name] = Trajectory(name, t, T_mocap_body, np.ones(len(t), bool))
+        T_mocap_marker = T_mocap_model @ invert_T(T_marker_model[name])
+        tracks[name] = Trajectory(name, t, T_mocap_marker, np.ones(len(t), bool))
     depth = float(np.linalg.norm(T_mocap_cam[:3, 3])) * 0.6
     objects = {n: TrackedObject(n, prepare_mesh(meshes[n], camera, min_depth_mm=depth), tracks[n],
                                 T_marker_model[n]) for n in meshes}
@@ -129,7 +129,7 @@ def make_problem(*, n_images: int = 8, ragged_px: float = 2.5, seed: int = 0, cl
     for k in range(n_images):
         t_cam = 0.6 + k * (9.0 / max(n_images - 1, 1))
         for name in meshes:
-            T_mocap_model = tracks[name].sample([t_cam + clock_offset_s]).T_mocap_body[0] @ T_marker_model[name]
+            T_mocap_model = tracks[name].sample([t_cam + clock_offset_s]).T_mocap_marker[0] @ T_marker_model[name]
             true = _reference_silhouette(camera, meshes[name], T_cam_mocap @ T_mocap_model)
             if not true.any():
                 continue
@@ -151,9 +151,9 @@ def reprojection_error_px(problem: SyntheticProblem, T_mocap_cam: np.ndarray, cl
     for o in problem.observations:
         obj = problem.objects[o.object_name]
         v = problem.meshes[o.object_name].vertices_mm
-        T_true = obj.track.sample([o.t_cam_s + problem.clock_offset_s]).T_mocap_body[0] @ obj.T_marker_model
+        T_true = obj.track.sample([o.t_cam_s + problem.clock_offset_s]).T_mocap_marker[0] @ obj.T_marker_model
         off = clock_offset_s if annotation else problem.clock_offset_s
-        T_est = obj.track.sample([o.t_cam_s + off]).T_mocap_body[0] @ obj.T_marker_model
+        T_est = obj.track.sample([o.t_cam_s + off]).T_mocap_marker[0] @ obj.T_marker_model
         uv_true, _ = problem.camera.project_world(invert_T(problem.T_mocap_cam) @ T_true, v)
         uv_est, _ = problem.camera.project_world(invert_T(T_mocap_cam) @ T_est, v)
         errs.append(np.linalg.norm(uv_est - uv_true, axis=1))

@@ -3,7 +3,7 @@
 Masks live at ``masks/<camera>/<image stem>__<object name>.png`` (:func:`multilog_bpy.session.mask_path`);
 the image's ``t_cam_s`` comes from the camera's ``timestamps.csv``; the object's pose at
 ``t_mocap_s = t_cam_s + clock_offset_s`` from the session's mocap (``load_session_trajectories``), with
-``T_mocap_obj = T_mocap_body @ T_marker_model``. Every mask that cannot be used is dropped with a logged
+``T_mocap_obj = T_mocap_marker @ T_marker_model``. Every mask that cannot be used is dropped with a logged
 reason (and listed in the report).
 
 Over-fitting guard: whole images are held out of the fit (:func:`~.objective.split_holdout`); their IoU
@@ -179,7 +179,7 @@ def build_camera_objective(session: Session, calibration: Calibration, camera: s
             meshes[key] = read_ply(obj.mesh)
         mesh = meshes[key]
         times = np.array([o.t_cam_s for o in obs if o.object_name == name]) + cc.clock_offset_s
-        T = traj.sample(times, max_gap_s=session.mocap.max_gap_s).T_mocap_body @ obj.T_marker_model
+        T = traj.sample(times, max_gap_s=session.mocap.max_gap_s).T_mocap_marker @ obj.T_marker_model
         z = (T_cam_mocap @ T)[:, 2, 3]
         radius = float(np.linalg.norm(mesh.vertices_mm, axis=1).max()) if len(mesh.vertices_mm) else 0.0
         min_depth = max(float(np.nanmin(z)) - radius, 100.0)

@@ -193,7 +193,7 @@ def _pose_job(job: ImageJob, inp: SessionInput, cm: CameraModel, samples: dict, 
         if obj_samples is not None and not obj_samples.valid[k]:
             why = f"no valid mocap pose: {obj_samples.reasons[k]}"
         if why is None:
-            T_cam_obj = cm.T_cam_mocap @ obj_samples.T_mocap_body[k] @ o.T_marker_model
+            T_cam_obj = cm.T_cam_mocap @ obj_samples.T_mocap_marker[k] @ o.T_marker_model
             why = outside_reason(cm.cull, T_cam_obj, meshes[o.obj_id])
             if why is None:
                 job.poses[o.name] = T_cam_obj

@@ -42,7 +42,7 @@ def session_fingerprint(inp: SessionInput) -> dict:
     s = inp.session
     frames = [[c.name, r.path, r.t_cam_s] for c in s.cameras for r in s.images(c.name, "frames")]
     if inp.trajectories is not None:
-        mocap = {b: hashlib.sha256(np.nan_to_num(t.T_mocap_body).tobytes() + t.t_mocap_s.tobytes()
+        mocap = {b: hashlib.sha256(np.nan_to_num(t.T_mocap_marker).tobytes() + t.t_mocap_s.tobytes()
                                    + t.valid.tobytes()).hexdigest()[:16] for b, t in sorted(inp.trajectories.items())}
     else:
         mocap = [_file_sha(f) for f in s.mocap.files]
