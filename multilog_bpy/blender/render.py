@@ -1,36 +1,29 @@
 """Headless annotation renderer: Cycles Object Index + Depth passes -> visible/amodal masks and depth.
 
-The renderer takes plain data (``Camera``, ``Mesh``, per-image ``T_cam_obj``) and returns
+The renderer takes plain data (``Camera``, ``RenderObject``, per-image ``T_cam_obj``) and returns
 ``multilog_bpy.dataset.types.ImageRender``; it never reads a Session. One ``Renderer`` owns the bpy
 session of its process: it builds a private scene once (objects created once and moved, persistent data
 on) and renders many images without leaking.
 
-How an image is rendered (see docs/rendering.md for the reasoning and measurements):
+What to render is planned without bpy by :mod:`multilog_bpy.geometry.regions` (object boxes from the
+convex hulls, the visible pass's regions, where an object can be hidden, the strips leaving the image, the
+groups re-rendered together; tested in tests/test_geometry.py); this module executes the plans:
 
 - The Blender world is the output camera's OpenCV frame: the camera sits at the origin
   (``T_world_blendercam = diag(1, -1, -1, 1)``) and each object is placed at its ``T_cam_obj``.
-- Every object's box is computed analytically from its convex-hull vertices (pinhole projection; in raw
-  mode the pinhole box's outline is distorted with ``cv2.projectPoints``), plus a margin.
-- Regions, not frames. Visible pass: objects whose boxes overlap form clusters; each cluster is rendered
-  once over its union box (clipped to the image) with every object present, or box by box when the union
-  box would be mostly empty. The Blender camera frames the whole enlarged canvas (the same K with the
-  principal point shifted by the canvas corner) and a region is rendered with ``use_border`` +
-  ``use_crop_to_border``, so its pixel ``(i, j)`` is the full image's pixel ``(x0 + i, y0 + j)`` exactly
-  and costs only the region's pixels; changing the border costs ~0.8 ms a call, changing the camera
-  ~1.5 ms more, so the camera changes only with the image's K. Regions beyond the canvas (raw images' far
-  undistortion) get a *virtual camera* of their own (K shifted by the region's corner, resolution = the
-  region's size): the same pixels.
-- Visible masks come from the index pass (``pass_index = 1 + position in the object list``). Amodal
-  masks: an object is re-rendered without the others only where it can be hidden, i.e. over the box of
-  the pixels that the visible pass shows one of its possible hiders (objects not entirely behind it whose
-  hull polygons intersect its own), and over the strips of its box that leave the image, on the enlarged
-  canvas (``canvas_factor`` x the image, bop_toolkit's 3x). Everywhere else its amodal mask is its visible
-  mask. Objects whose boxes are pairwise disjoint are re-rendered together (one visibility change, ~2 ms
-  of Cycles scene update, instead of one each). This also gives the truncation-free ``px_count_all`` and
-  ``bbox_obj``.
-- Output: :meth:`Renderer.render_packed` gives the compact form of ``dataset.types`` (mask crops over the
-  objects' boxes, depth crops = the rendered regions), built without full-size arrays; render workers send
-  it, :meth:`Renderer.render` unpacks it.
+- The Blender camera frames the whole enlarged canvas (the same K with the principal point shifted by the
+  canvas corner) and a region is rendered with ``use_border`` + ``use_crop_to_border``, so its pixel
+  ``(i, j)`` is the full image's pixel ``(x0 + i, y0 + j)`` exactly and costs only the region's pixels; the
+  camera changes only with the image's K (a border change is cheaper than a camera change:
+  benchmarks/annotate_throughput.py). Regions beyond the canvas (raw images' far undistortion) get a
+  *virtual camera* of their own (K shifted by the region's corner, resolution = the region's size): the same
+  pixels.
+- Visible masks come from the index pass (``pass_index = 1 + position in the object list``). An object's
+  amodal mask is its visible mask plus what it shows alone over the plan's re-render rects: the box of the
+  pixels where the visible pass shows one of its possible hiders, and the strips of its box that leave the
+  image. This also gives the truncation-free ``px_count_all`` and ``bbox_obj``.
+- Output: :meth:`Renderer.render_packed` builds the ImageRender from crops only (mask crops over the
+  objects' boxes, depth crops = the rendered regions), never a full-size array; render workers send it.
 - Depth: Cycles' Depth pass is planar (z along the optical axis), metres -> mm, 0 for background.
 - Sampling: 1 sample, box filter of width 0.01 px, so every pixel is sampled at its centre: the result is
   deterministic and independent of the thread count, the region split and the worker split.
@@ -84,9 +77,9 @@ MIN_REGION_PX = 8
 BACKGROUND_DEPTH_M = 1e9
 """Depth values at or above this (Cycles writes 1e10 for background) mean 'no surface'."""
 RENDER_COST_PX = 8000
-"""The fixed cost of one more render call (~1.5 ms: border change, Cycles session update, EXR write and
-read) in rendered pixels (~0.2 us each for background, ~0.5 us for a surface, on one core of the 2-core
-development machine): used to choose between one union region and several box regions."""
+"""The fixed cost of one more render call (border change, Cycles session update, EXR write and read) in
+rendered pixels (measured by benchmarks/annotate_throughput.py): used to choose between one union region and
+several box regions (:func:`multilog_bpy.geometry.regions.plan_visible`)."""
 _EMPTY = np.zeros((0, 0), bool)
 _EMPTY.flags.writeable = False
 
@@ -257,7 +250,7 @@ class Renderer:
     def _set_frame(self, pinhole: Camera, frame) -> None:
         """Make the Blender camera render the region ``frame = (x0, y0, x1, y1)`` of ``pinhole``'s image
         (a virtual camera: K with the principal point shifted by the corner, resolution = the frame's size).
-        Unchanged frames cost nothing; a change costs a camera update in Cycles (~1.5 ms)."""
+        Unchanged frames cost nothing; a change costs a camera update in Cycles."""
         key = (pinhole.K.tobytes(), pinhole.width, pinhole.height, tuple(frame))
         if key == self._frame_key:
             return
@@ -289,7 +282,7 @@ class Renderer:
         """Render ``box = (x0, y0, x1, y1)`` (half open, pinhole px; may leave the image).
 
         Inside the enlarged canvas the camera frames the whole canvas and only the box is rendered
-        (``use_border`` + ``use_crop_to_border``: changing the border is ~1.5 ms cheaper per call than
+        (``use_border`` + ``use_crop_to_border``: changing the border is cheaper per call than
         changing the camera); a box beyond the canvas (raw images' far undistortion) gets a virtual camera
         of its own. Both give the same pixels (tests/test_render.py).
 
