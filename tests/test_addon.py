@@ -64,6 +64,10 @@ def test_operators_headless(addon, tiny_session, tmp_path):
     write_calibration(cal_path, start)
 
     s = bpy.context.scene.multilog
+    from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_METHOD  # the CLI's choices, defined once
+
+    for prop, ch in (("layout", LAYOUT), ("image_model", IMAGE_MODEL), ("tune_method", TUNE_METHOD)):
+        assert tuple(s.bl_rna.properties[prop].enum_items.keys()) == ch.values and getattr(s, prop) == ch.default
     s.session_path = str(tiny_session)
     s.calibration_path = str(cal_path)
     s.tuned_path = str(tmp_path / "tuned.json")

@@ -396,3 +396,45 @@ def test_cocoeval_of_the_ground_truth_against_itself_is_perfect(ds):
             ev.accumulate()
             ev.summarize()
         assert ev.stats[0] == pytest.approx(1.0), (iou_type, ev.stats)
+
+
+def test_progress_through_the_callback_and_the_cli_json_lines(scen, tmp_path, capsys):
+    """Progress is structured: ``Progress(done, total)`` to a callback, and ``--progress-json`` lines that
+    the add-on parses (no scraping of tqdm's text)."""
+    from multilog_bpy.commands.annotate import parse_progress
+    from multilog_bpy.dataset.annotate import Progress
+
+    seen: list = []
+    annotate([SessionInput(scen.session, scen.calibration)], tmp_path / "p", scen.backend(), AnnotateOptions(**QUIET),
+             progress=seen.append)
+    assert seen[0] == Progress(0, 12) and seen[-1] == Progress(12, 12)
+    assert [p.done for p in seen] == sorted({p.done for p in seen})  # each count once, increasing
+    again: list = []
+    annotate([SessionInput(scen.session, scen.calibration)], tmp_path / "p", scen.backend(), AnnotateOptions(**QUIET),
+             progress=again.append)
+    assert again == [Progress(0, 12), Progress(12, 12)]  # a finished folder: all found done at once
+    rc = cli_main(["annotate", str(scen.session.root), "--calibration", str(scen.calibration_path), "--out",
+                   str(tmp_path / "cli"), "--renderer", "numpy", "--no-progress", "--progress-json"])
+    assert rc == 0
+    got = [p for p in map(parse_progress, capsys.readouterr().out.splitlines()) if p is not None]
+    assert got[0] == {"stage": "annotate", "done": 0, "total": 12} and got[-1]["done"] == 12
+    assert parse_progress("annotate:  50%|#####     | 6/12") is None  # tqdm's text is not read
+
+
+def test_backends_implement_the_protocol_and_choices_are_shared():
+    from multilog_bpy.choices import DEPTH, IMAGE_MODEL, LAYOUT, RGB_FORMAT
+    from multilog_bpy.cli import build_parser
+    from multilog_bpy.dataset.raster import RasterBackend
+    from multilog_bpy.dataset.types import RenderBackend
+
+    assert isinstance(RasterBackend([]), RenderBackend)
+    assert not isinstance(object(), RenderBackend)
+    sub = next(a for a in build_parser()._actions if a.dest == "command" or getattr(a, "choices", None)
+               and "annotate" in (a.choices or {}))
+    ann = sub.choices["annotate"]
+    by_dest = {a.dest: a for a in ann._actions}
+    for dest, ch in (("layout", LAYOUT), ("depth", DEPTH), ("image_model", IMAGE_MODEL), ("rgb_format", RGB_FORMAT)):
+        assert tuple(by_dest[dest].choices) == ch.values and by_dest[dest].default == ch.default
+        assert getattr(AnnotateOptions(), dest) == ch.default
+    with pytest.raises(InputError, match="snap, camera"):
+        AnnotateOptions(layout="grid")

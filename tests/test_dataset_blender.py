@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("bpy")
 
 from multilog_bpy.blender.annotate_hook import blender_backend  # noqa: E402
+from multilog_bpy.dataset.types import RenderBackend  # noqa: E402
 from multilog_bpy.dataset.annotate import annotation_objects  # noqa: E402
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
@@ -46,6 +47,7 @@ def test_blender_render_workers_give_the_same_dataset(tmp_path):
     outs = []
     for w in (1, 2):
         backend = blender_backend(annotation_objects(inp), render_workers=w)
+        assert isinstance(backend, RenderBackend) and backend.name == "blender-cycles" and backend.accepts_distorted
         try:
             annotate(inp, tmp_path / f"w{w}", backend, AnnotateOptions(progress=False))
         finally:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry.boxes import mask_bbox, mask_extent
 from .types import InstanceRender, MaskCrop, as_mask_crop
 
 NO_BOX = [-1, -1, -1, -1]
@@ -41,10 +42,11 @@ def bbox_from_mask(mask: np.ndarray, offset_xy: tuple[int, int] = (0, 0)) -> lis
     ``offset_xy`` is the image coordinate of ``mask[0, 0]`` (e.g. ``(-W, -H)`` for a 3x canvas whose
     centre tile is the image), so that boxes on an enlarged canvas come out in image coordinates.
     """
-    ys, xs = np.nonzero(mask)
-    if xs.size == 0:
+    e = mask_extent(np.asarray(mask))
+    if e is None:
         return list(NO_BOX)
-    return calc_2d_bbox(xs + int(offset_xy[0]), ys + int(offset_xy[1]))
+    x0, y0 = e[0] + int(offset_xy[0]), e[1] + int(offset_xy[1])
+    return [x0, y0, e[2] - e[0], e[3] - e[1]]
 
 
 def coco_bbox_from_mask(mask) -> list[int]:
@@ -52,19 +54,13 @@ def coco_bbox_from_mask(mask) -> list[int]:
     ``pycoco_utils.bbox_from_binary_mask``: ``[x_min, y_min, x_max - x_min + 1, y_max - y_min + 1]``;
     ``NO_BOX`` if empty."""
     x0, y0 = (mask.x, mask.y) if isinstance(mask, MaskCrop) else (0, 0)
-    m = mask.data if isinstance(mask, MaskCrop) else mask
-    rows = np.flatnonzero(m.any(axis=1))
-    cols = np.flatnonzero(m.any(axis=0))
-    if rows.size == 0:
-        return list(NO_BOX)
-    return [int(cols[0]) + x0, int(rows[0]) + y0, int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
+    return list(mask_bbox(mask.data if isinstance(mask, MaskCrop) else mask, x0, y0))
 
 
 def inclusive_bbox_from_mask(mask: np.ndarray, offset_xy: tuple[int, int] = (0, 0)) -> tuple:
     """The :class:`InstanceRender` box convention: ``(x_min, y_min, x_max - x_min + 1, y_max - y_min + 1)``
     of the true pixels of ``mask`` (offset as in :func:`bbox_from_mask`); (-1, -1, -1, -1) if empty."""
-    b = bbox_from_mask(mask, offset_xy)
-    return tuple(NO_BOX) if b == NO_BOX else (b[0], b[1], b[2] + 1, b[3] + 1)
+    return mask_bbox(np.asarray(mask), *offset_xy)
 
 
 def bop_bbox_from_inclusive(bbox) -> list[int]:

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import FormatError, InputError
+from ..geometry.boxes import union_box
 from ..transforms import invert_T
 from .silhouette import Projector, Rect, SilhouetteMesh, project_triangles, rasterize_triangles, triangles_bbox
 
@@ -128,12 +129,6 @@ def fill_enclosed_holes(mask: np.ndarray) -> np.ndarray:
     m[1:-1, 1:-1] = mask
     cv2.floodFill(m, None, (0, 0), 2)
     return m[1:-1, 1:-1] != 2
-
-
-def _union(a: Rect, b: Rect | None) -> Rect:
-    if b is None:
-        return a
-    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
 class CameraObjective:
@@ -278,7 +273,7 @@ class CameraObjective:
                 bb = (max(bb[0], 0), max(bb[1], 0), min(bb[2], W), min(bb[3], H))
                 if bb[0] >= bb[2] or bb[1] >= bb[3]:
                     bb = None
-            region = _union(obs.rect if rect is None else rect, bb)
+            region = union_box(obs.rect if rect is None else rect, bb)
         sil = rasterize_triangles(tri, region)
         if self.fill_holes and sil.any():
             sil = fill_enclosed_holes(sil)
