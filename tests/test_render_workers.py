@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -132,21 +134,23 @@ def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
         assert x.mask_visib.sum() > 100
 
 
-def _shm_render_dirs():
-    import glob
+def test_worker_errors_reach_the_caller_and_early_stop_cleans_up(monkeypatch):
     import tempfile
 
-    return set(glob.glob("/dev/shm/multilog_render_*")) | set(glob.glob(f"{tempfile.gettempdir()}/multilog_render_*"))
-
-
-def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
-    from multilog_bpy.dataset.types import RenderObject
+    from multilog_bpy.blender import workers
     from multilog_bpy.blender.workers import render_jobs
-    from multilog_bpy.dataset.types import RenderJob
+    from multilog_bpy.dataset.types import RenderJob, RenderObject
     from multilog_bpy.errors import MultilogError
 
+    made = []  # the pass folders this process's render_jobs makes (/dev/shm is shared with other processes)
+    real_mkdtemp = tempfile.mkdtemp
+
+    def mkdtemp(*args, **kwargs):
+        made.append(real_mkdtemp(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(workers.tempfile, "mkdtemp", mkdtemp)
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
-    before = _shm_render_dirs()
     jobs = _jobs()
     bad = jobs[:3] + [RenderJob(key="bad", camera=CAM, T_cam_obj={"nope": np.eye(4)})] + jobs[3:]
     got = []
@@ -158,7 +162,7 @@ def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
     gen = render_jobs(objs, jobs, workers=2, threads=1, progress=False)
     assert next(gen)[0] == ("img", 0)
     gen.close()
-    assert _shm_render_dirs() == before
+    assert len(made) == 4 and not any(os.path.exists(d) for d in made)
 
 
 def test_default_render_workers_is_one_per_cpu(monkeypatch):

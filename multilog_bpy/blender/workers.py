@@ -28,6 +28,7 @@ import sys
 import tempfile
 import threading
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Iterable, Iterator, Sequence
 
 from ..dataset.types import ImageRender, RenderJob, RenderObject
@@ -78,6 +79,17 @@ def worker_cpu_sets(workers: int) -> list:
     return sets
 
 
+@dataclass(frozen=True)
+class WorkerMessage:
+    """What a render worker sends through its pipe: ``kind`` 'ok' (``key`` and ``render``), 'error' (a
+    MultilogError's text in ``detail``), 'crash' (a traceback in ``detail``); 'eof' marks a closed pipe."""
+
+    kind: str
+    key: object = None
+    render: ImageRender | None = None
+    detail: str = ""
+
+
 def _worker_main(conn, objects, jobs, renderer_kwargs, method="regions", cpus=None) -> None:  # pragma: no cover
     if cpus:
         # before bpy is imported: TBB sizes its thread pool from the affinity mask, so a worker pinned to its
@@ -95,13 +107,13 @@ def _worker_main(conn, objects, jobs, renderer_kwargs, method="regions", cpus=No
                     result = renderer.render_packed(job.camera, job.T_cam_obj)
                 else:
                     result = renderer.render_naive(job.camera, job.T_cam_obj).compact()
-                conn.send(("ok", job.key, result))
+                conn.send(WorkerMessage("ok", job.key, result))
     except MultilogError as exc:
-        conn.send(("error", type(exc).__name__, str(exc)))
-    except BaseException as exc:  # report, then die
+        conn.send(WorkerMessage("error", detail=str(exc)))
+    except BaseException:  # report, then die
         import traceback
 
-        conn.send(("crash", type(exc).__name__, traceback.format_exc()))
+        conn.send(WorkerMessage("crash", detail=traceback.format_exc()))
     finally:
         conn.close()
 
@@ -134,19 +146,19 @@ READ_AHEAD = 4
 
 
 def _drain(conn, q: "queue.Queue", stop: threading.Event) -> None:
-    """Receive a worker's messages into ``q`` until it closes its end (then ``("eof",)``) or ``stop``."""
+    """Receive a worker's messages into ``q`` until it closes its end (then an 'eof' message) or ``stop``."""
     while not stop.is_set():
         try:
             msg = conn.recv()
         except (EOFError, OSError):
-            msg = ("eof",)
+            msg = WorkerMessage("eof")
         while not stop.is_set():
             try:
                 q.put(msg, timeout=0.1)
                 break
             except queue.Full:
                 continue
-        if msg[0] in ("eof", "error", "crash"):
+        if msg.kind in ("eof", "error", "crash"):
             return
 
 
@@ -224,16 +236,16 @@ def _start_workers(ctx, objects, jobs: list, workers: int, kwargs: dict, method:
             procs.append(p)
 
 
-def _result(msg: tuple, w: int, proc) -> tuple[object, ImageRender]:
+def _result(msg: WorkerMessage, w: int, proc) -> tuple[object, ImageRender]:
     """``(key, ImageRender)`` of a worker's message; its errors raised here."""
-    if msg[0] == "eof":
+    if msg.kind == "eof":
         proc.join(timeout=5)
         raise MultilogError(f"render worker {w} died (exit code {proc.exitcode})")
-    if msg[0] == "error":
-        raise MultilogError(msg[2])
-    if msg[0] == "crash":
-        raise RuntimeError(f"render worker {w} crashed:\n{msg[2]}")
-    return msg[1], msg[2]
+    if msg.kind == "error":
+        raise MultilogError(msg.detail)
+    if msg.kind == "crash":
+        raise RuntimeError(f"render worker {w} crashed:\n{msg.detail}")
+    return msg.key, msg.render
 
 
 def _render_in_workers(objects, jobs: list, workers: int, kwargs: dict, method: str):
