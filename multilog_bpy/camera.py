@@ -13,6 +13,7 @@ to Blender's shift around ``((W - 1) / 2, (H - 1) / 2)``; ``fx != fy`` goes thro
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -93,7 +94,8 @@ class Camera:
 
     def with_(self, **changes) -> "Camera":
         """A copy with some fields replaced."""
-        values = dict(name=self.name, width=self.width, height=self.height, K=self.K, dist=self.dist)
+        values: dict[str, Any] = dict(name=self.name, width=self.width, height=self.height, K=self.K,
+                                      dist=self.dist)
         values.update(changes)
         return Camera(**values)
 
@@ -143,7 +145,7 @@ class Camera:
 
         Returns ``map_x, map_y: (H_p, W_p) float32``: for each pinhole pixel, where to sample this image.
         """
-        return cv2.initUndistortRectifyMap(self.K, self.dist, None, pinhole.K, pinhole.size, cv2.CV_32FC1)
+        return cv2.initUndistortRectifyMap(self.K, self.dist, np.eye(3), pinhole.K, pinhole.size, cv2.CV_32FC1)
 
     def distort_maps(self, pinhole: "Camera") -> tuple[np.ndarray, np.ndarray]:
         """Maps for ``cv2.remap`` from the ``pinhole`` image back onto this (distorted) image.
@@ -153,7 +155,7 @@ class Camera:
         """
         u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
         pts = np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2)
-        und = cv2.undistortPointsIter(pts, self.K, self.dist, None, pinhole.K,
+        und = cv2.undistortPointsIter(pts, self.K, self.dist, np.eye(3), pinhole.K,
                                       (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-6))
         und = und.reshape(self.height, self.width, 2).astype(np.float32)
         return und[..., 0].copy(), und[..., 1].copy()

@@ -74,6 +74,13 @@ class Mesh:
                 "size_z": float(size[2])}
 
 
+# A PLY element: (name, count, properties); a property is (name, numpy type) or (name, ("list", count
+# type, item type)).
+_PlyProp = tuple[str, "str | tuple[str, str, str]"]
+_PlyElement = tuple[str, int, list[_PlyProp]]
+_PlyValues = dict[str, dict[str, "np.ndarray | list"]]
+
+
 def read_ply(path: str | Path) -> Mesh:
     """Read a PLY file (ascii, binary_little_endian or binary_big_endian).
 
@@ -86,10 +93,32 @@ def read_ply(path: str | Path) -> Mesh:
     if not data.startswith(b"ply") or end < 0:
         raise FormatError("not a PLY file (missing 'ply' magic or 'end_header')", path)
     nl = data.find(b"\n", end)
-    header = data[:end].decode("ascii", "replace").splitlines()
+    fmt, elements = _ply_header(data[:end].decode("ascii", "replace").splitlines(), path)
     body = data[nl + 1:]
+    try:
+        if fmt == "ascii":
+            values = _ply_ascii_body(body, elements)
+        else:
+            values = _ply_binary_body(body, elements, "<" if fmt == "binary_little_endian" else ">")
+    except (ValueError, IndexError) as exc:
+        raise FormatError(f"truncated or malformed PLY body ({exc})", path) from None
+    if "vertex" not in values or not all(k in values["vertex"] for k in "xyz"):
+        raise FormatError("no vertex element with x, y, z", path)
+    vx = values["vertex"]
+    vertices = np.stack([np.asarray(vx[k], dtype=np.float64) for k in "xyz"], -1)
+    colors = None
+    if all(k in vx for k in ("red", "green", "blue")):
+        colors = np.stack([np.asarray(vx[k]) for k in ("red", "green", "blue")], -1).astype(np.uint8)
+    faces = _ply_triangles(values.get("face", {}))
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise FormatError("faces index vertices that do not exist", path)
+    return Mesh(vertices, faces, colors)
+
+
+def _ply_header(header: list[str], path: Path) -> tuple[str, list[_PlyElement]]:
+    """The body format and the elements of a PLY header (its lines before ``end_header``)."""
     fmt = None
-    elements: list[tuple[str, int, list]] = []
+    elements: list[_PlyElement] = []
     for line_no, line in enumerate(header, 1):
         tok = line.split()
         if not tok or tok[0] in ("ply", "comment", "obj_info"):
@@ -109,82 +138,78 @@ def read_ply(path: str | Path) -> Mesh:
                 if tok[1] not in _PLY_TYPES:
                     raise FormatError(f"unknown property type {tok[1]!r}", path, row=line_no)
                 elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+    if fmt is None or fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise FormatError(f"unsupported PLY format {fmt!r}", path)
-    values: dict[str, dict[str, np.ndarray | list]] = {}
-    try:
-        if fmt == "ascii":
-            tokens = body.split()
-            pos = 0
-            for name, count, props in elements:
-                if all(not isinstance(t, tuple) for _, t in props):
-                    n = len(props)
-                    arr = np.array(tokens[pos:pos + n * count], dtype=np.float64).reshape(count, n)
-                    pos += n * count
-                    values[name] = {p: arr[:, i] for i, (p, _) in enumerate(props)}
-                else:
-                    cols: dict[str, list] = {p: [] for p, _ in props}
-                    for _ in range(count):
-                        for p, t in props:
-                            if isinstance(t, tuple):
-                                k = int(tokens[pos])
-                                cols[p].append([int(x) for x in tokens[pos + 1:pos + 1 + k]])
-                                pos += 1 + k
-                            else:
-                                cols[p].append(float(tokens[pos]))
-                                pos += 1
-                    values[name] = cols
+    return fmt, elements
+
+
+def _ply_ascii_body(body: bytes, elements: list[_PlyElement]) -> _PlyValues:
+    """The columns of each element of an ASCII PLY body."""
+    values: _PlyValues = {}
+    tokens = body.split()
+    pos = 0
+    for name, count, props in elements:
+        if all(not isinstance(t, tuple) for _, t in props):
+            n = len(props)
+            arr = np.array(tokens[pos:pos + n * count], dtype=np.float64).reshape(count, n)
+            pos += n * count
+            values[name] = {p: arr[:, i] for i, (p, _) in enumerate(props)}
         else:
-            order = "<" if fmt == "binary_little_endian" else ">"
-            pos = 0
-            for name, count, props in elements:
-                if all(not isinstance(t, tuple) for _, t in props):
-                    dt = np.dtype([(p, order + t) for p, t in props])
-                    arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
-                    pos += dt.itemsize * count
-                    values[name] = {p: arr[p] for p, _ in props}
-                else:
-                    values[name] = _read_binary_lists(body, pos, count, props, order)
-                    pos = values[name].pop("__end__")
-    except (ValueError, IndexError) as exc:
-        raise FormatError(f"truncated or malformed PLY body ({exc})", path) from None
-    if "vertex" not in values or not all(k in values["vertex"] for k in "xyz"):
-        raise FormatError("no vertex element with x, y, z", path)
-    vx = values["vertex"]
-    vertices = np.stack([np.asarray(vx[k], dtype=np.float64) for k in "xyz"], -1)
-    colors = None
-    if all(k in vx for k in ("red", "green", "blue")):
-        colors = np.stack([np.asarray(vx[k]) for k in ("red", "green", "blue")], -1).astype(np.uint8)
-    tris: list = []
-    face = values.get("face", {})
+            cols: dict[str, list] = {p: [] for p, _ in props}
+            for _ in range(count):
+                for p, t in props:
+                    if isinstance(t, tuple):
+                        k = int(tokens[pos])
+                        cols[p].append([int(x) for x in tokens[pos + 1:pos + 1 + k]])
+                        pos += 1 + k
+                    else:
+                        cols[p].append(float(tokens[pos]))
+                        pos += 1
+            values[name] = {p: c for p, c in cols.items()}
+    return values
+
+
+def _ply_binary_body(body: bytes, elements: list[_PlyElement], order: str) -> _PlyValues:
+    """The columns of each element of a binary PLY body (``order``: ``<`` little, ``>`` big endian)."""
+    values: _PlyValues = {}
+    pos = 0
+    for name, count, props in elements:
+        if all(not isinstance(t, tuple) for _, t in props):
+            dt = np.dtype([(p, order + t) for p, t in props if isinstance(t, str)])
+            arr = np.frombuffer(body, dtype=dt, count=count, offset=pos)
+            pos += dt.itemsize * count
+            values[name] = {p: arr[p] for p, _ in props}
+        else:
+            values[name], pos = _read_binary_lists(body, pos, count, props, order)
+    return values
+
+
+def _ply_triangles(face: dict[str, np.ndarray | list]) -> np.ndarray:
+    """(M, 3) int64 triangles of a PLY face element (polygons fan-triangulated; none without faces)."""
     idx = face.get("vertex_indices", face.get("vertex_index"))
-    if idx is not None:
-        if isinstance(idx, np.ndarray):
-            tris = idx
-        else:
-            out = []
-            for poly in idx:
-                for k in range(1, len(poly) - 1):
-                    out.append((poly[0], poly[k], poly[k + 1]))
-            tris = out
-    faces = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise FormatError("faces index vertices that do not exist", path)
-    return Mesh(vertices, faces, colors)
+    tris: np.ndarray | list = []
+    if isinstance(idx, np.ndarray):
+        tris = idx
+    elif idx is not None:
+        tris = [(poly[0], poly[k], poly[k + 1]) for poly in idx for k in range(1, len(poly) - 1)]
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
 
 
-def _read_binary_lists(body: bytes, pos: int, count: int, props, order: str) -> dict:
+def _read_binary_lists(body: bytes, pos: int, count: int, props: list[_PlyProp],
+                       order: str) -> tuple[dict[str, np.ndarray | list], int]:
+    """The columns of one binary element that has list properties, and the body position after it."""
     # Fast path: one list property of constant length 3 (triangles), possibly with scalar props.
-    cols: dict = {p: [] for p, _ in props}
-    if len(props) == 1 and isinstance(props[0][1], tuple):
-        p, (_, ct, it) = props[0]
+    cols: dict[str, list] = {p: [] for p, _ in props}
+    p0, t0 = props[0] if props else ("", "")
+    if len(props) == 1 and isinstance(t0, tuple):
+        _, ct, it = t0
         cdt, idt = np.dtype(order + ct), np.dtype(order + it)
         if count:
             k = int(np.frombuffer(body, cdt, 1, pos)[0])
             rec = np.dtype([("n", cdt), ("i", idt, (k,))])
             arr = np.frombuffer(body, rec, count, pos)
             if np.all(arr["n"] == k):
-                return {p: arr["i"].astype(np.int64), "__end__": pos + rec.itemsize * count}
+                return {p0: arr["i"].astype(np.int64)}, pos + rec.itemsize * count
     for _ in range(count):
         for p, t in props:
             if isinstance(t, tuple):
@@ -197,28 +222,27 @@ def _read_binary_lists(body: bytes, pos: int, count: int, props, order: str) -> 
                 dt = np.dtype(order + t)
                 cols[p].append(np.frombuffer(body, dt, 1, pos)[0])
                 pos += dt.itemsize
-    cols["__end__"] = pos
-    return cols
+    return {p: c for p, c in cols.items()}, pos
 
 
 def write_ply(path: str | Path, mesh: Mesh, *, binary: bool = True) -> None:
     """Write ``mesh`` as PLY (binary little endian by default), atomically, deterministic bytes."""
     v = mesh.vertices_mm
-    has_color = mesh.colors is not None
+    colors = mesh.colors
     head = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0", "comment units mm",
             f"element vertex {len(v)}", "property float x", "property float y", "property float z"]
-    if has_color:
+    if colors is not None:
         head += ["property uchar red", "property uchar green", "property uchar blue"]
     head += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header"]
     header = ("\n".join(head) + "\n").encode("ascii")
     if binary:
         fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-        if has_color:
+        if colors is not None:
             fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
         varr = np.zeros(len(v), dtype=fields)
         varr["x"], varr["y"], varr["z"] = v[:, 0], v[:, 1], v[:, 2]
-        if has_color:
-            varr["red"], varr["green"], varr["blue"] = mesh.colors.T
+        if colors is not None:
+            varr["red"], varr["green"], varr["blue"] = colors.T
         farr = np.zeros(len(mesh.faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
         farr["n"] = 3
         farr["i"] = mesh.faces
@@ -227,8 +251,8 @@ def write_ply(path: str | Path, mesh: Mesh, *, binary: bool = True) -> None:
         lines = []
         for i, p in enumerate(v):
             s = f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f}"
-            if has_color:
-                s += " " + " ".join(str(int(c)) for c in mesh.colors[i])
+            if colors is not None:
+                s += " " + " ".join(str(int(c)) for c in colors[i])
             lines.append(s)
         lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]
         payload = header + ("\n".join(lines) + "\n").encode("ascii")

@@ -120,7 +120,8 @@ def merge_scenes(scene_docs: list[tuple[int, str, dict]], description: str, cats
         a document whose image ids and annotation ids are 1, 2, ... and whose ``file_name`` are
         relative to the merged file's folder; images keep ``scene_id`` and ``im_id``.
     """
-    images, anns = [], []
+    images: list[dict] = []
+    anns: list[dict] = []
     for scene_id, rel, doc in scene_docs:
         id_map = {}
         for im in sorted(doc["images"], key=lambda d: d["id"]):

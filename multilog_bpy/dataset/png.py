@@ -304,7 +304,7 @@ def encode_band_png(band: np.ndarray, r0: int, height: int) -> bytes:
         src = band.astype(">u2", copy=False) if bpp == 2 else band
         raw[:, 1:] = np.ascontiguousarray(src).view(np.uint8).reshape(r1 - r0, W * bpp)
         segments.append(_deflate_segment(raw))
-        adler = zlib.adler32(raw, adler)
+        adler = zlib.adler32(raw.data, adler)
     segments += _zero_rows(H - r1, row_bytes)
     adler = _adler_zeros(adler, (H - r1) * row_bytes)
     return _png(W, H, 8 * bpp, segments, adler)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -113,12 +114,20 @@ def rasterize(camera: Camera, objects: dict[str, RasterObject], T_cam_obj_by_ins
     return ImageRender(camera=camera.name, width=W, height=H, depth_mm=depth, instances=tuple(instances))
 
 
-def make_render_fn(objects: dict[str, RasterObject], **kwargs):
+class RasterRenderFn:
     """A ``render_fn(camera_name, T_cam_obj_by_instance, image_model) -> ImageRender`` for
     :func:`multilog_bpy.dataset.annotate.annotate`, backed by :func:`rasterize`."""
 
-    def render_fn(camera_name: str, T_cam_obj_by_instance: dict, image_model: Camera) -> ImageRender:
-        return rasterize(image_model.with_(name=camera_name), objects, T_cam_obj_by_instance, **kwargs)
+    renderer_name = "numpy-raster"
 
-    render_fn.renderer_name = "numpy-raster"
-    return render_fn
+    def __init__(self, objects: dict[str, RasterObject], **kwargs: Any):
+        self.objects = objects
+        self.kwargs = kwargs
+
+    def __call__(self, camera_name: str, T_cam_obj_by_instance: dict, image_model: Camera) -> ImageRender:
+        return rasterize(image_model.with_(name=camera_name), self.objects, T_cam_obj_by_instance, **self.kwargs)
+
+
+def make_render_fn(objects: dict[str, RasterObject], **kwargs: Any) -> RasterRenderFn:
+    """The :class:`RasterRenderFn` of ``objects`` (``kwargs`` go to :func:`rasterize`)."""
+    return RasterRenderFn(objects, **kwargs)

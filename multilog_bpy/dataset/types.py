@@ -2,7 +2,7 @@
 
 The renderer (``multilog_bpy.blender``) produces one :class:`ImageRender` per output image; the
 dataset writer (``multilog_bpy.dataset``) turns it, the source photo and its provenance into BOP and
-COCO files. Frames and units follow docs/CONVENTIONS: millimetres, OpenCV camera frame.
+COCO files. Frames and units follow docs/conventions.md: millimetres, OpenCV camera frame.
 """
 
 from __future__ import annotations
@@ -152,7 +152,8 @@ class ImageRender:
         self.width = int(width)
         self.height = int(height)
         self.instances = tuple(instances)
-        self._depth_full = None
+        self._depth_full: np.ndarray | None = None
+        self.depth_crops: list[tuple[int, int, np.ndarray]] | None
         if depth_mm is None:
             self.depth_crops = None
         elif isinstance(depth_mm, (list, tuple)):
@@ -174,7 +175,7 @@ class ImageRender:
         return self._depth_full
 
     def _depth_dtype(self):
-        return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops))
+        return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops or ()))
 
     def depth_band(self) -> tuple[int, np.ndarray] | None:
         """``(r0, band)``: the depth's rows ``[r0, r0 + len(band))`` as an (n, W) array (float32 for our
@@ -231,13 +232,18 @@ def pack_image_render(r: ImageRender) -> tuple:
     insts = [(i.obj_name, i.obj_id, i.T_cam_obj, crop(i.mask_crop), crop(i.visib_crop), i.px_count_all,
               tuple(i.bbox_obj)) for i in r.instances]
     depth = None if r.depth_crops is None else \
-        ([crop_nonzero(r.depth_mm)] if r._depth_full is not None else list(r.depth_crops))
+        ([crop_nonzero(r._depth_full)] if r._depth_full is not None else list(r.depth_crops))
     return (r.camera, r.width, r.height, depth, insts)
 
 
 def unpack_image_render(p: tuple) -> ImageRender:
     """The ImageRender of a compact form (it holds the crops: no full-size array is made here)."""
     camera, W, H, depth, insts = p
+
+    def crop(c: tuple[int, int, np.ndarray]) -> MaskCrop:
+        x, y, data = c
+        return MaskCrop(x, y, data, H, W)
+
     return ImageRender(camera=camera, width=W, height=H, depth_mm=None if depth is None else list(depth),
-                       instances=tuple(InstanceRender(a, b, T, MaskCrop(*m, H, W), MaskCrop(*mv, H, W), c, bb)
+                       instances=tuple(InstanceRender(a, b, T, crop(m), crop(mv), c, bb)
                                        for a, b, T, m, mv, c, bb in insts))

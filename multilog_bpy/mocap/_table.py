@@ -83,7 +83,7 @@ def parse_numeric_rows(lines: Sequence[str], first_row: int, n_cols: int, usecol
 def _parse_fast(lines: Sequence[str], n_cols: int, delimiter: str) -> np.ndarray | None:
     """All rows through NumPy's C parser; None (-> slow path) on anything unusual."""
     want = n_cols - 1
-    fixed = []
+    fixed: list[str] = []
     append = fixed.append
     for line in lines:
         if delimiter != ",":

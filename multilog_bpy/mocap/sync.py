@@ -65,7 +65,7 @@ def group_snaps(times_by_camera: dict[str, np.ndarray], tolerance_s: float | Non
     tol = default_tolerance_s(times_by_camera) if tolerance_s is None else float(tolerance_s)
     if not np.isfinite(tol) or tol < 0:
         raise InputError(f"snap tolerance must be >= 0 s, got {tolerance_s!r}")
-    events = []
+    events: list[tuple[float, str, int]] = []
     for cam in sorted(times_by_camera):
         t = np.asarray(times_by_camera[cam], dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(t)):
@@ -73,16 +73,16 @@ def group_snaps(times_by_camera: dict[str, np.ndarray], tolerance_s: float | Non
         events.extend((float(x), cam, i) for i, x in enumerate(t))
     events.sort(key=lambda e: (e[0], e[1], e[2]))
     groups: list[dict] = []
-    anchor = None
-    for t, cam, i in events:
-        if groups and t - anchor <= tol + 1e-12 and cam not in groups[-1]:
-            groups[-1][cam] = (i, t)
+    anchor = 0.0  # the open snap's first image time (read only once a snap is open)
+    for t_s, cam, i in events:
+        if groups and t_s - anchor <= tol + 1e-12 and cam not in groups[-1]:
+            groups[-1][cam] = (i, t_s)
         else:
-            if groups and cam in groups[-1] and t - anchor <= tol:
+            if groups and cam in groups[-1] and t_s - anchor <= tol:
                 log.debug("camera %r: two images within %.4f s; the later one (index %d) starts a new snap",
                           cam, tol, i)
-            groups.append({cam: (i, t)})
-            anchor = t
+            groups.append({cam: (i, t_s)})
+            anchor = t_s
     snaps = []
     for k, g in enumerate(groups):
         members = {cam: g[cam][0] for cam in sorted(g)}

@@ -107,7 +107,10 @@ def read_vicon(path: str | Path, *, units: str = "auto", up_axis: str = "auto", 
     return out
 
 
-def _read_section(path, block, start, h, units, fix) -> dict[str, Trajectory]:
+def _read_section(path: Path, block: list[str], start: int, h: int, units: str,
+                  fix: np.ndarray | None) -> dict[str, Trajectory]:
+    """The bodies of one section: ``block`` its lines (starting at file line ``start`` + 1), ``h`` the index
+    of its 'Frame, Sub Frame' header line."""
     header = split_csv_line(block[h])
     n_cols = len(header)
     header_row = start + h + 1
@@ -115,16 +118,7 @@ def _read_section(path, block, start, h, units, fix) -> dict[str, Trajectory]:
         raise FormatError("missing object-name row above 'Frame, Sub Frame'", path, row=header_row)
     names_cells = split_csv_line(block[h - 1])
     names_row = start + h
-    rate = None
-    for k in range(h - 1):
-        for c in split_csv_line(block[k]):
-            try:
-                rate = float(c)
-                break
-            except ValueError:
-                continue
-        if rate is not None:
-            break
+    rate = _section_rate(block[:h - 1])
     if rate is None or not np.isfinite(rate) or rate <= 0:
         raise FormatError("missing or invalid frame-rate row above the object names", path,
                           row=start + max(h - 1, 1))
@@ -136,48 +130,18 @@ def _read_section(path, block, start, h, units, fix) -> dict[str, Trajectory]:
             unit_cells = cand + [""] * (n_cols - len(cand))
             data_start += 1
 
-    # Column groups: a name cell starts an object.
-    groups = []
-    for c in range(2, n_cols):
-        label = names_cells[c] if c < len(names_cells) else ""
-        if label:
-            groups.append((label, c, []))
-        if groups:
-            groups[-1][2].append(c)
-        elif header[c]:
-            raise FormatError("column without an object name", path, row=names_row, column=c + 1)
-    lengths = set()
-    plan = []
+    lengths: set[str] = set()
+    plan: list[tuple[str, str, int, int, bool]] = []  # (name, kind, first column in arr, n_rot, degrees)
     usecols = [0]
-    seen = {}
-    for label, c0, cols in groups:
+    seen: dict[str, int] = {}
+    for label, c0, cols in _column_groups(header, names_cells, path, names_row):
         name = body_name(label)
         if name in seen:
             raise FormatError(f"duplicated body name {name!r}", path, row=names_row, column=c0 + 1)
         seen[name] = c0
-        axes = tuple(header[c].upper() for c in cols)
-        # Drop trailing blank columns of the last group.
-        while axes and axes[-1] == "":
-            axes, cols = axes[:-1], cols[:-1]
-        if axes == HELICAL:
-            kind = "helical"
-        elif axes == QUATERNION:
-            kind = "quaternion"
-        else:
-            raise FormatError(f"object {label!r}: columns {', '.join(axes)} are not an accepted rotation "
-                              "parameterisation (RX, RY, RZ, TX, TY, TZ = helical; RX, RY, RZ, RW, TX, TY, "
-                              "TZ = quaternion)", path, row=header_row, column=c0 + 1)
-        n_rot = 3 if kind == "helical" else 4
-        angle_units = {unit_cells[c].lower() for c in cols[:n_rot]} - {""}
-        if kind == "helical" and angle_units - {"deg", "rad"} or len(angle_units) > 1:
-            raise FormatError(f"object {label!r}: unsupported angle units {sorted(angle_units)}", path,
-                              row=start + h + 2, column=c0 + 1)
-        len_units = {unit_cells[c].lower() for c in cols[n_rot:]} - {""}
-        if len_units - set(LENGTH_TO_MM) or len(len_units) > 1:
-            raise FormatError(f"object {label!r}: unsupported length units {sorted(len_units)}", path,
-                              row=start + h + 2, column=cols[n_rot] + 1)
+        kind, cols, len_units, deg = _group_columns(label, c0, cols, header, unit_cells, path, header_row)
         lengths |= len_units
-        plan.append((name, kind, len(usecols), n_rot, "deg" in angle_units))
+        plan.append((name, kind, len(usecols), 3 if kind == "helical" else 4, deg))
         usecols.extend(cols)
     if len(lengths) > 1:
         raise FormatError(f"objects use different length units {sorted(lengths)}", path, row=start + h + 2)
@@ -216,3 +180,57 @@ def _read_section(path, block, start, h, units, fix) -> dict[str, Trajectory]:
             log.info("%s: body %r: %d of %d frames without tracking (invalid)", path, name, n_lost, t.size)
         out[name] = trajectory_from_arrays(name, t, q, pos, valid, source=str(path), T_world_fix=fix)
     return out
+
+
+def _section_rate(lines: list[str]) -> float | None:
+    """The first number in the lines above a section's object-name row (its frame rate), or None."""
+    for line in lines:
+        for c in split_csv_line(line):
+            try:
+                return float(c)
+            except ValueError:
+                continue
+    return None
+
+
+def _column_groups(header: list[str], names_cells: list[str], path: Path,
+                   names_row: int) -> list[tuple[str, int, list[int]]]:
+    """``(label, first column, columns)`` per object: a name cell starts an object."""
+    groups: list[tuple[str, int, list[int]]] = []
+    for c in range(2, len(header)):
+        label = names_cells[c] if c < len(names_cells) else ""
+        if label:
+            groups.append((label, c, []))
+        if groups:
+            groups[-1][2].append(c)
+        elif header[c]:
+            raise FormatError("column without an object name", path, row=names_row, column=c + 1)
+    return groups
+
+
+def _group_columns(label: str, c0: int, cols: list[int], header: list[str], unit_cells: list[str], path: Path,
+                   header_row: int) -> tuple[str, list[int], set[str], bool]:
+    """One object's rotation kind ("helical" or "quaternion"), its columns (trailing blanks dropped), its
+    length units (a set of at most one) and whether its angles are in degrees."""
+    axes = tuple(header[c].upper() for c in cols)
+    # Drop trailing blank columns of the last group.
+    while axes and axes[-1] == "":
+        axes, cols = axes[:-1], cols[:-1]
+    if axes == HELICAL:
+        kind = "helical"
+    elif axes == QUATERNION:
+        kind = "quaternion"
+    else:
+        raise FormatError(f"object {label!r}: columns {', '.join(axes)} are not an accepted rotation "
+                          "parameterisation (RX, RY, RZ, TX, TY, TZ = helical; RX, RY, RZ, RW, TX, TY, "
+                          "TZ = quaternion)", path, row=header_row, column=c0 + 1)
+    n_rot = 3 if kind == "helical" else 4
+    angle_units = {unit_cells[c].lower() for c in cols[:n_rot]} - {""}
+    if kind == "helical" and angle_units - {"deg", "rad"} or len(angle_units) > 1:
+        raise FormatError(f"object {label!r}: unsupported angle units {sorted(angle_units)}", path,
+                          row=header_row + 1, column=c0 + 1)
+    len_units = {unit_cells[c].lower() for c in cols[n_rot:]} - {""}
+    if len_units - set(LENGTH_TO_MM) or len(len_units) > 1:
+        raise FormatError(f"object {label!r}: unsupported length units {sorted(len_units)}", path,
+                          row=header_row + 1, column=cols[n_rot] + 1)
+    return kind, cols, len_units, "deg" in angle_units
