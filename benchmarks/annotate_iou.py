@@ -33,6 +33,7 @@ def calibrated_demo(root: Path):
     """Write a session (board photos + moving boxes), calibrate it; returns (session, truth, estimate)."""
     import cv2
     import numpy as np
+    from test_dataset_kit import OBJECTS, RasterObject, T_mocap_model, box_mesh
 
     from multilog_bpy.calib.evaluate import evaluate_calibration
     from multilog_bpy.calib.session import calibrate_session
@@ -42,7 +43,6 @@ def calibrated_demo(root: Path):
     from multilog_bpy.mesh import write_ply
     from multilog_bpy.mocap import trajectory_from_arrays, write_motive_csv
     from multilog_bpy.transforms import invert_T, quat_xyzw_from_T
-    from test_dataset_kit import OBJECTS, RasterObject, T_mocap_model, box_mesh
 
     clock = {"cam0": 0.0, "cam1": 0.12, "cam2": -0.07}
     rig = simulate_rig(n_cameras=3, n_views=12, width=640, height=480, f_px=600, radius_mm=4000,
@@ -64,21 +64,21 @@ def calibrated_demo(root: Path):
         T_board[i] = events[k][2].T_mocap_marker
     trajs = {"Board": trajectory_from_arrays("Board", times, quat_xyzw_from_T(T_board), T_board[:, :3, 3])}
     objects = {}
-    for name, (obj_id, cls, size, body, *_r) in OBJECTS.items():
+    for name, (obj_id, _cls, size, body, *_r) in OBJECTS.items():
         T = np.stack([T_mocap_model(name, max(0.0, tt - t0)) for tt in times])
         trajs[body] = trajectory_from_arrays(body, times, quat_xyzw_from_T(T), T[:, :3, 3])
         objects[name] = RasterObject(name, obj_id, box_mesh(size))
     (root / "mocap").mkdir(parents=True, exist_ok=True)
     write_motive_csv(root / "mocap" / "take.csv", trajs, up_axis="y", units="mm")
     (root / "meshes").mkdir(exist_ok=True)
-    for name, (obj_id, cls, size, *_r) in OBJECTS.items():
+    for _obj_id, cls, size, *_r in OBJECTS.values():
         write_ply(root / "meshes" / f"{cls}.ply", box_mesh(size))
     for n, cam in rig.cameras.items():
         d = root / "cameras" / n
         (d / "board").mkdir(parents=True, exist_ok=True)
         (d / "frames").mkdir(exist_ok=True)
         lines = ["image,t_cam_s"]
-        for i, (tt, cn, v) in enumerate(e for e in events if e[1] == n):
+        for i, (tt, _cn, v) in enumerate(e for e in events if e[1] == n):
             T_cam_c0 = invert_T(rig.T_mocap_cam[n]) @ v.T_mocap_marker @ rig.T_marker_corner0_true
             cv2.imwrite(str(d / "board" / f"{i:04d}.png"),
                         render_board_image(cam, T_cam_c0, rig.cols, rig.rows, rig.square_mm))
@@ -142,8 +142,9 @@ def main() -> None:
     if args.calibrate_demo:
         session, truth, est = calibrated_demo(tmp / "session")
     elif args.demo or not args.session:
-        from multilog_bpy.transforms import T_from_euler
         from test_dataset_kit import make_scenario
+
+        from multilog_bpy.transforms import T_from_euler
 
         sc = make_scenario(tmp / "session", n_frames=6, scale=2)
         session, truth = sc.session, sc.calibration
@@ -170,4 +171,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _results import run
+
+    sys.exit(run(main))

@@ -99,4 +99,8 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from _results import run
+
+    sys.exit(run(main))

@@ -19,8 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 from test_dataset_kit import make_scenario  # noqa: E402
+
+from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
 
 
 def main() -> None:
@@ -86,4 +87,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from _results import run
+
+    sys.exit(run(main))

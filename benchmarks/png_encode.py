@@ -65,6 +65,7 @@ def main() -> int:
     ap.add_argument("--passes", type=int, default=5)
     args = ap.parse_args()
     import annotate_throughput as at
+
     from multilog_bpy.blender.render import Renderer
 
     objs, jobs = at.demo_jobs(args.images, seed=1)
@@ -103,4 +104,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from _results import run
+
+    sys.exit(run(main))

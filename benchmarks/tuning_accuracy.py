@@ -21,7 +21,7 @@ import numpy as np
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.mesh import read_ply
 from multilog_bpy.session import load_session, mask_path
-from multilog_bpy.transforms import invert_T, pose_error
+from multilog_bpy.transforms import pose_error
 
 
 def masked_pairs(session, name: str) -> set:
@@ -98,4 +98,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from _results import run
+
+    sys.exit(run(main))

@@ -24,7 +24,7 @@ from multilog_bpy.tuning.synthetic import make_problem, reprojection_error_px
 def rate(objective, T, off, repeat: int) -> float:
     objective.mean_iou(T, off)  # warm the pose cache
     t0 = time.perf_counter()
-    for k in range(repeat):
+    for _k in range(repeat):
         objective.mean_iou(T, off)
     return repeat / (time.perf_counter() - t0)
 
@@ -75,4 +75,8 @@ def main() -> None:
 
 if __name__ == "__main__":
     np.seterr(all="ignore")
-    main()
+    import sys
+
+    from _results import run
+
+    sys.exit(run(main))

@@ -207,9 +207,10 @@ def _annotate_command(calibration: str, session: str, out: str, layout: str, ima
 def _child_env() -> dict:
     """The child must import the same multilog_bpy and its wheels as this Blender."""
     import cv2
-    import multilog_bpy
     import scipy
     import tqdm
+
+    import multilog_bpy
 
     dirs = []
     for mod in (multilog_bpy, cv2, scipy, tqdm):
@@ -276,7 +277,8 @@ class MULTILOG_OT_render_annotations(bpy.types.Operator):
             s.status = f"dataset written to {s.dataset_path}"
             self.report({"INFO"}, s.status)
             return {"FINISHED"}
-        last = next((ln for ln in reversed(self._lines) if "error" in ln.lower()), self._lines[-1] if self._lines else "")
+        last = next((ln for ln in reversed(self._lines) if "error" in ln.lower()),
+                    self._lines[-1] if self._lines else "")
         s.status = f"annotate failed ({rc}): {last}"
         self.report({"ERROR"}, s.status)
         return {"CANCELLED"}

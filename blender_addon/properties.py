@@ -1,8 +1,7 @@
 """The add-on's settings, stored on the scene (``scene.multilog``) so that a saved .blend keeps them."""
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import CollectionProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 
 class MULTILOG_PG_camera(bpy.types.PropertyGroup):
@@ -18,8 +17,9 @@ class MULTILOG_PG_settings(bpy.types.PropertyGroup):
                                  description="Session folder (with session.toml)")
     calibration_path: StringProperty(name="Calibration", subtype="FILE_PATH",
                                      description="calibration.json (multilog calibrate)")
-    tuned_path: StringProperty(name="Save as", subtype="FILE_PATH",
-                               description="Where Save writes the tuned calibration (default: <calibration>_tuned.json)")
+    tuned_path: StringProperty(
+        name="Save as", subtype="FILE_PATH",
+        description="Where Save writes the tuned calibration (default: <calibration>_tuned.json)")
     dataset_path: StringProperty(name="Dataset", subtype="DIR_PATH", description="Output dataset folder")
     cameras: CollectionProperty(type=MULTILOG_PG_camera)
     camera_index: IntProperty(name="Camera", default=0)

@@ -137,7 +137,7 @@ def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray,
     bounds = np.concatenate([[0], np.cumsum(n_px)])
     starts = np.searchsorted(bounds, np.arange(0, bounds[-1], chunk), side="right") - 1
     cuts = list(starts) + [len(ids)]
-    for s0, s1 in zip(cuts[:-1], cuts[1:]):
+    for s0, s1 in zip(cuts[:-1], cuts[1:], strict=True):
         if s1 <= s0:
             continue
         sel = ids[s0:s1]

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from .errors import MultilogError
-from .mesh import read_ply
-from .session import IMAGE_SUFFIXES, Session, load_session, read_timestamps
+from .mesh import Mesh, read_ply
+from .session import IMAGE_SUFFIXES, CameraSpec, ImageRecord, Session, load_session, read_timestamps
 
 MESH_EXTENT_MM = (20.0, 30000.0)
 """Plausible largest bounding-box side of a tracked object in mm; outside it the mesh is likely in m or
@@ -30,66 +30,99 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
     except MultilogError as exc:
         return None, [str(exc)]
     problems: list[str] = []
-    toml = session.root / "session.toml"
-    rel = lambda p: Path(p).relative_to(session.root).as_posix() if Path(p).is_relative_to(session.root) \
-        else str(p)  # noqa: E731
-
-    # -- cameras and images ---------------------------------------------------------------------------
     if not session.cameras:
-        problems.append(f"{toml}: no cameras")
+        problems.append(f"{session.root / 'session.toml'}: no cameras")
     for cam in session.cameras:
-        cdir = session.camera_dir(cam.name)
-        if not cdir.is_dir():
-            problems.append(f"{rel(cdir)}: camera folder missing")
-            continue
-        if cam.intrinsics is not None and not cam.intrinsics.is_file():
-            problems.append(f"{rel(cam.intrinsics)}: intrinsics file of camera {cam.name!r} not found")
-        ts_path = cdir / "timestamps.csv"
-        try:
-            records = read_timestamps(ts_path, cam.name, session.root, sort=False)  # file order
-        except MultilogError as exc:
-            problems.append(str(exc))
-            continue
-        listed = {r.path for r in records}
-        by_kind = defaultdict(list)
-        for r in records:
-            by_kind[r.kind].append(r)
-        if not by_kind.get("board"):
-            problems.append(f"{rel(cdir)}: no board images listed in timestamps.csv (needed to localize it)")
-        counts = Counter(r.path for r in records)
-        for path in sorted(p for p, n in counts.items() if n > 1):
-            problems.append(f"{rel(ts_path)}: image {Path(path).relative_to(Path('cameras') / cam.name).as_posix()!r} "
-                            "listed twice")
-        for kind, recs in by_kind.items():  # strictly increasing in file order within a kind
-            ts = np.array([r.t_cam_s for r in recs])
-            bad = np.flatnonzero(np.diff(ts) <= 0)
-            if bad.size:
-                i = int(bad[0])
-                problems.append(f"{rel(ts_path)}: {kind} timestamps not strictly increasing at "
-                                f"{Path(recs[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
-        sizes = defaultdict(list)
-        for r in records:
-            p = session.root / r.path
-            if not p.is_file():
-                problems.append(f"{r.path}: image listed in timestamps.csv not found")
-                continue
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                problems.append(f"{r.path}: image cannot be read")
-                continue
-            sizes[(img.shape[1], img.shape[0])].append(r.path)
-        if len(sizes) > 1:
-            desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})" for (w, h), v in sorted(sizes.items()))
-            problems.append(f"{rel(cdir)}: images of more than one size: {desc}")
-        for kind in ("board", "intrinsics", "frames"):
-            d = cdir / kind
-            if d.is_dir():
-                for p in sorted(d.iterdir()):
-                    if p.suffix.lower() in IMAGE_SUFFIXES and rel(p) not in listed:
-                        problems.append(f"{rel(p)}: image has no timestamp in timestamps.csv")
+        problems.extend(_check_camera(session, cam))
+    problems.extend(_check_objects(session))
+    for f in session.mocap.files:
+        if not f.is_file():
+            problems.append(f"{_rel(session, f)}: mocap file not found")
+    if not any("mocap file not found" in p for p in problems):
+        problems.extend(_check_mocap(session))
+    problems.extend(_check_masks(session))
+    return session, problems
 
-    # -- objects and meshes -----------------------------------------------------------------------------
-    ids = defaultdict(set)
+
+def _rel(session: Session, p: str | Path) -> str:
+    """``p`` relative to the session folder (as it is when outside it)."""
+    return Path(p).relative_to(session.root).as_posix() if Path(p).is_relative_to(session.root) else str(p)
+
+
+def _check_camera(session: Session, cam: CameraSpec) -> list[str]:
+    """A camera's folder, intrinsics file, timestamps and images."""
+    cdir = session.camera_dir(cam.name)
+    if not cdir.is_dir():
+        return [f"{_rel(session, cdir)}: camera folder missing"]
+    problems = []
+    if cam.intrinsics is not None and not cam.intrinsics.is_file():
+        problems.append(f"{_rel(session, cam.intrinsics)}: intrinsics file of camera {cam.name!r} not found")
+    ts_path = cdir / "timestamps.csv"
+    try:
+        records = read_timestamps(ts_path, cam.name, session.root, sort=False)  # file order
+    except MultilogError as exc:
+        return problems + [str(exc)]
+    problems.extend(_check_timestamps(session, cam.name, ts_path, records))
+    problems.extend(_check_images(session, cdir, records))
+    return problems
+
+
+def _check_timestamps(session: Session, camera: str, ts_path: Path, records: list[ImageRecord]) -> list[str]:
+    """Board images listed, no image twice, times strictly increasing within a kind (in file order)."""
+    problems = []
+    by_kind: dict[str, list[ImageRecord]] = defaultdict(list)
+    for r in records:
+        by_kind[r.kind].append(r)
+    if not by_kind.get("board"):
+        problems.append(f"{_rel(session, ts_path.parent)}: no board images listed in timestamps.csv "
+                        "(needed to localize it)")
+    counts = Counter(r.path for r in records)
+    for path in sorted(p for p, n in counts.items() if n > 1):
+        problems.append(f"{_rel(session, ts_path)}: image "
+                        f"{Path(path).relative_to(Path('cameras') / camera).as_posix()!r} listed twice")
+    for kind, recs in by_kind.items():
+        ts = np.array([r.t_cam_s for r in recs])
+        bad = np.flatnonzero(np.diff(ts) <= 0)
+        if bad.size:
+            i = int(bad[0])
+            problems.append(f"{_rel(session, ts_path)}: {kind} timestamps not strictly increasing at "
+                            f"{Path(recs[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
+    return problems
+
+
+def _check_images(session: Session, cdir: Path, records: list[ImageRecord]) -> list[str]:
+    """Listed images exist, read and share one size; every image on disk is listed."""
+    problems = []
+    sizes: dict[tuple[int, int], list[str]] = defaultdict(list)
+    for r in records:
+        p = session.root / r.path
+        if not p.is_file():
+            problems.append(f"{r.path}: image listed in timestamps.csv not found")
+            continue
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            problems.append(f"{r.path}: image cannot be read")
+            continue
+        sizes[(img.shape[1], img.shape[0])].append(r.path)
+    if len(sizes) > 1:
+        desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})"
+                         for (w, h), v in sorted(sizes.items()))
+        problems.append(f"{_rel(session, cdir)}: images of more than one size: {desc}")
+    listed = {r.path for r in records}
+    for kind in ("board", "intrinsics", "frames"):
+        d = cdir / kind
+        if d.is_dir():
+            for p in sorted(d.iterdir()):
+                if p.suffix.lower() in IMAGE_SUFFIXES and _rel(session, p) not in listed:
+                    problems.append(f"{_rel(session, p)}: image has no timestamp in timestamps.csv")
+    return problems
+
+
+def _check_objects(session: Session) -> list[str]:
+    """Object ids, meshes (readable, with faces, plausibly mm, centred) and mocap body names."""
+    toml = session.root / "session.toml"
+    problems = []
+    ids: dict[int, set[Path]] = defaultdict(set)
     for obj in session.objects:
         if obj.obj_id < 1:
             problems.append(f"{toml}: object {obj.name!r}: obj_id must be >= 1, got {obj.obj_id}")
@@ -99,54 +132,59 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
         except MultilogError as exc:
             problems.append(str(exc))
             continue
-        if len(mesh.faces) == 0:
-            problems.append(f"{rel(obj.mesh)}: mesh of {obj.name!r} has no faces")
-            continue
-        lo, hi = mesh.bounds_mm
-        extent = float((hi - lo).max())
-        if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
-            problems.append(f"{rel(obj.mesh)}: largest extent {extent:g} is implausible for mm "
-                            f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
-        centre = (lo + hi) / 2
-        if np.linalg.norm(centre) > 0.25 * extent:
-            problems.append(f"{rel(obj.mesh)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far from "
-                            "the origin (models must have their origin at the volumetric centre)")
+        problems.extend(_check_mesh(session, obj.name, obj.mesh, mesh))
     for oid, meshes in sorted(ids.items()):
         if len(meshes) > 1:
             problems.append(f"{toml}: obj_id {oid} is used with different meshes: "
-                            f"{', '.join(sorted(rel(m) for m in meshes))}")
+                            f"{', '.join(sorted(_rel(session, m) for m in meshes))}")
     names = [o.body for o in session.objects] + [session.board.body]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         problems.append(f"{toml}: mocap body used by more than one object/board: {', '.join(dup)}")
+    return problems
 
-    # -- mocap --------------------------------------------------------------------------------------------
-    for f in session.mocap.files:
-        if not f.is_file():
-            problems.append(f"{rel(f)}: mocap file not found")
-    if not any("mocap file not found" in p for p in problems):
-        problems.extend(_check_mocap(session))
 
-    # -- masks ----------------------------------------------------------------------------------------------
+def _check_mesh(session: Session, name: str, path: Path, mesh: Mesh) -> list[str]:
+    """A mesh has faces, a plausible size in mm and its origin near its bounding-box centre."""
+    if len(mesh.faces) == 0:
+        return [f"{_rel(session, path)}: mesh of {name!r} has no faces"]
+    problems = []
+    lo, hi = mesh.bounds_mm
+    extent = float((hi - lo).max())
+    if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
+        problems.append(f"{_rel(session, path)}: largest extent {extent:g} is implausible for mm "
+                        f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
+    centre = (lo + hi) / 2
+    if np.linalg.norm(centre) > 0.25 * extent:
+        problems.append(f"{_rel(session, path)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far "
+                        "from the origin (models must have their origin at the volumetric centre)")
+    return problems
+
+
+def _check_masks(session: Session) -> list[str]:
+    """Hand masks: a known camera, ``<image stem>__<object name>.png`` of a listed image and a known object."""
     mdir = session.masks_dir()
-    if mdir.is_dir():
-        cams = {c.name for c in session.cameras}
-        objs = {o.name for o in session.objects}
-        for cdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
-            if cdir.name not in cams:
-                problems.append(f"{rel(cdir)}: mask folder for unknown camera {cdir.name!r}")
+    if not mdir.is_dir():
+        return []
+    problems = []
+    cams = {c.name for c in session.cameras}
+    objs = {o.name for o in session.objects}
+    for cdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
+        if cdir.name not in cams:
+            problems.append(f"{_rel(session, cdir)}: mask folder for unknown camera {cdir.name!r}")
+            continue
+        stems = {Path(_rel(session, session.root / r.path)).stem for r in _safe_records(session, cdir.name)}
+        for m in sorted(cdir.glob("*.png")):
+            if "__" not in m.stem:
+                problems.append(f"{_rel(session, m)}: mask name must be <image stem>__<object name>.png")
                 continue
-            stems = {Path(p).stem for p in (rel(session.root / r.path) for r in _safe_records(session, cdir.name))}
-            for m in sorted(cdir.glob("*.png")):
-                if "__" not in m.stem:
-                    problems.append(f"{rel(m)}: mask name must be <image stem>__<object name>.png")
-                    continue
-                stem, oname = m.stem.rsplit("__", 1)
-                if oname not in objs:
-                    problems.append(f"{rel(m)}: mask of unknown object {oname!r}")
-                if stem not in stems:
-                    problems.append(f"{rel(m)}: mask of an image {stem!r} that camera {cdir.name!r} does not list")
-    return session, problems
+            stem, oname = m.stem.rsplit("__", 1)
+            if oname not in objs:
+                problems.append(f"{_rel(session, m)}: mask of unknown object {oname!r}")
+            if stem not in stems:
+                problems.append(f"{_rel(session, m)}: mask of an image {stem!r} that camera {cdir.name!r} "
+                                "does not list")
+    return problems
 
 
 def _safe_records(session: Session, camera: str):

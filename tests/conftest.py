@@ -1,10 +1,20 @@
-"""Shared fixtures. bpy tests reset Blender to an empty factory scene around each test."""
+"""Shared fixtures. bpy tests reset Blender to an empty factory scene around each test.
+
+Markers mean what they say: a test that is not marked ``bpy`` fails when it (or a fixture it sets up)
+imports or touches ``bpy`` (:func:`pytest_runtest_setup`, :func:`pytest_runtest_call`), so ``make
+test-fast`` (``-m "not bpy"``) is exactly the suite without Blender.
+"""
 
 from __future__ import annotations
 
+import sys
+import types
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+pytest_plugins = ["pytester"]
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -42,3 +52,62 @@ def tiny_session(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "tiny"
     assert main(["-q", "synth", str(STUDIO), "--out", str(out), "--size", "tiny", "--seed", "3"]) == 0
     return out
+
+
+# -- the `bpy` marker stays true ----------------------------------------------------------------------------
+class BpyTripwire(types.ModuleType):
+    """Stands in for ``bpy`` during a test without the ``bpy`` marker: any attribute read fails the test."""
+
+    def __init__(self, nodeid: str):
+        super().__init__("bpy")
+        self.nodeid = nodeid
+        self.touched: list[str] = []
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):  # import machinery and introspection (``__path__``, ``__spec__``)
+            raise AttributeError(name)
+        self.touched.append(name)
+        raise RuntimeError(f"{self.nodeid} uses bpy.{name} but is not marked `bpy` (pytest.mark.bpy)")
+
+
+def _swap_module_globals(old: object, new: object) -> None:
+    """Point every loaded module's global ``bpy`` from ``old`` to ``new``."""
+    for mod in list(sys.modules.values()):
+        if getattr(mod, "__dict__", {}).get("bpy") is old:
+            mod.bpy = new
+
+
+def _without_bpy(item: pytest.Item) -> Iterator[None]:
+    """Run one phase of an unmarked test with ``bpy`` replaced by a :class:`BpyTripwire`."""
+    if item.get_closest_marker("bpy") is not None:
+        return (yield)
+    real = sys.modules.get("bpy")
+    wire = BpyTripwire(item.nodeid)
+    sys.modules["bpy"] = wire
+    if real is not None:
+        _swap_module_globals(real, wire)
+    try:
+        result = yield
+    finally:
+        if real is not None:
+            sys.modules["bpy"] = real
+            _swap_module_globals(wire, real)
+        else:  # bpy was imported for the first time by this test: forget the modules that bound the wire
+            del sys.modules["bpy"]
+            for name, mod in list(sys.modules.items()):
+                if getattr(mod, "__dict__", {}).get("bpy") is wire:
+                    del sys.modules[name]
+    if wire.touched:
+        pytest.fail(f"{item.nodeid} uses bpy ({', '.join(sorted(set(wire.touched)))}) without the `bpy` marker",
+                    pytrace=False)
+    return result
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))

@@ -19,6 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.bpy
 
 
+@pytest.mark.slow
 def test_extension_validates_and_builds(tmp_path):
     out = subprocess.run([sys.executable, str(REPO / "scripts" / "build_addon.py"), "--out", str(tmp_path)],
                          capture_output=True, text=True)
@@ -42,7 +43,6 @@ def test_extension_validates_and_builds(tmp_path):
 def addon():
     sys.path.insert(0, str(REPO))
     import blender_addon
-
     from multilog_bpy.blender.scene_reset import reset_scene
 
     reset_scene()
@@ -52,6 +52,7 @@ def addon():
     sys.path.remove(str(REPO))
 
 
+@pytest.mark.slow  # the tiny session: a Cycles synth run
 def test_operators_headless(addon, tiny_session, tmp_path):
     truth = read_calibration(tiny_session / "truth" / "calibration.json")
     cams = sorted(truth.cameras)

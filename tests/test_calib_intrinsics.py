@@ -10,8 +10,13 @@ import numpy as np
 import pytest
 
 from multilog_bpy.calib.board import detect_corners, grid_orderings
-from multilog_bpy.calib.intrinsics import (board_grid_mm, calibrate_intrinsics, intrinsics_from_images,
-                                           list_images, read_intrinsics_json)
+from multilog_bpy.calib.intrinsics import (
+    board_grid_mm,
+    calibrate_intrinsics,
+    intrinsics_from_images,
+    list_images,
+    read_intrinsics_json,
+)
 from multilog_bpy.calib.simulate import render_board_image, simulate_rig
 from multilog_bpy.cli import main
 from multilog_bpy.errors import CalibrationError, InputError

@@ -52,7 +52,7 @@ def _write_session(root, rig):
         d = root / "cameras" / n / "board"
         d.mkdir(parents=True)
         lines = ["image,t_cam_s"]
-        for i, (tt, cn, v) in enumerate(e for e in events if e[1] == n):
+        for i, (tt, _cn, v) in enumerate(e for e in events if e[1] == n):
             T_cam_c0 = invert_T(rig.T_mocap_cam[n]) @ v.T_mocap_marker @ rig.T_marker_corner0_true
             img = render_board_image(cam, T_cam_c0, rig.cols, rig.rows, rig.square_mm)
             cv2.imwrite(str(d / f"{i:04d}.png"), img)

@@ -49,14 +49,14 @@ def test_undistort_and_distort_maps_are_inverse():
     inside &= (uv_raw[:, 0] > 5) & (uv_raw[:, 0] < c.width - 6) & (uv_raw[:, 1] > 5) & (uv_raw[:, 1] < c.height - 6)
     mx, my = c.undistort_maps(p)
     # For a pinhole pixel, the map says where to sample the raw image: it must be the raw projection.
-    for (u, v), (ur, vr) in zip(uv_pin[inside], uv_raw[inside]):
+    for (u, v), (ur, vr) in zip(uv_pin[inside], uv_raw[inside], strict=True):
         iu, iv = int(round(u)), int(round(v))
         # bilinear evaluation of the map at the exact (u, v)
         su = cv2.getRectSubPix(mx, (1, 1), (u, v))[0, 0]
         sv = cv2.getRectSubPix(my, (1, 1), (u, v))[0, 0]
         assert abs(su - ur) < 0.02 and abs(sv - vr) < 0.02, (iu, iv)
     dx, dy = c.distort_maps(p)
-    for (u, v), (ur, vr) in zip(uv_pin[inside], uv_raw[inside]):
+    for (u, v), (ur, vr) in zip(uv_pin[inside], uv_raw[inside], strict=True):
         su = cv2.getRectSubPix(dx, (1, 1), (ur, vr))[0, 0]
         sv = cv2.getRectSubPix(dy, (1, 1), (ur, vr))[0, 0]
         assert abs(su - u) < 0.02 and abs(sv - v) < 0.02

@@ -12,8 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from pycocotools.coco import COCO
 from pycocotools import mask as mask_utils
+from pycocotools.coco import COCO
+from test_dataset_kit import OBJECTS, OFFSETS, make_scenario
 
 from multilog_bpy.cli import main as cli_main
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
@@ -22,7 +23,6 @@ from multilog_bpy.dataset.gt_info import coco_bbox_from_mask
 from multilog_bpy.dataset.validate import validate_dataset
 from multilog_bpy.errors import InputError
 from multilog_bpy.transforms import T_from_euler, pose_error
-from test_dataset_kit import OBJECTS, OFFSETS, make_scenario
 
 QUIET = dict(progress=False)
 
@@ -78,7 +78,7 @@ def _match_truth(scen, g, src):
 def test_poses_equal_truth(scen, ds):
     out, res = ds
     n = 0
-    for sd, im_id, gid, g, info, src, cam in _instances(out):
+    for sd, im_id, gid, g, _info, src, _cam in _instances(out):
         name, dt, dr = _match_truth(scen, g, src)
         assert dt < 0.5 and dr < 0.01, (sd.name, im_id, gid, name, dt, dr)
         n += 1
@@ -90,7 +90,7 @@ def test_provenance_and_clock_offsets(scen, ds):
     seen = 0
     for sd in (out / "train").iterdir():
         src = json.loads((sd / "scene_source.json").read_text())
-        for k, s in src.items():
+        for s in src.values():
             assert (scen.root / s["image"]).is_file()
             assert s["t_mocap_s"] == pytest.approx(s["t_cam_s"] + OFFSETS[s["camera"]], abs=1e-12)
             assert s["session"] == "scen1"
@@ -103,7 +103,7 @@ def test_boxes_match_projected_vertices(scen, ds):
     the mesh vertices within 1 px (the output images are undistorted, so K is the whole model)."""
     out, _ = ds
     n = 0
-    for sd, im_id, gid, g, info, src, cam in _instances(out):
+    for sd, im_id, gid, g, info, _src, cam in _instances(out):
         if info["visib_fract"] < 1.0:
             continue
         K = np.asarray(cam["cam_K"]).reshape(3, 3)
@@ -279,7 +279,7 @@ def test_raw_images_and_mock_depth(scen, ds, tmp_path):
              AnnotateOptions(image_model="raw", depth="mock", mock_depth_mm=1500.0, **QUIET))
     assert validate_dataset(out)["violations"] == []
     n_c = 0
-    for sd, im_id, gid, g, info, src, cam in _instances(out):
+    for sd, im_id, _gid, g, info, src, cam in _instances(out):
         rgb = sd / "rgb" / f"{im_id:06d}.png"
         assert rgb.read_bytes() == (scen.root / src["image"]).read_bytes()     # the photo, untouched
         calib = scen.calibration[src["camera"]].camera
@@ -351,7 +351,7 @@ def test_min_visible_pixels_empty_images_and_overwrite(scen, tmp_path):
     small = [d for d in rep["drops"] if "visible px < 6000" in d["reason"]]
     empty = [d for d in rep["drops"] if d["reason"] == "no instance left"]
     assert small and all(d["object"] for d in small)
-    for sd, im_id, gid, g, info, src, cam in _instances(out):
+    for *_, info, _src, _cam in _instances(out):
         assert info["px_count_visib"] >= 6000
     assert res.images_dropped == len(empty) > 0 and res.images_written == 12 - len(empty)
     assert validate_dataset(out)["violations"] == []

@@ -7,12 +7,17 @@ import pytest
 
 pytest.importorskip("bpy")
 
+from test_dataset_kit import make_scenario  # noqa: E402
+
 from multilog_bpy.blender.annotate_hook import blender_render_fn  # noqa: E402
-from multilog_bpy.dataset.annotate import annotation_objects  # noqa: E402
-from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate  # noqa: E402
+from multilog_bpy.dataset.annotate import (  # noqa: E402
+    AnnotateOptions,
+    SessionInput,
+    annotate,
+    annotation_objects,  # noqa: E402
+)
 from multilog_bpy.dataset.compare import compare_datasets  # noqa: E402
 from multilog_bpy.dataset.validate import validate_dataset  # noqa: E402
-from test_dataset_kit import make_scenario  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 

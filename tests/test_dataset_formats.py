@@ -8,17 +8,24 @@ import cv2
 import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
+from test_dataset_kit import box_mesh
 
 from multilog_bpy.camera import Camera
 from multilog_bpy.dataset import bop, coco
-from multilog_bpy.dataset.gt_info import (NO_BOX, bbox_from_mask, bop_bbox_from_inclusive, calc_2d_bbox,
-                                          coco_bbox_from_mask, gt_info_entry, inclusive_bbox_from_mask)
+from multilog_bpy.dataset.gt_info import (
+    NO_BOX,
+    bbox_from_mask,
+    bop_bbox_from_inclusive,
+    calc_2d_bbox,
+    coco_bbox_from_mask,
+    gt_info_entry,
+    inclusive_bbox_from_mask,
+)
 from multilog_bpy.dataset.raster import RasterObject, rasterize
 from multilog_bpy.dataset.types import InstanceRender
 from multilog_bpy.dataset.validate import image_size
 from multilog_bpy.errors import InputError
 from multilog_bpy.transforms import T_from_euler
-from test_dataset_kit import box_mesh
 
 
 def test_box_conventions_by_hand():

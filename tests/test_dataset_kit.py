@@ -18,11 +18,11 @@ import numpy as np
 
 from multilog_bpy.calibration import Calibration, CameraCalibration, write_calibration
 from multilog_bpy.camera import Camera
+from multilog_bpy.dataset.raster import RasterObject, make_render_fn, rasterize
 from multilog_bpy.mesh import Mesh, write_ply
 from multilog_bpy.mocap import Trajectory, write_motive_csv
 from multilog_bpy.session import load_session
 from multilog_bpy.transforms import T_from_euler, invert_T, make_T
-from multilog_bpy.dataset.raster import RasterObject, make_render_fn, rasterize
 
 SIZE = (320, 240)
 RATE_HZ = 100.0

@@ -4,14 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from sessionkit import box_mesh
 
-from multilog_bpy.calibration import (Calibration, CameraCalibration, read_calibration, write_calibration)
+from multilog_bpy.calibration import Calibration, CameraCalibration, read_calibration, write_calibration
 from multilog_bpy.camera import Camera
 from multilog_bpy.errors import FormatError, InputError
 from multilog_bpy.mesh import Mesh, read_ply, write_ply
 from multilog_bpy.transforms import T_from_euler
-
-from sessionkit import box_mesh
 
 
 def _calib():

@@ -42,3 +42,46 @@ def test_no_bpy_import_statement_outside_blender_dirs():
         for line in path.read_text().splitlines():
             s = line.strip()
             assert not s.startswith(("import bpy", "from bpy", "import mathutils", "from mathutils")), (rel, s)
+
+
+def test_unmarked_test_that_uses_bpy_fails(pytester):
+    """The conftest hook: a test without the `bpy` marker that imports or touches bpy fails, in the test
+    and in a fixture it sets up; a marked one may. A stand-in ``bpy`` module keeps Blender out."""
+    pytester.makeconftest((REPO / "tests" / "conftest.py").read_text())
+    pytester.makepyfile(bpy="ops = 'the stand-in bpy'\n")
+    pytester.makepyfile(test_inner="""
+        import pytest
+
+        @pytest.fixture
+        def scene():
+            import bpy
+            return bpy.ops
+
+        def test_unmarked_import():
+            import bpy
+            assert bpy.ops
+
+        def test_unmarked_fixture(scene):
+            pass
+
+        def test_unmarked_swallowed():
+            import bpy
+            try:
+                bpy.ops
+            except Exception:
+                pass
+
+        def test_unmarked_without_bpy():
+            assert 1 + 1 == 2
+
+        @pytest.mark.bpy
+        def test_marked():
+            import bpy
+            assert bpy.ops == 'the stand-in bpy'
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-o", "markers=bpy: x")
+    result.assert_outcomes(passed=2, failed=2, errors=1)
+    out = result.stdout.str()
+    assert "test_inner.py::test_unmarked_import uses bpy.ops but is not marked `bpy`" in out
+    assert "test_inner.py::test_unmarked_fixture uses bpy.ops but is not marked `bpy`" in out
+    assert "test_inner.py::test_unmarked_swallowed uses bpy (ops) without the `bpy` marker" in out

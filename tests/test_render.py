@@ -79,7 +79,7 @@ def _bbox(mask):
 
 @pytest.fixture(scope="module")
 def renderer():
-    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.blender.render import Renderer, RenderObject
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25)),
             RenderObject("plane", 3, plane_mesh(1200.0))]
@@ -174,7 +174,7 @@ def test_regions_equal_the_naive_full_frame_renders(renderer, config):
     fast_px, fast_renders = renderer.n_pixels - n0, renderer.n_renders - r0
     naive = renderer.render_naive(CAM, poses)
     assert fast_px < (1 + len(poses)) * CAM.width * CAM.height / 2  # regions really are smaller
-    for a, b in zip(fast.instances, naive.instances):
+    for a, b in zip(fast.instances, naive.instances, strict=True):
         assert a.obj_name == b.obj_name
         assert np.array_equal(a.mask, b.mask) and np.array_equal(a.mask_visib, b.mask_visib)
         assert a.px_count_all == b.px_count_all and a.bbox_obj == b.bbox_obj
@@ -207,7 +207,7 @@ def test_border_regions_equal_virtual_camera_regions(renderer):
     finally:
         renderer.canvas_factor = saved
     hits = 0
-    for (bi, bd), (vi, vd), b in zip(border, virtual, boxes):
+    for (bi, bd), (vi, vd), b in zip(border, virtual, boxes, strict=True):
         assert bi.shape == vi.shape == (b[3] - b[1], b[2] - b[0])
         assert np.array_equal(bi, vi)
         np.testing.assert_allclose(bd, vd, atol=0.01)  # float32 ray arithmetic: ~5e-6 relative
@@ -237,7 +237,7 @@ def test_disjoint_objects_are_re_rendered_together(renderer):
     finally:
         renderer._show = orig
     naive = renderer.render_naive(CAM, poses)
-    for a, b in zip(fast.instances, naive.instances):
+    for a, b in zip(fast.instances, naive.instances, strict=True):
         assert np.array_equal(a.mask, b.mask) and np.array_equal(a.mask_visib, b.mask_visib), a.obj_name
         assert a.px_count_all == b.px_count_all
     blob, box, plane = fast.instances
@@ -298,7 +298,7 @@ def test_blender_zip_exr_reads_like_uncompressed(renderer):
     finally:
         settings.exr_codec = "NONE"
     assert np.array_equal(a.depth_mm, b.depth_mm)
-    for x, y in zip(a.instances, b.instances):
+    for x, y in zip(a.instances, b.instances, strict=True):
         assert np.array_equal(x.mask, y.mask)
 
 
@@ -313,7 +313,7 @@ def test_renderer_without_reset_keeps_the_users_file(renderer):
     """reset=False (the add-on's case): a separate scene, same results, everything removed on close."""
     import bpy
 
-    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.blender.render import Renderer, RenderObject
 
     poses = CONFIGS["occluding"]
     want = renderer.render(CAM, poses)
@@ -329,6 +329,6 @@ def test_renderer_without_reset_keeps_the_users_file(renderer):
     finally:
         r.close()
     assert (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.scenes)) == (n_objects, n_meshes, n_scenes)
-    for a, b in zip(want.instances, got.instances):
+    for a, b in zip(want.instances, got.instances, strict=True):
         assert np.array_equal(a.mask, b.mask) and np.array_equal(a.mask_visib, b.mask_visib)
     np.testing.assert_allclose(want.depth_mm, got.depth_mm, atol=1e-3)

@@ -12,11 +12,11 @@ import pytest
 
 pytest.importorskip("bpy", reason="bpy is a hard dependency")
 
+from sessionkit import BOX_MM, write_minimal_session  # noqa: E402
+
 from multilog_bpy.calibration import Calibration, CameraCalibration, write_calibration  # noqa: E402
 from multilog_bpy.camera import Camera  # noqa: E402
 from multilog_bpy.transforms import make_T  # noqa: E402
-
-from sessionkit import BOX_MM, write_minimal_session  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -41,6 +41,7 @@ def _dataset_files(root):
                                                                              "scene_camera.json")}
 
 
+@pytest.mark.slow
 def test_script_and_cli_share_one_code_path(session_and_calibration, tmp_path):
     """`python scripts/render_annotations.py ...` writes the same dataset as `multilog annotate ...`, and
     its geometry is right: KLT 3 m below a camera looking straight down."""

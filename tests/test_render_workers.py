@@ -7,10 +7,9 @@ import pytest
 
 pytest.importorskip("bpy", reason="bpy is a hard dependency")
 
-from multilog_bpy.camera import Camera  # noqa: E402
-from multilog_bpy.transforms import T_from_euler  # noqa: E402
-
 from test_render import CAM, blob_mesh, box_mesh  # noqa: E402
+
+from multilog_bpy.transforms import T_from_euler  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 
@@ -39,11 +38,11 @@ def test_two_workers_identical_to_one():
     two = list(render_jobs(objs, _jobs(), workers=2, threads=1, progress=False))
     assert [k for k, _ in one] == [("img", i) for i in range(7)] == [k for k, _ in two]
     n_pixels = 0
-    for (_, a), (_, b) in zip(one, two):
+    for (_, a), (_, b) in zip(one, two, strict=True):
         assert (a.camera, a.width, a.height) == (b.camera, b.width, b.height)
         assert np.array_equal(a.depth_mm, b.depth_mm)
         assert len(a.instances) == len(b.instances)
-        for x, y in zip(a.instances, b.instances):
+        for x, y in zip(a.instances, b.instances, strict=True):
             assert (x.obj_name, x.obj_id, x.px_count_all, x.bbox_obj) == (y.obj_name, y.obj_id, y.px_count_all,
                                                                           y.bbox_obj)
             assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
@@ -83,7 +82,7 @@ def test_packed_form_round_trips():
     back = unpack_image_render(p)
     assert (back.camera, back.width, back.height) == ("c", 60, 40)
     assert np.array_equal(back.depth_mm, depth) and back.depth_mm.dtype == np.float32
-    for x, y in zip(r.instances, back.instances):
+    for x, y in zip(r.instances, back.instances, strict=True):
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert (x.obj_name, x.obj_id, x.px_count_all, tuple(x.bbox_obj)) == \
             (y.obj_name, y.obj_id, y.px_count_all, tuple(y.bbox_obj))
@@ -103,7 +102,7 @@ def test_packed_form_round_trips():
 def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
     """The workers' compact form: crops only (no full-size array), and unpacked it equals the naive
     full-frame renders (an independent path: one full frame with all objects, one per object alone)."""
-    from multilog_bpy.blender.render import RenderObject, Renderer
+    from multilog_bpy.blender.render import Renderer, RenderObject
     from multilog_bpy.dataset.types import unpack_image_render
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
@@ -115,7 +114,7 @@ def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
     assert crops and all(sub.size < CAM.width * CAM.height / 2 for _, _, sub in crops)
     back = unpack_image_render(packed)
     np.testing.assert_allclose(back.depth_mm, naive.depth_mm, atol=0.01)
-    for x, y in zip(back.instances, naive.instances):
+    for x, y in zip(back.instances, naive.instances, strict=True):
         assert x.obj_name == y.obj_name
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert x.mask_visib.sum() > 100
@@ -128,6 +127,7 @@ def _shm_render_dirs():
     return set(glob.glob("/dev/shm/multilog_render_*")) | set(glob.glob(f"{tempfile.gettempdir()}/multilog_render_*"))
 
 
+@pytest.mark.slow
 def test_worker_errors_reach_the_caller_and_early_stop_cleans_up():
     from multilog_bpy.blender.render import RenderObject
     from multilog_bpy.blender.workers import RenderJob, render_jobs

@@ -8,13 +8,13 @@ import pytest
 
 bpy = pytest.importorskip("bpy", reason="bpy is a hard dependency")
 
+from sessionkit import write_minimal_session  # noqa: E402
+
 from multilog_bpy.calibration import Calibration, CameraCalibration, write_calibration  # noqa: E402
 from multilog_bpy.camera import Camera  # noqa: E402
 from multilog_bpy.mocap import trajectory_from_arrays  # noqa: E402
 from multilog_bpy.session import load_session  # noqa: E402
 from multilog_bpy.transforms import T_from_euler, make_T, quat_xyzw_from_T  # noqa: E402
-
-from sessionkit import write_minimal_session  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 

@@ -5,14 +5,13 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+from sessionkit import box_mesh, write_minimal_session
 
 from multilog_bpy.cli import main
 from multilog_bpy.errors import InputError
 from multilog_bpy.mesh import write_ply
 from multilog_bpy.session import load_session
 from multilog_bpy.session_check import check_session
-
-from sessionkit import box_mesh, write_minimal_session
 
 
 @pytest.fixture

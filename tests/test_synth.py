@@ -68,6 +68,8 @@ def flat_exact(tmp_path_factory) -> Path:
 
 # -- the real run -----------------------------------------------------------------------------------------------
 
+@pytest.mark.bpy  # the tiny session is made by Cycles
+@pytest.mark.slow
 def test_tiny_session_passes_check_and_has_every_part(tiny):
     session, problems = check_session(tiny)
     assert problems == []
@@ -104,6 +106,8 @@ def detect_opencv(image: np.ndarray, cols: int, rows: int) -> np.ndarray | None:
     return c.reshape(-1, 2).astype(np.float64)
 
 
+@pytest.mark.bpy  # the tiny session is made by Cycles
+@pytest.mark.slow
 def test_detected_board_corners_match_true_projection(tiny):
     """OpenCV's corners in the photographs agree with the true corners through the true camera (< 0.5 px).
 
@@ -140,6 +144,8 @@ def test_detected_board_corners_match_true_projection(tiny):
     assert worst < 0.5, worst
 
 
+@pytest.mark.bpy  # the tiny session is made by Cycles
+@pytest.mark.slow
 def test_truth_poses_fall_on_cycles_object_index_render(tiny):
     """Meshes at their true poses through the true (distorted) cameras cover exactly what Cycles renders."""
     from multilog_bpy.blender.synth_render import StudioRenderer
@@ -179,6 +185,8 @@ def test_truth_poses_fall_on_cycles_object_index_render(tiny):
     assert checked >= 6
 
 
+@pytest.mark.bpy  # the tiny session is made by Cycles
+@pytest.mark.slow
 def test_motive_export_reads_back_to_truth_within_noise(tiny):
     from multilog_bpy.mocap import load_session_trajectories
 
@@ -209,6 +217,7 @@ def test_motive_export_reads_back_to_truth_within_noise(tiny):
 
 # -- the generator without Cycles ---------------------------------------------------------------------------------
 
+@pytest.mark.slow  # the flat_exact fixture generates a studio
 def test_no_noise_chain_is_exact(flat_exact):
     """With --no-noise: clocks exact (t_cam = t_mocap), mocap = truth to the file's precision."""
     from multilog_bpy.mocap import load_session_trajectories
@@ -232,6 +241,7 @@ def test_no_noise_chain_is_exact(flat_exact):
     assert worst_t < 0.05 and worst_r < 1e-3, (worst_t, worst_r)
 
 
+@pytest.mark.slow  # the flat_exact fixture generates a studio
 def test_truth_contract_and_nominal_board_offset(flat_exact):
     session = load_session(flat_exact)
     calib = read_calibration(flat_exact / "truth/calibration.json")
@@ -244,7 +254,7 @@ def test_truth_contract_and_nominal_board_offset(flat_exact):
     for line in _truth_lines(flat_exact):
         assert set(line) >= {"camera", "image", "t_mocap_s", "T_mocap_obj"}
         assert (flat_exact / line["image"]).is_file()
-    for name, cc in calib.cameras.items():
+    for cc in calib.cameras.values():
         # cameras at 3.5-4.5 m, looking down, 6-9 m from the room centre region
         assert 3500 <= cc.T_mocap_cam[2, 3] <= 4500 and cc.T_mocap_cam[2, 2] < -0.3
         assert 5800 <= np.linalg.norm(cc.T_mocap_cam[:3, 3]) <= 9500
@@ -253,6 +263,7 @@ def test_truth_contract_and_nominal_board_offset(flat_exact):
         assert 650 / 2 <= cc.camera.fx <= 800 / 2                     # tiny: half resolution
 
 
+@pytest.mark.slow  # the flat_exact fixture generates a studio
 def test_moving_objects_respect_speed_and_clearance(flat_exact):
     studio = json.loads((flat_exact / "truth/studio.json").read_text())
     session = load_session(flat_exact)
@@ -275,6 +286,8 @@ def test_moving_objects_respect_speed_and_clearance(flat_exact):
                 assert np.linalg.norm(xy[a] - xy[b]) >= radii[a] + radii[b]
 
 
+@pytest.mark.bpy  # the tiny session is made by Cycles
+@pytest.mark.slow
 def test_generation_is_deterministic(tmp_path, flat_exact, tiny):
     """The same seed and settings give byte-identical output (images, mocap, truth)."""
     again = tmp_path / "again"
@@ -331,6 +344,7 @@ def test_hand_masks_are_unbiased_and_smooth():
     assert np.mean(jumps) < 0.25                              # ~0.1 here; a 2 px-correlated wobble gives ~0.43
 
 
+@pytest.mark.slow
 def test_demo_board_plan_gives_every_camera_eight_detectable_views(tmp_path, monkeypatch):
     """The demo size plans its board captures so that every camera sees >= 8 boards a detector finds."""
     from multilog_bpy.synth import studio

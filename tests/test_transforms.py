@@ -19,7 +19,8 @@ def test_compose_and_invert():
     T_bc = tf.T_from_rotvec(rng.normal(size=3), rng.normal(size=3) * 100)
     T_ac = tf.compose(T_ab, T_bc)
     p_c = rng.normal(size=(5, 3))
-    np.testing.assert_allclose(tf.transform_points(T_ac, p_c), tf.transform_points(T_ab, tf.transform_points(T_bc, p_c)))
+    np.testing.assert_allclose(tf.transform_points(T_ac, p_c),
+                               tf.transform_points(T_ab, tf.transform_points(T_bc, p_c)))
     np.testing.assert_allclose(tf.invert_T(T_ac) @ T_ac, np.eye(4), atol=1e-12)
     stack = np.stack([T_ab, T_bc])
     np.testing.assert_allclose(tf.invert_T(stack)[1], np.linalg.inv(T_bc), atol=1e-12)

@@ -7,8 +7,15 @@ import pytest
 from multilog_bpy.errors import InputError
 from multilog_bpy.transforms import invert_T
 from multilog_bpy.tuning.objective import CameraObjective, split_holdout
-from multilog_bpy.tuning.search import (apply_correction, camera_change, correction_from, correction_T, grid_search,
-                                        objects_centre_cam_mm, optimize)
+from multilog_bpy.tuning.search import (
+    apply_correction,
+    camera_change,
+    correction_from,
+    correction_T,
+    grid_search,
+    objects_centre_cam_mm,
+    optimize,
+)
 from multilog_bpy.tuning.synthetic import make_problem, reprojection_error_px
 
 # 30 mm, 0.3 deg and +20 ms, spread over the axes
@@ -37,6 +44,7 @@ def test_correction_parametrisation():
     np.testing.assert_allclose(Tc[:3, 3], [40.0, 25.0, -60.0])
 
 
+@pytest.mark.slow
 def test_optimize_recovers_perturbed_camera(problem):
     pb = problem
     objective = CameraObjective(pb.camera, pb.observations, pb.objects)
@@ -59,6 +67,7 @@ def test_optimize_recovers_perturbed_camera(problem):
     assert hold.mean_iou(T0, off0) < 0.85 and after_hold > truth_hold - 0.003
 
 
+@pytest.mark.slow
 def test_grid_search_finds_grid_point_and_threshold(problem):
     pb = problem
     # two images only, to keep 729 evaluations quick; the perturbation is a pure translation on the grid

@@ -76,6 +76,7 @@ def test_build_objective_from_session(session_dir):
         direct.mean_iou(pb.T_mocap_cam, pb.clock_offset_s), abs=2e-3)
 
 
+@pytest.mark.slow
 def test_cli_tune_optimize(session_dir, tmp_path, capsys):
     root, pb = session_dir
     out, report = tmp_path / "tuned.json", tmp_path / "report.json"

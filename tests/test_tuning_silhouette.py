@@ -10,8 +10,16 @@ import pytest
 from multilog_bpy.camera import Camera
 from multilog_bpy.errors import GeometryError
 from multilog_bpy.transforms import T_from_euler, invert_T
-from multilog_bpy.tuning.silhouette import (Projector, SilhouetteMesh, clip_near, prepare_mesh, project_clamped,
-                                            rasterize_triangles, render_silhouette, subdivide)
+from multilog_bpy.tuning.silhouette import (
+    Projector,
+    SilhouetteMesh,
+    clip_near,
+    prepare_mesh,
+    project_clamped,
+    rasterize_triangles,
+    render_silhouette,
+    subdivide,
+)
 from multilog_bpy.tuning.synthetic import _reference_silhouette, box_mesh, look_at, pallet_mesh
 
 K = np.array([[1000.0, 0.0, 320.0], [0.0, 1000.0, 240.0], [0.0, 0.0, 1.0]])

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from .jobs import RenderJob
-from .render import RenderObject, Renderer
+from .render import Renderer, RenderObject
 
 
 def blender_render_fn(objects: Sequence[tuple], *, depth: bool = True, render_workers: int = 1):

@@ -150,7 +150,7 @@ def read_exr(path: str | Path, channels=None) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     col = 0
     wanted = None if channels is None else set(channels)
-    for (name, _, _, _), dt in zip(chans, dtypes):
+    for (name, _, _, _), dt in zip(chans, dtypes, strict=True):
         nbytes = dt.itemsize * W
         if wanted is None or name in wanted:
             out[name] = np.ascontiguousarray(raw[:, col:col + nbytes]).view(dt).reshape(H, W)
@@ -229,7 +229,7 @@ def write_exr(path: str | Path, channels: dict[str, np.ndarray], *, compression:
     H, W = arrays[0].shape
     ptype = {np.dtype(np.float32): 2, np.dtype(np.float16): 1, np.dtype(np.uint32): 0}
     chlist = b"".join(n.encode("latin-1") + b"\0" + struct.pack("<iB3xii", ptype[a.dtype], 0, 1, 1)
-                      for n, a in zip(names, arrays)) + b"\0"
+                      for n, a in zip(names, arrays, strict=True)) + b"\0"
 
     def attr(name, typ, raw):
         return name.encode() + b"\0" + typ.encode() + b"\0" + struct.pack("<i", len(raw)) + raw

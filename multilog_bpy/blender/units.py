@@ -20,8 +20,3 @@ def T_mm_from_matrix(matrix) -> np.ndarray:
     T = np.array([list(row) for row in matrix], dtype=np.float64)
     T[:3, 3] *= MM_PER_M
     return T
-
-
-def m_from_mm(points_mm) -> np.ndarray:
-    """Points (N, 3) mm -> metres."""
-    return np.asarray(points_mm, dtype=np.float64) / MM_PER_M

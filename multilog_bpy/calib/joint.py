@@ -35,11 +35,11 @@ from .localize import MIN_VIEWS, BoardView
 log = logging.getLogger(__name__)
 
 MIN_ROTATION_SPREAD_DEG = 2.0
+"""Smallest second principal spread of the board's rotations for the board offset to be solved."""
 PRIOR_NOISE_PX = 0.3
 """Corner noise (px) assumed when weighing the board-offset prior against the reprojection residuals."""
 BOARD_PRIOR = (15.0, 1.5)
 """Default 1-sigma (mm, deg) of the session's nominal board offset: how far the user's number may be off."""
-"""Smallest second principal spread of the board's rotations for the board offset to be solved."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,7 +51,9 @@ def run(args) -> int:
         from ..dataset.raster import RasterObject, make_render_fn
 
         render_fn = make_render_fn({n: RasterObject(n, i, m) for n, i, m in objects}, with_depth=args.depth == "real")
-        close = (lambda: None)
+
+        def close() -> None:
+            pass
     else:
         from ..blender.annotate_hook import blender_render_fn
         from ..blender.workers import default_render_workers

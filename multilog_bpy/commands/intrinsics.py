@@ -51,7 +51,7 @@ def run(args) -> int:
     print(f"  fx {c.fx:.3f} +- {s[0]:.3f}  fy {c.fy:.3f} +- {s[1]:.3f}  cx {c.cx:.3f} +- {s[2]:.3f}  "
           f"cy {c.cy:.3f} +- {s[3]:.3f} px")
     print("  dist (k1, k2, p1, p2, k3...) " + ", ".join(f"{v:.5f}" for v in c.dist))
-    for v, r in zip(res.views, res.per_view_rms_px):
+    for v, r in zip(res.views, res.per_view_rms_px, strict=True):
         print(f"  {Path(v).name}: {r:.4f} px")
     for v, why in res.dropped:
         print(f"  dropped {Path(v).name}: {why}")

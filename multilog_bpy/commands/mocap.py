@@ -82,7 +82,7 @@ def run_sample(args) -> int:
     if args.json:
         print(dumps_json({"T_mocap_body": mats, "reasons": list(ps.reasons)}, indent=None), end="")
         return 0
-    for t, m, r in zip(times, mats, ps.reasons):
+    for t, m, r in zip(times, mats, ps.reasons, strict=True):
         if m is None:
             print(f"t={t:.6f} s: invalid ({r})")
         else:

@@ -19,10 +19,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from ..blender.scene import build_scene, save_blend
     from ..calibration import read_calibration
     from ..mocap import load_session_trajectories
     from ..session import load_session
-    from ..blender.scene import build_scene, save_blend
 
     session = load_session(args.session)
     calibration = read_calibration(args.calibration)

@@ -89,9 +89,9 @@ def write_text_if_changed(path: Path, text: str) -> bool:
 
 def encode_image(image: np.ndarray, ext: str, jpeg_quality: int = 95) -> bytes:
     """Encode ``image`` (H, W[, 3]) uint8/uint16 as PNG or JPEG bytes (deterministic)."""
-    # PNG: OpenCV's default flags (fast zlib level + RLE-friendly strategy) are 3-5x faster than any explicit
-    # IMWRITE_PNG_COMPRESSION (measured at 1296 x 1024: 4 vs 11 ms for a mask). Masks and depth maps go
-    # through ``png`` instead (encode_mask / encode_depth), which skips their all-zero rows.
+    # PNG: OpenCV's default flags (fast zlib level + RLE-friendly strategy) are faster than any explicit
+    # IMWRITE_PNG_COMPRESSION. Masks and depth maps go through ``png`` instead (encode_mask / encode_depth),
+    # which skips their all-zero rows (``benchmarks/png_encode.py``).
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if ext in ("jpg", "jpeg") else []
     ok, buf = cv2.imencode(f".{ext}", image, params)
     if not ok:
@@ -101,8 +101,8 @@ def encode_image(image: np.ndarray, ext: str, jpeg_quality: int = 95) -> bytes:
 
 def encode_mask(mask) -> bytes:
     """A BOP mask PNG: (H, W) uint8, 255 inside, 0 outside, of a (H, W) mask or a
-    :class:`~multilog_bpy.dataset.types.MaskCrop` (``png``: only the rows that hold the object are deflated,
-    ~5x faster than OpenCV's encoder; a crop is encoded without a full-size array)."""
+    :class:`~multilog_bpy.dataset.types.MaskCrop` (``png``: only the rows that hold the object are deflated;
+    a crop is encoded without a full-size array)."""
     if isinstance(mask, MaskCrop):
         return png.encode_mask_crop_png(mask.data, mask.x, mask.y, mask.height, mask.width)
     return png.encode_mask_png(mask)

@@ -1,14 +1,14 @@
 """A fast PNG encoder for the dataset's masks and depth maps: grayscale, 8 or 16 bit, mostly zero.
 
 A BOP mask or depth image is zero outside a band of rows around its objects. OpenCV's encoder filters and
-deflates every pixel (3-4 ms for a 1296 x 1024 mask, 6-8 ms for a depth map); here only the rows between
-the first and the last non-zero row are deflated. The all-zero rows above and below are deflate segments
-made once per row length and count and reused: a deflate stream may be cut into independently compressed
-segments, each ended by a sync flush (byte aligned, not final), followed by one empty final block. Every
-row uses PNG filter 0 (none). The band of a depth map is deflated by zlib (level 1, default strategy); the
-band of a mask is deflated from its runs of 0 and 255 directly (:func:`encode_mask_crop_png`, 0.29 ms
-against 0.39 ms with zlib Z_RLE for a demo mask, files 3 % larger; ``benchmarks/png_encode.py``), from a
-crop: no full-size mask is made.
+deflates every pixel; here only the rows between the first and the last non-zero row are deflated. The
+all-zero rows above and below are deflate segments made once per row length and count and reused: a
+deflate stream may be cut into independently compressed segments, each ended by a sync flush (byte
+aligned, not final), followed by one empty final block. Every row uses PNG filter 0 (none). The band of a
+depth map is deflated by zlib (level 1, default strategy); the band of a mask is deflated from its runs of
+0 and 255 directly (:func:`encode_mask_crop_png`), from a crop: no full-size mask is made.
+``benchmarks/png_encode.py`` times both encoders against zlib's Z_RLE on the same rows (results in
+``benchmarks/RESULTS.md``).
 
 The files are ordinary PNG (``IHDR`` grayscale, ``IDAT``, ``IEND``): libpng (``cv2.imdecode(...,
 IMREAD_UNCHANGED)``) and a strict reading by hand (chunk CRCs, zlib's adler32, filter bytes) give back exactly
@@ -29,10 +29,9 @@ _FINAL_EMPTY_BLOCK = zlib.compressobj(_LEVEL, zlib.DEFLATED, -15).flush()  # b"\
 
 
 def _deflate_segment(data, strategy: int = zlib.Z_DEFAULT_STRATEGY) -> bytes:
-    """Level 1. Image rows use the default strategy: on the demo's depth bands 2.6 ms and 76 KB an image,
-    against 3.0 ms and 158 KB with Z_RLE (OpenCV's default), which finds no repeats in 16-bit samples
-    (``benchmarks/png_encode.py``).
-    The cached all-zero rows use Z_RLE (a third of the default strategy's size)."""
+    """Level 1. Image rows use the default strategy: Z_RLE (OpenCV's default) finds no repeats in 16-bit
+    samples (``benchmarks/png_encode.py`` compares the two on depth bands; ``benchmarks/RESULTS.md``).
+    The cached all-zero rows use Z_RLE (smaller than the default strategy's for runs of zeros)."""
     c = zlib.compressobj(_LEVEL, zlib.DEFLATED, -15, 8, strategy)
     return c.compress(data) + c.flush(zlib.Z_SYNC_FLUSH)
 

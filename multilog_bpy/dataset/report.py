@@ -128,6 +128,22 @@ def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | Non
     return img
 
 
+def _index_images(scenes: list[Path]) -> tuple[dict[str, list[tuple[Path, int, dict]]], list[float]]:
+    """The images ``(scene dir, im_id, scene_source entry)`` by camera (scene_source.json, else the scene),
+    and the visible fraction of every instance."""
+    by_cam: dict[str, list[tuple[Path, int, dict]]] = defaultdict(list)
+    visib: list[float] = []
+    for sd in scenes:
+        gt = _read(sd / "scene_gt.json") or {}
+        src = _read(sd / "scene_source.json") or {}
+        gi = _read(sd / "scene_gt_info.json") or {}
+        for k in sorted(gt, key=int):
+            cam = src.get(k, {}).get("camera", f"scene {sd.name}")
+            by_cam[cam].append((sd, int(k), src.get(k, {})))
+            visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
+    return by_cam, visib
+
+
 def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     """The report's HTML text for the dataset folder ``dataset``."""
     root = Path(dataset)
@@ -138,17 +154,7 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     models_info = _read(root / "models" / "models_info.json") or {}
     classes = {k: v.get("class", k) for k, v in (info.get("objects") or {}).items()}
 
-    # Index images by camera (scene_source.json) or by scene.
-    by_cam: dict[str, list] = defaultdict(list)
-    visib = []
-    for sd in scenes:
-        gt = _read(sd / "scene_gt.json") or {}
-        src = _read(sd / "scene_source.json") or {}
-        gi = _read(sd / "scene_gt_info.json") or {}
-        for k in sorted(gt, key=int):
-            cam = src.get(k, {}).get("camera", f"scene {sd.name}")
-            by_cam[cam].append((sd, int(k), src.get(k, {})))
-            visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
+    by_cam, visib = _index_images(scenes)
 
     out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>multilog dataset report</title><style>",
            "body{font-family:sans-serif;margin:24px;max-width:1250px}table{border-collapse:collapse;margin:8px 0}"
@@ -250,7 +256,7 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
         cnt = Counter((d["object"] is not None, d["reason"].split(":")[0]) for d in drops)
         out.append(_table(["level", "reason", "count"], [["instance" if k[0] else "image", k[1], v]
                                                          for k, v in sorted(cnt.items())]))
-        out.append(f"<details><summary>every drop</summary>" + _table(
+        out.append("<details><summary>every drop</summary>" + _table(
             ["session", "camera", "image", "t_cam_s", "object", "reason", "scene", "im"],
             [[d["session"], d["camera"], d["image"], f"{d['t_cam_s']:.4f}", d["object"] or "(image)", d["reason"],
               d["scene_id"] if d["scene_id"] is not None else "-", d["im_id"] if d["im_id"] is not None else "-"]

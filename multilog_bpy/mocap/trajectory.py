@@ -210,20 +210,6 @@ class Trajectory:
         return PoseSamples(out, ok, tuple(reasons))
 
 
-def interpolate_T(T0: np.ndarray, T1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Interpolate rigid transforms ``T0, T1: (K, 4, 4)`` at fractions ``u: (K,)`` (0 = T0, 1 = T1):
-    translation linear, rotation SLERP along the shorter arc. Returns (K, 4, 4) float64."""
-    u = np.asarray(u, dtype=np.float64)
-    q0 = Rotation.from_matrix(T0[:, :3, :3]).as_quat()
-    q1 = Rotation.from_matrix(T1[:, :3, :3]).as_quat()
-    q = slerp_quat_xyzw(q0, q1, u)
-    out = np.zeros(T0.shape)
-    out[:, :3, :3] = Rotation.from_quat(q).as_matrix()
-    out[:, :3, 3] = (1.0 - u)[:, None] * T0[:, :3, 3] + u[:, None] * T1[:, :3, 3]
-    out[:, 3, 3] = 1.0
-    return out
-
-
 def slerp_quat_xyzw(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     """SLERP of unit quaternions ``q0, q1: (K, 4)`` (x, y, z, w) at ``u: (K,)``, shorter arc; (K, 4)."""
     q0 = q0 / np.linalg.norm(q0, axis=-1, keepdims=True)

@@ -92,6 +92,6 @@ def write_tum(path: str | Path, trajectory: Trajectory) -> None:
     q = Rotation.from_matrix(T[:, :3, :3]).as_quat() if v.any() else np.zeros((0, 4))
     p = T[:, :3, 3] / 1000.0
     lines = [f"# body {trajectory.body}: timestamp tx ty tz qx qy qz qw (m)"]
-    for t, pp, qq in zip(trajectory.t_mocap_s[v], p, q):
+    for t, pp, qq in zip(trajectory.t_mocap_s[v], p, q, strict=True):
         lines.append(" ".join(f"{x:.15g}" for x in (t, *pp, *qq)))
     atomic_write_text(path, "\n".join(lines) + "\n")

@@ -87,9 +87,3 @@ def hand_drawn_mask(true_mask: np.ndarray, rng: np.random.Generator, *, wobble_p
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area_px
     out[y0:y1, x0:x1] = keep[lab]
     return out
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two (H, W) bool masks (1.0 when both are empty)."""
-    u = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / u) if u else 1.0

@@ -43,7 +43,7 @@ def rasterize(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], 
     zbuf = np.full((H, W), np.inf)
     ids = np.full((H, W), -1, np.int32)
     masks = []
-    for i, (m, T) in enumerate(zip(meshes, T_cam_objs)):
+    for i, (m, T) in enumerate(zip(meshes, T_cam_objs, strict=True)):
         d = rasterize_depth(camera, m, T, cull=cull)
         hit = np.isfinite(d)
         masks.append(hit)

@@ -242,6 +242,16 @@ def load_studio(path: str | Path) -> StudioSpec:
     cams = _table(CameraRigSpec, data.get("cameras", {}), path, "cameras")
     board = _table(BoardStudioSpec, data.get("board", {}), path, "board")
     mocap = _table(MocapSpec, data.get("mocap", {}), path, "mocap")
+    _check_cameras(cams, path)
+    _check_board(board, path)
+    _check_mocap(mocap, path)
+    objs = _objects(data.get("objects", []), path)
+    sizes = _sizes(data.get("sizes", {}), cams, path)
+    return StudioSpec(name=name, room=room, light=light, cameras=cams, board=board, mocap=mocap,
+                      objects=tuple(objs), sizes=sizes, path=path)
+
+
+def _check_cameras(cams: CameraRigSpec, path: Path) -> None:
     for key in ("mount_height_mm", "fx_px", "fy_over_fx"):
         _check_range(getattr(cams, key), f"cameras.{key}", path, positive=True)
     for key in ("k1", "k2"):
@@ -250,43 +260,29 @@ def load_studio(path: str | Path) -> StudioSpec:
         raise InputError("cameras.names: expected unique names", path)
     if cams.fps <= 0 or cams.width < 16 or cams.height < 16:
         raise InputError("cameras: fps must be > 0 and the image at least 16 x 16 px", path)
+
+
+def _check_board(board: BoardStudioSpec, path: Path) -> None:
     if board.cols < 2 or board.rows < 2 or board.square_mm <= 0:
         raise InputError("board: need cols, rows >= 2 and square_mm > 0", path)
     if (board.cols + 1) * board.square_mm > board.width_mm or (board.rows + 1) * board.square_mm > board.height_mm:
         raise InputError(f"board: {board.cols + 1} x {board.rows + 1} squares of {board.square_mm} mm do not fit "
                          f"the {board.width_mm} x {board.height_mm} mm sheet", path)
+
+
+def _check_mocap(mocap: MocapSpec, path: Path) -> None:
     if mocap.up_axis not in ("y", "z") or mocap.units not in ("m", "cm", "mm"):
         raise InputError("mocap: up_axis must be 'y' or 'z' and units 'm', 'cm' or 'mm'", path)
     if mocap.rate_hz <= 0:
         raise InputError("mocap.rate_hz must be > 0", path)
     _check_range(mocap.dropout_s, "mocap.dropout_s", path, positive=True)
 
-    objs = []
-    raw_objs = data.get("objects", [])
+
+def _objects(raw_objs: object, path: Path) -> list[ObjectStudioSpec]:
+    """The ``[[objects]]`` tables: names unique, one model kind per obj_id."""
     if not isinstance(raw_objs, list) or not raw_objs:
         raise InputError("objects: expected a non-empty array of tables [[objects]]", path)
-    for i, o in enumerate(raw_objs):
-        where = f"objects[{i}]"
-        if not isinstance(o, dict):
-            raise InputError(f"{where}: expected a table", path)
-        for key in ("name", "class", "obj_id", "model"):
-            if key not in o:
-                raise InputError(f"{where}: missing key {key!r}", path)
-        o = dict(o)
-        o["object_class"] = o.pop("class")
-        spec = _table(ObjectStudioSpec, {k: v for k, v in o.items() if k not in ("name", "object_class", "obj_id",
-                                                                                  "model")},
-                      path, where, name=_typed(o["name"], "", path, f"{where}.name"),
-                      object_class=_typed(o["object_class"], "", path, f"{where}.class"),
-                      obj_id=_typed(o["obj_id"], 0, path, f"{where}.obj_id"),
-                      model=_typed(o["model"], "", path, f"{where}.model"))
-        if spec.model not in MODEL_KINDS:
-            raise InputError(f"{where}.model: {spec.model!r} is not one of {', '.join(MODEL_KINDS)}", path)
-        if spec.motion not in MOTIONS:
-            raise InputError(f"{where}.motion: {spec.motion!r} is not one of {', '.join(MOTIONS)}", path)
-        if spec.obj_id < 1:
-            raise InputError(f"{where}.obj_id: must be >= 1", path)
-        objs.append(spec)
+    objs = [_object(o, f"objects[{i}]", path) for i, o in enumerate(raw_objs)]
     names = [o.name for o in objs]
     if len(set(names)) != len(names):
         raise InputError("objects: duplicate names", path)
@@ -295,11 +291,38 @@ def load_studio(path: str | Path) -> StudioSpec:
         if len(kinds) > 1:
             raise InputError(f"objects: obj_id {oid} is used with different models ({', '.join(sorted(kinds))})",
                              path)
+    return objs
 
-    sizes = {}
-    raw_sizes = data.get("sizes", {})
+
+def _object(o: object, where: str, path: Path) -> ObjectStudioSpec:
+    """One ``[[objects]]`` table (at ``where``)."""
+    if not isinstance(o, dict):
+        raise InputError(f"{where}: expected a table", path)
+    for key in ("name", "class", "obj_id", "model"):
+        if key not in o:
+            raise InputError(f"{where}: missing key {key!r}", path)
+    o = dict(o)
+    o["object_class"] = o.pop("class")
+    spec = _table(ObjectStudioSpec, {k: v for k, v in o.items() if k not in ("name", "object_class", "obj_id",
+                                                                              "model")},
+                  path, where, name=_typed(o["name"], "", path, f"{where}.name"),
+                  object_class=_typed(o["object_class"], "", path, f"{where}.class"),
+                  obj_id=_typed(o["obj_id"], 0, path, f"{where}.obj_id"),
+                  model=_typed(o["model"], "", path, f"{where}.model"))
+    if spec.model not in MODEL_KINDS:
+        raise InputError(f"{where}.model: {spec.model!r} is not one of {', '.join(MODEL_KINDS)}", path)
+    if spec.motion not in MOTIONS:
+        raise InputError(f"{where}.motion: {spec.motion!r} is not one of {', '.join(MOTIONS)}", path)
+    if spec.obj_id < 1:
+        raise InputError(f"{where}.obj_id: must be >= 1", path)
+    return spec
+
+
+def _sizes(raw_sizes: object, cams: CameraRigSpec, path: Path) -> dict[str, SizeSpec]:
+    """The ``[sizes.NAME]`` tables, with a default for every size of :data:`SIZES` not given."""
     if not isinstance(raw_sizes, dict):
         raise InputError("sizes: expected a table of tables", path)
+    sizes = {}
     for sname, s in raw_sizes.items():
         size = _table(SizeSpec, s, path, f"sizes.{sname}")
         unknown_cams = sorted(set(size.cameras) - set(cams.names))
@@ -313,5 +336,4 @@ def load_studio(path: str | Path) -> StudioSpec:
         sizes[sname] = size
     for sname in SIZES:
         sizes.setdefault(sname, SizeSpec())
-    return StudioSpec(name=name, room=room, light=light, cameras=cams, board=board, mocap=mocap,
-                      objects=tuple(objs), sizes=sizes, path=path)
+    return sizes

@@ -183,8 +183,9 @@ def grid_search(objective, T_mocap_cam0: np.ndarray, clock_offset0_s: float, *,
     Each round evaluates every combination of ``steps`` evenly spaced offsets in
     ``[-translation_mm, translation_mm]`` for tx, ty, tz, ``[-rotation_deg, rotation_deg]`` for rx, ry, rz
     and ``[-clock_ms, clock_ms]`` for dt (``steps**6`` evaluations with the default ``clock_ms = 0``; a
-    range of 0 leaves that degree of freedom out); the next round centres on the best and divides the ranges by ``steps - 1``. The best
-    pose is accepted when its mean fit IoU is >= ``threshold`` and better than the initial one.
+    range of 0 leaves that degree of freedom out); the next round centres on the best and divides the ranges
+    by ``steps - 1``. The best pose is accepted when its mean fit IoU is >= ``threshold`` and better than the
+    initial one.
 
     Args:
         objective: a :class:`~multilog_bpy.tuning.objective.CameraObjective` (or anything with

@@ -22,10 +22,12 @@ C = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # p_zup = C p_yup
 def truth(body: str, t: float):
     """(R (3, 3), p_mm (3,)) of ``body`` at ``t`` in the Z-up world."""
     if body == "Board":
-        axis = np.array([0.3, -0.5, 0.8]); angle = 0.4 + 1.5 * t
+        axis = np.array([0.3, -0.5, 0.8])
+        angle = 0.4 + 1.5 * t
         p = np.array([400.0, -250.0, 900.0]) + np.array([120.0, 60.0, -30.0]) * t
     else:
-        axis = np.array([1.0, 0.2, -0.1]); angle = -2.0 + 3.0 * t
+        axis = np.array([1.0, 0.2, -0.1])
+        angle = -2.0 + 3.0 * t
         p = np.array([-300.0, 500.0, 150.0]) + np.array([-50.0, 10.0, 200.0]) * t
     R = Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
     return R, p

@@ -1,0 +1,52 @@
+"""benchmarks/_results.py: each benchmark replaces its own section of RESULTS.md and leaves the others."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+import _results  # noqa: E402
+
+
+def test_sections_are_replaced_one_at_a_time(tmp_path):
+    path = tmp_path / "RESULTS.md"
+    _results.write_section("png_encode", "old numbers 1.0", path)
+    _results.write_section("mocap_parse", "parse 2.5 s", path)
+    _results.write_section("png_encode", "new numbers 0.5", path)
+    text = path.read_text()
+    assert text.startswith(_results.HEADER)
+    assert "old numbers" not in text and text.count("new numbers 0.5") == 1 and "parse 2.5 s" in text
+    assert text.index("## mocap_parse") < text.index("## png_encode")  # sorted by name
+    sections = _results.read_sections(path)
+    assert sections == {"mocap_parse": "## mocap_parse\n\nparse 2.5 s\n",
+                        "png_encode": "## png_encode\n\nnew numbers 0.5\n"}
+
+
+def test_run_records_command_machine_and_output(tmp_path):
+    script = tmp_path / "benchmarks" / "fake_bench.py"
+    script.parent.mkdir()
+    script.write_text("import sys\n"
+                      f"sys.path.insert(0, {str(REPO / 'benchmarks')!r})\n"
+                      "import _results\n"
+                      f"_results.RESULTS = __import__('pathlib').Path({str(tmp_path / 'RESULTS.md')!r})\n"
+                      "def main():\n"
+                      "    print('speed 12.5 images/s', sys.argv[1:])\n"
+                      "    return int(sys.argv[1] == 'fail')\n"
+                      "sys.exit(_results.run(main))\n")
+    env_path = {"PYTHONPATH": str(REPO)}
+    ok = subprocess.run([sys.executable, str(script), "--n", "3"], capture_output=True, text=True,
+                        env=env_path, cwd=REPO)
+    assert ok.returncode == 0, ok.stderr
+    assert "speed 12.5 images/s" in ok.stdout  # still printed
+    section = _results.read_sections(tmp_path / "RESULTS.md")["fake_bench"]
+    assert "- command: `python benchmarks/fake_bench.py --n 3`" in section
+    assert f"{__import__('os').cpu_count()} logical cores" in section and "- date: 20" in section
+    assert "speed 12.5 images/s ['--n', '3']" in section
+    failed = subprocess.run([sys.executable, str(script), "fail"], capture_output=True, text=True,
+                            env=env_path, cwd=REPO)
+    assert failed.returncode == 1
+    assert _results.read_sections(tmp_path / "RESULTS.md")["fake_bench"] == section  # a failed run writes nothing
