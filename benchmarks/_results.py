@@ -1,6 +1,6 @@
 """benchmarks/RESULTS.md, generated: each benchmark replaces its own dated section with what it printed.
 
-A benchmark ends with ``sys.exit(run(main))`` instead of calling ``main()``: its output still goes to the
+A benchmark ends with ``sys.exit(_results.run(main))`` instead of calling ``main()``: its output still goes to the
 terminal, and when ``main`` returns without error (``None`` or 0) the section ``## <script name>`` of
 RESULTS.md is replaced by the command line, the date (UTC), the machine (CPU model, cores, memory, Python),
 the load average when it started (other work on the machine slows it) and the printed text. A failed run

@@ -104,6 +104,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    from _results import run
+    import _results
 
-    sys.exit(run(main))
+    sys.exit(_results.run(main))

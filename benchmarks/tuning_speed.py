@@ -77,6 +77,6 @@ if __name__ == "__main__":
     np.seterr(all="ignore")
     import sys
 
-    from _results import run
+    import _results
 
-    sys.exit(run(main))
+    sys.exit(_results.run(main))
