@@ -1,8 +1,8 @@
 """Shared fixtures. bpy tests reset Blender to an empty factory scene around each test.
 
 Markers mean what they say: a test that is not marked ``bpy`` fails when it (or a fixture it sets up)
-imports or touches ``bpy`` (:func:`pytest_runtest_setup`, :func:`pytest_runtest_call`), so ``make
-test-fast`` (``-m "not bpy"``) is exactly the suite without Blender.
+imports or touches ``bpy`` (in its setup, call or teardown: the ``pytest_runtest_*`` hooks below), so
+``make test-fast`` (``-m "not bpy"``) is exactly the suite without Blender.
 """
 
 from __future__ import annotations
@@ -70,11 +70,28 @@ class BpyTripwire(types.ModuleType):
         raise RuntimeError(f"{self.nodeid} uses bpy.{name} but is not marked `bpy` (pytest.mark.bpy)")
 
 
-def _swap_module_globals(old: object, new: object) -> None:
-    """Point every loaded module's global ``bpy`` from ``old`` to ``new``."""
+def _point_globals(old: object, new: object) -> None:
+    """Point every loaded module's global ``bpy`` that is ``old`` to ``new``."""
     for mod in list(sys.modules.values()):
         if getattr(mod, "__dict__", {}).get("bpy") is old:
             mod.bpy = new
+
+
+def _restore_bpy(real: types.ModuleType | None) -> None:
+    """Put the real ``bpy`` back wherever a :class:`BpyTripwire` is (``sys.modules`` and module globals;
+    also after a fixture such as ``pytester`` restored a snapshot of ``sys.modules`` taken with the wire
+    in it). Without a real one (bpy first imported under the wire), the modules that bound a wire are
+    forgotten so that a later import binds the real module."""
+    if real is not None:
+        sys.modules["bpy"] = real
+    elif isinstance(sys.modules.get("bpy"), BpyTripwire):
+        del sys.modules["bpy"]
+    for name, mod in list(sys.modules.items()):
+        if isinstance(getattr(mod, "__dict__", {}).get("bpy"), BpyTripwire):
+            if real is not None:
+                mod.bpy = real
+            else:
+                del sys.modules[name]
 
 
 def _without_bpy(item: pytest.Item) -> Iterator[None]:
@@ -85,18 +102,11 @@ def _without_bpy(item: pytest.Item) -> Iterator[None]:
     wire = BpyTripwire(item.nodeid)
     sys.modules["bpy"] = wire
     if real is not None:
-        _swap_module_globals(real, wire)
+        _point_globals(real, wire)
     try:
         result = yield
     finally:
-        if real is not None:
-            sys.modules["bpy"] = real
-            _swap_module_globals(wire, real)
-        else:  # bpy was imported for the first time by this test: forget the modules that bound the wire
-            del sys.modules["bpy"]
-            for name, mod in list(sys.modules.items()):
-                if getattr(mod, "__dict__", {}).get("bpy") is wire:
-                    del sys.modules[name]
+        _restore_bpy(real)
     if wire.touched:
         pytest.fail(f"{item.nodeid} uses bpy ({', '.join(sorted(set(wire.touched)))}) without the `bpy` marker",
                     pytrace=False)
@@ -110,4 +120,9 @@ def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item: pytest.Item) -> Iterator[None]:
     return (yield from _without_bpy(item))
