@@ -81,4 +81,8 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    import _results
+
+    sys.exit(_results.run(main))

@@ -63,4 +63,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    import _results
+
+    sys.exit(_results.run(main))

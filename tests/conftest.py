@@ -1,10 +1,20 @@
-"""Shared fixtures. bpy tests reset Blender to an empty factory scene around each test."""
+"""Shared fixtures. bpy tests reset Blender to an empty factory scene around each test.
+
+Markers mean what they say: a test that is not marked ``bpy`` fails when it (or a fixture it sets up)
+imports or touches ``bpy`` (in its setup, call or teardown: the ``pytest_runtest_*`` hooks below), so
+``make test-fast`` (``-m "not bpy"``) is exactly the suite without Blender.
+"""
 
 from __future__ import annotations
 
+import sys
+import types
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+pytest_plugins = ["pytester"]
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -42,3 +52,77 @@ def tiny_session(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "tiny"
     assert main(["-q", "synth", str(STUDIO), "--out", str(out), "--size", "tiny", "--seed", "3"]) == 0
     return out
+
+
+# -- the `bpy` marker stays true ----------------------------------------------------------------------------
+class BpyTripwire(types.ModuleType):
+    """Stands in for ``bpy`` during a test without the ``bpy`` marker: any attribute read fails the test."""
+
+    def __init__(self, nodeid: str):
+        super().__init__("bpy")
+        self.nodeid = nodeid
+        self.touched: list[str] = []
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):  # import machinery and introspection (``__path__``, ``__spec__``)
+            raise AttributeError(name)
+        self.touched.append(name)
+        raise RuntimeError(f"{self.nodeid} uses bpy.{name} but is not marked `bpy` (pytest.mark.bpy)")
+
+
+def _point_globals(old: object, new: object) -> None:
+    """Point every loaded module's global ``bpy`` that is ``old`` to ``new``."""
+    for mod in list(sys.modules.values()):
+        if getattr(mod, "__dict__", {}).get("bpy") is old:
+            mod.bpy = new
+
+
+def _restore_bpy(real: types.ModuleType | None) -> None:
+    """Put the real ``bpy`` back wherever a :class:`BpyTripwire` is (``sys.modules`` and module globals;
+    also after a fixture such as ``pytester`` restored a snapshot of ``sys.modules`` taken with the wire
+    in it). Without a real one (bpy first imported under the wire), the modules that bound a wire are
+    forgotten so that a later import binds the real module."""
+    if real is not None:
+        sys.modules["bpy"] = real
+    elif isinstance(sys.modules.get("bpy"), BpyTripwire):
+        del sys.modules["bpy"]
+    for name, mod in list(sys.modules.items()):
+        if isinstance(getattr(mod, "__dict__", {}).get("bpy"), BpyTripwire):
+            if real is not None:
+                mod.bpy = real
+            else:
+                del sys.modules[name]
+
+
+def _without_bpy(item: pytest.Item) -> Iterator[None]:
+    """Run one phase of an unmarked test with ``bpy`` replaced by a :class:`BpyTripwire`."""
+    if item.get_closest_marker("bpy") is not None:
+        return (yield)
+    real = sys.modules.get("bpy")
+    wire = BpyTripwire(item.nodeid)
+    sys.modules["bpy"] = wire
+    if real is not None:
+        _point_globals(real, wire)
+    try:
+        result = yield
+    finally:
+        _restore_bpy(real)
+    if wire.touched:
+        pytest.fail(f"{item.nodeid} uses bpy ({', '.join(sorted(set(wire.touched)))}) without the `bpy` marker",
+                    pytrace=False)
+    return result
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item: pytest.Item) -> Iterator[None]:
+    return (yield from _without_bpy(item))

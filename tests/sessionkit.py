@@ -7,8 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from multilog_bpy.mesh import Mesh, write_ply
-from multilog_bpy.mesh import box_mesh as mesh_box  # the one box
+from multilog_bpy.mesh import (
+    Mesh,
+    box_mesh as mesh_box,  # the one box
+    write_ply,
+)
 
 BOX_MM = (600.0, 400.0, 280.0)
 

@@ -18,12 +18,12 @@ import numpy as np
 
 from multilog_bpy.calibration import Calibration, CameraCalibration, write_calibration
 from multilog_bpy.camera import Camera
+from multilog_bpy.dataset.raster import RasterBackend, rasterize
+from multilog_bpy.dataset.types import RenderObject
 from multilog_bpy.mesh import box_mesh, write_ply
 from multilog_bpy.mocap import Trajectory, write_motive_csv
 from multilog_bpy.session import load_session
 from multilog_bpy.transforms import T_from_euler, invert_T, make_T
-from multilog_bpy.dataset.raster import RasterBackend, rasterize
-from multilog_bpy.dataset.types import RenderObject
 
 SIZE = (320, 240)
 RATE_HZ = 100.0

@@ -6,12 +6,30 @@ import numpy as np
 import pytest
 
 from multilog_bpy.camera import Camera
-from multilog_bpy.geometry.boxes import (EMPTY_BBOX, box_area, boxes_overlap, clip_box, cluster_boxes, mask_bbox,
-                                         mask_iou, merge_boxes, outside_strips, union_box)
+from multilog_bpy.geometry.boxes import (
+    EMPTY_BBOX,
+    box_area,
+    boxes_overlap,
+    clip_box,
+    cluster_boxes,
+    mask_bbox,
+    mask_iou,
+    merge_boxes,
+    outside_strips,
+    union_box,
+)
 from multilog_bpy.geometry.distortion import distort_normalised, fold_back_radius
 from multilog_bpy.geometry.hull import hull_vertices
-from multilog_bpy.geometry.regions import (AmodalJob, amodal_rects, canvas_box, group_disjoint, hider_window,
-                                           object_footprint, plan_regions, plan_visible)
+from multilog_bpy.geometry.regions import (
+    AmodalJob,
+    amodal_rects,
+    canvas_box,
+    group_disjoint,
+    hider_window,
+    object_footprint,
+    plan_regions,
+    plan_visible,
+)
 from multilog_bpy.mesh import box_mesh
 from multilog_bpy.transforms import T_from_euler, transform_points
 

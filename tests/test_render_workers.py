@@ -9,9 +9,9 @@ import pytest
 
 pytest.importorskip("bpy", reason="bpy is a hard dependency")
 
-from multilog_bpy.transforms import T_from_euler  # noqa: E402
-
 from test_render import CAM, blob_mesh, box_mesh  # noqa: E402
+
+from multilog_bpy.transforms import T_from_euler  # noqa: E402
 
 pytestmark = pytest.mark.bpy
 
@@ -32,19 +32,19 @@ def _jobs():
 
 
 def test_two_workers_identical_to_one():
-    from multilog_bpy.dataset.types import RenderObject
     from multilog_bpy.blender.workers import render_jobs
+    from multilog_bpy.dataset.types import RenderObject
 
     objs = [RenderObject("blob", 1, blob_mesh()), RenderObject("box", 2, box_mesh(30, 20, 25))]
     one = list(render_jobs(objs, _jobs(), workers=1, threads=1, progress=False))
     two = list(render_jobs(objs, _jobs(), workers=2, threads=1, progress=False))
     assert [k for k, _ in one] == [("img", i) for i in range(7)] == [k for k, _ in two]
     n_pixels = 0
-    for (_, a), (_, b) in zip(one, two):
+    for (_, a), (_, b) in zip(one, two, strict=True):
         assert (a.camera, a.width, a.height) == (b.camera, b.width, b.height)
         assert np.array_equal(a.depth_mm, b.depth_mm)
         assert len(a.instances) == len(b.instances)
-        for x, y in zip(a.instances, b.instances):
+        for x, y in zip(a.instances, b.instances, strict=True):
             assert (x.obj_name, x.obj_id, x.px_count_all, x.bbox_obj) == (y.obj_name, y.obj_id, y.px_count_all,
                                                                           y.bbox_obj)
             assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
@@ -94,7 +94,7 @@ def test_image_render_crosses_processes_as_its_crops():
     back = pickle.loads(blob)
     assert (back.camera, back.width, back.height) == ("c", 600, 400)
     assert np.array_equal(back.depth_mm, depth) and back.depth_mm.dtype == np.float32
-    for x, y in zip(r.instances, back.instances):
+    for x, y in zip(r.instances, back.instances, strict=True):
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert (x.obj_name, x.obj_id, x.px_count_all, tuple(x.bbox_obj)) == \
             (y.obj_name, y.obj_id, y.px_count_all, tuple(y.bbox_obj))

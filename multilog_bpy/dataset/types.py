@@ -200,7 +200,8 @@ class ImageRender:
         self.width = int(width)
         self.height = int(height)
         self.instances = tuple(instances)
-        self._depth_full = None
+        self._depth_full: np.ndarray | None = None
+        self.depth_crops: list[tuple[int, int, np.ndarray]] | None
         if depth_mm is None:
             self.depth_crops = None
         elif isinstance(depth_mm, (list, tuple)):
@@ -244,7 +245,7 @@ class ImageRender:
                             for i in self.instances])
 
     def _depth_dtype(self):
-        return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops))
+        return np.result_type(np.float32, *(sub.dtype for _, _, sub in self.depth_crops or ()))
 
     def depth_band(self) -> tuple[int, np.ndarray] | None:
         """``(r0, band)``: the depth's rows ``[r0, r0 + len(band))`` as an (n, W) array (float32 for our

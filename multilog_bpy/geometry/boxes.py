@@ -7,7 +7,7 @@ inclusive extents (``w = x_max - x_min + 1``), ``EMPTY_BBOX`` for a mask without
 
 from __future__ import annotations
 
-from typing import Hashable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -46,7 +46,7 @@ def box_area(box: Box) -> int:
     return 0 if box_is_empty(box) else (box[2] - box[0]) * (box[3] - box[1])
 
 
-def cluster_boxes(boxes: Mapping[Hashable, Box], *, touching: bool = False) -> list[tuple[list, Box]]:
+def cluster_boxes(boxes: Mapping[Any, Box], *, touching: bool = False) -> list[tuple[list, Box]]:
     """Group keyed boxes into clusters whose union boxes do not overlap (``touching``: nor touch).
 
     Returns ``[(sorted keys, union box)]`` sorted by their first key (deterministic).
