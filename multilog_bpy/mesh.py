@@ -89,26 +89,13 @@ def read_ply(path: str | Path) -> Mesh:
     header = data[:end].decode("ascii", "replace").splitlines()
     body = data[nl + 1:]
     fmt = None
-    elements: list[tuple[str, int, list]] = []
-    for line_no, line in enumerate(header, 1):
-        tok = line.split()
-        if not tok or tok[0] in ("ply", "comment", "obj_info"):
-            continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            elements.append((tok[1], int(tok[2]), []))
-        elif tok[0] == "property":
-            if not elements:
-                raise FormatError("property before any element", path, row=line_no)
-            if tok[1] == "list":
-                if tok[2] not in _PLY_TYPES or tok[3] not in _PLY_TYPES:
-                    raise FormatError(f"unknown list type in {line!r}", path, row=line_no)
-                elements[-1][2].append((tok[4], ("list", _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]])))
-            else:
-                if tok[1] not in _PLY_TYPES:
-                    raise FormatError(f"unknown property type {tok[1]!r}", path, row=line_no)
-                elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
+    try:
+        elements = _parse_header(header, path)
+    except (ValueError, IndexError) as exc:
+        raise FormatError(f"malformed PLY header ({exc})", path) from None
+    for tok in (line.split() for line in header):
+        if tok and tok[0] == "format":
+            fmt = tok[1] if len(tok) > 1 else None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise FormatError(f"unsupported PLY format {fmt!r}", path)
     values: dict[str, dict[str, np.ndarray | list]] = {}
@@ -152,6 +139,12 @@ def read_ply(path: str | Path) -> Mesh:
         raise FormatError("no vertex element with x, y, z", path)
     vx = values["vertex"]
     vertices = np.stack([np.asarray(vx[k], dtype=np.float64) for k in "xyz"], -1)
+    if len(vertices) == 0:
+        raise FormatError("the mesh has no vertices", path)
+    bad = np.flatnonzero(~np.isfinite(vertices).all(1))
+    if bad.size:
+        raise FormatError(f"vertex {int(bad[0])} is not finite ({vertices[bad[0]].tolist()}); "
+                          f"{bad.size} such vertices", path)
     colors = None
     if all(k in vx for k in ("red", "green", "blue")):
         colors = np.stack([np.asarray(vx[k]) for k in ("red", "green", "blue")], -1).astype(np.uint8)
@@ -171,6 +164,31 @@ def read_ply(path: str | Path) -> Mesh:
     if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise FormatError("faces index vertices that do not exist", path)
     return Mesh(vertices, faces, colors)
+
+
+def _parse_header(header: list[str], path: Path) -> list[tuple[str, int, list]]:
+    """The elements of a PLY header: (name, count, [(property, type)])."""
+    elements: list[tuple[str, int, list]] = []
+    for line_no, line in enumerate(header, 1):
+        tok = line.split()
+        if not tok or tok[0] in ("ply", "comment", "obj_info"):
+            continue
+        if tok[0] == "element":
+            if int(tok[2]) < 0:
+                raise FormatError(f"negative element count in {line!r}", path, row=line_no)
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[0] == "property":
+            if not elements:
+                raise FormatError("property before any element", path, row=line_no)
+            if tok[1] == "list":
+                if tok[2] not in _PLY_TYPES or tok[3] not in _PLY_TYPES:
+                    raise FormatError(f"unknown list type in {line!r}", path, row=line_no)
+                elements[-1][2].append((tok[4], ("list", _PLY_TYPES[tok[2]], _PLY_TYPES[tok[3]])))
+            else:
+                if tok[1] not in _PLY_TYPES:
+                    raise FormatError(f"unknown property type {tok[1]!r}", path, row=line_no)
+                elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
+    return elements
 
 
 def _read_binary_lists(body: bytes, pos: int, count: int, props, order: str) -> dict:

@@ -169,6 +169,30 @@ def _get(table: dict, key: str, typ, path: Path, where: str, default=...):
     return value
 
 
+SESSION_KEYS = {
+    "session": ("format", "name", "mocap", "board", "cameras", "objects"),
+    "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies"),
+    "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
+    "cameras": ("name", "intrinsics", "clock_offset_s"),
+    "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
+}
+"""The keys ``session.toml`` knows, per table (``cameras`` and ``objects``: per entry). Any other key is an
+error: a misspelt ``T_marker_modl`` would otherwise leave the identity in place silently."""
+
+
+def _check_keys(table: dict, kind: str, path: Path, where: str) -> None:
+    """InputError naming the first key of ``table`` that ``SESSION_KEYS[kind]`` does not know, the table
+    and the nearest known key."""
+    import difflib
+
+    known = SESSION_KEYS[kind]
+    for key in table:
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1, cutoff=0.5)
+            hint = f"; did you mean {near[0]!r}?" if near else f" (known: {', '.join(known)})"
+            raise _err(path, f"unknown key {key!r} in {where}{hint}")
+
+
 def _transform(table: dict, key: str, path: Path, where: str) -> np.ndarray:
     if key not in table:
         return np.eye(4)
@@ -188,14 +212,18 @@ def load_session(root: str | Path) -> Session:
             data = tomllib.load(f)
     except FileNotFoundError:
         raise _err(toml_path, "session file not found") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise _err(toml_path, f"invalid TOML: {exc}") from None
+    except OSError as exc:
+        raise _err(toml_path, f"cannot read the session file: {exc.strerror or exc}") from None
+    _check_keys(data, "session", toml_path, "the top-level table")
     fmt = data.get("format", SESSION_FORMAT)
     if fmt != SESSION_FORMAT:
         raise _err(toml_path, f"unsupported format {fmt!r}, expected {SESSION_FORMAT!r}")
     name = _get(data, "name", str, toml_path, "session")
 
     m = _get(data, "mocap", dict, toml_path, "session")
+    _check_keys(m, "mocap", toml_path, "[mocap]")
     files = m.get("files", m.get("file"))
     if isinstance(files, str):
         files = [files]
@@ -214,6 +242,7 @@ def load_session(root: str | Path) -> Session:
                         tum_bodies=tum_bodies)
 
     b = _get(data, "board", dict, toml_path, "session")
+    _check_keys(b, "board", toml_path, "[board]")
     board = BoardSpec(body=_get(b, "body", str, toml_path, "board"),
                       cols=_get(b, "cols", int, toml_path, "board"),
                       rows=_get(b, "rows", int, toml_path, "board"),
@@ -228,6 +257,7 @@ def load_session(root: str | Path) -> Session:
         where = f"cameras[{i}]"
         if not isinstance(c, dict):
             raise _err(toml_path, f"{where}: expected a table")
+        _check_keys(c, "cameras", toml_path, f"[[cameras]] {where}")
         intr = _get(c, "intrinsics", str, toml_path, where, None)
         cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
                                intrinsics=None if intr is None else root / intr,
@@ -237,6 +267,7 @@ def load_session(root: str | Path) -> Session:
         where = f"objects[{i}]"
         if not isinstance(o, dict):
             raise _err(toml_path, f"{where}: expected a table")
+        _check_keys(o, "objects", toml_path, f"[[objects]] {where}")
         oname = _get(o, "name", str, toml_path, where)
         objs.append(ObjectSpec(name=oname, obj_id=_get(o, "obj_id", int, toml_path, where),
                                object_class=_get(o, "class", str, toml_path, where),

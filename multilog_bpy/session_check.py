@@ -11,12 +11,24 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .errors import MultilogError
+from .imageio import image_problem
 from .mesh import read_ply
 from .session import IMAGE_SUFFIXES, Session, load_session, read_timestamps
+
+class Problem(str):
+    """One problem line. ``droppable``: a problem of one frame image (missing, truncated, corrupt) that
+    ``annotate`` turns into a reported drop of that image instead of refusing the session."""
+
+    droppable: bool = False
+
+    def __new__(cls, text: str, droppable: bool = False):
+        obj = super().__new__(cls, text)
+        obj.droppable = droppable
+        return obj
+
 
 MESH_EXTENT_MM = (20.0, 30000.0)
 """Plausible largest bounding-box side of a tracked object in mm; outside it the mesh is likely in m or
@@ -37,6 +49,7 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
     # -- cameras and images ---------------------------------------------------------------------------
     if not session.cameras:
         problems.append(f"{toml}: no cameras")
+    image_sizes: dict[str, tuple[int, int]] = {}
     for cam in session.cameras:
         cdir = session.camera_dir(cam.name)
         if not cdir.is_dir():
@@ -71,13 +84,15 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
         for r in records:
             p = session.root / r.path
             if not p.is_file():
-                problems.append(f"{r.path}: image listed in timestamps.csv not found")
+                problems.append(Problem(f"{r.path}: image listed in timestamps.csv not found",
+                                        droppable=r.kind == "frames"))
                 continue
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                problems.append(f"{r.path}: image cannot be read")
+            img, why = image_problem(p)
+            if why:
+                problems.append(Problem(f"{r.path}: {why}", droppable=r.kind == "frames"))
                 continue
             sizes[(img.shape[1], img.shape[0])].append(r.path)
+            image_sizes[r.path] = (img.shape[1], img.shape[0])
         if len(sizes) > 1:
             desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})" for (w, h), v in sorted(sizes.items()))
             problems.append(f"{rel(cdir)}: images of more than one size: {desc}")
@@ -90,27 +105,17 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
 
     # -- objects and meshes -----------------------------------------------------------------------------
     ids = defaultdict(set)
+    mesh_checked: dict[Path, float | None] = {}     # mesh file -> largest extent (None: unusable), once each
+    extents: dict[str, float] = {}
     for obj in session.objects:
         if obj.obj_id < 1:
             problems.append(f"{toml}: object {obj.name!r}: obj_id must be >= 1, got {obj.obj_id}")
-        ids[obj.obj_id].add(obj.mesh.resolve())
-        try:
-            mesh = read_ply(obj.mesh)
-        except MultilogError as exc:
-            problems.append(str(exc))
-            continue
-        if len(mesh.faces) == 0:
-            problems.append(f"{rel(obj.mesh)}: mesh of {obj.name!r} has no faces")
-            continue
-        lo, hi = mesh.bounds_mm
-        extent = float((hi - lo).max())
-        if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
-            problems.append(f"{rel(obj.mesh)}: largest extent {extent:g} is implausible for mm "
-                            f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
-        centre = (lo + hi) / 2
-        if np.linalg.norm(centre) > 0.25 * extent:
-            problems.append(f"{rel(obj.mesh)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far from "
-                            "the origin (models must have their origin at the volumetric centre)")
+        key = obj.mesh.resolve()
+        ids[obj.obj_id].add(key)
+        if key not in mesh_checked:
+            mesh_checked[key] = _check_mesh(obj.mesh, obj.name, rel, problems)
+        if mesh_checked[key] is not None:
+            extents[obj.name] = mesh_checked[key]
     for oid, meshes in sorted(ids.items()):
         if len(meshes) > 1:
             problems.append(f"{toml}: obj_id {oid} is used with different meshes: "
@@ -125,7 +130,7 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
         if not f.is_file():
             problems.append(f"{rel(f)}: mocap file not found")
     if not any("mocap file not found" in p for p in problems):
-        problems.extend(_check_mocap(session))
+        problems.extend(_check_mocap(session, extents))
 
     # -- masks ----------------------------------------------------------------------------------------------
     mdir = session.masks_dir()
@@ -136,7 +141,8 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
             if cdir.name not in cams:
                 problems.append(f"{rel(cdir)}: mask folder for unknown camera {cdir.name!r}")
                 continue
-            stems = {Path(p).stem for p in (rel(session.root / r.path) for r in _safe_records(session, cdir.name))}
+            recs = {Path(r.path).stem: r.path for r in _safe_records(session, cdir.name)}
+            stems = set(recs)
             for m in sorted(cdir.glob("*.png")):
                 if "__" not in m.stem:
                     problems.append(f"{rel(m)}: mask name must be <image stem>__<object name>.png")
@@ -146,7 +152,38 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
                     problems.append(f"{rel(m)}: mask of unknown object {oname!r}")
                 if stem not in stems:
                     problems.append(f"{rel(m)}: mask of an image {stem!r} that camera {cdir.name!r} does not list")
+                    continue
+                mask, why = image_problem(m)
+                size = image_sizes.get(recs[stem])
+                if why:
+                    problems.append(f"{rel(m)}: hand mask unreadable: {why}")
+                elif size is not None and (mask.shape[1], mask.shape[0]) != size:
+                    problems.append(f"{rel(m)}: mask is {mask.shape[1]}x{mask.shape[0]}, its image "
+                                    f"{size[0]}x{size[1]}")
     return session, problems
+
+
+def _check_mesh(path: Path, name: str, rel, problems: list) -> float | None:
+    """Check one mesh file (once, whichever objects share it); its largest extent in mm, None if unusable."""
+    try:
+        mesh = read_ply(path)
+    except MultilogError as exc:
+        problems.append(str(exc))
+        return None
+    if len(mesh.faces) == 0:
+        problems.append(f"{rel(path)}: mesh of {name!r} has no faces")
+        return None
+    lo, hi = mesh.bounds_mm
+    extent = float((hi - lo).max())
+    if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
+        problems.append(f"{rel(path)}: largest extent {extent:g} is implausible for mm "
+                        f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
+        return None
+    centre = (lo + hi) / 2
+    if np.linalg.norm(centre) > 0.25 * extent:
+        problems.append(f"{rel(path)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far from "
+                        "the origin (models must have their origin at the volumetric centre)")
+    return extent
 
 
 def _safe_records(session: Session, camera: str):
@@ -156,8 +193,8 @@ def _safe_records(session: Session, camera: str):
         return []
 
 
-def _check_mocap(session: Session) -> list[str]:
-    """Read the mocap export(s) and check that every named body is present."""
+def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
+    """Read the mocap export(s), check that every named body is present and that its lengths can be mm."""
     try:
         from .mocap import load_session_trajectories
     except ImportError:  # the mocap room is not built yet
@@ -174,4 +211,9 @@ def _check_mocap(session: Session) -> list[str]:
                             f"(bodies: {', '.join(sorted(trajectories))})")
         elif not np.any(trajectories[body].valid):
             problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never tracked")
+    from .plausibility import units_problem
+
+    units = units_problem(session, trajectories, mesh_extents_mm)
+    if units:
+        problems.append(units)
     return problems

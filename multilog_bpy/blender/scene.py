@@ -213,4 +213,5 @@ def save_blend(path: str | Path) -> None:
         if fp and not fp.startswith("//") and img.source == "FILE":
             img.filepath = "//" + os.path.relpath(fp, path.parent).replace(os.sep, "/")
     with atomic_path(path) as tmp:
+        tmp.unlink()  # issue 21: an existing (empty) tmp makes Blender keep it as a .tmp.blend1 backup
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, relative_remap=False, copy=True)

@@ -40,11 +40,13 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..dataset.annotate import AnnotateOptions, annotate, annotation_objects, session_inputs
+    from ..dataset.outdir import prepare_dataset_dir
 
     options = AnnotateOptions(layout=args.layout, depth=args.depth, image_model=args.image_model, alpha=args.alpha,
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
+    prepare_dataset_dir(args.out, overwrite=args.overwrite)       # before any work: a file, unwritable, foreign
     inputs = session_inputs(args.sessions, args.calibration)
     objects = annotation_objects(inputs)
     if args.renderer == "numpy":

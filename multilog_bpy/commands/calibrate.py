@@ -55,10 +55,14 @@ def format_report(report: dict) -> str:
 def run(args) -> int:
     from ..calib.session import calibrate_session
     from ..calibration import write_calibration
+    from ..dataset.outdir import require_writable
     from ..fileio import write_json
-    from ..session import load_session
+    from ..session_rules import require_valid_session
 
-    session = load_session(args.session)
+    require_writable(args.out, what="calibration file")        # before the solve, not after it
+    if args.report:
+        require_writable(args.report, what="report file")
+    session = require_valid_session(args.session)
     calib, report = calibrate_session(session, args.method, detector=args.detector,
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics)
     write_calibration(args.out, calib)

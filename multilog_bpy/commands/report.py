@@ -12,8 +12,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from ..dataset.outdir import require_writable
     from ..dataset.report import write_report_html
 
+    require_writable(args.out, what="report file")
     path = write_report_html(args.dataset, args.out, frames_per_camera=args.frames)
     print(f"report: {path}")
     return 0

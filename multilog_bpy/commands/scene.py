@@ -20,11 +20,13 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..calibration import read_calibration
+    from ..dataset.outdir import require_writable
     from ..mocap import load_session_trajectories
-    from ..session import load_session
+    from ..session_rules import require_valid_session
     from ..blender.scene import build_scene, save_blend
 
-    session = load_session(args.session)
+    require_writable(args.out, what=".blend file")
+    session = require_valid_session(args.session)
     calibration = read_calibration(args.calibration)
     trajectories = load_session_trajectories(session)
     out = Path(args.out)

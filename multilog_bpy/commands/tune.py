@@ -39,11 +39,15 @@ def run(args) -> int:
     import sys
 
     from ..calibration import read_calibration, write_calibration
+    from ..dataset.outdir import require_writable
     from ..fileio import write_json
-    from ..session import load_session
+    from ..session_rules import require_valid_session
     from ..tuning import tune_session
 
-    session = load_session(args.session)
+    require_writable(args.out, what="tuned calibration file")
+    if args.report:
+        require_writable(args.report, what="report file")
+    session = require_valid_session(args.session)
     calibration = read_calibration(args.calibration)
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     if args.method == "optimize":

@@ -49,7 +49,8 @@ from ..errors import InputError, MultilogError
 from ..fileio import dumps_json, read_json, write_json
 from ..mesh import Mesh, read_ply
 from ..session import ImageRecord, Session
-from . import bop, coco
+from ..imageio import image_problem
+from . import bop, coco, outdir
 from .gt_info import gt_info_entry, inclusive_bbox_from_mask
 from .types import ImageRender, InstanceRender, MaskCrop
 
@@ -278,6 +279,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, render_fn: Ren
     if dup:
         raise InputError(f"session name(s) given twice: {', '.join(dup)}")
 
+    outdir.prepare_dataset_dir(out_dir, overwrite=overwrite)  # issue 21: refuse a foreign folder, drop orphans
     meshes, obj_classes = _collect_models(inputs)
     direct_raw = bool(getattr(render_fn, "accepts_distorted", False))
     fingerprint = {"format": DATASET_FORMAT, "record_version": RECORD_VERSION,
@@ -291,7 +293,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, render_fn: Ren
     if run_path.exists():
         old = read_json(run_path)
         if old != json.loads(dumps_json(fingerprint)):
-            if not overwrite:
+            if not overwrite and outdir.has_finished_images(state_dir):  # issue 21: no image yet: restart
                 raise InputError("this dataset folder was made with other options or inputs; choose another "
                                  "output folder or overwrite it", out_dir)
             log.warning("%s: made with other options or inputs; discarding its records and %s/", out_dir,
@@ -416,7 +418,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, render_fn: Ren
              summary["images_written"], summary["instances_written"], summary["images_dropped"],
              summary["image_drops_by_reason"] or "", summary["instances_dropped"],
              summary["instance_drops_by_reason"] or "")
-    return AnnotateResult(out_dir=out_dir, images_written=len(kept), images_dropped=len(records) - len(kept),
+    return AnnotateResult(out_dir=out_dir, images_written=len(kept), images_dropped=summary["images_dropped"],
                           instances=sum(len(r["gt"]) for r in kept),
                           instances_dropped=sum(1 for d in all_drops if d.get("object")),
                           rendered_now=rendered, skipped_done=skipped, scenes=len(scene_ids))
@@ -634,9 +636,9 @@ def _finish_image(job: _Job, inp: SessionInput, cm: _CameraModel, render: ImageR
     image_drop = job.image_drop
     src = None
     if image_drop is None:
-        src = cv2.imread(str(session.root / r.path), cv2.IMREAD_UNCHANGED)
+        src, why = image_problem(session.root / r.path)  # issue 21: verified reader (truncated JPEG/PNG)
         if src is None:
-            image_drop = "image file unreadable"
+            image_drop = f"image file unreadable: {why}"
         elif (src.shape[1], src.shape[0]) != cm.raw.size:
             image_drop = (f"image is {src.shape[1]}x{src.shape[0]}, the calibration says "
                           f"{cm.raw.width}x{cm.raw.height}")
@@ -791,9 +793,9 @@ def session_inputs(session_dirs: Sequence[str | Path], calibrations: Sequence[st
     """Load sessions and their calibrations: one calibration for all, one per session (in order), or, when
     none is given, ``calibration.json`` beside each ``session.toml``."""
     from ..calibration import read_calibration
-    from ..session import load_session
+    from ..session_rules import require_valid_session
 
-    sessions = [load_session(s) for s in session_dirs]
+    sessions = [require_valid_session(s, allow_frame_drops=True) for s in session_dirs]  # issue 21: check rules
     if calibrations and len(calibrations) not in (1, len(sessions)):
         raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
                          "(give it once, or once per session)")

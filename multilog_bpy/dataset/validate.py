@@ -150,6 +150,8 @@ def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
                 problems.append(f"models/models_info.json: entry {k} lacks one of {', '.join(keys)}")
     for cf in sorted(root.glob("coco_*.json")):
         _validate_merged_coco(cf, problems, rel)
+    from .validate_pose import cross_file_problems  # issue 21: pose vs masks, lost scene_gt, merged COCO, tmp
+    problems += cross_file_problems(root, scenes, rel, check_pose=check_pixels)
     return {"images": n_images, "instances": n_inst, "violations": problems}
 
 

@@ -1,0 +1,198 @@
+"""Checks of ``multilog validate`` that look across files: the pose against the masks, scene folders whose
+``scene_gt.json`` is gone, the merged COCO file against the scenes' own, and orphan temporary files.
+
+The pose check: the amodal mask (``mask/``) is a render of the model at ``cam_R_m2c``, ``cam_t_m2c``, so the
+box of its pixels (``bbox_obj`` of ``scene_gt_info.json``, itself checked against the mask file) must agree
+with the box of the model's hull vertices projected with ``cam_K`` (and ``cam_dist`` for raw images): a
+pixel belongs to the mask when its centre lies inside the silhouette, so the mask's first column is
+``ceil(u_min)`` and its last ``floor(u_max)`` (likewise rows). Edges that the image border cuts are not
+compared. A pose edited by a few centimetres moves the projected box by several pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import MultilogError
+from ..mesh import read_ply
+from .outdir import find_orphan_temporaries
+from .validate import SCENE_RE
+
+POSE_BOX_TOL_PX = 1.5
+"""Largest difference between an edge of the mask's box and of the projected model (pixels)."""
+
+SCENE_FILES = ("scene_camera.json", "scene_gt_info.json", "scene_gt_coco.json", "scene_source.json")
+
+
+def cross_file_problems(root: Path, scenes: list[Path], rel, *, check_pose: bool = True) -> list[str]:
+    """Every problem of this module for the dataset at ``root`` (``scenes``: its scene folders)."""
+    problems: list[str] = []
+    for p in find_orphan_temporaries(root):
+        problems.append(f"{rel(p)}: orphan temporary file of an interrupted write (rerun annotate to finish "
+                        "the dataset, or delete it)")
+    problems += _scenes_without_gt(root, scenes, rel)
+    for cf in sorted(root.glob("coco_*.json")):
+        problems += _merged_coco_vs_scenes(cf, rel)
+    if check_pose:
+        hulls: dict[int, np.ndarray | None] = {}
+        for sd in scenes:
+            problems += _pose_vs_masks(root, sd, rel, hulls)
+    return problems
+
+
+def _read(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None      # reported by the per-file checks
+
+
+def _scenes_without_gt(root: Path, scenes: list[Path], rel) -> list[str]:
+    known = set(scenes)
+    out = []
+    for split in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for sd in sorted(split.iterdir()):
+            if sd.is_dir() and SCENE_RE.match(sd.name) and sd not in known and \
+                    any((sd / f).exists() for f in SCENE_FILES):
+                out.append(f"{rel(sd / 'scene_gt.json')}: missing, but the scene's other files are there")
+    return out
+
+
+def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
+    """Each merged annotation must equal its scene's (all but the renumbered ids)."""
+    doc = _read(path)
+    if not isinstance(doc, dict):
+        return []
+    out = []
+    scene_docs: dict[Path, dict | None] = {}
+    images = {im.get("id"): im for im in doc.get("images", []) if isinstance(im, dict)}
+    for a in doc.get("annotations", []):
+        im = images.get(a.get("image_id")) if isinstance(a, dict) else None
+        if im is None or not isinstance(im.get("file_name"), str) or "bop_gt_id" not in a:
+            continue
+        parts = Path(im["file_name"]).parts
+        if len(parts) < 3:
+            continue
+        sd = path.parent / parts[0] / parts[1]
+        if sd not in scene_docs:
+            scene_docs[sd] = _read(sd / "scene_gt_coco.json") if (sd / "scene_gt_coco.json").is_file() else None
+            if scene_docs[sd] is None:
+                out.append(f"{rel(path)}: image {im['id']} ({im['file_name']}) is in a scene without a readable "
+                           f"{rel(sd / 'scene_gt_coco.json')}")
+        sdoc = scene_docs[sd]
+        if sdoc is None:
+            continue
+        fname = Path(*parts[2:]).as_posix()
+        sim = next((s for s in sdoc.get("images", []) if s.get("file_name") == fname), None)
+        match = None if sim is None else next(
+            (s for s in sdoc.get("annotations", []) if s.get("image_id") == sim.get("id")
+             and s.get("bop_gt_id") == a.get("bop_gt_id")), None)
+        if match is None:
+            out.append(f"{rel(path)}: annotation {a.get('id')}: no annotation of {im['file_name']} gt "
+                       f"{a.get('bop_gt_id')} in {rel(sd / 'scene_gt_coco.json')}")
+            continue
+        diff = sorted(k for k in set(a) | set(match) if k not in ("id", "image_id") and a.get(k) != match.get(k))
+        if diff:
+            out.append(f"{rel(path)}: annotation {a.get('id')}: {', '.join(diff)} differ from "
+                       f"{rel(sd / 'scene_gt_coco.json')}")
+    return out
+
+
+def _hull(root: Path, obj_id: int, cache: dict) -> np.ndarray | None:
+    if obj_id not in cache:
+        try:
+            v = read_ply(root / "models" / f"obj_{obj_id:06d}.ply").vertices_mm
+            try:
+                from scipy.spatial import ConvexHull
+
+                v = v[ConvexHull(v).vertices]
+            except Exception:  # flat or degenerate: all vertices
+                pass
+            cache[obj_id] = v
+        except MultilogError:
+            cache[obj_id] = None    # the model's own problem is reported by the per-file checks
+    return cache[obj_id]
+
+
+def projected_box(v_model_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.ndarray,
+                  dist: np.ndarray | None) -> tuple[float, float, float, float] | None:
+    """(u_min, v_min, u_max, v_max) in pixels of ``v_model_mm (N, 3)`` at ``R (3, 3)``, ``t_mm (3,)``;
+    None when a vertex is not in front of the camera."""
+    v = v_model_mm @ R.T + t_mm
+    if not np.all(v[:, 2] > 1.0):
+        return None
+    if dist is None or not np.any(dist):
+        uv = (v[:, :2] / v[:, 2:]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        uv[:, 0] += K[0, 1] * v[:, 1] / v[:, 2]
+    else:
+        uv = cv2.projectPoints(v, np.zeros(3), np.zeros(3), K, np.asarray(dist, np.float64))[0].reshape(-1, 2)
+    return float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max())
+
+
+def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict) -> list[str]:
+    gt, cam, info = (_read(sd / n) for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
+    if not all(isinstance(x, dict) for x in (gt, cam, info)):
+        return []
+    out = []
+    for key, insts in gt.items():
+        c, infos = cam.get(key), info.get(key)
+        if not isinstance(c, dict) or not isinstance(insts, list) or not isinstance(infos, list) \
+                or len(infos) != len(insts):
+            continue
+        rgb = next((p for p in sorted((sd / "rgb").glob(f"{key.zfill(6)}.*"))), None) if key.isdigit() else None
+        try:
+            K = np.asarray(c["cam_K"], np.float64).reshape(3, 3)
+            dist = np.asarray(c["cam_dist"], np.float64) if "cam_dist" in c else None
+        except (KeyError, TypeError, ValueError):
+            continue
+        size = _size(rgb)
+        if size is None:
+            continue
+        for gt_id, (g, e) in enumerate(zip(insts, infos)):
+            try:
+                R = np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3)
+                t = np.asarray(g["cam_t_m2c"], np.float64).reshape(3)
+                box = [int(x) for x in e["bbox_obj"]]
+                hull = _hull(root, int(g["obj_id"]), hulls)
+            except (KeyError, TypeError, ValueError):
+                continue
+            if hull is None or box[2] < 0 or not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
+                continue
+            proj = projected_box(hull, R, t, K, dist)
+            if proj is None:
+                continue
+            bad = _box_edges_off(proj, box, size)
+            if bad:
+                out.append(f"{rel(sd / 'scene_gt.json')}: image {key}, gt {gt_id}: the pose does not match the "
+                           f"mask ({bad}); was cam_R_m2c/cam_t_m2c edited?")
+    return out
+
+
+def _size(rgb: Path | None) -> tuple[int, int] | None:
+    from .validate import image_size
+
+    return None if rgb is None else image_size(rgb)
+
+
+def _box_edges_off(proj, box, size) -> str | None:
+    """Compare the mask's BOP box ``[x, y, w, h]`` (pixels ``x..x+w``) with the projected extent; the edges
+    inside the image only. A description of the worst edge beyond POSE_BOX_TOL_PX, else None."""
+    W, H = size
+    u0, v0, u1, v1 = proj
+    want = {"left": math.ceil(u0), "top": math.ceil(v0), "right": math.floor(u1), "bottom": math.floor(v1)}
+    have = {"left": box[0], "top": box[1], "right": box[0] + box[2], "bottom": box[1] + box[3]}
+    inside = {"left": u0 > 0.5, "top": v0 > 0.5, "right": u1 < W - 1.5, "bottom": v1 < H - 1.5}
+    worst = None
+    for edge in want:
+        if inside[edge]:
+            d = abs(want[edge] - have[edge])
+            if d > POSE_BOX_TOL_PX and (worst is None or d > worst[1]):
+                worst = (edge, d)
+    if worst is None:
+        return None
+    return f"{worst[0]} edge of the mask at {have[worst[0]]} px, of the projected model at {want[worst[0]]} px"

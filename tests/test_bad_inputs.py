@@ -1,0 +1,397 @@
+"""The bad-input catalogue: what we refuse, what we drop (issue 21).
+
+Every case copies the tiny studio (``tiny_session``, generated once per test run) or a dataset annotated from
+it (once per module), breaks one thing, runs one command and expects one of two outcomes:
+
+* ``error``: exit status 2, the expected text in one line that names the file, no traceback;
+* ``drop``: exit status 0, the affected image or instance in ``report.json`` with the expected reason, and
+  counted in the final ``dropped N images`` line.
+
+Add a case by appending a :class:`Case` to ``CASES``; then regenerate ``docs/bad-inputs.md`` (its table is
+made from ``CASES``, and ``test_doc_is_current`` fails until it is)::
+
+    python tests/test_bad_inputs.py --write-doc
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from multilog_bpy.calibration import read_calibration, write_calibration
+from multilog_bpy.cli import main as cli_main
+from multilog_bpy.mesh import Mesh, read_ply, write_ply
+
+REPO = Path(__file__).resolve().parents[1]
+DOC = REPO / "docs" / "bad-inputs.md"
+FRAME = "cameras/cam01/frames/frame_000000.jpg"
+BOARD = "cameras/cam01/board/board_0000.png"
+
+
+# -- how to break a session ---------------------------------------------------------------------------------
+def _sub(path: Path, old: str, new: str, count: int = 1) -> None:
+    text = path.read_text()
+    assert old in text, (path, old)
+    path.write_text(text.replace(old, new, count))
+
+
+def metres_under_mm_header(s: Path) -> None:
+    _sub(s / "mocap/take.csv", "Length Units,Meters", "Length Units,Millimeters")
+
+
+def truncate_jpeg_frame(s: Path) -> None:
+    p = s / FRAME
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def corrupt_png_board(s: Path) -> None:
+    p = s / BOARD
+    data = bytearray(p.read_bytes())
+    i = data.find(b"IDAT") + 40
+    data[i] ^= 0x5A
+    p.write_bytes(bytes(data))
+
+
+def misspelt_key(s: Path) -> None:
+    _sub(s / "session.toml", "T_marker_model =", "T_marker_modl =")
+
+
+def swapped_frame_times(s: Path) -> None:
+    p = s / "cameras/cam01/timestamps.csv"
+    _sub(p, "frames/frame_000001.jpg,29.206267", "frames/frame_000001.jpg,29.407665")
+    _sub(p, "frames/frame_000002.jpg,29.407665", "frames/frame_000002.jpg,29.206267")
+
+
+def ply_without_vertices(s: Path) -> None:
+    (s / "models/obj_000002.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+                                              "property float y\nproperty float z\nelement face 0\n"
+                                              "property list uchar int vertex_indices\nend_header\n")
+
+
+def ply_with_nan_vertex(s: Path) -> None:
+    m = read_ply(s / "models/obj_000002.ply")
+    v = m.vertices_mm.copy()
+    v[3, 1] = np.nan
+    write_ply(s / "models/obj_000002.ply", Mesh(v, m.faces))
+
+
+def ply_in_metres(s: Path) -> None:
+    m = read_ply(s / "models/obj_000003.ply")
+    write_ply(s / "models/obj_000003.ply", Mesh(m.vertices_mm / 1000.0, m.faces))
+
+
+def unreadable_mask(s: Path) -> None:
+    p = s / "masks/cam01/frame_000000__box_1.png"
+    p.write_bytes(p.read_bytes()[:60])
+
+
+def calibration_without_cam03(s: Path) -> None:
+    cal = read_calibration(s / "truth/calibration.json")
+    cams = {k: v for k, v in cal.cameras.items() if k != "cam03"}
+    write_calibration(s / "truth/calibration.json", dataclasses.replace(cal, cameras=cams))
+
+
+def foreign_out_folder(s: Path) -> None:
+    out = s.parent / "out"
+    (out / "models").mkdir(parents=True)
+    (out / "stats.md").write_text("my notes\n")
+    (out / "models/obj_000001.ply").write_text("my model\n")
+
+
+def out_is_a_file(s: Path) -> None:
+    (s.parent / "out").write_text("a file\n")
+
+
+def out_below_a_file(s: Path) -> None:
+    (s.parent / "blocker").write_text("a file\n")
+
+
+# -- how to break a dataset ---------------------------------------------------------------------------------
+def _edit_json(path: Path, fn) -> None:
+    doc = json.loads(path.read_text())
+    fn(doc)
+    path.write_text(json.dumps(doc))
+
+
+def pose_moved_50mm(d: Path) -> None:
+    def move(gt):
+        gt["0"][0]["cam_t_m2c"][0] += 50.0
+    _edit_json(d / "train/000001/scene_gt.json", move)
+
+
+def scene_gt_deleted(d: Path) -> None:
+    (d / "train/000002/scene_gt.json").unlink()
+
+
+def merged_coco_bbox_edited(d: Path) -> None:
+    def edit(doc):
+        doc["annotations"][0]["bbox"][2] += 4
+    _edit_json(d / "coco_train.json", edit)
+
+
+def orphan_temporary(d: Path) -> None:
+    (d / "train/000001/mask/.000000_000000.k2j3h4g5.tmp.png").write_bytes(b"")
+
+
+# -- the commands -----------------------------------------------------------------------------------------
+def check(s: Path) -> list[str]:
+    return ["session", "check", str(s)]
+
+
+def annotate(s: Path, out: str = "ds") -> list[str]:
+    return ["-q", "annotate", str(s), "--calibration", str(s / "truth/calibration.json"), "--out",
+            str(s.parent / out), "--renderer", "numpy", "--no-progress"]
+
+
+def calibrate(s: Path, out: str = "cal.json") -> list[str]:
+    return ["-q", "calibrate", str(s), "--out", str(s.parent / out)]
+
+
+def validate(d: Path) -> list[str]:
+    return ["validate", str(d)]
+
+
+def report(d: Path) -> list[str]:
+    return ["report", str(d), "--out", str(d.parent / "blocker" / "report.html")]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One bad input.
+
+    Attributes:
+        id: the pytest id.
+        what: the bad input, in words (the doc's first column).
+        breaks: 'session' (a copy of the tiny studio) or 'dataset' (a copy of the dataset annotated from it).
+        breaker: changes the copy in place.
+        command: argv for ``multilog`` from the copy's path.
+        expect: 'error' or 'drop'.
+        line: text the error line / the drop reason must hold (a regular expression).
+        names: what the line must name (a path fragment), for errors.
+    """
+
+    id: str
+    what: str
+    breaks: str
+    breaker: Callable[[Path], None]
+    command: Callable[[Path], list[str]]
+    expect: str
+    line: str
+    names: str = ""
+
+
+CASES = [
+    Case("motive-metres-under-mm-header", "Motive file says `Length Units,Millimeters`, values are metres",
+         "session", metres_under_mm_header, check, "error", r"the lengths look like metres, not mm", "take.csv"),
+    Case("motive-metres-under-mm-header-annotate", "the same, in `annotate`", "session", metres_under_mm_header,
+         annotate, "error", r"the lengths look like metres, not mm", "take.csv"),
+    Case("truncated-jpeg-check", "a JPEG frame cut to half its size", "session", truncate_jpeg_frame, check,
+         "error", r"truncated JPEG \(no end-of-image marker", "frame_000000.jpg"),
+    Case("truncated-jpeg-annotate", "the same, in `annotate`", "session", truncate_jpeg_frame, annotate, "drop",
+         r"image file unreadable: truncated JPEG", FRAME),
+    Case("corrupt-png-board", "a board PNG with one byte flipped", "session", corrupt_png_board, check, "error",
+         r"corrupt PNG \(CRC mismatch in chunk 'IDAT'", "board_0000.png"),
+    Case("corrupt-png-board-calibrate", "the same, in `calibrate`", "session", corrupt_png_board, calibrate,
+         "error", r"corrupt PNG \(CRC mismatch", "board_0000.png"),
+    Case("misspelt-key", "`T_marker_modl` for `T_marker_model` in session.toml", "session", misspelt_key, check,
+         "error", r"unknown key 'T_marker_modl' in \[\[objects\]\] objects\[0\]; did you mean 'T_marker_model'\?",
+         "session.toml"),
+    Case("misspelt-key-annotate", "the same, in `annotate`", "session", misspelt_key, annotate, "error",
+         r"unknown key 'T_marker_modl'", "session.toml"),
+    Case("swapped-timestamps-annotate", "two frame timestamps swapped, in `annotate`", "session",
+         swapped_frame_times, annotate, "error", r"frames timestamps not strictly increasing at frame_000002\.jpg",
+         "timestamps.csv"),
+    Case("swapped-timestamps-calibrate", "the same, in `calibrate`", "session", swapped_frame_times, calibrate,
+         "error", r"frames timestamps not strictly increasing", "timestamps.csv"),
+    Case("ply-no-vertices", "a PLY with a header and 0 vertices (shared by two objects)", "session",
+         ply_without_vertices, check, "error", r"the mesh has no vertices", "obj_000002.ply"),
+    Case("ply-no-vertices-annotate", "the same, in `annotate`", "session", ply_without_vertices, annotate,
+         "error", r"the mesh has no vertices", "obj_000002.ply"),
+    Case("ply-nan-vertex", "a PLY with a NaN vertex", "session", ply_with_nan_vertex, check, "error",
+         r"vertex 3 is not finite", "obj_000002.ply"),
+    Case("ply-nan-vertex-annotate", "the same, in `annotate`", "session", ply_with_nan_vertex, annotate, "error",
+         r"vertex 3 is not finite", "obj_000002.ply"),
+    Case("ply-in-metres-annotate", "a PLY in metres, in `annotate`", "session", ply_in_metres, annotate, "error",
+         r"largest extent .* is implausible for mm .*is the mesh in metres\?", "obj_000003.ply"),
+    Case("unreadable-mask", "a hand mask cut after 60 bytes", "session", unreadable_mask, check, "error",
+         r"hand mask unreadable: truncated PNG", "frame_000000__box_1.png"),
+    Case("calibration-missing-camera", "a calibration without one of the session's cameras", "session",
+         calibration_without_cam03, annotate, "drop", r"camera not in the calibration", "cam03"),
+    Case("annotate-foreign-folder", "`annotate --out` into a non-empty folder that is not a dataset", "session",
+         foreign_out_folder, lambda s: annotate(s, "out"), "error", r"folder is not empty and is not a multilog dataset", "out"),
+    Case("annotate-out-is-a-file", "`annotate --out` naming a file", "session", out_is_a_file,
+         lambda s: annotate(s, "out"), "error", r"dataset folder is a file; expected a folder", "out"),
+    Case("annotate-out-below-a-file", "`annotate --out` below a file", "session", out_below_a_file,
+         lambda s: annotate(s, "blocker/ds"), "error", r"cannot create the dataset folder: .* is a file", "blocker"),
+    Case("calibrate-out-below-a-file", "`calibrate --out` below a file (refused before the solve)", "session",
+         out_below_a_file, lambda s: calibrate(s, "blocker/cal.json"), "error",
+         r"cannot create the calibration file: .* is a file", "blocker"),
+    Case("validate-pose-moved", "`validate`: a pose in scene_gt.json moved by 50 mm", "dataset", pose_moved_50mm,
+         validate, "error", r"image 0, gt 0: the pose does not match the mask", "scene_gt.json"),
+    Case("validate-scene-gt-deleted", "`validate`: a deleted scene_gt.json", "dataset", scene_gt_deleted, validate,
+         "error", r"scene_gt\.json: missing, but the scene's other files are there", "000002"),
+    Case("validate-merged-coco-bbox", "`validate`: a bbox edited in coco_train.json", "dataset",
+         merged_coco_bbox_edited, validate, "error", r"annotation 1: bbox differ from", "coco_train.json"),
+    Case("validate-orphan-tmp", "`validate`: an orphan temporary file", "dataset", orphan_temporary, validate,
+         "error", r"orphan temporary file of an interrupted write", ".tmp.png"),
+    Case("report-out-below-a-file", "`report --out` below a file", "dataset", lambda d: out_below_a_file(d),
+         report, "error", r"cannot create the report file: .* is a file", "blocker"),
+]
+
+
+# -- fixtures and the runner --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def dataset(tiny_session, tmp_path_factory) -> Path:
+    """The tiny studio annotated with the numpy rasteriser at its true calibration (read-only: copy it)."""
+    out = tmp_path_factory.mktemp("bad_inputs_ds") / "ds"
+    assert cli_main(annotate(tiny_session, str(out))) == 0
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def run_case(case: Case, tiny_session: Path, dataset: Path, tmp_path: Path, capsys) -> tuple[int, str, str]:
+    target = _copy(tiny_session if case.breaks == "session" else dataset, tmp_path / "copy")
+    case.breaker(target)
+    capsys.readouterr()
+    rc = cli_main(case.command(target))
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, tiny_session, dataset, tmp_path, capsys):
+    rc, out, err = run_case(case, tiny_session, dataset, tmp_path, capsys)
+    assert "Traceback" not in out + err
+    if case.expect == "error":
+        assert rc == 2, (rc, out, err)
+        lines = [ln for ln in (out + err).splitlines() if re.search(case.line, ln)]
+        assert len(lines) == 1, (case.line, out, err)        # one line, never repeated
+        assert case.names in lines[0], (case.names, lines[0])
+        if err:
+            assert len(err.strip().splitlines()) == 1 and err.startswith("multilog: error: "), err
+        return
+    assert case.expect == "drop"
+    assert rc == 0, (rc, out, err)
+    rep = json.loads((tmp_path / "ds" / "report.json").read_text())
+    drops = [d for d in rep["drops"] if re.search(case.line, d["reason"])]
+    assert drops and all(case.names in (d["image"] + d["camera"]) for d in drops), rep["drops"]
+    n_images = sum(1 for d in rep["drops"] if d["object"] is None)
+    assert n_images == rep["summary"]["images_dropped"] >= len([d for d in drops if d["object"] is None])
+    assert f"dropped {n_images} images" in out, out
+
+
+# -- behaviours around the catalogue (one each) ------------------------------------------------------------
+def test_foreign_folder_is_left_as_it_was(tiny_session, tmp_path, capsys):
+    s = _copy(tiny_session, tmp_path / "copy")
+    foreign_out_folder(s)
+    assert cli_main(annotate(s, "out")) == 2
+    assert (s.parent / "out" / "stats.md").read_text() == "my notes\n"
+    assert sorted(p.name for p in (s.parent / "out").rglob("*")) == ["models", "obj_000001.ply", "stats.md"]
+    assert cli_main(annotate(s, "out") + ["--overwrite"]) == 0      # the user asked for it
+
+
+def test_shared_mesh_error_once_and_session_check_lists_it(tiny_session, tmp_path, capsys):
+    s = _copy(tiny_session, tmp_path / "copy")
+    ply_without_vertices(s)          # obj_000002.ply is the mesh of box_1 and box_2
+    capsys.readouterr()
+    assert cli_main(check(s)) == 2
+    out = capsys.readouterr().out
+    assert out.count("obj_000002.ply") == 1 and "1 problem(s) found" in out, out
+
+
+def test_failed_annotate_leaves_nothing_a_corrected_rerun_refuses(tiny_session, tmp_path):
+    from multilog_bpy.dataset.annotate import AnnotateOptions, annotate as annotate_fn, session_inputs
+    from multilog_bpy.dataset.raster import RasterObject, make_render_fn
+    from multilog_bpy.dataset.annotate import annotation_objects
+    from multilog_bpy.errors import MultilogError
+
+    s = _copy(tiny_session, tmp_path / "copy")
+    calibration_without_cam03(s)      # the first try: a calibration short of a camera, and a renderer that fails
+    inputs = session_inputs([s], [s / "truth/calibration.json"])
+
+    def broken(*_):
+        raise MultilogError("renderer crashed")
+
+    out = tmp_path / "ds"
+    with pytest.raises(MultilogError, match="renderer crashed"):
+        annotate_fn(inputs, out, broken, AnnotateOptions(progress=False))
+    assert (out / ".multilog" / "run.json").is_file()
+    shutil.copy(tiny_session / "truth/calibration.json", s / "truth/calibration.json")     # corrected
+    inputs = session_inputs([s], [s / "truth/calibration.json"])
+    render = make_render_fn({n: RasterObject(n, i, m) for n, i, m in annotation_objects(inputs)})
+    res = annotate_fn(inputs, out, render, AnnotateOptions(progress=False))      # no overwrite needed
+    assert res.images_written == 10 and res.images_dropped == 0
+
+
+def test_orphan_temporaries_removed_on_resume(tiny_session, dataset, tmp_path, capsys):
+    s = _copy(tiny_session, tmp_path / "copy")
+    d = _copy(dataset, tmp_path / "ds")
+    orphan_temporary(d)
+    (d / ".multilog" / ".run.x1y2z3.tmp.json").write_bytes(b"{")
+    assert cli_main(validate(d)) == 2
+    assert cli_main(annotate(s, "ds")) == 0
+    assert not [p for p in d.rglob(".*") if ".tmp" in p.name]
+    capsys.readouterr()
+    assert cli_main(validate(d)) == 0, capsys.readouterr().out
+
+
+def test_the_tolerance_of_the_pose_check_is_not_loose(dataset, tmp_path):
+    """A 50 mm move is caught on every instance whose box lies inside the image; 0 mm on none."""
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    assert validate_dataset(dataset)["violations"] == []
+    d = _copy(dataset, tmp_path / "ds")
+    gt_path = d / "train/000003/scene_gt.json"
+    gt = json.loads(gt_path.read_text())
+    n = sum(len(v) for v in gt.values())
+    for insts in gt.values():
+        for g in insts:
+            g["cam_t_m2c"][1] += 50.0          # 50 mm down in the camera frame
+    gt_path.write_text(json.dumps(gt))
+    v = [x for x in validate_dataset(d)["violations"] if "the pose does not match" in x]
+    assert len(v) >= n // 2, (len(v), n)
+
+
+# -- the doc -----------------------------------------------------------------------------------------------
+def render_doc() -> str:
+    """``docs/bad-inputs.md``, made from ``CASES``."""
+    lines = ["# What we refuse, what we drop", "",
+             "Generated from `tests/test_bad_inputs.py` (`python tests/test_bad_inputs.py --write-doc`); every row",
+             "is a test on a copy of the tiny studio (or of a dataset annotated from it) changed in one place.",
+             "**error**: exit status 2 and one line naming the file and the problem (no traceback). **drop**: the",
+             "image or instance is left out, its reason in `report.json`, and counted in the final",
+             "`dropped N images` line.", "",
+             "| bad input | command | outcome | the line says (pattern) |", "| --- | --- | --- | --- |"]
+    for c in CASES:
+        argv = c.command(Path("SESSION" if c.breaks == "session" else "DATASET"))
+        cmd = next(a for a in argv if not a.startswith("-"))
+        cmd = "session check" if cmd == "session" else cmd
+        pattern = c.line.replace("\\", "").replace("|", "\\|")
+        lines.append(f"| {c.what} | `{cmd}` | {c.expect} | `{pattern}` |")
+    return "\n".join(lines) + "\n"
+
+
+def test_doc_is_current():
+    assert DOC.is_file() and DOC.read_text() == render_doc(), \
+        "docs/bad-inputs.md is out of date: run python tests/test_bad_inputs.py --write-doc"
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--write-doc"]:
+        DOC.write_text(render_doc())
+        print(f"wrote {DOC}")
+    else:
+        print(__doc__)
