@@ -19,14 +19,20 @@ from .mesh import read_ply
 from .session import IMAGE_SUFFIXES, Session, load_session, read_timestamps
 
 class Problem(str):
-    """One problem line. ``droppable``: a problem of one frame image (missing, truncated, corrupt) that
-    ``annotate`` turns into a reported drop of that image instead of refusing the session."""
+    """One problem line and its ``kind`` (``session_rules`` decides from it which command may go on):
 
-    droppable: bool = False
+    * ``"frame"``: one frame image is missing, truncated or corrupt (``annotate`` drops that image);
+    * ``"board"``: a camera has no board images, or the board's body is not tracked (only ``calibrate``
+      needs them);
+    * ``"mask"``: a hand-drawn mask is misnamed, unreadable or of the wrong size (only ``tune`` reads masks,
+      and it drops such a mask with its reason);
+    * ``""``: anything else, a problem for every command."""
 
-    def __new__(cls, text: str, droppable: bool = False):
+    kind: str = ""
+
+    def __new__(cls, text: str, kind: str = ""):
         obj = super().__new__(cls, text)
-        obj.droppable = droppable
+        obj.kind = kind
         return obj
 
 
@@ -68,7 +74,8 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
         for r in records:
             by_kind[r.kind].append(r)
         if not by_kind.get("board"):
-            problems.append(f"{rel(cdir)}: no board images listed in timestamps.csv (needed to localize it)")
+            problems.append(Problem(f"{rel(cdir)}: no board images listed in timestamps.csv (needed to localize it)",
+                                    kind="board"))
         counts = Counter(r.path for r in records)
         for path in sorted(p for p, n in counts.items() if n > 1):
             problems.append(f"{rel(ts_path)}: image {Path(path).relative_to(Path('cameras') / cam.name).as_posix()!r} "
@@ -85,11 +92,11 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
             p = session.root / r.path
             if not p.is_file():
                 problems.append(Problem(f"{r.path}: image listed in timestamps.csv not found",
-                                        droppable=r.kind == "frames"))
+                                        kind="frame" if r.kind == "frames" else ""))
                 continue
             img, why = image_problem(p)
             if why:
-                problems.append(Problem(f"{r.path}: {why}", droppable=r.kind == "frames"))
+                problems.append(Problem(f"{r.path}: {why}", kind="frame" if r.kind == "frames" else ""))
                 continue
             sizes[(img.shape[1], img.shape[0])].append(r.path)
             image_sizes[r.path] = (img.shape[1], img.shape[0])
@@ -137,29 +144,32 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
     if mdir.is_dir():
         cams = {c.name for c in session.cameras}
         objs = {o.name for o in session.objects}
+
+        def mask_problem(text: str) -> None:
+            problems.append(Problem(text, kind="mask"))
+
         for cdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
             if cdir.name not in cams:
-                problems.append(f"{rel(cdir)}: mask folder for unknown camera {cdir.name!r}")
+                mask_problem(f"{rel(cdir)}: mask folder for unknown camera {cdir.name!r}")
                 continue
             recs = {Path(r.path).stem: r.path for r in _safe_records(session, cdir.name)}
             stems = set(recs)
             for m in sorted(cdir.glob("*.png")):
                 if "__" not in m.stem:
-                    problems.append(f"{rel(m)}: mask name must be <image stem>__<object name>.png")
+                    mask_problem(f"{rel(m)}: mask name must be <image stem>__<object name>.png")
                     continue
                 stem, oname = m.stem.rsplit("__", 1)
                 if oname not in objs:
-                    problems.append(f"{rel(m)}: mask of unknown object {oname!r}")
+                    mask_problem(f"{rel(m)}: mask of unknown object {oname!r}")
                 if stem not in stems:
-                    problems.append(f"{rel(m)}: mask of an image {stem!r} that camera {cdir.name!r} does not list")
+                    mask_problem(f"{rel(m)}: mask of an image {stem!r} that camera {cdir.name!r} does not list")
                     continue
                 mask, why = image_problem(m)
                 size = image_sizes.get(recs[stem])
                 if why:
-                    problems.append(f"{rel(m)}: hand mask unreadable: {why}")
+                    mask_problem(f"{rel(m)}: hand mask unreadable: {why}")
                 elif size is not None and (mask.shape[1], mask.shape[0]) != size:
-                    problems.append(f"{rel(m)}: mask is {mask.shape[1]}x{mask.shape[0]}, its image "
-                                    f"{size[0]}x{size[1]}")
+                    mask_problem(f"{rel(m)}: mask is {mask.shape[1]}x{mask.shape[0]}, its image {size[0]}x{size[1]}")
     return session, problems
 
 
@@ -206,11 +216,13 @@ def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
     problems = []
     needed = [("board", session.board.body)] + [(f"object {o.name!r}", o.body) for o in session.objects]
     for what, body in needed:
+        kind = "board" if what == "board" else ""
         if body not in trajectories:
-            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} not in the export "
-                            f"(bodies: {', '.join(sorted(trajectories))})")
+            problems.append(Problem(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} not in the "
+                                    f"export (bodies: {', '.join(sorted(trajectories))})", kind))
         elif not np.any(trajectories[body].valid):
-            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never tracked")
+            problems.append(Problem(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never "
+                                    "tracked", kind))
     from .plausibility import units_problem
 
     units = units_problem(session, trajectories, mesh_extents_mm)

@@ -3,8 +3,17 @@
 ``multilog session check`` lists every problem of a session (``session_check.check_session``);
 ``annotate``, ``calibrate``, ``tune`` and ``scene`` call :func:`require_valid_session` first, so that a session
 ``session check`` rejects (non-increasing timestamps, a mesh in metres, an unknown key, mocap lengths that
-cannot be mm, ...) is never half-used by another command. The only difference: ``annotate`` may accept the
-problems of single frame images (missing, truncated, corrupt), which it drops with their reason.
+cannot be mm, ...) is never half-used by another command. A command tolerates only the kinds of problem
+(``session_check.Problem.kind``) about files it does not read, or that it drops itself with their reason:
+
+=============  ==========================================================================
+command        tolerates
+=============  ==========================================================================
+``calibrate``  ``mask`` (hand masks: not read)
+``tune``       ``frame`` (photos: not read), ``board`` (not needed), ``mask`` (dropped by tune with reasons)
+``annotate``   ``frame`` (the image is dropped, reason in report.json), ``board``, ``mask``
+``scene``      ``board``, ``mask`` (frames are its camera backgrounds)
+=============  ==========================================================================
 """
 
 from __future__ import annotations
@@ -19,13 +28,17 @@ class SessionRuleError(InputError):
     """The session breaks a rule of ``session check``; the message is its first problem line."""
 
 
-def require_valid_session(root: str | Path | Session, *, allow_frame_drops: bool = False) -> Session:
+COMMAND_TOLERATES = {"calibrate": ("mask",), "tune": ("frame", "board", "mask"),
+                     "annotate": ("frame", "board", "mask"), "scene": ("board", "mask")}
+
+
+def require_valid_session(root: str | Path | Session, command: str) -> Session:
     """Load the session at ``root`` (or re-check a loaded one) and raise on the first problem that
     ``session check`` reports.
 
     Args:
         root: session folder, its ``session.toml``, or a loaded Session (checked from its folder).
-        allow_frame_drops: let problems of single frame images pass (annotate drops those images).
+        command: a key of COMMAND_TOLERATES: which kinds of problem it lets pass.
     Returns:
         the loaded Session.
     Raises:
@@ -34,7 +47,8 @@ def require_valid_session(root: str | Path | Session, *, allow_frame_drops: bool
     from .session_check import check_session
 
     session, problems = check_session(root.root if isinstance(root, Session) else root)
-    fatal = [p for p in problems if not (allow_frame_drops and getattr(p, "droppable", False))]
+    tolerated = COMMAND_TOLERATES[command]
+    fatal = [p for p in problems if getattr(p, "kind", "") not in tolerated]
     if fatal:
         more = f" (and {len(fatal) - 1} more problem(s): run multilog session check)" if len(fatal) > 1 else ""
         raise SessionRuleError(f"{fatal[0]}{more}")

@@ -144,9 +144,12 @@ def _hand_bop(root):
     from multilog_bpy.mesh import write_ply
 
     (root / "models").mkdir(parents=True)
-    write_ply(root / "models" / "obj_000001.ply", box_mesh((10.0, 10.0, 10.0)), binary=False)
+    # a thin plate whose projection at cam_t_m2c = (-15, -6, 100) mm, f = 50 px covers u 3.8..11.2, v 4.8..9.2:
+    # the mask below (pixel centres inside: columns 4..11, rows 5..9)
+    write_ply(root / "models" / "obj_000001.ply", box_mesh((14.8, 8.8, 0.2)), binary=False)
     (root / "models" / "models_info.json").write_text(json.dumps({"1": {
-        "diameter": 17.3, "min_x": -5, "min_y": -5, "min_z": -5, "size_x": 10, "size_y": 10, "size_z": 10}}))
+        "diameter": 17.22, "min_x": -7.4, "min_y": -4.4, "min_z": -0.1, "size_x": 14.8, "size_y": 8.8,
+        "size_z": 0.2}}))
     sd = root / "test" / "000007"
     for sub in ("rgb", "mask", "mask_visib"):
         (sd / sub).mkdir(parents=True)
@@ -160,7 +163,7 @@ def _hand_bop(root):
     (sd / "scene_camera.json").write_text(json.dumps({"3": {"cam_K": [50, 0, 15, 0, 50, 10, 0, 0, 1],
                                                             "depth_scale": 1.0}}))
     (sd / "scene_gt.json").write_text(json.dumps({"3": [{"cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1],
-                                                         "cam_t_m2c": [0, 0, 100], "obj_id": 1}]}))
+                                                         "cam_t_m2c": [-15, -6, 100], "obj_id": 1}]}))
     (sd / "scene_gt_info.json").write_text(json.dumps({"3": [{
         "bbox_obj": [4, 5, 7, 4], "bbox_visib": [4, 5, 5, 4], "px_count_all": 40, "px_count_valid": 0,
         "px_count_visib": 30, "visib_fract": 0.75}]}))

@@ -124,6 +124,7 @@ def test_cli_writes_a_blend_that_reopens(built, tmp_path):
     root = built[4]
     out = tmp_path / "scene.blend"
     assert main(["scene", str(root), "--calibration", str(root / "calibration.json"), "--out", str(out)]) == 0
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]   # no .tmp.blend1 left (issue 21)
     assert out.exists() and (tmp_path / "scene_backgrounds" / "cam0" / "000001.jpg").exists()
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert {"cam0", "klt_1", "Board"} <= set(bpy.data.objects.keys())

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..calibration import Calibration, read_calibration, write_calibration
 from ..errors import InputError
+from ..imageio import read_image
 from ..session import Session, load_session
 from ..transforms import T_from_euler, blender_to_opencv_cam, translation_T
 from .animation import frame_from_t_mocap, t_mocap_from_frame
@@ -224,9 +225,7 @@ def show_overlay(scene: bpy.types.Scene, ws: Workspace, name: str, directory: st
     obs = objective.observations[i]
     cc = ws.calibration[name]
     raw = cc.camera
-    photo = cv2.imread(str(ws.session.root / obs.image), cv2.IMREAD_COLOR)
-    if photo is None:
-        raise InputError("cannot read the photo", ws.session.root / obs.image)
+    photo = read_image(ws.session.root / obs.image, cv2.IMREAD_COLOR)  # issue 21: the verified reader
     T, offset = camera_state(scene, name)
     same = [k for k, o in enumerate(objective.observations) if o.image == obs.image]
     masks = [objective.observations[k].full_mask(raw.width, raw.height) for k in same]

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from ..imageio import image_problem
 from ..mesh import Mesh, read_ply
 from .animation import frame_from_t_mocap, key_constant_alpha_windows, keyframe_trajectory, set_scene_timing
 from .camera import create_camera, use_camera
@@ -182,9 +183,9 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
             data.show_background_images = True
             for k, rec in enumerate(tqdm(records, desc=f"backgrounds {name}", disable=not progress, leave=False)):
                 src = session.root / rec.path
-                img = cv2.imread(str(src), cv2.IMREAD_COLOR)
+                img, why = image_problem(src, cv2.IMREAD_COLOR)  # issue 21: the verified reader
                 if img is None:
-                    log.warning("cannot read %s: no background for it", src)
+                    log.warning("cannot read %s (%s): no background for it", src, why)
                     continue
                 if maps is not None:
                     img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)

@@ -62,7 +62,7 @@ def run(args) -> int:
     require_writable(args.out, what="calibration file")        # before the solve, not after it
     if args.report:
         require_writable(args.report, what="report file")
-    session = require_valid_session(args.session)
+    session = require_valid_session(args.session, "calibrate")
     calib, report = calibrate_session(session, args.method, detector=args.detector,
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics)
     write_calibration(args.out, calib)

@@ -26,7 +26,7 @@ def run(args) -> int:
     from ..blender.scene import build_scene, save_blend
 
     require_writable(args.out, what=".blend file")
-    session = require_valid_session(args.session)
+    session = require_valid_session(args.session, "scene")
     calibration = read_calibration(args.calibration)
     trajectories = load_session_trajectories(session)
     out = Path(args.out)

@@ -47,7 +47,7 @@ def run(args) -> int:
     require_writable(args.out, what="tuned calibration file")
     if args.report:
         require_writable(args.report, what="report file")
-    session = require_valid_session(args.session)
+    session = require_valid_session(args.session, "tune")
     calibration = read_calibration(args.calibration)
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     if args.method == "optimize":

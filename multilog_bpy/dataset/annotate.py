@@ -795,7 +795,7 @@ def session_inputs(session_dirs: Sequence[str | Path], calibrations: Sequence[st
     from ..calibration import read_calibration
     from ..session_rules import require_valid_session
 
-    sessions = [require_valid_session(s, allow_frame_drops=True) for s in session_dirs]  # issue 21: check rules
+    sessions = [require_valid_session(s, "annotate") for s in session_dirs]  # issue 21: check rules
     if calibrations and len(calibrations) not in (1, len(sessions)):
         raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
                          "(give it once, or once per session)")

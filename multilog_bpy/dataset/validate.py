@@ -12,7 +12,10 @@ Checked, each failure one line naming the file:
 * ``cam_R_m2c`` / ``cam_R_w2c`` are rotations, translations finite, ``cam_K`` valid, ``depth_scale`` > 0;
 * COCO: RLE sizes are the image's, RLE areas equal ``area``; where the annotation names its
   ``bop_gt_id``, the RLE equals the mask_visib file and ``bbox`` the box of the mask file; annotation ids
-  unique, image ids known.
+  unique, image ids known;
+* across files (``validate_pose.py``): the pose agrees with the amodal mask (the projected model's box
+  against ``bbox_obj``, 1.5 px), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
+  ``coco_<split>.json`` equals its scene's, and no temporary file of an interrupted write is left.
 """
 
 from __future__ import annotations

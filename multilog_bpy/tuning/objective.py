@@ -23,6 +23,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import FormatError, InputError
+from ..imageio import ImageError, read_image
 from ..transforms import invert_T
 from .silhouette import Projector, Rect, SilhouetteMesh, project_triangles, rasterize_triangles, triangles_bbox
 
@@ -102,9 +103,10 @@ def read_mask(path: str | Path, camera: Camera) -> np.ndarray:
     """Read a mask PNG as ``(H, W) bool``: the alpha channel where it has a non-trivial one, else the grey
     value > 127. Raises FormatError naming the file when it is unreadable or not the camera's size."""
     path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FormatError("cannot read the mask image", path)
+    try:
+        img = read_image(path)  # issue 21: the verified reader (a truncated PNG is not a mask)
+    except ImageError as exc:
+        raise FormatError(f"cannot read the mask image: {exc.message}", path) from None
     if img.ndim == 3 and img.shape[2] == 4 and img[..., 3].min() < 255:
         grey = img[..., 3]
     elif img.ndim == 3:
