@@ -48,6 +48,10 @@ def metres_under_mm_header(s: Path) -> None:
     _sub(s / "mocap/take.csv", "Length Units,Meters", "Length Units,Millimeters")
 
 
+def metres_under_cm_header(s: Path) -> None:
+    _sub(s / "mocap/take.csv", "Length Units,Meters", "Length Units,Centimeters")
+
+
 def truncate_jpeg_frame(s: Path) -> None:
     p = s / FRAME
     p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
@@ -194,6 +198,10 @@ CASES = [
          "session", metres_under_mm_header, check, "error", r"the lengths look like metres, not mm", "take.csv"),
     Case("motive-metres-under-mm-header-annotate", "the same, in `annotate`", "session", metres_under_mm_header,
          annotate, "error", r"the lengths look like metres, not mm", "take.csv"),
+    Case("motive-metres-under-cm-header-calibrate", "Motive file says `Centimeters`, values are metres (the take's "
+         "extent is plausible for cm: caught by the board's motion seen by the cameras)", "session",
+         metres_under_cm_header, calibrate, "error", r"the mocap lengths fit x100 .*is the file's length unit",
+         "take.csv"),
     Case("truncated-jpeg-check", "a JPEG frame cut to half its size", "session", truncate_jpeg_frame, check,
          "error", r"truncated JPEG \(no end-of-image marker", "frame_000000.jpg"),
     Case("truncated-jpeg-annotate", "the same, in `annotate`", "session", truncate_jpeg_frame, annotate, "drop",
@@ -277,11 +285,14 @@ def test_bad_input(case: Case, tiny_session, dataset, tmp_path, capsys):
     assert "Traceback" not in out + err
     if case.expect == "error":
         assert rc == 2, (rc, out, err)
-        lines = [ln for ln in (out + err).splitlines() if re.search(case.line, ln)]
-        assert len(lines) == 1, (case.line, out, err)        # one line, never repeated
+        final = [ln for ln in err.splitlines() if ln.startswith("multilog: error: ")]
+        if final:                       # a command that stops: one error line (logs above it are not it)
+            assert len(final) == 1 and re.search(case.line, final[0]), (case.line, err)
+            lines = final
+        else:                           # session check, validate: one line per problem on stdout
+            lines = [ln for ln in out.splitlines() if re.search(case.line, ln)]
+            assert len(lines) == 1, (case.line, out, err)        # one line, never repeated
         assert case.names in lines[0], (case.names, lines[0])
-        if err:
-            assert len(err.strip().splitlines()) == 1 and err.startswith("multilog: error: "), err
         return
     assert case.expect == "drop"
     assert rc == 0, (rc, out, err)

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from ..calibration import Calibration, CameraCalibration
 from ..errors import CalibrationError, MultilogError
+from ..plausibility import check_board_motion
 from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
@@ -183,6 +184,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         try:
             camera, views, dropped, free[spec.name] = _camera_views(session, spec, traj, detector, progress, rep,
                                                                     average_s)
+            check_board_motion(camera, views, T_mc0, grid, traj.source or session.mocap.files[0])  # issue 21
             views, d2 = orient_views(camera, views, T_mc0, grid, session.board.cols, session.board.rows,
                                      name=spec.name) if views else ([], [])
             dropped += d2
