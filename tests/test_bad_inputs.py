@@ -29,6 +29,7 @@ import pytest
 
 from multilog_bpy.calibration import read_calibration, write_calibration
 from multilog_bpy.cli import main as cli_main
+from multilog_bpy.errors import InputError
 from multilog_bpy.mesh import Mesh, read_ply, write_ply
 
 REPO = Path(__file__).resolve().parents[1]
@@ -332,19 +333,25 @@ def test_failed_annotate_leaves_nothing_a_corrected_rerun_refuses(tiny_session, 
     s = _copy(tiny_session, tmp_path / "copy")
     calibration_without_cam03(s)      # the first try: a calibration short of a camera, and a renderer that fails
     inputs = session_inputs([s], [s / "truth/calibration.json"])
+    render = make_render_fn({n: RasterObject(n, i, m) for n, i, m in annotation_objects(inputs)})
+    calls = []
 
-    def broken(*_):
-        raise MultilogError("renderer crashed")
+    def crashes_on_the_third(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise MultilogError("renderer crashed")
+        return render(*args)
 
     out = tmp_path / "ds"
     with pytest.raises(MultilogError, match="renderer crashed"):
-        annotate_fn(inputs, out, broken, AnnotateOptions(progress=False))
-    assert (out / ".multilog" / "run.json").is_file()
+        annotate_fn(inputs, out, crashes_on_the_third, AnnotateOptions(progress=False, workers=1))
+    assert list((out / ".multilog" / "records").rglob("*.json"))        # it got as far as some images
     shutil.copy(tiny_session / "truth/calibration.json", s / "truth/calibration.json")     # corrected
     inputs = session_inputs([s], [s / "truth/calibration.json"])
-    render = make_render_fn({n: RasterObject(n, i, m) for n, i, m in annotation_objects(inputs)})
     res = annotate_fn(inputs, out, render, AnnotateOptions(progress=False))      # no overwrite needed
     assert res.images_written == 10 and res.images_dropped == 0
+    with pytest.raises(InputError, match="made with other options or inputs"):  # a finished one is kept
+        annotate_fn(inputs, out, render, AnnotateOptions(progress=False, min_px_visib=5))
 
 
 def test_orphan_temporaries_removed_on_resume(tiny_session, dataset, tmp_path, capsys):

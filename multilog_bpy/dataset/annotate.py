@@ -293,7 +293,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, render_fn: Ren
     if run_path.exists():
         old = read_json(run_path)
         if old != json.loads(dumps_json(fingerprint)):
-            if not overwrite and outdir.has_finished_images(state_dir):  # issue 21: no image yet: restart
+            if not overwrite and outdir.is_finished_dataset(out_dir):  # issue 21: an unfinished run restarts
                 raise InputError("this dataset folder was made with other options or inputs; choose another "
                                  "output folder or overwrite it", out_dir)
             log.warning("%s: made with other options or inputs; discarding its records and %s/", out_dir,

@@ -4,7 +4,9 @@
   round), no file stands where a parent folder must be, and the nearest existing folder accepts a new file;
   checked before the work, so that ``calibrate`` does not fail after its whole solve.
 * :func:`prepare_dataset_dir` (``annotate --out``): a non-empty folder that holds no dataset marker of ours
-  (``.multilog/run.json``) is refused unless ``overwrite``: it is the user's folder, not a dataset to resume.
+  (``.multilog/run.json``) is refused unless ``overwrite``: it is the user's folder, not a dataset to resume;
+  :func:`is_finished_dataset` tells a finished dataset (made with other inputs: refused without
+  ``overwrite``) from an unfinished run (restarted with the new inputs).
 * :func:`remove_orphan_temporaries`: temporary files of interrupted atomic writes
   (``.<stem>.<random>.tmp<suffix>``, ``fileio.atomic_path``) are removed when a dataset is resumed;
   :func:`find_orphan_temporaries` lets ``validate`` report those of a folder nobody resumed.
@@ -82,7 +84,11 @@ def remove_orphan_temporaries(root: str | Path) -> list[Path]:
     return found
 
 
-def has_finished_images(state_dir: str | Path) -> bool:
-    """Whether a dataset's state folder holds any image record (a run that got as far as an image)."""
-    records = Path(state_dir) / "records"
-    return records.is_dir() and any(records.rglob("*.json"))
+FINISHED = "dataset_info.json"
+"""Written by ``annotate`` once every image is done: a folder without it holds an unfinished run."""
+
+
+def is_finished_dataset(out_dir: str | Path) -> bool:
+    """Whether ``annotate`` ever finished in ``out_dir``. An unfinished run (stopped by an error or an
+    interruption) may be restarted with other inputs without ``--overwrite``: nobody can rely on it."""
+    return (Path(out_dir) / FINISHED).is_file()

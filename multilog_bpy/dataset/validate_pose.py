@@ -24,7 +24,11 @@ from .outdir import find_orphan_temporaries
 from .validate import SCENE_RE
 
 POSE_BOX_TOL_PX = 1.5
-"""Largest difference between an edge of the mask's box and of the projected model (pixels)."""
+"""Largest difference between an edge of the mask's box and of the projected model (pixels); measured on
+the tiny studio with the numpy rasteriser: every edge within 1 px (360 edges)."""
+POSE_BOX_TOL_PX_RAW = 2.5
+"""The same for raw (distorted) images, whose masks are pinhole renders warped by nearest neighbour
+(up to 1.5 px, ``tests/test_dataset_annotate.py::test_raw_images_and_mock_depth``)."""
 
 SCENE_FILES = ("scene_camera.json", "scene_gt_info.json", "scene_gt_coco.json", "scene_source.json")
 
@@ -85,12 +89,12 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
                 out.append(f"{rel(path)}: image {im['id']} ({im['file_name']}) is in a scene without a readable "
                            f"{rel(sd / 'scene_gt_coco.json')}")
         sdoc = scene_docs[sd]
-        if sdoc is None:
+        if not isinstance(sdoc, dict):
             continue
         fname = Path(*parts[2:]).as_posix()
-        sim = next((s for s in sdoc.get("images", []) if s.get("file_name") == fname), None)
+        sim = next((s for s in sdoc.get("images", []) if isinstance(s, dict) and s.get("file_name") == fname), None)
         match = None if sim is None else next(
-            (s for s in sdoc.get("annotations", []) if s.get("image_id") == sim.get("id")
+            (s for s in sdoc.get("annotations", []) if isinstance(s, dict) and s.get("image_id") == sim.get("id")
              and s.get("bop_gt_id") == a.get("bop_gt_id")), None)
         if match is None:
             out.append(f"{rel(path)}: annotation {a.get('id')}: no annotation of {im['file_name']} gt "
@@ -166,7 +170,7 @@ def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict) -> list[str]:
             proj = projected_box(hull, R, t, K, dist)
             if proj is None:
                 continue
-            bad = _box_edges_off(proj, box, size)
+            bad = _box_edges_off(proj, box, size, POSE_BOX_TOL_PX if dist is None else POSE_BOX_TOL_PX_RAW)
             if bad:
                 out.append(f"{rel(sd / 'scene_gt.json')}: image {key}, gt {gt_id}: the pose does not match the "
                            f"mask ({bad}); was cam_R_m2c/cam_t_m2c edited?")
@@ -179,9 +183,9 @@ def _size(rgb: Path | None) -> tuple[int, int] | None:
     return None if rgb is None else image_size(rgb)
 
 
-def _box_edges_off(proj, box, size) -> str | None:
+def _box_edges_off(proj, box, size, tol_px: float) -> str | None:
     """Compare the mask's BOP box ``[x, y, w, h]`` (pixels ``x..x+w``) with the projected extent; the edges
-    inside the image only. A description of the worst edge beyond POSE_BOX_TOL_PX, else None."""
+    inside the image only. A description of the worst edge beyond ``tol_px``, else None."""
     W, H = size
     u0, v0, u1, v1 = proj
     want = {"left": math.ceil(u0), "top": math.ceil(v0), "right": math.floor(u1), "bottom": math.floor(v1)}
@@ -191,7 +195,7 @@ def _box_edges_off(proj, box, size) -> str | None:
     for edge in want:
         if inside[edge]:
             d = abs(want[edge] - have[edge])
-            if d > POSE_BOX_TOL_PX and (worst is None or d > worst[1]):
+            if d > tol_px and (worst is None or d > worst[1]):
                 worst = (edge, d)
     if worst is None:
         return None
