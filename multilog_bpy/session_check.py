@@ -18,6 +18,7 @@ from .imageio import image_problem
 from .mesh import read_ply
 from .session import IMAGE_SUFFIXES, Session, load_session, read_timestamps
 
+
 class Problem(str):
     """One problem line and its ``kind`` (``session_rules`` decides from it which command may go on):
 

@@ -20,9 +20,9 @@ import json
 import re
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
@@ -133,6 +133,12 @@ def pose_moved_50mm(d: Path) -> None:
     _edit_json(d / "train/000001/scene_gt.json", move)
 
 
+def pose_moved_50mm_along_the_view(d: Path) -> None:
+    def move(gt):
+        gt["0"][0]["cam_t_m2c"][2] += 50.0
+    _edit_json(d / "train/000001/scene_gt.json", move)
+
+
 def scene_gt_deleted(d: Path) -> None:
     (d / "train/000002/scene_gt.json").unlink()
 
@@ -236,7 +242,8 @@ CASES = [
     Case("calibration-missing-camera", "a calibration without one of the session's cameras", "session",
          calibration_without_cam03, annotate, "drop", r"camera not in the calibration", "cam03"),
     Case("annotate-foreign-folder", "`annotate --out` into a non-empty folder that is not a dataset", "session",
-         foreign_out_folder, lambda s: annotate(s, "out"), "error", r"folder is not empty and is not a multilog dataset", "out"),
+         foreign_out_folder, lambda s: annotate(s, "out"), "error",
+         r"folder is not empty and is not a multilog dataset", "out"),
     Case("annotate-out-is-a-file", "`annotate --out` naming a file", "session", out_is_a_file,
          lambda s: annotate(s, "out"), "error", r"dataset folder is a file; expected a folder", "out"),
     Case("annotate-out-below-a-file", "`annotate --out` below a file", "session", out_below_a_file,
@@ -245,7 +252,11 @@ CASES = [
          out_below_a_file, lambda s: calibrate(s, "blocker/cal.json"), "error",
          r"cannot create the calibration file: .* is a file", "blocker"),
     Case("validate-pose-moved", "`validate`: a pose in scene_gt.json moved by 50 mm", "dataset", pose_moved_50mm,
-         validate, "error", r"image 0, gt 0: the pose does not match the mask", "scene_gt.json"),
+         validate, "error", r"image 0, gt 0: the pose does not match the mask or depth \(\w+ edge", "scene_gt.json"),
+    Case("validate-pose-moved-along-the-view", "`validate`: a pose moved by 50 mm along the view (masks ~unchanged)",
+         "dataset", pose_moved_50mm_along_the_view, validate, "error",
+         r"image 0, gt 0: the pose does not match the mask or depth \(\d+ % of its visible pixels' depth lie more "
+         r"than 10 mm outside the model", "scene_gt.json"),
     Case("validate-scene-gt-deleted", "`validate`: a deleted scene_gt.json", "dataset", scene_gt_deleted, validate,
          "error", r"scene_gt\.json: missing, but the scene's other files are there", "000002"),
     Case("validate-merged-coco-bbox", "`validate`: a bbox edited in coco_train.json", "dataset",
@@ -325,9 +336,9 @@ def test_shared_mesh_error_once_and_session_check_lists_it(tiny_session, tmp_pat
 
 
 def test_failed_annotate_leaves_nothing_a_corrected_rerun_refuses(tiny_session, tmp_path):
-    from multilog_bpy.dataset.annotate import AnnotateOptions, annotate as annotate_fn, session_inputs
+    from multilog_bpy.dataset.annotate import AnnotateOptions, annotation_objects, session_inputs
+    from multilog_bpy.dataset.annotate import annotate as annotate_fn
     from multilog_bpy.dataset.raster import RasterObject, make_render_fn
-    from multilog_bpy.dataset.annotate import annotation_objects
     from multilog_bpy.errors import MultilogError
 
     s = _copy(tiny_session, tmp_path / "copy")
@@ -367,7 +378,9 @@ def test_orphan_temporaries_removed_on_resume(tiny_session, dataset, tmp_path, c
 
 
 def test_the_tolerance_of_the_pose_check_is_not_loose(dataset, tmp_path):
-    """A 50 mm move is caught on every instance whose box lies inside the image; 0 mm on none."""
+    """A 50 mm move across the view (masks) or along it (depth) is caught on most instances of a scene; the
+    dataset as written has no violation (at the true poses every visible depth pixel lies within 10 mm of the
+    model's hull: measured 0 % outside on all 90 instances of the tiny studio)."""
     from multilog_bpy.dataset.validate import validate_dataset
 
     assert validate_dataset(dataset)["violations"] == []
@@ -380,6 +393,13 @@ def test_the_tolerance_of_the_pose_check_is_not_loose(dataset, tmp_path):
             g["cam_t_m2c"][1] += 50.0          # 50 mm down in the camera frame
     gt_path.write_text(json.dumps(gt))
     v = [x for x in validate_dataset(d)["violations"] if "the pose does not match" in x]
+    assert len(v) >= n // 2, (len(v), n)
+    for insts in gt.values():
+        for g in insts:
+            g["cam_t_m2c"][1] -= 50.0          # back, and 50 mm farther away along the view
+            g["cam_t_m2c"][2] += 50.0
+    gt_path.write_text(json.dumps(gt))
+    v = [x for x in validate_dataset(d)["violations"] if "visible pixels' depth" in x]
     assert len(v) >= n // 2, (len(v), n)
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sessionkit import box_mesh, write_minimal_session
 
 from multilog_bpy.calibration import Calibration, CameraCalibration, read_calibration, write_calibration
 from multilog_bpy.camera import Camera
@@ -29,7 +30,6 @@ from multilog_bpy.mesh import read_ply, write_ply
 from multilog_bpy.mocap import read_mocap
 from multilog_bpy.session import read_timestamps
 from multilog_bpy.session_rules import require_valid_session
-from sessionkit import box_mesh, write_minimal_session
 
 MOCAP_DATA = Path(__file__).resolve().parent / "data" / "mocap"
 SEED = 21

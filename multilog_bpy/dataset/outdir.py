@@ -35,8 +35,8 @@ def require_writable(path: str | Path, *, folder: bool = False, what: str = "out
     """Raise InputError naming ``path`` unless a file (``folder=False``) or folder can be written there."""
     path = Path(path)
     if path.exists() and path.is_dir() != folder:
-        raise InputError(f"{what} is {'a file' if folder else 'a folder'}; expected {'a folder' if folder else 'a file'}",
-                         path)
+        is_, want = ("a file", "a folder") if folder else ("a folder", "a file")
+        raise InputError(f"{what} is {is_}; expected {want}", path)
     probe_dir = path if folder and path.is_dir() else path.parent
     while not probe_dir.exists():
         probe_dir = probe_dir.parent

@@ -14,7 +14,8 @@ Checked, each failure one line naming the file:
   ``bop_gt_id``, the RLE equals the mask_visib file and ``bbox`` the box of the mask file; annotation ids
   unique, image ids known;
 * across files (``validate_pose.py``): the pose agrees with the amodal mask (the projected model's box
-  against ``bbox_obj``, 1.5 px), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
+  against ``bbox_obj``, 1.5 px) and, where the depth is rendered, with the depth (visible pixels on the
+  model's hull within 10 mm), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
   ``coco_<split>.json`` equals its scene's, and no temporary file of an interrupted write is left.
 """
 

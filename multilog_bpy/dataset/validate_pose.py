@@ -6,7 +6,13 @@ box of its pixels (``bbox_obj`` of ``scene_gt_info.json``, itself checked agains
 with the box of the model's hull vertices projected with ``cam_K`` (and ``cam_dist`` for raw images): a
 pixel belongs to the mask when its centre lies inside the silhouette, so the mask's first column is
 ``ceil(u_min)`` and its last ``floor(u_max)`` (likewise rows). Edges that the image border cuts are not
-compared. A pose edited by a few centimetres moves the projected box by several pixels.
+compared. A pose edited by a few centimetres across the view moves the projected box by several pixels.
+
+Along the view a 50 mm edit changes a box at 5 m by 1 %: invisible in the masks. Where the depth images are
+rendered (our datasets with ``depth = "real"`` in ``dataset_info.json``; a sensor's depth is left alone), every
+visible pixel's depth, back-projected and carried into the model frame by the pose, must lie on the model,
+so inside its convex hull: more than :data:`DEPTH_OUTSIDE_FRACTION` of them farther than
+:data:`DEPTH_TOL_MM` outside it is a pose that does not match the depth.
 """
 
 from __future__ import annotations
@@ -30,6 +36,13 @@ POSE_BOX_TOL_PX_RAW = 2.5
 """The same for raw (distorted) images, whose masks are pinhole renders warped by nearest neighbour
 (up to 1.5 px, ``tests/test_dataset_annotate.py::test_raw_images_and_mock_depth``)."""
 
+DEPTH_TOL_MM = 10.0
+"""How far outside the model's hull a back-projected depth pixel may lie (depth rounding, edge pixels)."""
+DEPTH_OUTSIDE_FRACTION = 0.2
+"""Fraction of an instance's visible pixels allowed beyond DEPTH_TOL_MM."""
+DEPTH_SAMPLES = 4000
+"""At most this many visible pixels per instance are back-projected (evenly strided)."""
+
 SCENE_FILES = ("scene_camera.json", "scene_gt_info.json", "scene_gt_coco.json", "scene_source.json")
 
 
@@ -43,9 +56,12 @@ def cross_file_problems(root: Path, scenes: list[Path], rel, *, check_pose: bool
     for cf in sorted(root.glob("coco_*.json")):
         problems += _merged_coco_vs_scenes(cf, rel)
     if check_pose:
-        hulls: dict[int, np.ndarray | None] = {}
+        info = _read(root / "dataset_info.json") if (root / "dataset_info.json").is_file() else None
+        rendered_depth = isinstance(info, dict) and str(info.get("format", "")).startswith("multilog-dataset") \
+            and info.get("depth") == "real"
+        hulls: dict[int, object] = {}
         for sd in scenes:
-            problems += _pose_vs_masks(root, sd, rel, hulls)
+            problems += _pose_vs_masks(root, sd, rel, hulls, rendered_depth)
     return problems
 
 
@@ -107,19 +123,22 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
     return out
 
 
-def _hull(root: Path, obj_id: int, cache: dict) -> np.ndarray | None:
+def _hull(root: Path, obj_id: int, cache: dict) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """(hull vertices (N, 3) mm, hull facets (F, 4): unit normal and offset, ``n.x + off <= 0`` inside, or
+    None for a flat model) of a model; None when the model does not read (reported elsewhere)."""
     if obj_id not in cache:
         try:
             v = read_ply(root / "models" / f"obj_{obj_id:06d}.ply").vertices_mm
-            try:
-                from scipy.spatial import ConvexHull
-
-                v = v[ConvexHull(v).vertices]
-            except Exception:  # flat or degenerate: all vertices
-                pass
-            cache[obj_id] = v
         except MultilogError:
-            cache[obj_id] = None    # the model's own problem is reported by the per-file checks
+            cache[obj_id] = None
+            return None
+        try:
+            from scipy.spatial import ConvexHull, QhullError
+
+            h = ConvexHull(v)
+            cache[obj_id] = (v[h.vertices], h.equations)
+        except (QhullError, ValueError):  # flat or degenerate: all vertices, no depth check
+            cache[obj_id] = (v, None)
     return cache[obj_id]
 
 
@@ -138,7 +157,7 @@ def projected_box(v_model_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np
     return float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max())
 
 
-def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict) -> list[str]:
+def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict, rendered_depth: bool) -> list[str]:
     gt, cam, info = (_read(sd / n) for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
     if not all(isinstance(x, dict) for x in (gt, cam, info)):
         return []
@@ -157,6 +176,10 @@ def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict) -> list[str]:
         size = _size(rgb)
         if size is None:
             continue
+        depth = None
+        if rendered_depth and (sd / "depth" / f"{int(key):06d}.png").is_file():
+            depth = cv2.imread(str(sd / "depth" / f"{int(key):06d}.png"), cv2.IMREAD_UNCHANGED)
+            depth = depth * float(c.get("depth_scale", 1.0)) if depth is not None and depth.ndim == 2 else None
         for gt_id, (g, e) in enumerate(zip(insts, infos)):
             try:
                 R = np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3)
@@ -167,14 +190,46 @@ def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict) -> list[str]:
                 continue
             if hull is None or box[2] < 0 or not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
                 continue
-            proj = projected_box(hull, R, t, K, dist)
+            proj = projected_box(hull[0], R, t, K, dist)
             if proj is None:
                 continue
             bad = _box_edges_off(proj, box, size, POSE_BOX_TOL_PX if dist is None else POSE_BOX_TOL_PX_RAW)
+            if bad is None and depth is not None and hull[1] is not None:
+                bad = _depth_off(sd / "mask_visib" / f"{int(key):06d}_{gt_id:06d}.png", depth, K, dist, R, t, hull[1])
             if bad:
                 out.append(f"{rel(sd / 'scene_gt.json')}: image {key}, gt {gt_id}: the pose does not match the "
-                           f"mask ({bad}); was cam_R_m2c/cam_t_m2c edited?")
+                           f"mask or depth ({bad}); was cam_R_m2c/cam_t_m2c edited?")
     return out
+
+
+def _depth_off(mask_path: Path, depth_mm: np.ndarray, K: np.ndarray, dist, R: np.ndarray, t: np.ndarray,
+               facets: np.ndarray) -> str | None:
+    """The visible pixels' depth (``depth_mm (H, W)``), back-projected (OpenCV camera, ``K``, ``dist``) and
+    carried into the model frame by ``R``, ``t``, against the hull ``facets``; a description when too many lie
+    outside, else None."""
+    m = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) if mask_path.is_file() else None
+    if m is None or m.shape != depth_mm.shape:
+        return None
+    ys, xs = np.nonzero(m)
+    step = max(1, len(xs) // DEPTH_SAMPLES)
+    ys, xs = ys[::step], xs[::step]
+    d = depth_mm[ys, xs]
+    keep = d > 0
+    if keep.sum() < 20:
+        return None
+    uv, d = np.stack([xs[keep], ys[keep]], -1).astype(np.float64), d[keep].astype(np.float64)
+    if dist is None or not np.any(dist):
+        xn = (uv - [K[0, 2], K[1, 2]]) / [K[0, 0], K[1, 1]]
+    else:
+        xn = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, np.asarray(dist, np.float64)).reshape(-1, 2)
+    X_cam = np.column_stack([xn * d[:, None], d])
+    X_model = (X_cam - t) @ R                      # R^T (X - t), row-wise
+    outside = (X_model @ facets[:, :3].T + facets[:, 3]).max(1)
+    frac = float(np.mean(outside > DEPTH_TOL_MM))
+    if frac <= DEPTH_OUTSIDE_FRACTION:
+        return None
+    return (f"{100 * frac:.0f} % of its visible pixels' depth lie more than {DEPTH_TOL_MM:g} mm outside the model "
+            f"(median {float(np.median(outside)):.0f} mm)")
 
 
 def _size(rgb: Path | None) -> tuple[int, int] | None:
