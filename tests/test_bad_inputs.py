@@ -323,7 +323,9 @@ def test_foreign_folder_is_left_as_it_was(tiny_session, tmp_path, capsys):
     assert cli_main(annotate(s, "out")) == 2
     assert (s.parent / "out" / "stats.md").read_text() == "my notes\n"
     assert sorted(p.name for p in (s.parent / "out").rglob("*")) == ["models", "obj_000001.ply", "stats.md"]
+    (s.parent / "out" / ".draft.tmp.txt").write_text("mine\n")    # named like our temporaries, but not ours
     assert cli_main(annotate(s, "out") + ["--overwrite"]) == 0      # the user asked for it
+    assert (s.parent / "out" / ".draft.tmp.txt").read_text() == "mine\n"
 
 
 def test_shared_mesh_error_once_and_session_check_lists_it(tiny_session, tmp_path, capsys):

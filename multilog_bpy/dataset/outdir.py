@@ -55,16 +55,18 @@ def require_writable(path: str | Path, *, folder: bool = False, what: str = "out
 def prepare_dataset_dir(out_dir: str | Path, *, overwrite: bool) -> list[Path]:
     """Check ``out_dir`` before ``annotate`` writes into it; remove orphan temporaries of a resumed run.
 
-    Returns the temporary files removed. Raises InputError for a file, an unwritable place, or a non-empty
-    folder without our marker (unless ``overwrite``).
+    Returns the temporary files removed (only in a folder with our marker). Raises InputError for a file, an
+    unwritable place, or a non-empty folder without our marker (unless ``overwrite``).
     """
     out_dir = Path(out_dir)
     require_writable(out_dir, folder=True, what="dataset folder")
     if not out_dir.is_dir():
         return []
-    if not (out_dir / MARKER).is_file() and any(out_dir.iterdir()) and not overwrite:
-        raise InputError(f"folder is not empty and is not a multilog dataset (no {MARKER.as_posix()}); choose a "
-                         "new or empty folder, or pass --overwrite to write into it anyway", out_dir)
+    if not (out_dir / MARKER).is_file():
+        if any(out_dir.iterdir()) and not overwrite:
+            raise InputError(f"folder is not empty and is not a multilog dataset (no {MARKER.as_posix()}); choose "
+                             "a new or empty folder, or pass --overwrite to write into it anyway", out_dir)
+        return []                   # not ours: its files are left alone, hidden ones included
     removed = remove_orphan_temporaries(out_dir)
     if removed:
         log.info("%s: removed %d temporary file(s) of an interrupted run", out_dir, len(removed))
