@@ -371,7 +371,7 @@ def test_orphan_temporaries_removed_on_resume(tiny_session, dataset, tmp_path, c
     s = _copy(tiny_session, tmp_path / "copy")
     d = _copy(dataset, tmp_path / "ds")
     orphan_temporary(d)
-    (d / ".multilog" / ".run.x1y2z3.tmp.json").write_bytes(b"{")
+    (d / ".multilog" / ".run.x1y2z3w4.tmp.json").write_bytes(b"{")
     assert cli_main(validate(d)) == 2
     assert cli_main(annotate(s, "ds")) == 0
     assert not [p for p in d.rglob(".*") if ".tmp" in p.name]

@@ -27,8 +27,9 @@ log = logging.getLogger(__name__)
 MARKER = Path(".multilog") / "run.json"
 """What makes a folder one of our datasets (written first by ``annotate``)."""
 
-TEMP_RE = re.compile(r"^\..+\.tmp(\.[A-Za-z0-9]+)?$")
-"""Names ``fileio.atomic_path`` gives its temporary files (and Blender's ``.blend1`` backups of them)."""
+TEMP_RE = re.compile(r"^\..*\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
+"""Names ``fileio.atomic_path`` gives its temporary files (``tempfile.mkstemp``: ``.<stem>.`` + 8 random
+characters + ``.tmp<suffix>``), and Blender's ``.blend1`` backups of them."""
 
 
 def require_writable(path: str | Path, *, folder: bool = False, what: str = "output") -> Path:
