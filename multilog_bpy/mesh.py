@@ -88,7 +88,10 @@ def read_ply(path: str | Path) -> Mesh:
     if not data.startswith(b"ply") or end < 0:
         raise FormatError("not a PLY file (missing 'ply' magic or 'end_header')", path)
     nl = data.find(b"\n", end)
-    fmt, elements = _ply_header(data[:end].decode("ascii", "replace").splitlines(), path)
+    try:
+        fmt, elements = _ply_header(data[:end].decode("ascii", "replace").splitlines(), path)
+    except (ValueError, IndexError) as exc:
+        raise FormatError(f"malformed PLY header ({exc})", path) from None
     body = data[nl + 1:]
     try:
         if fmt == "ascii":
@@ -101,6 +104,12 @@ def read_ply(path: str | Path) -> Mesh:
         raise FormatError("no vertex element with x, y, z", path)
     vx = values["vertex"]
     vertices = np.stack([np.asarray(vx[k], dtype=np.float64) for k in "xyz"], -1)
+    if len(vertices) == 0:
+        raise FormatError("the mesh has no vertices", path)
+    bad = np.flatnonzero(~np.isfinite(vertices).all(1))
+    if bad.size:
+        raise FormatError(f"vertex {int(bad[0])} is not finite ({vertices[bad[0]].tolist()}); "
+                          f"{bad.size} such vertices", path)
     colors = None
     if all(k in vx for k in ("red", "green", "blue")):
         colors = np.stack([np.asarray(vx[k]) for k in ("red", "green", "blue")], -1).astype(np.uint8)
@@ -119,8 +128,10 @@ def _ply_header(header: list[str], path: Path) -> tuple[str, list[_PlyElement]]:
         if not tok or tok[0] in ("ply", "comment", "obj_info"):
             continue
         if tok[0] == "format":
-            fmt = tok[1]
+            fmt = tok[1] if len(tok) > 1 else None
         elif tok[0] == "element":
+            if int(tok[2]) < 0:
+                raise FormatError(f"negative element count in {line!r}", path, row=line_no)
             elements.append((tok[1], int(tok[2]), []))
         elif tok[0] == "property":
             if not elements:

@@ -11,12 +11,31 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .errors import MultilogError
-from .mesh import Mesh, read_ply
+from .imageio import image_problem
+from .mesh import read_ply
 from .session import IMAGE_SUFFIXES, CameraSpec, ImageRecord, Session, load_session, read_timestamps
+
+
+class Problem(str):
+    """One problem line and its ``kind`` (``session_rules`` decides from it which command may go on):
+
+    * ``"frame"``: one frame image is missing, truncated or corrupt (``annotate`` drops that image);
+    * ``"board"``: a camera has no board images, or the board's body is not tracked (only ``calibrate``
+      needs them);
+    * ``"mask"``: a hand-drawn mask is misnamed, unreadable or of the wrong size (only ``tune`` reads masks,
+      and it drops such a mask with its reason);
+    * ``""``: anything else, a problem for every command."""
+
+    kind: str = ""
+
+    def __new__(cls, text: str, kind: str = ""):
+        obj = super().__new__(cls, text)
+        obj.kind = kind
+        return obj
+
 
 MESH_EXTENT_MM = (20.0, 30000.0)
 """Plausible largest bounding-box side of a tracked object in mm; outside it the mesh is likely in m or
@@ -32,15 +51,17 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
     problems: list[str] = []
     if not session.cameras:
         problems.append(f"{session.root / 'session.toml'}: no cameras")
+    image_sizes: dict[str, tuple[int, int]] = {}
     for cam in session.cameras:
-        problems.extend(_check_camera(session, cam))
-    problems.extend(_check_objects(session))
+        problems.extend(_check_camera(session, cam, image_sizes))
+    object_problems, extents = _check_objects(session)
+    problems.extend(object_problems)
     for f in session.mocap.files:
         if not f.is_file():
             problems.append(f"{_rel(session, f)}: mocap file not found")
     if not any("mocap file not found" in p for p in problems):
-        problems.extend(_check_mocap(session))
-    problems.extend(_check_masks(session))
+        problems.extend(_check_mocap(session, extents))
+    problems.extend(_check_masks(session, image_sizes))
     return session, problems
 
 
@@ -49,8 +70,8 @@ def _rel(session: Session, p: str | Path) -> str:
     return Path(p).relative_to(session.root).as_posix() if Path(p).is_relative_to(session.root) else str(p)
 
 
-def _check_camera(session: Session, cam: CameraSpec) -> list[str]:
-    """A camera's folder, intrinsics file, timestamps and images."""
+def _check_camera(session: Session, cam: CameraSpec, image_sizes: dict[str, tuple[int, int]]) -> list[str]:
+    """A camera's folder, intrinsics file, timestamps and images (their sizes go into ``image_sizes``)."""
     cdir = session.camera_dir(cam.name)
     if not cdir.is_dir():
         return [f"{_rel(session, cdir)}: camera folder missing"]
@@ -63,19 +84,19 @@ def _check_camera(session: Session, cam: CameraSpec) -> list[str]:
     except MultilogError as exc:
         return problems + [str(exc)]
     problems.extend(_check_timestamps(session, cam.name, ts_path, records))
-    problems.extend(_check_images(session, cdir, records))
+    problems.extend(_check_images(session, cdir, records, image_sizes))
     return problems
 
 
 def _check_timestamps(session: Session, camera: str, ts_path: Path, records: list[ImageRecord]) -> list[str]:
     """Board images listed, no image twice, times strictly increasing within a kind (in file order)."""
-    problems = []
+    problems: list[str] = []
     by_kind: dict[str, list[ImageRecord]] = defaultdict(list)
     for r in records:
         by_kind[r.kind].append(r)
     if not by_kind.get("board"):
-        problems.append(f"{_rel(session, ts_path.parent)}: no board images listed in timestamps.csv "
-                        "(needed to localize it)")
+        problems.append(Problem(f"{_rel(session, ts_path.parent)}: no board images listed in timestamps.csv "
+                                "(needed to localize it)", kind="board"))
     counts = Counter(r.path for r in records)
     for path in sorted(p for p, n in counts.items() if n > 1):
         problems.append(f"{_rel(session, ts_path)}: image "
@@ -90,20 +111,24 @@ def _check_timestamps(session: Session, camera: str, ts_path: Path, records: lis
     return problems
 
 
-def _check_images(session: Session, cdir: Path, records: list[ImageRecord]) -> list[str]:
-    """Listed images exist, read and share one size; every image on disk is listed."""
-    problems = []
+def _check_images(session: Session, cdir: Path, records: list[ImageRecord],
+                  image_sizes: dict[str, tuple[int, int]]) -> list[str]:
+    """Listed images exist, decode intact (``imageio.image_problem``) and share one size; every image on disk
+    is listed. A frame's problem has kind ``frame`` (annotate drops that image)."""
+    problems: list[str] = []
     sizes: dict[tuple[int, int], list[str]] = defaultdict(list)
     for r in records:
         p = session.root / r.path
+        kind = "frame" if r.kind == "frames" else ""
         if not p.is_file():
-            problems.append(f"{r.path}: image listed in timestamps.csv not found")
+            problems.append(Problem(f"{r.path}: image listed in timestamps.csv not found", kind=kind))
             continue
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            problems.append(f"{r.path}: image cannot be read")
+        img, why = image_problem(p)
+        if why or img is None:
+            problems.append(Problem(f"{r.path}: {why}", kind=kind))
             continue
         sizes[(img.shape[1], img.shape[0])].append(r.path)
+        image_sizes[r.path] = (img.shape[1], img.shape[0])
     if len(sizes) > 1:
         desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})"
                          for (w, h), v in sorted(sizes.items()))
@@ -118,21 +143,24 @@ def _check_images(session: Session, cdir: Path, records: list[ImageRecord]) -> l
     return problems
 
 
-def _check_objects(session: Session) -> list[str]:
-    """Object ids, meshes (readable, with faces, plausibly mm, centred) and mocap body names."""
+def _check_objects(session: Session) -> tuple[list[str], dict[str, float]]:
+    """Object ids, meshes (readable, with faces, plausibly mm, centred; each file checked once, whichever
+    objects share it) and mocap body names. Also returns each object's largest mesh extent in mm."""
     toml = session.root / "session.toml"
-    problems = []
+    problems: list[str] = []
     ids: dict[int, set[Path]] = defaultdict(set)
+    mesh_extent: dict[Path, float | None] = {}  # mesh file -> largest extent (None: unusable)
+    extents: dict[str, float] = {}
     for obj in session.objects:
         if obj.obj_id < 1:
             problems.append(f"{toml}: object {obj.name!r}: obj_id must be >= 1, got {obj.obj_id}")
-        ids[obj.obj_id].add(obj.mesh.resolve())
-        try:
-            mesh = read_ply(obj.mesh)
-        except MultilogError as exc:
-            problems.append(str(exc))
-            continue
-        problems.extend(_check_mesh(session, obj.name, obj.mesh, mesh))
+        key = obj.mesh.resolve()
+        ids[obj.obj_id].add(key)
+        if key not in mesh_extent:
+            mesh_extent[key] = _check_mesh(session, obj.name, obj.mesh, problems)
+        extent = mesh_extent[key]
+        if extent is not None:
+            extents[obj.name] = extent
     for oid, meshes in sorted(ids.items()):
         if len(meshes) > 1:
             problems.append(f"{toml}: obj_id {oid} is used with different meshes: "
@@ -141,49 +169,73 @@ def _check_objects(session: Session) -> list[str]:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         problems.append(f"{toml}: mocap body used by more than one object/board: {', '.join(dup)}")
-    return problems
+    return problems, extents
 
 
-def _check_mesh(session: Session, name: str, path: Path, mesh: Mesh) -> list[str]:
-    """A mesh has faces, a plausible size in mm and its origin near its bounding-box centre."""
+def _check_mesh(session: Session, name: str, path: Path, problems: list[str]) -> float | None:
+    """A mesh reads, has faces, a plausible size in mm and its origin near its bounding-box centre. Appends
+    its problems; returns its largest extent in mm, None when it is unusable."""
+    try:
+        mesh = read_ply(path)
+    except MultilogError as exc:
+        problems.append(str(exc))
+        return None
     if len(mesh.faces) == 0:
-        return [f"{_rel(session, path)}: mesh of {name!r} has no faces"]
-    problems = []
+        problems.append(f"{_rel(session, path)}: mesh of {name!r} has no faces")
+        return None
     lo, hi = mesh.bounds_mm
     extent = float((hi - lo).max())
     if not MESH_EXTENT_MM[0] <= extent <= MESH_EXTENT_MM[1]:
         problems.append(f"{_rel(session, path)}: largest extent {extent:g} is implausible for mm "
                         f"(expected {MESH_EXTENT_MM[0]:g}..{MESH_EXTENT_MM[1]:g}); is the mesh in metres?")
+        return None
     centre = (lo + hi) / 2
     if np.linalg.norm(centre) > 0.25 * extent:
         problems.append(f"{_rel(session, path)}: bounding-box centre {np.round(centre, 1).tolist()} mm is far "
                         "from the origin (models must have their origin at the volumetric centre)")
-    return problems
+    return extent
 
 
-def _check_masks(session: Session) -> list[str]:
-    """Hand masks: a known camera, ``<image stem>__<object name>.png`` of a listed image and a known object."""
+def _check_masks(session: Session, image_sizes: dict[str, tuple[int, int]]) -> list[str]:
+    """Hand masks: a known camera, ``<image stem>__<object name>.png`` of a listed image and a known object,
+    readable and of its image's size. Every problem has kind ``mask`` (tune drops such a mask)."""
     mdir = session.masks_dir()
     if not mdir.is_dir():
         return []
-    problems = []
+    problems: list[str] = []
     cams = {c.name for c in session.cameras}
     objs = {o.name for o in session.objects}
     for cdir in sorted(p for p in mdir.iterdir() if p.is_dir()):
         if cdir.name not in cams:
-            problems.append(f"{_rel(session, cdir)}: mask folder for unknown camera {cdir.name!r}")
+            problems.append(Problem(f"{_rel(session, cdir)}: mask folder for unknown camera {cdir.name!r}",
+                                    kind="mask"))
             continue
-        stems = {Path(_rel(session, session.root / r.path)).stem for r in _safe_records(session, cdir.name)}
+        recs = {Path(r.path).stem: r.path for r in _safe_records(session, cdir.name)}
         for m in sorted(cdir.glob("*.png")):
-            if "__" not in m.stem:
-                problems.append(f"{_rel(session, m)}: mask name must be <image stem>__<object name>.png")
-                continue
-            stem, oname = m.stem.rsplit("__", 1)
-            if oname not in objs:
-                problems.append(f"{_rel(session, m)}: mask of unknown object {oname!r}")
-            if stem not in stems:
-                problems.append(f"{_rel(session, m)}: mask of an image {stem!r} that camera {cdir.name!r} "
-                                "does not list")
+            problems.extend(Problem(text, kind="mask") for text in _mask_problems(session, m, recs, objs,
+                                                                                 image_sizes))
+    return problems
+
+
+def _mask_problems(session: Session, m: Path, recs: dict[str, str], objs: set[str],
+                   image_sizes: dict[str, tuple[int, int]]) -> list[str]:
+    """The problems of one hand mask ``m`` (``recs``: image stem -> listed path of its camera)."""
+    if "__" not in m.stem:
+        return [f"{_rel(session, m)}: mask name must be <image stem>__<object name>.png"]
+    stem, oname = m.stem.rsplit("__", 1)
+    problems = []
+    if oname not in objs:
+        problems.append(f"{_rel(session, m)}: mask of unknown object {oname!r}")
+    if stem not in recs:
+        return problems + [f"{_rel(session, m)}: mask of an image {stem!r} that camera {m.parent.name!r} "
+                           "does not list"]
+    mask, why = image_problem(m)
+    size = image_sizes.get(recs[stem])
+    if why or mask is None:
+        problems.append(f"{_rel(session, m)}: hand mask unreadable: {why}")
+    elif size is not None and (mask.shape[1], mask.shape[0]) != size:
+        problems.append(f"{_rel(session, m)}: mask is {mask.shape[1]}x{mask.shape[0]}, its image "
+                        f"{size[0]}x{size[1]}")
     return problems
 
 
@@ -194,8 +246,8 @@ def _safe_records(session: Session, camera: str):
         return []
 
 
-def _check_mocap(session: Session) -> list[str]:
-    """Read the mocap export(s) and check that every named body is present."""
+def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
+    """Read the mocap export(s), check that every named body is present and that its lengths can be mm."""
     try:
         from .mocap import load_session_trajectories
     except ImportError:  # the mocap room is not built yet
@@ -207,9 +259,16 @@ def _check_mocap(session: Session) -> list[str]:
     problems = []
     needed = [("board", session.board.body)] + [(f"object {o.name!r}", o.body) for o in session.objects]
     for what, body in needed:
+        kind = "board" if what == "board" else ""
         if body not in trajectories:
-            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} not in the export "
-                            f"(bodies: {', '.join(sorted(trajectories))})")
+            problems.append(Problem(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} not in the "
+                                    f"export (bodies: {', '.join(sorted(trajectories))})", kind))
         elif not np.any(trajectories[body].valid):
-            problems.append(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never tracked")
+            problems.append(Problem(f"{session.mocap.files[0]}: mocap body {body!r} of the {what} is never "
+                                    "tracked", kind))
+    from .plausibility import units_problem
+
+    units = units_problem(session, trajectories, mesh_extents_mm)
+    if units:
+        problems.append(units)
     return problems

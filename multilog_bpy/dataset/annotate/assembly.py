@@ -80,8 +80,9 @@ def write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], o
 
 
 def _write_reports(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
-                   all_drops: list[dict], obj_classes: dict) -> None:
-    """``report.json`` (filtering), statistics, and the summary line in the log."""
+                   all_drops: list[dict], obj_classes: dict) -> dict:
+    """``report.json`` (filtering), statistics, and the summary line in the log; returns the summary
+    (``filtering.summarize``)."""
     from .. import filtering
     from ..stats import compute_stats, write_stats
 
@@ -92,6 +93,7 @@ def _write_reports(out_dir: Path, inputs: Sequence[SessionInput], options: Annot
              summary["images_written"], summary["instances_written"], summary["images_dropped"],
              summary["image_drops_by_reason"] or "", summary["instances_dropped"],
              summary["instance_drops_by_reason"] or "")
+    return summary
 
 
 def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
@@ -111,9 +113,9 @@ def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOpt
                          for inp in inputs]}
     bop.write_text_if_changed(out_dir / "dataset_info.json", dumps_json(info))
     all_drops = pre_drops + [d for r in records for d in r["drops"]]
-    _write_reports(out_dir, inputs, options, records, all_drops, obj_classes)
+    summary = _write_reports(out_dir, inputs, options, records, all_drops, obj_classes)
     kept = [r for r in records if r["kept"]]
-    return AnnotateResult(out_dir=out_dir, images_written=len(kept), images_dropped=len(records) - len(kept),
+    return AnnotateResult(out_dir=out_dir, images_written=len(kept), images_dropped=summary["images_dropped"],
                           instances=sum(len(r["gt"]) for r in kept),
                           instances_dropped=sum(1 for d in all_drops if d.get("object")),
                           rendered_now=rendered, skipped_done=skipped, scenes=len(scene_ids))

@@ -252,9 +252,9 @@ def session_inputs(session_dirs: Sequence[str | Path], calibrations: Sequence[st
     """Load sessions and their calibrations: one calibration for all, one per session (in order), or, when
     none is given, ``calibration.json`` beside each ``session.toml``."""
     from ...calibration import read_calibration
-    from ...session import load_session
+    from ...session_rules import require_valid_session
 
-    sessions = [load_session(s) for s in session_dirs]
+    sessions = [require_valid_session(s, "annotate") for s in session_dirs]  # the rules of `session check`
     if calibrations and len(calibrations) not in (1, len(sessions)):
         raise InputError(f"--calibration given {len(calibrations)} times for {len(sessions)} sessions "
                          "(give it once, or once per session)")

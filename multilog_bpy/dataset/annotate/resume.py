@@ -15,7 +15,7 @@ import numpy as np
 from ...errors import InputError
 from ...fileio import dumps_json, read_json, write_json
 from ...mesh import Mesh
-from .. import bop
+from .. import bop, outdir
 from .options import DATASET_FORMAT, RECORD_VERSION, AnnotateOptions, SessionInput
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,7 @@ def claim_folder(out_dir: Path, fingerprint: dict, options: AnnotateOptions, ove
     if run_path.exists():
         old = read_json(run_path)
         if old != json.loads(dumps_json(fingerprint)):
-            if not overwrite:
+            if not overwrite and outdir.is_finished_dataset(out_dir):  # an unfinished run restarts
                 raise InputError("this dataset folder was made with other options or inputs; choose another "
                                  "output folder or overwrite it", out_dir)
             log.warning("%s: made with other options or inputs; discarding its records and %s/", out_dir,

@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from ...errors import InputError, MultilogError
 from ...fileio import read_json
-from .. import bop
+from .. import bop, outdir
 from ..types import RenderBackend, RenderJob
 from .assembly import assemble, write_cameras
 from .options import AnnotateOptions, AnnotateResult, Progress, ProgressFn, SessionInput
@@ -154,6 +154,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, renderer: Rend
     """
     out_dir = Path(out_dir)
     _check_inputs(inputs)
+    outdir.prepare_dataset_dir(out_dir, overwrite=overwrite)  # refuse a foreign folder, drop orphan temporaries
     meshes, obj_classes = collect_models(inputs)
     claim_folder(out_dir, dataset_fingerprint(inputs, options, renderer.name, meshes), options, overwrite)
     bop.write_models(out_dir, meshes, tmp_dir=out_dir / ".multilog")

@@ -13,6 +13,7 @@ import numpy as np
 
 from ...camera import Camera
 from ...errors import MultilogError
+from ...imageio import image_problem
 from .. import bop, coco
 from ..gt_info import gt_info_entry, inclusive_bbox_from_mask
 from ..types import ImageRender, InstanceRender, MaskCrop
@@ -108,9 +109,9 @@ def warp_instance(inst: InstanceRender, cm: CameraModel) -> InstanceRender:
 def _read_source(task: ImageTask):
     """``(source image, None)`` or ``(None, reason to drop the image)``."""
     cm, r = task.camera, task.job.record
-    src = cv2.imread(str(task.inp.session.root / r.path), cv2.IMREAD_UNCHANGED)
+    src, why = image_problem(task.inp.session.root / r.path)  # verified reader (truncated JPEG/PNG)
     if src is None:
-        return None, "image file unreadable"
+        return None, f"image file unreadable: {why}"
     if (src.shape[1], src.shape[0]) != cm.raw.size:
         return None, f"image is {src.shape[1]}x{src.shape[0]}, the calibration says {cm.raw.width}x{cm.raw.height}"
     return src, None
