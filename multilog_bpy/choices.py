@@ -28,7 +28,9 @@ class Choices:
 
 LAYOUT = Choices("layout", (
     ("snap", "Snap", "one scene per snap (simultaneous capture), im_id = camera index, the paper's"),
-    ("camera", "Camera", "one scene per camera, im_id = frame index")), "snap")
+    ("camera", "Camera", "one scene per camera, im_id = frame index"),
+    ("multisensor", "Multi-sensor", "one scene per session, im_id = snap, one sensor per camera "
+     "(rgb_<cam>/, scene_gt_<cam>.json; BOP's IPD / XYZ-IBD)")), "snap")
 DEPTH = Choices("depth", (
     ("real", "Real", "the renderer's Z pass"),
     ("mock", "Mock", "visible masks at a fixed distance, the paper's"),

@@ -290,8 +290,13 @@ def test_raw_images_and_mock_depth(scen, ds, tmp_path):
         rgb = sd / "rgb" / f"{im_id:06d}.png"
         assert rgb.read_bytes() == (scen.root / src["image"]).read_bytes()     # the photo, untouched
         calib = scen.calibration[src["camera"]].camera
-        assert np.allclose(np.asarray(cam["cam_K"]).reshape(3, 3), calib.K)
-        assert cam.get("cam_dist", []) == calib.dist.tolist()
+        assert "cam_K" not in cam                                               # BOP24: cam_model instead
+        model = cam["cam_model"]
+        assert model["projection_model_type"] == "OpenCV"
+        assert (model["image_width"], model["image_height"]) == (calib.width, calib.height)
+        assert model["projection_params"] == [calib.fx, calib.fy, calib.cx, calib.cy] + \
+            (calib.dist.tolist() + [0.0] * 5)[:max(5, calib.dist.size)]
+        assert cam["image_timestamps_ns"] == round(src["t_mocap_s"] * 1e9)
         d = cv2.imread(str(sd / "depth" / f"{im_id:06d}.png"), cv2.IMREAD_UNCHANGED)
         assert set(np.unique(d).tolist()) <= {0, 1500}
         if src["camera"] == "cam_c" and info["visib_fract"] == 1.0 and info["bbox_obj"][0] > 0:

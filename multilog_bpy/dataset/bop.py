@@ -42,16 +42,26 @@ def scene_dir(out_dir: Path, split: str, scene_id: int) -> Path:
     return Path(out_dir) / split / f"{int(scene_id):06d}"
 
 
-def rgb_name(im_id: int, ext: str) -> str:
-    return f"rgb/{int(im_id):06d}.{ext}"
+def suffixed(name: str, sensor: str | None) -> str:
+    """``name`` with the multi-sensor suffix: ``rgb`` -> ``rgb_<sensor>``, ``scene_gt.json`` ->
+    ``scene_gt_<sensor>.json`` (bop_toolkit ``dataset_params``' ipd / xyzibd convention); unchanged for
+    ``sensor=None`` (the classic layouts)."""
+    if sensor is None:
+        return name
+    stem, dot, ext = name.partition(".")
+    return f"{stem}_{sensor}{dot}{ext}"
 
 
-def depth_name(im_id: int) -> str:
-    return f"depth/{int(im_id):06d}.png"
+def rgb_name(im_id: int, ext: str, sensor: str | None = None) -> str:
+    return f"{suffixed('rgb', sensor)}/{int(im_id):06d}.{ext}"
 
 
-def mask_name(im_id: int, gt_id: int, visib: bool) -> str:
-    return f"{'mask_visib' if visib else 'mask'}/{int(im_id):06d}_{int(gt_id):06d}.png"
+def depth_name(im_id: int, sensor: str | None = None) -> str:
+    return f"{suffixed('depth', sensor)}/{int(im_id):06d}.png"
+
+
+def mask_name(im_id: int, gt_id: int, visib: bool, sensor: str | None = None) -> str:
+    return f"{suffixed('mask_visib' if visib else 'mask', sensor)}/{int(im_id):06d}_{int(gt_id):06d}.png"
 
 
 def dumps_bop_json(content) -> str:
@@ -146,17 +156,55 @@ def camera_json(camera: Camera, depth_scale: float) -> dict:
             "fy": camera.fy, "height": camera.height, "width": camera.width}
 
 
+CAM_MODEL_TYPE = "OpenCV"
+"""``cam_model.projection_model_type`` of a raw image: OpenCV's pinhole + Brown-Conrady distortion,
+``projection_params = [fx, fy, cx, cy, k1, k2, p1, p2, k3[, k4, k5, k6]]`` (the split
+``fx, fy, cx, cy = params[:4]``, ``coeffs = params[4:]`` of ``bop_toolkit_lib/pose_error_htt.py``)."""
+
+
+def cam_model_block(camera: Camera) -> dict:
+    """The BOP24 ``cam_model`` of a camera with distortion (``docs/dataset-format.md``)."""
+    dist = [float(v) for v in np.asarray(camera.dist, dtype=np.float64).ravel()]
+    dist += [0.0] * (5 - len(dist))
+    return {"image_height": int(camera.height), "image_width": int(camera.width),
+            "projection_model_type": CAM_MODEL_TYPE,
+            "projection_params": [float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy)] + dist}
+
+
 def scene_camera_entry(K: np.ndarray, T_cam_world: np.ndarray, depth_scale: float,
-                       dist: np.ndarray | None = None) -> dict:
-    """A ``scene_camera.json`` entry: ``cam_K`` (row-wise 9), ``depth_scale``, ``cam_R_w2c`` (row-wise 9),
-    ``cam_t_w2c`` (3, mm). World = the mocap frame. ``cam_dist`` (OpenCV order) when the image is raw."""
+                       cam_model: dict | None = None, t_ns: int | None = None) -> dict:
+    """A ``scene_camera.json`` entry: ``cam_K`` (row-wise 9) or, for a raw (distorted) image, the BOP24
+    ``cam_model`` block instead (bop_toolkit's ``inout`` refuses both together), ``depth_scale``,
+    ``cam_R_w2c`` (row-wise 9), ``cam_t_w2c`` (3, mm), and ``image_timestamps_ns`` (the image's instant on
+    the mocap clock, integer ns, where HOT3D's converter puts it). World = the mocap frame."""
     T = np.asarray(T_cam_world, dtype=np.float64)
-    d = {"cam_K": [float(v) for v in np.asarray(K, dtype=np.float64).ravel()],
-         "cam_R_w2c": [float(v) for v in T[:3, :3].ravel()], "cam_t_w2c": [float(v) for v in T[:3, 3]],
+    d = {"cam_R_w2c": [float(v) for v in T[:3, :3].ravel()], "cam_t_w2c": [float(v) for v in T[:3, 3]],
          "depth_scale": float(depth_scale)}
-    if dist is not None:
-        d["cam_dist"] = [float(v) for v in np.asarray(dist).ravel()]
+    if cam_model is None:
+        d["cam_K"] = [float(v) for v in np.asarray(K, dtype=np.float64).ravel()]
+    else:
+        d["cam_model"] = cam_model
+    if t_ns is not None:
+        d["image_timestamps_ns"] = int(t_ns)
     return d
+
+
+def K_of_scene_camera(entry: dict) -> np.ndarray:
+    """(3, 3) float64 K of a ``scene_camera`` entry: ``cam_K``, or the pinhole part of ``cam_model``."""
+    if "cam_K" in entry:
+        return np.asarray(entry["cam_K"], dtype=np.float64).reshape(3, 3)
+    fx, fy, cx, cy = [float(v) for v in entry["cam_model"]["projection_params"][:4]]
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def dist_of_scene_camera(entry: dict) -> np.ndarray | None:
+    """OpenCV distortion (k1, k2, p1, p2, k3[, ...]) of a ``scene_camera`` entry (``cam_model``, or the
+    older ``cam_dist``), None for a pinhole entry."""
+    if "cam_model" in entry:
+        return np.asarray(entry["cam_model"]["projection_params"][4:], dtype=np.float64)
+    if "cam_dist" in entry:
+        return np.asarray(entry["cam_dist"], dtype=np.float64)
+    return None
 
 
 def scene_gt_entry(T_cam_obj: np.ndarray, obj_id: int) -> dict:
@@ -181,3 +229,56 @@ def write_models(out_dir: Path, meshes: dict[int, Mesh], tmp_dir: Path | None = 
         info[str(obj_id)] = meshes[obj_id].models_info()
     write_text_if_changed(models / "models_info.json", dumps_bop_json(info))
     return info
+
+
+DATASET_PARAMS_FILE = "dataset_params.json"
+MULTIVIEW_TARGETS_FILE = "test_targets_multiview_bop25.json"
+
+
+def dataset_params(layout: str, split: str, sizes: dict[str, tuple[int, int]], has_depth: bool, rgb_ext: str,
+                   obj_ids: list[int], scene_ids: list[int]) -> dict:
+    """``dataset_params.json``: what a bop_toolkit ``dataset_params`` entry needs (``docs/dataset-format.md``
+    shows the lines): scene and object ids, ``im_modalities``, ``im_size`` (per sensor in the multisensor
+    layout, else one (width, height); None when the cameras differ), the evaluation sensor and modality,
+    the file extensions and ``sensor_modalities_have_separate_annotations`` per sensor.
+
+    Args:
+        sizes: camera -> (width, height) of its written images.
+    """
+    modalities = ["rgb", "depth"] if has_depth else ["rgb"]
+    cams = sorted(sizes)
+    if layout == "multisensor":
+        im_size: object = {c: list(sizes[c]) for c in cams}
+        im_modalities: object = {c: modalities for c in cams}
+        exts = {c: {m: (rgb_ext if m == "rgb" else ".png") for m in modalities} for c in cams}
+        separate = {c: False for c in cams}
+        eval_sensor, eval_modality = (cams[0] if cams else None), "rgb"
+    else:
+        distinct = {tuple(v) for v in sizes.values()}
+        im_size = list(distinct.pop()) if len(distinct) == 1 else None
+        im_modalities, exts, separate, eval_sensor, eval_modality = modalities, None, False, None, None
+    return {"format": "multilog-bop-params/1", "layout": layout, "split": split, "split_type": None,
+            "scene_ids": {split: [int(s) for s in scene_ids]}, "obj_ids": [int(i) for i in obj_ids],
+            "symmetric_obj_ids": [], "sensors": cams if layout == "multisensor" else None,
+            "im_modalities": im_modalities, "im_size": im_size,
+            "im_size_by_camera": {c: list(sizes[c]) for c in cams},
+            "eval_sensor": eval_sensor, "eval_modality": eval_modality, "exts": exts,
+            "sensor_modalities_have_separate_annotations": separate, "rgb_ext": rgb_ext, "depth_ext": ".png",
+            "supported_error_types": ["vsd", "mssd", "mspd", "ad", "add", "adi", "cus", "proj", "rete", "re",
+                                      "te"]}
+
+
+def multiview_targets(records: list[dict]) -> list[dict]:
+    """``test_targets_multiview_bop25.json`` in its style: one target per (scene, snap ``im_id``, obj_id)
+    with ``inst_count`` the number of instances of that object in the snap (the most any camera annotates)
+    and ``sensors``, the cameras whose image of the snap holds it."""
+    counts: dict[tuple[int, int, int], dict[str, int]] = {}
+    for r in records:
+        if not r["kept"]:
+            continue
+        for g in r["gt"]:
+            key = (int(r["scene_id"]), int(r["im_id"]), int(g["obj_id"]))
+            per = counts.setdefault(key, {})
+            per[r["camera"]] = per.get(r["camera"], 0) + 1
+    return [{"im_id": im, "inst_count": max(per.values()), "obj_id": obj, "scene_id": sid,
+             "sensors": sorted(per)} for (sid, im, obj), per in sorted(counts.items())]

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from ..fileio import atomic_write_text
+from . import bop
 from .validate import RGB_EXTS, require_scenes
 
 log = logging.getLogger(__name__)
@@ -95,8 +96,9 @@ def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | Non
         return None
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / max(1, int(img.max())))
-    K = np.asarray(cam.get("cam_K", [1, 0, 0, 0, 1, 0, 0, 0, 1]), float).reshape(3, 3)
-    dist = np.asarray(cam.get("cam_dist", []), float)
+    K = bop.K_of_scene_camera(cam) if ("cam_K" in cam or "cam_model" in cam) else np.eye(3)
+    dist = bop.dist_of_scene_camera(cam)
+    dist = np.zeros(0) if dist is None else dist
     for gt_id, g in enumerate(gts):
         color = COLORS[gt_id % len(COLORS)][::-1]
         for sub, thick in (("mask", 1), ("mask_visib", 2)):

@@ -90,7 +90,7 @@ def _flat(v, n) -> np.ndarray | None:
         a = np.asarray(v, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
         return None
-    return a if a.size == n else None
+    return a if n is None or a.size == n else None
 
 
 def find_scenes(root: Path) -> list[Path]:
@@ -193,12 +193,23 @@ class _Scene:
         return self.rel(self.sd / name)
 
 
+def _cam_model_K(cam_model) -> np.ndarray | None:
+    """Row-wise K (9,) of a BOP24 ``cam_model`` block (its first four ``projection_params``), or None."""
+    params = _flat(cam_model.get("projection_params"), None) if isinstance(cam_model, dict) else None
+    if params is None or params.size < 4:
+        return None
+    fx, fy, cx, cy = params[:4]
+    return np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
+
+
 def _check_scene_camera(sc: _Scene, key: str, c) -> None:
     if c is None:
         sc.problems.append(f"{sc.file('scene_camera.json')}: no entry for image {key}")
         return
     where = f"{sc.file('scene_camera.json')}: image {key}"
-    K = _flat(c.get("cam_K"), 9)
+    K = _flat(c.get("cam_K"), 9) if "cam_model" not in c else _cam_model_K(c["cam_model"])
+    if "cam_K" in c and "cam_model" in c:
+        sc.problems.append(f"{where}: cam_K and cam_model together (bop_toolkit reads one or the other)")
     if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
         sc.problems.append(f"{where}: cam_K is not a valid 3x3 matrix")
     depth_scale = c.get("depth_scale", 1.0)

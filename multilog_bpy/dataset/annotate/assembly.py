@@ -37,17 +37,23 @@ def write_cameras(out_dir: Path, cam_models: dict, inputs: Sequence[SessionInput
         tmp.unlink()
 
 
-def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, recs: list[dict], cats) -> dict:
-    """Write one scene's JSON files; returns its COCO document."""
+def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, sensor: str | None, recs: list[dict],
+               cats) -> dict:
+    """Write one scene's JSON files (of one sensor in the multisensor layout); returns its COCO document.
+
+    ``scene_source.json`` is the provenance: per image its session, camera, source file, both instants,
+    and ``instances``, the tracked instance (session object name) of every gt entry in gt_id order."""
     sdir = bop.scene_dir(out_dir, options.split, sid)
     cam = {rec["im_id"]: rec["scene_camera"] for rec in recs}
     gt = {rec["im_id"]: rec["gt"] for rec in recs}
     info = {rec["im_id"]: rec["gt_info"] for rec in recs}
-    src = {rec["im_id"]: {"camera": rec["camera"], "image": rec["image"], "session": rec["session"],
-                          "t_cam_s": rec["t_cam_s"], "t_mocap_s": rec["t_mocap_s"]} for rec in recs}
+    src = {rec["im_id"]: {"camera": rec["camera"], "image": rec["image"], "instances": rec["instances"],
+                          "session": rec["session"], "t_cam_s": rec["t_cam_s"], "t_mocap_s": rec["t_mocap_s"]}
+           for rec in recs}
     images, anns = [], []
+    rgb_dir = bop.suffixed("rgb", sensor) + "/"
     for rec in recs:
-        rgb = next(f for f in rec["files"] if f.startswith("rgb/"))
+        rgb = next(f for f in rec["files"] if f.startswith(rgb_dir))
         images.append(coco.image_info(rec["im_id"], rgb, rec["width"], rec["height"]))
         for a in rec["coco"]:
             if a is None:
@@ -55,28 +61,30 @@ def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, recs: list[dic
             b = dict(a)
             b["id"] = len(anns) + 1
             anns.append(b)
-    doc = coco.coco_document(f"{options.dataset_name}_{options.split}_{sid:06d}", cats, images, anns)
+    doc = coco.coco_document(bop.suffixed(f"{options.dataset_name}_{options.split}_{sid:06d}", sensor), cats,
+                             images, anns)
     for name, content in (("scene_camera.json", cam), ("scene_gt.json", gt), ("scene_gt_info.json", info),
                           ("scene_source.json", src)):
-        bop.write_text_if_changed(sdir / name, bop.dumps_bop_json(content))
-    bop.write_text_if_changed(sdir / "scene_gt_coco.json", dumps_json(doc, indent=None))
+        bop.write_text_if_changed(sdir / bop.suffixed(name, sensor), bop.dumps_bop_json(content))
+    bop.write_text_if_changed(sdir / bop.suffixed("scene_gt_coco.json", sensor), dumps_json(doc, indent=None))
     return doc
 
 
 def write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], obj_classes: dict) -> list[int]:
     """Every scene's files and the merged ``coco_<split>.json``; returns the scene ids written."""
-    by_scene: dict[int, list[dict]] = {}
+    by_scene: dict[tuple[int, str], list[dict]] = {}
     for rec in records:
         if rec["kept"]:
-            by_scene.setdefault(rec["scene_id"], []).append(rec)
+            by_scene.setdefault((rec["scene_id"], rec.get("sensor") or ""), []).append(rec)
     cats = coco.categories(obj_classes, options.dataset_name)
     scene_docs = []
-    for sid in sorted(by_scene):
-        doc = _scene_doc(out_dir, options, sid, sorted(by_scene[sid], key=lambda x: x["im_id"]), cats)
+    for sid, sensor in sorted(by_scene):
+        doc = _scene_doc(out_dir, options, sid, sensor or None,
+                         sorted(by_scene[(sid, sensor)], key=lambda x: x["im_id"]), cats)
         scene_docs.append((sid, f"{options.split}/{sid:06d}", doc))
     merged = coco.merge_scenes(scene_docs, f"{options.dataset_name}_{options.split}", cats)
     bop.write_text_if_changed(out_dir / f"coco_{options.split}.json", dumps_json(merged, indent=None))
-    return sorted(by_scene)
+    return sorted({sid for sid, _ in by_scene})
 
 
 def _write_reports(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
@@ -92,6 +100,22 @@ def _write_reports(out_dir: Path, inputs: Sequence[SessionInput], options: Annot
              summary["images_written"], summary["instances_written"], summary["images_dropped"],
              summary["image_drops_by_reason"] or "", summary["instances_dropped"],
              summary["instance_drops_by_reason"] or "")
+
+
+def _sensor_sizes(records: list[dict]) -> dict[str, tuple[int, int]]:
+    """Camera name -> (width, height) of its written images."""
+    return {r["camera"]: (int(r["width"]), int(r["height"])) for r in sorted(records, key=lambda r: r["camera"])
+            if r["kept"]}
+
+
+def _rgb_ext(records: list[dict]) -> str:
+    """The extension of the written colour images ('.png' or '.jpg'); mixed is refused by the writer's
+    options (``rgb_format``), 'auto' with mixed sources gives the first one's."""
+    for r in records:
+        for f in r.get("files", []):
+            if f.startswith("rgb"):
+                return Path(f).suffix
+    return ".png"
 
 
 def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOptions, records: list[dict],
@@ -110,6 +134,12 @@ def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOpt
                                                if r["session"] == inp.session.name and r["kept"]})}
                          for inp in inputs]}
     bop.write_text_if_changed(out_dir / "dataset_info.json", dumps_json(info))
+    bop.write_text_if_changed(out_dir / bop.DATASET_PARAMS_FILE, dumps_json(bop.dataset_params(
+        options.layout, options.split, _sensor_sizes(records), bool(options.depth != "none"),
+        _rgb_ext(records), sorted(obj_classes), scene_ids)))
+    if options.layout == "multisensor":
+        bop.write_text_if_changed(out_dir / bop.MULTIVIEW_TARGETS_FILE,
+                                  bop.dumps_bop_json(bop.multiview_targets(records)))
     all_drops = pre_drops + [d for r in records for d in r["drops"]]
     _write_reports(out_dir, inputs, options, records, all_drops, obj_classes)
     kept = [r for r in records if r["kept"]]

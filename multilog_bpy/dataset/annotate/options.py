@@ -12,7 +12,7 @@ from ...errors import InputError
 from ...session import Session
 
 DATASET_FORMAT = "multilog-dataset/1"
-RECORD_VERSION = 1
+RECORD_VERSION = 2
 LAYOUTS = LAYOUT.values
 DEPTH_MODES = DEPTH.values
 IMAGE_MODELS = IMAGE_MODEL.values
@@ -25,13 +25,14 @@ class AnnotateOptions:
     the dataset's fingerprint: a rerun with other values into the same folder is refused.
 
     Attributes:
-        layout: 'snap' (one scene per snap, im_id = camera index in the rig) or 'camera' (one scene per
-            camera, im_id = frame index in time order).
+        layout: 'snap' (one scene per snap, im_id = camera index in the rig), 'camera' (one scene per
+            camera, im_id = frame index in time order) or 'multisensor' (one scene per session, im_id = snap
+            index, one BOP sensor per camera: ``rgb_<cam>/``, ``scene_gt_<cam>.json``, ...).
         depth: 'real' (the renderer's Z pass), 'mock' (the paper's: the union of visible masks at
             ``mock_depth_mm``) or 'none' (no depth images; px_count_valid = 0).
         image_model: 'undistorted' (images resampled to the pinhole ``Camera.pinhole(alpha)``) or 'raw'
-            (the photos as taken; masks warped onto them; ``cam_K`` is the raw K and ``cam_dist`` its
-            distortion).
+            (the photos as taken; masks warped onto them; ``scene_camera`` holds the BOP24 ``cam_model``
+            block, the raw K and its OpenCV distortion, instead of ``cam_K``).
         alpha: ``Camera.pinhole`` alpha of the undistorted model (0: no black border).
         split: BOP split folder name.
         depth_scale: mm per depth unit (BOP ``depth_scale``); 1.0 stores up to 65.5 m.

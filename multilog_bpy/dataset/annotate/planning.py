@@ -58,6 +58,7 @@ class ImageJob:
     poses: dict = field(default_factory=dict)         # instance -> T_cam_obj
     drops: list = field(default_factory=list)         # dicts (instance-level drops before rendering)
     image_drop: str | None = None                     # reason the whole image is dropped before render
+    sensor: str | None = None                         # the BOP sensor (multisensor layout: the camera)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,7 +158,7 @@ def _layout_ids(session: Session, frames: dict, t_mocap: dict, options: Annotate
     """``(camera, frame index) -> (scene_id, im_id)`` for the layout, and the number of scenes."""
     ids: dict[tuple[str, int], tuple[int, int]] = {}
     n_scenes = 0
-    if options.layout == "snap":
+    if options.layout in ("snap", "multisensor"):
         from ...mocap.sync import group_snaps
 
         cam_index = {c.name: i for i, c in enumerate(session.cameras)}
@@ -165,8 +166,9 @@ def _layout_ids(session: Session, frames: dict, t_mocap: dict, options: Annotate
         for snap in snaps:
             n_scenes = max(n_scenes, int(snap.index) + 1)
             for c, k in snap.members.items():
-                ids[(c, int(k))] = (first_scene + int(snap.index), cam_index[c])
-        return ids, n_scenes
+                ids[(c, int(k))] = ((first_scene + int(snap.index), cam_index[c]) if options.layout == "snap"
+                                    else (first_scene, int(snap.index)))
+        return ids, (n_scenes if options.layout == "snap" else min(n_scenes, 1))
     for c in [c.name for c in session.cameras if c.name in frames]:
         for k in range(len(frames[c])):
             ids[(c, k)] = (first_scene + n_scenes, k)
@@ -220,7 +222,8 @@ def plan_session(s_idx: int, inp: SessionInput, first_scene: int, options: Annot
                 drops.append(drop_entry(session.name, r, "in no snap", t_mocap_s=float(t_mocap[c][k])))
                 continue
             sid, im_id = ids[(c, k)]
-            job = ImageJob(scene_id=sid, im_id=im_id, session_idx=s_idx, record=r, t_mocap_s=float(t_mocap[c][k]))
+            job = ImageJob(scene_id=sid, im_id=im_id, session_idx=s_idx, record=r, t_mocap_s=float(t_mocap[c][k]),
+                           sensor=c if options.layout == "multisensor" else None)
             if not (session.root / r.path).is_file():
                 job.image_drop = "image file missing"
             _pose_job(job, inp, models[c], samples, k, meshes)

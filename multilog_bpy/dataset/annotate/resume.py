@@ -81,8 +81,8 @@ def claim_folder(out_dir: Path, fingerprint: dict, options: AnnotateOptions, ove
     bop.write_text_if_changed(run_path, dumps_json(fingerprint))
 
 
-def record_path(out_dir: Path, scene_id: int, im_id: int) -> Path:
-    return out_dir / ".multilog" / "records" / f"{scene_id:06d}" / f"{im_id:06d}.json"
+def record_path(out_dir: Path, scene_id: int, im_id: int, sensor: str | None = None) -> Path:
+    return out_dir / ".multilog" / "records" / f"{scene_id:06d}" / f"{bop.suffixed(f'{im_id:06d}.json', sensor)}"
 
 
 def record_complete(rec_path: Path, out_dir: Path, split: str) -> bool:

@@ -98,7 +98,7 @@ def _plan(inputs, options, meshes, direct_raw: bool):
         jobs.extend(plan.jobs)
         cam_models.update({(s_idx, k): v for k, v in plan.models.items()})
         pre_drops.extend(plan.drops)
-    jobs.sort(key=lambda j: (j.scene_id, j.im_id))
+    jobs.sort(key=lambda j: (j.scene_id, j.sensor or "", j.im_id))
     return jobs, cam_models, pre_drops
 
 
@@ -160,7 +160,7 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, renderer: Rend
     jobs, cam_models, pre_drops = _plan(inputs, options, meshes, bool(renderer.accepts_distorted))
     write_cameras(out_dir, cam_models, inputs, options)
 
-    paths = {id(job): record_path(out_dir, job.scene_id, job.im_id) for job in jobs}
+    paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
     pending: list[tuple[ImageJob, Path]] = [(job, paths[id(job)]) for job in jobs
                                             if not record_complete(paths[id(job)], out_dir, options.split)]
     bar = _Progress(len(jobs), options.progress, progress)

@@ -153,7 +153,7 @@ def _write_rgb(task: ImageTask, ctx: WriteContext, src: np.ndarray, sdir: Path) 
     src_ext = Path(r.path).suffix.lower()
     if ext == "auto":
         ext = "jpg" if src_ext in (".jpg", ".jpeg") else "png"
-    rel = bop.rgb_name(task.job.im_id, ext)
+    rel = bop.rgb_name(task.job.im_id, ext, task.job.sensor)
     if task.camera.undistort_maps is not None:
         mx, my = task.camera.undistort_maps
         img = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -190,7 +190,7 @@ def _write_depth(task: ImageTask, ctx: WriteContext, kept: list, depth_band, sdi
     if n_over:
         log.warning("%s: %d depth px beyond %.0f mm cannot be stored with depth_scale %g; set to 0",
                     task.job.record.path, n_over, 65535 * options.depth_scale, options.depth_scale)
-    rel = bop.depth_name(task.job.im_id)
+    rel = bop.depth_name(task.job.im_id, task.job.sensor)
     bop.write_if_changed(sdir / rel, bop.encode_depth(d16, r0, H))
     return rel, MaskCrop(0, r0, d16 > 0, H, W)
 
@@ -201,7 +201,7 @@ def _write_instances(task: ImageTask, kept: list, depth_valid, sdir: Path, files
     gts, infos, anns = [], [], []
     for gt_id, inst in enumerate(kept):
         for visib in (False, True):
-            rel = bop.mask_name(im_id, gt_id, visib)
+            rel = bop.mask_name(im_id, gt_id, visib, task.job.sensor)
             bop.write_if_changed(sdir / rel, bop.encode_mask(inst.visib_crop if visib else inst.mask_crop))
             files.append(rel)
         gts.append(bop.scene_gt_entry(inst.T_cam_obj, inst.obj_id))
@@ -262,10 +262,11 @@ class ImageEntries:
 def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept: bool, time_s: float) -> dict:
     job, cm = task.job, task.camera
     r = job.record
-    dist = cm.raw.dist if options.image_model == "raw" else None
-    return {"version": RECORD_VERSION, "scene_id": job.scene_id, "im_id": job.im_id,
+    cam_model = bop.cam_model_block(cm.raw) if options.image_model == "raw" else None
+    t_ns = int(round(job.t_mocap_s * 1e9))
+    return {"version": RECORD_VERSION, "scene_id": job.scene_id, "im_id": job.im_id, "sensor": job.sensor,
             "session": task.inp.session.name, "camera": r.camera, "image": r.path, "t_cam_s": r.t_cam_s,
             "t_mocap_s": job.t_mocap_s, "kept": kept, "width": cm.out.width, "height": cm.out.height,
-            "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, dist),
+            "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, cam_model, t_ns),
             "gt": e.gt, "gt_info": e.gt_info, "coco": e.coco, "instances": list(e.instances), "files": e.files,
             "drops": e.drops, "annotation_time_s": round(float(time_s), 6)}
