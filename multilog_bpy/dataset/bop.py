@@ -282,3 +282,19 @@ def multiview_targets(records: list[dict]) -> list[dict]:
             per[r["camera"]] = per.get(r["camera"], 0) + 1
     return [{"im_id": im, "inst_count": max(per.values()), "obj_id": obj, "scene_id": sid,
              "sensors": sorted(per)} for (sid, im, obj), per in sorted(counts.items())]
+
+
+TARGETS_BOP19_FILE = "test_targets_bop19.json"
+
+
+def targets_bop19(records: list[dict], sensor: str | None) -> list[dict]:
+    """``test_targets_bop19.json``: one target per (scene, im_id, obj_id) of every annotated image (of the
+    evaluation ``sensor`` in the multisensor layout), ``inst_count`` its number of instances."""
+    counts: dict[tuple[int, int, int], int] = {}
+    for r in records:
+        if r["kept"] and (sensor is None or r.get("sensor") == sensor):
+            for g in r["gt"]:
+                key = (int(r["scene_id"]), int(r["im_id"]), int(g["obj_id"]))
+                counts[key] = counts.get(key, 0) + 1
+    return [{"im_id": im, "inst_count": n, "obj_id": obj, "scene_id": sid}
+            for (sid, im, obj), n in sorted(counts.items())]

@@ -134,9 +134,11 @@ def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOpt
                                                if r["session"] == inp.session.name and r["kept"]})}
                          for inp in inputs]}
     bop.write_text_if_changed(out_dir / "dataset_info.json", dumps_json(info))
-    bop.write_text_if_changed(out_dir / bop.DATASET_PARAMS_FILE, dumps_json(bop.dataset_params(
-        options.layout, options.split, _sensor_sizes(records), bool(options.depth != "none"),
-        _rgb_ext(records), sorted(obj_classes), scene_ids)))
+    params = bop.dataset_params(options.layout, options.split, _sensor_sizes(records), options.depth != "none",
+                                _rgb_ext(records), sorted(obj_classes), scene_ids)
+    bop.write_text_if_changed(out_dir / bop.DATASET_PARAMS_FILE, dumps_json(params))
+    bop.write_text_if_changed(out_dir / bop.TARGETS_BOP19_FILE,
+                              bop.dumps_bop_json(bop.targets_bop19(records, params["eval_sensor"])))
     if options.layout == "multisensor":
         bop.write_text_if_changed(out_dir / bop.MULTIVIEW_TARGETS_FILE,
                                   bop.dumps_bop_json(bop.multiview_targets(records)))
