@@ -20,6 +20,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TOOLKIT = REPO.parent / "shared" / "reference" / "bop_toolkit"
+SITE = Path(__file__).resolve().parent / "boptk_site"
 NAME = "multilog"       # the dataset's folder name under datasets_path, and its dataset_params key
 
 SPLIT_ENTRY = '''
@@ -73,14 +74,20 @@ def install_entry() -> None:
 
 
 def run_script(name: str, settings: dict, argv: list[str] | None = None, shift: float = 0.0,
-               cwd: Path | None = None) -> str:
+               cwd: Path | None = None, datasets_path: Path | None = None) -> str:
     """Run ``scripts/<name>`` in a fresh Python (one GL context per process: vispy does not survive a
     second renderer in one process) with the ``multilog`` entry installed, entries of its ``p = {...}``
-    replaced (``"key": value`` lines), ``argv`` and the renderer shifted by ``shift`` px. Returns its
-    output; a failure raises with the output's tail."""
-    env = dict(os.environ, EGL_PLATFORM="surfaceless", PYOPENGL_PLATFORM="egl",
-               PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), str(TOOLKIT), str(REPO),
+    replaced (``"key": value`` lines; ``"p_update"``: a dict merged into ``p`` before its argument
+    parser), ``argv`` and the renderer shifted by ``shift`` px. The scripts it starts itself
+    (``eval_bop19_pose.py`` runs ``python eval_calc_errors.py``) get the entry from ``boptk_site/
+    sitecustomize.py``; ``datasets_path`` is their ``BOP_PATH``. Returns the output; a failure raises
+    with the output's tail."""
+    env = dict(os.environ, EGL_PLATFORM="surfaceless", PYOPENGL_PLATFORM="egl", BOP_NUM_WORKERS="1",
+               PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]),
+               PYTHONPATH=os.pathsep.join([str(SITE), str(Path(__file__).parent), str(TOOLKIT), str(REPO),
                                            os.environ.get("PYTHONPATH", "")]))
+    if datasets_path is not None:
+        env["BOP_PATH"] = str(datasets_path)
     cmd = [sys.executable, str(Path(__file__)), name, json.dumps(settings), str(shift)] + list(argv or [])
     proc = subprocess.run(cmd, env=env, cwd=str(cwd or REPO), capture_output=True, text=True, timeout=600)
     out = proc.stdout + proc.stderr
@@ -94,7 +101,13 @@ def _main(name: str, settings_json: str, shift: str, *argv: str) -> None:
     install_entry()
     path = TOOLKIT / "scripts" / name
     src = path.read_text()
-    for key, value in json.loads(settings_json).items():
+    settings = json.loads(settings_json)
+    update = settings.pop("p_update", None)
+    if update is not None:
+        anchor = "parser = argparse.ArgumentParser()"
+        assert src.count(anchor) >= 1, f"{name} has no argument parser"
+        src = src.replace(anchor, f"p.update({update!r})\n{anchor}", 1)
+    for key, value in settings.items():
         lines = [ln for ln in src.splitlines() if ln.strip().startswith(f'"{key}":')]
         assert lines, f"{name} has no p[{key!r}]"
         indent = lines[0][:len(lines[0]) - len(lines[0].lstrip())]

@@ -280,3 +280,42 @@ def test_half_pixel_gap_without_the_shift(datasets, dp, recomputed):
           f"visib {with_shift['iou_visib'].mean():.4f} vs {without['iou_visib'].mean():.4f}")
     assert without["iou"].mean() < with_shift["iou"].mean() - 0.02
     assert 0.85 < without["iou"].mean() < 0.98
+
+
+# --------------------------------------------------------------------------------------------- evaluation
+
+EVAL_ERRORS = [
+    {"n_top": -1, "type": "vsd", "vsd_deltas": {boptk.NAME: 15}, "vsd_taus": [0.05, 0.5],
+     "vsd_normalized_by_diameter": True, "correct_th": [[0.05], [0.5]]},
+    {"n_top": -1, "type": "mssd", "correct_th": [[0.05], [0.5]]},
+    {"n_top": -1, "type": "mspd", "correct_th": [[5], [50]]}]
+"""BOP19's three pose errors at the ends of its threshold ranges (the full 10 x 10 VSD grid starts 100
+score processes: minutes), the VSD delta of our dataset in the toolkit's per-dataset table."""
+
+
+def _pose_recall(root: Path, tmp_path: Path, stdt: float, stdo: float) -> float:
+    """Our gt as results (``create_pose_results_file_from_gt.py``, optionally perturbed), scored by
+    ``eval_bop19_pose.py``: its ``bop19_average_recall``."""
+    results, evals = tmp_path / "results", tmp_path / "eval"
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    boptk.run_script("create_pose_results_file_from_gt.py", {"datasets_path": str(root)},
+                     ["--dataset", boptk.NAME, "--split", "train", "--results_path", str(results),
+                      "--targets_filename", "test_targets_bop19.json", "--stdt", str(stdt), "--stdo", str(stdo),
+                      "--results_name", "gt"], datasets_path=root)
+    (name,) = [p.name for p in results.iterdir()]
+    boptk.run_script("eval_bop19_pose.py", {"p_update": {"errors": EVAL_ERRORS}},
+                     ["--results_path", str(results), "--eval_path", str(evals), "--result_filenames", name,
+                      "--num_workers", "1"], datasets_path=root)
+    scores = json.loads(next(evals.rglob("scores_bop19.json")).read_text())
+    return float(scores["bop19_average_recall"])
+
+
+def test_toolkit_scores_our_gt_as_results_recall_one(datasets, tmp_path):
+    """On the multisensor dataset (Cycles; its evaluation sensor): ~25 s, so one layout only."""
+    layout = "multisensor"
+    root = datasets[(layout, "undistorted")]
+    exact = _pose_recall(root, tmp_path / "exact", 0.0, 0.0)
+    perturbed = _pose_recall(root, tmp_path / "noisy", 60.0, 0.2)
+    print(f"{layout}: average recall gt {exact:.3f}, perturbed (60 mm, 0.2 rad) {perturbed:.3f}")
+    assert exact == 1.0
+    assert perturbed < 0.9

@@ -215,19 +215,22 @@ def scene_gt_entry(T_cam_obj: np.ndarray, obj_id: int) -> dict:
 
 
 def write_models(out_dir: Path, meshes: dict[int, Mesh], tmp_dir: Path | None = None) -> dict:
-    """Write ``models/obj_XXXXXX.ply`` (ASCII PLY, mm) and ``models/models_info.json`` (only files whose
-    bytes change); returns the info. ``tmp_dir`` holds the scratch copies (default ``models/``)."""
+    """Write ``models/obj_XXXXXX.ply`` (ASCII PLY, mm) and ``models/models_info.json``, and the same files
+    in ``models_eval/`` (what bop_toolkit's pose evaluation reads; BOP resamples its scanned models there,
+    ours are the session's own meshes, used as they are), only files whose bytes change; returns the info.
+    ``tmp_dir`` holds the scratch copies (default ``models/``)."""
     models = Path(out_dir) / "models"
     tmp_dir = Path(tmp_dir) if tmp_dir is not None else models
     info = {}
     for obj_id in sorted(meshes):
-        path = models / f"obj_{obj_id:06d}.ply"
         tmp = tmp_dir / f"obj_{obj_id:06d}.new.ply"
         write_ply(tmp, meshes[obj_id], binary=False)
-        write_if_changed(path, tmp.read_bytes())
+        for folder in ("models", "models_eval"):
+            write_if_changed(Path(out_dir) / folder / f"obj_{obj_id:06d}.ply", tmp.read_bytes())
         tmp.unlink()
         info[str(obj_id)] = meshes[obj_id].models_info()
-    write_text_if_changed(models / "models_info.json", dumps_bop_json(info))
+    for folder in ("models", "models_eval"):
+        write_text_if_changed(Path(out_dir) / folder / "models_info.json", dumps_bop_json(info))
     return info
 
 
