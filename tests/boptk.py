@@ -113,8 +113,31 @@ def _main(name: str, settings_json: str, shift: str, *argv: str) -> None:
         indent = lines[0][:len(lines[0]) - len(lines[0].lstrip())]
         src = src.replace(lines[0], f'{indent}"{key}": {value!r},', 1)
     sys.argv = [str(path)] + list(argv)
+    sys.path.insert(0, str(path.parent))          # vis_poses.py imports vis_poses_cli from beside it
+    _coco_accepts_dicts()
     with gl_shift(float(shift)):
         exec(compile(src, str(path), "exec"), {"__name__": "__main__", "__file__": str(path)})
+
+
+def _coco_accepts_dicts() -> None:
+    """``pycocotools.coco.COCO(dict)``: the toolkit's ``eval_bop22_coco.py`` passes the ground truth as a
+    dict, which its pinned fork (MartinSmeyer/cocoapi, not on the package index) accepts and pycocotools
+    from the index does not (it opens a path). The fork's behaviour, for that one call."""
+    from pycocotools import coco
+
+    orig = coco.COCO.__init__
+    if getattr(orig, "_multilog", False):
+        return
+
+    def init(self, annotation_file=None):
+        if not isinstance(annotation_file, dict):
+            return orig(self, annotation_file)
+        orig(self, None)
+        self.dataset = annotation_file
+        self.createIndex()
+
+    init._multilog = True
+    coco.COCO.__init__ = init
 
 
 @contextlib.contextmanager

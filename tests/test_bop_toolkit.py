@@ -319,3 +319,64 @@ def test_toolkit_scores_our_gt_as_results_recall_one(datasets, tmp_path):
     print(f"{layout}: average recall gt {exact:.3f}, perturbed (60 mm, 0.2 rad) {perturbed:.3f}")
     assert exact == 1.0
     assert perturbed < 0.9
+
+
+def _coco_ap(root: Path, tmp_path: Path, shift_px: int) -> float:
+    """Our COCO gt as segmentation results (``create_coco_results_file_from_gt.py``; masks moved by
+    ``shift_px`` right for a perturbed copy), scored by ``eval_bop22_coco.py``: its AP."""
+    from pycocotools import mask as mask_utils
+
+    results, evals = tmp_path / "results", tmp_path / "eval"
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    settings = {"datasets_path": str(root), "results_path": str(results)}
+    boptk.run_script("create_coco_results_file_from_gt.py", settings,
+                     ["--dataset", boptk.NAME, "--split", "train", "--results_path", str(results),
+                      "--results_name", "gt"], datasets_path=root)
+    (path,) = list(results.iterdir())
+    if shift_px:
+        res = json.loads(path.read_text())
+        for r in res:
+            rle = r["segmentation"]
+            m = mask_utils.decode(mask_utils.frPyObjects(rle, *rle["size"]) if isinstance(rle["counts"], list)
+                                  else rle)
+            enc = mask_utils.encode(np.asfortranarray(np.roll(m, shift_px, axis=1)))
+            r["segmentation"] = {"size": list(enc["size"]), "counts": enc["counts"].decode()}
+        path.write_text(json.dumps(res))
+    boptk.run_script("eval_bop22_coco.py", dict(settings, eval_path=str(evals)),
+                     ["--results_path", str(results), "--eval_path", str(evals), "--result_filenames", path.name,
+                      "--ann_type", "segm"], datasets_path=root)
+    return float(json.loads(next(evals.rglob("scores_bop22_coco_segm.json")).read_text())["AP"])
+
+
+def test_toolkit_scores_our_coco_gt_as_segmentation_results(datasets, tmp_path):
+    root = datasets[("snap", "undistorted")]
+    exact, shifted = _coco_ap(root, tmp_path / "exact", 0), _coco_ap(root, tmp_path / "shifted", 4)
+    print(f"COCO segm AP: gt {exact:.3f}, masks moved 4 px {shifted:.3f}")
+    assert exact == 1.0
+    assert shifted < 0.8
+
+
+@pytest.mark.parametrize("layout", ("snap", "multisensor"))
+def test_toolkit_vis_poses_draws_our_gt_on_our_objects(datasets, dp, tmp_path, layout):
+    """``vis_poses.py gt`` renders its overlays from our files (scene 1, the evaluation sensor); its
+    coloured model renders sit on our visible masks (median saturation inside >> outside)."""
+    import cv2
+
+    root = datasets[(layout, "undistorted")]
+    boptk.run_script("vis_poses.py", {}, ["gt", "--datasets_path", str(root), "--vis_path", str(tmp_path),
+                                          "--dataset", boptk.NAME, "--dataset_split", "train", "--scene_ids", "1"],
+                     datasets_path=root)
+    sp = dp.get_split_params(str(root), boptk.NAME, "train")
+    keys = dp.scene_tpaths_keys(sp["eval_modality"], sp["eval_sensor"], 1)
+    from bop_toolkit_lib import inout
+
+    gts = inout.load_scene_gt(sp[keys["scene_gt_tpath"]].format(scene_id=1))
+    shots = sorted((tmp_path / boptk.NAME / "train" / "000001").glob("*_overlay.jpg"))
+    assert [int(p.name[:6]) for p in shots] == sorted(gts)
+    for shot in shots:
+        im_id = int(shot.name[:6])
+        sat = cv2.cvtColor(cv2.imread(str(shot)), cv2.COLOR_BGR2HSV)[..., 1].astype(float)
+        union = np.zeros(sat.shape, bool)
+        for gt_id in range(len(gts[im_id])):
+            union |= inout.load_im(sp[keys["mask_visib_tpath"]].format(scene_id=1, im_id=im_id, gt_id=gt_id)) > 0
+        assert np.median(sat[union]) > 4 * max(8.0, np.median(sat[~union])), shot.name
