@@ -45,6 +45,10 @@ RGB_FORMAT = Choices("rgb_format", (
 RENDERER = Choices("renderer", (
     ("blender", "Blender", "Cycles ID/Z passes"),
     ("numpy", "numpy", "the CPU rasteriser (no bpy)")), "blender")
+PIXEL_CONVENTION = Choices("pixel_convention", (
+    ("opencv", "OpenCV", "masks and depth sample pixel i at x = i in cam_K (the true projection)"),
+    ("toolkit", "bop_toolkit", "masks and depth sample pixel i at x = i + 0.5, as bop_toolkit's GL renderer "
+     "draws them (half a pixel up-left of the projection; undistorted images only)")), "opencv")
 TUNE_METHOD = Choices("tune_method", (
     ("optimize", "Optimize", "continuous coarse-to-fine search"),
     ("grid", "Grid", "the paper's grid search")), "optimize")

@@ -311,8 +311,11 @@ def _pose_recall(root: Path, tmp_path: Path, stdt: float, stdo: float) -> float:
 
 
 def test_toolkit_scores_our_gt_as_results_recall_one(datasets, tmp_path):
-    """On the multisensor dataset (Cycles; its evaluation sensor): ~25 s, so one layout only."""
-    layout = "multisensor"
+    """On the snap layout (~25 s, so one layout only). Not on multisensor: ``eval_calc_errors.py`` sizes
+    its VSD renderer with ``width, height = dp_split["im_size"]``, a per-sensor dict in every multi-sensor
+    dataset (IPD's too, whose ``supported_error_types`` leave VSD out), and ``eval_bop19_pose.py``'s final
+    score needs VSD."""
+    layout = "snap"
     root = datasets[(layout, "undistorted")]
     exact = _pose_recall(root, tmp_path / "exact", 0.0, 0.0)
     perturbed = _pose_recall(root, tmp_path / "noisy", 60.0, 0.2)
@@ -371,7 +374,8 @@ def test_toolkit_vis_poses_draws_our_gt_on_our_objects(datasets, dp, tmp_path, l
     from bop_toolkit_lib import inout
 
     gts = inout.load_scene_gt(sp[keys["scene_gt_tpath"]].format(scene_id=1))
-    shots = sorted((tmp_path / boptk.NAME / "train" / "000001").glob("*_overlay.jpg"))
+    split_dir = "train" if sp["eval_sensor"] is None else f"train_{sp['eval_sensor']}"   # vis_poses' naming
+    shots = sorted((tmp_path / boptk.NAME / split_dir / "000001").glob("*_overlay.jpg"))
     assert [int(p.name[:6]) for p in shots] == sorted(gts)
     for shot in shots:
         im_id = int(shot.name[:6])
@@ -380,3 +384,23 @@ def test_toolkit_vis_poses_draws_our_gt_on_our_objects(datasets, dp, tmp_path, l
         for gt_id in range(len(gts[im_id])):
             union |= inout.load_im(sp[keys["mask_visib_tpath"]].format(scene_id=1, im_id=im_id, gt_id=gt_id)) > 0
         assert np.median(sat[union]) > 4 * max(8.0, np.median(sat[~union])), shot.name
+
+
+def test_toolkit_pixel_convention_matches_the_unshifted_toolkit(tiny_session, datasets, dp, tmp_path):
+    """``--pixel-convention toolkit``: our masks, boxes and visibility as the toolkit draws them, so its
+    recomputation *without* any shift agrees (what a user mixing our data with toolkit-rendered BOP data
+    wants); the price: they sit half a pixel up-left of the true projection (and of OpenCV's)."""
+    from multilog_bpy.cli import main
+
+    root = tmp_path / "tk"
+    args = ["-q", "annotate", str(tiny_session), "--calibration", str(tiny_session / "truth" / "calibration.json"),
+            "--out", str(root / boptk.NAME), "--renderer", "numpy", "--pixel-convention", "toolkit", "--no-progress"]
+    assert main(args) == 0
+    assert json.loads((root / boptk.NAME / "dataset_params.json").read_text())["pixel_convention"] == "toolkit"
+    d = _compare(root, _recompute(root, tmp_path / "theirs", 0.0), dp)
+    ours_default = _compare(datasets[("snap", "undistorted")], root, dp)    # our two conventions
+    print(f"toolkit convention vs unshifted toolkit: mean IoU {d['iou'].mean():.4f}, visib "
+          f"{d['iou_visib'].mean():.4f}; vs our OpenCV masks {ours_default['iou'].mean():.4f}")
+    assert d["iou"].mean() >= 0.995 and d["iou_visib"].mean() >= 0.995
+    assert d["box"].max() <= 1 and d["visib_fract"].max() <= 0.01
+    assert ours_default["iou"].mean() < 0.98

@@ -280,6 +280,41 @@ def test_camera_layout_same_poses(scen, ds, tmp_path):
     assert validate_dataset(out2)["violations"] == []
 
 
+def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path):
+    out, _ = ds
+    out2 = tmp_path / "multi"
+    annotate([SessionInput(scen.session, scen.calibration)], out2, scen.backend(),
+             AnnotateOptions(layout="multisensor", **QUIET))
+    assert [p.name for p in (out2 / "train").iterdir()] == ["000001"]
+    sd = out2 / "train" / "000001"
+    snap_src = {}                       # the snap layout's scene = our im_id; its im_id = camera index
+    for ssd in sorted((out / "train").iterdir()):
+        for k, v in json.loads((ssd / "scene_source.json").read_text()).items():
+            snap_src[(v["camera"], v["image"])] = int(ssd.name) - 1
+    for cam in ("cam_a", "cam_b", "cam_c"):
+        for sub in ("rgb", "depth", "mask", "mask_visib"):
+            assert (sd / f"{sub}_{cam}").is_dir()
+        src = json.loads((sd / f"scene_source_{cam}.json").read_text())
+        assert {v["camera"] for v in src.values()} == {cam}
+        assert {int(k) for k in src} == {snap_src[(cam, v["image"])] for v in src.values()}   # im_id = snap
+        for k, v in src.items():
+            assert snap_src[(cam, v["image"])] == int(k)
+    assert not (sd / "scene_gt.json").exists() and not (sd / "rgb").exists()
+    cmp = compare_datasets(out, out2)
+    assert cmp["instances"] == 30 and cmp["mean_iou"] == 1.0 and cmp["max_translation_mm"] == 0.0
+    assert cmp["only_a"] == cmp["only_b"] == 0
+    assert validate_dataset(out2)["violations"] == []
+    params = json.loads((out2 / "dataset_params.json").read_text())
+    assert params["sensors"] == ["cam_a", "cam_b", "cam_c"] and params["eval_sensor"] == "cam_a"
+    assert params["im_size"] == {c: [320, 240] for c in ("cam_a", "cam_b", "cam_c")}
+    assert params["scene_ids"] == {"train": [1]}
+    # validate checks each sensor's files: a missing visible mask is named with its sensor folder
+    victim = sorted((sd / "mask_visib_cam_b").iterdir())[0]
+    victim.unlink()
+    v = validate_dataset(out2)["violations"]
+    assert any(f"mask_visib_cam_b/{victim.name}: missing" in x for x in v), v
+
+
 def test_raw_images_and_mock_depth(scen, ds, tmp_path):
     out = tmp_path / "raw"
     annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(),

@@ -239,14 +239,16 @@ MULTIVIEW_TARGETS_FILE = "test_targets_multiview_bop25.json"
 
 
 def dataset_params(layout: str, split: str, sizes: dict[str, tuple[int, int]], has_depth: bool, rgb_ext: str,
-                   obj_ids: list[int], scene_ids: list[int]) -> dict:
+                   obj_ids: list[int], scene_ids: list[int], pixel_convention: str = "opencv") -> dict:
     """``dataset_params.json``: what a bop_toolkit ``dataset_params`` entry needs (``docs/dataset-format.md``
     shows the lines): scene and object ids, ``im_modalities``, ``im_size`` (per sensor in the multisensor
     layout, else one (width, height); None when the cameras differ), the evaluation sensor and modality,
-    the file extensions and ``sensor_modalities_have_separate_annotations`` per sensor.
+    the file extensions and ``sensor_modalities_have_separate_annotations`` per sensor, and the pose
+    errors (multisensor: IPD's ``ad, add, adi, mssd, mspd``; the toolkit's VSD wants one image size).
 
     Args:
         sizes: camera -> (width, height) of its written images.
+        pixel_convention: where the masks sample their pixels (``AnnotateOptions.pixel_convention``).
     """
     modalities = ["rgb", "depth"] if has_depth else ["rgb"]
     cams = sorted(sizes)
@@ -264,11 +266,12 @@ def dataset_params(layout: str, split: str, sizes: dict[str, tuple[int, int]], h
             "scene_ids": {split: [int(s) for s in scene_ids]}, "obj_ids": [int(i) for i in obj_ids],
             "symmetric_obj_ids": [], "sensors": cams if layout == "multisensor" else None,
             "im_modalities": im_modalities, "im_size": im_size,
-            "im_size_by_camera": {c: list(sizes[c]) for c in cams},
+            "im_size_by_camera": {c: list(sizes[c]) for c in cams}, "pixel_convention": pixel_convention,
             "eval_sensor": eval_sensor, "eval_modality": eval_modality, "exts": exts,
             "sensor_modalities_have_separate_annotations": separate, "rgb_ext": rgb_ext, "depth_ext": ".png",
-            "supported_error_types": ["vsd", "mssd", "mspd", "ad", "add", "adi", "cus", "proj", "rete", "re",
-                                      "te"]}
+            "supported_error_types": (["ad", "add", "adi", "mssd", "mspd"] if layout == "multisensor" else
+                                      ["vsd", "mssd", "mspd", "ad", "add", "adi", "cus", "proj", "rete", "re",
+                                       "te"])}
 
 
 def multiview_targets(records: list[dict]) -> list[dict]:

@@ -15,23 +15,27 @@ import cv2
 import numpy as np
 
 from ..transforms import rotation_angle_deg
-from .validate import find_scenes
+from .bop import suffixed
+from .validate import find_scenes, scene_sensors
 
 
 def _index(root: Path) -> dict:
+    """(session, camera, source image) -> (scene folder, sensor, im_id, gt list)."""
     out = {}
     for sd in find_scenes(root):
-        src = json.loads((sd / "scene_source.json").read_text()) if (sd / "scene_source.json").exists() else {}
-        gt = json.loads((sd / "scene_gt.json").read_text())
-        for k, g in gt.items():
-            s = src.get(k, {})
-            key = (s.get("session", ""), s.get("camera", sd.name), s.get("image", k))
-            out[key] = (sd, int(k), g)
+        for sensor in scene_sensors(sd):
+            sp = sd / suffixed("scene_source.json", sensor)
+            src = json.loads(sp.read_text()) if sp.exists() else {}
+            gt = json.loads((sd / suffixed("scene_gt.json", sensor)).read_text())
+            for k, g in gt.items():
+                s = src.get(k, {})
+                key = (s.get("session", ""), s.get("camera", sensor or sd.name), s.get("image", k))
+                out[key] = (sd, sensor, int(k), g)
     return out
 
 
-def _mask(sd: Path, im_id: int, gt_id: int, sub: str) -> np.ndarray:
-    m = cv2.imread(str(sd / sub / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE)
+def _mask(sd: Path, sensor: str | None, im_id: int, gt_id: int, sub: str) -> np.ndarray:
+    m = cv2.imread(str(sd / suffixed(sub, sensor) / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE)
     return m > 0
 
 
@@ -47,11 +51,11 @@ def compare_datasets(a: str | Path, b: str | Path, *, sub: str = "mask_visib") -
     only_a = only_b = n_img = 0
     for key in sorted(set(ia) | set(ib)):
         if key not in ia or key not in ib:
-            only_a += len(ia[key][2]) if key in ia else 0
-            only_b += len(ib[key][2]) if key in ib else 0
+            only_a += len(ia[key][3]) if key in ia else 0
+            only_b += len(ib[key][3]) if key in ib else 0
             continue
         n_img += 1
-        (sa, ka, ga), (sb, kb, gb) = ia[key], ib[key]
+        (sa, na, ka, ga), (sb, nb, kb, gb) = ia[key], ib[key]
         used = set()
         for i, g in enumerate(ga):
             ta = np.asarray(g["cam_t_m2c"])
@@ -62,7 +66,7 @@ def compare_datasets(a: str | Path, b: str | Path, *, sub: str = "mask_visib") -
                 continue
             d, j = min(cands)
             used.add(j)
-            ma, mb = _mask(sa, ka, i, sub), _mask(sb, kb, j, sub)
+            ma, mb = _mask(sa, na, ka, i, sub), _mask(sb, nb, kb, j, sub)
             union = np.count_nonzero(ma | mb)
             ious.append(np.count_nonzero(ma & mb) / union if union else 1.0)
             dts.append(float(d))

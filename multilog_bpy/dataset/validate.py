@@ -1,6 +1,8 @@
 """``multilog validate DATASET``: check a BOP dataset folder against the BOP rules and against itself.
 
-Works on any BOP folder (ours or not): splits are the subfolders holding ``<6 digits>/scene_gt.json``.
+Works on any BOP folder (ours or not): splits are the subfolders holding ``<6 digits>/scene_gt.json``
+(or, multi-sensor, ``scene_gt_<sensor>.json`` beside ``scene_camera_<sensor>.json``: each sensor's files
+are checked as a scene of their own, ``rgb_<sensor>/``, ``mask_<sensor>/``, ...).
 Checked, each failure one line naming the file:
 
 * every referenced file exists (rgb/gray, depth if the scene has depth/, mask/ and mask_visib/ per gt,
@@ -28,6 +30,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from .bop import suffixed
 from .coco import rle_area, rle_decode, rle_encode
 from .gt_info import NO_BOX, bbox_from_mask, coco_bbox_from_mask
 from .types import MaskCrop
@@ -93,12 +96,24 @@ def _flat(v, n) -> np.ndarray | None:
     return a if n is None or a.size == n else None
 
 
+def scene_sensors(sd: Path) -> list[str | None]:
+    """The sensors of a scene folder: None for the classic files (``scene_gt.json``), and ``<s>`` for each
+    multi-sensor set (``scene_camera_<s>.json`` beside ``scene_gt_<s>.json``, BOP's IPD / XYZ-IBD)."""
+    out: list[str | None] = [None] if (sd / "scene_gt.json").is_file() else []
+    for f in sorted(sd.glob("scene_camera_*.json")):
+        s = f.name[len("scene_camera_"):-len(".json")]
+        if (sd / f"scene_gt_{s}.json").is_file():
+            out.append(s)
+    return out
+
+
 def find_scenes(root: Path) -> list[Path]:
-    """Scene folders (``<split>/<6 digits>/`` with scene_gt.json) of a dataset, sorted."""
+    """Scene folders (``<split>/<6 digits>/`` with scene_gt.json or scene_gt_<sensor>.json) of a
+    dataset, sorted."""
     out = []
     for split in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         for sd in sorted(split.iterdir()):
-            if sd.is_dir() and SCENE_RE.match(sd.name) and (sd / "scene_gt.json").is_file():
+            if sd.is_dir() and SCENE_RE.match(sd.name) and scene_sensors(sd):
                 out.append(sd)
     return out
 
@@ -136,9 +151,10 @@ def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
     obj_ids = set()
     n_images = n_inst = 0
     for sd in scenes:
-        n_i, n_g = _validate_scene(sd, problems, rel, obj_ids, check_pixels)
-        n_images += n_i
-        n_inst += n_g
+        for sensor in scene_sensors(sd):
+            n_i, n_g = _validate_scene(_Scene(sd, rel, problems, check_pixels, sensor), obj_ids)
+            n_images += n_i
+            n_inst += n_g
     for obj_id in sorted(obj_ids):
         ply = root / "models" / f"obj_{obj_id:06d}.ply"
         if not ply.is_file():
@@ -188,9 +204,14 @@ class _Scene:
     rel: Callable
     problems: list
     check_pixels: bool
+    sensor: str | None = None
+
+    def n(self, name: str) -> str:
+        """``name`` of this sensor's file or folder (``scene_gt.json`` -> ``scene_gt_<sensor>.json``)."""
+        return suffixed(name, self.sensor)
 
     def file(self, name: str) -> str:
-        return self.rel(self.sd / name)
+        return self.rel(self.sd / self.n(name))
 
 
 def _cam_model_K(cam_model) -> np.ndarray | None:
@@ -227,10 +248,10 @@ def _check_scene_camera(sc: _Scene, key: str, c) -> None:
 def _image_size(sc: _Scene, im_id: int):
     """The (width, height) of image ``im_id``'s RGB (or gray) file; None when missing or unreadable."""
     sd = sc.sd
-    rgb = next((sd / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
-                if (sd / sub / f"{im_id:06d}{e}").is_file()), None)
+    rgb = next((sd / sc.n(sub) / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
+                if (sd / sc.n(sub) / f"{im_id:06d}{e}").is_file()), None)
     if rgb is None:
-        sc.problems.append(f"{sc.rel(sd)}/rgb/{im_id:06d}.png|jpg: missing")
+        sc.problems.append(f"{sc.rel(sd)}/{sc.n('rgb')}/{im_id:06d}.png|jpg: missing")
         return None
     size = image_size(rgb)
     if size is None:
@@ -240,7 +261,7 @@ def _image_size(sc: _Scene, im_id: int):
 
 def _depth_valid(sc: _Scene, im_id: int, size) -> MaskCrop | None:
     """The depth image's non-zero pixels (None without a readable depth image of the right size)."""
-    dp = sc.sd / "depth" / f"{im_id:06d}.png"
+    dp = sc.sd / sc.n("depth") / f"{im_id:06d}.png"
     if not dp.is_file():
         sc.problems.append(f"{sc.rel(dp)}: missing")
         return None
@@ -290,16 +311,16 @@ def _instance_masks(sc: _Scene, im_id: int, gt_id: int, size):
     mask are a problem."""
     sd, masks = sc.sd, {}
     for sub in ("mask", "mask_visib"):
-        if (sd / sub).is_dir():
-            p = sd / sub / f"{im_id:06d}_{gt_id:06d}.png"
+        if (sd / sc.n(sub)).is_dir():
+            p = sd / sc.n(sub) / f"{im_id:06d}_{gt_id:06d}.png"
             masks[sub] = _read_mask(p, size, sc.problems, sc.rel) if sc.check_pixels else None
             if not sc.check_pixels and not p.is_file():
                 sc.problems.append(f"{sc.rel(p)}: missing")
     m, mv = masks.get("mask"), masks.get("mask_visib")
     outside = mv.count() - mv.and_count(m) if m is not None and mv is not None else 0
     if outside:
-        sc.problems.append(f"{sc.rel(sd)}/mask_visib/{im_id:06d}_{gt_id:06d}.png: "
-                           f"{outside} px outside mask/{im_id:06d}_{gt_id:06d}.png")
+        sc.problems.append(f"{sc.rel(sd)}/{sc.n('mask_visib')}/{im_id:06d}_{gt_id:06d}.png: "
+                           f"{outside} px outside {sc.n('mask')}/{im_id:06d}_{gt_id:06d}.png")
     return m, mv
 
 
@@ -307,25 +328,27 @@ def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
     """Images in scene_gt_info.json or scene_source.json that scene_gt.json does not have."""
     for key in (info or {}):
         if key not in gt:
-            sc.problems.append(f"{sc.file('scene_gt_info.json')}: image {key} is not in scene_gt.json")
-    src = sc.sd / "scene_source.json"
+            sc.problems.append(f"{sc.file('scene_gt_info.json')}: image {key} is not in {sc.n('scene_gt.json')}")
+    src = sc.sd / sc.n("scene_source.json")
     if src.exists():
         s = _load_json(src, sc.problems, sc.rel)
         if isinstance(s, dict):
             for key in s:
                 if key not in gt:
-                    sc.problems.append(f"{sc.rel(src)}: image {key} is not in scene_gt.json")
+                    sc.problems.append(f"{sc.rel(src)}: image {key} is not in {sc.n('scene_gt.json')}")
 
 
-def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: bool) -> tuple[int, int]:
-    sc = _Scene(sd, rel, problems, check_pixels)
-    gt = _load_json(sd / "scene_gt.json", problems, rel)
-    cam = _load_json(sd / "scene_camera.json", problems, rel)
-    info = _load_json(sd / "scene_gt_info.json", problems, rel) if (sd / "scene_gt_info.json").exists() else None
+def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
+    """One scene folder (one sensor's files of it): ``(images, instances)``; problems go to ``sc``."""
+    sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
+    gt = _load_json(sd / sc.n("scene_gt.json"), problems, rel)
+    cam = _load_json(sd / sc.n("scene_camera.json"), problems, rel)
+    info_path = sd / sc.n("scene_gt_info.json")
+    info = _load_json(info_path, problems, rel) if info_path.exists() else None
     if not isinstance(gt, dict):
         return 0, 0
     cam = cam if isinstance(cam, dict) else {}
-    has_depth = (sd / "depth").is_dir()
+    has_depth = (sd / sc.n("depth")).is_dir()
     n_inst = 0
     sizes = {}
     crops: dict[tuple, tuple] = {}  # (im_id, gt_id) -> (mask, mask_visib) crops, for the COCO check
@@ -349,8 +372,8 @@ def _validate_scene(sd: Path, problems: list, rel, obj_ids: set, check_pixels: b
                 _check_info(infos[gt_id], m, mv, depth, size, f"{sc.file('scene_gt_info.json')}: image {key}, "
                             f"gt {gt_id}", problems)
     _check_stray_keys(sc, gt, info)
-    if (sd / "scene_gt_coco.json").exists():
-        _validate_scene_coco(sd, sizes, crops, problems, rel, check_pixels)
+    if (sd / sc.n("scene_gt_coco.json")).exists():
+        _validate_scene_coco(sc, sizes, crops)
     return len(gt), n_inst
 
 
@@ -400,8 +423,9 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
                 problems.append(f"{where}: px_count_valid {e['px_count_valid']} != {n_valid} mask px with depth")
 
 
-def _validate_scene_coco(sd: Path, sizes: dict, crops: dict, problems: list, rel, check_pixels: bool) -> None:
-    path = sd / "scene_gt_coco.json"
+def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
+    sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
+    path = sd / sc.n("scene_gt_coco.json")
     doc = _load_json(path, problems, rel)
     if not isinstance(doc, dict):
         return
@@ -446,8 +470,8 @@ def _validate_scene_coco(sd: Path, sizes: dict, crops: dict, problems: list, rel
         if check_pixels and isinstance(gid, int):
             # the masks as read for the BOP checks (crops); files no scene_gt entry names are read here
             m, mv = crops.get((int(im["id"]), gid), (None, None))
-            mp = sd / "mask_visib" / f"{int(im['id']):06d}_{gid:06d}.png"
-            fp = sd / "mask" / f"{int(im['id']):06d}_{gid:06d}.png"
+            mp = sd / sc.n("mask_visib") / f"{int(im['id']):06d}_{gid:06d}.png"
+            fp = sd / sc.n("mask") / f"{int(im['id']):06d}_{gid:06d}.png"
             mv = mv if mv is not None else _read_gray_crop(mp)
             m = m if m is not None else _read_gray_crop(fp)
             if mv is not None and mv.shape == (im["height"], im["width"]):

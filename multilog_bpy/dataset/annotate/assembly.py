@@ -135,7 +135,7 @@ def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOpt
                          for inp in inputs]}
     bop.write_text_if_changed(out_dir / "dataset_info.json", dumps_json(info))
     params = bop.dataset_params(options.layout, options.split, _sensor_sizes(records), options.depth != "none",
-                                _rgb_ext(records), sorted(obj_classes), scene_ids)
+                                _rgb_ext(records), sorted(obj_classes), scene_ids, options.pixel_convention)
     bop.write_text_if_changed(out_dir / bop.DATASET_PARAMS_FILE, dumps_json(params))
     bop.write_text_if_changed(out_dir / bop.TARGETS_BOP19_FILE,
                               bop.dumps_bop_json(bop.targets_bop19(records, params["eval_sensor"])))

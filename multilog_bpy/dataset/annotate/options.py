@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Callable
 
 from ...calibration import Calibration
-from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, RGB_FORMAT
+from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RGB_FORMAT
 from ...errors import InputError
 from ...session import Session
 
@@ -34,6 +34,10 @@ class AnnotateOptions:
             (the photos as taken; masks warped onto them; ``scene_camera`` holds the BOP24 ``cam_model``
             block, the raw K and its OpenCV distortion, instead of ``cam_K``).
         alpha: ``Camera.pinhole`` alpha of the undistorted model (0: no black border).
+        pixel_convention: 'opencv' (masks, depth and boxes sample pixel i at x = i in ``cam_K``: the true
+            projection) or 'toolkit' (at x = i + 0.5, as bop_toolkit's GL renderer draws them, for mixing
+            with toolkit-rendered BOP data; ``cam_K`` is unchanged, so the annotations sit half a pixel up
+            and left of the projection; undistorted images only). ``docs/dataset-format.md``.
         split: BOP split folder name.
         depth_scale: mm per depth unit (BOP ``depth_scale``); 1.0 stores up to 65.5 m.
         mock_depth_mm: the fixed distance of mock depth.
@@ -51,6 +55,7 @@ class AnnotateOptions:
     depth: str = DEPTH.default
     image_model: str = IMAGE_MODEL.default
     alpha: float = 0.0
+    pixel_convention: str = PIXEL_CONVENTION.default
     split: str = "train"
     depth_scale: float = 1.0
     mock_depth_mm: float = 1000.0
@@ -66,10 +71,13 @@ class AnnotateOptions:
     progress: bool = True
 
     def __post_init__(self):
-        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT):
+        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT, PIXEL_CONVENTION):
             value = getattr(self, choices.name)
             if value not in choices.values:
                 raise InputError(f"option {choices.name}={value!r} is not one of {', '.join(choices.values)}")
+        if self.pixel_convention == "toolkit" and self.image_model != "undistorted":
+            raise InputError("pixel_convention='toolkit' needs image_model='undistorted' (bop_toolkit renders "
+                             "pinhole cameras only)")
         if not self.depth_scale > 0 or not self.mock_depth_mm > 0:
             raise InputError("depth_scale and mock_depth_mm must be > 0")
         if self.workers < 1 or self.max_pending < 1:

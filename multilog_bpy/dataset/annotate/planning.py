@@ -111,7 +111,13 @@ def camera_model(cal, options: AnnotateOptions, direct_raw: bool) -> CameraModel
     if options.image_model == "undistorted":
         out = raw.pinhole(options.alpha)
         und = None if raw.is_pinhole else raw.undistort_maps(out)
-        return CameraModel(raw, out, out, out, cal.T_cam_mocap, float(cal.clock_offset_s), undistort_maps=und)
+        render = out
+        if options.pixel_convention == "toolkit":   # our pixel i then samples x = i + 0.5 of out's K
+            K = out.K.copy()
+            K[0, 2] -= 0.5
+            K[1, 2] -= 0.5
+            render = out.with_(K=K)
+        return CameraModel(raw, out, render, out, cal.T_cam_mocap, float(cal.clock_offset_s), undistort_maps=und)
     cull = raw.pinhole(1.0)
     if direct_raw or raw.is_pinhole:
         return CameraModel(raw, raw, raw, cull, cal.T_cam_mocap, float(cal.clock_offset_s))
