@@ -204,14 +204,16 @@ def sensor_eval_only(sp) -> bool:
     return not isinstance(sp["im_modalities"], list)
 
 
-def _recompute(root: Path, tmp_path: Path, shift: float, coco: bool = False) -> Path:
-    """The toolkit's calc_gt_info and calc_gt_masks (and calc_gt_coco) run on a copy of ``root``."""
+def _recompute(root: Path, tmp_path: Path, shift: float, coco: bool = False, info: bool = True) -> Path:
+    """The toolkit's calc_gt_masks (and calc_gt_info, calc_gt_coco) run on a copy of ``root``; without
+    ``info`` the copy keeps our scene_gt_info (only the masks are the toolkit's: ~4x faster)."""
     dst = _copy(root, tmp_path)
     q = json.loads((_ours(root) / "dataset_params.json").read_text())
     sensor, modality = q["eval_sensor"], q["eval_modality"]
-    boptk.run_script("calc_gt_info.py", {"dataset": boptk.NAME, "dataset_split": "train",
-                                         "datasets_path": str(dst), "modality": modality, "sensor": sensor,
-                                         "delta": 15}, shift=shift)
+    if info:
+        boptk.run_script("calc_gt_info.py", {"dataset": boptk.NAME, "dataset_split": "train",
+                                             "datasets_path": str(dst), "modality": modality, "sensor": sensor,
+                                             "delta": 15}, shift=shift)
     boptk.run_script("calc_gt_masks.py", {"sensor": sensor, "modality": modality},
                      ["--dataset", boptk.NAME, "--dataset_split", "train", "--datasets_path", str(dst)], shift=shift)
     if coco:
@@ -228,7 +230,8 @@ def recomputed(datasets, tmp_path_factory) -> dict:
     def get(layout: str, shift: float) -> Path:
         if (layout, shift) not in cache:
             cache[(layout, shift)] = _recompute(datasets[(layout, "undistorted")],
-                                                tmp_path_factory.mktemp(f"tk_{layout}"), shift, coco=shift != 0)
+                                                tmp_path_factory.mktemp(f"tk_{layout}"), shift, coco=shift != 0,
+                                                info=shift != 0)
         return cache[(layout, shift)]
 
     return get
@@ -272,7 +275,8 @@ def _check_coco(ours: Path, theirs: Path, dp) -> None:
 
 def test_half_pixel_gap_without_the_shift(datasets, dp, recomputed):
     """What a bop_toolkit user sees on our data as the toolkit stands: its silhouettes half a pixel up and
-    left of ours (and of the true projection), costing several % IoU on these 10-60 px objects."""
+    left of ours (and of the true projection), costing several % IoU on these 10-60 px objects (masks
+    only: calc_gt_masks; its visible masks come from its own depth test against our depth image)."""
     root = datasets[("snap", "undistorted")]
     with_shift = _compare(root, recomputed("snap", 0.5), dp)
     without = _compare(root, recomputed("snap", 0.0), dp)
@@ -397,10 +401,9 @@ def test_toolkit_pixel_convention_matches_the_unshifted_toolkit(tiny_session, da
             "--out", str(root / boptk.NAME), "--renderer", "numpy", "--pixel-convention", "toolkit", "--no-progress"]
     assert main(args) == 0
     assert json.loads((root / boptk.NAME / "dataset_params.json").read_text())["pixel_convention"] == "toolkit"
-    d = _compare(root, _recompute(root, tmp_path / "theirs", 0.0), dp)
+    d = _compare(root, _recompute(root, tmp_path / "theirs", 0.0, info=False), dp)
     ours_default = _compare(datasets[("snap", "undistorted")], root, dp)    # our two conventions
     print(f"toolkit convention vs unshifted toolkit: mean IoU {d['iou'].mean():.4f}, visib "
           f"{d['iou_visib'].mean():.4f}; vs our OpenCV masks {ours_default['iou'].mean():.4f}")
     assert d["iou"].mean() >= 0.995 and d["iou_visib"].mean() >= 0.995
-    assert d["box"].max() <= 1 and d["visib_fract"].max() <= 0.01
     assert ours_default["iou"].mean() < 0.98

@@ -308,6 +308,11 @@ def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path)
     assert params["sensors"] == ["cam_a", "cam_b", "cam_c"] and params["eval_sensor"] == "cam_a"
     assert params["im_size"] == {c: [320, 240] for c in ("cam_a", "cam_b", "cam_c")}
     assert params["scene_ids"] == {"train": [1]}
+    from multilog_bpy.dataset.report import build_report
+
+    html = build_report(out2)                  # one section per camera, overlays from rgb_<cam>/, mask_<cam>/
+    assert html.count("<figure>") == 9 and "image missing" not in html
+    assert all(f"<h3>{c} (4 images)</h3>" in html for c in ("cam_a", "cam_b", "cam_c"))
     # validate checks each sensor's files: a missing visible mask is named with its sensor folder
     victim = sorted((sd / "mask_visib_cam_b").iterdir())[0]
     victim.unlink()

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..fileio import atomic_write_text
 from . import bop
-from .validate import RGB_EXTS, require_scenes
+from .validate import RGB_EXTS, require_scenes, scene_sensors
 
 log = logging.getLogger(__name__)
 
@@ -84,11 +84,13 @@ def _jpeg_b64(img: np.ndarray, max_w: int = 560) -> str:
 
 
 def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | None, models_info: dict | None,
-            classes: dict) -> np.ndarray | None:
+            classes: dict, sensor: str | None = None) -> np.ndarray | None:
     """The photo with mask contours, boxes (amodal dashed-thin, visible thick) and model axes (x red,
-    y green, z blue; length 0.4 diameter). BGR uint8, or None when the image is missing."""
-    rgb = next((scene_dir / sub / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
-                if (scene_dir / sub / f"{im_id:06d}{e}").is_file()), None)
+    y green, z blue; length 0.4 diameter). BGR uint8, or None when the image is missing. ``sensor``: the
+    multi-sensor set (``rgb_<sensor>/``, ...), None for the classic folders."""
+    sub_of = lambda name: bop.suffixed(name, sensor)  # noqa: E731
+    rgb = next((scene_dir / sub_of(sub) / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
+                if (scene_dir / sub_of(sub) / f"{im_id:06d}{e}").is_file()), None)
     if rgb is None:
         return None
     img = cv2.imread(str(rgb), cv2.IMREAD_COLOR)
@@ -102,7 +104,7 @@ def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | Non
     for gt_id, g in enumerate(gts):
         color = COLORS[gt_id % len(COLORS)][::-1]
         for sub, thick in (("mask", 1), ("mask_visib", 2)):
-            mp = scene_dir / sub / f"{im_id:06d}_{gt_id:06d}.png"
+            mp = scene_dir / sub_of(sub) / f"{im_id:06d}_{gt_id:06d}.png"
             m = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE) if mp.is_file() else None
             if m is not None:
                 cs, _ = cv2.findContours((m > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -144,13 +146,14 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     by_cam: dict[str, list] = defaultdict(list)
     visib = []
     for sd in scenes:
-        gt = _read(sd / "scene_gt.json") or {}
-        src = _read(sd / "scene_source.json") or {}
-        gi = _read(sd / "scene_gt_info.json") or {}
-        for k in sorted(gt, key=int):
-            cam = src.get(k, {}).get("camera", f"scene {sd.name}")
-            by_cam[cam].append((sd, int(k), src.get(k, {})))
-            visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
+        for sensor in scene_sensors(sd):
+            gt = _read(sd / bop.suffixed("scene_gt.json", sensor)) or {}
+            src = _read(sd / bop.suffixed("scene_source.json", sensor)) or {}
+            gi = _read(sd / bop.suffixed("scene_gt_info.json", sensor)) or {}
+            for k in sorted(gt, key=int):
+                cam = src.get(k, {}).get("camera", sensor or f"scene {sd.name}")
+                by_cam[cam].append((sd, sensor, int(k), src.get(k, {})))
+                visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
 
     out = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>multilog dataset report</title><style>",
            "body{font-family:sans-serif;margin:24px;max-width:1250px}table{border-collapse:collapse;margin:8px 0}"
@@ -196,11 +199,11 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
         pick = sorted({int(round(x)) for x in np.linspace(0, len(items) - 1, min(frames_per_camera, len(items)))})
         out.append(f"<h3>{_esc(cam)} ({len(items)} images)</h3><div class='frames'>")
         for i in pick:
-            sd, im_id, src = items[i]
-            gt = (_read(sd / "scene_gt.json") or {}).get(str(im_id), [])
-            cam_e = (_read(sd / "scene_camera.json") or {}).get(str(im_id), {})
-            gi = (_read(sd / "scene_gt_info.json") or {}).get(str(im_id))
-            img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes)
+            sd, sensor, im_id, src = items[i]
+            gt = (_read(sd / bop.suffixed("scene_gt.json", sensor)) or {}).get(str(im_id), [])
+            cam_e = (_read(sd / bop.suffixed("scene_camera.json", sensor)) or {}).get(str(im_id), {})
+            gi = (_read(sd / bop.suffixed("scene_gt_info.json", sensor)) or {}).get(str(im_id))
+            img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes, sensor)
             if img is None:
                 out.append(f"<p>{_esc(sd.name)}/{im_id:06d}: image missing</p>")
                 continue
