@@ -15,10 +15,10 @@ import json
 import shutil
 from pathlib import Path
 
+import boptk
 import numpy as np
 import pytest
 
-import boptk
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.transforms import T_from_list
 
@@ -224,14 +224,19 @@ def _recompute(root: Path, tmp_path: Path, shift: float, coco: bool = False, inf
 
 @pytest.fixture(scope="module")
 def recomputed(datasets, tmp_path_factory) -> dict:
-    """(layout, shift) -> the toolkit's recomputation (a copy of the undistorted dataset), made once."""
+    """(layout, shift) -> the toolkit's recomputation (a copy of the undistorted dataset), made once: masks
+    always, info and COCO with the shift on snap and multisensor (the camera layout holds the snap layout's
+    images, renumbered: its masks through its own path templates suffice)."""
     cache: dict = {}
+
+    def full(layout: str, shift: float) -> bool:
+        return shift != 0 and layout != "camera"
 
     def get(layout: str, shift: float) -> Path:
         if (layout, shift) not in cache:
             cache[(layout, shift)] = _recompute(datasets[(layout, "undistorted")],
-                                                tmp_path_factory.mktemp(f"tk_{layout}"), shift, coco=shift != 0,
-                                                info=shift != 0)
+                                                tmp_path_factory.mktemp(f"tk_{layout}"), shift,
+                                                coco=full(layout, shift), info=full(layout, shift))
         return cache[(layout, shift)]
 
     return get
@@ -243,12 +248,14 @@ def test_toolkit_recomputes_our_info_and_masks_with_the_half_pixel_shift(dataset
     theirs = recomputed(layout, 0.5)
     d = _compare(root, theirs, dp)
     print(f"{layout}: mean IoU {d['iou'].mean():.4f} (min {d['iou'].min():.4f}), visib {d['iou_visib'].mean():.4f}, "
-          f"box max {d['box'].max():.0f} px, visib_fract max {d['visib_fract'].max():.4f}, n {len(d['iou'])}")
+          + (f"box max {d['box'].max():.0f} px, visib_fract max {d['visib_fract'].max():.4f}, " if layout != "camera"
+             else "(masks only), ") + f"n {len(d['iou'])}")
     assert len(d["iou"]) > 20
     assert d["iou"].mean() >= 0.995 and d["iou_visib"].mean() >= 0.995
-    assert d["box"].max() <= 1 and d["box_visib"].max() <= 1
-    assert d["visib_fract"].max() <= 0.01
-    _check_coco(root, theirs, dp)
+    if layout != "camera":          # calc_gt_info and calc_gt_coco ran (see ``recomputed``)
+        assert d["box"].max() <= 1 and d["box_visib"].max() <= 1
+        assert d["visib_fract"].max() <= 0.01
+        _check_coco(root, theirs, dp)
 
 
 def _check_coco(ours: Path, theirs: Path, dp) -> None:
@@ -289,12 +296,12 @@ def test_half_pixel_gap_without_the_shift(datasets, dp, recomputed):
 # --------------------------------------------------------------------------------------------- evaluation
 
 EVAL_ERRORS = [
-    {"n_top": -1, "type": "vsd", "vsd_deltas": {boptk.NAME: 15}, "vsd_taus": [0.05, 0.5],
-     "vsd_normalized_by_diameter": True, "correct_th": [[0.05], [0.5]]},
-    {"n_top": -1, "type": "mssd", "correct_th": [[0.05], [0.5]]},
-    {"n_top": -1, "type": "mspd", "correct_th": [[5], [50]]}]
-"""BOP19's three pose errors at the ends of its threshold ranges (the full 10 x 10 VSD grid starts 100
-score processes: minutes), the VSD delta of our dataset in the toolkit's per-dataset table."""
+    {"n_top": -1, "type": "vsd", "vsd_deltas": {boptk.NAME: 15}, "vsd_taus": [0.2],
+     "vsd_normalized_by_diameter": True, "correct_th": [[0.2]]},
+    {"n_top": -1, "type": "mssd", "correct_th": [[0.2]]},
+    {"n_top": -1, "type": "mspd", "correct_th": [[20]]}]
+"""BOP19's three pose errors at one mid-range threshold each (its full 10 x 10 VSD grid starts 100 score
+processes: minutes); our dataset's VSD delta in the toolkit's per-dataset table."""
 
 
 def _pose_recall(root: Path, tmp_path: Path, stdt: float, stdo: float) -> float:

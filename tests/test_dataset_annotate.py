@@ -314,7 +314,7 @@ def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path)
     assert html.count("<figure>") == 9 and "image missing" not in html
     assert all(f"<h3>{c} (4 images)</h3>" in html for c in ("cam_a", "cam_b", "cam_c"))
     # validate checks each sensor's files: a missing visible mask is named with its sensor folder
-    victim = sorted((sd / "mask_visib_cam_b").iterdir())[0]
+    victim = min((sd / "mask_visib_cam_b").iterdir())
     victim.unlink()
     v = validate_dataset(out2)["violations"]
     assert any(f"mask_visib_cam_b/{victim.name}: missing" in x for x in v), v

@@ -88,7 +88,9 @@ def overlay(scene_dir: Path, im_id: int, cam: dict, gts: list, infos: list | Non
     """The photo with mask contours, boxes (amodal dashed-thin, visible thick) and model axes (x red,
     y green, z blue; length 0.4 diameter). BGR uint8, or None when the image is missing. ``sensor``: the
     multi-sensor set (``rgb_<sensor>/``, ...), None for the classic folders."""
-    sub_of = lambda name: bop.suffixed(name, sensor)  # noqa: E731
+    def sub_of(name: str) -> str:
+        return bop.suffixed(name, sensor)
+
     rgb = next((scene_dir / sub_of(sub) / f"{im_id:06d}{e}" for sub in ("rgb", "gray") for e in RGB_EXTS
                 if (scene_dir / sub_of(sub) / f"{im_id:06d}{e}").is_file()), None)
     if rgb is None:
