@@ -280,6 +280,46 @@ def test_camera_layout_same_poses(scen, ds, tmp_path):
     assert validate_dataset(out2)["violations"] == []
 
 
+def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path):
+    out, _ = ds
+    out2 = tmp_path / "multi"
+    annotate([SessionInput(scen.session, scen.calibration)], out2, scen.backend(),
+             AnnotateOptions(layout="multisensor", **QUIET))
+    assert [p.name for p in (out2 / "train").iterdir()] == ["000001"]
+    sd = out2 / "train" / "000001"
+    snap_src = {}                       # the snap layout's scene = our im_id; its im_id = camera index
+    for ssd in sorted((out / "train").iterdir()):
+        for k, v in json.loads((ssd / "scene_source.json").read_text()).items():
+            snap_src[(v["camera"], v["image"])] = int(ssd.name) - 1
+    for cam in ("cam_a", "cam_b", "cam_c"):
+        for sub in ("rgb", "depth", "mask", "mask_visib"):
+            assert (sd / f"{sub}_{cam}").is_dir()
+        src = json.loads((sd / f"scene_source_{cam}.json").read_text())
+        assert {v["camera"] for v in src.values()} == {cam}
+        assert {int(k) for k in src} == {snap_src[(cam, v["image"])] for v in src.values()}   # im_id = snap
+        for k, v in src.items():
+            assert snap_src[(cam, v["image"])] == int(k)
+    assert not (sd / "scene_gt.json").exists() and not (sd / "rgb").exists()
+    cmp = compare_datasets(out, out2)
+    assert cmp["instances"] == 30 and cmp["mean_iou"] == 1.0 and cmp["max_translation_mm"] == 0.0
+    assert cmp["only_a"] == cmp["only_b"] == 0
+    assert validate_dataset(out2)["violations"] == []
+    params = json.loads((out2 / "dataset_params.json").read_text())
+    assert params["sensors"] == ["cam_a", "cam_b", "cam_c"] and params["eval_sensor"] == "cam_a"
+    assert params["im_size"] == {c: [320, 240] for c in ("cam_a", "cam_b", "cam_c")}
+    assert params["scene_ids"] == {"train": [1]}
+    from multilog_bpy.dataset.report import build_report
+
+    html = build_report(out2)                  # one section per camera, overlays from rgb_<cam>/, mask_<cam>/
+    assert html.count("<figure>") == 9 and "image missing" not in html
+    assert all(f"<h3>{c} (4 images)</h3>" in html for c in ("cam_a", "cam_b", "cam_c"))
+    # validate checks each sensor's files: a missing visible mask is named with its sensor folder
+    victim = min((sd / "mask_visib_cam_b").iterdir())
+    victim.unlink()
+    v = validate_dataset(out2)["violations"]
+    assert any(f"mask_visib_cam_b/{victim.name}: missing" in x for x in v), v
+
+
 def test_raw_images_and_mock_depth(scen, ds, tmp_path):
     out = tmp_path / "raw"
     annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(),
@@ -290,8 +330,13 @@ def test_raw_images_and_mock_depth(scen, ds, tmp_path):
         rgb = sd / "rgb" / f"{im_id:06d}.png"
         assert rgb.read_bytes() == (scen.root / src["image"]).read_bytes()     # the photo, untouched
         calib = scen.calibration[src["camera"]].camera
-        assert np.allclose(np.asarray(cam["cam_K"]).reshape(3, 3), calib.K)
-        assert cam.get("cam_dist", []) == calib.dist.tolist()
+        assert "cam_K" not in cam                                               # BOP24: cam_model instead
+        model = cam["cam_model"]
+        assert model["projection_model_type"] == "OpenCV"
+        assert (model["image_width"], model["image_height"]) == (calib.width, calib.height)
+        assert model["projection_params"] == [calib.fx, calib.fy, calib.cx, calib.cy] + \
+            (calib.dist.tolist() + [0.0] * 5)[:max(5, calib.dist.size)]
+        assert cam["image_timestamps_ns"] == round(src["t_mocap_s"] * 1e9)
         d = cv2.imread(str(sd / "depth" / f"{im_id:06d}.png"), cv2.IMREAD_UNCHANGED)
         assert set(np.unique(d).tolist()) <= {0, 1500}
         if src["camera"] == "cam_c" and info["visib_fract"] == 1.0 and info["bbox_obj"][0] > 0:
