@@ -202,27 +202,21 @@ def _transform(table: dict, key: str, path: Path, where: str) -> np.ndarray:
         raise _err(path, str(exc)) from None
 
 
-def load_session(root: str | Path) -> Session:
-    """Load ``root/session.toml`` (or a path to the toml itself). Raises InputError naming the file."""
-    root = Path(root)
-    toml_path = root if root.suffix == ".toml" else root / "session.toml"
-    root = toml_path.parent.resolve()
+def _read_toml(toml_path: Path) -> dict:
+    """The parsed session file; InputError naming it when it is missing, unreadable or not TOML."""
     try:
         with open(toml_path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
         raise _err(toml_path, "session file not found") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise _err(toml_path, f"invalid TOML: {exc}") from None
     except OSError as exc:
         raise _err(toml_path, f"cannot read the session file: {exc.strerror or exc}") from None
-    _check_keys(data, "session", toml_path, "the top-level table")
-    fmt = data.get("format", SESSION_FORMAT)
-    if fmt != SESSION_FORMAT:
-        raise _err(toml_path, f"unsupported format {fmt!r}, expected {SESSION_FORMAT!r}")
-    name = _get(data, "name", str, toml_path, "session")
 
-    m = _get(data, "mocap", dict, toml_path, "session")
+
+def _mocap_source(m: dict, toml_path: Path, root: Path) -> MocapSource:
+    """The ``[mocap]`` table of ``toml_path`` (paths relative to the session folder ``root``)."""
     _check_keys(m, "mocap", toml_path, "[mocap]")
     files = m.get("files", m.get("file"))
     if isinstance(files, str):
@@ -237,9 +231,24 @@ def load_session(root: str | Path) -> Session:
         if val not in allowed:
             raise _err(toml_path, f"mocap.{key}: {val!r} is not one of {', '.join(allowed)}")
     tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
-    mocap = MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
-                        max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
-                        tum_bodies=tum_bodies)
+    return MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
+                       max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
+                       tum_bodies=tum_bodies)
+
+
+def load_session(root: str | Path) -> Session:
+    """Load ``root/session.toml`` (or a path to the toml itself). Raises InputError naming the file."""
+    root = Path(root)
+    toml_path = root if root.suffix == ".toml" else root / "session.toml"
+    root = toml_path.parent.resolve()
+    data = _read_toml(toml_path)
+    _check_keys(data, "session", toml_path, "the top-level table")
+    fmt = data.get("format", SESSION_FORMAT)
+    if fmt != SESSION_FORMAT:
+        raise _err(toml_path, f"unsupported format {fmt!r}, expected {SESSION_FORMAT!r}")
+    name = _get(data, "name", str, toml_path, "session")
+
+    mocap = _mocap_source(_get(data, "mocap", dict, toml_path, "session"), toml_path, root)
 
     b = _get(data, "board", dict, toml_path, "session")
     _check_keys(b, "board", toml_path, "[board]")

@@ -6,8 +6,8 @@ Prints the files only in one folder, and for every file whose bytes differ: for 
 whose values differ (each with both values), for other files their sizes. Values under keys named in
 ``--timing-keys`` (default: the annotation timings, ``annotation_time_s`` and the statistics derived from
 it) are reported separately as timing differences. `report.html` comes from `multilog report` (the demo runs
-it after annotate), not from annotate: compare it after running that too. Exit status 0 when everything but timing fields is
-identical, 1 otherwise.
+it after annotate), not from annotate: compare it after running that too. Exit status 0 when everything but
+timing fields is identical, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def _diff(a, b, path: str, out: list) -> None:
         for k in sorted(set(a) | set(b), key=str):
             _diff(a.get(k, "<absent>"), b.get(k, "<absent>"), f"{path}.{k}", out)
     elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _diff(x, y, f"{path}[{i}]", out)
     elif a != b:
         out.append((path, a, b))

@@ -35,7 +35,8 @@ SPLIT_ENTRY = '''
         rgb_ext, depth_ext = q["rgb_ext"], q["depth_ext"]
         supported_error_types = q["supported_error_types"]
 '''
-MODEL_ENTRY = '''    q = inout.load_json(join(datasets_path, dataset_name, "dataset_params.json")) if dataset_name == "multilog" else {}
+MODEL_ENTRY = '''    q = (inout.load_json(join(datasets_path, dataset_name, "dataset_params.json"))
+         if dataset_name == "multilog" else {})
 '''
 
 
@@ -67,7 +68,8 @@ def install_entry() -> None:
     msrc = msrc.replace(first, MODEL_ENTRY + first)
     head, _, tail = msrc.partition('\n    }[dataset_name]')     # obj_ids, then symmetric_obj_ids
     msrc = (head + ',\n        "multilog": q.get("obj_ids")\n    }[dataset_name]'
-            + tail.replace('\n    }[dataset_name]', ',\n        "multilog": q.get("symmetric_obj_ids")\n    }[dataset_name]', 1))
+            + tail.replace('\n    }[dataset_name]',
+                           ',\n        "multilog": q.get("symmetric_obj_ids")\n    }[dataset_name]', 1))
     exec(compile(src, dp.__file__, "exec"), dp.__dict__)
     exec(compile(msrc, dp.__file__, "exec"), dp.__dict__)
     dp._multilog_entry = True

@@ -22,6 +22,8 @@ import pytest
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.transforms import T_from_list
 
+pytestmark = pytest.mark.bpy  # the tiny studio these tests read is rendered by Cycles
+
 LAYOUTS = ("snap", "camera", "multisensor")
 MODELS = ("undistorted", "raw")
 
@@ -87,7 +89,8 @@ def test_toolkit_loaders_read_every_file(datasets, dp, tiny_session, layout, mod
     assert split["scene_ids"] == dp.get_present_scene_ids(split)
     assert (len(split["scene_ids"]) == 1) == (layout == "multisensor")
     calib = read_calibration(tiny_session / "truth" / "calibration.json")
-    truth = {d["image"]: d for d in map(json.loads, (tiny_session / "truth/image_poses.jsonl").read_text().splitlines())}
+    truth = {d["image"]: d
+             for d in map(json.loads, (tiny_session / "truth/image_poses.jsonl").read_text().splitlines())}
     read: set[Path] = set()
     n_gt = 0
     for obj_id in models["obj_ids"]:
@@ -135,7 +138,7 @@ def test_toolkit_loaders_read_every_file(datasets, dp, tiny_session, layout, mod
                 # pallet_2 share an obj_id and stand metres apart).
                 assert len(s["instances"]) == len(gts[im_id]) == len(infos[im_id])
                 T_true = truth[s["image"]]["T_mocap_obj"]
-                for gt_id, (g, name) in enumerate(zip(gts[im_id], s["instances"])):
+                for gt_id, (g, name) in enumerate(zip(gts[im_id], s["instances"], strict=True)):
                     t_true = (cal.T_cam_mocap @ T_from_list(T_true[name]))[:3, 3]
                     assert np.linalg.norm(g["cam_t_m2c"][:, 0] - t_true) < 30.0, (name, im_id)
                     for tk in ("mask_tpath", "mask_visib_tpath"):
@@ -187,7 +190,7 @@ def _compare(ours_root: Path, theirs_root: Path, dp) -> dict:
             io = inout.load_json(sp_o[keys["scene_gt_info_tpath"]].format(scene_id=sid), keys_to_int=True)
             it = inout.load_json(sp_t[keys["scene_gt_info_tpath"]].format(scene_id=sid), keys_to_int=True)
             for im_id in io:
-                for gt_id, (a, b) in enumerate(zip(io[im_id], it[im_id])):
+                for gt_id, (a, b) in enumerate(zip(io[im_id], it[im_id], strict=True)):
                     for key, name in (("mask_tpath", "iou"), ("mask_visib_tpath", "iou_visib")):
                         ma = inout.load_im(sp_o[keys[key]].format(scene_id=sid, im_id=im_id, gt_id=gt_id)) > 0
                         mb = inout.load_im(sp_t[keys[key]].format(scene_id=sid, im_id=im_id, gt_id=gt_id)) > 0
@@ -271,7 +274,7 @@ def _check_coco(ours: Path, theirs: Path, dp) -> None:
         tb = sorted(b["annotations"], key=lambda x: x["id"])      # the toolkit's: image, then gt order
         assert [(x["image_id"], x["category_id"]) for x in ta] == [(y["image_id"], y["category_id"]) for y in tb]
         assert {i["id"]: i["file_name"] for i in a["images"]} == {i["id"]: i["file_name"] for i in b["images"]}
-        for x, y in zip(ta, tb):
+        for x, y in zip(ta, tb, strict=True):
             area_rel.append(abs(x["area"] - y["area"]) / x["area"])
             box.append(np.abs(np.subtract(x["bbox"], y["bbox"])).max())
     area_rel, box = np.asarray(area_rel), np.asarray(box)

@@ -289,7 +289,7 @@ def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path)
     sd = out2 / "train" / "000001"
     snap_src = {}                       # the snap layout's scene = our im_id; its im_id = camera index
     for ssd in sorted((out / "train").iterdir()):
-        for k, v in json.loads((ssd / "scene_source.json").read_text()).items():
+        for v in json.loads((ssd / "scene_source.json").read_text()).values():
             snap_src[(v["camera"], v["image"])] = int(ssd.name) - 1
     for cam in ("cam_a", "cam_b", "cam_c"):
         for sub in ("rgb", "depth", "mask", "mask_visib"):
@@ -318,6 +318,16 @@ def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path)
     victim.unlink()
     v = validate_dataset(out2)["violations"]
     assert any(f"mask_visib_cam_b/{victim.name}: missing" in x for x in v), v
+    # the cross-file checks read each sensor's files too: a pose moved by 50 mm in scene_gt_cam_c.json,
+    # and a lost scene_gt_cam_a.json beside its sensor's other files
+    gt_c = json.loads((sd / "scene_gt_cam_c.json").read_text())
+    key = next(k for k, v in gt_c.items() if v)
+    gt_c[key][0]["cam_t_m2c"][0] += 50.0
+    (sd / "scene_gt_cam_c.json").write_text(json.dumps(gt_c))
+    (sd / "scene_gt_cam_a.json").unlink()
+    v = validate_dataset(out2)["violations"]
+    assert any(f"scene_gt_cam_c.json: image {key}, gt 0: the pose does not match" in x for x in v), v
+    assert any("scene_gt_cam_a.json: missing, but the sensor's other files are there" in x for x in v), v
 
 
 def test_raw_images_and_mock_depth(scen, ds, tmp_path):

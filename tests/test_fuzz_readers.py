@@ -42,7 +42,8 @@ def _mocap_digest(path: Path):
     """body -> one record (t, T, valid) per sample."""
     out = read_mocap(path)
     return {b: [(float(ti), tuple(np.nan_to_num(Ti, nan=-1.0).round(9).ravel()), bool(vi))
-                for ti, Ti, vi in zip(t.t_mocap_s, t.T_mocap_marker, t.valid)] for b, t in sorted(out.items())}
+                for ti, Ti, vi in zip(t.t_mocap_s, t.T_mocap_marker, t.valid, strict=True)]
+            for b, t in sorted(out.items())}
 
 
 def _ply_digest(path: Path):

@@ -128,7 +128,7 @@ def test_renderer_packed_form_holds_crops_equal_to_the_naive_render():
         [c.data for inst in packed.instances for c in (inst.mask_crop, inst.visib_crop)]
     assert crops and all(sub.size < CAM.width * CAM.height / 2 for sub in crops)
     np.testing.assert_allclose(packed.depth_mm, naive.depth_mm, atol=0.01)
-    for x, y in zip(packed.instances, naive.instances):
+    for x, y in zip(packed.instances, naive.instances, strict=True):
         assert x.obj_name == y.obj_name
         assert np.array_equal(x.mask, y.mask) and np.array_equal(x.mask_visib, y.mask_visib)
         assert x.mask_visib.sum() > 100

@@ -1,10 +1,10 @@
 """Render many images, in this process or split over N worker processes (each with its own bpy).
 
-``render_jobs`` (and :class:`WorkerPoolBackend`, its ``RenderBackend`` for ``annotate``) yields ``(key, ImageRender)`` in job order whatever the number of workers; the results are
-identical to ``workers = 1`` because every pixel is sampled at its centre (see ``render.py``). Jobs are
-dealt round-robin (job i to worker i mod N) and each worker streams its results back through a pipe, so
-memory stays bounded (a reader thread per worker takes up to ``READ_AHEAD`` results ahead of the consumer;
-beyond that a worker blocks).
+``render_jobs`` (and :class:`WorkerPoolBackend`, its ``RenderBackend`` for ``annotate``) yields ``(key,
+ImageRender)`` in job order whatever the number of workers; the results are identical to ``workers = 1``
+because every pixel is sampled at its centre (see ``render.py``). Jobs are dealt round-robin (job i to worker
+i mod N) and each worker streams its results back through a pipe, so memory stays bounded (a reader thread per
+worker takes up to ``READ_AHEAD`` results ahead of the consumer; beyond that a worker blocks).
 
 Each worker is pinned to its own share of this process's CPUs (``worker_cpu_sets``) before it imports bpy:
 Blender's TBB pool sizes itself from the affinity mask, and unpinned workers each keep idle pool threads
@@ -261,7 +261,7 @@ def _render_in_workers(objects, jobs: list, workers: int, kwargs: dict, method: 
         # One reader thread per worker drains its pipe into a small queue: a worker never waits for the
         # consumer to reach its turn in job order (a message does not fit a pipe's buffer), so the workers
         # do not run in lock step with the slower of them.
-        for w, (c, q) in enumerate(zip(conns, queues)):
+        for w, (c, q) in enumerate(zip(conns, queues, strict=True)):
             t = threading.Thread(target=_drain, args=(c, q, stop), name=f"multilog-render-reader-{w}", daemon=True)
             t.start()
             readers.append(t)

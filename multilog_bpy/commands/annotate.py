@@ -37,7 +37,8 @@ def register(sub) -> None:
                    help="accept a dataset folder made with other options (its records are discarded)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--progress-json", action="store_true",
-                   help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the add-on reads)")
+                   help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the "
+                        "add-on reads)")
     p.set_defaults(func=run)
 
 

@@ -255,8 +255,8 @@ def dataset_params(layout: str, split: str, sizes: dict[str, tuple[int, int]], h
     if layout == "multisensor":
         im_size: object = {c: list(sizes[c]) for c in cams}
         im_modalities: object = {c: modalities for c in cams}
-        exts = {c: {m: (rgb_ext if m == "rgb" else ".png") for m in modalities} for c in cams}
-        separate = {c: False for c in cams}
+        exts: object = {c: {m: (rgb_ext if m == "rgb" else ".png") for m in modalities} for c in cams}
+        separate: object = {c: False for c in cams}
         eval_sensor, eval_modality = (cams[0] if cams else None), "rgb"
     else:
         distinct = {tuple(v) for v in sizes.values()}

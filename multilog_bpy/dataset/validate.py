@@ -384,6 +384,8 @@ def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
 
 
 def _check_info(e, m, mv, depth, size, where, problems) -> None:
+    """One scene_gt_info entry ``e`` against its mask ``m``, visible mask ``mv`` (crops or None), the depth
+    image and the image ``size``."""
     if not isinstance(e, dict):
         problems.append(f"{where}: entry is not an object")
         return
@@ -393,44 +395,56 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
         problems.append(f"{where}: missing {', '.join(missing)}")
         return
     if mv is not None:
-        n_vis = mv.count()
-        if e["px_count_visib"] != n_vis:
-            problems.append(f"{where}: px_count_visib {e['px_count_visib']} != {n_vis} px in mask_visib")
-        box = bbox_from_mask(mv.data, (mv.x, mv.y))
-        if list(e["bbox_visib"]) != box:
-            problems.append(f"{where}: bbox_visib {e['bbox_visib']} != {box} from mask_visib")
-        px_all = e["px_count_all"]
-        want = n_vis / px_all if px_all > 0 else 0.0
-        if abs(float(e["visib_fract"]) - want) > 1e-6:
-            problems.append(f"{where}: visib_fract {e['visib_fract']} != px_count_visib / px_count_all = {want:.6f}")
+        _check_info_visib(e, mv, where, problems)
     if m is not None:
-        n_m = m.count()
-        if e["px_count_all"] < n_m:
-            problems.append(f"{where}: px_count_all {e['px_count_all']} < {n_m} px in mask")
-        bo = list(e["bbox_obj"])
-        mb = bbox_from_mask(m.data, (m.x, m.y))
-        visible = e["px_count_visib"] > 0
-        if visible and mb != NO_BOX:
-            x, y, w, h = bo
-            inside = x >= 0 and y >= 0 and x + w <= size[0] - 1 and y + h <= size[1] - 1
-            contains = x <= mb[0] and y <= mb[1] and x + w >= mb[0] + mb[2] and y + h >= mb[1] + mb[3]
-            if not contains:
-                problems.append(f"{where}: bbox_obj {bo} does not contain the mask's box {mb}")
-            elif inside and bo != mb:
-                problems.append(f"{where}: bbox_obj {bo} != {mb} from mask (object inside the image)")
-            if inside and e["px_count_all"] != n_m:
-                problems.append(f"{where}: px_count_all {e['px_count_all']} != {n_m} px in mask "
-                                f"(object inside the image)")
-        elif not visible and bo != NO_BOX:
-            problems.append(f"{where}: bbox_obj {bo} should be {NO_BOX} (no visible pixel)")
+        _check_info_mask(e, m, size, where, problems)
         if depth is not None:
             n_valid = m.and_count(depth)
             if e["px_count_valid"] != n_valid:
                 problems.append(f"{where}: px_count_valid {e['px_count_valid']} != {n_valid} mask px with depth")
 
 
+def _check_info_visib(e: dict, mv, where: str, problems: list) -> None:
+    """px_count_visib, bbox_visib and visib_fract of ``e`` against the visible mask ``mv``."""
+    n_vis = mv.count()
+    if e["px_count_visib"] != n_vis:
+        problems.append(f"{where}: px_count_visib {e['px_count_visib']} != {n_vis} px in mask_visib")
+    box = bbox_from_mask(mv.data, (mv.x, mv.y))
+    if list(e["bbox_visib"]) != box:
+        problems.append(f"{where}: bbox_visib {e['bbox_visib']} != {box} from mask_visib")
+    px_all = e["px_count_all"]
+    want = n_vis / px_all if px_all > 0 else 0.0
+    if abs(float(e["visib_fract"]) - want) > 1e-6:
+        problems.append(f"{where}: visib_fract {e['visib_fract']} != px_count_visib / px_count_all = {want:.6f}")
+
+
+def _check_info_mask(e: dict, m, size, where: str, problems: list) -> None:
+    """px_count_all and bbox_obj of ``e`` against the (amodal) mask ``m`` in an image of ``size``."""
+    n_m = m.count()
+    if e["px_count_all"] < n_m:
+        problems.append(f"{where}: px_count_all {e['px_count_all']} < {n_m} px in mask")
+    bo = list(e["bbox_obj"])
+    mb = bbox_from_mask(m.data, (m.x, m.y))
+    visible = e["px_count_visib"] > 0
+    if visible and mb != NO_BOX:
+        x, y, w, h = bo
+        inside = x >= 0 and y >= 0 and x + w <= size[0] - 1 and y + h <= size[1] - 1
+        contains = x <= mb[0] and y <= mb[1] and x + w >= mb[0] + mb[2] and y + h >= mb[1] + mb[3]
+        if not contains:
+            problems.append(f"{where}: bbox_obj {bo} does not contain the mask's box {mb}")
+        elif inside and bo != mb:
+            problems.append(f"{where}: bbox_obj {bo} != {mb} from mask (object inside the image)")
+        if inside and e["px_count_all"] != n_m:
+            problems.append(f"{where}: px_count_all {e['px_count_all']} != {n_m} px in mask "
+                            f"(object inside the image)")
+    elif not visible and bo != NO_BOX:
+        problems.append(f"{where}: bbox_obj {bo} should be {NO_BOX} (no visible pixel)")
+
+
 def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
-    sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
+    """A scene's COCO file: images exist with their sizes, annotation ids unique, RLEs well-formed with their
+    areas, and (``check_pixels``) RLE and bbox equal to the BOP mask files."""
+    sd, problems, rel = sc.sd, sc.problems, sc.rel
     path = sd / sc.n("scene_gt_coco.json")
     doc = _load_json(path, problems, rel)
     if not isinstance(doc, dict):
@@ -455,39 +469,47 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
         if im is None:
             problems.append(f"{aw}: unknown image_id {a.get('image_id')}")
             continue
-        seg = a.get("segmentation")
-        if not isinstance(seg, dict) or not isinstance(seg.get("counts"), list):
-            continue                                    # polygons / compressed RLE: not checked here
-        if list(seg.get("size", [])) != [im["height"], im["width"]]:
-            problems.append(f"{aw}: RLE size {seg.get('size')} != [{im['height']}, {im['width']}]")
-            continue
-        try:
-            area = rle_area(seg)
-            ok_sum = sum(seg["counts"]) == im["height"] * im["width"]
-        except (TypeError, ValueError):
-            problems.append(f"{aw}: malformed RLE")
-            continue
-        if not ok_sum:
-            problems.append(f"{aw}: RLE counts do not cover the image")
-            continue
-        if area != a.get("area"):
-            problems.append(f"{aw}: RLE area {area} != area {a.get('area')}")
-        gid = a.get("bop_gt_id")
-        if check_pixels and isinstance(gid, int):
-            # the masks as read for the BOP checks (crops); files no scene_gt entry names are read here
-            m, mv = crops.get((int(im["id"]), gid), (None, None))
-            mp = sd / sc.n("mask_visib") / f"{int(im['id']):06d}_{gid:06d}.png"
-            fp = sd / sc.n("mask") / f"{int(im['id']):06d}_{gid:06d}.png"
-            mv = mv if mv is not None else _read_gray_crop(mp)
-            m = m if m is not None else _read_gray_crop(fp)
-            if mv is not None and mv.shape == (im["height"], im["width"]):
-                # equal counts mean equal masks; a foreign RLE with zero-length runs is decoded instead
-                if rle_encode(mv)["counts"] != seg["counts"] and not np.array_equal(rle_decode(seg), mv.full()):
-                    problems.append(f"{aw}: RLE differs from {rel(mp)}")
-            if m is not None and m.shape == (im["height"], im["width"]):
-                box = coco_bbox_from_mask(m)
-                if list(a.get("bbox", [])) != box:
-                    problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
+        _check_coco_annotation(sc, a, im, aw, crops)
+
+
+def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) -> None:
+    """One COCO annotation ``a`` of image ``im`` (uncompressed RLE only; polygons and compressed RLE are
+    not checked here)."""
+    problems, rel = sc.problems, sc.rel
+    seg = a.get("segmentation")
+    if not isinstance(seg, dict) or not isinstance(seg.get("counts"), list):
+        return
+    if list(seg.get("size", [])) != [im["height"], im["width"]]:
+        problems.append(f"{aw}: RLE size {seg.get('size')} != [{im['height']}, {im['width']}]")
+        return
+    try:
+        area = rle_area(seg)
+        ok_sum = sum(seg["counts"]) == im["height"] * im["width"]
+    except (TypeError, ValueError):
+        problems.append(f"{aw}: malformed RLE")
+        return
+    if not ok_sum:
+        problems.append(f"{aw}: RLE counts do not cover the image")
+        return
+    if area != a.get("area"):
+        problems.append(f"{aw}: RLE area {area} != area {a.get('area')}")
+    gid = a.get("bop_gt_id")
+    if not (sc.check_pixels and isinstance(gid, int)):
+        return
+    # the masks as read for the BOP checks (crops); files no scene_gt entry names are read here
+    m, mv = crops.get((int(im["id"]), gid), (None, None))
+    mp = sc.sd / sc.n("mask_visib") / f"{int(im['id']):06d}_{gid:06d}.png"
+    fp = sc.sd / sc.n("mask") / f"{int(im['id']):06d}_{gid:06d}.png"
+    mv = mv if mv is not None else _read_gray_crop(mp)
+    m = m if m is not None else _read_gray_crop(fp)
+    if mv is not None and mv.shape == (im["height"], im["width"]):
+        # equal counts mean equal masks; a foreign RLE with zero-length runs is decoded instead
+        if rle_encode(mv)["counts"] != seg["counts"] and not np.array_equal(rle_decode(seg), mv.full()):
+            problems.append(f"{aw}: RLE differs from {rel(mp)}")
+    if m is not None and m.shape == (im["height"], im["width"]):
+        box = coco_bbox_from_mask(m)
+        if list(a.get("bbox", [])) != box:
+            problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
 
 
 def _read_gray_crop(path: Path) -> MaskCrop | None:

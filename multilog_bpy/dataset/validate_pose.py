@@ -26,8 +26,9 @@ import numpy as np
 
 from ..errors import MultilogError
 from ..mesh import read_ply
+from .bop import K_of_scene_camera, dist_of_scene_camera, suffixed
 from .outdir import find_orphan_temporaries
-from .validate import SCENE_RE
+from .validate import SCENE_RE, scene_sensors
 
 POSE_BOX_TOL_PX = 1.5
 """Largest difference between an edge of the mask's box and of the projected model (pixels); measured on
@@ -61,7 +62,8 @@ def cross_file_problems(root: Path, scenes: list[Path], rel, *, check_pose: bool
             and info.get("depth") == "real"
         hulls: dict[int, object] = {}
         for sd in scenes:
-            problems += _pose_vs_masks(root, sd, rel, hulls, rendered_depth)
+            for sensor in scene_sensors(sd):
+                problems += _pose_vs_masks(root, sd, sensor, rel, hulls, rendered_depth)
     return problems
 
 
@@ -73,13 +75,21 @@ def _read(path: Path):
 
 
 def _scenes_without_gt(root: Path, scenes: list[Path], rel) -> list[str]:
+    """Scene folders (or, in the multisensor layout, sensors of a scene) whose scene_gt file is gone while
+    their other files are there."""
     known = set(scenes)
     out = []
     for split in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         for sd in sorted(split.iterdir()):
-            if sd.is_dir() and SCENE_RE.match(sd.name) and sd not in known and \
-                    any((sd / f).exists() for f in SCENE_FILES):
+            if not (sd.is_dir() and SCENE_RE.match(sd.name)):
+                continue
+            if sd not in known and any((sd / f).exists() for f in SCENE_FILES):
                 out.append(f"{rel(sd / 'scene_gt.json')}: missing, but the scene's other files are there")
+            for f in sorted(sd.glob("scene_camera_*.json")):
+                sensor = f.name[len("scene_camera_"):-len(".json")]
+                if not (sd / suffixed("scene_gt.json", sensor)).exists():
+                    out.append(f"{rel(sd / suffixed('scene_gt.json', sensor))}: missing, but the sensor's other "
+                               "files are there")
     return out
 
 
@@ -89,7 +99,7 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
     if not isinstance(doc, dict):
         return []
     out = []
-    scene_docs: dict[Path, dict | None] = {}
+    scene_docs: dict[Path, dict | None] = {}      # scene COCO file -> its document
     images = {im.get("id"): im for im in doc.get("images", []) if isinstance(im, dict)}
     for a in doc.get("annotations", []):
         im = images.get(a.get("image_id")) if isinstance(a, dict) else None
@@ -99,12 +109,14 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
         if len(parts) < 3:
             continue
         sd = path.parent / parts[0] / parts[1]
-        if sd not in scene_docs:
-            scene_docs[sd] = _read(sd / "scene_gt_coco.json") if (sd / "scene_gt_coco.json").is_file() else None
-            if scene_docs[sd] is None:
+        sensor = parts[2][len("rgb_"):] if parts[2].startswith("rgb_") else None    # multisensor: rgb_<sensor>/
+        scf = sd / suffixed("scene_gt_coco.json", sensor)
+        if scf not in scene_docs:
+            scene_docs[scf] = _read(scf) if scf.is_file() else None
+            if scene_docs[scf] is None:
                 out.append(f"{rel(path)}: image {im['id']} ({im['file_name']}) is in a scene without a readable "
-                           f"{rel(sd / 'scene_gt_coco.json')}")
-        sdoc = scene_docs[sd]
+                           f"{rel(scf)}")
+        sdoc = scene_docs[scf]
         if not isinstance(sdoc, dict):
             continue
         fname = Path(*parts[2:]).as_posix()
@@ -114,12 +126,11 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
              and s.get("bop_gt_id") == a.get("bop_gt_id")), None)
         if match is None:
             out.append(f"{rel(path)}: annotation {a.get('id')}: no annotation of {im['file_name']} gt "
-                       f"{a.get('bop_gt_id')} in {rel(sd / 'scene_gt_coco.json')}")
+                       f"{a.get('bop_gt_id')} in {rel(scf)}")
             continue
         diff = sorted(k for k in set(a) | set(match) if k not in ("id", "image_id") and a.get(k) != match.get(k))
         if diff:
-            out.append(f"{rel(path)}: annotation {a.get('id')}: {', '.join(diff)} differ from "
-                       f"{rel(sd / 'scene_gt_coco.json')}")
+            out.append(f"{rel(path)}: annotation {a.get('id')}: {', '.join(diff)} differ from {rel(scf)}")
     return out
 
 
@@ -157,8 +168,12 @@ def projected_box(v_model_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np
     return float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max())
 
 
-def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict, rendered_depth: bool) -> list[str]:
-    gt, cam, info = (_read(sd / n) for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
+def _pose_vs_masks(root: Path, sd: Path, sensor: str | None, rel, hulls: dict, rendered_depth: bool) -> list[str]:
+    """Each gt pose of one scene (one ``sensor`` of it in the multisensor layout, None otherwise) against its
+    mask box and rendered depth."""
+    gt_path = sd / suffixed("scene_gt.json", sensor)
+    gt, cam, info = (_read(sd / suffixed(n, sensor))
+                     for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
     if not all(isinstance(x, dict) for x in (gt, cam, info)):
         return []
     out = []
@@ -167,20 +182,22 @@ def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict, rendered_depth: bool)
         if not isinstance(c, dict) or not isinstance(insts, list) or not isinstance(infos, list) \
                 or len(infos) != len(insts):
             continue
-        rgb = next((p for p in sorted((sd / "rgb").glob(f"{key.zfill(6)}.*"))), None) if key.isdigit() else None
+        rgb_dir = sd / suffixed("rgb", sensor)
+        rgb = next((p for p in sorted(rgb_dir.glob(f"{key.zfill(6)}.*"))), None) if key.isdigit() else None
         try:
-            K = np.asarray(c["cam_K"], np.float64).reshape(3, 3)
-            dist = np.asarray(c["cam_dist"], np.float64) if "cam_dist" in c else None
-        except (KeyError, TypeError, ValueError):
+            K = K_of_scene_camera(c)            # cam_K, or the pinhole part of a raw image's cam_model
+            dist = dist_of_scene_camera(c)
+        except (KeyError, TypeError, ValueError, IndexError):
             continue
         size = _size(rgb)
         if size is None:
             continue
         depth = None
-        if rendered_depth and (sd / "depth" / f"{int(key):06d}.png").is_file():
-            depth = cv2.imread(str(sd / "depth" / f"{int(key):06d}.png"), cv2.IMREAD_UNCHANGED)
+        depth_path = sd / suffixed("depth", sensor) / f"{int(key):06d}.png"
+        if rendered_depth and depth_path.is_file():
+            depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
             depth = depth * float(c.get("depth_scale", 1.0)) if depth is not None and depth.ndim == 2 else None
-        for gt_id, (g, e) in enumerate(zip(insts, infos)):
+        for gt_id, (g, e) in enumerate(zip(insts, infos, strict=False)):  # lengths: checked elsewhere
             try:
                 R = np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3)
                 t = np.asarray(g["cam_t_m2c"], np.float64).reshape(3)
@@ -195,9 +212,10 @@ def _pose_vs_masks(root: Path, sd: Path, rel, hulls: dict, rendered_depth: bool)
                 continue
             bad = _box_edges_off(proj, box, size, POSE_BOX_TOL_PX if dist is None else POSE_BOX_TOL_PX_RAW)
             if bad is None and depth is not None and hull[1] is not None:
-                bad = _depth_off(sd / "mask_visib" / f"{int(key):06d}_{gt_id:06d}.png", depth, K, dist, R, t, hull[1])
+                bad = _depth_off(sd / suffixed("mask_visib", sensor) / f"{int(key):06d}_{gt_id:06d}.png", depth,
+                                 K, dist, R, t, hull[1])
             if bad:
-                out.append(f"{rel(sd / 'scene_gt.json')}: image {key}, gt {gt_id}: the pose does not match the "
+                out.append(f"{rel(gt_path)}: image {key}, gt {gt_id}: the pose does not match the "
                            f"mask or depth ({bad}); was cam_R_m2c/cam_t_m2c edited?")
     return out
 

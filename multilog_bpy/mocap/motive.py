@@ -91,7 +91,7 @@ def read_motive(path: str | Path, *, units: str = "auto", up_axis: str = "auto",
         raise FormatError(f"time {t[i]:.6f} s does not increase (previous {t[i - 1]:.6f} s)", path,
                           row=h.frame_row + 2 + i, column="2 (Time)")
     out = {}
-    for name, (kind, k0, rc, pc) in plan.items():
+    for name, (kind, k0, rc, _pc) in plan.items():
         out[name] = _trajectory(name, kind, arr, k0, rc, scale, fix, path, h.frame_row, labels)
     return out
 
@@ -156,7 +156,7 @@ def _header(lines: list[str], path: Path) -> _Header:
         if name not in header:
             raise FormatError(f"missing header row {shown!r}", path, row=frame_row + 1)
     n_cols = len(frame_cells)
-    for name, (i, cells) in header.items():
+    for i, cells in header.values():
         if len(cells) != n_cols:
             raise FormatError(f"header row has {len(cells)} cells, the 'Frame' row has {n_cols}", path,
                               row=i + 1, column=min(len(cells), n_cols) + 1)

@@ -37,7 +37,8 @@ def rasterize_depth(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, cull: 
     return depth_image(camera, mesh, T_cam_obj, near_mm=NEAR_MM, cull=cull)
 
 
-def rasterize_scene(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], *, cull: bool = True) -> RasterResult:
+def rasterize_scene(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndarray], *,
+                    cull: bool = True) -> RasterResult:
     """Rasterise several meshes (``T_cam_objs[i]``: model -> OpenCV camera, mm) with a shared z-buffer."""
     H, W = camera.height, camera.width
     zbuf = np.full((H, W), np.inf)

@@ -298,7 +298,7 @@ def _board_poses(cams: list[RigCamera], board: BoardPrint, n: int, dist_mm: tupl
             n_views[i] += bool(i == ci or detectable(c, best))
         out.append((ci, best))
     log.info("board poses: detectable views per camera %s",
-             ", ".join(f"{c.name} {v}" for c, v in zip(cams, n_views)))
+             ", ".join(f"{c.name} {v}" for c, v in zip(cams, n_views, strict=True)))
     return out
 
 
@@ -481,7 +481,7 @@ def _place_objects(spec: StudioSpec, models: dict, tl: _Timeline, half_room, see
                        [o.max_speed_mm_s for o in spec.objects], (hx - REGION_INSET_MM, hy - REGION_INSET_MM),
                        tl.t_rec0, tl.t_end, _rng(seed, "paths"))
     objects = []
-    for i, (o, p) in enumerate(zip(spec.objects, paths)):
+    for i, (o, p) in enumerate(zip(spec.objects, paths, strict=True)):
         if p.kind != o.motion:
             result.dropped.append(f"object {o.name}: no room for a {o.motion} path, it stands still")
         objects.append(SynthObject(name=o.name, object_class=o.object_class, obj_id=o.obj_id, mesh=models[o.obj_id],
@@ -583,7 +583,7 @@ def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: Boar
     write_calibration(out / "truth/calibration.json", calib)
     write_json(out / "truth/board_poses.json",
                [{"t_mocap_s": float(t), "T_mocap_marker": T_to_list(T)}
-                for t, T in zip(tl.capture_t, board_motion.T_mocap_marker)])
+                for t, T in zip(tl.capture_t, board_motion.T_mocap_marker, strict=True)])
     truth_lines.sort(key=lambda d: (d["camera"], d["image"]))
     atomic_write_text(out / "truth/image_poses.jsonl", "".join(dumps_json(d, indent=None) for d in truth_lines))
     write_json(out / "truth/studio.json", {

@@ -137,7 +137,7 @@ def _render_and_write(pending: list, inputs, cam_models: dict, renderer: RenderB
 
 
 def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, renderer: RenderBackend,
-             options: AnnotateOptions = AnnotateOptions(), *, overwrite: bool = False,
+             options: AnnotateOptions | None = None, *, overwrite: bool = False,
              progress: ProgressFn | None = None) -> AnnotateResult:
     """Annotate ``inputs`` (one or several sessions: the paper's scenarios) into ``out_dir``.
 
@@ -145,13 +145,14 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, renderer: Rend
         inputs: SessionInput per session, in the order their scenes are numbered.
         out_dir: the dataset folder (created; an unfinished run there is resumed).
         renderer: a :class:`~multilog_bpy.dataset.types.RenderBackend` (see the package docstring).
-        options: AnnotateOptions.
+        options: AnnotateOptions (None: the defaults).
         overwrite: allow a folder made with other options/inputs (its records are discarded first).
         progress: called with a :class:`Progress` at the start and after each finished image.
     Returns:
         AnnotateResult. Raises InputError for bad input (missing meshes, conflicting obj_ids, a folder made
         differently without ``overwrite``).
     """
+    options = options if options is not None else AnnotateOptions()
     out_dir = Path(out_dir)
     _check_inputs(inputs)
     outdir.prepare_dataset_dir(out_dir, overwrite=overwrite)  # refuse a foreign folder, drop orphan temporaries
