@@ -21,7 +21,8 @@ from ..errors import CalibrationError, MultilogError
 from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
-from .joint import solve_joint
+from .handeye import board_offset_start
+from .joint import BOARD_PRIOR, solve_joint
 from .localize import BoardView, orient_views, solve_paper
 
 log = logging.getLogger(__name__)
@@ -149,6 +150,44 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     return camera, views, dropped, free
 
 
+def _fail(name, exc, errors, rep):
+    log.error("camera %s not calibrated: %s", name, exc)
+    errors[name] = str(exc)
+    rep.update({"status": "failed", "error": str(exc)})
+
+
+NOMINAL_TRUST = (3.0 * BOARD_PRIOR[0], 3.0 * BOARD_PRIOR[1])
+"""(mm, deg): a nominal board offset farther than this from the closed-form start is not used (3 x the prior's
+1-sigma)."""
+
+
+def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
+    """Start and prior of the joint solve's board offset: (T_start, board_prior or None, note dict).
+
+    The closed-form hand-eye offset (:func:`.handeye.board_offset_start`, the grid-symmetric variant nearest
+    the nominal) is compared with the nominal: within NOMINAL_TRUST the nominal is the start and its prior
+    is kept (the session's number is trusted); farther, the closed form is the start and there is no prior
+    (a message says so). When no camera gives a closed form, the nominal is used as before.
+    """
+    try:
+        T_cf, res, failed = board_offset_start(cameras, raw_views, grid, cols, rows, T_nominal)
+    except CalibrationError as exc:
+        return T_nominal, BOARD_PRIOR, {"closed_form": False, "message": f"no closed-form board offset ({exc}); "
+                                        "started from the session's nominal offset"}
+    dt, dr = pose_error(T_cf, T_nominal)
+    note = {"closed_form": True, "nominal_vs_closed_form_mm": float(dt), "nominal_vs_closed_form_deg": float(dr),
+            "closed_form_T_marker_corner0": T_to_list(T_cf),
+            "closed_form_median_error_px": {n: r.median_error_px for n, r in res.items()}}
+    if dt <= NOMINAL_TRUST[0] and dr <= NOMINAL_TRUST[1]:
+        note["nominal_used"] = True
+        return T_nominal, BOARD_PRIOR, note
+    note["nominal_used"] = False
+    note["message"] = (f"the session's nominal board offset is {dt:.0f} mm / {dr:.1f} deg from the closed-form "
+                       "hand-eye solution: not used (started from the closed form, no prior)")
+    log.warning(note["message"])
+    return T_cf, None, note
+
+
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
                       intrinsics: str = "auto", average_s: float = AVERAGE_S,
                       progress: bool = True) -> tuple[Calibration, dict]:
@@ -177,22 +216,32 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     grid = session.board.corners_corner0_mm()
     T_mc0 = session.board.T_marker_corner0
     report = {"method": method, "session": session.name, "cameras": {}, "messages": []}
-    cams, oriented, paper, errors, free = {}, {}, {}, {}, {}
+    cams, raw, dropped0, errors, free = {}, {}, {}, {}, {}
     for spec in session.cameras:
         rep = report["cameras"].setdefault(spec.name, {})
         try:
-            camera, views, dropped, free[spec.name] = _camera_views(session, spec, traj, detector, progress, rep,
-                                                                    average_s)
-            views, d2 = orient_views(camera, views, T_mc0, grid, session.board.cols, session.board.rows,
-                                     name=spec.name) if views else ([], [])
-            dropped += d2
-            res = solve_paper(camera, views, T_mc0, grid, name=spec.name, dropped=dropped)
+            cams[spec.name], raw[spec.name], dropped0[spec.name], free[spec.name] = _camera_views(
+                session, spec, traj, detector, progress, rep, average_s)
         except MultilogError as exc:
-            log.error("camera %s not calibrated: %s", spec.name, exc)
-            errors[spec.name] = str(exc)
-            rep.update({"status": "failed", "error": str(exc)})
+            _fail(spec.name, exc, errors, rep)
+    T_start, prior = T_mc0, BOARD_PRIOR
+    if method == "joint" and refine_board and cams:
+        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_mc0)
+        report["board_start"] = note
+        if note.get("message"):
+            report["messages"].append(note["message"])
+    oriented, paper = {}, {}
+    for n in list(cams):
+        rep = report["cameras"][n]
+        try:
+            views, d2 = orient_views(cams[n], raw[n], T_start, grid, session.board.cols, session.board.rows,
+                                     name=n) if raw[n] else ([], [])
+            res = solve_paper(cams[n], views, T_start, grid, name=n, dropped=dropped0[n] + d2)
+        except MultilogError as exc:
+            _fail(n, exc, errors, rep)
+            del cams[n]
             continue
-        cams[spec.name], oriented[spec.name], paper[spec.name] = camera, views, res
+        oriented[n], paper[n] = views, res
         rep.update({"status": "ok", "paper_rms_px": res.rms_px, "paper_views_used": len(res.views),
                     "orderings": {o: sum(v.ordering == o for v in views) for o in sorted({v.ordering for v in views})}})
     if not cams:
@@ -211,8 +260,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     else:
         refine = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
             {n for n in cams if session.camera(n).intrinsics is None}
-        j = solve_joint(cams, oriented, {n: r.T_mocap_cam for n, r in paper.items()}, T_mc0, grid,
-                        refine_board=refine_board, refine_intrinsics=refine, free_views=free)
+        j = solve_joint(cams, oriented, {n: r.T_mocap_cam for n, r in paper.items()}, T_start, grid,
+                        refine_board=refine_board, refine_intrinsics=refine, free_views=free, board_prior=prior)
         report["messages"] += list(j.messages)
         T_mc = j.T_marker_corner0
         for n in cams:
