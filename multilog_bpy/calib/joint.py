@@ -49,11 +49,14 @@ class JointCameraResult:
     Attributes:
         camera: intrinsics (refined when asked, else the input).
         T_mocap_cam: (4, 4) float64 mm.
-        rms_px: RMS of this camera's corner residuals (px).
+        rms_px: RMS of this camera's corner residuals (px), with the tracked-pose corrections when modelled.
+        rms_measured_poses_px: the same RMS with the tracked poses as measured (no corrections; the figure
+            to compare with a solve that treats them as exact).
         views: views used; per_view_rms_px: (len(views),) float64 px.
         dropped: ((view name, reason), ...) dropped by the joint solve.
         sigma_center_mm: 1-sigma of the camera centre (root of the covariance trace, mm).
         sigma_rotation_deg: 1-sigma of the camera rotation (deg).
+        sigma_intrinsics: 1-sigma of (fx, fy, cx, cy, dist...) when refined, else None.
     """
 
     camera: Camera
@@ -64,6 +67,8 @@ class JointCameraResult:
     dropped: tuple
     sigma_center_mm: float
     sigma_rotation_deg: float
+    sigma_intrinsics: np.ndarray | None = None
+    rms_measured_poses_px: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +83,9 @@ class JointResult:
         rms_px: RMS of all residuals (px).
         rotation_spread_deg: the board's rotation spread that decided observability.
         messages: warnings raised while solving.
+        pose_sigma_mm, pose_sigma_deg: tracked-pose noise per capture (estimated or given; NaN: poses exact).
+        corner_sigma_px: estimated corner noise (NaN when no variance components were estimated).
+        n_captures: distinct board captures (pose errors modelled) in the solve.
     """
 
     cameras: dict
@@ -88,6 +96,10 @@ class JointResult:
     rms_px: float
     rotation_spread_deg: float
     messages: tuple = field(default_factory=tuple)
+    pose_sigma_mm: float = float("nan")
+    pose_sigma_deg: float = float("nan")
+    corner_sigma_px: float = float("nan")
+    n_captures: int = 0
 
 
 def rotation_spread_deg(T_mocap_marker: np.ndarray) -> float:
@@ -120,7 +132,8 @@ class _Problem:
     """
 
     def __init__(self, cameras, views, T_cam_mocap0, T_mc0, grid, refine_board, refine_intrinsics,
-                 free_views=None, free_T0=None, board_prior=None):
+                 free_views=None, free_T0=None, board_prior=None, captures=None, pose_sigma=None,
+                 corner_sigma_px=1.0, intrinsics_prior=None):
         self.names = list(cameras)
         self.cameras = cameras
         self.grid = np.asarray(grid, np.float64)
@@ -149,6 +162,15 @@ class _Problem:
                 for uv, T0 in zip(free_views.get(n, ()), free_T0.get(n, ())):
                     self.free.append((n, np.asarray(uv, np.float64), np.asarray(T0, np.float64), slice(k, k + 6)))
                     k += 6
+        # tracked-pose errors: one 6-vector per capture (a board pose seen by one or more cameras),
+        # T_mocap_marker(true) = T_mocap_marker(measured) @ [Rot(w) | v]
+        self.captures = None if captures is None or pose_sigma is None else \
+            {n: np.asarray(captures[n], int) for n in self.names}
+        self.n_captures = 0 if self.captures is None else int(max(c.max() for c in self.captures.values())) + 1
+        self.pose_start = k
+        k += 6 * self.n_captures
+        self.pose_sigma = pose_sigma  # (sigma_mm, sigma_rad)
+        self.corner_sigma_px = float(corner_sigma_px)
         self.n_params = k
         self.res_slice, r = {}, 0
         for n in self.names:
@@ -166,7 +188,36 @@ class _Problem:
             sig = np.array([board_prior[0]] * 3 + [np.radians(board_prior[1])] * 3)
             self.prior = (slice(r, r + 6), PRIOR_NOISE_PX / sig)
             r += 6
+        self.n_robust = self.prior[0].start if self.prior else r
+        self.intr_prior = {}
+        for n in self.names:
+            if n in self.refine_intrinsics and intrinsics_prior and n in intrinsics_prior:
+                m = self.intr_slice[n].stop - self.intr_slice[n].start
+                std = np.maximum(np.asarray(intrinsics_prior[n], np.float64)[:m], 1e-9)
+                self.intr_prior[n] = (slice(r, r + m), std)
+                r += m
+        self.pose_res = slice(r, r + 6 * self.n_captures)
+        r += 6 * self.n_captures
         self.n_res = r
+
+    def pose_delta(self, x):
+        """(n_captures, 6) pose corrections [v mm, w rad]."""
+        return x[self.pose_start:self.pose_start + 6 * self.n_captures].reshape(-1, 6)
+
+    def marker_T(self, x, n):
+        """Camera ``n``'s board marker poses (V, 4, 4), with the capture corrections when modelled."""
+        if self.captures is None:
+            return self.marker[n]
+        d = self.pose_delta(x)[self.captures[n]]
+        E = np.tile(np.eye(4), (len(d), 1, 1))
+        E[:, :3, :3] = Rotation.from_rotvec(d[:, 3:6]).as_matrix()
+        E[:, :3, 3] = d[:, 0:3]
+        return self.marker[n] @ E
+
+    def pose_prior_scale(self):
+        """(6,) weights of the pose-prior residuals: corner sigma / pose sigma (px per mm, px per rad)."""
+        st, sr = self.pose_sigma
+        return self.corner_sigma_px / np.array([st] * 3 + [sr] * 3)
 
     def board_T(self, x):
         if not self.refine_board:
@@ -200,7 +251,7 @@ class _Problem:
 
     def residuals_camera(self, x, n, T_mc=None):
         T_mc = self.board_T(x) if T_mc is None else T_mc
-        T_cam_c0 = self.cam_T(x, n) @ self.marker[n] @ T_mc  # (V, 4, 4)
+        T_cam_c0 = self.cam_T(x, n) @ self.marker_T(x, n) @ T_mc  # (V, 4, 4)
         pts = (np.einsum("vij,nj->vni", T_cam_c0[:, :3, :3], self.grid) + T_cam_c0[:, None, :3, 3]).reshape(-1, 3)
         return self._project_cam(self.camera(x, n), pts, self.obs[n])
 
@@ -217,6 +268,10 @@ class _Problem:
         parts += [self.residuals_free(x, n) for n in self.names if any(f[0] == n for f in self.free)]
         if self.prior is not None:
             parts.append(x[0:6] * self.prior[1])
+        for n, (_, std) in self.intr_prior.items():
+            parts.append(self.corner_sigma_px * x[self.intr_slice[n]] / std)
+        if self.n_captures:
+            parts.append((self.pose_delta(x) * self.pose_prior_scale()).ravel())
         return np.concatenate(parts)
 
     def column_groups(self):
@@ -232,8 +287,22 @@ class _Problem:
         groups += [[(self.cam_slice[n].start + j, rows[n]) for n in self.names] for j in range(6)]
         width = {n: self.intr_slice[n].stop - self.intr_slice[n].start for n in self.names}
         for j in range(max(width.values(), default=0)):
-            groups.append([(self.intr_slice[n].start + j, np.concatenate([rows[n]] + free_rows[n]))
-                           for n in self.names if j < width[n]])
+            groups.append([(self.intr_slice[n].start + j, np.concatenate(
+                [rows[n]] + free_rows[n] + ([np.arange(self.intr_prior[n][0].start, self.intr_prior[n][0].stop)]
+                                            if n in self.intr_prior else [])))
+                for n in self.names if j < width[n]])
+        if self.n_captures:
+            N2 = 2 * len(self.grid)
+            cap_rows = [[] for _ in range(self.n_captures)]
+            for n in self.names:
+                for i, c in enumerate(self.captures[n]):
+                    s0 = self.res_slice[n].start + N2 * i
+                    cap_rows[c].append(np.arange(s0, s0 + N2))
+            for c in range(self.n_captures):
+                cap_rows[c].append(np.arange(self.pose_res.start + 6 * c, self.pose_res.start + 6 * c + 6))
+            cap_rows = [np.concatenate(rr) for rr in cap_rows]
+            groups += [[(self.pose_start + 6 * c + j, cap_rows[c]) for c in range(self.n_captures)]
+                       for j in range(6)]
         if self.free:
             groups += [[(sl.start + j, np.arange(rs.start, rs.stop)) for (_, _, _, sl), rs in
                         zip(self.free, self.free_res)] for j in range(6)]
@@ -270,11 +339,93 @@ def _robust(r: np.ndarray, loss: str, f_scale: float) -> tuple[float, np.ndarray
     return 0.5 * f_scale ** 2 * float(rho.sum()), w
 
 
+def _cost(prob, r, loss, f_scale):
+    """Robust cost on the corner residuals, plain squares on the priors' (they are Gaussian by design)."""
+    c1, w1 = _robust(r[:prob.n_robust], loss, f_scale)
+    tail = r[prob.n_robust:]
+    return c1 + 0.5 * float(tail @ tail), np.concatenate([w1, np.ones(tail.size)])
+
+
+def _cov_scaled(H: np.ndarray) -> np.ndarray:
+    """pinv(H) with Jacobi scaling (parameters are px, mm, rad, unitless)."""
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    return np.linalg.pinv(H / np.outer(d, d), rcond=1e-10, hermitian=True) / np.outer(d, d)
+
+
+POSE_OUTLIER_Z = 5.0
+"""A capture whose pose correction exceeds this many sigmas (6-dof Mahalanobis length) is an outlier: its
+views are dropped (a wrong or slipped tracked pose)."""
+POSE_SIGMA_START = (1.0, 0.1)
+"""Start (mm, deg) of the tracked-pose noise estimate."""
+POSE_SIGMA_FLOOR = (0.005, 0.0005)
+"""Smallest pose noise (mm, deg) the estimate may reach (exact poses would make the prior singular)."""
+
+
+def _solve_vce(prob, x, loss, f_scale, estimate_pose: bool, max_iter: int = 5):
+    """LM solve with variance-component estimation of the corner noise and (``estimate_pose``) the tracked
+    pose noise: each group's variance = its weighted squared residuals / its redundancy (Foerstner), the
+    redundancy of a group g being ``n_g - trace(N^-1 J_g^T W_g J_g)``. Returns _lm's tuple."""
+    vce = prob.n_captures > 0 or bool(prob.intr_prior)
+    for _it in range(max_iter if vce else 1):
+        x, r, J, w, cost = _lm(prob, x, loss, f_scale)
+        if not vce:
+            break
+        JW = J.multiply(w[:, None]).tocsr()
+        Ninv = _cov_scaled((J.T @ JW).toarray())
+
+        def red(rows):
+            Jg = J[rows]
+            return rows.size - float(np.sum(Ninv * (Jg.T @ JW[rows]).toarray()))
+
+        rc = np.arange(prob.n_robust)
+        s_c = float(np.sqrt(np.sum(w[rc] * r[rc] ** 2) / max(red(rc), 1.0)))
+        old = (prob.corner_sigma_px, *(prob.pose_sigma or (1.0, 1.0)))
+        new_sig = prob.pose_sigma
+        if prob.n_captures and estimate_pose:
+            d = prob.pose_delta(x)
+            base = prob.pose_res.start + 6 * np.arange(prob.n_captures)[:, None]
+            rt, rr = (base + np.arange(3)).ravel(), (base + 3 + np.arange(3)).ravel()
+            st = np.sqrt(np.sum(d[:, 0:3] ** 2) / max(red(rt), 1e-3))
+            sr = np.sqrt(np.sum(d[:, 3:6] ** 2) / max(red(rr), 1e-3))
+            new_sig = (max(float(st), POSE_SIGMA_FLOOR[0]), max(float(sr), np.radians(POSE_SIGMA_FLOOR[1])))
+        prob.corner_sigma_px = max(s_c, 1e-3)
+        prob.pose_sigma = new_sig
+        now = (prob.corner_sigma_px, *(prob.pose_sigma or (1.0, 1.0)))
+        if max(abs(a / b - 1.0) for a, b in zip(now, old)) < 0.05:
+            break
+    else:
+        return x, r, J, w, cost
+    if vce:  # residuals and Jacobian at the final weights
+        x, r, J, w, cost = _lm(prob, x, loss, f_scale)
+    return x, r, J, w, cost
+
+
+def group_captures(views: dict, tol_mm: float = 1.0, tol_deg: float = 0.2) -> dict:
+    """Capture index per view: {camera: (V,) int}; views of any cameras whose measured board poses are
+    within ``tol_mm`` and ``tol_deg`` of a capture's first view share it (one physical board pose, one
+    tracked-pose error)."""
+    reps, out = [], {}
+    for n in sorted(views):
+        ids = []
+        for v in views[n]:
+            T = v.T_mocap_marker
+            for c, R in enumerate(reps):
+                if np.linalg.norm(T[:3, 3] - R[:3, 3]) <= tol_mm and \
+                        np.degrees(np.arccos(np.clip((np.trace(R[:3, :3].T @ T[:3, :3]) - 1) / 2, -1, 1))) <= tol_deg:
+                    ids.append(c)
+                    break
+            else:
+                ids.append(len(reps))
+                reps.append(T)
+        out[n] = np.array(ids, int)
+    return out
+
+
 def _lm(prob, x, loss: str, f_scale: float, max_iter: int = 100):
     """Robust Levenberg-Marquardt (IRLS weights, Marquardt damping, dense normal equations: the parameter
     count is small, the residuals many). Returns (x, residuals, sparse Jacobian, weights, cost)."""
     r = prob(x)
-    cost, w = _robust(r, loss, f_scale)
+    cost, w = _cost(prob, r, loss, f_scale)
     lam = 1e-4
     for _ in range(max_iter):
         J = prob.jacobian(x, r)
@@ -290,7 +441,7 @@ def _lm(prob, x, loss: str, f_scale: float, max_iter: int = 100):
                 lam *= 10.0
                 continue
             r_new = prob(x + delta)
-            c_new, w_new = _robust(r_new, loss, f_scale)
+            c_new, w_new = _cost(prob, r_new, loss, f_scale)
             if c_new < cost:
                 accepted = True
                 break
@@ -311,7 +462,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                 loss: str = "soft_l1", f_scale_px: float = 1.0, outlier_factor: float = 4.0,
                 outlier_min_px: float = 1.5, max_rounds: int = 4, min_views: int = MIN_VIEWS,
                 free_views: dict[str, list[np.ndarray]] | None = None,
-                board_prior: tuple | None = BOARD_PRIOR) -> JointResult:
+                board_prior: tuple | None = BOARD_PRIOR, pose_noise="estimate",
+                intrinsics_prior: dict | None = None, corner_sigma_px: float = 1.0) -> JointResult:
     """Solve all cameras' poses and the board offset together.
 
     Args:
@@ -333,6 +485,13 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             pose each, so the intrinsics rest on them as in Zhang's method plus on the mocap views.
         board_prior: (sigma_mm, sigma_deg) of the nominal board offset, a prior that keeps it near the
             nominal value where few views pin it down (and is negligible where many do); None: no prior.
+        pose_noise: the tracked board poses are measurements: 'estimate' (default: one 6-dof error per
+            capture, i.e. per group of views with the same measured pose (:func:`group_captures`), with an
+            isotropic Gaussian prior whose sigmas are estimated from the residuals by variance components),
+            (sigma_mm, sigma_deg) given for the mocap system, or None (poses exact, as the paper).
+        intrinsics_prior: name -> 1-sigma of (fx, fy, cx, cy, dist...) (Zhang's ``std_intrinsics``): a
+            Gaussian prior of a refined camera's K and dist at their start values.
+        corner_sigma_px: start of the corner-noise estimate (weighs the priors; re-estimated).
     Raises:
         CalibrationError when no camera has ``min_views`` views.
     """
@@ -378,23 +537,44 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                     kept_free[n].append(uv)
                     free_T0[n].append(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()))
         free_views = kept_free
-    x = None
+    if pose_noise is None:
+        pose_sigma, estimate_pose = None, False
+    elif isinstance(pose_noise, str):
+        if pose_noise != "estimate":
+            raise CalibrationError(f"pose_noise must be 'estimate', (mm, deg) or None, got {pose_noise!r}")
+        pose_sigma, estimate_pose = (POSE_SIGMA_START[0], np.radians(POSE_SIGMA_START[1])), True
+    else:
+        pose_sigma, estimate_pose = (float(pose_noise[0]), np.radians(float(pose_noise[1]))), False
+    x, corner_sigma = None, float(corner_sigma_px)
     for _round in range(max_rounds):
         prob = _Problem({n: cameras[n] for n in names}, views, T_cam_mocap0,
                         T_marker_corner0_init, grid_corner0_mm, refine_board, refine_intrinsics,
-                        free_views, free_T0, board_prior)
+                        free_views, free_T0, board_prior, group_captures(views), pose_sigma, corner_sigma,
+                        intrinsics_prior)
         x0 = np.zeros(prob.n_params) if x is None or len(x) != prob.n_params else x
-        x, fun, J, w, cost = _lm(prob, x0, loss, f_scale_px)
+        x, fun, J, w, cost = _solve_vce(prob, x0, loss, f_scale_px, estimate_pose)
+        pose_sigma, corner_sigma = prob.pose_sigma, prob.corner_sigma_px
         changed = False
+        bad_caps = {}
+        if prob.n_captures:
+            d = prob.pose_delta(x)
+            z2 = np.sum((d[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + np.sum((d[:, 3:6] / prob.pose_sigma[1]) ** 2,
+                                                                                  axis=1)
+            for c in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2):
+                bad_caps[int(c)] = (f"joint: tracked pose off by {np.linalg.norm(d[c, 0:3]):.2f} mm / "
+                                    f"{np.degrees(np.linalg.norm(d[c, 3:6])):.3f} deg "
+                                    f"({np.sqrt(z2[c]):.1f} sigma > {POSE_OUTLIER_Z:g})")
         for n in names:
             r = fun[prob.res_slice[n]].reshape(-1, 2)
             e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
             per_view = np.sqrt(np.mean(e ** 2, axis=1))
             limit = max(outlier_factor * float(np.median(per_view)), outlier_min_px)
-            bad = [i for i in np.argsort(-per_view) if per_view[i] > limit]
+            caps = prob.captures[n] if prob.n_captures else np.full(len(per_view), -1)
+            bad = [i for i in np.argsort(-per_view) if per_view[i] > limit or caps[i] in bad_caps]
             bad = bad[:max(0, len(views[n]) - min_views)]
             for i in sorted(bad, reverse=True):
-                reason = f"joint: view RMS {per_view[i]:.2f} px > {limit:.2f} px ({outlier_factor:g} x median)"
+                reason = bad_caps.get(caps[i]) or \
+                    f"joint: view RMS {per_view[i]:.2f} px > {limit:.2f} px ({outlier_factor:g} x median)"
                 log.info("camera %s: dropping view %s: %s", n, views[n][i].name, reason)
                 drops[n].append((views[n][i].name, reason))
                 views[n].pop(i)
@@ -403,13 +583,17 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             break
     # Uncertainties from the Gauss-Newton covariance.
     m, p = J.shape
-    s2 = 2.0 * cost / max(m - p, 1)
+    # variance factor: the estimated corner variance when variance components were estimated (the priors are
+    # then on the same scale), else the robust cost per degree of freedom
+    s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
-    d = np.sqrt(np.maximum(np.diag(H), 1e-300))  # Jacobi scaling: parameters are px, mm, rad, unitless
-    cov = s2 * np.linalg.pinv(H / np.outer(d, d), rcond=1e-10, hermitian=True) / np.outer(d, d)
+    cov = s2 * _cov_scaled(H)
     T_mc = prob.board_T(x)
+    x_meas = x.copy()  # the tracked poses as measured (no capture corrections)
+    x_meas[prob.pose_start:prob.pose_start + 6 * prob.n_captures] = 0.0
     out = {}
     for n in names:
+        e_meas = np.linalg.norm(prob.residuals_camera(x_meas, n).reshape(-1, 2), axis=1)
         sl = prob.cam_slice[n]
         C6 = cov[sl, sl]
         T_cam_mocap = prob.cam_T(x, n)
@@ -421,7 +605,10 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             camera=prob.camera(x, n), T_mocap_cam=invert_T(T_cam_mocap), rms_px=float(np.sqrt(np.mean(e ** 2))),
             views=tuple(views[n]), per_view_rms_px=np.sqrt(np.mean(e ** 2, axis=1)), dropped=tuple(drops[n]),
             sigma_center_mm=float(np.sqrt(max(np.trace(cov_c), 0.0))),
-            sigma_rotation_deg=float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))))
+            rms_measured_poses_px=float(np.sqrt(np.mean(e_meas ** 2))),
+            sigma_rotation_deg=float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))),
+            sigma_intrinsics=np.sqrt(np.maximum(np.diag(cov[prob.intr_slice[n], prob.intr_slice[n]]), 0.0))
+            if n in prob.refine_intrinsics else None)
     if refine_board:
         sb_t = float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0)))
         sb_r = float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))
@@ -431,4 +618,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     return JointResult(cameras=out, T_marker_corner0=T_mc, board_refined=refine_board,
                        sigma_board_translation_mm=sb_t, sigma_board_rotation_deg=sb_r,
                        rms_px=float(np.sqrt(np.mean(np.sum(all_r ** 2, axis=1)))),
-                       rotation_spread_deg=spread, messages=tuple(messages))
+                       rotation_spread_deg=spread, messages=tuple(messages),
+                       pose_sigma_mm=float(prob.pose_sigma[0]) if prob.n_captures else float("nan"),
+                       pose_sigma_deg=float(np.degrees(prob.pose_sigma[1])) if prob.n_captures else float("nan"),
+                       corner_sigma_px=prob.corner_sigma_px if (prob.n_captures or prob.intr_prior) else float("nan"),
+                       n_captures=prob.n_captures)

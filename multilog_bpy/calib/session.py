@@ -22,6 +22,7 @@ from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
 from .handeye import board_offset_start
+from .heldout import FOLDS, choose_intrinsics, held_out
 from .joint import BOARD_PRIOR, solve_joint
 from .localize import BoardView, orient_views, solve_paper
 
@@ -118,6 +119,9 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     if spec.intrinsics is not None:
         camera = read_intrinsics_json(spec.intrinsics, name)
         report["intrinsics"] = {"source": str(spec.intrinsics)}
+        std = _file_std(spec.intrinsics, name)
+        if std is not None:
+            report["intrinsics"]["std_intrinsics"] = std
         if size is not None and camera.size != size:
             raise CalibrationError(f"camera {name!r}: intrinsics are for {camera.width}x{camera.height}, the "
                                    f"images are {size[0]}x{size[1]}", spec.intrinsics)
@@ -130,7 +134,7 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
                                 "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
                                             not r.startswith("board")],
-                                "std_intrinsics": res.std_intrinsics[:4].tolist(), "coverage": res.coverage}
+                                "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage}
     found = [r for r in board_recs if corners.get(r.path) is not None]
     t = image_t_mocap_s(np.array([r.t_cam_s for r in found], np.float64), spec.clock_offset_s)
     samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
@@ -148,6 +152,21 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     report["board_poses_averaged"] = n_avg
     free = [corners[r.path] for r in intr_recs if corners.get(r.path) is not None]
     return camera, views, dropped, free
+
+
+def _file_std(path, name):
+    """``std_intrinsics`` of an intrinsics JSON (``multilog intrinsics --json`` writes it), or None."""
+    from ..fileio import read_json
+
+    d = read_json(path)
+    if isinstance(d, dict) and "K" not in d and isinstance(d.get("cameras"), dict):
+        d = d["cameras"].get(name, {})
+    std = d.get("std_intrinsics") if isinstance(d, dict) else None
+    try:
+        std = [float(v) for v in std] if std is not None else None
+    except (TypeError, ValueError):
+        raise CalibrationError("std_intrinsics must be a list of numbers", path) from None
+    return std if std and all(np.isfinite(std)) and min(std[:4]) > 0 else None
 
 
 def _fail(name, exc, errors, rep):
@@ -188,9 +207,30 @@ def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
     return T_cf, None, note
 
 
+def _camera_checks(name, c, cam0, held, decision, prior_std) -> dict:
+    """Per-camera verification figures for the calibration file and the report: fit RMS at the measured
+    poses, held-out RMS and its flag, and for a refined camera the K change in sigmas."""
+    out = {"fit_rms_measured_poses_px": _json_clean(c.rms_measured_poses_px)}
+    if held is not None:
+        out.update({"held_out_rms_px": held.rms_px, "held_out_views": len(held.per_view_rms_px),
+                    "held_out_flagged": held.flagged})
+    if decision is not None:
+        out["intrinsics_decision"] = {"held_out_fixed_px": decision.fixed_px,
+                                      "held_out_refined_px": decision.refined_px,
+                                      "gain_px": decision.gain_px, "gain_se_px": _json_clean(decision.gain_se_px),
+                                      "refined": decision.refined}
+    if c.sigma_intrinsics is not None:
+        d = np.array([c.camera.K[0, 0] - cam0.K[0, 0], c.camera.K[1, 1] - cam0.K[1, 1],
+                      c.camera.K[0, 2] - cam0.K[0, 2], c.camera.K[1, 2] - cam0.K[1, 2]])
+        out["K_change_px"] = dict(zip(("fx", "fy", "cx", "cy"), d.tolist()))
+        if prior_std is not None:
+            out["K_change_sigma_prior"] = dict(zip(("fx", "fy", "cx", "cy"), (d / np.asarray(prior_std[:4])).tolist()))
+    return out
+
+
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
-                      intrinsics: str = "auto", average_s: float = AVERAGE_S,
-                      progress: bool = True) -> tuple[Calibration, dict]:
+                      intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
+                      heldout_folds: int = FOLDS, progress: bool = True) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
     Args:
@@ -199,9 +239,13 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         detector: board corner detector ('auto', 'classic', 'sb').
         refine_board: joint only: solve the board offset (else keep the session's).
         intrinsics: joint only: 'fixed' (keep every camera's K and dist), 'refine' (make them unknowns of
-            the joint solve for every camera) or 'auto' (refine the cameras calibrated here by Zhang, keep
-            those that came with an intrinsics file). A refined camera's ``intrinsics/`` images join the solve
-            as views with free board poses.
+            the joint solve for every camera) or 'auto' (the cameras calibrated here by Zhang are candidates,
+            refined only where that lowers their held-out error significantly; those that came with an
+            intrinsics file are kept). A refined camera's ``intrinsics/`` images join the solve as views with
+            free board poses; without them its K has a prior from Zhang's covariance.
+        pose_noise: joint only: the tracked-pose error model (``solve_joint``): 'estimate', (mm, deg) or None.
+        heldout_folds: joint only: folds of the held-out error (0: no held-out error, 'auto' refines all
+            candidates untested).
     Returns:
         (Calibration, report): the report is a JSON-serialisable dict with per camera status, views
         used / dropped (with reasons), RMS, uncertainties, and the board offset found.
@@ -258,11 +302,29 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                                          "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
         report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_mc)}
     else:
-        refine = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
+        candidates = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
             {n for n in cams if session.camera(n).intrinsics is None}
-        j = solve_joint(cams, oriented, {n: r.T_mocap_cam for n, r in paper.items()}, T_start, grid,
-                        refine_board=refine_board, refine_intrinsics=refine, free_views=free, board_prior=prior)
+        # K priors (Zhang's covariance) where the close-ups do not join the solve as free views (they are
+        # the data the prior would summarise)
+        priors = {n: report["cameras"][n]["intrinsics"]["std_intrinsics"] for n in candidates
+                  if "std_intrinsics" in report["cameras"][n]["intrinsics"] and not free.get(n)}
+        kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
+                  intrinsics_prior=priors)
+        init = {n: r.T_mocap_cam for n, r in paper.items()}
+        if intrinsics == "auto" and heldout_folds > 0:
+            j, held, decisions = choose_intrinsics(cams, oriented, init, T_start, grid, candidates,
+                                                   folds=heldout_folds, **kw)
+        else:
+            j = solve_joint(cams, oriented, init, T_start, grid, refine_intrinsics=candidates, **kw)
+            held = held_out(j, cams, grid, folds=heldout_folds, refine_intrinsics=candidates, **kw) \
+                if heldout_folds > 0 else {}
+            decisions = {}
+        refine = {n for n in candidates if n not in decisions or decisions[n].refined}
         report["messages"] += list(j.messages)
+        report["pose_noise"] = {"mode": "estimated" if pose_noise == "estimate" else
+                                ("exact" if pose_noise is None else "given"),
+                                "sigma_mm": j.pose_sigma_mm, "sigma_deg": j.pose_sigma_deg,
+                                "corner_sigma_px": j.corner_sigma_px, "captures": j.n_captures}
         T_mc = j.T_marker_corner0
         for n in cams:
             if n not in j.cameras:
@@ -272,15 +334,21 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             # views dropped before the joint solve (detection, mocap, ordering) + by it
             before = [d for d in paper[n].dropped if not d[1].startswith("paper")]
             drops = before + list(c.dropped)
+            check = _camera_checks(n, c, cams[n], held.get(n), decisions.get(n), priors.get(n))
+            if check.get("held_out_flagged"):
+                msg = (f"camera {n!r}: held-out error {check['held_out_rms_px']:.2f} px is far above its fit "
+                       f"({check['fit_rms_measured_poses_px']:.2f} px): check its views and intrinsics")
+                log.warning(msg)
+                report["messages"].append(msg)
             out[n] = CameraCalibration(
                 camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
                 rms_px=c.rms_px, n_views=len(c.views),
-                extra={"method": "joint", "intrinsics_refined": n in refine,
+                extra={"method": "joint", "intrinsics_refined": n in refine, **check,
                        "sigma_center_mm": _json_clean(c.sigma_center_mm),
                        "sigma_rotation_deg": _json_clean(c.sigma_rotation_deg),
                        "dropped_views": [{"view": v, "reason": r} for v, r in drops]})
             report["cameras"][n].update({"views_used": len(c.views), "views_dropped": len(drops), "rms_px": c.rms_px,
-                                         "intrinsics_refined": n in refine,
+                                         "intrinsics_refined": n in refine, **check,
                                          "sigma_center_mm": c.sigma_center_mm,
                                          "sigma_rotation_deg": c.sigma_rotation_deg,
                                          "dropped": [list(d) for d in drops]})

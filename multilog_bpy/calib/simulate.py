@@ -47,12 +47,15 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
                  cols: int = 8, rows: int = 5, square_mm: float = 100.0, noise_px: float = 0.3,
                  offset_error_mm: float = 10.0, offset_error_deg: float = 1.0, scramble_order: bool = True,
                  width: int = 1280, height: int = 800, f_px: float = 1000.0, dist=(-0.1, 0.02, 0.0, 0.0, 0.0),
-                 distance_mm: tuple = (1500.0, 3500.0), seed: int = 0) -> SimRig:
+                 distance_mm: tuple = (1500.0, 3500.0), pose_noise_mm: float = 0.0, pose_noise_deg: float = 0.0,
+                 seed: int = 0) -> SimRig:
     """Simulate ``n_cameras`` on a ring looking at the room centre and ``n_views`` board views each.
 
     The board (marker frame ~ at its centre, 30 mm behind the pattern) is held 1.5 .. 3.5 m from each
     camera (``distance_mm``), facing it within +-35 deg of tilt and +-25 deg of in-plane roll. The nominal
-    board offset is the true one times an error of ``offset_error_mm`` and ``offset_error_deg``.
+    board offset is the true one times an error of ``offset_error_mm`` and ``offset_error_deg``. The views'
+    ``T_mocap_marker`` are the true poses times a Gaussian error of ``pose_noise_mm`` per axis (marker frame)
+    and ``pose_noise_deg`` per axis (a rotation vector), the tracked-pose error of each capture.
     """
     rng = np.random.default_rng(seed)
     grid = board_grid_mm(cols, rows, square_mm)
@@ -99,6 +102,10 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
             if not front.all() or uv.min() < 5 or uv[:, 0].max() > width - 6 or uv[:, 1].max() > height - 6:
                 continue
             uv = uv + rng.normal(scale=noise_px, size=uv.shape)
+            if pose_noise_mm or pose_noise_deg:
+                T_mocap_marker = T_mocap_marker @ make_T(
+                    Rotation.from_rotvec(rng.normal(scale=np.radians(pose_noise_deg), size=3)).as_matrix(),
+                    rng.normal(scale=pose_noise_mm, size=3))
             if scramble_order:
                 _, perm = orders[rng.integers(len(orders))]
                 inv = np.empty_like(perm)
