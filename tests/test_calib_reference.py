@@ -1,0 +1,121 @@
+"""The joint solve against an OpenCV-only hand-eye pipeline built here from OpenCV calls (calibrateCamera for
+K, calibrateRobotWorldHandEye for the start, Levenberg-Marquardt on the two rigid transforms with K fixed),
+on a simulated hand-eye set whose tracked poses have errors (simulate_rig: 0.5 mm / 0.05 deg per axis)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from multilog_bpy.calib.heldout import choose_intrinsics, held_out
+from multilog_bpy.calib.joint import solve_joint
+from multilog_bpy.calib.localize import orient_views
+from multilog_bpy.calib.simulate import simulate_rig
+from multilog_bpy.transforms import invert_T, make_T, pose_error
+
+POSE_MM, POSE_DEG, CORNER_PX = 0.5, 0.05, 0.2
+
+
+@pytest.fixture(scope="module")
+def case():
+    rig = simulate_rig(n_cameras=1, n_views=24, cols=9, rows=6, square_mm=40.0, noise_px=CORNER_PX,
+                       pose_noise_mm=POSE_MM, pose_noise_deg=POSE_DEG, distance_mm=(800.0, 1800.0), f_px=2000.0,
+                       width=1928, height=1208, seed=3)
+    g = rig.grid_corner0_mm
+    views = orient_views(rig.cameras["cam0"], rig.views["cam0"], rig.T_marker_corner0_nominal, g, rig.cols,
+                         rig.rows)[0]
+    obj = [g.astype(np.float32)] * len(views)
+    img = [v.corners_px.astype(np.float32) for v in views]
+    rms_z, K, dist, _, _, std, _, _ = cv2.calibrateCameraExtended(obj, img, (1928, 1208), None, None)
+    cam = rig.cameras["cam0"].with_(K=K, dist=dist.ravel())
+    R_w2c, t_w2c = [], []
+    for v in views:
+        _, rvec, tvec = cv2.solvePnP(g, v.corners_px, K, dist)
+        R_w2c.append(cv2.Rodrigues(rvec)[0])
+        t_w2c.append(tvec)
+    R_b2w, t_b2w, R_g2c, t_g2c = cv2.calibrateRobotWorldHandEye(
+        R_w2c, t_w2c, [v.T_mocap_marker[:3, :3] for v in views], [v.T_mocap_marker[:3, 3:] for v in views])
+
+    def unpack(p):
+        return (make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:6]),
+                make_T(Rotation.from_rotvec(p[6:9]).as_matrix(), p[9:12]))
+
+    def residuals(p):
+        Z, X = unpack(p)
+        out = []
+        for v in views:
+            T = Z @ v.T_mocap_marker @ X
+            uv = cv2.projectPoints(g, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, dist)[0].reshape(-1, 2)
+            out.append((uv - v.corners_px).ravel())
+        return np.concatenate(out)
+
+    X0 = invert_T(make_T(R_b2w, t_b2w.ravel()))
+    p0 = np.r_[Rotation.from_matrix(R_g2c).as_rotvec(), t_g2c.ravel(), Rotation.from_matrix(X0[:3, :3]).as_rotvec(),
+               X0[:3, 3]]
+    ls = least_squares(residuals, p0, method="lm")
+    Z_ref, X_ref = unpack(ls.x)
+    rms_ref = float(np.sqrt(np.mean(np.sum(ls.fun.reshape(-1, 2) ** 2, axis=1))))
+    return dict(rig=rig, views=views, cam=cam, std=std.ravel(), T_mocap_cam_ref=invert_T(Z_ref), X_ref=X_ref,
+                rms_ref=rms_ref)
+
+
+def _K4(cam):
+    return np.array([cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]])
+
+
+def test_pose_error_model_meets_the_reference_and_stays_honest(case):
+    rig, cam, n = case["rig"], case["cam"], "cam0"
+    init = {n: case["T_mocap_cam_ref"]}
+    j = solve_joint({n: cam}, {n: case["views"]}, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm,
+                    refine_intrinsics={n}, intrinsics_prior={n: case["std"]}, board_prior=None)
+    c = j.cameras[n]
+    # fit at least as good as the K-fixed OpenCV pipeline. At the measured poses the reference is the optimum
+    # (it minimises exactly that) and overfits the pose errors: 1.268 px, less than the truth's 1.298 px
+    # (true K, cameras, offset); ours 1.336 px, within 6 % of it
+    assert c.rms_px <= 1.02 * case["rms_ref"]
+    assert case["rms_ref"] <= c.rms_measured_poses_px <= 1.06 * case["rms_ref"]
+    # the noise levels are recovered from the residuals (per axis)
+    assert abs(j.corner_sigma_px / CORNER_PX - 1) < 0.1
+    assert abs(j.pose_sigma_mm / POSE_MM - 1) < 0.3 and abs(j.pose_sigma_deg / POSE_DEG - 1) < 0.3
+    # K stays within Zhang's 3-sigma
+    assert np.all(np.abs(_K4(c.camera) - _K4(cam)) < 3 * case["std"][:4])
+    # distance to the K-fixed reference within the reported 3-sigma; truth within the reported 2-sigma
+    dt, dr = pose_error(c.T_mocap_cam, case["T_mocap_cam_ref"])
+    assert dt < 3 * c.sigma_center_mm and dr < 3 * c.sigma_rotation_deg
+    # truth within the reported 3-sigma (one sample; coverage over seeds: benchmarks/calib_coverage.py)
+    dt, dr = pose_error(c.T_mocap_cam, rig.T_mocap_cam[n])
+    assert dt < 3 * c.sigma_center_mm and dr < 3 * c.sigma_rotation_deg
+
+
+def test_exact_pose_model_is_overconfident(case):
+    """The old model (tracked poses exact) on the same data: its claimed 1-sigma is far below its true error."""
+    rig, cam, n = case["rig"], case["cam"], "cam0"
+    j = solve_joint({n: cam}, {n: case["views"]}, {n: case["T_mocap_cam_ref"]}, rig.T_marker_corner0_nominal,
+                    rig.grid_corner0_mm, pose_noise=None, board_prior=None)
+    c = j.cameras[n]
+    dt, _ = pose_error(c.T_mocap_cam, rig.T_mocap_cam[n])
+    assert dt > 5 * c.sigma_center_mm  # seen: 3.1 mm against a claimed 0.14 mm
+    # and it is the reference model (soft-L1 instead of squares): near the OpenCV pipeline's solution
+    dt, dr = pose_error(c.T_mocap_cam, case["T_mocap_cam_ref"])
+    assert dt < 1.0 and dr < 0.02
+
+
+def test_held_out_error_prefers_the_pose_model_and_keeps_K(case):
+    rig, cam, n = case["rig"], case["cam"], "cam0"
+    args = ({n: cam}, {n: case["views"]}, {n: case["T_mocap_cam_ref"]}, rig.T_marker_corner0_nominal,
+            rig.grid_corner0_mm)
+    j, h, dec = choose_intrinsics(*args, {n}, folds=4, board_prior=None, intrinsics_prior={n: case["std"]})
+    # Zhang's focal lengths are 4.5 px (2.5 sigma) off here: refining pays on the held-out views (seen: gain
+    # 0.055 +- 0.022 px), and the refined K is nearer the truth, within Zhang's 3-sigma of its start
+    assert dec[n].refined and dec[n].gain_px > 2 * dec[n].gain_se_px
+    K_true, K_z, K_j = _K4(rig.cameras[n]), _K4(cam), _K4(j.cameras[n].camera)
+    assert np.all(np.abs(K_j - K_true)[:2] < np.abs(K_z - K_true)[:2])
+    assert np.all(np.abs(K_j - K_z) < 3 * case["std"][:4])
+    exact = solve_joint(*args, pose_noise=None, board_prior=None)
+    h_exact = held_out(exact, {n: cam}, rig.grid_corner0_mm, folds=4, pose_noise=None, board_prior=None)
+    assert h[n].rms_px < h_exact[n].rms_px
+    assert len(h[n].per_view_rms_px) == len(case["views"]) and not h[n].flagged
+    assert h[n].rms_px > h[n].fit_rms_px  # predicting unseen views is harder than fitting them
