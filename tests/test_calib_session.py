@@ -141,6 +141,17 @@ def test_joint_session_calibration_meets_the_numbers(session_dir, joint):
     assert report["board"]["refined"] and 9.0 < report["board"]["change_from_nominal_mm"] < 11.0
     assert calib.cameras["cam1"].clock_offset_s == CLOCK["cam1"]
     assert calib.cameras["cam1"].extra["sigma_center_mm"] > 0
+    # the refinement of the Zhang cameras was kept because it lowers their held-out error significantly
+    for n in ("cam1", "cam2"):
+        d = report["cameras"][n]["intrinsics_decision"]
+        assert d["refined"] and d["held_out_refined_px"] < d["held_out_fixed_px"] and d["gain_px"] > 2 * d["gain_se_px"]
+    for n in ("cam0", "cam1", "cam2"):
+        c = report["cameras"][n]
+        # held-out (views left out) above the fit at the measured poses, but not far above: not flagged
+        assert c["fit_rms_measured_poses_px"] < c["held_out_rms_px"] < 1.5 * c["fit_rms_measured_poses_px"] + 0.3
+        assert not c["held_out_flagged"] and c["held_out_views"] == c["views_used"]
+        assert calib.cameras[n].extra["held_out_rms_px"] == c["held_out_rms_px"]
+    assert report["pose_noise"]["mode"] == "estimated" and report["pose_noise"]["captures"] > 0
 
 
 def test_fixed_zhang_intrinsics_limit_the_rotation(session_dir, joint):
@@ -194,6 +205,9 @@ def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
     assert rc == 1  # cam3 could not be calibrated; the others are written
     text = capsys.readouterr().out
     assert "cam3" in text and "failed" in text and "board offset" in text
+    assert "held px" in text and "tracked-pose noise (estimated" in text
+    assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-noise", "0.3"]) == 2
+    assert "--pose-noise must be" in capsys.readouterr().err
     calib = read_calibration(out)
     assert set(calib.cameras) == {"cam0", "cam1", "cam2"} and calib.extra["method"] == "joint"
     assert main(["evaluate", str(root), str(out), "--json"]) == 0

@@ -16,6 +16,12 @@ def register(sub) -> None:
     p.add_argument("--intrinsics", choices=("auto", "fixed", "refine"), default="auto",
                    help="joint: refine K and distortion of the cameras calibrated here by Zhang and keep those "
                         "from intrinsics files (auto, default), keep all (fixed), or refine all (refine)")
+    p.add_argument("--pose-noise", default="estimate", metavar="estimate|exact|MM,DEG",
+                   help="joint: tracked-pose errors per capture, their noise estimated from the residuals "
+                        "(estimate, default), given per axis for the mocap system (e.g. 0.3,0.05), or none (exact)")
+    p.add_argument("--heldout-folds", type=int, default=10, metavar="N",
+                   help="joint: folds of the held-out (views left out) error; 0: none, and --intrinsics auto then "
+                        "refines the Zhang cameras untested (default 10)")
     p.add_argument("--report", help="also write the full report (views, drops, reasons) as JSON")
     p.set_defaults(func=run)
 
@@ -24,20 +30,35 @@ def _f(x, fmt):
     return "-" if x is None else format(x, fmt)
 
 
+def _k_note(c: dict) -> str:
+    """The held-out test of a refined-K candidate and the K change in prior sigmas, as text."""
+    out = ""
+    d = c.get("intrinsics_decision")
+    if d:
+        out += (f" [held-out {d['held_out_fixed_px']:.3f} fixed / {d['held_out_refined_px']:.3f} refined, gain "
+                f"{d['gain_px']:.3f} +- {_f(d.get('gain_se_px'), '.3f')} px]")
+    ch = c.get("K_change_sigma_prior")
+    if ch and c.get("intrinsics_refined"):
+        out += " dK/sigma " + " ".join(f"{k} {v:+.1f}" for k, v in ch.items())
+    return out
+
+
 def format_report(report: dict) -> str:
     """The per-camera table and the board offset as text."""
     lines = [f"method: {report['method']}",
-             f"{'camera':<12} {'status':<7} {'used':>5} {'drop':>5} {'RMS px':>8} {'sigma mm':>9} {'sigma deg':>10}"
-             f"  K"]
+             f"{'camera':<12} {'status':<7} {'used':>5} {'drop':>5} {'RMS px':>8} {'meas px':>8} {'held px':>8} "
+             f"{'sigma mm':>9} {'sigma deg':>10}  K"]
     for name, c in sorted(report["cameras"].items()):
         if c.get("status") != "ok":
             lines.append(f"{name:<12} failed: {c.get('error', '')}")
             continue
         lines.append(f"{name:<12} {'ok':<7} {c.get('views_used', 0):>5} {c.get('views_dropped', 0):>5} "
-                     f"{_f(c.get('rms_px'), '8.3f')} {_f(c.get('sigma_center_mm'), '9.3f')} "
+                     f"{_f(c.get('rms_px'), '8.3f')} {_f(c.get('fit_rms_measured_poses_px'), '8.3f')} "
+                     f"{_f(c.get('held_out_rms_px'), '8.3f')} {_f(c.get('sigma_center_mm'), '9.3f')} "
                      f"{_f(c.get('sigma_rotation_deg'), '10.4f')}  "
                      f"{'refined' if c.get('intrinsics_refined') else 'fixed'}"
-                     f" ({'zhang' if c.get('intrinsics', {}).get('source') == 'zhang' else 'file'})")
+                     f" ({'zhang' if c.get('intrinsics', {}).get('source') == 'zhang' else 'file'})"
+                     + _k_note(c) + ("  FLAGGED: held-out far above the fit" if c.get("held_out_flagged") else ""))
     b = report.get("board", {})
     if b.get("refined"):
         T = b["T_marker_corner0"]
@@ -47,9 +68,30 @@ def format_report(report: dict) -> str:
                      f"t = ({T[0][3]:.2f}, {T[1][3]:.2f}, {T[2][3]:.2f}) mm")
     else:
         lines.append("board offset: kept as given in the session")
+    pn = report.get("pose_noise")
+    if pn and pn.get("captures"):
+        lines.append(f"tracked-pose noise ({pn['mode']}, {pn['captures']} captures): {_f(pn.get('sigma_mm'), '.3f')} mm, "
+                     f"{_f(pn.get('sigma_deg'), '.4f')} deg per axis; corner noise {_f(pn.get('corner_sigma_px'), '.3f')} px")
+    lines.append("RMS px: fit with the tracked-pose corrections; meas px: at the poses as measured; held px: each "
+                 "view predicted by a solve without it")
     for m in report.get("messages", []):
         lines.append(f"note: {m}")
     return "\n".join(lines)
+
+
+def parse_pose_noise(text: str):
+    """'estimate' -> 'estimate', 'exact' -> None, 'MM,DEG' -> (mm, deg); InputError otherwise."""
+    from ..errors import InputError
+
+    if text in ("estimate", "exact"):
+        return None if text == "exact" else text
+    try:
+        mm, deg = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--pose-noise must be estimate, exact or MM,DEG, got {text!r}") from None
+    if not (mm > 0 and deg > 0):
+        raise InputError(f"--pose-noise MM,DEG must both be > 0, got {text!r}")
+    return mm, deg
 
 
 def run(args) -> int:
@@ -60,7 +102,9 @@ def run(args) -> int:
 
     session = load_session(args.session)
     calib, report = calibrate_session(session, args.method, detector=args.detector,
-                                      refine_board=not args.fixed_board, intrinsics=args.intrinsics)
+                                      refine_board=not args.fixed_board, intrinsics=args.intrinsics,
+                                      pose_noise=parse_pose_noise(args.pose_noise),
+                                      heldout_folds=max(0, args.heldout_folds))
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)

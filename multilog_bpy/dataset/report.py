@@ -221,14 +221,18 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
         for name, c in sorted(cal.get("cameras", {}).items()):
             K = np.asarray(c["K"], float)
             T = np.asarray(c["T_mocap_cam"], float)
-            rms = c.get("rms_px")
+            rms, fit, held = c.get("rms_px"), c.get("fit_rms_measured_poses_px"), c.get("held_out_rms_px")
             rows.append([name, f"{c['width']}x{c['height']}", f"{K[0, 0]:.2f}", f"{K[1, 1]:.2f}", f"{K[0, 2]:.2f}",
                          f"{K[1, 2]:.2f}", " ".join(f"{d:.4f}" for d in c.get("dist", [])) or "-",
                          " ".join(f"{v:.1f}" for v in T[:3, 3]), f"{c.get('clock_offset_s', 0):.4f}",
-                         "-" if rms is None else f"{rms:.3f}", c.get("n_views", 0)])
+                         "-" if rms is None else f"{rms:.3f}", "-" if fit is None else f"{fit:.3f}",
+                         "-" if held is None else f"{held:.3f}" + (" FLAGGED" if c.get("held_out_flagged") else ""),
+                         c.get("n_views", 0)])
         out.append(f"<h3>{_esc(s['name'])}</h3>" + _table(
-            ["camera", "size", "fx", "fy", "cx", "cy", "dist", "centre mm (mocap)", "clock s", "rms px", "views"],
-            rows))
+            ["camera", "size", "fx", "fy", "cx", "cy", "dist", "centre mm (mocap)", "clock s", "rms px",
+             "rms px (measured poses)", "held-out px", "views"], rows)
+            + "<p>held-out: each board view predicted by a calibration solved without it (views left out in "
+              "folds); FLAGGED: far above the fit.</p>")
         truth = Path(s.get("root", "")) / "truth" / "calibration.json"
         if truth.is_file():
             try:
