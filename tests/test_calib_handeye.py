@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from multilog_bpy.calib.handeye import board_offset_start, grid_symmetries, solve_handeye
+from multilog_bpy.calib.handeye import (
+    board_offset_start,
+    grid_symmetries,
+    solve_handeye,
+)
 from multilog_bpy.calib.joint import solve_joint
 from multilog_bpy.calib.localize import orient_views, solve_paper
 from multilog_bpy.calib.session import board_start
@@ -31,7 +35,7 @@ def _localize(rig, T_nominal):
 
 def test_grid_symmetry_maps_the_grid_onto_its_reading_by_hand():
     grid = np.array([[x * 10.0, y * 10.0, 0.0] for y in range(2) for x in range(3)])
-    (n0, S0), (n1, S1) = grid_symmetries(grid, 3, 2)
+    (n0, S0), (_, S1) = grid_symmetries(grid, 3, 2)
     assert n0 == "identity" and np.allclose(S0, np.eye(4))
     # rot180: corner0 goes to the opposite corner (20, 10), x and y axes reversed
     np.testing.assert_allclose(S1, [[-1, 0, 0, 20], [0, -1, 0, 10], [0, 0, 1, 0], [0, 0, 0, 1]], atol=1e-9)

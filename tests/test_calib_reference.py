@@ -29,7 +29,7 @@ def case():
                          rig.rows)[0]
     obj = [g.astype(np.float32)] * len(views)
     img = [v.corners_px.astype(np.float32) for v in views]
-    rms_z, K, dist, _, _, std, _, _ = cv2.calibrateCameraExtended(obj, img, (1928, 1208), None, None)
+    _, K, dist, _, _, std, _, _ = cv2.calibrateCameraExtended(obj, img, (1928, 1208), None, None)
     cam = rig.cameras["cam0"].with_(K=K, dist=dist.ravel())
     R_w2c, t_w2c = [], []
     for v in views:

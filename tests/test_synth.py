@@ -331,15 +331,17 @@ def test_hand_masks_are_unbiased_and_smooth():
     assert np.mean(jumps) < 0.25                              # ~0.1 here; a 2 px-correlated wobble gives ~0.43
 
 
-def test_demo_board_plan_gives_every_camera_eight_detectable_views(tmp_path, monkeypatch):
-    """The demo size plans its board captures so that every camera sees >= 8 boards a detector finds."""
+def test_demo_board_walk_gives_every_camera_seven_detectable_views(tmp_path, monkeypatch):
+    """The demo's board is carried along a walk (board.captures = 'path'); every camera sees >= 7 boards a
+    detector finds, and more than a third of the views are far (sheet < 160 px) or oblique (> 25 deg)."""
     from multilog_bpy.synth import studio
+    from multilog_bpy.synth.motion import board_view_quality
 
     got = {}
-    plan = studio._board_poses
+    walk = studio.board_path_poses
 
-    def spy(cams, board, *args, **kw):
-        got.update(cams=cams, board=board, boxes=kw["boxes"], min_px=kw["min_px"], poses=plan(cams, board, *args, **kw))
+    def spy(cams, sheet, *args, **kw):
+        got.update(cams=cams, sheet=sheet, poses=walk(cams, sheet, *args, **kw))
         return got["poses"]
 
     class Planned(Exception):
@@ -348,15 +350,23 @@ def test_demo_board_plan_gives_every_camera_eight_detectable_views(tmp_path, mon
     def no_render(scene, samples):
         raise Planned
 
-    monkeypatch.setattr(studio, "_board_poses", spy)
+    monkeypatch.setattr(studio, "board_path_poses", spy)
     with pytest.raises(Planned):
         generate(load_studio(STUDIO), tmp_path / "demo", size="demo", seed=0, renderer_factory=no_render,
                  progress=False)
-    assert len(got["poses"]) <= 40
+    assert len(got["poses"]) == 60
+    hard = total = 0
     for cam in got["cams"]:
-        n = sum(studio.board_detectable(cam, T, got["board"].sheet_mm, got["boxes"], min_px=got["min_px"])
-                for _, T in got["poses"])
-        assert n >= 8, cam.name
+        seen = [T for _, T in got["poses"] if studio.board_detectable(cam, T, got["sheet"], [])]
+        assert len(seen) >= 7, cam.name
+        for T in seen:
+            T_cm = np.linalg.inv(cam.T_mocap_cam) @ T
+            _, facing, _ = board_view_quality(cam.camera, T_cm, got["sheet"])
+            uv = studio._sheet_corners_px(cam.camera, T_cm, got["sheet"])
+            side = np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1).min()
+            hard += side < 160 or facing < np.cos(np.radians(25))
+            total += 1
+    assert hard > total / 3, (hard, total)
 
 
 def test_models_have_real_shape_and_size():

@@ -77,15 +77,15 @@ def _angle_deg(R: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def _choose_readings(R_cam_c0: np.ndarray, valid: np.ndarray, R_mocap_marker: np.ndarray) -> np.ndarray:
+def _choose_readings(R_cam_corner0: np.ndarray, valid: np.ndarray, R_mocap_marker: np.ndarray) -> np.ndarray:
     """Reading index per view (-1: none) by the relative-rotation angle test (module docstring).
 
-    R_cam_c0: (V, O, 3, 3) PnP rotation of each view under each reading; valid: (V, O) bool.
+    R_cam_corner0: (V, O, 3, 3) PnP rotation of each view under each reading; valid: (V, O) bool.
     Greedy: the view with the most informative pairs goes first with its first valid reading; every
     other view takes the reading whose angles agree best (median absolute difference) with the views
     already placed, most informative first.
     """
-    V, O = valid.shape
+    V = valid.shape[0]
     ang_m = _angle_deg(R_mocap_marker[:, None] @ np.swapaxes(R_mocap_marker[None], -1, -2))  # (V, V)
     info = (ang_m > MIN_PAIR_ANGLE_DEG)
     choice = np.full(V, -1)
@@ -103,7 +103,7 @@ def _choose_readings(R_cam_c0: np.ndarray, valid: np.ndarray, R_mocap_marker: np
             for i in placed:
                 if not info[i, j]:
                     continue
-                a = _angle_deg(R_cam_c0[i, choice[i]] @ R_cam_c0[j, o].T)
+                a = _angle_deg(R_cam_corner0[i, choice[i]] @ R_cam_corner0[j, o].T)
                 d.append(abs(float(a) - float(ang_m[i, j])))
             s = float(np.median(d)) if d else np.inf
             if s < best_s:
@@ -116,10 +116,10 @@ def _choose_readings(R_cam_c0: np.ndarray, valid: np.ndarray, R_mocap_marker: np
     return choice
 
 
-def _shah(T_cam_c0: list[np.ndarray], T_mocap_marker: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _shah(T_cam_corner0: list[np.ndarray], T_mocap_marker: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(T_cam_mocap, T_marker_corner0) by cv2.calibrateRobotWorldHandEye (Shah)."""
-    R_w2c = [T[:3, :3] for T in T_cam_c0]
-    t_w2c = [T[:3, 3].reshape(3, 1) for T in T_cam_c0]
+    R_w2c = [T[:3, :3] for T in T_cam_corner0]
+    t_w2c = [T[:3, 3].reshape(3, 1) for T in T_cam_corner0]
     R_b2g = [T[:3, :3] for T in T_mocap_marker]
     t_b2g = [T[:3, 3].reshape(3, 1) for T in T_mocap_marker]
     R_b2w, t_b2w, R_g2c, t_g2c = cv2.calibrateRobotWorldHandEye(R_w2c, t_w2c, R_b2g, t_b2g,
@@ -138,15 +138,15 @@ def solve_handeye(camera: Camera, views: list[BoardView], grid_corner0_mm: np.nd
     grid = np.asarray(grid_corner0_mm, np.float64)
     orders = grid_orderings(cols, rows, mirrors=False)
     V, O = len(views), len(orders)
-    T_pnp = np.tile(np.eye(4), (V, O, 1, 1))
+    T_cam_corner0_pnp = np.tile(np.eye(4), (V, O, 1, 1))
     valid = np.zeros((V, O), bool)
     for i, v in enumerate(views):
         for k, (_, perm) in enumerate(orders):
             T = _planar_pnp(camera, grid, v.corners_px[perm])
             if T is not None and T[:3, 2] @ T[:3, 3] > 0:  # board's front to the camera
-                T_pnp[i, k], valid[i, k] = T, True
+                T_cam_corner0_pnp[i, k], valid[i, k] = T, True
     R_m = np.stack([v.T_mocap_marker[:3, :3] for v in views]) if views else np.zeros((0, 3, 3))
-    choice = _choose_readings(T_pnp[:, :, :3, :3], valid, R_m)
+    choice = _choose_readings(T_cam_corner0_pnp[:, :, :3, :3], valid, R_m)
     use = np.flatnonzero(choice >= 0)
     if len(use) < MIN_VIEWS:
         raise CalibrationError(f"camera {name!r}: only {len(use)} board view(s) give a pose, the closed-form "
@@ -155,28 +155,28 @@ def solve_handeye(camera: Camera, views: list[BoardView], grid_corner0_mm: np.nd
     if np.linalg.svd(rv - rv.mean(0), compute_uv=False)[1] < np.radians(1.0):
         raise CalibrationError(f"camera {name!r}: the board turned about one axis only in its views; the "
                                "closed-form hand-eye start is degenerate")
-    T_cm, T_mc = None, None
+    T_cam_mocap_cf, T_marker_corner0 = None, None
     for _round in range(3):
-        T_cm, T_mc = _shah([T_pnp[i, choice[i]] for i in use], [views[i].T_mocap_marker for i in use])
+        T_cam_mocap_cf, T_marker_corner0 = _shah([T_cam_corner0_pnp[i, choice[i]] for i in use], [views[i].T_mocap_marker for i in use])
         # re-read every view against the closed-form prediction (repairs greedy mistakes)
         new = choice.copy()
         for i in range(V):
-            pred = T_cm @ views[i].T_mocap_marker @ T_mc
-            errs = [pose_error(T_pnp[i, k], pred)[1] if valid[i, k] else np.inf for k in range(O)]
+            pred = T_cam_mocap_cf @ views[i].T_mocap_marker @ T_marker_corner0
+            errs = [pose_error(T_cam_corner0_pnp[i, k], pred)[1] if valid[i, k] else np.inf for k in range(O)]
             new[i] = int(np.argmin(errs)) if np.isfinite(min(errs)) else -1
         if np.array_equal(new, choice):
             break
         choice = new
         use = np.flatnonzero(choice >= 0)
     errs = []
-    T_cam_mocap = T_cm
+    T_cam_mocap = T_cam_mocap_cf
     for i in use:
         v = views[i]
-        uv, front = camera.project_world(T_cam_mocap, (v.T_mocap_marker @ T_mc @ np.c_[grid, np.ones(len(grid))].T
+        uv, front = camera.project_world(T_cam_mocap, (v.T_mocap_marker @ T_marker_corner0 @ np.c_[grid, np.ones(len(grid))].T
                                                        ).T[:, :3])
         e = np.linalg.norm(uv - v.corners_px[orders[choice[i]][1]], axis=1)
         errs.append(float(np.median(e)) if front.all() else np.inf)
-    return HandEyeResult(T_mocap_cam=invert_T(T_cam_mocap), T_marker_corner0=T_mc, n_views=len(use),
+    return HandEyeResult(T_mocap_cam=invert_T(T_cam_mocap), T_marker_corner0=T_marker_corner0, n_views=len(use),
                          median_error_px=float(np.median(errs)))
 
 

@@ -131,13 +131,13 @@ class _Problem:
     its own pose ``T_cam_corner0 = [Rot(w) R0 | t0 + v]``; they are used only when refining intrinsics.
     """
 
-    def __init__(self, cameras, views, T_cam_mocap0, T_mc0, grid, refine_board, refine_intrinsics,
+    def __init__(self, cameras, views, T_cam_mocap0, T_marker_corner0_start, grid, refine_board, refine_intrinsics,
                  free_views=None, free_T0=None, board_prior=None, captures=None, pose_sigma=None,
                  corner_sigma_px=1.0, intrinsics_prior=None):
         self.names = list(cameras)
         self.cameras = cameras
         self.grid = np.asarray(grid, np.float64)
-        self.T_mc0 = np.asarray(T_mc0, np.float64)
+        self.T_marker_corner0_start = np.asarray(T_marker_corner0_start, np.float64)
         self.T0 = {n: np.asarray(T_cam_mocap0[n], np.float64) for n in self.names}
         self.refine_board = refine_board
         # refine_intrinsics: a set of camera names (those whose K and dist are unknowns)
@@ -221,8 +221,8 @@ class _Problem:
 
     def board_T(self, x):
         if not self.refine_board:
-            return self.T_mc0
-        return self.T_mc0 @ make_T(_rot(x[3:6]), x[0:3])
+            return self.T_marker_corner0_start
+        return self.T_marker_corner0_start @ make_T(_rot(x[3:6]), x[0:3])
 
     def cam_T(self, x, n):
         p = x[self.cam_slice[n]]
@@ -249,10 +249,10 @@ class _Problem:
         r[pts_cam[:, 2] <= 1e-6] = 1e4  # behind the camera: a large, finite residual
         return r.ravel()
 
-    def residuals_camera(self, x, n, T_mc=None):
-        T_mc = self.board_T(x) if T_mc is None else T_mc
-        T_cam_c0 = self.cam_T(x, n) @ self.marker_T(x, n) @ T_mc  # (V, 4, 4)
-        pts = (np.einsum("vij,nj->vni", T_cam_c0[:, :3, :3], self.grid) + T_cam_c0[:, None, :3, 3]).reshape(-1, 3)
+    def residuals_camera(self, x, n, T_marker_corner0=None):
+        T_marker_corner0 = self.board_T(x) if T_marker_corner0 is None else T_marker_corner0
+        T_cam_corner0 = self.cam_T(x, n) @ self.marker_T(x, n) @ T_marker_corner0  # (V, 4, 4)
+        pts = (np.einsum("vij,nj->vni", T_cam_corner0[:, :3, :3], self.grid) + T_cam_corner0[:, None, :3, 3]).reshape(-1, 3)
         return self._project_cam(self.camera(x, n), pts, self.obs[n])
 
     def residuals_free(self, x, n):
@@ -263,8 +263,8 @@ class _Problem:
         return self._project_cam(self.camera(x, n), pts, np.concatenate([uv for _, uv, _, _ in items]))
 
     def __call__(self, x):
-        T_mc = self.board_T(x)
-        parts = [self.residuals_camera(x, n, T_mc) for n in self.names]
+        T_marker_corner0 = self.board_T(x)
+        parts = [self.residuals_camera(x, n, T_marker_corner0) for n in self.names]
         parts += [self.residuals_free(x, n) for n in self.names if any(f[0] == n for f in self.free)]
         if self.prior is not None:
             parts.append(x[0:6] * self.prior[1])
@@ -373,9 +373,8 @@ def _solve_vce(prob, x, loss, f_scale, estimate_pose: bool, max_iter: int = 5):
         JW = J.multiply(w[:, None]).tocsr()
         Ninv = _cov_scaled((J.T @ JW).toarray())
 
-        def red(rows):
-            Jg = J[rows]
-            return rows.size - float(np.sum(Ninv * (Jg.T @ JW[rows]).toarray()))
+        def red(rows, J=J, JW=JW, Ninv=Ninv):
+            return rows.size - float(np.sum(Ninv * (J[rows].T @ JW[rows]).toarray()))
 
         rc = np.arange(prob.n_robust)
         s_c = float(np.sqrt(np.sum(w[rc] * r[rc] ** 2) / max(red(rc), 1.0)))
@@ -588,7 +587,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
-    T_mc = prob.board_T(x)
+    T_marker_corner0 = prob.board_T(x)
     x_meas = x.copy()  # the tracked poses as measured (no capture corrections)
     x_meas[prob.pose_start:prob.pose_start + 6 * prob.n_captures] = 0.0
     out = {}
@@ -615,7 +614,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     else:
         sb_t = sb_r = float("nan")
     all_r = fun[:prob.n_mocap_res].reshape(-1, 2)
-    return JointResult(cameras=out, T_marker_corner0=T_mc, board_refined=refine_board,
+    return JointResult(cameras=out, T_marker_corner0=T_marker_corner0, board_refined=refine_board,
                        sigma_board_translation_mm=sb_t, sigma_board_rotation_deg=sb_r,
                        rms_px=float(np.sqrt(np.mean(np.sum(all_r ** 2, axis=1)))),
                        rotation_spread_deg=spread, messages=tuple(messages),

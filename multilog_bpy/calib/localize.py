@@ -118,22 +118,22 @@ def orient_views(camera: Camera, views: list[BoardView], T_marker_corner0: np.nd
     """
     grid = np.asarray(grid_corner0_mm, np.float64)
     orders = grid_orderings(cols, rows, mirrors=True)
-    T_mc = np.asarray(T_marker_corner0, np.float64)
+    T_marker_corner0 = np.asarray(T_marker_corner0, np.float64)
     proposals = []
     for v in views:
-        T_mocap_c0 = v.T_mocap_marker @ T_mc
+        T_mocap_corner0 = v.T_mocap_marker @ T_marker_corner0
         for oname, perm in orders:
             if oname.startswith("flip") or "transpose" in oname:
                 continue
-            T_cam_c0 = _planar_pnp(camera, grid, v.corners_px[perm])
-            if T_cam_c0 is None or T_cam_c0[:3, 2] @ T_cam_c0[:3, 3] <= 0:  # board seen from behind
+            T_cam_corner0 = _planar_pnp(camera, grid, v.corners_px[perm])
+            if T_cam_corner0 is None or T_cam_corner0[:3, 2] @ T_cam_corner0[:3, 3] <= 0:  # board seen from behind
                 continue
-            proposals.append(T_cam_c0 @ invert_T(T_mocap_c0))
+            proposals.append(T_cam_corner0 @ invert_T(T_mocap_corner0))
     if not proposals:
         raise CalibrationError(f"camera {name!r}: no board view gives a pose (PnP failed on every view)")
     if len(proposals) > 60:  # enough to contain good ones; keeps this O(views) for long recordings
         proposals = [proposals[i] for i in np.linspace(0, len(proposals) - 1, 60).round().astype(int)]
-    pts = [board_points_mocap(v.T_mocap_marker, T_mc, grid) for v in views]
+    pts = [board_points_mocap(v.T_mocap_marker, T_marker_corner0, grid) for v in views]
 
     def errors(T_cam_mocap):
         """(n_views, n_orders) median corner error."""

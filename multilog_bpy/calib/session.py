@@ -20,9 +20,9 @@ from ..calibration import Calibration, CameraCalibration
 from ..errors import CalibrationError, MultilogError
 from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
-from .intrinsics import calibrate_intrinsics, read_intrinsics_json
 from .handeye import board_offset_start
 from .heldout import FOLDS, choose_intrinsics, held_out
+from .intrinsics import calibrate_intrinsics, read_intrinsics_json
 from .joint import BOARD_PRIOR, solve_joint
 from .localize import BoardView, orient_views, solve_paper
 
@@ -189,13 +189,13 @@ def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
     (a message says so). When no camera gives a closed form, the nominal is used as before.
     """
     try:
-        T_cf, res, failed = board_offset_start(cameras, raw_views, grid, cols, rows, T_nominal)
+        T_marker_corner0_cf, res, _ = board_offset_start(cameras, raw_views, grid, cols, rows, T_nominal)
     except CalibrationError as exc:
         return T_nominal, BOARD_PRIOR, {"closed_form": False, "message": f"no closed-form board offset ({exc}); "
                                         "started from the session's nominal offset"}
-    dt, dr = pose_error(T_cf, T_nominal)
+    dt, dr = pose_error(T_marker_corner0_cf, T_nominal)
     note = {"closed_form": True, "nominal_vs_closed_form_mm": float(dt), "nominal_vs_closed_form_deg": float(dr),
-            "closed_form_T_marker_corner0": T_to_list(T_cf),
+            "closed_form_T_marker_corner0": T_to_list(T_marker_corner0_cf),
             "closed_form_median_error_px": {n: r.median_error_px for n, r in res.items()}}
     if dt <= NOMINAL_TRUST[0] and dr <= NOMINAL_TRUST[1]:
         note["nominal_used"] = True
@@ -204,7 +204,7 @@ def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
     note["message"] = (f"the session's nominal board offset is {dt:.0f} mm / {dr:.1f} deg from the closed-form "
                        "hand-eye solution: not used (started from the closed form, no prior)")
     log.warning(note["message"])
-    return T_cf, None, note
+    return T_marker_corner0_cf, None, note
 
 
 def _camera_checks(name, c, cam0, held, decision, prior_std) -> dict:
@@ -258,7 +258,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         raise CalibrationError(f"intrinsics must be one of {', '.join(INTRINSICS_MODES)}, got {intrinsics!r}")
     traj = _board_trajectory(session)
     grid = session.board.corners_corner0_mm()
-    T_mc0 = session.board.T_marker_corner0
+    T_marker_corner0_nominal = session.board.T_marker_corner0
     report = {"method": method, "session": session.name, "cameras": {}, "messages": []}
     cams, raw, dropped0, errors, free = {}, {}, {}, {}, {}
     for spec in session.cameras:
@@ -268,9 +268,9 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 session, spec, traj, detector, progress, rep, average_s)
         except MultilogError as exc:
             _fail(spec.name, exc, errors, rep)
-    T_start, prior = T_mc0, BOARD_PRIOR
+    T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
     if method == "joint" and refine_board and cams:
-        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_mc0)
+        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_marker_corner0_nominal)
         report["board_start"] = note
         if note.get("message"):
             report["messages"].append(note["message"])
@@ -291,7 +291,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     if not cams:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
 
-    out, T_mc = {}, T_mc0
+    out, T_marker_corner0 = {}, T_marker_corner0_nominal
     if method == "paper":
         for n, res in paper.items():
             out[n] = CameraCalibration(
@@ -300,7 +300,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
             report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
                                          "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
-        report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_mc)}
+        report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_marker_corner0)}
     else:
         candidates = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
             {n for n in cams if session.camera(n).intrinsics is None}
@@ -325,7 +325,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                                 ("exact" if pose_noise is None else "given"),
                                 "sigma_mm": j.pose_sigma_mm, "sigma_deg": j.pose_sigma_deg,
                                 "corner_sigma_px": j.corner_sigma_px, "captures": j.n_captures}
-        T_mc = j.T_marker_corner0
+        T_marker_corner0 = j.T_marker_corner0
         for n in cams:
             if n not in j.cameras:
                 report["cameras"][n].update({"status": "failed", "error": "too few views for the joint solve"})
@@ -352,15 +352,15 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                                          "sigma_center_mm": c.sigma_center_mm,
                                          "sigma_rotation_deg": c.sigma_rotation_deg,
                                          "dropped": [list(d) for d in drops]})
-        dt, dr = pose_error(T_mc, T_mc0)
-        report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_mc),
+        dt, dr = pose_error(T_marker_corner0, T_marker_corner0_nominal)
+        report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_marker_corner0),
                            "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
                            "sigma_translation_mm": j.sigma_board_translation_mm,
                            "sigma_rotation_deg": j.sigma_board_rotation_deg,
                            "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
     if not out:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
-    calib = Calibration(cameras=out, T_marker_corner0=T_mc,
+    calib = Calibration(cameras=out, T_marker_corner0=T_marker_corner0,
                         extra={"method": method, "session": session.name})
     return calib, _json_clean(report)
 

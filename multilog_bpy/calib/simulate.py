@@ -59,10 +59,10 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
     """
     rng = np.random.default_rng(seed)
     grid = board_grid_mm(cols, rows, square_mm)
-    centre_c0 = np.array([(cols - 1) * square_mm / 2, (rows - 1) * square_mm / 2, 0.0])
+    centre_corner0 = np.array([(cols - 1) * square_mm / 2, (rows - 1) * square_mm / 2, 0.0])
     # marker frame: z up out of the board back, origin 30 mm behind the board centre
     T_marker_corner0_true = make_T(Rotation.from_euler("x", 180, degrees=True).as_matrix(), [0, 0, 0]) @ \
-        make_T(np.eye(3), -centre_c0 - np.array([0, 0, -30.0]))
+        make_T(np.eye(3), -centre_corner0 - np.array([0, 0, -30.0]))
     T_marker_corner0_true = T_from_euler("xyz", [0.3, -0.2, 0.5], [5.0, -3.0, 2.0]) @ T_marker_corner0_true
     ax = rng.normal(size=3)
     ax /= np.linalg.norm(ax)
@@ -92,11 +92,11 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
             v = rng.uniform(-0.2, 0.2) * height / f_px
             p_cam = np.array([u, v, 1.0]) * d
             # board corner0 frame facing the camera: z along +z_cam (into the board), tilted and rolled
-            R_cam_c0 = Rotation.from_euler("zxy", [rng.uniform(-25, 25), rng.uniform(-35, 35),
+            R_cam_corner0 = Rotation.from_euler("zxy", [rng.uniform(-25, 25), rng.uniform(-35, 35),
                                                    rng.uniform(-35, 35)], degrees=True).as_matrix()
-            T_cam_c0 = make_T(R_cam_c0, p_cam - R_cam_c0 @ centre_c0)
-            T_mocap_c0 = T_mocap_cam @ T_cam_c0
-            T_mocap_marker = T_mocap_c0 @ invert_T(T_marker_corner0_true)
+            T_cam_corner0 = make_T(R_cam_corner0, p_cam - R_cam_corner0 @ centre_corner0)
+            T_mocap_corner0 = T_mocap_cam @ T_cam_corner0
+            T_mocap_marker = T_mocap_corner0 @ invert_T(T_marker_corner0_true)
             pts = board_points_mocap(T_mocap_marker, T_marker_corner0_true, grid)
             uv, front = cam.project_world(invert_T(T_mocap_cam), pts)
             if not front.all() or uv.min() < 5 or uv[:, 0].max() > width - 6 or uv[:, 1].max() > height - 6:
@@ -145,3 +145,97 @@ def render_board_image(camera: Camera, T_cam_corner0: np.ndarray, cols: int, row
         mx, my = camera.distort_maps(pin)
         img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=background)
     return img
+
+
+@dataclass(frozen=True, eq=False)
+class SimStudio:
+    """A studio's board captures as plain data (:func:`simulate_studio`): ``rig`` (SimRig with the views'
+    measured poses), ``free_views`` (camera -> [(N, 2)] close-up corners), ``n_captures``, ``capture_errors``
+    ((K, 4, 4) the mocap errors E, reported = true @ E) and ``outliers`` (indices of outlier captures)."""
+
+    rig: SimRig
+    free_views: dict
+    n_captures: int
+    capture_errors: np.ndarray
+
+
+def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px: float = 0.07,
+                    mocap_errors: bool = True) -> SimStudio:
+    """The studio's calibration data without rendering: its rig, board print, board captures (planned or
+    along a walk, as the size's ``board_walk`` says), the mocap's errors (white noise averaged over a still
+    board's 25 samples, and where the size's ``mocap_capture_errors`` says, per-capture bias and outliers as
+    ``spec.mocap`` says; all off with ``mocap_errors`` False) and ``intrinsics_views`` close-ups per camera. A capture gives a view in every camera where
+    ``studio.board_detectable`` holds (no occluders); corners are the true projections plus
+    ``corner_noise_px`` (the detector's accuracy on rendered boards is 0.05-0.07 px, docs/calibration.md).
+    """
+    from ..synth.board import make_board_print
+    from ..synth.board_path import board_path_poses
+    from ..synth.mocap_errors import capture_errors
+    from ..synth.motion import board_pose_facing
+    from ..synth.rig import make_rig
+    from ..synth.studio import DETECT_MIN_PX, _board_poses, _rng, board_detectable
+
+    sz = spec.size(size)
+    rig_all = make_rig(spec.cameras, spec.room, _rng(seed, "rig"), scale=sz.scale)
+    cams = [c for c in rig_all if not sz.cameras or c.name in sz.cameras]
+    board = make_board_print(spec.board, _rng(seed, "board_print"))
+    sheet = board.sheet_mm
+    half = (spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2)
+    rng = _rng(seed, "board_poses")
+    det = lambda c, T: board_detectable(c, T, sheet, [], min_px=DETECT_MIN_PX * sz.scale)  # noqa: E731
+    if sz.board_walk:
+        poses = board_path_poses(cams, sheet, sz.board_captures, half, rng, detectable=det)
+    else:
+        poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, [], half, rng, boxes=[],
+                             min_px=DETECT_MIN_PX * sz.scale)
+    m = spec.mocap
+    erng = _rng(seed, "mocap_errors")
+    K = len(poses)
+    if mocap_errors and sz.mocap_capture_errors:
+        centre = np.r_[np.mean(board.markers_mm, axis=0)[:2], 0.0]
+        E = capture_errors(K, erng, bias_mm=m.capture_bias_mm, bias_deg=m.capture_bias_deg,
+                           outliers=m.outlier_captures, outlier_mm=m.outlier_mm, outlier_deg=m.outlier_deg,
+                           cluster_centre_mm=centre)
+    else:
+        E = np.tile(np.eye(4), (K, 1, 1))
+    if mocap_errors:
+        E = E @ capture_errors(K, erng, bias_mm=m.noise_mm / 5.0, bias_deg=m.noise_deg / 5.0)  # 25-sample mean
+    else:
+        E = np.tile(np.eye(4), (K, 1, 1))
+    grid = board_grid_mm(spec.board.cols, spec.board.rows, spec.board.square_mm)
+    T_marker_corner0 = board.T_marker_corner0
+    nrng = _rng(seed, "corner_noise")
+    views = {c.name: [] for c in cams}
+    for k, (_, T) in enumerate(poses):
+        for c in cams:
+            if det(c, T):
+                uv, _ = c.camera.project_world(invert_T(c.T_mocap_cam), board_points_mocap(T, T_marker_corner0, grid))
+                views[c.name].append(BoardView(name=f"{c.name}/board/{k:04d}.png", T_mocap_marker=T @ E[k],
+                                               corners_px=uv + nrng.normal(0.0, corner_noise_px, uv.shape)))
+    free = {}
+    irng = _rng(seed, "intrinsics_poses")
+    for c in cams:
+        free[c.name] = []
+        for i in range(sz.intrinsics_views):
+            gx, gy = i % 3, (i // 3) % 3
+            for _ in range(200):
+                uv0 = [(0.12 + 0.29 * gx + irng.uniform(0, 0.18)) * c.camera.width,
+                       (0.12 + 0.29 * gy + irng.uniform(0, 0.18)) * c.camera.height]
+                T = board_pose_facing(c.camera, c.T_mocap_cam, uv0, irng.uniform(1700.0, 3200.0), sheet, irng,
+                                      tilt_max_deg=45.0)
+                uv, front = c.camera.project_world(invert_T(c.T_mocap_cam), board_points_mocap(T, T_marker_corner0, grid))
+                if front.all() and uv.min() > 5 and uv[:, 0].max() < c.camera.width - 6 and \
+                        uv[:, 1].max() < c.camera.height - 6:
+                    free[c.name].append(uv + nrng.normal(0.0, corner_noise_px, uv.shape))
+                    break
+    T_nom = T_marker_corner0 @ make_T(Rotation.from_rotvec(_unit(erng) * np.radians(spec.board.nominal_error_deg)).as_matrix(),
+                          _unit(erng) * spec.board.nominal_error_mm)
+    rig = SimRig(cameras={c.name: c.camera for c in cams}, T_mocap_cam={c.name: c.T_mocap_cam for c in cams},
+                 T_marker_corner0_true=T_marker_corner0, T_marker_corner0_nominal=T_nom, grid_corner0_mm=grid,
+                 cols=spec.board.cols, rows=spec.board.rows, square_mm=spec.board.square_mm, views=views)
+    return SimStudio(rig=rig, free_views=free, n_captures=K, capture_errors=E)
+
+
+def _unit(rng) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)

@@ -104,6 +104,18 @@ class MocapSpec:
     noise_deg: float = 0.05
     dropouts_per_min: float = 1.5
     dropout_s: tuple[float, float] = (0.03, 0.3)
+    capture_bias_mm: float = 0.0
+    """Per board capture (each hold) a constant pose error (:mod:`.mocap_errors`): translation N(0, this) per
+    axis, plus the part a rotation error about the marker cluster's centre gives the marker origin. This and
+    the other capture errors below apply where the size says ``mocap_capture_errors``."""
+    capture_bias_deg: float = 0.0
+    """... and rotation N(0, this) per axis (the markers re-seen slightly differently when the board stops)."""
+    outlier_captures: int = 0
+    """Board captures whose error is drawn with ``outlier_mm`` / ``outlier_deg`` instead (a marker swap)."""
+    outlier_mm: float = 4.0
+    outlier_deg: float = 0.4
+    latency_s: float = 0.0
+    """The mocap reports every body's pose this late (its samples show the pose of ``t - latency_s``)."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +144,7 @@ class SizeSpec:
         snaps: recording snaps (all cameras at ``fps``).
         masked_frames: frames per camera with hand-drawn masks.
         samples: Cycles samples per pixel.
+        board_walk, mocap_capture_errors: see the fields.
     """
 
     cameras: tuple[str, ...] = ()
@@ -142,6 +155,13 @@ class SizeSpec:
     snaps: int = 20
     masked_frames: int = 3
     samples: int = 8
+    board_walk: bool = False
+    """Board captures carried through the hall along a walk by a person who stops, turns the board roughly
+    towards the cameras in turn and holds it (:mod:`.board_path`), so that far, small and oblique views are
+    common; False: planned per camera (``studio._board_poses``)."""
+    mocap_capture_errors: bool = False
+    """Apply the mocap's per-capture bias, outlier captures and latency (``MocapSpec.capture_bias_*``,
+    ``outlier_*``, ``latency_s``; :mod:`.mocap_errors`)."""
 
 
 @dataclass(frozen=True)
@@ -260,6 +280,9 @@ def load_studio(path: str | Path) -> StudioSpec:
     if mocap.rate_hz <= 0:
         raise InputError("mocap.rate_hz must be > 0", path)
     _check_range(mocap.dropout_s, "mocap.dropout_s", path, positive=True)
+    if min(mocap.capture_bias_mm, mocap.capture_bias_deg, mocap.outlier_mm, mocap.outlier_deg, mocap.latency_s,
+           mocap.outlier_captures) < 0:
+        raise InputError("mocap: capture_bias_*, outlier_*, latency_s must be >= 0", path)
 
     objs = []
     raw_objs = data.get("objects", [])

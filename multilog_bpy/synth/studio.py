@@ -45,8 +45,10 @@ from ..fileio import atomic_path, atomic_write_text, dumps_json, write_json
 from ..mesh import Mesh, write_ply
 from ..transforms import T_to_list, invert_T, make_T
 from .board import BoardPrint, composite_board, make_board_print, sensor, sun_irradiance, undistortion_map
+from .board_path import board_path_poses  # issue 20
 from .masks import hand_drawn_mask
 from .meshes import MATERIALS, make_model
+from .mocap_errors import board_hold_errors  # issue 20
 from .motion import (RAMP_S, BoardMotion, ObjectPath, board_pose_facing, board_view_quality, footprint_radius_mm,
                      marker_poses, mocap_samples, plan_paths)
 from .raster import rasterize, rasterize_depth
@@ -441,8 +443,13 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
 
     # -- board poses -----------------------------------------------------------------------------------------
     brng = _rng(seed, "board_poses")
-    poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes,
-                         min_px=DETECT_MIN_PX * sz.scale)
+    if sz.board_walk:  # issue 20: carried along a walk (synth/board_path.py)
+        poses = board_path_poses(cams, board.sheet_mm, n_board, (hx, hy), brng, clear=lambda T: _sheet_clear(
+            T, board.sheet_mm, boxes), detectable=lambda c, T: board_detectable(c, T, board.sheet_mm, boxes,
+                                                                               min_px=DETECT_MIN_PX * sz.scale))
+    else:
+        poses = _board_poses(cams, board, n_board, sz.board_distance_mm, objects, (hx, hy), brng, boxes=boxes,
+                             min_px=DETECT_MIN_PX * sz.scale)
     board_motion = BoardMotion(capture_t_s=capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s)
     intr_rng = _rng(seed, "intrinsics_poses")
@@ -499,7 +506,8 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
                                 _rng(seed, "nominal"))
     _write_session_toml(out, spec, cams, objects, T_nominal)
-    _write_mocap(out, spec, objects, board_motion, t_end, seed, no_noise)
+    _write_mocap(out, spec, objects, board_motion, t_end, seed, no_noise,
+                 capture_errors=sz.mocap_capture_errors)  # issue 20
 
     # -- images -------------------------------------------------------------------------------------------------
     items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
@@ -567,7 +575,7 @@ def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], obje
 
 
 def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_motion: BoardMotion, t_end: float,
-                 seed: int, no_noise: bool) -> None:
+                 seed: int, no_noise: bool, capture_errors: bool = False) -> None:
     from ..mocap import Trajectory, write_motive_csv
 
     m = spec.mocap
@@ -577,11 +585,14 @@ def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_
     kw = dict(noise_mm=0.0 if no_noise else m.noise_mm, noise_deg=0.0 if no_noise else m.noise_deg,
               dropouts_per_min=0.0 if no_noise else m.dropouts_per_min, dropout_s=m.dropout_s)
     trajs = {}
-    T_b, in_vol = board_motion.T_at(t)
+    lag = m.latency_s if capture_errors and not no_noise else 0.0  # issue 20: mocap latency
+    T_b, in_vol = board_motion.T_at(t - lag)
     T, valid = mocap_samples(t, T_b, in_vol, rng, **kw)
+    if capture_errors and not no_noise:  # issue 20: per-capture bias and outliers (synth/mocap_errors.py)
+        T = board_hold_errors(t - lag, T, board_motion, spec.board, m, _rng(seed, "mocap_errors"))
     trajs[spec.board.body] = Trajectory(body=spec.board.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
     for o in objects:
-        T_true = marker_poses(o.path.T_at(t), o.T_marker_model)
+        T_true = marker_poses(o.path.T_at(t - lag), o.T_marker_model)  # issue 20: latency
         T, valid = mocap_samples(t, T_true, np.ones(n, bool), rng, **kw)
         trajs[o.body] = Trajectory(body=o.body, t_mocap_s=t, T_mocap_body=T, valid=valid)
     write_motive_csv(out / m.file, trajs, up_axis=m.up_axis, units=m.units, capture_rate_hz=m.rate_hz,
