@@ -116,3 +116,30 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
     assert "not a folder" in capsys.readouterr().err
     with pytest.raises(InputError):
         read_intrinsics_json(tmp_path / "missing.json", "x")
+
+
+def test_distortion_model_chosen_by_leave_one_view_out_on_real_images(shared_data):
+    """OpenCV's 5 coefficients fit left*.jpg no better on held-out views than k1 k2 p1 p2: auto takes the
+    simpler model, whose K stays within 1-sigma of the reference; a forced model is used as given."""
+    paths = list_images(shared_data / "opencv-left")
+    r = intrinsics_from_images(paths, 9, 6, 25.0, name="left", progress=False, dist_model="auto")
+    loo = r.model_loo_rms_px
+    assert set(loo) == {"k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"}
+    assert r.dist_model == "k1k2p1p2"  # seen: 0.2034 px against k3's 0.2035, k1k2's 0.2137, rational's 0.2061
+    assert loo["k1k2p1p2"] <= 1.01 * min(loo.values()) and loo["k1k2"] > 1.01 * min(loo.values())
+    assert r.camera.dist[4] == 0.0
+    for key, i in (("fx", 0), ("fy", 1), ("cx", 2), ("cy", 3)):
+        assert abs(getattr(r.camera, key) - REF[key]) < max(r.std_intrinsics[i], 0.5), key
+    forced = intrinsics_from_images(paths, 9, 6, 25.0, name="left", progress=False, dist_model="k1k2p1p2k3")
+    assert forced.dist_model == "k1k2p1p2k3" and not forced.model_loo_rms_px
+    assert abs(forced.camera.fx - REF["fx"]) < 0.5 and abs(forced.rms_px - REF["rms"]) < 0.01
+
+
+def test_two_radial_terms_are_chosen_where_the_lens_has_only_those():
+    rig = simulate_rig(n_cameras=1, n_views=14, noise_px=0.15, dist=(-0.12, 0.03, 0.0, 0.0, 0.0), seed=4,
+                       scramble_order=False)
+    corners = [v.corners_px for v in rig.views["cam0"]]
+    r = calibrate_intrinsics(corners, rig.grid_corner0_mm, rig.cameras["cam0"].size, dist_model="auto")
+    assert r.dist_model == "k1k2" and np.all(r.camera.dist[2:] == 0.0)
+    with pytest.raises(CalibrationError, match="distortion model must be"):
+        calibrate_intrinsics(corners, rig.grid_corner0_mm, rig.cameras["cam0"].size, dist_model="k4")

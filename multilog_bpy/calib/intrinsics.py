@@ -9,7 +9,7 @@ logged with its reason) and the calibration is redone.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -49,6 +49,8 @@ class IntrinsicsResult:
         dropped: ((view name, reason), ...) for views left out.
         std_intrinsics: standard deviations of (fx, fy, cx, cy, k1, k2, p1, p2, k3, ...) as OpenCV reports.
         coverage: fraction of the image (8 x 8 tiles) touched by corners of the views used.
+        dist_model: the distortion model ('' when given as flags); model_loo_rms_px: {model: leave-one-view-out
+            RMS px} of every model tried when it was chosen ('auto').
     """
 
     camera: Camera
@@ -58,6 +60,8 @@ class IntrinsicsResult:
     dropped: tuple
     std_intrinsics: np.ndarray
     coverage: float
+    dist_model: str = ""
+    model_loo_rms_px: dict = field(default_factory=dict)
 
     @property
     def n_views(self) -> int:
@@ -72,34 +76,21 @@ class IntrinsicsResult:
                   "views": list(self.views),
                   "dropped": [{"view": v, "reason": r} for v, r in self.dropped],
                   "std_intrinsics": [float(x) for x in self.std_intrinsics],
-                  "coverage": float(self.coverage)})
+                  "coverage": float(self.coverage), "dist_model": self.dist_model,
+                  "model_loo_rms_px": {m: float(v) for m, v in self.model_loo_rms_px.items()}})
         return d
 
 
-def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.ndarray, image_size: tuple,
-                         *, names: list[str] | None = None, name: str = "camera", flags: int = 0,
-                         outlier_factor: float = 3.0, outlier_min_px: float = 0.5,
-                         min_views: int = MIN_VIEWS, dropped: tuple = ()) -> IntrinsicsResult:
-    """Zhang calibration of one camera from detected board corners.
+DIST_MODELS = {"k1k2": cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST, "k1k2p1p2": cv2.CALIB_FIX_K3,
+               "k1k2p1p2k3": 0, "rational": cv2.CALIB_RATIONAL_MODEL}
+"""Distortion models, simplest first, as ``cv2.calibrateCamera`` flags ('k1k2p1p2k3' is OpenCV's default)."""
+MODEL_TOLERANCE = 0.01
+"""'auto' takes the simplest model whose leave-one-view-out RMS is within this fraction of the best one's."""
 
-    Args:
-        corners_list: per view (N, 2) float64 px detections, in the order of ``object_points_mm``.
-        object_points_mm: (N, 3) float64 board corners in the board frame (z = 0), mm.
-        image_size: (width, height) px.
-        names: view names (default 'view0', ...), used in logs and the result.
-        flags: ``cv2.calibrateCamera`` flags (default 0: k1, k2, p1, p2, k3, free aspect and centre).
-        outlier_factor, outlier_min_px: a view is dropped when its RMS exceeds both
-            ``outlier_factor * median`` and ``outlier_min_px``; the worst such view goes first, then re-solve.
-        min_views: fewest views to solve with.
-        dropped: earlier drops (view, reason) to carry into the result.
-    Raises:
-        CalibrationError naming ``name`` when fewer than ``min_views`` views remain.
-    """
-    names = list(names) if names is not None else [f"view{i}" for i in range(len(corners_list))]
-    obj = np.asarray(object_points_mm, np.float32).reshape(-1, 3)
+
+def _zhang(corners_list, obj, W, H, names, name, flags, outlier_factor, outlier_min_px, min_views, drops):
+    """calibrateCameraExtended with the worst-view drop loop: (keep, rms, K, dist, rvecs, std, per_view)."""
     keep = list(range(len(corners_list)))
-    drops = list(dropped)
-    W, H = int(image_size[0]), int(image_size[1])
     while True:
         if len(keep) < min_views:
             raise CalibrationError(f"camera {name!r}: only {len(keep)} usable board view(s), need {min_views} "
@@ -120,7 +111,83 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
             drops.append((names[keep[worst]], reason))
             keep.pop(worst)
             continue
-        break
+        return keep, rms, K, dist, rvecs, std_in, per_view
+
+
+def leave_one_view_out_rms(corners_list, object_points_mm, image_size, flags: int = 0) -> np.ndarray:
+    """Per view: the RMS (px) of its corners under intrinsics calibrated without it (its own board pose by
+    PnP with those intrinsics fixed). (n_views,) float64."""
+    obj = np.asarray(object_points_mm, np.float32).reshape(-1, 3)
+    ips = [np.asarray(c, np.float32).reshape(-1, 1, 2) for c in corners_list]
+    out = np.empty(len(ips))
+    for i in range(len(ips)):
+        rest = ips[:i] + ips[i + 1:]
+        _, K, dist, _, _ = cv2.calibrateCamera([obj] * len(rest), rest, tuple(int(v) for v in image_size), None,
+                                               None, flags=flags)
+        ok, rvec, tvec = cv2.solvePnP(obj, ips[i], K, dist)
+        rvec, tvec = cv2.solvePnPRefineLM(obj, ips[i], K, dist, rvec, tvec)
+        uv = cv2.projectPoints(obj, rvec, tvec, K, dist)[0].reshape(-1, 2)
+        out[i] = float(np.sqrt(np.mean(np.sum((uv - ips[i].reshape(-1, 2)) ** 2, axis=1)))) if ok else np.inf
+    return out
+
+
+def choose_dist_model(corners_list, object_points_mm, image_size) -> tuple[str, dict]:
+    """The distortion model by leave-one-view-out RMS: the simplest within MODEL_TOLERANCE of the best.
+    Returns (model name, {model: held-out RMS px})."""
+    loo = {}
+    for m, fl in DIST_MODELS.items():
+        try:
+            e = leave_one_view_out_rms(corners_list, object_points_mm, image_size, fl)
+            loo[m] = float(np.sqrt(np.mean(np.square(e))))
+        except cv2.error:
+            loo[m] = float("inf")
+    best = min(loo.values())
+    return next(m for m in DIST_MODELS if loo[m] <= best * (1 + MODEL_TOLERANCE)), loo
+
+
+def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.ndarray, image_size: tuple,
+                         *, names: list[str] | None = None, name: str = "camera", flags: int = 0,
+                         outlier_factor: float = 3.0, outlier_min_px: float = 0.5,
+                         min_views: int = MIN_VIEWS, dropped: tuple = (), dist_model: str | None = None
+                         ) -> IntrinsicsResult:
+    """Zhang calibration of one camera from detected board corners.
+
+    Args:
+        corners_list: per view (N, 2) float64 px detections, in the order of ``object_points_mm``.
+        object_points_mm: (N, 3) float64 board corners in the board frame (z = 0), mm.
+        image_size: (width, height) px.
+        names: view names (default 'view0', ...), used in logs and the result.
+        flags: ``cv2.calibrateCamera`` flags (default 0: k1, k2, p1, p2, k3, free aspect and centre), used when
+            ``dist_model`` is None.
+        outlier_factor, outlier_min_px: a view is dropped when its RMS exceeds both
+            ``outlier_factor * median`` and ``outlier_min_px``; the worst such view goes first, then re-solve.
+        min_views: fewest views to solve with.
+        dropped: earlier drops (view, reason) to carry into the result.
+        dist_model: None (``flags``), one of DIST_MODELS (forced), or 'auto': chosen by leave-one-view-out RMS
+            on the views kept (:func:`choose_dist_model`), the choice and every model's figure in the result.
+    Raises:
+        CalibrationError naming ``name`` when fewer than ``min_views`` views remain or the model is unknown.
+    """
+    names = list(names) if names is not None else [f"view{i}" for i in range(len(corners_list))]
+    obj = np.asarray(object_points_mm, np.float32).reshape(-1, 3)
+    drops = list(dropped)
+    W, H = int(image_size[0]), int(image_size[1])
+    if dist_model is not None and dist_model != "auto" and dist_model not in DIST_MODELS:
+        raise CalibrationError(f"camera {name!r}: distortion model must be auto or one of "
+                               f"{', '.join(DIST_MODELS)}, got {dist_model!r}")
+    fl = DIST_MODELS.get(dist_model, DIST_MODELS["k1k2p1p2k3"] if dist_model == "auto" else flags)
+    keep, rms, K, dist, rvecs, std_in, per_view = _zhang(corners_list, obj, W, H, names, name, fl, outlier_factor,
+                                                         outlier_min_px, min_views, drops)
+    loo = {}
+    if dist_model == "auto":
+        dist_model, loo = choose_dist_model([corners_list[i] for i in keep], obj, (W, H))
+        log.info("camera %s: distortion model %s (leave-one-view-out RMS %s)", name, dist_model,
+                 ", ".join(f"{m} {v:.4f}" for m, v in loo.items()))
+        sub_names = [names[i] for i in keep]
+        k2, rms, K, dist, rvecs, std_in, per_view = _zhang([corners_list[i] for i in keep], obj, W, H, sub_names,
+                                                           name, DIST_MODELS[dist_model], outlier_factor,
+                                                           outlier_min_px, min_views, drops)
+        keep = [keep[i] for i in k2]
     normals = np.array([cv2.Rodrigues(r)[0][:, 2] for r in rvecs])
     spread = float(np.degrees(np.arccos(np.clip(np.abs(normals @ normals.T), -1, 1))).max())
     if spread < MIN_TILT_SPREAD_DEG:
@@ -134,7 +201,8 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
     camera = Camera(name=name, width=W, height=H, K=K, dist=dist.ravel())
     return IntrinsicsResult(camera=camera, rms_px=float(rms), views=tuple(names[i] for i in keep),
                             per_view_rms_px=per_view.astype(np.float64), dropped=tuple(drops),
-                            std_intrinsics=std_in.ravel().astype(np.float64), coverage=cov)
+                            std_intrinsics=std_in.ravel().astype(np.float64), coverage=cov,
+                            dist_model=dist_model or "", model_loo_rms_px=loo)
 
 
 def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str = "auto",
@@ -164,7 +232,7 @@ def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str =
 
 def intrinsics_from_images(paths: list[str | Path], cols: int, rows: int, square_mm: float = 1.0, *,
                            name: str = "camera", detector: str = "auto", flags: int = 0,
-                           progress: bool = True) -> IntrinsicsResult:
+                           progress: bool = True, dist_model: str | None = None) -> IntrinsicsResult:
     """Detect a cols x rows board in ``paths`` and calibrate. Raises CalibrationError naming ``name``."""
     paths = [Path(p) for p in paths]
     if not paths:
@@ -172,7 +240,7 @@ def intrinsics_from_images(paths: list[str | Path], cols: int, rows: int, square
     found, dropped, size = detect_in_images(paths, cols, rows, detector=detector, progress=progress, label=name)
     keys = [str(p) for p in paths if str(p) in found]
     return calibrate_intrinsics([found[k] for k in keys], board_grid_mm(cols, rows, square_mm), size,
-                                names=keys, name=name, flags=flags, dropped=tuple(dropped))
+                                names=keys, name=name, flags=flags, dropped=tuple(dropped), dist_model=dist_model)
 
 
 def list_images(folder: str | Path) -> list[Path]:

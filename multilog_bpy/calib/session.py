@@ -102,7 +102,7 @@ def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, av
     return make_T(mean_rot.as_matrix(), p.mean(0)), True
 
 
-def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S):
+def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto"):
     """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
     joint solve's free views) of one camera; fills ``report``."""
     from ..mocap.sync import image_t_mocap_s
@@ -129,12 +129,14 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         keys = [r.path for r in board_recs + intr_recs if corners.get(r.path) is not None]
         if size is None:
             raise CalibrationError(f"camera {name!r}: no board or intrinsics images")
-        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name)
+        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name,
+                                   dist_model=dist_model)
         camera = res.camera
         report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
                                 "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
                                             not r.startswith("board")],
-                                "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage}
+                                "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage,
+                                "dist_model": res.dist_model, "model_loo_rms_px": res.model_loo_rms_px}
     found = [r for r in board_recs if corners.get(r.path) is not None]
     t = image_t_mocap_s(np.array([r.t_cam_s for r in found], np.float64), spec.clock_offset_s)
     samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
@@ -167,6 +169,14 @@ def _file_std(path, name):
     except (TypeError, ValueError):
         raise CalibrationError("std_intrinsics must be a list of numbers", path) from None
     return std if std and all(np.isfinite(std)) and min(std[:4]) > 0 else None
+
+
+def _k_prior(std, has_free_views: bool) -> list:
+    """1-sigma prior of a refined camera's (fx, fy, cx, cy, dist...): Zhang's standard deviations; the
+    coefficients the distortion model keeps fixed (OpenCV reports 0) stay fixed (1e-9); with close-ups joining
+    the solve as free views the others get no prior (1e12: those views are the data the prior summarises)."""
+    std = np.asarray(std, np.float64)
+    return np.where(std > 0, 1e12 if has_free_views else std, 1e-9).tolist()
 
 
 def _fail(name, exc, errors, rep):
@@ -207,9 +217,9 @@ def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
     return T_marker_corner0_cf, None, note
 
 
-def _camera_checks(name, c, cam0, held, decision, prior_std) -> dict:
+def _camera_checks(name, c, cam0, held, decision, zhang_std) -> dict:
     """Per-camera verification figures for the calibration file and the report: fit RMS at the measured
-    poses, held-out RMS and its flag, and for a refined camera the K change in sigmas."""
+    poses, held-out RMS and its flag, and for a refined camera the K change in Zhang's sigmas."""
     out = {"fit_rms_measured_poses_px": _json_clean(c.rms_measured_poses_px)}
     if held is not None:
         out.update({"held_out_rms_px": held.rms_px, "held_out_views": len(held.per_view_rms_px),
@@ -223,14 +233,15 @@ def _camera_checks(name, c, cam0, held, decision, prior_std) -> dict:
         d = np.array([c.camera.K[0, 0] - cam0.K[0, 0], c.camera.K[1, 1] - cam0.K[1, 1],
                       c.camera.K[0, 2] - cam0.K[0, 2], c.camera.K[1, 2] - cam0.K[1, 2]])
         out["K_change_px"] = dict(zip(("fx", "fy", "cx", "cy"), d.tolist()))
-        if prior_std is not None:
-            out["K_change_sigma_prior"] = dict(zip(("fx", "fy", "cx", "cy"), (d / np.asarray(prior_std[:4])).tolist()))
+        if zhang_std is not None:
+            out["K_change_sigma_zhang"] = dict(zip(("fx", "fy", "cx", "cy"), (d / np.asarray(zhang_std[:4])).tolist()))
     return out
 
 
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
                       intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
-                      heldout_folds: int = FOLDS, progress: bool = True) -> tuple[Calibration, dict]:
+                      heldout_folds: int = FOLDS, dist_model: str = "auto",
+                      progress: bool = True) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
     Args:
@@ -244,6 +255,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             intrinsics file are kept). A refined camera's ``intrinsics/`` images join the solve as views with
             free board poses; without them its K has a prior from Zhang's covariance.
         pose_noise: joint only: the tracked-pose error model (``solve_joint``): 'estimate', (mm, deg) or None.
+        dist_model: distortion model of the cameras calibrated here by Zhang ('auto': by leave-one-view-out
+            error; or one of ``intrinsics.DIST_MODELS``).
         heldout_folds: joint only: folds of the held-out error (0: no held-out error, 'auto' refines all
             candidates untested).
     Returns:
@@ -265,7 +278,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         rep = report["cameras"].setdefault(spec.name, {})
         try:
             cams[spec.name], raw[spec.name], dropped0[spec.name], free[spec.name] = _camera_views(
-                session, spec, traj, detector, progress, rep, average_s)
+                session, spec, traj, detector, progress, rep, average_s, dist_model)
         except MultilogError as exc:
             _fail(spec.name, exc, errors, rep)
     T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
@@ -306,8 +319,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             {n for n in cams if session.camera(n).intrinsics is None}
         # K priors (Zhang's covariance) where the close-ups do not join the solve as free views (they are
         # the data the prior would summarise)
-        priors = {n: report["cameras"][n]["intrinsics"]["std_intrinsics"] for n in candidates
-                  if "std_intrinsics" in report["cameras"][n]["intrinsics"] and not free.get(n)}
+        priors = {n: _k_prior(report["cameras"][n]["intrinsics"]["std_intrinsics"], bool(free.get(n)))
+                  for n in candidates if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
         kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
                   intrinsics_prior=priors)
         init = {n: r.T_mocap_cam for n, r in paper.items()}
@@ -334,7 +347,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             # views dropped before the joint solve (detection, mocap, ordering) + by it
             before = [d for d in paper[n].dropped if not d[1].startswith("paper")]
             drops = before + list(c.dropped)
-            check = _camera_checks(n, c, cams[n], held.get(n), decisions.get(n), priors.get(n))
+            check = _camera_checks(n, c, cams[n], held.get(n), decisions.get(n),
+                                   report["cameras"][n]["intrinsics"].get("std_intrinsics"))
             if check.get("held_out_flagged"):
                 msg = (f"camera {n!r}: held-out error {check['held_out_rms_px']:.2f} px is far above its fit "
                        f"({check['fit_rms_measured_poses_px']:.2f} px): check its views and intrinsics")

@@ -22,6 +22,9 @@ def register(sub) -> None:
     p.add_argument("--heldout-folds", type=int, default=10, metavar="N",
                    help="joint: folds of the held-out (views left out) error; 0: none, and --intrinsics auto then "
                         "refines the Zhang cameras untested (default 10)")
+    p.add_argument("--dist-model", default="auto", choices=("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"),
+                   help="distortion model of the cameras calibrated here by Zhang: auto (default, by leave-one-"
+                        "view-out error) or forced")
     p.add_argument("--report", help="also write the full report (views, drops, reasons) as JSON")
     p.set_defaults(func=run)
 
@@ -37,7 +40,7 @@ def _k_note(c: dict) -> str:
     if d:
         out += (f" [held-out {d['held_out_fixed_px']:.3f} fixed / {d['held_out_refined_px']:.3f} refined, gain "
                 f"{d['gain_px']:.3f} +- {_f(d.get('gain_se_px'), '.3f')} px]")
-    ch = c.get("K_change_sigma_prior")
+    ch = c.get("K_change_sigma_zhang")
     if ch and c.get("intrinsics_refined"):
         out += " dK/sigma " + " ".join(f"{k} {v:+.1f}" for k, v in ch.items())
     return out
@@ -104,7 +107,7 @@ def run(args) -> int:
     calib, report = calibrate_session(session, args.method, detector=args.detector,
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics,
                                       pose_noise=parse_pose_noise(args.pose_noise),
-                                      heldout_folds=max(0, args.heldout_folds))
+                                      heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model)
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)

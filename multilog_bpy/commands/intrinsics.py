@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--square-mm", type=float, default=1.0, help="square size (mm); does not change K")
     p.add_argument("--detector", choices=("auto", "classic", "sb"), default="auto",
                    help="corner detector: classic (findChessboardCorners + cornerSubPix), sb, auto = classic then sb")
+    p.add_argument("--dist-model", default="auto", choices=("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"),
+                   help="distortion model: auto (default) = the simplest within 1 %% of the best leave-one-view-out "
+                        "RMS; or forced (k1k2p1p2k3 is OpenCV's default)")
     p.add_argument("--name", default="camera", help="camera name used in messages")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--out", help="also write the JSON to this file")
@@ -37,7 +40,8 @@ def run(args) -> int:
     paths = list_images(args.image_dir)
     if not paths:
         raise InputError("no images (png, jpg, bmp, tif) in the folder", args.image_dir)
-    res = intrinsics_from_images(paths, cols, rows, args.square_mm, name=args.name, detector=args.detector)
+    res = intrinsics_from_images(paths, cols, rows, args.square_mm, name=args.name, detector=args.detector,
+                                 dist_model=args.dist_model)
     d = res.to_json_dict()
     if args.out:
         write_json(args.out, d)
@@ -51,6 +55,11 @@ def run(args) -> int:
     print(f"  fx {c.fx:.3f} +- {s[0]:.3f}  fy {c.fy:.3f} +- {s[1]:.3f}  cx {c.cx:.3f} +- {s[2]:.3f}  "
           f"cy {c.cy:.3f} +- {s[3]:.3f} px")
     print("  dist (k1, k2, p1, p2, k3...) " + ", ".join(f"{v:.5f}" for v in c.dist))
+    if res.model_loo_rms_px:
+        print(f"  distortion model {res.dist_model}: the simplest within 1 % of the best leave-one-view-out RMS ("
+              + ", ".join(f"{m} {v:.4f}" for m, v in res.model_loo_rms_px.items()) + " px)")
+    else:
+        print(f"  distortion model {res.dist_model} (forced)")
     for v, r in zip(res.views, res.per_view_rms_px):
         print(f"  {Path(v).name}: {r:.4f} px")
     for v, why in res.dropped:
