@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
@@ -349,7 +350,15 @@ def _cost(prob, r, loss, f_scale):
 def _cov_scaled(H: np.ndarray) -> np.ndarray:
     """pinv(H) with Jacobi scaling (parameters are px, mm, rad, unitless)."""
     d = np.sqrt(np.maximum(np.diag(H), 1e-300))
-    return np.linalg.pinv(H / np.outer(d, d), rcond=1e-10, hermitian=True) / np.outer(d, d)
+    Hs = H / np.outer(d, d)
+    try:  # Cholesky when positive definite (fast); the pseudo-inverse where a direction is unobservable
+        c = cho_factor(Hs)
+        inv = cho_solve(c, np.eye(len(Hs)))
+        if np.all(np.isfinite(inv)) and np.abs(inv).max() < 1e10:
+            return inv / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.pinv(Hs, rcond=1e-10, hermitian=True) / np.outer(d, d)
 
 
 POSE_OUTLIER_Z = 5.0
