@@ -11,8 +11,9 @@ orderings are listed as well: they fit a board seen from behind and are rejected
 
 Detector: ``"classic"`` is ``findChessboardCorners`` + ``cornerSubPix`` (what the OpenCV reference figures of
 ``/work/shared/data/opencv-left`` used, and ~20x faster than SB); ``"sb"`` is ``findChessboardCornersSB``
-with ``CALIB_CB_ACCURACY``, then ``cornerSubPix``; ``"auto"`` tries classic, then SB (which finds the small,
-distant boards that the classic detector misses). Corners are refined in two cornerSubPix passes (a coarse
+with ``CALIB_CB_ACCURACY``, then plain, then ``EXHAUSTIVE | ACCURACY``, then the classic detector on the
+image upsampled 2x, each followed by ``cornerSubPix``; ``"auto"`` tries classic, then those (which find the
+small, distant boards that the classic detector misses). Corners are refined in two cornerSubPix passes (a coarse
 wide window, then OpenCV's usual 5 px one) and a grid with a corner off its neighbours' smooth grid is
 rejected (:func:`grid_is_regular`).
 """
@@ -110,7 +111,7 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     size = (int(cols), int(rows))
     if detector in ("auto", "classic"):
-        for flags in CLASSIC_FLAGS:
+        for flags in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH):
             ok, c = cv2.findChessboardCorners(gray, size, flags=flags)
             if not ok:
                 continue
@@ -120,16 +121,33 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
             log.debug("classic detector: irregular grid")
         if detector == "classic":
             return None
-    ok, c = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if not ok:
-        return None
-    # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
-    # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)
-    c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
-    if not grid_is_regular(c, cols, rows):
+    for flags in SB_FLAGS:
+        ok, c = cv2.findChessboardCornersSB(gray, size, flags=flags)
+        if not ok:
+            continue
+        # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
+        # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)
+        c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
+        if grid_is_regular(c, cols, rows):
+            return c
         log.debug("SB detector: irregular grid (a corner off its neighbours' grid), dropped")
-        return None
-    return c
+    # last resort for boards of ~8-12 px squares: the classic detector on the image upsampled 2x (pixel
+    # centres: u_big = 2 u + 0.5), refined on the original
+    big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+    for flags in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH):
+        ok, c = cv2.findChessboardCorners(big, size, flags=flags)
+        if not ok:
+            continue
+        c = _refine(gray, (c.reshape(-1, 2) - 0.5) / 2.0, cols, rows, subpix_half_window, coarse_half_window)
+        if grid_is_regular(c, cols, rows):
+            return c
+    return None
+
+
+SB_FLAGS = (cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE, 0,
+            cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+"""findChessboardCornersSB flags, tried in turn (then the classic detector on a 2x upsampled image): the
+union of what OpenCV's plain calls find on small, far, tilted boards (``tests/test_calib_detector.py``)."""
 
 
 def grid_orderings(cols: int, rows: int, *, mirrors: bool = True) -> list[tuple[str, np.ndarray]]:
