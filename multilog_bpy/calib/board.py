@@ -110,37 +110,25 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         raise InputError(f"detector must be one of {', '.join(DETECTORS)}, got {detector!r}")
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     size = (int(cols), int(rows))
-    if detector in ("auto", "classic"):
-        for flags in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH):
-            ok, c = cv2.findChessboardCorners(gray, size, flags=flags)
-            if not ok:
-                continue
-            c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
-            if grid_is_regular(c, cols, rows):
-                return c
-            log.debug("classic detector: irregular grid")
-        if detector == "classic":
-            return None
-    for flags in SB_FLAGS:
-        ok, c = cv2.findChessboardCornersSB(gray, size, flags=flags)
+    classic = [(cv2.findChessboardCorners, f) for f in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH)]
+    attempts = [(gray, 1, find, f) for find, f in classic] if detector in ("auto", "classic") else []
+    if detector != "classic":
+        attempts += [(gray, 1, cv2.findChessboardCornersSB, f) for f in SB_FLAGS]
+        # last resort for boards of ~8-12 px squares: the classic detector on the image upsampled 2x (pixel
+        # centres: u_big = 2 u + 0.5), refined on the original
+        big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+        attempts += [(big, 2, find, f) for find, f in classic]
+    for img, scale, find, flags in attempts:
+        ok, c = find(img, size, flags=flags)
         if not ok:
             continue
         # SB's own corners are ~0.1 px off on small boards; cornerSubPix with the adaptive window halves that
         # (demo-studio board images: mean error 0.107 -> 0.066 px against the true projections)
-        c = _refine(gray, c, cols, rows, subpix_half_window, coarse_half_window)
+        c = _refine(gray, (c.reshape(-1, 2) - (scale - 1) * 0.5) / scale, cols, rows, subpix_half_window,
+                    coarse_half_window)
         if grid_is_regular(c, cols, rows):
             return c
-        log.debug("SB detector: irregular grid (a corner off its neighbours' grid), dropped")
-    # last resort for boards of ~8-12 px squares: the classic detector on the image upsampled 2x (pixel
-    # centres: u_big = 2 u + 0.5), refined on the original
-    big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
-    for flags in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH):
-        ok, c = cv2.findChessboardCorners(big, size, flags=flags)
-        if not ok:
-            continue
-        c = _refine(gray, (c.reshape(-1, 2) - 0.5) / 2.0, cols, rows, subpix_half_window, coarse_half_window)
-        if grid_is_regular(c, cols, rows):
-            return c
+        log.debug("%s: irregular grid (a corner off its neighbours' grid), dropped", find.__name__)
     return None
 
 
