@@ -1,6 +1,7 @@
 """Calibration accuracy and 2-sigma coverage on the demo studio over many seeds, without rendering.
 
-``python benchmarks/calib_coverage.py [--seeds 20] [--size demo] [--no-mocap-errors] [--planned]``
+``python benchmarks/calib_coverage.py [--seeds 20] [--start 0] [--size demo] [--no-mocap-errors] [--planned]
+[--captures N]``
 
 Per seed: ``calib.simulate.simulate_studio`` (the demo studio's rig, board print, board captures along a walk
 (``board.captures``), the mocap's realistic errors from ``scenes/demo_warehouse.toml``: per-capture bias,
@@ -63,6 +64,7 @@ def run_seed(spec, size, seed, mocap_errors=True):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--start", type=int, default=0, help="first seed")
     ap.add_argument("--size", default="demo")
     ap.add_argument("--no-mocap-errors", action="store_true")
     ap.add_argument("--planned", action="store_true", help="board captures planned per camera (the old mode)")
@@ -78,7 +80,7 @@ def main(argv=None):
           f"{'off' if args.no_mocap_errors or not sz.mocap_capture_errors else 'on'}: bias {spec.mocap.capture_bias_mm} mm / "
           f"{spec.mocap.capture_bias_deg} deg, {spec.mocap.outlier_captures} outliers")
     allr, cov_c, cov_r, meds, worsts = [], [], [], [], []
-    for seed in range(args.seeds):
+    for seed in range(args.start, args.start + args.seeds):
         t0 = time.perf_counter()
         rows, (bt, br), j, _ = run_seed(spec, args.size, seed, not args.no_mocap_errors)
         dts, drs = np.array([r[1] for r in rows]), np.array([r[2] for r in rows])

@@ -119,3 +119,17 @@ def test_held_out_error_prefers_the_pose_model_and_keeps_K(case):
     assert h[n].rms_px < h_exact[n].rms_px
     assert len(h[n].per_view_rms_px) == len(case["views"]) and not h[n].flagged
     assert h[n].rms_px > h[n].fit_rms_px  # predicting unseen views is harder than fitting them
+
+
+def test_fixed_K_uncertainty_enters_the_reported_sigma(case):
+    """K kept fixed at Zhang's estimate (2.5 sigma off here): with ``intrinsics_sigma`` its uncertainty is in
+    the camera's sigma (larger than without, the solution unchanged) and the truth falls within 3 sigma."""
+    rig, cam, n = case["rig"], case["cam"], "cam0"
+    args = ({n: cam}, {n: case["views"]}, {n: case["T_mocap_cam_ref"]}, rig.T_marker_corner0_nominal,
+            rig.grid_corner0_mm)
+    plain = solve_joint(*args, board_prior=None).cameras[n]
+    cons = solve_joint(*args, board_prior=None, intrinsics_sigma={n: case["std"]}).cameras[n]
+    assert np.allclose(cons.T_mocap_cam, plain.T_mocap_cam) and np.allclose(cons.camera.K, cam.K)
+    assert cons.sigma_center_mm > 1.2 * plain.sigma_center_mm and cons.sigma_rotation_deg > plain.sigma_rotation_deg
+    dt, dr = pose_error(cons.T_mocap_cam, rig.T_mocap_cam[n])
+    assert dt < 3 * cons.sigma_center_mm and dr < 3 * cons.sigma_rotation_deg

@@ -408,6 +408,44 @@ def _solve_vce(prob, x, loss, f_scale, estimate_pose: bool, max_iter: int = 5):
     return x, r, J, w, cost
 
 
+def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior, consider, loss,
+                         f_scale, s2):
+    """The covariance at the solution ``x`` of ``prob`` with the fixed K of the ``consider`` cameras as
+    unknowns under their prior (values unchanged): (problem with them, x in its layout, covariance)."""
+    refine = prob.refine_intrinsics | set(consider)
+    fv = {n: v for n, v in (free_views or {}).items() if n in prob.refine_intrinsics}
+    p2 = _Problem(prob.cameras, views, prob.T0, prob.T_marker_corner0_start, prob.grid, prob.refine_board, refine, fv, free_T0,
+                  board_prior, prob.captures, prob.pose_sigma, prob.corner_sigma_px,
+                  {**(intrinsics_prior or {}), **consider})
+    x2 = np.zeros(p2.n_params)
+    if prob.refine_board:
+        x2[0:6] = x[0:6]
+    for n in prob.names:
+        x2[p2.cam_slice[n]] = x[prob.cam_slice[n]]
+        if n in prob.refine_intrinsics:
+            x2[p2.intr_slice[n]] = x[prob.intr_slice[n]]
+    for (_, _, _, s1), (_, _, _, s2_) in zip(prob.free, p2.free):
+        x2[s2_] = x[s1]
+    x2[p2.pose_start:p2.pose_start + 6 * p2.n_captures] = x[prob.pose_start:prob.pose_start + 6 * prob.n_captures]
+    r2 = p2(x2)
+    J2 = p2.jacobian(x2, r2)
+    w2 = _cost(p2, r2, loss, f_scale)[1]
+    H2 = (J2.T @ J2.multiply(w2[:, None]).tocsr()).toarray()
+    # consider covariance: the others' covariance with K fixed, plus the K uncertainty carried through the
+    # solution's sensitivity to K (dx/dK = -H_xx^-1 H_xK); the data do not shrink the K sigma
+    k_idx = np.concatenate([np.arange(p2.intr_slice[n].start, p2.intr_slice[n].stop) for n in consider])
+    x_idx = np.setdiff1d(np.arange(p2.n_params), k_idx)
+    Cxx = _cov_scaled(H2[np.ix_(x_idx, x_idx)])
+    S = -Cxx @ H2[np.ix_(x_idx, k_idx)]
+    sig_k = np.concatenate([np.asarray(consider[n], np.float64)[:p2.intr_slice[n].stop - p2.intr_slice[n].start]
+                            for n in consider])
+    sig_k = np.where(sig_k < 1e-6, 0.0, sig_k)  # coefficients the model fixes: no uncertainty
+    cov = np.zeros((p2.n_params, p2.n_params))
+    cov[np.ix_(x_idx, x_idx)] = s2 * Cxx + (S * sig_k ** 2) @ S.T
+    cov[k_idx, k_idx] = sig_k ** 2
+    return p2, x2, cov
+
+
 def group_captures(views: dict, tol_mm: float = 1.0, tol_deg: float = 0.2) -> dict:
     """Capture index per view: {camera: (V,) int}; views of any cameras whose measured board poses are
     within ``tol_mm`` and ``tol_deg`` of a capture's first view share it (one physical board pose, one
@@ -471,7 +509,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                 outlier_min_px: float = 1.5, max_rounds: int = 4, min_views: int = MIN_VIEWS,
                 free_views: dict[str, list[np.ndarray]] | None = None,
                 board_prior: tuple | None = BOARD_PRIOR, pose_noise="estimate",
-                intrinsics_prior: dict | None = None, corner_sigma_px: float = 1.0) -> JointResult:
+                intrinsics_prior: dict | None = None, corner_sigma_px: float = 1.0,
+                intrinsics_sigma: dict | None = None) -> JointResult:
     """Solve all cameras' poses and the board offset together.
 
     Args:
@@ -500,6 +539,9 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         intrinsics_prior: name -> 1-sigma of (fx, fy, cx, cy, dist...) (Zhang's ``std_intrinsics``): a
             Gaussian prior of a refined camera's K and dist at their start values.
         corner_sigma_px: start of the corner-noise estimate (weighs the priors; re-estimated).
+        intrinsics_sigma: name -> 1-sigma of (fx, fy, cx, cy, dist...) of the cameras whose K is kept fixed:
+            their K uncertainty is included in the reported sigmas (consider parameters: K joins the
+            covariance with that prior, at the solution; the solution itself is unchanged).
     Raises:
         CalibrationError when no camera has ``min_views`` views.
     """
@@ -596,6 +638,10 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
+    consider = {n: intrinsics_sigma[n] for n in (intrinsics_sigma or {}) if n in names and n not in refine_intrinsics}
+    if consider:
+        prob, x, cov = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
+                                            consider, loss, f_scale_px, s2)
     T_marker_corner0 = prob.board_T(x)
     x_meas = x.copy()  # the tracked poses as measured (no capture corrections)
     x_meas[prob.pose_start:prob.pose_start + 6 * prob.n_captures] = 0.0

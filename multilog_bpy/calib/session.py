@@ -321,8 +321,11 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         # the data the prior would summarise)
         priors = {n: _k_prior(report["cameras"][n]["intrinsics"]["std_intrinsics"], bool(free.get(n)))
                   for n in candidates if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
+        # a camera whose K stays fixed still has Zhang's K uncertainty: it enters its reported sigmas
+        zsig = {n: report["cameras"][n]["intrinsics"]["std_intrinsics"] for n in cams
+                if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
         kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
-                  intrinsics_prior=priors)
+                  intrinsics_prior=priors, intrinsics_sigma={n: _k_prior(s, False) for n, s in zsig.items()})
         init = {n: r.T_mocap_cam for n, r in paper.items()}
         if intrinsics == "auto" and heldout_folds > 0:
             j, held, decisions = choose_intrinsics(cams, oriented, init, T_start, grid, candidates,
