@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -62,7 +64,7 @@ def test_board_pose_towards_faces_the_target_within_the_oblique_limit():
 
 def test_negative_mocap_error_option_is_one_clear_error(tmp_path):
     src = (tmp_path / "s.toml")
-    text = open("scenes/demo_warehouse.toml").read().replace("capture_bias_mm = 0.3", "capture_bias_mm = -1.0")
+    text = Path("scenes/demo_warehouse.toml").read_text().replace("capture_bias_mm = 0.3", "capture_bias_mm = -1.0")
     src.write_text(text)
     with pytest.raises(InputError, match="capture_bias"):
         load_studio(src)

@@ -182,7 +182,7 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
     sheet = board.sheet_mm
     half = (spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2)
     rng = _rng(seed, "board_poses")
-    det = lambda c, T: board_detectable(c, T, sheet, [], min_px=DETECT_MIN_PX * sz.scale)  # noqa: E731
+    det = lambda c, T: board_detectable(c, T, sheet, [], min_px=DETECT_MIN_PX * sz.scale)
     if sz.board_walk:
         poses = board_path_poses(cams, sheet, sz.board_captures, half, rng, detectable=det)
     else:

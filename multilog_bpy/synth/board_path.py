@@ -81,7 +81,7 @@ def board_path_poses(cams, sheet_mm: tuple, n: int, half_room: tuple, rng: np.ra
     step = step_mm or length / max(n, 1)
     pos = np.array([c.T_mocap_cam[:3, 3] for c in cams])
     out, s, stops, turn, failed = [], 0.0, 0, [], 0
-    per_loop = max(int(round(length / step)), 1)
+    per_loop = max(round(length / step), 1)
     while len(out) < n:
         if not turn or failed > per_loop // 2:  # the cameras in turn, each round in a new random order (a
             turn, failed = [int(i) for i in rng.permutation(len(cams))], 0  # camera not seen for half a loop: next round
