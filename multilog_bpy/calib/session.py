@@ -21,8 +21,10 @@ from ..errors import CalibrationError, MultilogError
 from ..plausibility import check_board_motion
 from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
+from .handeye import board_offset_start
+from .heldout import FOLDS, choose_intrinsics, held_out
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
-from .joint import solve_joint
+from .joint import BOARD_PRIOR, solve_joint
 from .localize import BoardView, orient_views, solve_paper
 
 log = logging.getLogger(__name__)
@@ -90,7 +92,7 @@ def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, av
     smp = traj.sample(ts, max_gap_s=max_gap_s)
     if not np.all(smp.valid):
         return T_at, False
-    T = smp.T_mocap_body
+    T = smp.T_mocap_marker
     p = T[:, :3, 3]
     rot = Rotation.from_matrix(T[:, :3, :3])
     mean_rot = rot.mean()
@@ -101,7 +103,7 @@ def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, av
     return make_T(mean_rot.as_matrix(), p.mean(0)), True
 
 
-def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S):
+def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto"):
     """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
     joint solve's free views) of one camera; fills ``report``."""
     from ..mocap.sync import image_t_mocap_s
@@ -118,6 +120,9 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     if spec.intrinsics is not None:
         camera = read_intrinsics_json(spec.intrinsics, name)
         report["intrinsics"] = {"source": str(spec.intrinsics)}
+        std = _file_std(spec.intrinsics, name)
+        if std is not None:
+            report["intrinsics"]["std_intrinsics"] = std
         if size is not None and camera.size != size:
             raise CalibrationError(f"camera {name!r}: intrinsics are for {camera.width}x{camera.height}, the "
                                    f"images are {size[0]}x{size[1]}", spec.intrinsics)
@@ -125,12 +130,14 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         keys = [r.path for r in board_recs + intr_recs if corners.get(r.path) is not None]
         if size is None:
             raise CalibrationError(f"camera {name!r}: no board or intrinsics images")
-        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name)
+        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name,
+                                   dist_model=dist_model)
         camera = res.camera
         report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
                                 "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
                                             not r.startswith("board")],
-                                "std_intrinsics": res.std_intrinsics[:4].tolist(), "coverage": res.coverage}
+                                "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage,
+                                "dist_model": res.dist_model, "model_loo_rms_px": res.model_loo_rms_px}
     found = [r for r in board_recs if corners.get(r.path) is not None]
     t = image_t_mocap_s(np.array([r.t_cam_s for r in found], np.float64), spec.clock_offset_s)
     samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
@@ -141,7 +148,7 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
             log.info("camera %s: dropping %s: %s", name, r.path, why)
             dropped.append((r.path, why))
             continue
-        T, averaged = board_pose_at(traj, t[i], samples.T_mocap_body[i], session.mocap.max_gap_s, average_s)
+        T, averaged = board_pose_at(traj, t[i], samples.T_mocap_marker[i], session.mocap.max_gap_s, average_s)
         n_avg += averaged
         views.append(BoardView(name=r.path, T_mocap_marker=T, corners_px=corners[r.path]))
     report["board_images"] = len(board_recs)
@@ -150,8 +157,91 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     return camera, views, dropped, free
 
 
+def _file_std(path, name):
+    """``std_intrinsics`` of an intrinsics JSON (``multilog intrinsics --json`` writes it), or None."""
+    from ..fileio import read_json
+
+    d = read_json(path)
+    if isinstance(d, dict) and "K" not in d and isinstance(d.get("cameras"), dict):
+        d = d["cameras"].get(name, {})
+    std = d.get("std_intrinsics") if isinstance(d, dict) else None
+    try:
+        std = [float(v) for v in std] if std is not None else None
+    except (TypeError, ValueError):
+        raise CalibrationError("std_intrinsics must be a list of numbers", path) from None
+    return std if std and all(np.isfinite(std)) and min(std[:4]) > 0 else None
+
+
+def _k_prior(std, has_free_views: bool) -> list:
+    """1-sigma prior of a refined camera's (fx, fy, cx, cy, dist...): Zhang's standard deviations; the
+    coefficients the distortion model keeps fixed (OpenCV reports 0) stay fixed (1e-9); with close-ups joining
+    the solve as free views the others get no prior (1e12: those views are the data the prior summarises)."""
+    std = np.asarray(std, np.float64)
+    return np.where(std > 0, 1e12 if has_free_views else std, 1e-9).tolist()
+
+
+def _fail(name, exc, errors, rep):
+    log.error("camera %s not calibrated: %s", name, exc)
+    errors[name] = str(exc)
+    rep.update({"status": "failed", "error": str(exc)})
+
+
+NOMINAL_TRUST = (3.0 * BOARD_PRIOR[0], 3.0 * BOARD_PRIOR[1])
+"""(mm, deg): a nominal board offset farther than this from the closed-form start is not used (3 x the prior's
+1-sigma)."""
+
+
+def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
+    """Start and prior of the joint solve's board offset: (T_start, board_prior or None, note dict).
+
+    The closed-form hand-eye offset (:func:`.handeye.board_offset_start`, the grid-symmetric variant nearest
+    the nominal) is compared with the nominal: within NOMINAL_TRUST the nominal is the start and its prior
+    is kept (the session's number is trusted); farther, the closed form is the start and there is no prior
+    (a message says so). When no camera gives a closed form, the nominal is used as before.
+    """
+    try:
+        T_marker_corner0_cf, res, _ = board_offset_start(cameras, raw_views, grid, cols, rows, T_nominal)
+    except CalibrationError as exc:
+        return T_nominal, BOARD_PRIOR, {"closed_form": False, "message": f"no closed-form board offset ({exc}); "
+                                        "started from the session's nominal offset"}
+    dt, dr = pose_error(T_marker_corner0_cf, T_nominal)
+    note = {"closed_form": True, "nominal_vs_closed_form_mm": float(dt), "nominal_vs_closed_form_deg": float(dr),
+            "closed_form_T_marker_corner0": T_to_list(T_marker_corner0_cf),
+            "closed_form_median_error_px": {n: r.median_error_px for n, r in res.items()}}
+    if dt <= NOMINAL_TRUST[0] and dr <= NOMINAL_TRUST[1]:
+        note["nominal_used"] = True
+        return T_nominal, BOARD_PRIOR, note
+    note["nominal_used"] = False
+    note["message"] = (f"the session's nominal board offset is {dt:.0f} mm / {dr:.1f} deg from the closed-form "
+                       "hand-eye solution: not used (started from the closed form, no prior)")
+    log.warning(note["message"])
+    return T_marker_corner0_cf, None, note
+
+
+def _camera_checks(name, c, cam0, held, decision, zhang_std) -> dict:
+    """Per-camera verification figures for the calibration file and the report: fit RMS at the measured
+    poses, held-out RMS and its flag, and for a refined camera the K change in Zhang's sigmas."""
+    out = {"fit_rms_measured_poses_px": _json_clean(c.rms_measured_poses_px)}
+    if held is not None:
+        out.update({"held_out_rms_px": held.rms_px, "held_out_views": len(held.per_view_rms_px),
+                    "held_out_flagged": held.flagged})
+    if decision is not None:
+        out["intrinsics_decision"] = {"held_out_fixed_px": decision.fixed_px,
+                                      "held_out_refined_px": decision.refined_px,
+                                      "gain_px": decision.gain_px, "gain_se_px": _json_clean(decision.gain_se_px),
+                                      "refined": decision.refined}
+    if c.sigma_intrinsics is not None:
+        d = np.array([c.camera.K[0, 0] - cam0.K[0, 0], c.camera.K[1, 1] - cam0.K[1, 1],
+                      c.camera.K[0, 2] - cam0.K[0, 2], c.camera.K[1, 2] - cam0.K[1, 2]])
+        out["K_change_px"] = dict(zip(("fx", "fy", "cx", "cy"), d.tolist()))
+        if zhang_std is not None:
+            out["K_change_sigma_zhang"] = dict(zip(("fx", "fy", "cx", "cy"), (d / np.asarray(zhang_std[:4])).tolist()))
+    return out
+
+
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
-                      intrinsics: str = "auto", average_s: float = AVERAGE_S,
+                      intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
+                      heldout_folds: int = FOLDS, dist_model: str = "auto",
                       progress: bool = True) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
@@ -161,9 +251,15 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         detector: board corner detector ('auto', 'classic', 'sb').
         refine_board: joint only: solve the board offset (else keep the session's).
         intrinsics: joint only: 'fixed' (keep every camera's K and dist), 'refine' (make them unknowns of
-            the joint solve for every camera) or 'auto' (refine the cameras calibrated here by Zhang, keep
-            those that came with an intrinsics file). A refined camera's ``intrinsics/`` images join the solve
-            as views with free board poses.
+            the joint solve for every camera) or 'auto' (the cameras calibrated here by Zhang are candidates,
+            refined only where that lowers their held-out error significantly; those that came with an
+            intrinsics file are kept). A refined camera's ``intrinsics/`` images join the solve as views with
+            free board poses; without them its K has a prior from Zhang's covariance.
+        pose_noise: joint only: the tracked-pose error model (``solve_joint``): 'estimate', (mm, deg) or None.
+        dist_model: distortion model of the cameras calibrated here by Zhang ('auto': by leave-one-view-out
+            error; or one of ``intrinsics.DIST_MODELS``).
+        heldout_folds: joint only: folds of the held-out error (0: no held-out error, 'auto' refines all
+            candidates untested).
     Returns:
         (Calibration, report): the report is a JSON-serialisable dict with per camera status, views
         used / dropped (with reasons), RMS, uncertainties, and the board offset found.
@@ -176,31 +272,42 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         raise CalibrationError(f"intrinsics must be one of {', '.join(INTRINSICS_MODES)}, got {intrinsics!r}")
     traj = _board_trajectory(session)
     grid = session.board.corners_corner0_mm()
-    T_mc0 = session.board.T_marker_corner0
+    T_marker_corner0_nominal = session.board.T_marker_corner0
     report = {"method": method, "session": session.name, "cameras": {}, "messages": []}
-    cams, oriented, paper, errors, free = {}, {}, {}, {}, {}
+    cams, raw, dropped0, errors, free = {}, {}, {}, {}, {}
     for spec in session.cameras:
         rep = report["cameras"].setdefault(spec.name, {})
         try:
-            camera, views, dropped, free[spec.name] = _camera_views(session, spec, traj, detector, progress, rep,
-                                                                    average_s)
-            check_board_motion(camera, views, T_mc0, grid, traj.source or session.mocap.files[0])  # issue 21
-            views, d2 = orient_views(camera, views, T_mc0, grid, session.board.cols, session.board.rows,
-                                     name=spec.name) if views else ([], [])
-            dropped += d2
-            res = solve_paper(camera, views, T_mc0, grid, name=spec.name, dropped=dropped)
+            cams[spec.name], raw[spec.name], dropped0[spec.name], free[spec.name] = _camera_views(
+                session, spec, traj, detector, progress, rep, average_s, dist_model)
         except MultilogError as exc:
-            log.error("camera %s not calibrated: %s", spec.name, exc)
-            errors[spec.name] = str(exc)
-            rep.update({"status": "failed", "error": str(exc)})
+            _fail(spec.name, exc, errors, rep)
+    T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
+    if method == "joint" and refine_board and cams:
+        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_marker_corner0_nominal)
+        report["board_start"] = note
+        if note.get("message"):
+            report["messages"].append(note["message"])
+    oriented, paper = {}, {}
+    for n in list(cams):
+        rep = report["cameras"][n]
+        try:
+            # the board's motion seen by the camera against the mocap's: a wrong length unit in the export
+            check_board_motion(cams[n], raw[n], T_start, grid, traj.source or session.mocap.files[0])
+            views, d2 = orient_views(cams[n], raw[n], T_start, grid, session.board.cols, session.board.rows,
+                                     name=n) if raw[n] else ([], [])
+            res = solve_paper(cams[n], views, T_start, grid, name=n, dropped=dropped0[n] + d2)
+        except MultilogError as exc:
+            _fail(n, exc, errors, rep)
+            del cams[n]
             continue
-        cams[spec.name], oriented[spec.name], paper[spec.name] = camera, views, res
+        oriented[n], paper[n] = views, res
         rep.update({"status": "ok", "paper_rms_px": res.rms_px, "paper_views_used": len(res.views),
                     "orderings": {o: sum(v.ordering == o for v in views) for o in sorted({v.ordering for v in views})}})
     if not cams:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
 
-    out, T_mc = {}, T_mc0
+    out, T_marker_corner0 = {}, T_marker_corner0_nominal
     if method == "paper":
         for n, res in paper.items():
             out[n] = CameraCalibration(
@@ -209,14 +316,35 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
             report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
                                          "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
-        report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_mc)}
+        report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_marker_corner0)}
     else:
-        refine = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
+        candidates = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
             {n for n in cams if session.camera(n).intrinsics is None}
-        j = solve_joint(cams, oriented, {n: r.T_mocap_cam for n, r in paper.items()}, T_mc0, grid,
-                        refine_board=refine_board, refine_intrinsics=refine, free_views=free)
+        # K priors (Zhang's covariance) where the close-ups do not join the solve as free views (they are
+        # the data the prior would summarise)
+        priors = {n: _k_prior(report["cameras"][n]["intrinsics"]["std_intrinsics"], bool(free.get(n)))
+                  for n in candidates if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
+        # a camera whose K stays fixed still has Zhang's K uncertainty: it enters its reported sigmas
+        zsig = {n: report["cameras"][n]["intrinsics"]["std_intrinsics"] for n in cams
+                if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
+        kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
+                  intrinsics_prior=priors, intrinsics_sigma={n: _k_prior(s, False) for n, s in zsig.items()})
+        init = {n: r.T_mocap_cam for n, r in paper.items()}
+        if intrinsics == "auto" and heldout_folds > 0:
+            j, held, decisions = choose_intrinsics(cams, oriented, init, T_start, grid, candidates,
+                                                   folds=heldout_folds, **kw)
+        else:
+            j = solve_joint(cams, oriented, init, T_start, grid, refine_intrinsics=candidates, **kw)
+            held = held_out(j, cams, grid, folds=heldout_folds, refine_intrinsics=candidates, **kw) \
+                if heldout_folds > 0 else {}
+            decisions = {}
+        refine = {n for n in candidates if n not in decisions or decisions[n].refined}
         report["messages"] += list(j.messages)
-        T_mc = j.T_marker_corner0
+        report["pose_noise"] = {"mode": "estimated" if pose_noise == "estimate" else
+                                ("exact" if pose_noise is None else "given"),
+                                "sigma_mm": j.pose_sigma_mm, "sigma_deg": j.pose_sigma_deg,
+                                "corner_sigma_px": j.corner_sigma_px, "captures": j.n_captures}
+        T_marker_corner0 = j.T_marker_corner0
         for n in cams:
             if n not in j.cameras:
                 report["cameras"][n].update({"status": "failed", "error": "too few views for the joint solve"})
@@ -225,27 +353,34 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             # views dropped before the joint solve (detection, mocap, ordering) + by it
             before = [d for d in paper[n].dropped if not d[1].startswith("paper")]
             drops = before + list(c.dropped)
+            check = _camera_checks(n, c, cams[n], held.get(n), decisions.get(n),
+                                   report["cameras"][n]["intrinsics"].get("std_intrinsics"))
+            if check.get("held_out_flagged"):
+                msg = (f"camera {n!r}: held-out error {check['held_out_rms_px']:.2f} px is far above its fit "
+                       f"({check['fit_rms_measured_poses_px']:.2f} px): check its views and intrinsics")
+                log.warning(msg)
+                report["messages"].append(msg)
             out[n] = CameraCalibration(
                 camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
                 rms_px=c.rms_px, n_views=len(c.views),
-                extra={"method": "joint", "intrinsics_refined": n in refine,
+                extra={"method": "joint", "intrinsics_refined": n in refine, **check,
                        "sigma_center_mm": _json_clean(c.sigma_center_mm),
                        "sigma_rotation_deg": _json_clean(c.sigma_rotation_deg),
                        "dropped_views": [{"view": v, "reason": r} for v, r in drops]})
             report["cameras"][n].update({"views_used": len(c.views), "views_dropped": len(drops), "rms_px": c.rms_px,
-                                         "intrinsics_refined": n in refine,
+                                         "intrinsics_refined": n in refine, **check,
                                          "sigma_center_mm": c.sigma_center_mm,
                                          "sigma_rotation_deg": c.sigma_rotation_deg,
                                          "dropped": [list(d) for d in drops]})
-        dt, dr = pose_error(T_mc, T_mc0)
-        report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_mc),
+        dt, dr = pose_error(T_marker_corner0, T_marker_corner0_nominal)
+        report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_marker_corner0),
                            "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
                            "sigma_translation_mm": j.sigma_board_translation_mm,
                            "sigma_rotation_deg": j.sigma_board_rotation_deg,
                            "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
     if not out:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
-    calib = Calibration(cameras=out, T_marker_corner0=T_mc,
+    calib = Calibration(cameras=out, T_marker_corner0=T_marker_corner0,
                         extra={"method": method, "session": session.name})
     return calib, _json_clean(report)
 

@@ -53,8 +53,10 @@ from .board import (
     sun_irradiance,
     undistortion_map,
 )
+from .board_path import board_path_poses  # issue 20
 from .masks import hand_drawn_mask
 from .meshes import MATERIALS, make_model
+from .mocap_errors import board_hold_errors  # issue 20
 from .motion import (
     RAMP_S,
     BoardMotion,
@@ -408,8 +410,15 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     items = room_items(spec.room, _rng(seed, "room"))
     props = [it for it in items if it.name.startswith("prop_")]
     boxes = _obstacle_boxes(objects, props)
-    poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, objects, half_room,
-                         _rng(seed, "board_poses"), boxes=boxes, min_px=DETECT_MIN_PX * sz.scale)
+    brng = _rng(seed, "board_poses")
+    if sz.board_walk:  # issue 20: carried along a walk (synth/board_path.py)
+        poses = board_path_poses(cams, board.sheet_mm, sz.board_captures, half_room, brng,
+                                 clear=lambda T: _sheet_clear(T, board.sheet_mm, boxes),
+                                 detectable=lambda c, T: board_detectable(c, T, board.sheet_mm, boxes,
+                                                                          min_px=DETECT_MIN_PX * sz.scale))
+    else:
+        poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, objects, half_room, brng,
+                             boxes=boxes, min_px=DETECT_MIN_PX * sz.scale)
     board_motion = BoardMotion(capture_t_s=tl.capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s)
     intr_rng = _rng(seed, "intrinsics_poses")
@@ -424,7 +433,8 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
                                 _rng(seed, "nominal"))
     _write_session_toml(out, spec, cams, objects, T_nominal)
-    _write_mocap(out, spec, objects, board_motion, tl.t_end, seed, no_noise)
+    _write_mocap(out, spec, objects, board_motion, tl.t_end, seed, no_noise,
+                 capture_errors=sz.mocap_capture_errors)  # issue 20
 
     items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
     renderer = renderer_factory(RenderScene(light=spec.light, items=tuple(items)), sz.samples)
@@ -614,7 +624,7 @@ def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], obje
 
 
 def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_motion: BoardMotion, t_end: float,
-                 seed: int, no_noise: bool) -> None:
+                 seed: int, no_noise: bool, capture_errors: bool = False) -> None:
     from ..mocap import Trajectory, write_motive_csv
 
     m = spec.mocap
@@ -624,11 +634,14 @@ def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_
     kw = dict(noise_mm=0.0 if no_noise else m.noise_mm, noise_deg=0.0 if no_noise else m.noise_deg,
               dropouts_per_min=0.0 if no_noise else m.dropouts_per_min, dropout_s=m.dropout_s)
     trajs = {}
-    T_b, in_vol = board_motion.T_at(t)
+    lag = m.latency_s if capture_errors and not no_noise else 0.0  # issue 20: mocap latency
+    T_b, in_vol = board_motion.T_at(t - lag)
     T, valid = mocap_samples(t, T_b, in_vol, rng, **kw)
+    if capture_errors and not no_noise:  # issue 20: per-capture bias and outliers (synth/mocap_errors.py)
+        T = board_hold_errors(t - lag, T, board_motion, spec.board, m, _rng(seed, "mocap_errors"))
     trajs[spec.board.body] = Trajectory(body=spec.board.body, t_mocap_s=t, T_mocap_marker=T, valid=valid)
     for o in objects:
-        T_true = marker_poses(o.path.T_at(t), o.T_marker_model)
+        T_true = marker_poses(o.path.T_at(t - lag), o.T_marker_model)  # issue 20: latency
         T, valid = mocap_samples(t, T_true, np.ones(n, bool), rng, **kw)
         trajs[o.body] = Trajectory(body=o.body, t_mocap_s=t, T_mocap_marker=T, valid=valid)
     write_motive_csv(out / m.file, trajs, up_axis=m.up_axis, units=m.units, capture_rate_hz=m.rate_hz,
