@@ -54,6 +54,16 @@ def tiny_session(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.hookimpl(tryfirst=True)  # before `-m` deselects
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A test that reads the Cycles-made ``tiny_session`` (directly or through another fixture) needs bpy
+    and takes a while: it is marked ``bpy`` and ``slow`` here, once, rather than in every module."""
+    for item in items:
+        if "tiny_session" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.bpy)
+            item.add_marker(pytest.mark.slow)
+
+
 # -- the `bpy` marker stays true ----------------------------------------------------------------------------
 class BpyTripwire(types.ModuleType):
     """Stands in for ``bpy`` during a test without the ``bpy`` marker: any attribute read fails the test."""

@@ -17,8 +17,8 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from ..calibration import Calibration, CameraCalibration
-from ..errors import CalibrationError, MultilogError
-from ..plausibility import check_board_motion
+from ..errors import CalibrationError, InputError, MultilogError
+from ..plausibility import board_motion_problem
 from ..transforms import T_to_list, make_T, pose_error
 from .board import detect_corners, read_gray
 from .handeye import board_offset_start
@@ -191,6 +191,21 @@ NOMINAL_TRUST = (3.0 * BOARD_PRIOR[0], 3.0 * BOARD_PRIOR[1])
 1-sigma)."""
 
 
+def _check_units(cameras: dict, raw_views: dict, T_nominal: np.ndarray, grid: np.ndarray, source) -> None:
+    """The board's motion seen by each camera against the mocap's (``plausibility.board_motion_problem``,
+    evaluated with the session's nominal board offset: the closed-form start is fitted to the mocap's lengths
+    and cannot judge them). A wrong length unit is a property of the export: InputError when at least half
+    of the cameras with board views say so; a minority is logged (a far-off nominal offset can mislead it)."""
+    found = {n: board_motion_problem(cameras[n], raw_views[n], T_nominal, grid, source)
+             for n in cameras if raw_views.get(n)}
+    flagged = [p for p in found.values() if p]
+    if flagged and 2 * len(flagged) >= len(found):
+        raise InputError(flagged[0])
+    for n, p in found.items():
+        if p:
+            log.warning("camera %s: %s (the other cameras disagree; is the nominal board offset far off?)", n, p)
+
+
 def board_start(cameras, raw_views, grid, cols, rows, T_nominal):
     """Start and prior of the joint solve's board offset: (T_start, board_prior or None, note dict).
 
@@ -282,6 +297,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 session, spec, traj, detector, progress, rep, average_s, dist_model)
         except MultilogError as exc:
             _fail(spec.name, exc, errors, rep)
+    _check_units(cams, raw, T_marker_corner0_nominal, grid, traj.source or session.mocap.files[0])
     T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
     if method == "joint" and refine_board and cams:
         T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_marker_corner0_nominal)
@@ -292,8 +308,6 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     for n in list(cams):
         rep = report["cameras"][n]
         try:
-            # the board's motion seen by the camera against the mocap's: a wrong length unit in the export
-            check_board_motion(cams[n], raw[n], T_start, grid, traj.source or session.mocap.files[0])
             views, d2 = orient_views(cams[n], raw[n], T_start, grid, session.board.cols, session.board.rows,
                                      name=n) if raw[n] else ([], [])
             res = solve_paper(cams[n], views, T_start, grid, name=n, dropped=dropped0[n] + d2)
