@@ -95,3 +95,57 @@ def image_problem(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> tuple[
         return read_image(path, flags), None
     except ImageError as exc:
         return None, exc.message
+
+
+# -- camera formats (issue 16): 16-bit, mono, raw Bayer ------------------------------------------------------
+
+BAYER_PATTERNS = {"RGGB": cv2.COLOR_BayerRGGB2BGR, "BGGR": cv2.COLOR_BayerBGGR2BGR,
+                  "GRBG": cv2.COLOR_BayerGRBG2BGR, "GBRG": cv2.COLOR_BayerGBRG2BGR}
+"""Raw Bayer mosaics by the colours of their top-left 2x2 cell, read row by row (``RGGB``: R at (0, 0), G at
+(0, 1) and (1, 0), B at (1, 1)), as GigE Vision names them (``BayerRG8`` = ``RGGB``). ``session.toml`` gives
+it per camera (``bayer = "RGGB"``); OpenCV's own ``BayerBG`` codes name the same mosaics differently, so only
+these four names are accepted."""
+
+
+def demosaic(raw: np.ndarray, pattern: str, path: str | Path | None = None) -> np.ndarray:
+    """Colour image (H, W, 3) BGR, same dtype, from a one-channel raw Bayer frame (uint8 or uint16).
+
+    Raises ImageError naming ``path`` when the frame is not one 8/16-bit channel of even size or the
+    pattern is unknown."""
+    key = pattern.upper()
+    if key not in BAYER_PATTERNS:
+        raise ImageError(f"unknown Bayer pattern {pattern!r} (use {', '.join(BAYER_PATTERNS)})", path)
+    if raw.ndim != 2 or raw.dtype not in (np.uint8, np.uint16):
+        raise ImageError(f"a raw Bayer frame is one 8- or 16-bit channel, got shape {raw.shape} {raw.dtype}",
+                         path)
+    if raw.shape[0] % 2 or raw.shape[1] % 2:
+        raise ImageError(f"a raw Bayer frame has an even size, got {raw.shape[1]}x{raw.shape[0]}", path)
+    return cv2.cvtColor(raw, BAYER_PATTERNS[key])
+
+
+def to_bgr8(img: np.ndarray, path: str | Path | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 BGR from a decoded frame: 8- or 16-bit, mono (H, W) or (H, W, 1), BGR or BGRA.
+
+    16-bit values map to 8 bits by rounding ``v / 257`` (65535 -> 255, full range kept)."""
+    if img.dtype == np.uint16:
+        img = ((img.astype(np.uint32) + 128) // 257).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ImageError(f"unsupported sample type {img.dtype} (8- or 16-bit integers)", path)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return img
+    raise ImageError(f"unsupported image shape {img.shape}", path)
+
+
+def read_camera_image(path: str | Path, bayer: str | None = None) -> np.ndarray:
+    """A camera's frame (JPEG, PNG or TIFF; 8 or 16 bit; colour, mono or, with ``bayer``, a raw mosaic) as
+    (H, W, 3) uint8 BGR, through :func:`read_image`'s checks."""
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
+    if bayer:
+        img = demosaic(img if img.ndim == 2 else img[:, :, 0] if img.shape[2] == 1 else img, bayer, path)
+    return to_bgr8(img, path)

@@ -1,0 +1,119 @@
+"""Issue 16: camera image formats (16-bit, mono, raw Bayer) and video files, through imageio/videoio."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from multilog_bpy.imageio import ImageError, demosaic, read_camera_image, to_bgr8
+from multilog_bpy.videoio import iter_video_frames, video_times, write_video
+
+BGR = (50, 100, 200)  # B, G, R of a flat test colour
+
+
+def _mosaic(bgr: np.ndarray, pattern: str) -> np.ndarray:
+    """A raw Bayer frame sampling ``bgr`` with ``pattern`` (top-left 2x2 cell, row by row)."""
+    ch = {"B": 0, "G": 1, "R": 2}
+    raw = np.zeros(bgr.shape[:2], bgr.dtype)
+    for k, colour in enumerate(pattern):
+        dy, dx = divmod(k, 2)
+        raw[dy::2, dx::2] = bgr[dy::2, dx::2, ch[colour]]
+    return raw
+
+
+@pytest.mark.parametrize("pattern", ["RGGB", "BGGR", "GRBG", "GBRG"])
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_demosaic_recovers_a_flat_colour(pattern, dtype):
+    scale = 257 if dtype == np.uint16 else 1
+    img = np.empty((16, 20, 3), dtype)
+    img[:] = np.array(BGR) * scale
+    out = demosaic(_mosaic(img, pattern), pattern)
+    assert out.dtype == dtype
+    # Away from the border every channel is interpolated from its own samples: the flat colour exactly.
+    np.testing.assert_array_equal(out[4:-4, 4:-4], img[4:-4, 4:-4])
+
+
+def test_demosaic_pattern_matters_and_bad_input_is_named(tmp_path):
+    img = np.empty((8, 8, 3), np.uint8)
+    img[:] = BGR
+    wrong = demosaic(_mosaic(img, "RGGB"), "BGGR")[4, 4]
+    assert tuple(wrong) == BGR[::-1]  # R and B swapped
+    with pytest.raises(ImageError, match="unknown Bayer pattern 'RGBG'"):
+        demosaic(np.zeros((8, 8), np.uint8), "RGBG", tmp_path / "x.png")
+    with pytest.raises(ImageError, match="even size"):
+        demosaic(np.zeros((7, 8), np.uint8), "RGGB")
+    with pytest.raises(ImageError, match="one 8- or 16-bit channel"):
+        demosaic(np.zeros((8, 8, 3), np.uint8), "RGGB")
+
+
+def test_to_bgr8_maps_16_bit_and_mono():
+    mono16 = np.array([[0, 256, 65535, 32896]], np.uint16)
+    out = to_bgr8(mono16)
+    assert out.shape == (1, 4, 3) and out.dtype == np.uint8
+    np.testing.assert_array_equal(out[0, :, 0], [0, 1, 255, 128])
+    np.testing.assert_array_equal(out[..., 0], out[..., 2])
+    with pytest.raises(ImageError, match="sample type float32"):
+        to_bgr8(np.zeros((2, 2), np.float32))
+
+
+FORMATS = [(s, k) for s in (".png", ".tif") for k in ("colour8", "mono8", "colour16", "mono16")] + [
+    (".jpg", "colour8"), (".jpg", "mono8")]  # baseline JPEG holds 8-bit samples only
+
+
+@pytest.mark.parametrize(("suffix", "kind"), FORMATS)
+def test_read_camera_image_formats(tmp_path, suffix, kind):
+    rng = np.random.default_rng(1)
+    base = cv2.GaussianBlur((rng.random((24, 32, 3)) * 255).astype(np.uint8), (7, 7), 0)
+    img = base if kind.startswith("colour") else base[:, :, 1].copy()
+    if kind.endswith("16"):
+        img = img.astype(np.uint16) * 257
+    path = tmp_path / f"f{suffix}"
+    assert cv2.imwrite(str(path), img)
+    out = read_camera_image(path)
+    want = base if kind.startswith("colour") else np.repeat(base[:, :, 1:2], 3, axis=2)
+    assert out.shape == (24, 32, 3) and out.dtype == np.uint8
+    err = np.abs(out.astype(int) - want.astype(int))
+    if suffix == ".jpg":  # lossy: chroma subsampling and quantisation
+        assert err.mean() < 4
+    else:
+        assert err.max() == 0
+
+
+def test_read_camera_image_bayer_png(tmp_path):
+    img = np.empty((16, 16, 3), np.uint16)
+    img[:] = np.array(BGR) * 257
+    path = tmp_path / "raw.png"
+    cv2.imwrite(str(path), _mosaic(img, "GRBG"))
+    out = read_camera_image(path, bayer="GRBG")
+    np.testing.assert_array_equal(out[5, 5], BGR)
+
+
+def _frames(n: int, w: int = 64, h: int = 48) -> list[np.ndarray]:
+    """Frames whose index can be read back from their brightness (steps of 20 levels survive any codec)."""
+    return [np.full((h, w, 3), 20 + 20 * k, np.uint8) for k in range(n)]
+
+
+@pytest.mark.parametrize(("suffix", "codec"), [(".mp4", "libx264"), (".mkv", "libx265"), (".avi", "mjpeg")])
+def test_video_frames_with_presentation_times(tmp_path, suffix, codec):
+    times = [0.0, 0.04, 0.1, 0.133, 0.2, 0.25]  # irregular: times come from the pts, not a nominal rate
+    path = write_video(tmp_path / f"cam{suffix}", _frames(6), times, codec=codec)
+    np.testing.assert_allclose(video_times(path), times, atol=1e-3)
+    got = list(iter_video_frames(path))
+    assert [i for i, _, _ in got] == list(range(6))
+    np.testing.assert_allclose([t for _, t, _ in got], times, atol=1e-3)
+    for k, (_, _, img) in enumerate(got):
+        assert img.shape == (48, 64, 3) and abs(float(img.mean()) - (20 + 20 * k)) < 4
+
+
+def test_video_keep_some_frames_and_bad_files(tmp_path):
+    path = write_video(tmp_path / "cam.mp4", _frames(5), [0, 0.1, 0.2, 0.3, 0.4])
+    got = list(iter_video_frames(path, keep={1, 3}))
+    assert [i for i, _, _ in got] == [1, 3]
+    assert abs(float(got[1][2].mean()) - 80) < 4
+    with pytest.raises(ImageError, match="video not found"):
+        video_times(tmp_path / "none.mp4")
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video at all" * 10)
+    with pytest.raises(ImageError, match="bad.mp4"):
+        video_times(bad)
