@@ -34,6 +34,8 @@ class MocapSource:
         units: 'mm', 'cm', 'm' or 'auto' (take it from the file; an error where the file does not say).
         max_gap_s: longest gap between two valid samples that may be interpolated across.
         tum_bodies: for TUM files, the body name of each file (defaults to the file stem).
+        marker_bodies: body name -> the names of >= 3 markers it is fitted from (``mocap.markers``; issue
+            16: exports without rigid-body columns).
     """
 
     files: tuple[Path, ...]
@@ -42,6 +44,7 @@ class MocapSource:
     units: str = "auto"
     max_gap_s: float = 0.05
     tum_bodies: tuple[str, ...] = ()
+    marker_bodies: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,7 +174,8 @@ def _get(table: dict, key: str, typ, path: Path, where: str, default=...):
 
 SESSION_KEYS = {
     "session": ("format", "name", "mocap", "board", "cameras", "objects"),
-    "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies"),
+    "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
+              "marker_bodies"),  # issue 16
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
     "cameras": ("name", "intrinsics", "clock_offset_s"),
     "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
@@ -200,6 +204,17 @@ def _transform(table: dict, key: str, path: Path, where: str) -> np.ndarray:
         return T_from_list(table[key], what=f"{where}.{key}")
     except MultilogError as exc:
         raise _err(path, str(exc)) from None
+
+
+def _marker_bodies(m: dict, path: Path) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``mocap.marker_bodies = { body = ["marker", ...], ... }`` (issue 16), checked for shape."""
+    table = _get(m, "marker_bodies", dict, path, "mocap", {})
+    out = []
+    for body, names in table.items():
+        if not isinstance(names, list) or len(names) < 3 or not all(isinstance(x, str) for x in names):
+            raise _err(path, f"mocap.marker_bodies.{body}: expected a list of >= 3 marker names")
+        out.append((body, tuple(names)))
+    return tuple(out)
 
 
 def load_session(root: str | Path) -> Session:
@@ -239,7 +254,7 @@ def load_session(root: str | Path) -> Session:
     tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
     mocap = MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
                         max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
-                        tum_bodies=tum_bodies)
+                        tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path))
 
     b = _get(data, "board", dict, toml_path, "session")
     _check_keys(b, "board", toml_path, "[board]")

@@ -54,14 +54,39 @@ def run_info(args) -> int:
     info = {name: {"frames": len(t), "valid": t.n_valid, "rate_hz": round(t.rate_hz, 6),
                    "duration_s": round(t.duration_s, 9), "longest_gap_s": round(t.longest_gap_s, 9)}
             for name, t in trajs.items()}
+    markers = _markers(args)
     if args.json:
-        print(dumps_json({"bodies": info}), end="")
+        print(dumps_json({"bodies": info, **({"markers": markers} if markers else {})}), end="")
         return 0
-    print(f"{args.file}: {len(info)} bodies")
+    print(f"{args.file}: {len(info)} bodies" + ("" if info else " (no rigid body in the file)"))
     for name, d in info.items():
         print(f"  {name}: {d['frames']} frames, {d['valid']} valid, {d['rate_hz']:.3f} Hz, "
               f"{d['duration_s']:.3f} s, longest gap {d['longest_gap_s']:.3f} s")
+    if markers:
+        print(f"  {markers['count']} markers, {markers['frames']} frames at {markers['rate_hz']:.3f} Hz, "
+              f"seen {100 * markers['seen_fraction']:.1f} % of marker-frames (mm, our Z-up world)"
+              + (f": {', '.join(markers['names'][:6])}{', ...' * (markers['count'] > 6)}" if markers['count'] else ""))
     return 0
+
+
+def _markers(args) -> dict | None:
+    """Labelled markers of a Motive/Vicon export (issue 16): count, names, frames, rate, seen fraction."""
+    from ..mocap import detect_format
+    from ..mocap._table import read_text
+    from ..mocap.markers import read_markers
+
+    text = read_text(args.file)
+    if (detect_format(text, args.file) if args.format == "auto" else args.format) not in ("motive", "vicon"):
+        return None
+    try:
+        m = read_markers(args.file, units=args.units, up_axis=args.up_axis, text=text)
+    except InputError as exc:
+        if "no Trajectories" in str(exc):
+            return None
+        raise
+    seen = m.seen()
+    return {"count": len(m.names), "names": list(m.names), "frames": int(m.t_mocap_s.size),
+            "rate_hz": m.rate_hz, "seen_fraction": round(float(seen.mean()) if seen.size else 0.0, 6)}
 
 
 def run_sample(args) -> int:

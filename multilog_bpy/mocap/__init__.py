@@ -10,6 +10,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 from ._table import read_text
 from .detect import FORMATS, detect_format
@@ -75,4 +77,35 @@ def load_session_trajectories(session) -> dict[str, Trajectory]:
             if name in out:
                 raise InputError(f"mocap body {name!r} also in {out[name].source}", f)
             out[name] = traj
+    for name, traj in _marker_bodies(src, out).items():
+        out[name] = traj
+    if not out:
+        raise InputError("no rigid body in the mocap export(s) (markers only? name the markers of each body "
+                         "in session.toml: [mocap] marker_bodies = { name = [\"marker\", ...] })", src.files[0])
+    return out
+
+
+def _marker_bodies(src, have: dict) -> dict[str, Trajectory]:
+    """The session's marker-set bodies (``mocap.marker_bodies``), fitted from the first Motive/Vicon file
+    holding all their markers (issue 16; :mod:`.markers`)."""
+    from .markers import fit_marker_body, read_markers
+
+    if not src.marker_bodies:
+        return {}
+    tables = [read_markers(f, units=src.units, up_axis=src.up_axis) for f in src.files
+              if detect_format(read_text(f), f) in ("motive", "vicon")]
+    out = {}
+    for body, markers in src.marker_bodies:
+        if body in have:
+            raise InputError(f"marker body {body!r} is also a rigid body of {have[body].source}", src.files[0])
+        table = next((t for t in tables if set(markers) <= set(t.names)), None)
+        if table is None:
+            missing = sorted(set(markers) - set().union(*(t.names for t in tables))) if tables else list(markers)
+            raise InputError(f"marker body {body!r}: marker(s) {', '.join(missing) or '(split over files)'} "
+                             "in no mocap file", src.files[0])
+        fit = fit_marker_body(table, body, markers)
+        log.info("%s: marker body %r from %d markers: %d of %d frames fitted, median residual %.2f mm",
+                 table.source, body, len(markers), fit.trajectory.n_valid, len(fit.trajectory),
+                 float(np.nanmedian(fit.rms_mm)) if fit.trajectory.n_valid else float("nan"))
+        out[body] = fit.trajectory
     return out

@@ -152,10 +152,12 @@ def _header(lines: list[str], path: Path) -> _Header:
     for name in ("name", "id"):
         if name not in header and unlabelled:
             header[name] = unlabelled.pop(0)
+    n_cols = len(frame_cells)
     for name, shown in (("type", "Type"), ("name", "Name"), ("property", "Rotation/Position")):
+        if name not in header and n_cols <= 2:  # issue 16: only Frame, Time (no solve exported): no columns
+            header[name] = (frame_row, [""] * n_cols)
         if name not in header:
             raise FormatError(f"missing header row {shown!r}", path, row=frame_row + 1)
-    n_cols = len(frame_cells)
     for name, (i, cells) in header.items():
         if len(cells) != n_cols:
             raise FormatError(f"header row has {len(cells)} cells, the 'Frame' row has {n_cols}", path,

@@ -77,18 +77,9 @@ def read_vicon(path: str | Path, *, units: str = "auto", up_axis: str = "auto", 
         raise InputError(f"unknown up axis {up_axis!r} (use y or z)", path)
     fix = C_ZUP_FROM_YUP if up_axis == "y" else None
 
-    # Sections: runs of non-blank lines.
-    blocks, start = [], None
-    for i, line in enumerate(lines + [""]):
-        blank = not line.strip(", \t")
-        if blank and start is not None:
-            blocks.append((start, lines[start:i]))
-            start = None
-        elif not blank and start is None:
-            start = i
     out: dict[str, Trajectory] = {}
     found_header = False
-    for start, block in blocks:
+    for start, block in sections(lines):
         h = next((k for k, line in enumerate(block)
                   if [c.lower() for c in split_csv_line(line)[:2]] == ["frame", "sub frame"]), None)
         if h is None:
@@ -105,6 +96,19 @@ def read_vicon(path: str | Path, *, units: str = "auto", up_axis: str = "auto", 
     if not found_header:
         raise FormatError("missing header row 'Frame, Sub Frame, ...' (not a Vicon CSV export?)", path, row=1)
     return out
+
+
+def sections(lines: list[str]) -> list[tuple[int, list[str]]]:
+    """The file's sections: runs of non-blank lines, as (0-based first line, its lines)."""
+    blocks, start = [], None
+    for i, line in enumerate(lines + [""]):
+        blank = not line.strip(", \t")
+        if blank and start is not None:
+            blocks.append((start, lines[start:i]))
+            start = None
+        elif not blank and start is None:
+            start = i
+    return blocks
 
 
 def _read_section(path: Path, block: list[str], start: int, h: int, units: str,
