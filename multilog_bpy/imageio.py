@@ -72,6 +72,12 @@ def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarra
         the image as ``cv2.imdecode`` returns it ((H, W) or (H, W, C), BGR order, dtype of the file).
     """
     path = Path(path)
+    ref = frame_ref(path)
+    if ref is not None:  # issue 16: one frame of a video file, decoded in place (videoio)
+        from .videoio import read_video_frame
+
+        img = read_video_frame(*ref)
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if flags == cv2.IMREAD_GRAYSCALE else img
     try:
         data = path.read_bytes()
     except FileNotFoundError:
@@ -87,6 +93,22 @@ def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarra
     if img is None:
         raise ImageError("image cannot be decoded", path)
     return img
+
+
+FRAME_REF_SEP = "#"
+"""``frames/cam0.mp4#000012`` names frame 12 (0-based, presentation order) of a video file: how a session's
+``timestamps.csv`` lists the frames of a recording kept as a video (issue 16, docs/video.md)."""
+
+
+def frame_ref(path: str | Path) -> tuple[Path, int] | None:
+    """``(video path, frame index)`` when ``path`` names one frame of a video file, else None."""
+    from .videoio import VIDEO_SUFFIXES
+
+    path = Path(path)
+    stem, sep, index = path.name.rpartition(FRAME_REF_SEP)
+    if not sep or not index.isdigit() or Path(stem).suffix.lower() not in VIDEO_SUFFIXES:
+        return None
+    return path.with_name(stem), int(index)
 
 
 def image_problem(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> tuple[np.ndarray | None, str | None]:

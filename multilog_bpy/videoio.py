@@ -16,6 +16,7 @@ naming the file.
 from __future__ import annotations
 
 from collections.abc import Iterator
+import threading
 from fractions import Fraction
 from pathlib import Path
 
@@ -99,6 +100,39 @@ def iter_video_frames(path: str | Path, *, keep: set[int] | None = None, bayer: 
         raise ImageError(f"video cannot be decoded: {exc}", path) from None
     finally:
         container.close()
+
+
+class _Cursor:
+    """An open decoder of one video, positioned after frame ``index`` (frames are asked for in order)."""
+
+    def __init__(self, path: Path):
+        self.frames = iter_video_frames(path)
+        self.index = -1
+        self.image: np.ndarray | None = None
+
+
+_cursors: dict[Path, _Cursor] = {}
+_lock = threading.Lock()
+
+
+def read_video_frame(path: str | Path, index: int) -> np.ndarray:
+    """Frame ``index`` (0-based, presentation order) of a video as (H, W, 3) uint8 BGR.
+
+    Sequential requests (annotate walks a camera's frames in time order) continue one open decoder per file
+    (each frame decoded once); a request behind the decoder reopens the file. ImageError past the end."""
+    path = Path(path).resolve()
+    with _lock:
+        cur = _cursors.get(path)
+        if cur is None or index < cur.index:
+            cur = _cursors[path] = _Cursor(path)
+        while cur.index < index:
+            nxt = next(cur.frames, None)
+            if nxt is None:
+                del _cursors[path]
+                raise ImageError(f"the video has {cur.index + 1} frames, frame {index} asked for", path)
+            cur.index, _, cur.image = nxt
+        assert cur.image is not None
+        return cur.image.copy()
 
 
 def write_video(path: str | Path, frames, times_s, *, codec: str = "libx264", crf: int = 18) -> Path:

@@ -117,3 +117,17 @@ def test_video_keep_some_frames_and_bad_files(tmp_path):
     bad.write_bytes(b"not a video at all" * 10)
     with pytest.raises(ImageError, match="bad.mp4"):
         video_times(bad)
+
+
+def test_session_frame_refs_read_video_frames_in_place(tmp_path):
+    from multilog_bpy.imageio import frame_ref, image_problem, read_image
+
+    path = write_video(tmp_path / "rec.mp4", _frames(6), [0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    assert frame_ref(tmp_path / "rec.mp4#000003") == (tmp_path / "rec.mp4", 3)
+    assert frame_ref(tmp_path / "a#1.png") is None and frame_ref(tmp_path / "rec.mp4") is None
+    for k in (0, 2, 3, 1, 5):  # forwards continues the decoder, backwards reopens it
+        img = read_image(f"{path}#{k:06d}")
+        assert img.shape == (48, 64, 3) and abs(float(img.mean()) - (20 + 20 * k)) < 4
+    assert read_image(f"{path}#000004", cv2.IMREAD_GRAYSCALE).shape == (48, 64)
+    img, why = image_problem(f"{path}#000009")
+    assert img is None and why == "the video has 6 frames, frame 9 asked for"
