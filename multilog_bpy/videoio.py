@@ -15,8 +15,8 @@ naming the file.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 import threading
+from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 

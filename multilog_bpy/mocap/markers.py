@@ -184,9 +184,9 @@ def fit_marker_body(table: MarkerTable, body: str, markers: list[str] | tuple[st
         raise InputError(f"{where}: needs >= {MIN_MARKERS} distinct markers, got {list(markers)}", table.source)
     missing = [m for m in markers if m not in table.names]
     if missing:
+        more = ", ..." if len(table.names) > 8 else ""
         raise InputError(f"{where}: marker(s) {', '.join(missing)} not in the export "
-                         f"({len(table.names)} markers: {', '.join(table.names[:8])}{', ...' * (len(table.names) > 8)})",
-                         table.source)
+                         f"({len(table.names)} markers: {', '.join(table.names[:8])}{more})", table.source)
     X = table.xyz_mm[:, [table.names.index(m) for m in markers]]  # (N, K, 3)
     seen = np.isfinite(X).all(axis=2)
     full = np.flatnonzero(seen.all(axis=1))

@@ -1,0 +1,182 @@
+"""Issue 16: ``multilog session init`` from a raw export (images with times in their names, a video, a
+mixed folder with a timestamps file, a Motive CSV, meshes in metres and mm, no session.toml)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from sessionkit import box_mesh, motive_csv
+
+from multilog_bpy.cli import main
+from multilog_bpy.errors import InputError
+from multilog_bpy.imageio import read_image
+from multilog_bpy.mesh import read_ply, write_ply
+from multilog_bpy.session import load_session
+from multilog_bpy.sessioninit import InitInputs, find_inputs, init_session
+from multilog_bpy.sessioninit.naming import model_key
+from multilog_bpy.sessioninit.times import folder_times
+from multilog_bpy.videoio import write_video
+
+EPOCH = 1_700_000_000.0
+
+
+def _board_image(w: int, h: int, cols: int = 9, rows: int = 6, shift: int = 0) -> np.ndarray:
+    """A checkerboard of ``cols`` x ``rows`` inner corners on white, BGR."""
+    img = np.full((h, w, 3), 255, np.uint8)
+    sq = min(w // (cols + 3), h // (rows + 3))
+    x0, y0 = (w - sq * (cols + 1)) // 2 + shift, (h - sq * (rows + 1)) // 2
+    for j in range(rows + 1):
+        for i in range(cols + 1):
+            if (i + j) % 2 == 0:
+                img[y0 + j * sq:y0 + (j + 1) * sq, x0 + i * sq:x0 + (i + 1) * sq] = 0
+    return img
+
+
+def _scene(w: int, h: int, k: int) -> np.ndarray:
+    """A frame without a board; its brightness tells ``k``."""
+    return np.full((h, w, 3), 40 + 30 * k, np.uint8)
+
+
+def _raw_export(root):
+    """The studio's "raw export" in miniature: what acquisition software writes, no session.toml."""
+    (root / "mocap").mkdir(parents=True)
+    (root / "mocap" / "take.csv").write_text(motive_csv(["Calib Board", "Pallet_1", "pallet-2", "KLT1", "Robot"]))
+    meshes = root / "meshes"
+    meshes.mkdir()
+    m = box_mesh((1.2, 0.8, 0.15))  # metres, as CAD tools write
+    write_ply(meshes / "pallet.ply", m)
+    write_ply(meshes / "klt.ply", box_mesh((600.0, 400.0, 280.0)))  # mm
+    write_ply(meshes / "unused_model.ply", box_mesh())
+    cams = root / "cameras"
+    # cam0: board/ and frames/ folders of JPEGs with epoch times in their names.
+    for sub, images in (("board", [_board_image(320, 240, shift=4 * k) for k in range(3)]),
+                        ("frames", [_scene(320, 240, k) for k in range(4)])):
+        (cams / "cam0" / sub).mkdir(parents=True)
+        for k, img in enumerate(images):
+            t = EPOCH + (0.5 * k if sub == "board" else 2 + 0.1 * k)
+            cv2.imwrite(str(cams / "cam0" / sub / f"cam0_{t:.6f}.jpg"), img)
+    # cam1: board photos with ISO times in their names, the recording as an H.264 video.
+    (cams / "cam1" / "board").mkdir(parents=True)
+    for k in range(2):
+        cv2.imwrite(str(cams / "cam1" / "board" / f"img_2023-11-28T10-27-5{k}.250.jpg"), _board_image(256, 192))
+    (cams / "cam1" / "frames").mkdir()
+    write_video(cams / "cam1" / "frames" / "rec.mp4", [_scene(256, 192, k) for k in range(5)],
+                [0.0, 0.033, 0.067, 0.1, 0.2])
+    # cam2: one mixed folder (board photos among frames) with a timestamps file in nanoseconds, 16-bit PNGs.
+    d = cams / "cam2"
+    d.mkdir()
+    lines = ["filename,timestamp_ns"]
+    for k in range(5):
+        img = _board_image(288, 216) if k in (0, 3) else _scene(288, 216, k)
+        cv2.imwrite(str(d / f"f{k:03d}.png"), img.astype(np.uint16) * 257)
+        lines.append(f"f{k:03d}.png,{1_000_000_000 * (10 + k) + 5}")
+    (d / "timestamps.csv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory):
+    return _raw_export(tmp_path_factory.mktemp("raw") / "export")
+
+
+def test_init_from_a_raw_export_folder(raw, tmp_path, capsys):
+    out = tmp_path / "session"
+    assert main(["session", "init", str(out), "--from", str(raw), "--square-mm", "25"]) == 0
+    printed = capsys.readouterr().out
+    assert "session check: OK" in printed
+    assert "board body: Calib Board (its name)" in printed
+    assert "board pattern: 9x6 inner corners" in printed
+    assert "times: time stamps in the file names (epoch seconds)" in printed
+    assert "times: the video's frame presentation times" in printed
+    assert "timestamps.csv (columns 'filename', 'timestamp_ns')" in printed
+    assert "check:   bodies without a mesh (not annotated): Robot" in printed
+    assert "meshes no body matched: unused_model.ply" in printed
+    assert "mesh pallet.ply: 1.2 units across, taken as metres and scaled to mm" in printed
+
+    s = load_session(out)
+    assert (s.board.body, s.board.cols, s.board.rows, s.board.square_mm) == ("Calib Board", 9, 6, 25.0)
+    objs = {o.name: o for o in s.objects}
+    assert set(objs) == {"Pallet_1", "pallet-2", "KLT1"}
+    assert objs["Pallet_1"].obj_id == objs["pallet-2"].obj_id != objs["KLT1"].obj_id
+    lo, hi = read_ply(objs["Pallet_1"].mesh).bounds_mm
+    np.testing.assert_allclose(hi - lo, [1200, 800, 150])
+    lo, hi = read_ply(objs["KLT1"].mesh).bounds_mm
+    np.testing.assert_allclose(hi - lo, [600, 400, 280])
+
+    c0 = s.images("cam0")
+    assert [r.kind for r in c0].count("board") == 3 and [r.kind for r in c0].count("frames") == 4
+    np.testing.assert_allclose(sorted(r.t_cam_s for r in c0 if r.kind == "frames"),
+                               EPOCH + 2 + 0.1 * np.arange(4), atol=1e-6)
+    c1 = {r.kind: [] for r in s.images("cam1")}
+    for r in s.images("cam1"):
+        c1[r.kind].append(r)
+    np.testing.assert_allclose([r.t_cam_s for r in c1["frames"]], [0.0, 0.033, 0.067, 0.1, 0.2], atol=1e-3)
+    assert abs(c1["board"][1].t_cam_s - c1["board"][0].t_cam_s - 1.0) < 1e-9  # ISO names, 1 s apart
+    frame3 = read_image(s.root / c1["frames"][3].path)  # a frame of the video, decoded in place
+    assert frame3.shape == (192, 256, 3) and abs(float(frame3.mean()) - 130) < 4
+    c2 = s.images("cam2")
+    assert sorted(r.path.rsplit("/", 1)[1] for r in c2 if r.kind == "board") == ["f000.png", "f003.png"]
+    np.testing.assert_allclose(sorted(r.t_cam_s for r in c2), 10 + np.arange(5) + 5e-9)
+    assert (out / "cameras" / "cam1" / "frames" / "rec.mp4").is_symlink()  # linked, not copied
+
+
+def test_init_with_explicit_inputs_and_copy(raw, tmp_path):
+    inp = InitInputs(mocap=(raw / "mocap" / "take.csv",), cameras={"left": raw / "cameras" / "cam0"},
+                     meshes=raw / "meshes", board_body="Calib Board", square_mm=30.0, board_size=(9, 6),
+                     copy=True)
+    rep = init_session(tmp_path / "s", inp)
+    assert "board body: Calib Board (--board-body)" in rep.decided
+    s = load_session(tmp_path / "s")
+    assert [c.name for c in s.cameras] == ["left"]
+    assert not any(p.is_symlink() for p in (tmp_path / "s").rglob("*"))
+
+
+def test_init_refuses_what_it_cannot_decide(raw, tmp_path):
+    inp = find_inputs(raw, square_mm=25.0)
+    with pytest.raises(InputError, match="not empty"):
+        (tmp_path / "busy").mkdir()
+        (tmp_path / "busy" / "x").write_text("x")
+        init_session(tmp_path / "busy", inp)
+    with pytest.raises(InputError, match="square size is not known: give --square-mm"):
+        init_session(tmp_path / "a", find_inputs(raw))
+    with pytest.raises(InputError, match="--board-body 'nope' is not a body"):
+        init_session(tmp_path / "b", find_inputs(raw, square_mm=25.0, board_body="nope"))
+    # A file that does not state its units: the flag is named, never a guess.
+    text = (raw / "mocap" / "take.csv").read_text().replace(",Length Units,Millimeters", "")
+    no_units = tmp_path / "nounits.csv"
+    no_units.write_text(text)
+    with pytest.raises(InputError, match="does not state its length units: give them with --mocap-units"):
+        init_session(tmp_path / "c", InitInputs(mocap=(no_units,), cameras=inp.cameras, meshes=inp.meshes,
+                                                square_mm=25.0))
+    # Images without any time source: ask for the frame rate; with it, index / rate.
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(bare / f"x{k}.png"), _scene(32, 24, k))
+    with pytest.raises(InputError, match="no image times.*--fps NAME=RATE"):
+        folder_times(bare, sorted(bare.glob("*.png")), None)
+    assert folder_times(bare, sorted(bare.glob("*.png")), 20.0).t_s == (0.0, 0.05, 0.1)
+
+
+def test_one_time_per_line_and_exif_times(tmp_path):
+    from PIL import Image
+
+    d = tmp_path / "c"
+    d.mkdir()
+    for k in range(3):
+        im = Image.fromarray(_scene(32, 24, k))
+        exif = Image.Exif()
+        exif.get_ifd(0x8769).update({0x9003: f"2024:01:02 03:04:0{5 + k}", 0x9291: f"{k}25"})
+        im.save(d / f"p{k}.jpg", exif=exif)
+    got = folder_times(d, sorted(d.glob("*.jpg")), None)
+    assert got.source == "EXIF DateTimeOriginal + SubSecTimeOriginal"
+    np.testing.assert_allclose(np.diff(got.t_s), [1.1, 1.1])
+    (d / "times.txt").write_text("0.5\n0.75\n1.0\n")
+    got = folder_times(d, sorted(d.glob("*.jpg")), None)
+    assert got.t_s == (0.5, 0.75, 1.0) and "one time per line" in got.source
+
+
+def test_model_names():
+    assert model_key("Pallet_2") == model_key("pallet-02") == model_key("PALLET 3") == "pallet"
+    assert model_key("KLT1") == "klt" and model_key("box") == "box"
