@@ -171,3 +171,11 @@ def read_camera_image(path: str | Path, bayer: str | None = None) -> np.ndarray:
     if bayer:
         img = demosaic(img if img.ndim == 2 else img[:, :, 0] if img.shape[2] == 1 else img, bayer, path)
     return to_bgr8(img, path)
+
+
+def camera_image_problem(path: str | Path, bayer: str | None = None) -> tuple[np.ndarray | None, str | None]:
+    """(BGR uint8 image, None) as :func:`read_camera_image` reads it, else (None, the problem)."""
+    try:
+        return read_camera_image(path, bayer), None
+    except ImageError as exc:
+        return None, exc.message

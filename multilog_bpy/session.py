@@ -21,6 +21,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MOCAP_FORMATS = ("auto", "motive", "vicon", "tum")
 UP_AXES = ("auto", "y", "z")
 LENGTH_UNITS = ("auto", "mm", "cm", "m")
+BAYER_NAMES = ("RGGB", "BGGR", "GRBG", "GBRG")  # imageio.BAYER_PATTERNS (issue 16)
 
 
 @dataclass(frozen=True)
@@ -80,11 +81,14 @@ class CameraSpec:
         name: camera name (folder ``cameras/<name>/``).
         intrinsics: optional path of an intrinsics JSON (``multilog intrinsics --json`` output).
         clock_offset_s: initial clock offset, ``t_mocap_s = t_cam_s + clock_offset_s``.
+        bayer: raw Bayer pattern of its frames (``imageio.BAYER_PATTERNS``: RGGB, BGGR, GRBG, GBRG), None for
+            colour or mono frames (issue 16).
     """
 
     name: str
     intrinsics: Path | None = None
     clock_offset_s: float = 0.0
+    bayer: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,7 +181,7 @@ SESSION_KEYS = {
     "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
               "marker_bodies"),  # issue 16
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
-    "cameras": ("name", "intrinsics", "clock_offset_s"),
+    "cameras": ("name", "intrinsics", "clock_offset_s", "bayer"),  # bayer: issue 16
     "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
 }
 """The keys ``session.toml`` knows, per table (``cameras`` and ``objects``: per entry). Any other key is an
@@ -274,9 +278,13 @@ def load_session(root: str | Path) -> Session:
             raise _err(toml_path, f"{where}: expected a table")
         _check_keys(c, "cameras", toml_path, f"[[cameras]] {where}")
         intr = _get(c, "intrinsics", str, toml_path, where, None)
+        bayer = _get(c, "bayer", str, toml_path, where, None)
+        if bayer is not None and bayer.upper() not in BAYER_NAMES:
+            raise _err(toml_path, f"{where}.bayer: {bayer!r} is not one of {', '.join(BAYER_NAMES)}")
         cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
                                intrinsics=None if intr is None else root / intr,
-                               clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0)))
+                               clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0),
+                               bayer=bayer and bayer.upper()))
     objs = []
     for i, o in enumerate(_get(data, "objects", list, toml_path, "session", [])):
         where = f"objects[{i}]"

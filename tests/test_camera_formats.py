@@ -131,3 +131,25 @@ def test_session_frame_refs_read_video_frames_in_place(tmp_path):
     assert read_image(f"{path}#000004", cv2.IMREAD_GRAYSCALE).shape == (48, 64)
     img, why = image_problem(f"{path}#000009")
     assert img is None and why == "the video has 6 frames, frame 9 asked for"
+
+
+def test_session_bayer_pattern_per_camera(tmp_path):
+    from sessionkit import write_minimal_session
+
+    from multilog_bpy.errors import MultilogError
+    from multilog_bpy.imageio import camera_image_problem
+    from multilog_bpy.session import load_session
+
+    root = write_minimal_session(tmp_path / "s")
+    toml = (root / "session.toml").read_text()
+    (root / "session.toml").write_text(toml.replace('name = "cam0"\n', 'name = "cam0"\nbayer = "rggb"\n'))
+    assert load_session(root).camera("cam0").bayer == "RGGB"
+    img = np.empty((16, 16, 3), np.uint8)
+    img[:] = BGR
+    raw = root / "cameras" / "cam0" / "frames" / "000000.png"
+    cv2.imwrite(str(raw), _mosaic(img, "RGGB"))
+    out, why = camera_image_problem(raw, load_session(root).camera("cam0").bayer)
+    assert why is None and tuple(out[6, 6]) == BGR
+    (root / "session.toml").write_text(toml.replace('name = "cam0"\n', 'name = "cam0"\nbayer = "RGB"\n'))
+    with pytest.raises(MultilogError, match="cameras\\[0\\].bayer: 'RGB' is not one of RGGB, BGGR, GRBG, GBRG"):
+        load_session(root)

@@ -25,6 +25,8 @@ def register(sub) -> None:
     i.add_argument("--up-axis", default="auto", choices=("auto", "y", "z"), help="the export's up axis")
     i.add_argument("--fps", nargs="+", default=[], metavar="NAME=RATE",
                    help="frame rate of a camera whose images carry no times (last resort)")
+    i.add_argument("--bayer", nargs="+", default=[], metavar="NAME=PATTERN",
+                   help="a camera whose frames are raw Bayer mosaics: RGGB, BGGR, GRBG or GBRG")
     i.add_argument("--copy", action="store_true", help="copy the files instead of linking them")
     i.set_defaults(func=run_init)
 
@@ -69,7 +71,8 @@ def run_init(args) -> int:
     except ValueError:
         raise InputError("--fps NAME=RATE and --board-size COLSxROWS take numbers") from None
     opts = dict(board_body=args.board_body, square_mm=args.square_mm, board_size=size, units=args.mocap_units,
-                up_axis=args.up_axis, fps=fps, copy=args.copy)
+                up_axis=args.up_axis, fps=fps, copy=args.copy,
+                bayer={k: v.upper() for k, v in _pairs(args.bayer, "--bayer").items()})
     if args.from_dir:
         inp = find_inputs(args.from_dir, **opts)
     else:

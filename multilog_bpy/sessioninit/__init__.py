@@ -41,7 +41,8 @@ class InitReport:
 class InitInputs:
     """What ``session init`` reads. ``cameras``: name -> image folder or video file (a folder may hold
     ``board/`` and ``frames/`` (+ ``intrinsics/``) subfolders, else the images showing the board are the
-    board photos); ``fps``: name -> frame rate, the last-resort time source."""
+    board photos); ``fps``: name -> frame rate, the last-resort time source; ``bayer``: name -> the raw
+    Bayer pattern of its frames."""
 
     mocap: tuple[Path, ...]
     cameras: dict[str, Path]
@@ -52,6 +53,7 @@ class InitInputs:
     units: str = "auto"
     up_axis: str = "auto"
     fps: dict[str, float] = field(default_factory=dict)
+    bayer: dict[str, str] = field(default_factory=dict)
     copy: bool = False
 
 
@@ -106,7 +108,8 @@ def init_session(out: str | Path, inp: InitInputs) -> InitReport:
     cam_toml = []
     for name, (items, times) in cams.items():
         _write_camera(out, name, items, times, size, inp, rep)
-        cam_toml.append(f'[[cameras]]\nname = "{name}"\n')
+        bayer = f'bayer = "{inp.bayer[name]}"\n' if name in inp.bayer else ""
+        cam_toml.append(f'[[cameras]]\nname = "{name}"\n{bayer}')
     toml = [f'format = "multilog-session/1"\nname = "{out.name}"\n', "[mocap]",
             "files = [" + ", ".join(f'"{r}"' for r in mocap_rel) + "]", *mocap_toml, "",
             "[board]", f'body = "{board_body}"', f"cols = {size[0]}", f"rows = {size[1]}",
@@ -269,7 +272,7 @@ def _write_camera(out: Path, name: str, items, times, size, inp: InitInputs, rep
     placed: set[Path] = set()
     for (kind, src, sname), t in zip(items, times, strict=True):
         if kind == "":  # one mixed folder: the images showing the board are the board photos
-            kind = "board" if shows_board(src, size) else "frames"
+            kind = "board" if shows_board(src, size, inp.bayer.get(name)) else "frames"
         n_board += kind == "board"
         if "#" in sname:  # a video frame: the video is placed once, frames are refs into it
             video = src

@@ -13,7 +13,7 @@ import numpy as np
 
 from ...camera import Camera
 from ...errors import MultilogError
-from ...imageio import image_problem
+from ...imageio import camera_image_problem
 from .. import bop, coco
 from ..gt_info import gt_info_entry, inclusive_bbox_from_mask
 from ..types import ImageRender, InstanceRender, MaskCrop
@@ -109,7 +109,8 @@ def warp_instance(inst: InstanceRender, cm: CameraModel) -> InstanceRender:
 def _read_source(task: ImageTask):
     """``(source image, None)`` or ``(None, reason to drop the image)``."""
     cm, r = task.camera, task.job.record
-    src, why = image_problem(task.inp.session.root / r.path)  # verified reader (truncated JPEG/PNG)
+    src, why = camera_image_problem(task.inp.session.root / r.path,  # verified reader (truncated JPEG/PNG);
+                                    task.inp.session.camera(r.camera).bayer)  # 16-bit/mono/Bayer: issue 16
     if src is None:
         return None, f"image file unreadable: {why}"
     if (src.shape[1], src.shape[0]) != cm.raw.size:
