@@ -7,9 +7,8 @@ tests make their videos with the decoder library's own encoder), and ``CAP_PROP_
 index times a nominal rate, not the stream's presentation time stamps. PyAV gives each frame's ``pts`` in
 the stream's time base and encodes H.264 (libx264), H.265 (libx265) and MJPEG. See docs/video.md.
 
-Frame times are presentation times in seconds from the stream's start (first frame's pts subtracted only
-where the stream says it starts there: ``t = (pts - stream.start_time) * time_base``), on the camera's clock;
-``session.toml`` offsets them like any image time. Errors are :class:`~multilog_bpy.imageio.ImageError`
+Frame times are the presentation times in seconds, ``t = pts * time_base`` (a first frame at 2.9 ms stays
+at 2.9 ms), on the camera's clock; ``session.toml`` offsets them like any image time. Errors are :class:`~multilog_bpy.imageio.ImageError`
 naming the file.
 """
 
@@ -44,8 +43,7 @@ def _open(path: Path):
 
 
 def _time_s(frame_or_packet, stream) -> float:
-    start = stream.start_time or 0
-    return float((frame_or_packet.pts - start) * stream.time_base)
+    return float(frame_or_packet.pts * stream.time_base)
 
 
 def video_times(path: str | Path) -> np.ndarray:

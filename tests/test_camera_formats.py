@@ -96,7 +96,9 @@ def _frames(n: int, w: int = 64, h: int = 48) -> list[np.ndarray]:
 
 @pytest.mark.parametrize(("suffix", "codec"), [(".mp4", "libx264"), (".mkv", "libx265"), (".avi", "mjpeg")])
 def test_video_frames_with_presentation_times(tmp_path, suffix, codec):
-    times = [0.0, 0.04, 0.1, 0.133, 0.2, 0.25]  # irregular: times come from the pts, not a nominal rate
+    times = [0.003, 0.04, 0.1, 0.133, 0.2, 0.25]  # irregular, not from 0: the pts, not a nominal rate
+    if suffix == ".avi":
+        times[0] = 0.0  # AVI stores frame slots from 0: no start offset (docs/video.md)
     path = write_video(tmp_path / f"cam{suffix}", _frames(6), times, codec=codec)
     np.testing.assert_allclose(video_times(path), times, atol=1e-3)
     got = list(iter_video_frames(path))

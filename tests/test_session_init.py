@@ -180,3 +180,40 @@ def test_one_time_per_line_and_exif_times(tmp_path):
 def test_model_names():
     assert model_key("Pallet_2") == model_key("pallet-02") == model_key("PALLET 3") == "pallet"
     assert model_key("KLT1") == "klt" and model_key("box") == "box"
+
+
+@pytest.mark.bpy  # the tiny_session fixture renders with Cycles (shared with the other tests)
+@pytest.mark.slow
+def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
+    """The studio's session as a raw export (video + JPEGs with times in the names, Motive CSV, one model in
+    metres) -> session init: the same board, objects, meshes, images and times as the curated session."""
+    from multilog_bpy.synth.raw_export import raw_export
+
+    shifts = raw_export(tiny_session, tmp_path / "raw", video_cameras=("cam01",))
+    assert not (tmp_path / "raw" / "session.toml").exists()
+    out = tmp_path / "init"
+    assert main(["-q", "session", "init", str(out), "--from", str(tmp_path / "raw"), "--square-mm", "120"]) == 0
+    cur, got = load_session(tiny_session), load_session(out)
+    assert got.board.body == cur.board.body
+    assert {got.board.cols, got.board.rows} == {cur.board.cols, cur.board.rows}  # orientation: a check line
+    assert got.board.square_mm == cur.board.square_mm
+    # Objects: same names, same model grouping, same meshes in mm.
+    assert {o.name for o in got.objects} == {o.name for o in cur.objects}
+    cur_by, got_by = {o.name: o for o in cur.objects}, {o.name: o for o in got.objects}
+    for a in cur.objects:
+        for b in cur.objects:
+            assert (a.obj_id == b.obj_id) == (got_by[a.name].obj_id == got_by[b.name].obj_id)
+        lo0, hi0 = read_ply(a.mesh).bounds_mm
+        lo1, hi1 = read_ply(got_by[a.name].mesh).bounds_mm
+        np.testing.assert_allclose([lo1, hi1], [lo0, hi0], rtol=1e-6, atol=1e-3)
+    # Images: same count per kind, times shifted by the export's constant, pixels within JPEG/H.264 loss.
+    for cam in cur.cameras:
+        a, b = cur.images(cam.name), got.images(cam.name)
+        assert [r.kind for r in a] == [r.kind for r in b]
+        tol = 1e-3 if cam.name == "cam01" else 2e-6  # ms presentation times; µs in the file names
+        np.testing.assert_allclose([r.t_cam_s for r in b], [r.t_cam_s + shifts[cam.name] for r in a], atol=tol)
+        for ra, rb in zip(a, b, strict=True):
+            ia = read_image(cur.root / ra.path, cv2.IMREAD_COLOR).astype(np.int16)
+            ib = read_image(got.root / rb.path, cv2.IMREAD_COLOR).astype(np.int16)
+            assert ia.shape == ib.shape and float(np.abs(ia - ib).mean()) < 3.0, (cam.name, ra.path)
+    assert any("#" in r.path for r in got.images("cam01", "frames"))  # frames stay in the video

@@ -215,6 +215,8 @@ def _board_size(inp: InitInputs, cams: dict, rep: InitReport) -> tuple[int, int]
         raise InputError("no checkerboard of a common size found in the board photos; give --board-size "
                          "COLSxROWS (inner corners)", photos[0].parent if photos else inp.meshes)
     rep.decided.append(f"board pattern: {size[0]}x{size[1]} inner corners (found in {n} of the photos tried)")
+    rep.check.append(f"the board's columns ({size[0]} inner corners) run along its marker frame's x: else swap "
+                     "board.cols and board.rows")
     return size
 
 

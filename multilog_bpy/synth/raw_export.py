@@ -1,0 +1,91 @@
+"""A synthetic session written as a "raw export" (issue 16): what acquisition software leaves, for
+``multilog session init`` to turn back into a session.
+
+From a session folder (a studio's output) it writes, with no ``session.toml`` and no ``timestamps.csv``
+of ours:
+
+- ``mocap/``: the session's mocap export(s) as they are (Motive CSV);
+- ``meshes/<model>.ply``: one mesh per model, named like its bodies (``pallet_1`` -> ``pallet.ply``), the
+  first model (lowest obj_id) in metres as CAD tools write, the others in mm;
+- ``cameras/<name>/``: for a video camera, ``frames/<name>.mp4`` (H.264, presentation times on the camera
+  clock less ``t0``, the camera's first frame time rounded down to the second) with its ``board/`` and
+  ``intrinsics/`` photos as JPEGs listed with the same clock in ``board/times.csv`` (``filename,time``);
+  for the others, every image as a JPEG named with its epoch time (``<name>_<EPOCH + t_cam_s>.jpg``).
+
+:func:`raw_export` returns, per camera, the constant by which the export's times differ from the
+session's (``t_export = t_cam_s + shift``), what a test compares against.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+from pathlib import Path
+
+import cv2
+
+from ..fileio import atomic_write_text
+from ..imageio import read_camera_image
+from ..mesh import read_ply, write_ply
+from ..session import load_session
+from ..sessioninit.naming import model_key
+from ..videoio import write_video
+
+EPOCH_S = 1_700_000_000.0
+JPEG_QUALITY = 95
+
+
+def raw_export(session_dir: str | Path, out_dir: str | Path, *, video_cameras: tuple[str, ...] = ()) -> dict:
+    """Write ``session_dir`` as a raw export into ``out_dir`` (new); see the module doc. Returns
+    ``{camera: shift_s}``."""
+    s = load_session(session_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=False)
+    (out / "mocap").mkdir()
+    for f in s.mocap.files:
+        shutil.copy2(f, out / "mocap" / f.name)
+    _meshes(s, out / "meshes")
+    shifts = {}
+    for cam in s.cameras:
+        recs = s.images(cam.name)
+        cdir = out / "cameras" / cam.name
+        if cam.name in video_cameras:
+            frames = [r for r in recs if r.kind == "frames"]
+            t0 = math.floor(min(r.t_cam_s for r in frames))
+            write_video(cdir / "frames" / f"{cam.name}.mp4", [read_camera_image(s.root / r.path) for r in frames],
+                        [r.t_cam_s - t0 for r in frames])
+            for kind in ("board", "intrinsics"):
+                rows = ["filename,time"]
+                for k, r in enumerate(x for x in recs if x.kind == kind):
+                    name = f"{kind}_{k:04d}.jpg"
+                    _jpeg(s.root / r.path, cdir / kind / name)
+                    rows.append(f"{name},{r.t_cam_s - t0:.6f}")
+                if len(rows) > 1:
+                    atomic_write_text(cdir / kind / "times.csv", "\n".join(rows) + "\n")
+            shifts[cam.name] = -float(t0)
+        else:
+            for r in recs:
+                _jpeg(s.root / r.path, cdir / r.kind / f"{cam.name}_{EPOCH_S + r.t_cam_s:.6f}.jpg")
+            shifts[cam.name] = EPOCH_S
+    return shifts
+
+
+def _jpeg(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".jpg", read_camera_image(src), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    assert ok
+    dst.write_bytes(buf.tobytes())
+
+
+def _meshes(s, folder: Path) -> None:
+    folder.mkdir()
+    done: set[Path] = set()
+    for o in sorted(s.objects, key=lambda o: o.obj_id):
+        if o.mesh in done:
+            continue
+        mesh = read_ply(o.mesh)
+        if not done:  # the first model in metres
+            mesh = dataclasses.replace(mesh, vertices_mm=mesh.vertices_mm / 1000.0)
+        done.add(o.mesh)
+        write_ply(folder / f"{model_key(o.body)}.ply", mesh)
