@@ -221,6 +221,14 @@ def _marker_bodies(m: dict, path: Path) -> tuple[tuple[str, tuple[str, ...]], ..
     return tuple(out)
 
 
+def _bayer(c: dict, path: Path, where: str) -> str | None:
+    """A camera's ``bayer`` pattern (issue 16), upper case, checked against BAYER_NAMES."""
+    bayer = _get(c, "bayer", str, path, where, None)
+    if bayer is not None and bayer.upper() not in BAYER_NAMES:
+        raise _err(path, f"{where}.bayer: {bayer!r} is not one of {', '.join(BAYER_NAMES)}")
+    return bayer and bayer.upper()
+
+
 def load_session(root: str | Path) -> Session:
     """Load ``root/session.toml`` (or a path to the toml itself). Raises InputError naming the file."""
     root = Path(root)
@@ -278,13 +286,10 @@ def load_session(root: str | Path) -> Session:
             raise _err(toml_path, f"{where}: expected a table")
         _check_keys(c, "cameras", toml_path, f"[[cameras]] {where}")
         intr = _get(c, "intrinsics", str, toml_path, where, None)
-        bayer = _get(c, "bayer", str, toml_path, where, None)
-        if bayer is not None and bayer.upper() not in BAYER_NAMES:
-            raise _err(toml_path, f"{where}.bayer: {bayer!r} is not one of {', '.join(BAYER_NAMES)}")
         cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
                                intrinsics=None if intr is None else root / intr,
                                clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0),
-                               bayer=bayer and bayer.upper()))
+                               bayer=_bayer(c, toml_path, where)))
     objs = []
     for i, o in enumerate(_get(data, "objects", list, toml_path, "session", [])):
         where = f"objects[{i}]"

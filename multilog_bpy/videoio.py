@@ -8,8 +8,8 @@ index times a nominal rate, not the stream's presentation time stamps. PyAV give
 the stream's time base and encodes H.264 (libx264), H.265 (libx265) and MJPEG. See docs/video.md.
 
 Frame times are the presentation times in seconds, ``t = pts * time_base`` (a first frame at 2.9 ms stays
-at 2.9 ms), on the camera's clock; ``session.toml`` offsets them like any image time. Errors are :class:`~multilog_bpy.imageio.ImageError`
-naming the file.
+at 2.9 ms; AVI stores frame slots from 0), on the camera's clock; ``session.toml`` offsets them like any
+image time. Errors are :class:`~multilog_bpy.imageio.ImageError` naming the file.
 """
 
 from __future__ import annotations

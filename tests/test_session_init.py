@@ -199,7 +199,7 @@ def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
     assert got.board.square_mm == cur.board.square_mm
     # Objects: same names, same model grouping, same meshes in mm.
     assert {o.name for o in got.objects} == {o.name for o in cur.objects}
-    cur_by, got_by = {o.name: o for o in cur.objects}, {o.name: o for o in got.objects}
+    got_by = {o.name: o for o in got.objects}
     for a in cur.objects:
         for b in cur.objects:
             assert (a.obj_id == b.obj_id) == (got_by[a.name].obj_id == got_by[b.name].obj_id)
