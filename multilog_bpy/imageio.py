@@ -111,6 +111,12 @@ def frame_ref(path: str | Path) -> tuple[Path, int] | None:
     return path.with_name(stem), int(index)
 
 
+def image_exists(path: str | Path) -> bool:
+    """Whether the image file is there (for a video frame ref ``rec.mp4#N``: the video)."""
+    ref = frame_ref(path)
+    return (ref[0] if ref else Path(path)).is_file()
+
+
 def image_problem(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> tuple[np.ndarray | None, str | None]:
     """(image, None) when ``path`` reads, else (None, the ImageError's message without the path)."""
     try:

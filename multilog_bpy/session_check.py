@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import MultilogError
-from .imageio import frame_ref, image_problem
+from .imageio import image_exists, image_problem
 from .mesh import read_ply
 from .session import IMAGE_SUFFIXES, CameraSpec, ImageRecord, Session, load_session, read_timestamps
 
@@ -120,8 +120,7 @@ def _check_images(session: Session, cdir: Path, records: list[ImageRecord],
     for r in records:
         p = session.root / r.path
         kind = "frame" if r.kind == "frames" else ""
-        ref = frame_ref(p)  # issue 16: a frame of a video file (video.mp4#N)
-        if not (ref[0] if ref else p).is_file():
+        if not image_exists(p):  # issue 16: a frame of a video file (video.mp4#N) exists with its video
             problems.append(Problem(f"{r.path}: image listed in timestamps.csv not found", kind=kind))
             continue
         img, why = image_problem(p)

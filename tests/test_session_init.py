@@ -217,3 +217,52 @@ def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
             ib = read_image(got.root / rb.path, cv2.IMREAD_COLOR).astype(np.int16)
             assert ia.shape == ib.shape and float(np.abs(ia - ib).mean()) < 3.0, (cam.name, ra.path)
     assert any("#" in r.path for r in got.images("cam01", "frames"))  # frames stay in the video
+
+
+def test_raw_export_to_dataset_equals_the_curated_sessions(tmp_path):
+    """raw export (H.264 video, JPEGs with epoch names, Motive CSV, a model in metres) -> session init ->
+    annotate (numpy renderer, the scenario's calibration with each camera's clock shift) gives the curated
+    session's dataset: same poses, same masks, RGB within the JPEG/H.264 loss. (calibrate is not run here:
+    the scenario has no board photos; its calibration is the truth.)"""
+    import dataclasses
+    import json
+
+    from test_dataset_kit import make_scenario
+
+    from multilog_bpy.calibration import Calibration
+    from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
+    from multilog_bpy.dataset.raster import RasterBackend
+    from multilog_bpy.dataset.types import RenderObject
+    from multilog_bpy.synth.raw_export import raw_export
+
+    scen = make_scenario(tmp_path / "curated", marker_offset=False, n_frames=3)
+    shifts = raw_export(scen.root, tmp_path / "raw", video_cameras=("cam_a",))
+    out = tmp_path / "init"
+    # (not the CLI: its closing `session check` says what it says of the curated session, "no board images")
+    init_session(out, find_inputs(tmp_path / "raw", square_mm=100.0, board_size=(9, 6), board_body="Board"))
+    got = load_session(out)
+    cal = Calibration(cameras={n: dataclasses.replace(c, clock_offset_s=c.clock_offset_s - shifts[n])
+                               for n, c in scen.calibration.cameras.items()})
+    opts = AnnotateOptions(progress=False)
+    annotate([SessionInput(scen.session, scen.calibration)], tmp_path / "ds0", scen.backend(), opts)
+    backend = RasterBackend([RenderObject(o.name, o.obj_id, read_ply(o.mesh)) for o in got.objects])
+    annotate([SessionInput(got, cal)], tmp_path / "ds1", backend, opts)
+    n = 0
+    for sd0 in sorted((tmp_path / "ds0" / "train").iterdir()):
+        sd1 = tmp_path / "ds1" / "train" / sd0.name
+        gt0, gt1 = (json.loads((d / "scene_gt.json").read_text()) for d in (sd0, sd1))
+        assert gt0.keys() == gt1.keys()
+        for k in gt0:
+            assert len(gt0[k]) == len(gt1[k])
+            for a, b in zip(gt0[k], gt1[k], strict=True):
+                np.testing.assert_allclose(b["cam_R_m2c"], a["cam_R_m2c"], atol=1e-6)
+                np.testing.assert_allclose(b["cam_t_m2c"], a["cam_t_m2c"], atol=1e-3)
+                n += 1
+        for m0 in sorted(sd0.glob("mask*/*.png")):
+            m1 = sd1 / m0.parent.name / m0.name
+            assert np.array_equal(read_image(m0), read_image(m1)), m0
+        for r0 in sorted(sd0.glob("rgb*/*")):
+            r1 = next((sd1 / r0.parent.name).glob(r0.stem + ".*"))
+            diff = np.abs(read_image(r0, cv2.IMREAD_COLOR).astype(int) - read_image(r1, cv2.IMREAD_COLOR))
+            assert float(diff.mean()) < 3.0, r0
+    assert n > 10

@@ -12,6 +12,7 @@ import numpy as np
 
 from ...camera import Camera
 from ...errors import InputError
+from ...imageio import image_exists
 from ...mesh import Mesh, read_ply
 from ...session import ImageRecord, Session
 from ...transforms import transform_points
@@ -230,7 +231,7 @@ def plan_session(s_idx: int, inp: SessionInput, first_scene: int, options: Annot
             sid, im_id = ids[(c, k)]
             job = ImageJob(scene_id=sid, im_id=im_id, session_idx=s_idx, record=r, t_mocap_s=float(t_mocap[c][k]),
                            sensor=c if options.layout == "multisensor" else None)
-            if not (session.root / r.path).is_file():
+            if not image_exists(session.root / r.path):  # a video frame ref: its video (issue 16)
                 job.image_drop = "image file missing"
             _pose_job(job, inp, models[c], samples, k, meshes)
             jobs.append(job)
