@@ -266,3 +266,28 @@ def test_raw_export_to_dataset_equals_the_curated_sessions(tmp_path):
             diff = np.abs(read_image(r0, cv2.IMREAD_COLOR).astype(int) - read_image(r1, cv2.IMREAD_COLOR))
             assert float(diff.mean()) < 3.0, r0
     assert n > 10
+
+
+def test_init_on_the_real_exports_says_what_it_needs(raw, shared_data, tmp_path):
+    """The real files of ../shared/data as a session's mocap: each refused with the flag or key it needs."""
+    base = find_inputs(raw, square_mm=25.0)
+
+    def init(mocap, **kw):
+        inp = InitInputs(mocap=(mocap,), cameras=base.cameras, meshes=base.meshes, square_mm=25.0,
+                         board_size=(9, 6), **kw)
+        return init_session(tmp_path / f"s{len(list(tmp_path.iterdir()))}", inp)
+
+    motive122 = shared_data / "motive-1.22-real" / "optitrack.csv"
+    with pytest.raises(InputError, match="optitrack.csv: the export does not state its length units: give them "
+                                         "with --mocap-units"):
+        init(motive122)
+    with pytest.raises(InputError, match="which body is the board\\? none by name \\(bodies: RigidBody 01, "
+                                         "RigidBody 02\\); give --board-body NAME"):
+        init(motive122, units="mm")
+    rep = init(motive122, units="mm", board_body="RigidBody 01")
+    assert "bodies without a mesh (not annotated): RigidBody 02" in rep.check
+    for f in (shared_data / "vicon-nexus-trajectories" / "markers.csv",
+              shared_data / "motive-1.23-markers-only" / "test_markers_enabled.csv",
+              shared_data / "motive-1.23-markers-only" / "test_default.csv"):
+        with pytest.raises(InputError, match=f"{f.name}: no rigid body in the export \\(markers only"):
+            init(f)

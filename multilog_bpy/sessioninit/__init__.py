@@ -93,11 +93,11 @@ def init_session(out: str | Path, inp: InitInputs) -> InitReport:
     rep = InitReport(out)
     trajs, mocap_toml = _mocap(inp, rep)
     board_body = _board_body(inp, trajs, rep)
+    square = _square(inp, rep)
     cams = {}
     for name, src in inp.cameras.items():
         cams[name] = _camera_images(name, Path(src), inp, rep)
     size = _board_size(inp, cams, rep)
-    square = _square(inp, rep)
     out.mkdir(parents=True, exist_ok=True)
     objects = _objects(out, inp, list(trajs), board_body, rep)
     mocap_rel = []

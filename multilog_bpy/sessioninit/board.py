@@ -15,16 +15,16 @@ COMMON_SIZES = ((9, 6), (8, 6), (7, 5), (10, 7), (11, 8), (9, 7), (8, 5), (7, 6)
 """Inner-corner counts (cols, rows) tried, most common first (OpenCV finds a board turned by 90 degrees as
 well: which way the columns run is a ``check:`` line of ``session init``)."""
 
-def shows_board(path: Path, size: tuple[int, int], bayer: str | None = None) -> bool:
+def shows_board(path: Path, size: tuple[int, int], bayer: str | None = None, detector: str = "auto") -> bool:
     """Whether the board of ``size`` inner corners is found in the image, by calibrate's own detector
-    (``calib.board.detect_corners``: classic, then the SB detector; regular grid)."""
+    (``calib.board.detect_corners``; ``auto``: classic, then the slower SB detector; regular grid)."""
     from ..calib.board import detect_corners
 
     try:
         gray = cv2.cvtColor(read_camera_image(path, bayer), cv2.COLOR_BGR2GRAY)
     except ImageError:
         return False
-    return detect_corners(gray, size[0], size[1]) is not None
+    return detect_corners(gray, size[0], size[1], detector=detector) is not None
 
 
 def find_pattern(photos: list[Path], n_try: int = 4, bayer: str | None = None) -> tuple[tuple[int, int], int]:
@@ -34,6 +34,10 @@ def find_pattern(photos: list[Path], n_try: int = 4, bayer: str | None = None) -
     if not photos:
         return (0, 0), 0
     pick = [photos[int(i)] for i in np.unique(np.linspace(0, len(photos) - 1, min(n_try, len(photos))).round())]
-    scores = [(sum(shows_board(p, size, bayer) for p in pick), size[0] * size[1], size) for size in COMMON_SIZES]
-    n, _, size = max(scores, key=lambda x: (x[0], x[1]))
+    for detector in ("classic", "auto"):  # the fast detector first; SB only where it misses some photos
+        scores = [(sum(shows_board(p, size, bayer, detector) for p in pick), size[0] * size[1], size)
+                  for size in COMMON_SIZES]
+        n, _, size = max(scores, key=lambda x: (x[0], x[1]))
+        if n == len(pick):
+            break
     return (size, n) if n else ((0, 0), 0)
