@@ -291,3 +291,14 @@ def test_init_on_the_real_exports_says_what_it_needs(raw, shared_data, tmp_path)
               shared_data / "motive-1.23-markers-only" / "test_default.csv"):
         with pytest.raises(InputError, match=f"{f.name}: no rigid body in the export \\(markers only"):
             init(f)
+
+
+def test_cli_errors_are_one_line(raw, tmp_path, capsys):
+    assert main(["session", "init", str(tmp_path / "a"), "--mocap", str(raw / "mocap" / "take.csv")]) == 2
+    assert capsys.readouterr().err.strip() == "multilog: error: give --from DIR, or --mocap, --camera and --meshes"
+    assert main(["session", "init", str(tmp_path / "b"), "--from", str(raw), "--square-mm", "25",
+                 "--fps", "cam0"]) == 2
+    assert "--fps: expected NAME=VALUE, got 'cam0'" in capsys.readouterr().err
+    assert main(["session", "init", str(tmp_path / "c"), "--from", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("multilog: error: ") and "not a folder" in err and "Traceback" not in err
