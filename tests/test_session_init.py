@@ -302,3 +302,12 @@ def test_cli_errors_are_one_line(raw, tmp_path, capsys):
     assert main(["session", "init", str(tmp_path / "c"), "--from", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("multilog: error: ") and "not a folder" in err and "Traceback" not in err
+
+
+def test_board_pattern_found_on_real_photos(shared_data):
+    """OpenCV's real left*.jpg photos (9x6 inner corners, README of ../shared/data/opencv-left)."""
+    from multilog_bpy.sessioninit.board import find_pattern
+
+    photos = sorted((shared_data / "opencv-left").glob("left*.jpg"))
+    size, n = find_pattern(photos)
+    assert size == (9, 6) and n == 4

@@ -28,16 +28,24 @@ def shows_board(path: Path, size: tuple[int, int], bayer: str | None = None, det
 
 
 def find_pattern(photos: list[Path], n_try: int = 4, bayer: str | None = None) -> tuple[tuple[int, int], int]:
-    """``((cols, rows), photos it was found in)``: of the common sizes, the one found in most of up to
-    ``n_try`` photos (spread over the list), the larger on a tie (a detector may find part of a board, never
-    more than it). ``((0, 0), 0)`` when none is found."""
+    """``((cols, rows), photos it was found in)``: of the common sizes found in the first photo (of up to
+    ``n_try``, spread over the list) that shows any, the one found in most of the photos, the larger on a tie
+    (a detector may find part of a board, never more than it). ``((0, 0), 0)`` when none is found."""
     if not photos:
         return (0, 0), 0
     pick = [photos[int(i)] for i in np.unique(np.linspace(0, len(photos) - 1, min(n_try, len(photos))).round())]
+    n, size = 0, (0, 0)
     for detector in ("classic", "auto"):  # the fast detector first; SB only where it misses some photos
-        scores = [(sum(shows_board(p, size, bayer, detector) for p in pick), size[0] * size[1], size)
-                  for size in COMMON_SIZES]
-        n, _, size = max(scores, key=lambda x: (x[0], x[1]))
+        # Every size on the first photo showing any; then only the sizes found there on the others.
+        found = ((k, [sz for sz in COMMON_SIZES if shows_board(p, sz, bayer, detector)]) for k, p in enumerate(pick))
+        k, cands = next(((k, c) for k, c in found if c), (len(pick), []))
+        if not cands:
+            continue
+        scores = [(1 + sum(shows_board(p, sz, bayer, detector) for p in pick[k + 1:]), sz[0] * sz[1], sz)
+                  for sz in cands]
+        best = max(scores, key=lambda x: (x[0], x[1]))
+        if (best[0], best[1]) > (n, size[0] * size[1]):  # the SB pass may do worse than the classic one
+            n, size = best[0], best[2]
         if n == len(pick):
             break
     return (size, n) if n else ((0, 0), 0)
