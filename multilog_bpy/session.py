@@ -21,6 +21,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 MOCAP_FORMATS = ("auto", "motive", "vicon", "tum")
 UP_AXES = ("auto", "y", "z")
 LENGTH_UNITS = ("auto", "mm", "cm", "m")
+BAYER_NAMES = ("RGGB", "BGGR", "GRBG", "GBRG")  # imageio.BAYER_PATTERNS (issue 16)
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,8 @@ class MocapSource:
         units: 'mm', 'cm', 'm' or 'auto' (take it from the file; an error where the file does not say).
         max_gap_s: longest gap between two valid samples that may be interpolated across.
         tum_bodies: for TUM files, the body name of each file (defaults to the file stem).
+        marker_bodies: body name -> the names of >= 3 markers it is fitted from (``mocap.markers``; issue
+            16: exports without rigid-body columns).
     """
 
     files: tuple[Path, ...]
@@ -42,6 +45,7 @@ class MocapSource:
     units: str = "auto"
     max_gap_s: float = 0.05
     tum_bodies: tuple[str, ...] = ()
+    marker_bodies: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,11 +81,14 @@ class CameraSpec:
         name: camera name (folder ``cameras/<name>/``).
         intrinsics: optional path of an intrinsics JSON (``multilog intrinsics --json`` output).
         clock_offset_s: initial clock offset, ``t_mocap_s = t_cam_s + clock_offset_s``.
+        bayer: raw Bayer pattern of its frames (``imageio.BAYER_PATTERNS``: RGGB, BGGR, GRBG, GBRG), None for
+            colour or mono frames (issue 16).
     """
 
     name: str
     intrinsics: Path | None = None
     clock_offset_s: float = 0.0
+    bayer: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,9 +178,10 @@ def _get(table: dict, key: str, typ, path: Path, where: str, default=...):
 
 SESSION_KEYS = {
     "session": ("format", "name", "mocap", "board", "cameras", "objects"),
-    "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies"),
+    "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
+              "marker_bodies"),  # issue 16
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
-    "cameras": ("name", "intrinsics", "clock_offset_s"),
+    "cameras": ("name", "intrinsics", "clock_offset_s", "bayer"),  # bayer: issue 16
     "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
 }
 """The keys ``session.toml`` knows, per table (``cameras`` and ``objects``: per entry). Any other key is an
@@ -200,6 +208,25 @@ def _transform(table: dict, key: str, path: Path, where: str) -> np.ndarray:
         return T_from_list(table[key], what=f"{where}.{key}")
     except MultilogError as exc:
         raise _err(path, str(exc)) from None
+
+
+def _marker_bodies(m: dict, path: Path) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``mocap.marker_bodies = { body = ["marker", ...], ... }`` (issue 16), checked for shape."""
+    table = _get(m, "marker_bodies", dict, path, "mocap", {})
+    out = []
+    for body, names in table.items():
+        if not isinstance(names, list) or len(names) < 3 or not all(isinstance(x, str) for x in names):
+            raise _err(path, f"mocap.marker_bodies.{body}: expected a list of >= 3 marker names")
+        out.append((body, tuple(names)))
+    return tuple(out)
+
+
+def _bayer(c: dict, path: Path, where: str) -> str | None:
+    """A camera's ``bayer`` pattern (issue 16), upper case, checked against BAYER_NAMES."""
+    bayer = _get(c, "bayer", str, path, where, None)
+    if bayer is not None and bayer.upper() not in BAYER_NAMES:
+        raise _err(path, f"{where}.bayer: {bayer!r} is not one of {', '.join(BAYER_NAMES)}")
+    return bayer and bayer.upper()
 
 
 def _read_toml(toml_path: Path) -> dict:
@@ -233,7 +260,7 @@ def _mocap_source(m: dict, toml_path: Path, root: Path) -> MocapSource:
     tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
     return MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
                        max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
-                       tum_bodies=tum_bodies)
+                       tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path))
 
 
 def load_session(root: str | Path) -> Session:
@@ -270,7 +297,8 @@ def load_session(root: str | Path) -> Session:
         intr = _get(c, "intrinsics", str, toml_path, where, None)
         cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
                                intrinsics=None if intr is None else root / intr,
-                               clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0)))
+                               clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0),
+                               bayer=_bayer(c, toml_path, where)))
     objs = []
     for i, o in enumerate(_get(data, "objects", list, toml_path, "session", [])):
         where = f"objects[{i}]"
