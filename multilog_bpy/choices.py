@@ -45,6 +45,10 @@ RGB_FORMAT = Choices("rgb_format", (
 RENDERER = Choices("renderer", (
     ("blender", "Blender", "Cycles ID/Z passes"),
     ("numpy", "numpy", "the CPU rasteriser (no bpy)")), "blender")
+ENGINE = Choices("engine", (
+    ("local", "Local", "this machine: the render processes of --render-workers"),
+    ("ray", "Ray", "a Ray cluster (--ray-address; pip install 'multilog-bpy[ray]'); the same dataset bytes")),
+    "local")
 PIXEL_CONVENTION = Choices("pixel_convention", (
     ("opencv", "OpenCV", "masks and depth sample pixel i at x = i in cam_K (the true projection)"),
     ("toolkit", "bop_toolkit", "masks and depth sample pixel i at x = i + 0.5, as bop_toolkit's GL renderer "

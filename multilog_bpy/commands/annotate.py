@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..choices import DEPTH, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RENDERER, RGB_FORMAT
+from ..choices import DEPTH, ENGINE, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RENDERER, RGB_FORMAT
 
 
 def register(sub) -> None:
@@ -38,11 +38,27 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--progress-json", action="store_true",
                    help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the add-on reads)")
+    add_engine_arguments(p)
+    g = p.add_argument_group("ray engine (docs/scale-out.md)")
+    g.add_argument("--shard-size", type=int, default=64, help="images per shard (default 64)")
+    g.add_argument("--max-retries", type=int, default=3, help="retries of a shard whose worker dies (default 3)")
+    g.add_argument("--shards-per-process", type=int, default=20,
+                   help="a worker process (its bpy) is replaced after this many shards (default 20)")
+    g.add_argument("--cpus-per-shard", type=float, default=1.0,
+                   help="CPUs a shard takes on its node (Cycles threads; default 1)")
     p.set_defaults(func=run)
 
 
+def add_engine_arguments(p) -> None:
+    """``--engine`` and ``--ray-address`` (annotate, tune)."""
+    p.add_argument("--engine", choices=ENGINE.values, default=ENGINE.default, help=ENGINE.help())
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster address ('auto', HOST:6379, ray://HOST:10001); default: a running or new "
+                        "local Ray")
+
+
 def run(args) -> int:
-    from ..dataset.annotate import AnnotateOptions, annotate, annotation_objects, session_inputs
+    from ..dataset.annotate import AnnotateOptions, session_inputs
     from ..dataset.outdir import prepare_dataset_dir
 
     options = AnnotateOptions(layout=args.layout, depth=args.depth, image_model=args.image_model, alpha=args.alpha,
@@ -50,18 +66,56 @@ def run(args) -> int:
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
+    if args.engine == "ray":
+        from ..dataset.annotate.ray_engine import import_ray
+
+        import_ray()  # before any work: a clear error without ray
     prepare_dataset_dir(args.out, overwrite=args.overwrite)       # before any work: a file, unwritable, foreign
     inputs = session_inputs(args.sessions, args.calibration)
-    renderer = _backend(args, annotation_objects(inputs))
-    try:
-        res = annotate(inputs, args.out, renderer, options, overwrite=args.overwrite,
-                       progress=_print_progress if args.progress_json else None)
-    finally:
-        renderer.close()
+    if args.engine == "ray":
+        res = _annotate_ray(args, inputs, options)
+    else:
+        res = _annotate_local(args, inputs, options)
     print(f"dataset: {res.out_dir} ({res.scenes} scenes, {res.images_written} images, {res.instances} instances; "
           f"dropped {res.images_dropped} images, {res.instances_dropped} instances, reasons in "
           f"{Path(res.out_dir) / 'report.json'}; rendered {res.rendered_now}, already done {res.skipped_done})")
     return 0
+
+
+def _annotate_ray(args, inputs, options):
+    from ..dataset.annotate import annotation_objects
+    from ..dataset.annotate.ray_engine import RayOptions, annotate_ray
+
+    spec = backend_spec(args.renderer, annotation_objects(inputs), args.depth == "real", args.cpus_per_shard)
+    ray_options = RayOptions(address=args.ray_address, shard_size=args.shard_size, max_retries=args.max_retries,
+                             shards_per_process=args.shards_per_process)
+    return annotate_ray(inputs, args.out, spec, options, ray_options, overwrite=args.overwrite,
+                        progress=_print_progress if args.progress_json else None)
+
+
+def backend_spec(renderer: str, objects, depth: bool, cpus: float = 1.0):
+    """The :class:`~multilog_bpy.dataset.annotate.ray_engine.BackendSpec` of ``--renderer`` (no bpy here)."""
+    from ..dataset.annotate.ray_engine import BackendSpec, LazyFactory
+
+    if renderer == "numpy":
+        return BackendSpec("numpy-raster", False, LazyFactory("multilog_bpy.dataset.raster", "RasterBackend",
+                                                              (objects,), {"with_depth": depth}), cpus)
+    from ..blender.workers import BACKEND_NAME
+
+    return BackendSpec(BACKEND_NAME, True, LazyFactory("multilog_bpy.blender.annotate_hook", "CyclesBackend",
+                                                       (objects,), {"depth": depth, "threads": max(1, int(cpus))}),
+                       cpus)
+
+
+def _annotate_local(args, inputs, options):
+    from ..dataset.annotate import annotate, annotation_objects
+
+    renderer = _backend(args, annotation_objects(inputs))
+    try:
+        return annotate(inputs, args.out, renderer, options, overwrite=args.overwrite,
+                        progress=_print_progress if args.progress_json else None)
+    finally:
+        renderer.close()
 
 
 def _print_progress(p) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Sequence
@@ -152,24 +153,48 @@ def annotate(inputs: Sequence[SessionInput], out_dir: str | Path, renderer: Rend
         AnnotateResult. Raises InputError for bad input (missing meshes, conflicting obj_ids, a folder made
         differently without ``overwrite``).
     """
-    out_dir = Path(out_dir)
-    _check_inputs(inputs)
-    outdir.prepare_dataset_dir(out_dir, overwrite=overwrite)  # refuse a foreign folder, drop orphan temporaries
-    meshes, obj_classes = collect_models(inputs)
-    claim_folder(out_dir, dataset_fingerprint(inputs, options, renderer.name, meshes), options, overwrite)
-    bop.write_models(out_dir, meshes, tmp_dir=out_dir / ".multilog")
-    jobs, cam_models, pre_drops = _plan(inputs, options, meshes, bool(renderer.accepts_distorted))
-    write_cameras(out_dir, cam_models, inputs, options)
-
-    paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
+    plan = prepare_run(inputs, out_dir, renderer.name, bool(renderer.accepts_distorted), options, overwrite)
+    out_dir, jobs, paths = plan.out_dir, plan.jobs, plan.paths
     pending: list[tuple[ImageJob, Path]] = [(job, paths[id(job)]) for job in jobs
                                             if not record_complete(paths[id(job)], out_dir, options.split)]
     bar = _Progress(len(jobs), options.progress, progress)
     bar.advance(len(jobs) - len(pending))
     try:
-        _render_and_write(pending, inputs, cam_models, renderer, WriteContext(options, obj_classes, out_dir), bar)
+        _render_and_write(pending, inputs, plan.cam_models, renderer, plan.write_context(options), bar)
     finally:
         bar.close()
     records = [read_json(paths[id(job)]) for job in jobs]
-    return assemble(out_dir, inputs, options, records, pre_drops, obj_classes,
+    return assemble(out_dir, inputs, options, records, plan.pre_drops, plan.obj_classes,
                     rendered=len(pending), skipped=len(jobs) - len(pending))
+
+
+@dataclass(frozen=True, eq=False)
+class RunPlan:
+    """What every engine starts from (:func:`prepare_run`): the claimed folder, the image jobs in dataset
+    order, camera models by (session index, camera), the drops before rendering, obj_id -> class and
+    ``id(job)`` -> its record path."""
+
+    out_dir: Path
+    jobs: list
+    cam_models: dict
+    pre_drops: list
+    obj_classes: dict
+    paths: dict
+
+    def write_context(self, options: AnnotateOptions) -> WriteContext:
+        return WriteContext(options, self.obj_classes, self.out_dir)
+
+
+def prepare_run(inputs: Sequence[SessionInput], out_dir: str | Path, renderer_name: str, accepts_distorted: bool,
+                options: AnnotateOptions, overwrite: bool) -> RunPlan:
+    """Check the inputs, claim the folder (fingerprint), write the models and camera files, plan the images."""
+    out_dir = Path(out_dir)
+    _check_inputs(inputs)
+    outdir.prepare_dataset_dir(out_dir, overwrite=overwrite)  # refuse a foreign folder, drop orphan temporaries
+    meshes, obj_classes = collect_models(inputs)
+    claim_folder(out_dir, dataset_fingerprint(inputs, options, renderer_name, meshes), options, overwrite)
+    bop.write_models(out_dir, meshes, tmp_dir=out_dir / ".multilog")
+    jobs, cam_models, pre_drops = _plan(inputs, options, meshes, accepts_distorted)
+    write_cameras(out_dir, cam_models, inputs, options)
+    paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
+    return RunPlan(out_dir, jobs, cam_models, pre_drops, obj_classes, paths)

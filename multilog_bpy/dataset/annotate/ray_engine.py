@@ -1,0 +1,281 @@
+"""The Ray engine of ``annotate`` (``multilog annotate --engine ray``): the same dataset, across machines.
+
+The driver plans once (:func:`~.run.prepare_run`, the local engine's planning: poses, ids, drops) and cuts
+the image jobs, in dataset order, into shards of at most ``shard_size`` images that never cross a session
+(:func:`plan_shards`). A shard carries everything its worker needs: the jobs (source image paths, poses,
+ids), while the camera models, the sessions without their trajectories and the backend's factory travel
+once through Ray's object store: workers never read the mocap. A worker renders its shard with its own
+backend (made once per worker process, which Ray recycles after ``shards_per_process`` shards:
+``max_calls``; bpy's memory is not ours to trust over days), writes every image's files and record
+atomically (the local writer, :func:`~.writing.finish_image`), then the shard record
+``.multilog/shards/<first>-<last>.json`` (its images' keys and records) atomically: a shard is done when
+its record is there, never half-done. Ray retries a shard whose worker dies (``max_retries``); the retry
+skips the images the dead attempt finished (their records), and their bytes are the same anyway.
+
+The driver then merges the shard records in shard order, which is the dataset order, through the local
+engine's assembly (:func:`~.assembly.assemble`): the output is byte-identical to the local engine's
+(``stats.json``/``stats.md`` sum the measured annotation times: timing fields), whatever the number of
+workers or nodes. A driver that dies is resumed by rerunning the same command: shards whose record is
+complete are skipped, images with a complete record are not rendered again (either engine's).
+
+``ray`` is imported here only, lazily: without it ``--engine ray`` is an :class:`EngineError`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import uuid
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from ...errors import MultilogError
+from ...fileio import read_json, write_json
+from ..types import RenderBackend
+from .assembly import assemble
+from .options import RECORD_VERSION, AnnotateOptions, AnnotateResult, ProgressFn, SessionInput
+from .resume import record_complete, record_path
+from .run import _Progress, _render_and_write, prepare_run
+
+log = logging.getLogger(__name__)
+
+SHARD_VERSION = 1
+SHARDS_DIR = "shards"
+
+
+class EngineError(MultilogError):
+    """The Ray engine cannot run: ray missing, no cluster at the address (CLI exit 2)."""
+
+
+def import_ray():
+    """The ``ray`` module, or an :class:`EngineError` saying how to get it."""
+    try:
+        import ray
+    except ImportError as e:
+        raise EngineError("--engine ray needs the 'ray' package: pip install 'multilog-bpy[ray]' "
+                          f"(on every node of the cluster) or use --engine local ({e})") from None
+    return ray
+
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """How a worker makes its render backend: ``factory()`` (picklable) gives a
+    :class:`~multilog_bpy.dataset.types.RenderBackend` with this ``name`` and ``accepts_distorted``."""
+
+    name: str
+    accepts_distorted: bool
+    factory: Callable[[], RenderBackend]
+    cpus: float = 1.0
+    token: str = field(default_factory=lambda: uuid.uuid4().hex)
+
+
+@dataclass(frozen=True)
+class LazyFactory:
+    """A picklable ``factory()`` that imports ``module`` only when called (on the worker): the driver of a
+    Cycles run need not import bpy."""
+
+    module: str
+    name: str
+    args: tuple = ()
+    kwargs: dict = field(default_factory=dict)
+
+    def __call__(self):
+        import importlib
+
+        return getattr(importlib.import_module(self.module), self.name)(*self.args, **self.kwargs)
+
+
+@dataclass(frozen=True)
+class RayOptions:
+    """The Ray engine's settings (not part of the dataset's fingerprint: they do not change its bytes).
+
+    Attributes:
+        address: the cluster (``ray.init(address=...)``: 'auto', 'ray://host:10001', 'host:6379'); None: an
+            already initialised Ray, else a new local one.
+        shard_size: images per shard (the unit of retry and of the shard record).
+        max_retries: Ray's retries of a shard whose worker process or node dies.
+        shards_per_process: a worker process exits after this many shards (Ray's ``max_calls``), its bpy with it.
+        max_in_flight: shards submitted at once (None: twice the cluster's CPUs / ``BackendSpec.cpus``).
+    """
+
+    address: str | None = None
+    shard_size: int = 64
+    max_retries: int = 3
+    shards_per_process: int = 20
+    max_in_flight: int | None = None
+
+    def __post_init__(self):
+        if self.shard_size < 1 or self.max_retries < 0 or self.shards_per_process < 1:
+            raise EngineError("shard_size and shards_per_process must be >= 1, max_retries >= 0")
+
+
+def plan_shards(session_idx: np.ndarray, shard_size: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: consecutive ranges of the jobs (in dataset order, ``session_idx`` their
+    sessions) of at most ``shard_size`` jobs, none crossing a session. Vectorised: 10^7 jobs in well under a
+    second (benchmarks/ray_engine.py)."""
+    s = np.asarray(session_idx)
+    n = len(s)
+    if n == 0:
+        return []
+    seg = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]])
+    starts = [np.arange(a, b, shard_size) for a, b in zip(seg[:-1], seg[1:])]
+    st = np.concatenate(starts)
+    ends = np.minimum(st + shard_size, np.repeat(seg[1:], [len(x) for x in starts]))
+    return list(zip(st.tolist(), ends.tolist()))
+
+
+def shard_path(out_dir: Path, start: int, stop: int) -> Path:
+    return Path(out_dir) / ".multilog" / SHARDS_DIR / f"{start:09d}-{stop - 1:09d}.json"
+
+
+def job_key(job) -> list:
+    return [job.scene_id, job.sensor or "", job.im_id]
+
+
+def _keys_sha(keys: list) -> str:
+    return hashlib.sha256(json.dumps(keys).encode()).hexdigest()[:16]
+
+
+def read_shard(path: Path, keys: list, out_dir: Path, split: str) -> list[dict] | None:
+    """The records of a finished shard whose images are ``keys``, or None (missing, unreadable, another
+    plan's or another version's shard, or a file of its images missing)."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if doc.get("version") != SHARD_VERSION or doc.get("keys_sha") != _keys_sha(keys):
+        return None
+    recs = doc.get("records", [])
+    if len(recs) != len(keys) or any(r.get("version") != RECORD_VERSION for r in recs):
+        return None
+    from .. import bop
+
+    for r in recs:
+        sdir = bop.scene_dir(out_dir, split, r["scene_id"])
+        if not all((sdir / f).is_file() for f in r.get("files", [])):
+            return None
+    return recs
+
+
+class _Count:
+    """The progress sink of a worker's ``_render_and_write`` (counts only)."""
+
+    def __init__(self):
+        self.done = 0
+
+    def advance(self, n: int = 1) -> None:
+        self.done += n
+
+
+_BACKENDS: dict[str, RenderBackend] = {}
+"""The backend of this worker process per BackendSpec token (made on its first shard, gone with the
+process when Ray recycles it)."""
+
+
+def _worker_backend(spec: BackendSpec) -> RenderBackend:
+    if spec.token not in _BACKENDS:
+        _BACKENDS[spec.token] = spec.factory()
+    return _BACKENDS[spec.token]
+
+
+def run_shard(out_dir: str, start: int, stop: int, jobs: list, inputs: Sequence[SessionInput], cam_models: dict,
+              options: AnnotateOptions, obj_classes: dict, spec: BackendSpec) -> dict:
+    """One shard on a worker (also callable without Ray): render and write the images whose record is not
+    complete, then the shard record. Returns ``{"rendered", "skipped", "pid"}``."""
+    from .writing import WriteContext
+
+    out = Path(out_dir)
+    paths = [record_path(out, j.scene_id, j.im_id, j.sensor) for j in jobs]
+    pending = [(j, p) for j, p in zip(jobs, paths) if not record_complete(p, out, options.split)]
+    if pending:
+        _render_and_write(pending, inputs, cam_models, _worker_backend(spec),
+                          WriteContext(options, obj_classes, out), _Count())
+    keys = [job_key(j) for j in jobs]
+    write_json(shard_path(out, start, stop), {"version": SHARD_VERSION, "keys_sha": _keys_sha(keys),
+                                              "records": [read_json(p) for p in paths]}, indent=None)
+    return {"rendered": len(pending), "skipped": len(jobs) - len(pending), "pid": os.getpid()}
+
+
+def merge_shards(shards: Sequence[tuple[int, int]], jobs: list, out_dir: Path, split: str) -> list[dict]:
+    """The image records of every shard, in shard order (= dataset order); a shard without a complete
+    record is a MultilogError."""
+    records: list[dict] = []
+    for start, stop in shards:
+        recs = read_shard(shard_path(out_dir, start, stop), [job_key(j) for j in jobs[start:stop]], out_dir, split)
+        if recs is None:
+            raise MultilogError(f"shard {start}-{stop - 1} has no complete record", shard_path(out_dir, start, stop))
+        records.extend(recs)
+    return records
+
+
+def _connect(ray, address: str | None) -> None:
+    if ray.is_initialized():
+        return
+    try:
+        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise EngineError(f"cannot connect to the Ray cluster at {address or 'a new local instance'}: {e}") from None
+
+
+def _submit_all(ray, todo: list, submit: Callable, max_in_flight: int) -> Iterator[dict]:
+    """Submit ``todo`` (shard ranges) with at most ``max_in_flight`` running; yield each shard's result."""
+    queue = list(todo)
+    running: list = []
+    while queue or running:
+        while queue and len(running) < max_in_flight:
+            running.append(submit(*queue.pop(0)))
+        done, running = ray.wait(running, num_returns=1)
+        for ref in done:
+            try:
+                yield ray.get(ref)
+            except ray.exceptions.RayError as e:
+                cause = getattr(e, "cause", None)
+                if isinstance(cause, MultilogError):
+                    raise cause from None
+                raise MultilogError(f"a shard failed on the cluster after its retries: {e}") from None
+
+
+def annotate_ray(inputs: Sequence[SessionInput], out_dir: str | Path, spec: BackendSpec,
+                 options: AnnotateOptions = AnnotateOptions(), ray_options: RayOptions = RayOptions(), *,
+                 overwrite: bool = False, progress: ProgressFn | None = None) -> AnnotateResult:
+    """:func:`~.run.annotate` on a Ray cluster: the same folder, bytes and result (see the module doc)."""
+    ray = import_ray()
+    plan = prepare_run(inputs, out_dir, spec.name, spec.accepts_distorted, options, overwrite)
+    out = plan.out_dir
+    jobs = plan.jobs
+    shards = plan_shards(np.array([j.session_idx for j in jobs], np.int64), ray_options.shard_size)
+    todo = [(a, b) for a, b in shards
+            if read_shard(shard_path(out, a, b), [job_key(j) for j in jobs[a:b]], out, options.split) is None]
+    bar = _Progress(len(jobs), options.progress, progress)
+    bar.advance(len(jobs) - sum(b - a for a, b in todo))
+    rendered = 0
+    try:
+        if todo:
+            _connect(ray, ray_options.address)
+            remote = ray.remote(num_cpus=spec.cpus, max_retries=ray_options.max_retries,
+                                max_calls=ray_options.shards_per_process)(run_shard)
+            lite = [replace(i, trajectories=None) for i in inputs]  # the poses are in the jobs
+            refs = {k: ray.put(v) for k, v in (("inputs", lite), ("models", plan.cam_models),
+                                               ("options", replace(options, progress=False)),
+                                               ("classes", plan.obj_classes), ("spec", spec))}
+            n_in_flight = ray_options.max_in_flight or max(
+                1, int(2 * ray.cluster_resources().get("CPU", 1) / max(spec.cpus, 1e-3)))
+
+            def submit(a: int, b: int):
+                return remote.remote(str(out), a, b, jobs[a:b], refs["inputs"], refs["models"], refs["options"],
+                                     refs["classes"], refs["spec"])
+
+            for res in _submit_all(ray, todo, submit, n_in_flight):
+                rendered += res["rendered"]
+                bar.advance(res["rendered"] + res["skipped"])
+    finally:
+        bar.close()
+    records = merge_shards(shards, jobs, out, options.split)
+    return assemble(out, inputs, options, records, plan.pre_drops, plan.obj_classes,
+                    rendered=rendered, skipped=len(jobs) - rendered)
+

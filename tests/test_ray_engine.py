@@ -1,0 +1,171 @@
+"""The Ray engine (``annotate --engine ray``, ``tune --engine ray``) on a real local two-node Ray cluster
+(``ray.cluster_utils.Cluster``, one CPU per node, on this machine only): its dataset is byte-identical to
+the local engine's (the stats' summed annotation times aside), also after a worker is killed mid-shard
+and after a driver that stopped is rerun; without ray, ``--engine ray`` is one clear error."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# Every Ray address on loopback (a node's own IP included): the test cluster never listens on another one.
+os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+import ray  # noqa: E402
+from ray.cluster_utils import Cluster  # noqa: E402
+from test_dataset_kit import make_scenario
+
+from multilog_bpy.cli import main as cli_main
+from multilog_bpy.commands.annotate import backend_spec
+from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate, annotation_objects
+from multilog_bpy.dataset.annotate.ray_engine import (BackendSpec, LazyFactory, RayOptions, annotate_ray,
+                                                      plan_shards, shard_path)
+from multilog_bpy.dataset.raster import RasterBackend
+
+QUIET = AnnotateOptions(progress=False)
+TIMING_FILES = ("stats.json", "stats.md")   # they sum the measured annotation times
+LOOPBACK = "127.0.0.1"    # the cluster never listens on another address
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def dataset_bytes(root: Path) -> dict:
+    """relative path -> sha256 of every dataset file (the engine's state folder .multilog/ aside; the
+    timing files with their timing fields removed)."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root).as_posix()
+        if not p.is_file() or rel.startswith(".multilog/"):
+            continue
+        data = p.read_bytes()
+        if rel == "stats.json":
+            data = json.dumps(_drop_timing(json.loads(data)), sort_keys=True).encode()
+        elif rel == "stats.md":
+            data = b"\n".join(ln for ln in data.splitlines() if b"time" not in ln.lower())
+        out[rel] = hashlib.sha256(data).hexdigest()
+    return out
+
+
+def _drop_timing(d):
+    if isinstance(d, dict):
+        return {k: _drop_timing(v) for k, v in d.items() if "time" not in k}
+    if isinstance(d, list):
+        return [_drop_timing(v) for v in d]
+    return d
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    saved = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join([p for p in (saved, TESTS) if p])  # workers import test helpers
+    node = {"num_cpus": 1, "node_ip_address": LOOPBACK}
+    c = Cluster(initialize_head=True, head_node_args={**node, "include_dashboard": False})
+    c.add_node(**node)
+    ray.init(address=c.address, logging_level="WARNING", log_to_driver=False, _node_ip_address=LOOPBACK)
+    try:
+        yield c
+    finally:
+        ray.shutdown()
+        c.shutdown()
+        if saved is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = saved
+
+
+@pytest.fixture(scope="module")
+def scen(tmp_path_factory):
+    return make_scenario(tmp_path_factory.mktemp("scen") / "s1", n_frames=4)
+
+
+@pytest.fixture(scope="module")
+def local_ds(scen, tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "ds"
+    annotate([SessionInput(scen.session, scen.calibration)], out, scen.backend(), QUIET)
+    return out
+
+
+def numpy_spec(scen) -> BackendSpec:
+    return backend_spec("numpy", list(scen.objects.values()), True)
+
+
+def test_plan_shards_ranges_never_cross_a_session():
+    s = np.array([0, 0, 0, 0, 0, 1, 1, 2])
+    assert plan_shards(s, 2) == [(0, 2), (2, 4), (4, 5), (5, 7), (7, 8)]
+    assert plan_shards(s, 10) == [(0, 5), (5, 7), (7, 8)]
+    assert plan_shards(np.zeros(0, int), 3) == []
+
+
+def test_ray_dataset_equals_local_byte_for_byte(cluster, scen, local_ds, tmp_path):
+    out = tmp_path / "ray"
+    res = annotate_ray([SessionInput(scen.session, scen.calibration)], out, numpy_spec(scen), QUIET,
+                       RayOptions(shard_size=2))
+    want = dataset_bytes(local_ds)
+    assert len(want) > 20 and dataset_bytes(out) == want
+    n_jobs = res.rendered_now + res.skipped_done
+    shards = sorted((out / ".multilog" / "shards").iterdir())
+    assert len(shards) == -(-n_jobs // 2) and res.skipped_done < n_jobs
+    # the stats differ only in timing fields
+    assert _drop_timing(json.loads((out / "stats.json").read_text())) == \
+        _drop_timing(json.loads((local_ds / "stats.json").read_text()))
+
+
+class KillOnce:
+    """A RasterBackend factory whose backend kills its own worker process (SIGKILL) after ``after`` renders
+    of its first life (a marker file says it died), as a crash or an OOM kill would."""
+
+    def __init__(self, objects, marker: str, after: int):
+        self.objects, self.marker, self.after = objects, marker, after
+
+    def __call__(self):
+        inner = RasterBackend(self.objects)
+        marker, after = self.marker, self.after
+
+        class Backend:
+            name, accepts_distorted = inner.name, inner.accepts_distorted
+
+            def render_many(self, jobs):
+                for i, item in enumerate(inner.render_many(jobs)):
+                    if i == after and not os.path.exists(marker):
+                        Path(marker).write_text(str(os.getpid()))
+                        os.kill(os.getpid(), signal.SIGKILL)
+                    yield item
+
+            def close(self):
+                inner.close()
+
+        return Backend()
+
+
+def test_worker_killed_mid_shard_gives_the_same_dataset(cluster, scen, local_ds, tmp_path):
+    marker = tmp_path / "killed"
+    spec = BackendSpec("numpy-raster", False, KillOnce(list(scen.objects.values()), str(marker), after=2))
+    out = tmp_path / "ray"
+    res = annotate_ray([SessionInput(scen.session, scen.calibration)], out, spec, QUIET,
+                       RayOptions(shard_size=5, max_retries=2))
+    assert marker.is_file()                                 # a worker did die, mid-shard
+    assert dataset_bytes(out) == dataset_bytes(local_ds)
+    assert res.images_written == json.loads((local_ds / "stats.json").read_text())["total"]["frames"]
+
+
+def test_rerun_after_a_stopped_driver_redoes_only_what_is_missing(cluster, scen, local_ds, tmp_path):
+    out = tmp_path / "ray"
+    inp = [SessionInput(scen.session, scen.calibration)]
+    first = annotate_ray(inp, out, numpy_spec(scen), QUIET, RayOptions(shard_size=3))
+    # what a driver killed mid-run leaves: a shard without its record and one of its images' records gone
+    victim = shard_path(out, 3, 6)
+    victim.unlink()
+    rec = sorted((out / ".multilog" / "records").rglob("*.json"))[4]
+    rec.unlink()
+    again = annotate_ray(inp, out, numpy_spec(scen), QUIET, RayOptions(shard_size=3))
+    assert victim.is_file() and rec.is_file()
+    assert first.rendered_now > 1 and again.rendered_now == 1
+    assert dataset_bytes(out) == dataset_bytes(local_ds)
+    # the local engine resumes a Ray folder (same fingerprint): nothing left to render
+    local = annotate(inp, out, scen.backend(), QUIET)
+    assert local.rendered_now == 0 and dataset_bytes(out) == dataset_bytes(local_ds)
