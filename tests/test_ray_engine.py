@@ -24,10 +24,16 @@ from test_dataset_kit import make_scenario
 from multilog_bpy.cli import main as cli_main
 from multilog_bpy.commands.annotate import backend_spec
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate, annotation_objects
-from multilog_bpy.dataset.annotate.ray_engine import (BackendSpec, LazyFactory, RayOptions, annotate_ray,
-                                                      plan_shards, shard_path)
+from multilog_bpy.dataset.annotate.ray_engine import (
+    BackendSpec,
+    RayOptions,
+    annotate_ray,
+    plan_shards,
+    shard_path,
+)
 from multilog_bpy.dataset.raster import RasterBackend
 
+pytestmark = pytest.mark.slow   # a two-node cluster starts (~5 s)
 QUIET = AnnotateOptions(progress=False)
 TIMING_FILES = ("stats.json", "stats.md")   # they sum the measured annotation times
 LOOPBACK = "127.0.0.1"    # the cluster never listens on another address
@@ -169,3 +175,45 @@ def test_rerun_after_a_stopped_driver_redoes_only_what_is_missing(cluster, scen,
     # the local engine resumes a Ray folder (same fingerprint): nothing left to render
     local = annotate(inp, out, scen.backend(), QUIET)
     assert local.rendered_now == 0 and dataset_bytes(out) == dataset_bytes(local_ds)
+
+
+def test_cli_engine_ray_matches_local_and_without_ray_is_one_clear_error(cluster, scen, tmp_path, capsys,
+                                                                         monkeypatch):
+    cal = str(scen.calibration_path)
+    base = ["annotate", str(scen.root), "--calibration", cal, "--renderer", "numpy", "--no-progress"]
+    assert cli_main(base + ["--out", str(tmp_path / "cli"), "--engine", "ray", "--shard-size", "4"]) == 0
+    assert cli_main(base + ["--out", str(tmp_path / "cli_local")]) == 0      # the default engine: local
+    assert "rendered" in capsys.readouterr().out
+    assert dataset_bytes(tmp_path / "cli") == dataset_bytes(tmp_path / "cli_local")
+    assert (tmp_path / "cli" / ".multilog" / "shards").is_dir() and \
+        not (tmp_path / "cli_local" / ".multilog" / "shards").exists()
+    monkeypatch.setitem(sys.modules, "ray", None)           # as if ray were not installed
+    assert cli_main(base + ["--out", str(tmp_path / "none"), "--engine", "ray"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'multilog-bpy[ray]'" in err and "--engine local" in err
+    assert not (tmp_path / "none").exists()                 # refused before any work
+    assert cli_main(["tune", str(scen.root), "--calibration", cal, "--out", str(tmp_path / "t.json"),
+                     "--engine", "ray"]) == 2
+    assert "multilog-bpy[ray]" in capsys.readouterr().err
+
+
+@pytest.mark.bpy
+def test_cycles_on_ray_equals_local_cycles(cluster, tmp_path):
+    import bpy  # noqa: F401  (before multilog_bpy.blender, whose modules import mathutils)
+
+    from multilog_bpy.blender.annotate_hook import blender_backend
+
+    sc = make_scenario(tmp_path / "s", n_frames=2)
+    inp = [SessionInput(sc.session, sc.calibration)]
+    objects = annotation_objects(inp)
+    local = blender_backend(objects)
+    try:
+        annotate(inp, tmp_path / "local", local, QUIET)
+    finally:
+        local.close()
+    res = annotate_ray(inp, tmp_path / "ray", backend_spec("blender", objects, True), QUIET,
+                       RayOptions(shard_size=2, shards_per_process=1))   # a fresh bpy process per shard
+    assert res.images_written > 0
+    assert dataset_bytes(tmp_path / "ray") == dataset_bytes(tmp_path / "local")
+    info = json.loads((tmp_path / "ray" / ".multilog" / "run.json").read_text())
+    assert info["renderer"] == "blender-cycles"

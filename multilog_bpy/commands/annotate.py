@@ -67,7 +67,7 @@ def run(args) -> int:
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
     if args.engine == "ray":
-        from ..dataset.annotate.ray_engine import import_ray
+        from ..ray_support import import_ray
 
         import_ray()  # before any work: a clear error without ray
     prepare_dataset_dir(args.out, overwrite=args.overwrite)       # before any work: a file, unwritable, foreign
@@ -102,9 +102,9 @@ def backend_spec(renderer: str, objects, depth: bool, cpus: float = 1.0):
                                                               (objects,), {"with_depth": depth}), cpus)
     from ..blender.workers import BACKEND_NAME
 
-    return BackendSpec(BACKEND_NAME, True, LazyFactory("multilog_bpy.blender.annotate_hook", "CyclesBackend",
-                                                       (objects,), {"depth": depth, "threads": max(1, int(cpus))}),
-                       cpus)
+    factory = LazyFactory("multilog_bpy.blender.annotate_hook", "CyclesBackend", (objects,),
+                          {"depth": depth, "threads": max(1, int(cpus))}, ("bpy",))
+    return BackendSpec(BACKEND_NAME, True, factory, cpus)
 
 
 def _annotate_local(args, inputs, options):

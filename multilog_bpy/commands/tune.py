@@ -20,6 +20,9 @@ def register(sub) -> None:
     p.add_argument("--holdout", type=float, default=0.25, metavar="FRACTION",
                    help="fraction of the masked images kept out of the fit (default 0.25)")
     p.add_argument("--report", help="also write the per-camera report as JSON here")
+    from .annotate import add_engine_arguments
+
+    add_engine_arguments(p)  # --engine ray: one Ray task per camera (docs/scale-out.md)
     g = p.add_argument_group("optimize")
     g.add_argument("--no-clock", action="store_true", help="keep the clock offsets fixed")
     g.add_argument("--max-evaluations", type=int, default=4000, help="per camera (default 4000)")
@@ -45,6 +48,12 @@ def run(args) -> int:
     from ..session_rules import require_valid_session
     from ..tuning import tune_session
 
+    map_cameras = None
+    if args.engine == "ray":
+        from ..ray_support import import_ray, ray_map_cameras
+
+        import_ray()  # before any work: a clear error without ray
+        map_cameras = ray_map_cameras(args.ray_address)
     require_writable(args.out, what="tuned calibration file")
     if args.report:
         require_writable(args.report, what="report file")
@@ -59,7 +68,8 @@ def run(args) -> int:
                        clock_ms=args.grid_clock_ms, steps=args.grid_steps, rounds=args.grid_rounds,
                        threshold=args.threshold)
     tuned, report = tune_session(session, calibration, args.method, cameras=cameras,
-                                 holdout_fraction=args.holdout, progress=sys.stderr.isatty(), **options)
+                                 holdout_fraction=args.holdout, progress=sys.stderr.isatty(),
+                                 map_cameras=map_cameras, **options)
     write_calibration(args.out, tuned)
     if args.report:
         write_json(args.report, report.to_dict())

@@ -189,6 +189,10 @@ def build_camera_objective(session: Session, calibration: Calibration, camera: s
     return CameraObjective(cc.camera, obs, objective_objects, max_gap_s=session.mocap.max_gap_s)
 
 
+def _map_here(fn, args_list) -> list:
+    return [fn(*a) for a in args_list]
+
+
 def tune_camera(objective: CameraObjective, calibration: Calibration, camera: str, *,
                 method: str = "optimize", holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
                 progress: bool = True, **search_options) -> tuple[Calibration, CameraTuningReport]:
@@ -231,12 +235,26 @@ def tune_camera(objective: CameraObjective, calibration: Calibration, camera: st
     return calibration, report
 
 
+def _tune_one(session: Session, calibration: Calibration, name: str, trajectories: dict, method: str,
+              holdout_fraction: float, holdout_tolerance: float, progress: bool, search_options: dict):
+    """One camera, independent of the others: ``(its tuned CameraCalibration, its report, its drops)``."""
+    dropped: list = []
+    objective = build_camera_objective(session, calibration, name, trajectories, meshes={}, dropped=dropped)
+    log.info("camera %s: %d mask(s)", name, len(objective))
+    tuned, rep = tune_camera(objective, calibration, name, method=method, holdout_fraction=holdout_fraction,
+                             holdout_tolerance=holdout_tolerance, progress=progress, **search_options)
+    return tuned[name], rep, dropped
+
+
 def tune_session(session: Session, calibration: Calibration, method: str = "optimize", *,
                  cameras=None, holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
-                 trajectories: dict | None = None, progress: bool = True,
+                 trajectories: dict | None = None, progress: bool = True, map_cameras=None,
                  **search_options) -> tuple[Calibration, TuningReport]:
     """Tune every camera (or those named in ``cameras``) of ``calibration`` against the session's masks.
 
+    Cameras are independent: ``map_cameras(fn, args_list)`` (default: in order, here) runs
+    ``fn(*args)`` per camera and returns the results in order (``tuning.ray_map.ray_map_cameras``: one
+    Ray task per camera, ``multilog tune --engine ray``).
     Returns the tuned calibration (cameras without usable masks unchanged) and a :class:`TuningReport`.
     """
     if method not in METHODS:
@@ -251,18 +269,17 @@ def tune_session(session: Session, calibration: Calibration, method: str = "opti
         calibration[n]  # raises naming the missing camera
         if n not in session_cams:
             raise InputError(f"camera {n!r} of the calibration is not in the session", session.root / "session.toml")
-    dropped: list = []
-    meshes: dict = {}
-    reports = []
-    extra = dict(calibration.extra)
-    for n in names:
-        objective = build_camera_objective(session, calibration, n, trajectories, meshes=meshes, dropped=dropped)
-        log.info("camera %s: %d mask(s)", n, len(objective))
-        calibration, rep = tune_camera(objective, calibration, n, method=method,
-                                       holdout_fraction=holdout_fraction, holdout_tolerance=holdout_tolerance,
-                                       progress=progress, **search_options)
+    args = [(session, calibration, n, trajectories, method, holdout_fraction, holdout_tolerance, progress,
+             search_options) for n in names]
+    results = (map_cameras or _map_here)(_tune_one, args)
+    cams = dict(calibration.cameras)
+    reports, dropped = [], []
+    for n, (cc, rep, drops) in zip(names, results, strict=True):
+        cams[n] = cc
         reports.append(rep)
+        dropped.extend(drops)
+    extra = dict(calibration.extra)
     extra["tuning"] = {"method": method, "holdout_fraction": holdout_fraction,
                        "cameras_tuned": sorted(r.camera for r in reports if r.accepted)}
-    calibration = replace(calibration, extra=extra)
+    calibration = replace(calibration, cameras=cams, extra=extra)
     return calibration, TuningReport(method, tuple(reports), tuple(dropped))

@@ -18,7 +18,8 @@ engine's assembly (:func:`~.assembly.assemble`): the output is byte-identical to
 workers or nodes. A driver that dies is resumed by rerunning the same command: shards whose record is
 complete are skipped, images with a complete record are not rendered again (either engine's).
 
-``ray`` is imported here only, lazily: without it ``--engine ray`` is an :class:`EngineError`.
+``ray`` is imported lazily (:mod:`multilog_bpy.ray_support`): without it ``--engine ray`` is an
+:class:`~multilog_bpy.ray_support.EngineError`.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import numpy as np
 
 from ...errors import MultilogError
 from ...fileio import read_json, write_json
+from ...ray_support import EngineError, connect, import_ray
 from ..types import RenderBackend
 from .assembly import assemble
 from .options import RECORD_VERSION, AnnotateOptions, AnnotateResult, ProgressFn, SessionInput
@@ -46,20 +48,6 @@ log = logging.getLogger(__name__)
 
 SHARD_VERSION = 1
 SHARDS_DIR = "shards"
-
-
-class EngineError(MultilogError):
-    """The Ray engine cannot run: ray missing, no cluster at the address (CLI exit 2)."""
-
-
-def import_ray():
-    """The ``ray`` module, or an :class:`EngineError` saying how to get it."""
-    try:
-        import ray
-    except ImportError as e:
-        raise EngineError("--engine ray needs the 'ray' package: pip install 'multilog-bpy[ray]' "
-                          f"(on every node of the cluster) or use --engine local ({e})") from None
-    return ray
 
 
 @dataclass(frozen=True)
@@ -83,10 +71,13 @@ class LazyFactory:
     name: str
     args: tuple = ()
     kwargs: dict = field(default_factory=dict)
+    preload: tuple = ()     # modules imported first (bpy before the modules that import mathutils)
 
     def __call__(self):
         import importlib
 
+        for m in self.preload:
+            importlib.import_module(m)
         return getattr(importlib.import_module(self.module), self.name)(*self.args, **self.kwargs)
 
 
@@ -123,10 +114,10 @@ def plan_shards(session_idx: np.ndarray, shard_size: int) -> list[tuple[int, int
     if n == 0:
         return []
     seg = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [n]])
-    starts = [np.arange(a, b, shard_size) for a, b in zip(seg[:-1], seg[1:])]
+    starts = [np.arange(a, b, shard_size) for a, b in zip(seg[:-1], seg[1:], strict=True)]
     st = np.concatenate(starts)
     ends = np.minimum(st + shard_size, np.repeat(seg[1:], [len(x) for x in starts]))
-    return list(zip(st.tolist(), ends.tolist()))
+    return list(zip(st.tolist(), ends.tolist(), strict=True))
 
 
 def shard_path(out_dir: Path, start: int, stop: int) -> Path:
@@ -191,7 +182,7 @@ def run_shard(out_dir: str, start: int, stop: int, jobs: list, inputs: Sequence[
 
     out = Path(out_dir)
     paths = [record_path(out, j.scene_id, j.im_id, j.sensor) for j in jobs]
-    pending = [(j, p) for j, p in zip(jobs, paths) if not record_complete(p, out, options.split)]
+    pending = [(j, p) for j, p in zip(jobs, paths, strict=True) if not record_complete(p, out, options.split)]
     if pending:
         _render_and_write(pending, inputs, cam_models, _worker_backend(spec),
                           WriteContext(options, obj_classes, out), _Count())
@@ -213,15 +204,6 @@ def merge_shards(shards: Sequence[tuple[int, int]], jobs: list, out_dir: Path, s
     return records
 
 
-def _connect(ray, address: str | None) -> None:
-    if ray.is_initialized():
-        return
-    try:
-        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
-    except (ConnectionError, RuntimeError, ValueError) as e:
-        raise EngineError(f"cannot connect to the Ray cluster at {address or 'a new local instance'}: {e}") from None
-
-
 def _submit_all(ray, todo: list, submit: Callable, max_in_flight: int) -> Iterator[dict]:
     """Submit ``todo`` (shard ranges) with at most ``max_in_flight`` running; yield each shard's result."""
     queue = list(todo)
@@ -241,9 +223,11 @@ def _submit_all(ray, todo: list, submit: Callable, max_in_flight: int) -> Iterat
 
 
 def annotate_ray(inputs: Sequence[SessionInput], out_dir: str | Path, spec: BackendSpec,
-                 options: AnnotateOptions = AnnotateOptions(), ray_options: RayOptions = RayOptions(), *,
+                 options: AnnotateOptions | None = None, ray_options: RayOptions | None = None, *,
                  overwrite: bool = False, progress: ProgressFn | None = None) -> AnnotateResult:
     """:func:`~.run.annotate` on a Ray cluster: the same folder, bytes and result (see the module doc)."""
+    options = AnnotateOptions() if options is None else options
+    ray_options = RayOptions() if ray_options is None else ray_options
     ray = import_ray()
     plan = prepare_run(inputs, out_dir, spec.name, spec.accepts_distorted, options, overwrite)
     out = plan.out_dir
@@ -256,7 +240,7 @@ def annotate_ray(inputs: Sequence[SessionInput], out_dir: str | Path, spec: Back
     rendered = 0
     try:
         if todo:
-            _connect(ray, ray_options.address)
+            connect(ray_options.address)
             remote = ray.remote(num_cpus=spec.cpus, max_retries=ray_options.max_retries,
                                 max_calls=ray_options.shards_per_process)(run_shard)
             lite = [replace(i, trajectories=None) for i in inputs]  # the poses are in the jobs
