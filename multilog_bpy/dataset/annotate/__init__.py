@@ -22,7 +22,9 @@ annotation time of an image is measured once and kept in its record, so reruns r
 
 Modules: :mod:`.options` (what is asked and answered), :mod:`.planning` (images, poses, ids, drops
 before rendering), :mod:`.resume` (fingerprint, records), :mod:`.writing` (one image's files and record),
-:mod:`.assembly` (scene files, COCO, reports, statistics), :mod:`.run` (``annotate`` itself).
+:mod:`.assembly` (scene files, COCO, reports, statistics), :mod:`.run` (``annotate`` itself),
+:mod:`.ray_engine` (``annotate_ray``: the same dataset on a Ray cluster, ``docs/scale-out.md``; imports ray
+lazily).
 """
 
 from .options import (
