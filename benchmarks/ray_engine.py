@@ -8,8 +8,8 @@ and the merge of 10^5 shard records.
    in one run; images/s of each from the call to its return (planning, rendering, writing, assembly; Ray's
    own start-up is not counted, its workers' start is), the ratio, and whether the datasets are identical.
 2. ``planner``: :func:`~multilog_bpy.dataset.annotate.ray_engine.plan_shards` over a synthetic manifest of
-   ``--manifest`` images (8 sessions), shard size 64: seconds and peak traced memory (tracemalloc), and the
-   shards' record paths made.
+   ``--manifest`` images (8 sessions), shard size 64, and the shards' record paths: seconds, then the peak
+   traced memory (tracemalloc) of a second pass (on top of the manifest's 4 bytes an image).
 3. ``merge``: ``--shards`` shard records (one image each, 100 scenes) written, then merged
    (:func:`~multilog_bpy.dataset.annotate.ray_engine.merge_shards`: read, checked, in order) and assembled
    into the scene files and COCO (:func:`~multilog_bpy.dataset.annotate.assembly.write_scenes`): seconds.
@@ -98,11 +98,17 @@ def planner(n: int, shard_size: int = 64) -> dict:
     from multilog_bpy.dataset.annotate.ray_engine import plan_shards, shard_path
 
     sessions = np.repeat(np.arange(8, dtype=np.int32), n // 8)
-    tracemalloc.start()
+
+    def plan():
+        shards = plan_shards(sessions, shard_size)
+        return shards, [shard_path(Path("/data/ds"), a, b) for a, b in shards]
+
     t = time.perf_counter()
-    shards = plan_shards(sessions, shard_size)
-    paths = [shard_path(Path("/data/ds"), a, b) for a, b in shards]
+    shards, paths = plan()
     sec = time.perf_counter() - t
+    del shards, paths
+    tracemalloc.start()           # a second pass for the memory: tracing slows Python's allocations
+    shards, paths = plan()
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert sum(b - a for a, b in shards) == n and len(paths) == len(shards)

@@ -217,3 +217,35 @@ def test_cycles_on_ray_equals_local_cycles(cluster, tmp_path):
     assert dataset_bytes(tmp_path / "ray") == dataset_bytes(tmp_path / "local")
     info = json.loads((tmp_path / "ray" / ".multilog" / "run.json").read_text())
     assert info["renderer"] == "blender-cycles"
+
+
+def test_a_shard_needs_no_mocap(scen, local_ds, tmp_path):
+    """A shard (run here, without Ray) renders and writes from what the driver planned: its sessions
+    carry no trajectories and their mocap files may be gone from the worker's view."""
+    import shutil
+
+    from multilog_bpy.dataset.annotate.ray_engine import job_key, merge_shards, read_shard, run_shard
+    from multilog_bpy.dataset.annotate.run import prepare_run
+
+    sc = make_scenario(tmp_path / "s1", n_frames=4)      # the same scenario, a copy we may damage
+    inp = [SessionInput(sc.session, sc.calibration)]
+    spec = numpy_spec(sc)
+    out = tmp_path / "ds"
+    plan = prepare_run(inp, out, spec.name, spec.accepts_distorted, QUIET, False)
+    mocap = list(sc.session.mocap.files)
+    assert mocap and all(Path(f).is_file() for f in mocap)
+    for f in mocap:
+        Path(f).unlink()
+    lite = [SessionInput(i.session, i.calibration, None, i.calibration_path) for i in inp]
+    shards = plan_shards(np.array([j.session_idx for j in plan.jobs]), 5)
+    for a, b in shards:
+        got = run_shard(str(out), a, b, plan.jobs[a:b], lite, plan.cam_models, QUIET, plan.obj_classes, spec)
+        assert got["rendered"] == b - a and got["skipped"] == 0
+        assert read_shard(shard_path(out, a, b), [job_key(j) for j in plan.jobs[a:b]], out, "train") is not None
+    recs = merge_shards(shards, plan.jobs, out, "train")
+    assert [(r["scene_id"], r["im_id"]) for r in recs] == [(j.scene_id, j.im_id) for j in plan.jobs]
+    # a shard record of another plan (other images) is not taken for this one
+    assert read_shard(shard_path(out, *shards[0]), [[99, "", 0]], out, "train") is None
+    shutil.rmtree(out / "train" / "000001")                  # its files gone: the shard is not done
+    assert read_shard(shard_path(out, *shards[0]), [job_key(j) for j in plan.jobs[slice(*shards[0])]], out,
+                      "train") is None
