@@ -30,8 +30,8 @@ def register(sub) -> None:
     p.add_argument("--rgb-format", choices=RGB_FORMAT.values, default=RGB_FORMAT.default, help=RGB_FORMAT.help())
     p.add_argument("--workers", type=int, default=2, help="writer threads (default 2)")
     p.add_argument("--render-workers", type=int, default=0,
-                   help="Blender render processes, each pinned to its share of the cores (default 0: one per "
-                        "core, at most 8, with pip bpy; 1 inside a Blender binary); same output for any N")
+                   help="(--engine local) Blender render processes, each pinned to its share of the cores (default "
+                        "0: one per core, at most 8, with pip bpy; 1 inside a Blender binary); same output for any N")
     p.add_argument("--renderer", choices=RENDERER.values, default=RENDERER.default, help=RENDERER.help())
     p.add_argument("--overwrite", action="store_true",
                    help="accept a dataset folder made with other options (its records are discarded)")
