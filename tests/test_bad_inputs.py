@@ -418,6 +418,22 @@ def test_the_tolerance_of_the_pose_check_is_not_loose(dataset, tmp_path):
     assert len(v) >= n // 2, (len(v), n)
 
 
+def test_toolkit_pixel_convention_validates_and_still_catches_a_moved_pose(tiny_session, tmp_path, capsys):
+    """A ``--pixel-convention toolkit`` dataset (masks and depth rendered with cx, cy - 0.5) is clean at its
+    true poses; the 50 mm moves of the catalogue are still caught (masks across the view, depth along it)."""
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    d = tmp_path / "ds"
+    assert cli_main(annotate(tiny_session, str(d)) + ["--pixel-convention", "toolkit"]) == 0
+    assert json.loads((d / "dataset_params.json").read_text())["pixel_convention"] == "toolkit"
+    assert validate_dataset(d)["violations"] == []
+    for breaker, what in ((pose_moved_50mm, "edge"), (pose_moved_50mm_along_the_view, "visible pixels' depth")):
+        e = _copy(d, tmp_path / breaker.__name__)
+        breaker(e)
+        v = validate_dataset(e)["violations"]
+        assert [x for x in v if "image 0, gt 0: the pose does not match" in x and what in x], v
+
+
 # -- the doc -----------------------------------------------------------------------------------------------
 def render_doc() -> str:
     """``docs/bad-inputs.md``, made from ``CASES``."""

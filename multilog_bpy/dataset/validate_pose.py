@@ -60,11 +60,36 @@ def cross_file_problems(root: Path, scenes: list[Path], rel, *, check_pose: bool
         info = _read(root / "dataset_info.json") if (root / "dataset_info.json").is_file() else None
         rendered_depth = isinstance(info, dict) and str(info.get("format", "")).startswith("multilog-dataset") \
             and info.get("depth") == "real"
+        toolkit = pixel_convention(root) == "toolkit"
         hulls: dict[int, object] = {}
         for sd in scenes:
             for sensor in scene_sensors(sd):
-                problems += _pose_vs_masks(root, sd, sensor, rel, hulls, rendered_depth)
+                problems += _pose_vs_masks(root, sd, sensor, rel, hulls, rendered_depth, toolkit)
     return problems
+
+
+def pixel_convention(root: Path) -> str:
+    """Where the dataset's masks and depth sample their pixels: ``pixel_convention`` of dataset_params.json,
+    else of dataset_info.json's options; 'opencv' when neither says (a foreign BOP dataset)."""
+    params = _read(root / "dataset_params.json") if (root / "dataset_params.json").is_file() else None
+    if isinstance(params, dict) and isinstance(params.get("pixel_convention"), str):
+        return str(params["pixel_convention"])
+    info = _read(root / "dataset_info.json") if (root / "dataset_info.json").is_file() else None
+    opts = info.get("options") if isinstance(info, dict) else None
+    if isinstance(opts, dict) and isinstance(opts.get("pixel_convention"), str):
+        return str(opts["pixel_convention"])
+    return "opencv"
+
+
+def render_K(K: np.ndarray, toolkit: bool) -> np.ndarray:
+    """The K the masks and depth were rendered with: ``cam_K`` (3, 3), with cx, cy shifted by -0.5 for a
+    ``pixel_convention: toolkit`` dataset (``dataset/annotate/planning.py::camera_model``)."""
+    if not toolkit:
+        return K
+    K = np.array(K, np.float64)
+    K[0, 2] -= 0.5
+    K[1, 2] -= 0.5
+    return K
 
 
 def _read(path: Path):
@@ -168,9 +193,10 @@ def projected_box(v_model_mm: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np
     return float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max())
 
 
-def _pose_vs_masks(root: Path, sd: Path, sensor: str | None, rel, hulls: dict, rendered_depth: bool) -> list[str]:
+def _pose_vs_masks(root: Path, sd: Path, sensor: str | None, rel, hulls: dict, rendered_depth: bool,
+                   toolkit: bool = False) -> list[str]:
     """Each gt pose of one scene (one ``sensor`` of it in the multisensor layout, None otherwise) against its
-    mask box and rendered depth."""
+    mask box and rendered depth (``toolkit``: the dataset's pixel convention, see :func:`render_K`)."""
     gt_path = sd / suffixed("scene_gt.json", sensor)
     gt, cam, info = (_read(sd / suffixed(n, sensor))
                      for n in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"))
@@ -185,7 +211,7 @@ def _pose_vs_masks(root: Path, sd: Path, sensor: str | None, rel, hulls: dict, r
         rgb_dir = sd / suffixed("rgb", sensor)
         rgb = next((p for p in sorted(rgb_dir.glob(f"{key.zfill(6)}.*"))), None) if key.isdigit() else None
         try:
-            K = K_of_scene_camera(c)            # cam_K, or the pinhole part of a raw image's cam_model
+            K = render_K(K_of_scene_camera(c), toolkit)   # cam_K, or the pinhole part of a raw cam_model
             dist = dist_of_scene_camera(c)
         except (KeyError, TypeError, ValueError, IndexError):
             continue
