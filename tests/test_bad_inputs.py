@@ -149,6 +149,22 @@ def merged_coco_bbox_edited(d: Path) -> None:
     _edit_json(d / "coco_train.json", edit)
 
 
+def scene_gt_a_list(d: Path) -> None:
+    p = d / "train/000001/scene_gt.json"
+    p.write_text(json.dumps(list(json.loads(p.read_text()).values())))
+
+
+def merged_coco_a_list(d: Path) -> None:
+    p = d / "coco_train.json"
+    p.write_text(json.dumps([json.loads(p.read_text())]))
+
+
+def merged_coco_annotation_dropped(d: Path) -> None:
+    def drop(doc):
+        del doc["annotations"][2]
+    _edit_json(d / "coco_train.json", drop)
+
+
 def orphan_temporary(d: Path) -> None:
     (d / "train/000001/mask/.000000_000000.k2j3h4g5.tmp.png").write_bytes(b"")
 
@@ -261,6 +277,13 @@ CASES = [
          "error", r"scene_gt\.json: missing, but the scene's other files are there", "000002"),
     Case("validate-merged-coco-bbox", "`validate`: a bbox edited in coco_train.json", "dataset",
          merged_coco_bbox_edited, validate, "error", r"annotation 1: bbox differ from", "coco_train.json"),
+    Case("validate-scene-gt-list", "`validate`: scene_gt.json holding a JSON list", "dataset", scene_gt_a_list,
+         validate, "error", r"scene_gt\.json: expected a JSON object, got list", "train/000001"),
+    Case("validate-merged-coco-list", "`validate`: coco_train.json holding a JSON list", "dataset",
+         merged_coco_a_list, validate, "error", r"expected a JSON object, got list", "coco_train.json"),
+    Case("validate-merged-coco-annotation-dropped", "`validate`: an annotation deleted from coco_train.json",
+         "dataset", merged_coco_annotation_dropped, validate, "error", r"no annotation of .* gt \d+ \(it is in",
+         "coco_train.json"),
     Case("validate-orphan-tmp", "`validate`: an orphan temporary file", "dataset", orphan_temporary, validate,
          "error", r"orphan temporary file of an interrupted write", ".tmp.png"),
     Case("report-out-below-a-file", "`report --out` below a file", "dataset", lambda d: out_below_a_file(d),

@@ -328,6 +328,23 @@ def test_multisensor_layout_same_poses_one_scene_per_session(scen, ds, tmp_path)
     v = validate_dataset(out2)["violations"]
     assert any(f"scene_gt_cam_c.json: image {key}, gt 0: the pose does not match" in x for x in v), v
     assert any("scene_gt_cam_a.json: missing, but the sensor's other files are there" in x for x in v), v
+    # a sensor is known from any of its files: without scene_camera_cam_b.json its moved pose is not passed
+    # silently (the missing file is named), and without every file of cam_a bar its folders it is still named
+    (sd / "scene_camera_cam_b.json").unlink()
+    gt_b = json.loads((sd / "scene_gt_cam_b.json").read_text())
+    gt_b[key][0]["cam_t_m2c"][0] += 50.0
+    (sd / "scene_gt_cam_b.json").write_text(json.dumps(gt_b))
+    for f in sd.glob("scene_*_cam_a.json"):
+        f.unlink()
+    v = validate_dataset(out2)["violations"]
+    assert any(x == "train/000001/scene_camera_cam_b.json: missing" for x in v), v
+    assert any("scene_gt_cam_a.json: missing, but the sensor's other files are there" in x for x in v), v
+    assert len([x for x in v if "scene_gt_cam_a.json: missing" in x]) == 1, v
+    for f in sd.glob("*_cam_a"):
+        shutil.rmtree(f)
+    v = validate_dataset(out2)["violations"]     # dataset_params.json still names cam_a
+    assert "train/000001/scene_gt_cam_a.json: missing (dataset_params.json names sensor cam_a; none of its files " \
+        "is here)" in v, v
 
 
 def test_raw_images_and_mock_depth(scen, ds, tmp_path):

@@ -24,9 +24,11 @@ def _index(root: Path) -> dict:
     out = {}
     for sd in find_scenes(root):
         for sensor in scene_sensors(sd):
-            sp = sd / suffixed("scene_source.json", sensor)
+            sp, gp = sd / suffixed("scene_source.json", sensor), sd / suffixed("scene_gt.json", sensor)
+            if not gp.is_file():        # a sensor that lost its scene_gt file: nothing to compare
+                continue
             src = json.loads(sp.read_text()) if sp.exists() else {}
-            gt = json.loads((sd / suffixed("scene_gt.json", sensor)).read_text())
+            gt = json.loads(gp.read_text())
             for k, g in gt.items():
                 s = src.get(k, {})
                 key = (s.get("session", ""), s.get("camera", sensor or sd.name), s.get("image", k))

@@ -2,7 +2,9 @@
 
 Works on any BOP folder (ours or not): splits are the subfolders holding ``<6 digits>/scene_gt.json``
 (or, multi-sensor, ``scene_gt_<sensor>.json`` beside ``scene_camera_<sensor>.json``: each sensor's files
-are checked as a scene of their own, ``rgb_<sensor>/``, ``mask_<sensor>/``, ...).
+are checked as a scene of their own, ``rgb_<sensor>/``, ``mask_<sensor>/``, ...; a sensor is known from any
+of its files or folders, or from dataset_params.json's ``sensors``, and each of its missing files is named).
+Every JSON file read must hold a JSON object.
 Checked, each failure one line naming the file:
 
 * every referenced file exists (rgb/gray, depth if the scene has depth/, mask/ and mask_visib/ per gt,
@@ -18,7 +20,7 @@ Checked, each failure one line naming the file:
 * across files (``validate_pose.py``): the pose agrees with the amodal mask (the projected model's box
   against ``bbox_obj``, 1.5 px) and, where the depth is rendered, with the depth (visible pixels on the
   model's hull within 10 mm), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
-  ``coco_<split>.json`` equals its scene's, and no temporary file of an interrupted write is left.
+  ``coco_<split>.json`` equals its scene's and every scene annotation is in it, and no temporary file of an interrupted write is left.
 """
 
 from __future__ import annotations
@@ -76,14 +78,21 @@ def image_size(path: Path) -> tuple[int, int] | None:
     return None if im is None else (im.shape[1], im.shape[0])
 
 
-def _load_json(path: Path, problems: list, rel) -> object | None:
+def _load_json(path: Path, problems: list, rel) -> dict | None:
+    """The JSON object in ``path`` (every file validate reads holds one); None, with a problem, when the file
+    is missing, not JSON, or JSON of another type (a list, a number)."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         problems.append(f"{rel(path)}: missing")
+        return None
     except (OSError, ValueError) as exc:
         problems.append(f"{rel(path)}: not valid JSON ({exc})")
-    return None
+        return None
+    if not isinstance(doc, dict):
+        problems.append(f"{rel(path)}: expected a JSON object, got {type(doc).__name__}")
+        return None
+    return doc
 
 
 def _is_rotation(R, tol=1e-5) -> bool:
@@ -100,15 +109,50 @@ def _flat(v, n) -> np.ndarray | None:
     return a if n is None or a.size == n else None
 
 
+SENSOR_FILES = ("scene_gt_info", "scene_gt_coco", "scene_camera", "scene_source", "scene_gt")
+"""Per-sensor scene files ``<name>_<sensor>.json`` (longest names first: ``scene_gt_info_<s>`` is not
+``scene_gt_<info_s>``)."""
+SENSOR_FOLDERS = ("mask_visib", "depth", "mask", "rgb", "gray")
+"""Per-sensor image folders ``<name>_<sensor>/`` (longest first)."""
+
+
+def declared_sensors(root: Path) -> list[str]:
+    """The ``sensors`` list of ``root/dataset_params.json`` (our multisensor datasets); [] when absent."""
+    try:
+        doc = json.loads((root / "dataset_params.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    sensors = doc.get("sensors") if isinstance(doc, dict) else None
+    return [x for x in sensors if isinstance(x, str) and x] if isinstance(sensors, list) else []
+
+
+def multisensor_names(sd: Path) -> list[str]:
+    """The sensors ``<s>`` that any per-sensor file (``scene_gt_<s>.json``, ``scene_camera_<s>.json``, ...) or
+    folder (``rgb_<s>/``, ``mask_<s>/``, ...) of scene folder ``sd`` names, and those of the dataset's
+    ``dataset_params.json``; sorted."""
+    found = set(declared_sensors(sd.parent.parent))
+    for p in sd.iterdir() if sd.is_dir() else ():
+        if p.is_file() and p.suffix == ".json":
+            names, stem = SENSOR_FILES, p.name[:-len(".json")]
+        elif p.is_dir():
+            names, stem = SENSOR_FOLDERS, p.name
+        else:
+            continue
+        if stem in names:       # a classic file or folder (scene_gt_info.json, mask_visib/)
+            continue
+        prefix = next((n for n in names if stem.startswith(n + "_") and len(stem) > len(n) + 1), None)
+        if prefix is not None:
+            found.add(stem[len(prefix) + 1:])
+    return sorted(found)
+
+
 def scene_sensors(sd: Path) -> list[str | None]:
     """The sensors of a scene folder: None for the classic files (``scene_gt.json``), and ``<s>`` for each
-    multi-sensor set (``scene_camera_<s>.json`` beside ``scene_gt_<s>.json``, BOP's IPD / XYZ-IBD)."""
+    multi-sensor set (BOP's IPD / XYZ-IBD), found from any of its files or folders
+    (:func:`multisensor_names`): a sensor whose ``scene_camera_<s>.json`` (or other file) is gone is still
+    checked, and its missing file reported."""
     out: list[str | None] = [None] if (sd / "scene_gt.json").is_file() else []
-    for f in sorted(sd.glob("scene_camera_*.json")):
-        s = f.name[len("scene_camera_"):-len(".json")]
-        if (sd / f"scene_gt_{s}.json").is_file():
-            out.append(s)
-    return out
+    return out + list(multisensor_names(sd))
 
 
 def find_scenes(root: Path) -> list[Path]:
@@ -347,6 +391,8 @@ def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
 def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
     """One scene folder (one sensor's files of it): ``(images, instances)``; problems go to ``sc``."""
     sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
+    if not (sd / sc.n("scene_gt.json")).exists():
+        return 0, 0         # validate_pose._scenes_without_gt reports it, with the files that are there
     gt = _load_json(sd / sc.n("scene_gt.json"), problems, rel)
     cam = _load_json(sd / sc.n("scene_camera.json"), problems, rel)
     info_path = sd / sc.n("scene_gt_info.json")

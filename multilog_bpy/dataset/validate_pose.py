@@ -28,7 +28,7 @@ from ..errors import MultilogError
 from ..mesh import read_ply
 from .bop import K_of_scene_camera, dist_of_scene_camera, suffixed
 from .outdir import find_orphan_temporaries
-from .validate import SCENE_RE, scene_sensors
+from .validate import SCENE_RE, SENSOR_FILES, SENSOR_FOLDERS, multisensor_names, scene_sensors
 
 POSE_BOX_TOL_PX = 1.5
 """Largest difference between an edge of the mask's box and of the projected model (pixels); measured on
@@ -110,25 +110,33 @@ def _scenes_without_gt(root: Path, scenes: list[Path], rel) -> list[str]:
                 continue
             if sd not in known and any((sd / f).exists() for f in SCENE_FILES):
                 out.append(f"{rel(sd / 'scene_gt.json')}: missing, but the scene's other files are there")
-            for f in sorted(sd.glob("scene_camera_*.json")):
-                sensor = f.name[len("scene_camera_"):-len(".json")]
+            for sensor in multisensor_names(sd):
                 if not (sd / suffixed("scene_gt.json", sensor)).exists():
-                    out.append(f"{rel(sd / suffixed('scene_gt.json', sensor))}: missing, but the sensor's other "
-                               "files are there")
+                    why = ", but the sensor's other files are there" if _sensor_has_files(sd, sensor) else \
+                        f" (dataset_params.json names sensor {sensor}; none of its files is here)"
+                    out.append(f"{rel(sd / suffixed('scene_gt.json', sensor))}: missing{why}")
     return out
 
 
+def _sensor_has_files(sd: Path, sensor: str) -> bool:
+    return any((sd / f"{n}_{sensor}.json").exists() for n in SENSOR_FILES) or \
+        any((sd / f"{n}_{sensor}").exists() for n in SENSOR_FOLDERS)
+
+
 def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
-    """Each merged annotation must equal its scene's (all but the renumbered ids)."""
+    """Each merged annotation must equal its scene's (all but the renumbered ids), and each annotation of the
+    split's scene COCO files must be in the merged file (as many per scene, none dropped)."""
     doc = _read(path)
     if not isinstance(doc, dict):
         return []
-    out = []
+    out: list[str] = []
     scene_docs: dict[Path, dict | None] = {}      # scene COCO file -> its document
-    images = {im.get("id"): im for im in doc.get("images", []) if isinstance(im, dict)}
-    for a in doc.get("annotations", []):
-        im = images.get(a.get("image_id")) if isinstance(a, dict) else None
-        if im is None or not isinstance(im.get("file_name"), str) or "bop_gt_id" not in a:
+    merged_per_scene: dict[Path, int] = {}        # scene COCO file -> merged annotations that name it
+    found: set[tuple[Path, str, object]] = set()  # (scene COCO file, file_name in it, bop_gt_id) matched
+    images = {im.get("id"): im for im in _dicts(doc.get("images")) if _hashable(im.get("id"))}
+    for a in _dicts(doc.get("annotations")):
+        im = images.get(a.get("image_id")) if _hashable(a.get("image_id")) else None
+        if im is None or not isinstance(im.get("file_name"), str):
             continue
         parts = Path(im["file_name"]).parts
         if len(parts) < 3:
@@ -136,27 +144,71 @@ def _merged_coco_vs_scenes(path: Path, rel) -> list[str]:
         sd = path.parent / parts[0] / parts[1]
         sensor = parts[2][len("rgb_"):] if parts[2].startswith("rgb_") else None    # multisensor: rgb_<sensor>/
         scf = sd / suffixed("scene_gt_coco.json", sensor)
+        merged_per_scene[scf] = merged_per_scene.get(scf, 0) + 1
+        if "bop_gt_id" not in a:
+            continue
         if scf not in scene_docs:
             scene_docs[scf] = _read(scf) if scf.is_file() else None
-            if scene_docs[scf] is None:
-                out.append(f"{rel(path)}: image {im['id']} ({im['file_name']}) is in a scene without a readable "
-                           f"{rel(scf)}")
+            if not isinstance(scene_docs[scf], dict):
+                out.append(f"{rel(path)}: image {im.get('id')} ({im['file_name']}) is in a scene without a "
+                           f"readable {rel(scf)}")
         sdoc = scene_docs[scf]
         if not isinstance(sdoc, dict):
             continue
         fname = Path(*parts[2:]).as_posix()
-        sim = next((s for s in sdoc.get("images", []) if isinstance(s, dict) and s.get("file_name") == fname), None)
+        sim = next((s for s in _dicts(sdoc.get("images")) if s.get("file_name") == fname), None)
         match = None if sim is None else next(
-            (s for s in sdoc.get("annotations", []) if isinstance(s, dict) and s.get("image_id") == sim.get("id")
+            (s for s in _dicts(sdoc.get("annotations")) if s.get("image_id") == sim.get("id")
              and s.get("bop_gt_id") == a.get("bop_gt_id")), None)
         if match is None:
             out.append(f"{rel(path)}: annotation {a.get('id')}: no annotation of {im['file_name']} gt "
                        f"{a.get('bop_gt_id')} in {rel(scf)}")
             continue
+        found.add((scf, fname, _key(a.get("bop_gt_id"))))
         diff = sorted(k for k in set(a) | set(match) if k not in ("id", "image_id") and a.get(k) != match.get(k))
         if diff:
             out.append(f"{rel(path)}: annotation {a.get('id')}: {', '.join(diff)} differ from {rel(scf)}")
+    return out + _scene_coco_in_merged(path, rel, merged_per_scene, found)
+
+
+def _scene_coco_in_merged(path: Path, rel, merged_per_scene: dict[Path, int],
+                          found: set[tuple[Path, str, object]]) -> list[str]:
+    """The other direction: every annotation of the split's scene COCO files is in the merged ``path``."""
+    split = path.parent / path.stem[len("coco_"):]
+    out: list[str] = []
+    if not split.is_dir():
+        return out
+    for sd in sorted(p for p in split.iterdir() if p.is_dir() and SCENE_RE.match(p.name)):
+        for sensor in scene_sensors(sd):
+            scf = sd / suffixed("scene_gt_coco.json", sensor)
+            sdoc = _read(scf) if scf.is_file() else None
+            if not isinstance(sdoc, dict):
+                continue
+            names = {im.get("id"): im.get("file_name") for im in _dicts(sdoc.get("images"))
+                     if _hashable(im.get("id"))}
+            anns = _dicts(sdoc.get("annotations"))
+            if len(anns) != merged_per_scene.get(scf, 0):
+                out.append(f"{rel(path)}: {merged_per_scene.get(scf, 0)} annotations of {rel(sd)}"
+                           f"{'' if sensor is None else f' (sensor {sensor})'}, {len(anns)} in {rel(scf)}")
+            for a in anns:
+                fname = names.get(a.get("image_id")) if _hashable(a.get("image_id")) else None
+                if "bop_gt_id" in a and isinstance(fname, str) and (scf, fname, _key(a["bop_gt_id"])) not in found:
+                    out.append(f"{rel(path)}: no annotation of {rel(sd)}/{fname} gt {a['bop_gt_id']} (it is in "
+                               f"{rel(scf)})")
     return out
+
+
+def _dicts(v: object) -> list[dict]:
+    """The objects of a JSON list (anything else in it, or a non-list, is reported by validate.py)."""
+    return [x for x in v if isinstance(x, dict)] if isinstance(v, list) else []
+
+
+def _hashable(v: object) -> bool:
+    return isinstance(v, (int, str, float, bool)) or v is None
+
+
+def _key(v: object) -> object:
+    return v if _hashable(v) else repr(v)
 
 
 def _hull(root: Path, obj_id: int, cache: dict) -> tuple[np.ndarray, np.ndarray | None] | None:
