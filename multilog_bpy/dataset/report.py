@@ -15,11 +15,14 @@ import html
 import json
 import logging
 from collections import Counter, defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from ..fileio import atomic_write_text
 from . import bop
 from .validate import RGB_EXTS, require_scenes, scene_sensors
@@ -35,6 +38,41 @@ def _read(path: Path):
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+
+
+MALFORMED = (KeyError, TypeError, ValueError, AttributeError, IndexError, cv2.error)
+"""What reading a well-formed file's fields cannot raise: a JSON value of another type or shape than ours."""
+
+
+@contextmanager
+def _reading(path: Path, what: str = "") -> Iterator[None]:
+    """Turn a malformed field met while reading ``path``'s content into one InputError naming the file
+    (``multilog validate`` names each problem; the report stops at the first)."""
+    try:
+        yield
+    except MALFORMED as exc:
+        detail = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc).strip().splitlines()[0]
+        raise InputError(f"malformed content{what} ({type(exc).__name__}: {detail}); run multilog validate",
+                         path) from exc
+
+
+def _image_keys(doc: dict, path: Path) -> list[str]:
+    """The image-id keys of a scene file, in numeric order; InputError for a key that is not one."""
+    bad = [k for k in doc if not k.isdigit()]
+    if bad:
+        raise InputError(f"key {bad[0]!r} is not an image id", path)
+    return sorted(doc, key=int)
+
+
+def _object(path: Path) -> dict:
+    """The JSON object in ``path``; {} when the file is missing or not JSON, InputError when it holds
+    another type (a list)."""
+    doc = _read(path)
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise InputError(f"expected a JSON object, got {type(doc).__name__}", path)
+    return doc
 
 
 def _esc(x) -> str:
@@ -142,13 +180,18 @@ def _index_images(scenes: list[Path]) -> tuple[dict[str, list[tuple[Path, str, i
     visib: list[float] = []
     for sd in scenes:
         for sensor in scene_sensors(sd):
-            gt = _read(sd / bop.suffixed("scene_gt.json", sensor)) or {}
-            src = _read(sd / bop.suffixed("scene_source.json", sensor)) or {}
-            gi = _read(sd / bop.suffixed("scene_gt_info.json", sensor)) or {}
-            for k in sorted(gt, key=int):
-                cam = src.get(k, {}).get("camera", sensor or f"scene {sd.name}")
-                by_cam[cam].append((sd, sensor, int(k), src.get(k, {})))
-                visib.extend(e.get("visib_fract", 0.0) for e in gi.get(k, []))
+            gt_path, src_path, gi_path = (sd / bop.suffixed(n, sensor) for n in
+                                          ("scene_gt.json", "scene_source.json", "scene_gt_info.json"))
+            gt, src, gi = _object(gt_path), _object(src_path), _object(gi_path)
+            for k in _image_keys(gt, gt_path):
+                with _reading(src_path, f" (image {k})"):
+                    e = src.get(k, {})
+                    cam = e.get("camera", sensor or f"scene {sd.name}")
+                    if not isinstance(cam, str):
+                        raise TypeError(f"camera is {type(cam).__name__}, not a name")
+                by_cam[cam].append((sd, sensor, int(k), e))
+                with _reading(gi_path, f" (image {k})"):
+                    visib.extend(float(e.get("visib_fract", 0.0)) for e in gi.get(k, []))
     return by_cam, visib
 
 
@@ -156,11 +199,12 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     """The report's HTML text for the dataset folder ``dataset``."""
     root = Path(dataset)
     scenes = require_scenes(root)
-    info = _read(root / "dataset_info.json") or {}
-    stats = _read(root / "stats.json")
-    rep = _read(root / "report.json")
-    models_info = _read(root / "models" / "models_info.json") or {}
-    classes = {k: v.get("class", k) for k, v in (info.get("objects") or {}).items()}
+    info = _object(root / "dataset_info.json")
+    stats = _object(root / "stats.json")
+    rep = _object(root / "report.json")
+    models_info = _object(root / "models" / "models_info.json")
+    with _reading(root / "dataset_info.json"):
+        classes = {k: str(v.get("class", k)) for k, v in (info.get("objects") or {}).items()}
 
     by_cam, visib = _index_images(scenes)
 
@@ -177,25 +221,13 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
            f"{len(scenes)} scenes, {sum(len(v) for v in by_cam.values())} images.</p>"]
 
     if rep:
-        s = rep["summary"]
-        out.append("<h2>Summary</h2>" + _table(["", "written", "dropped"], [
-            ["images", s["images_written"], s["images_dropped"]],
-            ["instances", s["instances_written"], s["instances_dropped"]]]))
+        out.append(_summary(rep, root / "report.json"))
 
     # Statistics
     out.append("<h2>Statistics</h2>")
     if stats:
-        names = stats["session_order"]
-        cols = names + (["total"] if len(names) > 1 else [])
-        get = lambda c: stats["total"] if c == "total" else stats["sessions"][c]  # noqa: E731
-        out.append(_table(["Sequence"] + cols, [
-            ["Number of instances"] + [f"{get(c)['instances']:,}" for c in cols],
-            ["Number of frames"] + [f"{get(c)['frames']:,}" for c in cols],
-            ["Annotation time [min]"] + [f"{get(c)['annotation_time_min']:.2f}" for c in cols]]))
-        out.append("<div class='frames'>" + _bar_chart("Instances per class", stats["total"]["instances_per_class"])
-                   + _bar_chart("Instances per camera", {c: v["instances"] for c, v in
-                                                         stats["total"]["per_camera"].items()})
-                   + _histogram("Visible fraction of instances", visib) + "</div>")
+        with _reading(root / "stats.json"):
+            out.append(_statistics(stats, visib))
     else:
         out.append("<p>No stats.json (not made by multilog annotate).</p>"
                    + _histogram("Visible fraction of instances", visib))
@@ -204,77 +236,131 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     out.append("<h2>Frames per camera</h2><p>Thin outline and box: amodal mask (mask/, bbox_obj); thick: "
                "visible part (mask_visib/, bbox_visib). Axes: model x red, y green, z blue.</p>")
     for cam in sorted(by_cam):
-        items = by_cam[cam]
-        pick = sorted({int(round(x)) for x in np.linspace(0, len(items) - 1, min(frames_per_camera, len(items)))})
-        out.append(f"<h3>{_esc(cam)} ({len(items)} images)</h3><div class='frames'>")
-        for i in pick:
-            sd, sensor, im_id, src = items[i]
-            gt = (_read(sd / bop.suffixed("scene_gt.json", sensor)) or {}).get(str(im_id), [])
-            cam_e = (_read(sd / bop.suffixed("scene_camera.json", sensor)) or {}).get(str(im_id), {})
-            gi = (_read(sd / bop.suffixed("scene_gt_info.json", sensor)) or {}).get(str(im_id))
-            img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes, sensor)
-            if img is None:
-                out.append(f"<p>{_esc(sd.name)}/{im_id:06d}: image missing</p>")
-                continue
-            cap = f"scene {sd.name}, image {im_id:06d}, {len(gt)} instances"
-            if src:
-                cap += f"<br>{_esc(src.get('image', ''))} t_mocap {src.get('t_mocap_s', 0):.3f} s"
-            out.append(f"<figure><img src='data:image/jpeg;base64,{_jpeg_b64(img)}'><figcaption>{cap}"
-                       f"</figcaption></figure>")
-        out.append("</div>")
+        out += _camera_frames(cam, by_cam[cam], frames_per_camera, models_info, classes)
 
     # Calibration
-    sessions = info.get("sessions") or []
+    with _reading(root / "dataset_info.json", " (sessions)"):
+        sessions = list(info.get("sessions") or [])
     if sessions:
         out.append("<h2>Calibration</h2>")
     for s in sessions:
-        cal = _read(root / s.get("calibration", ""))
-        if not cal:
-            continue
-        rows = []
-        for name, c in sorted(cal.get("cameras", {}).items()):
-            K = np.asarray(c["K"], float)
-            T = np.asarray(c["T_mocap_cam"], float)
-            rms, fit, held = c.get("rms_px"), c.get("fit_rms_measured_poses_px"), c.get("held_out_rms_px")
-            rows.append([name, f"{c['width']}x{c['height']}", f"{K[0, 0]:.2f}", f"{K[1, 1]:.2f}", f"{K[0, 2]:.2f}",
-                         f"{K[1, 2]:.2f}", " ".join(f"{d:.4f}" for d in c.get("dist", [])) or "-",
-                         " ".join(f"{v:.1f}" for v in T[:3, 3]), f"{c.get('clock_offset_s', 0):.4f}",
-                         "-" if rms is None else f"{rms:.3f}", "-" if fit is None else f"{fit:.3f}",
-                         "-" if held is None else f"{held:.3f}" + (" FLAGGED" if c.get("held_out_flagged") else ""),
-                         c.get("n_views", 0)])
-        out.append(f"<h3>{_esc(s['name'])}</h3>" + _table(
-            ["camera", "size", "fx", "fy", "cx", "cy", "dist", "centre mm (mocap)", "clock s", "rms px",
-             "rms px (measured poses)", "held-out px", "views"], rows)
-            + "<p>held-out: each board view predicted by a calibration solved without it (views left out in "
-              "folds); FLAGGED: far above the fit.</p>")
-        truth = Path(s.get("root", "")) / "truth" / "calibration.json"
-        if truth.is_file():
-            try:
-                from ..calib.evaluate import evaluate_calibration
-                from ..calibration import read_calibration
-
-                ev = evaluate_calibration(read_calibration(root / s["calibration"]), read_calibration(truth))
-                out.append("<p>Errors against the session's truth/calibration.json:</p>" + _table(
-                    ["camera", "centre mm", "rotation deg", "f px", "c px", "clock s"],
-                    [[n, f"{e['center_mm']:.2f}", f"{e['rotation_deg']:.3f}", f"{e['f_px']:.2f}", f"{e['c_px']:.2f}",
-                      f"{e['clock_s']:.4f}"] for n, e in sorted(ev["cameras"].items())]))
-            except Exception as exc:  # the report must not fail on an odd truth file
-                out.append(f"<p>truth/calibration.json could not be compared: {_esc(exc)}</p>")
+        with _reading(root / "dataset_info.json", " (sessions)"):
+            cal_path = root / str(s.get("calibration", ""))
+        with _reading(cal_path):
+            out += _calibration(root, s, cal_path)
 
     # Drops
     if rep:
-        drops = rep["drops"]
-        out.append(f"<h2>Drops ({len(drops)})</h2>")
-        cnt = Counter((d["object"] is not None, d["reason"].split(":")[0]) for d in drops)
-        out.append(_table(["level", "reason", "count"], [["instance" if k[0] else "image", k[1], v]
-                                                         for k, v in sorted(cnt.items())]))
-        out.append("<details><summary>every drop</summary>" + _table(
-            ["session", "camera", "image", "t_cam_s", "object", "reason", "scene", "im"],
-            [[d["session"], d["camera"], d["image"], f"{d['t_cam_s']:.4f}", d["object"] or "(image)", d["reason"],
-              d["scene_id"] if d["scene_id"] is not None else "-", d["im_id"] if d["im_id"] is not None else "-"]
-             for d in drops], "drops") + "</details>")
+        with _reading(root / "report.json", " (drops)"):
+            out.append(_drops(rep["drops"]))
     out.append("</body></html>")
     return "\n".join(out)
+
+
+def _summary(rep: dict, path: Path) -> str:
+    with _reading(path, " (summary)"):
+        s = rep["summary"]
+        return ("<h2>Summary</h2>" + _table(["", "written", "dropped"], [
+            ["images", s["images_written"], s["images_dropped"]],
+            ["instances", s["instances_written"], s["instances_dropped"]]]))
+
+
+
+def _statistics(stats: dict, visib: list[float]) -> str:
+    """The statistics section from ``stats.json`` (the caller names the file when a field is malformed)."""
+    names = [str(n) for n in stats["session_order"]]
+    cols = names + (["total"] if len(names) > 1 else [])
+
+    def get(c: str) -> dict:
+        return stats["total"] if c == "total" else stats["sessions"][c]
+
+    return (_table(["Sequence"] + cols, [
+        ["Number of instances"] + [f"{int(get(c)['instances']):,}" for c in cols],
+        ["Number of frames"] + [f"{int(get(c)['frames']):,}" for c in cols],
+        ["Annotation time [min]"] + [f"{float(get(c)['annotation_time_min']):.2f}" for c in cols]])
+        + "<div class='frames'>"
+        + _bar_chart("Instances per class", {str(k): float(v) for k, v in
+                                             stats["total"]["instances_per_class"].items()})
+        + _bar_chart("Instances per camera", {str(c): float(v["instances"]) for c, v in
+                                              stats["total"]["per_camera"].items()})
+        + _histogram("Visible fraction of instances", visib) + "</div>")
+
+
+def _camera_frames(cam: str, items: list, frames_per_camera: int, models_info: dict, classes: dict) -> list[str]:
+    """A few frames of one camera with their overlays; a scene file whose entry for the image is malformed
+    is named (InputError)."""
+    pick = sorted({int(round(x)) for x in np.linspace(0, len(items) - 1, min(frames_per_camera, len(items)))})
+    out = [f"<h3>{_esc(cam)} ({len(items)} images)</h3><div class='frames'>"]
+    for i in pick:
+        sd, sensor, im_id, src = items[i]
+        gt_path = sd / bop.suffixed("scene_gt.json", sensor)
+        with _reading(gt_path, f" (image {im_id}; or in {bop.suffixed('scene_camera.json', sensor)}, "
+                               f"{bop.suffixed('scene_gt_info.json', sensor)})"):
+            gt = _object(gt_path).get(str(im_id), [])
+            cam_e = _object(sd / bop.suffixed("scene_camera.json", sensor)).get(str(im_id), {})
+            gi = _object(sd / bop.suffixed("scene_gt_info.json", sensor)).get(str(im_id))
+            img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes, sensor)
+        if img is None:
+            out.append(f"<p>{_esc(sd.name)}/{im_id:06d}: image missing</p>")
+            continue
+        cap = f"scene {sd.name}, image {im_id:06d}, {len(gt)} instances"
+        if src:
+            with _reading(sd / bop.suffixed("scene_source.json", sensor), f" (image {im_id})"):
+                cap += f"<br>{_esc(src.get('image', ''))} t_mocap {float(src.get('t_mocap_s', 0)):.3f} s"
+        out.append(f"<figure><img src='data:image/jpeg;base64,{_jpeg_b64(img)}'><figcaption>{cap}"
+                   f"</figcaption></figure>")
+    out.append("</div>")
+    return out
+
+
+def _calibration(root: Path, s: dict, cal_path: Path) -> list[str]:
+    """One session's calibration table (and its errors against the session's truth, when it has one)."""
+    cal = _read(cal_path)
+    if not cal:
+        return []
+    rows = []
+    for name, c in sorted(cal.get("cameras", {}).items()):
+        K = np.asarray(c["K"], float)
+        T = np.asarray(c["T_mocap_cam"], float)
+        rms, fit, held = c.get("rms_px"), c.get("fit_rms_measured_poses_px"), c.get("held_out_rms_px")
+        rows.append([name, f"{c['width']}x{c['height']}", f"{K[0, 0]:.2f}", f"{K[1, 1]:.2f}", f"{K[0, 2]:.2f}",
+                     f"{K[1, 2]:.2f}", " ".join(f"{d:.4f}" for d in c.get("dist", [])) or "-",
+                     " ".join(f"{v:.1f}" for v in T[:3, 3]), f"{c.get('clock_offset_s', 0):.4f}",
+                     "-" if rms is None else f"{rms:.3f}", "-" if fit is None else f"{fit:.3f}",
+                     "-" if held is None else f"{held:.3f}" + (" FLAGGED" if c.get("held_out_flagged") else ""),
+                     c.get("n_views", 0)])
+    out = [f"<h3>{_esc(s.get('name', '?'))}</h3>" + _table(
+        ["camera", "size", "fx", "fy", "cx", "cy", "dist", "centre mm (mocap)", "clock s", "rms px",
+         "rms px (measured poses)", "held-out px", "views"], rows)
+        + "<p>held-out: each board view predicted by a calibration solved without it (views left out in "
+          "folds); FLAGGED: far above the fit.</p>"]
+    truth = Path(str(s.get("root", ""))) / "truth" / "calibration.json"
+    if truth.is_file():
+        try:
+            from ..calib.evaluate import evaluate_calibration
+            from ..calibration import read_calibration
+
+            ev = evaluate_calibration(read_calibration(cal_path), read_calibration(truth))
+            out.append("<p>Errors against the session's truth/calibration.json:</p>" + _table(
+                ["camera", "centre mm", "rotation deg", "f px", "c px", "clock s"],
+                [[n, f"{e['center_mm']:.2f}", f"{e['rotation_deg']:.3f}", f"{e['f_px']:.2f}", f"{e['c_px']:.2f}",
+                  f"{e['clock_s']:.4f}"] for n, e in sorted(ev["cameras"].items())]))
+        except Exception as exc:  # the report must not fail on an odd truth file
+            out.append(f"<p>truth/calibration.json could not be compared: {_esc(exc)}</p>")
+    return out
+
+
+def _drops(drops: list) -> str:
+    """The drops section from ``report.json``'s ``drops`` (the caller names the file when malformed)."""
+    cnt = Counter((d["object"] is not None, str(d["reason"]).split(":")[0]) for d in drops)
+    return (f"<h2>Drops ({len(drops)})</h2>"
+            + _table(["level", "reason", "count"], [["instance" if k[0] else "image", k[1], v]
+                                                    for k, v in sorted(cnt.items())])
+            + "<details><summary>every drop</summary>" + _table(
+                ["session", "camera", "image", "t_cam_s", "object", "reason", "scene", "im"],
+                [[d["session"], d["camera"], d["image"], f"{float(d['t_cam_s']):.4f}", d["object"] or "(image)",
+                  d["reason"], d["scene_id"] if d["scene_id"] is not None else "-",
+                  d["im_id"] if d["im_id"] is not None else "-"] for d in drops], "drops") + "</details>")
 
 
 def write_report_html(dataset: str | Path, out_path: str | Path, **kw) -> Path:

@@ -20,7 +20,8 @@ Checked, each failure one line naming the file:
 * across files (``validate_pose.py``): the pose agrees with the amodal mask (the projected model's box
   against ``bbox_obj``, 1.5 px) and, where the depth is rendered, with the depth (visible pixels on the
   model's hull within 10 mm), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
-  ``coco_<split>.json`` equals its scene's and every scene annotation is in it, and no temporary file of an interrupted write is left.
+  ``coco_<split>.json`` equals its scene's and every scene annotation is in it, and no temporary file of an
+  interrupted write is left.
 """
 
 from __future__ import annotations
@@ -99,6 +100,24 @@ def _is_rotation(R, tol=1e-5) -> bool:
     R = np.asarray(R, dtype=np.float64)
     return R.shape == (3, 3) and bool(np.all(np.isfinite(R))) and \
         np.abs(R.T @ R - np.eye(3)).max() < tol and abs(np.linalg.det(R) - 1) < tol
+
+
+def _is_number(v: object) -> bool:
+    """A JSON number (not a bool, not a string that reads as one)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_box(v: object) -> bool:
+    """A BOP box: a list of 4 integers ``[x, y, w, h]``."""
+    return isinstance(v, list) and len(v) == 4 and all(_is_int(x) for x in v)
+
+
+def _is_rle_counts(v: object) -> bool:
+    return isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v)
 
 
 def _flat(v, n) -> np.ndarray | None:
@@ -278,14 +297,19 @@ def _check_scene_camera(sc: _Scene, key: str, c) -> None:
         sc.problems.append(f"{sc.file('scene_camera.json')}: no entry for image {key}")
         return
     where = f"{sc.file('scene_camera.json')}: image {key}"
+    if not isinstance(c, dict):
+        sc.problems.append(f"{where}: entry is {type(c).__name__}, expected an object")
+        return
     K = _flat(c.get("cam_K"), 9) if "cam_model" not in c else _cam_model_K(c["cam_model"])
     if "cam_K" in c and "cam_model" in c:
         sc.problems.append(f"{where}: cam_K and cam_model together (bop_toolkit reads one or the other)")
     if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
         sc.problems.append(f"{where}: cam_K is not a valid 3x3 matrix")
     depth_scale = c.get("depth_scale", 1.0)
-    if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+    if not _is_number(depth_scale) or not depth_scale > 0:
         sc.problems.append(f"{where}: depth_scale must be > 0")
+    if "image_timestamps_ns" in c and not _is_int(c["image_timestamps_ns"]):
+        sc.problems.append(f"{where}: image_timestamps_ns {c['image_timestamps_ns']!r} is not an integer")
     if "cam_R_w2c" in c:
         R = _flat(c["cam_R_w2c"], 9)
         t = _flat(c.get("cam_t_w2c"), 3)
@@ -440,6 +464,12 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
     if missing:
         problems.append(f"{where}: missing {', '.join(missing)}")
         return
+    wrong = [f"{k} {e[k]!r} is not a box [x, y, w, h] of integers" for k in keys[:2] if not _is_box(e[k])]
+    wrong += [f"{k} {e[k]!r} is not an integer" for k in keys[2:5] if not _is_int(e[k])]
+    wrong += [f"visib_fract {e['visib_fract']!r} is not a number"] if not _is_number(e["visib_fract"]) else []
+    if wrong:
+        problems.append(f"{where}: {'; '.join(wrong)}")
+        return
     if mv is not None:
         _check_info_visib(e, mv, where, problems)
     if m is not None:
@@ -496,8 +526,8 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
     if not isinstance(doc, dict):
         return
     images = {}
-    for im in doc.get("images", []):
-        fp = sd / im.get("file_name", "")
+    for im in _coco_images(doc, path, problems, rel):
+        fp = sd / im["file_name"]
         if not fp.is_file():
             problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
         images[im.get("id")] = im
@@ -506,7 +536,7 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
             problems.append(f"{rel(path)}: image {im.get('id')}: size {im.get('width')}x{im.get('height')} != "
                             f"{s[0]}x{s[1]}")
     seen = set()
-    for a in doc.get("annotations", []):
+    for a in _coco_annotations(doc, path, problems, rel):
         aw = f"{rel(path)}: annotation {a.get('id')}"
         if a.get("id") in seen:
             problems.append(f"{aw}: duplicate id")
@@ -525,7 +555,10 @@ def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) 
     seg = a.get("segmentation")
     if not isinstance(seg, dict) or not isinstance(seg.get("counts"), list):
         return
-    if list(seg.get("size", [])) != [im["height"], im["width"]]:
+    if not _is_rle_counts(seg["counts"]):
+        problems.append(f"{aw}: malformed RLE (counts must be non-negative integers)")
+        return
+    if seg.get("size") != [im["height"], im["width"]]:
         problems.append(f"{aw}: RLE size {seg.get('size')} != [{im['height']}, {im['width']}]")
         return
     try:
@@ -554,7 +587,7 @@ def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) 
             problems.append(f"{aw}: RLE differs from {rel(mp)}")
     if m is not None and m.shape == (im["height"], im["width"]):
         box = coco_bbox_from_mask(m)
-        if list(a.get("bbox", [])) != box:
+        if a.get("bbox") != box:
             problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
 
 
@@ -568,19 +601,64 @@ def _validate_merged_coco(path: Path, problems: list, rel) -> None:
     if not isinstance(doc, dict):
         return
     ids = set()
-    for im in doc.get("images", []):
+    for im in _coco_images(doc, path, problems, rel):
         if im.get("id") in ids:
             problems.append(f"{rel(path)}: duplicate image id {im.get('id')}")
         ids.add(im.get("id"))
-        if not (path.parent / im.get("file_name", "")).is_file():
+        if not (path.parent / im["file_name"]).is_file():
             problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
     aids = set()
-    for a in doc.get("annotations", []):
+    for a in _coco_annotations(doc, path, problems, rel):
         if a.get("id") in aids:
             problems.append(f"{rel(path)}: duplicate annotation id {a.get('id')}")
         aids.add(a.get("id"))
         if a.get("image_id") not in ids:
             problems.append(f"{rel(path)}: annotation {a.get('id')}: unknown image_id {a.get('image_id')}")
         seg = a.get("segmentation")
-        if isinstance(seg, dict) and isinstance(seg.get("counts"), list) and rle_area(seg) != a.get("area"):
-            problems.append(f"{rel(path)}: annotation {a.get('id')}: RLE area != area {a.get('area')}")
+        if isinstance(seg, dict) and isinstance(seg.get("counts"), list):
+            if not _is_rle_counts(seg["counts"]):
+                problems.append(f"{rel(path)}: annotation {a.get('id')}: malformed RLE (counts must be "
+                                "non-negative integers)")
+            elif rle_area(seg) != a.get("area"):
+                problems.append(f"{rel(path)}: annotation {a.get('id')}: RLE area != area {a.get('area')}")
+
+
+def _coco_list(doc: dict, key: str, path: Path, problems: list, rel) -> list[dict]:
+    """``doc[key]`` (COCO ``images`` or ``annotations``): its objects; a problem for a non-list or an item
+    that is not an object."""
+    items = doc.get(key, [])
+    if not isinstance(items, list):
+        problems.append(f"{rel(path)}: {key} is {type(items).__name__}, expected a list")
+        return []
+    bad = [i for i, x in enumerate(items) if not isinstance(x, dict)]
+    if bad:
+        problems.append(f"{rel(path)}: {key}[{bad[0]}] is {type(items[bad[0]]).__name__}, expected an object"
+                        + (f" ({len(bad)} such items)" if len(bad) > 1 else ""))
+    return [x for x in items if isinstance(x, dict)]
+
+
+def _coco_images(doc: dict, path: Path, problems: list, rel) -> list[dict]:
+    """The COCO images with an integer ``id``, ``width``, ``height`` and a string ``file_name``; a problem for
+    each other one."""
+    out = []
+    for im in _coco_list(doc, "images", path, problems, rel):
+        bad = [k for k in ("id", "width", "height") if not _is_int(im.get(k))]
+        bad += [] if isinstance(im.get("file_name"), str) else ["file_name"]
+        if bad:
+            problems.append(f"{rel(path)}: image {im.get('id')!r}: {', '.join(bad)} missing or of the wrong type "
+                            "(id, width, height: integers; file_name: a string)")
+            continue
+        out.append(im)
+    return out
+
+
+def _coco_annotations(doc: dict, path: Path, problems: list, rel) -> list[dict]:
+    """The COCO annotations whose ``id`` and ``image_id`` are integers; a problem for each other one."""
+    out = []
+    for a in _coco_list(doc, "annotations", path, problems, rel):
+        bad = [k for k in ("id", "image_id") if not _is_int(a.get(k))]
+        if bad:
+            problems.append(f"{rel(path)}: annotation {a.get('id')!r}: {', '.join(bad)} missing or not an integer")
+            continue
+        out.append(a)
+    return out

@@ -28,7 +28,15 @@ from ..errors import MultilogError
 from ..mesh import read_ply
 from .bop import K_of_scene_camera, dist_of_scene_camera, suffixed
 from .outdir import find_orphan_temporaries
-from .validate import SCENE_RE, SENSOR_FILES, SENSOR_FOLDERS, multisensor_names, scene_sensors
+from .validate import (
+    SCENE_RE,
+    SENSOR_FILES,
+    SENSOR_FOLDERS,
+    _is_box,
+    _is_number,
+    multisensor_names,
+    scene_sensors,
+)
 
 POSE_BOX_TOL_PX = 1.5
 """Largest difference between an edge of the mask's box and of the projected model (pixels); measured on
@@ -274,14 +282,18 @@ def _pose_vs_masks(root: Path, sd: Path, sensor: str | None, rel, hulls: dict, r
         depth_path = sd / suffixed("depth", sensor) / f"{int(key):06d}.png"
         if rendered_depth and depth_path.is_file():
             depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
-            depth = depth * float(c.get("depth_scale", 1.0)) if depth is not None and depth.ndim == 2 else None
+            scale = c.get("depth_scale", 1.0)     # a bad one is reported by validate.py's scene_camera check
+            ok = depth is not None and depth.ndim == 2 and _is_number(scale) and math.isfinite(scale) and scale > 0
+            depth = depth * float(scale) if ok else None
         for gt_id, (g, e) in enumerate(zip(insts, infos, strict=False)):  # lengths: checked elsewhere
             try:
                 R = np.asarray(g["cam_R_m2c"], np.float64).reshape(3, 3)
                 t = np.asarray(g["cam_t_m2c"], np.float64).reshape(3)
-                box = [int(x) for x in e["bbox_obj"]]
+                box = e["bbox_obj"]
                 hull = _hull(root, int(g["obj_id"]), hulls)
             except (KeyError, TypeError, ValueError):
+                continue
+            if not _is_box(box):            # reported by validate.py's scene_gt_info check
                 continue
             if hull is None or box[2] < 0 or not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
                 continue
