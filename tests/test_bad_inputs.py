@@ -264,6 +264,15 @@ CASES = [
          lambda s: annotate(s, "out"), "error", r"dataset folder is a file; expected a folder", "out"),
     Case("annotate-out-below-a-file", "`annotate --out` below a file", "session", out_below_a_file,
          lambda s: annotate(s, "blocker/ds"), "error", r"cannot create the dataset folder: .* is a file", "blocker"),
+    Case("annotate-split-empty", "`annotate --split \"\"` (with `--overwrite` it once deleted the whole folder)",
+         "session", foreign_out_folder, lambda s: annotate(s, "out") + ["--split", "", "--overwrite"], "error",
+         r"option split='' must be a non-empty folder name", "split"),
+    Case("annotate-split-outside", "`annotate --split ../x`", "session", lambda s: None,
+         lambda s: annotate(s) + ["--split", "../x"], "error", r"option split='\.\./x' must be one folder name",
+         "split"),
+    Case("annotate-split-hidden", "`annotate --split .multilog`", "session", lambda s: None,
+         lambda s: annotate(s) + ["--split", ".multilog"], "error", r"option split='\.multilog' must not start "
+         r"with '\.'", "split"),
     Case("calibrate-out-below-a-file", "`calibrate --out` below a file (refused before the solve)", "session",
          out_below_a_file, lambda s: calibrate(s, "blocker/cal.json"), "error",
          r"cannot create the calibration file: .* is a file", "blocker"),
@@ -455,6 +464,51 @@ def test_toolkit_pixel_convention_validates_and_still_catches_a_moved_pose(tiny_
         breaker(e)
         v = validate_dataset(e)["violations"]
         assert [x for x in v if "image 0, gt 0: the pose does not match" in x and what in x], v
+
+
+@pytest.mark.parametrize("split", ["", ".", "..", "../x", "a/b", ".multilog", "models"])
+def test_split_option_is_one_plain_folder_name(split):
+    from multilog_bpy.dataset.annotate import AnnotateOptions
+
+    with pytest.raises(InputError, match=r"option split="):
+        AnnotateOptions(split=split)
+    AnnotateOptions(split="val_2")            # a plain name is fine
+
+
+def test_overwrite_discards_only_inside_and_never_trusts_the_old_split(tmp_path):
+    """``claim_folder`` with --overwrite: a run.json naming split '' or '../x' (edited by hand) deletes neither
+    the dataset folder nor a folder beside it; the old run's finished-run files go, so a stopped overwrite
+    does not look finished; the user's own files stay."""
+    from multilog_bpy.dataset import outdir
+    from multilog_bpy.dataset.annotate import AnnotateOptions
+    from multilog_bpy.dataset.annotate.resume import DISCARDED_FILES, claim_folder, rmtree_inside
+
+    for old_split in ("", "../beside", "train"):
+        root = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
+        out = root / "ds"
+        (root / "beside").mkdir(parents=True)
+        (root / "beside" / "keep.txt").write_text("mine\n")
+        (out / ".multilog" / "records" / "000001").mkdir(parents=True)
+        (out / ".multilog" / "run.json").write_text(json.dumps({"options": {"split": old_split}}))
+        (out / "train" / "000001").mkdir(parents=True)
+        (out / "notes.txt").write_text("mine\n")
+        for name in DISCARDED_FILES + ("coco_train.json", "coco_val.json"):
+            (out / name).write_text("{}")
+        assert outdir.is_finished_dataset(out)
+        claim_folder(out, {"format": "new"}, AnnotateOptions(split="train"), overwrite=True)
+        assert (root / "beside" / "keep.txt").read_text() == "mine\n"
+        assert (out / "notes.txt").read_text() == "mine\n"
+        assert not (out / "train").exists() and not (out / ".multilog" / "records").exists()
+        assert not outdir.is_finished_dataset(out)
+        assert not [n for n in DISCARDED_FILES if (out / n).exists()] and not list(out.glob("coco_*.json"))
+        assert json.loads((out / ".multilog" / "run.json").read_text()) == {"format": "new"}
+    for bad in (out, out / "..", out.parent / "beside", out / "train" / ".." / ".."):
+        with pytest.raises(InputError, match="refusing to delete"):
+            rmtree_inside(out, bad)
+    (out / "link").symlink_to(root / "beside")
+    with pytest.raises(InputError, match="refusing to delete"):
+        rmtree_inside(out, out / "link")
+    assert (root / "beside" / "keep.txt").is_file()
 
 
 # -- the doc -----------------------------------------------------------------------------------------------

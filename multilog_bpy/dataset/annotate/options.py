@@ -82,12 +82,34 @@ class AnnotateOptions:
             raise InputError("depth_scale and mock_depth_mm must be > 0")
         if self.workers < 1 or self.max_pending < 1:
             raise InputError("workers and max_pending must be >= 1")
+        problem = split_problem(self.split)
+        if problem:
+            raise InputError(f"option split={self.split!r} {problem}")
 
     def fingerprint_dict(self) -> dict:
         d = asdict(self)
         for k in ("workers", "max_pending", "progress"):
             d.pop(k)
         return d
+
+
+RESERVED_TOP_LEVEL = ("models", "models_eval", "calibration")
+"""Folders annotate writes beside the split folder: a split of that name would be written over them."""
+
+
+def split_problem(split: object) -> str | None:
+    """Why ``split`` cannot name the BOP split folder (a single non-empty path segment, not hidden, not one
+    of :data:`RESERVED_TOP_LEVEL`), or None when it can. A split of ``""``, ``"."`` or ``"../x"`` would make
+    ``--overwrite`` delete the dataset folder itself or a folder outside it."""
+    if not isinstance(split, str) or not split:
+        return "must be a non-empty folder name"
+    if "/" in split or "\\" in split or split != split.strip() or "\x00" in split:
+        return "must be one folder name (no '/', '\\', surrounding spaces)"
+    if split.startswith("."):
+        return "must not start with '.' (hidden folders, '.', '..' and .multilog are not splits)"
+    if split in RESERVED_TOP_LEVEL:
+        return f"names a folder annotate writes itself ({', '.join(RESERVED_TOP_LEVEL)})"
+    return None
 
 
 @dataclass(frozen=True, eq=False)

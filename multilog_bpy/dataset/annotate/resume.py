@@ -16,7 +16,7 @@ from ...errors import InputError
 from ...fileio import dumps_json, read_json, write_json
 from ...mesh import Mesh
 from .. import bop, outdir
-from .options import DATASET_FORMAT, RECORD_VERSION, AnnotateOptions, SessionInput
+from .options import DATASET_FORMAT, RECORD_VERSION, AnnotateOptions, SessionInput, split_problem
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +62,14 @@ def dataset_fingerprint(inputs: Sequence[SessionInput], options: AnnotateOptions
             "sessions": [session_fingerprint(i) for i in inputs]}
 
 
+DISCARDED_FILES = ("dataset_info.json", bop.DATASET_PARAMS_FILE, bop.TARGETS_BOP19_FILE, bop.MULTIVIEW_TARGETS_FILE)
+"""Top-level files of a finished run that ``--overwrite`` deletes with its records (with ``coco_*.json``):
+an overwrite stopped before it finishes must not look finished (``outdir.is_finished_dataset``)."""
+
+
 def claim_folder(out_dir: Path, fingerprint: dict, options: AnnotateOptions, overwrite: bool) -> None:
     """Write ``.multilog/run.json``; a folder made with another fingerprint is refused (InputError) unless
-    ``overwrite``, which discards its records and split folder(s) first."""
+    ``overwrite``, which discards its records, split folder(s) and finished-run files first."""
     state_dir = out_dir / ".multilog"
     run_path = state_dir / "run.json"
     if run_path.exists():
@@ -73,12 +78,30 @@ def claim_folder(out_dir: Path, fingerprint: dict, options: AnnotateOptions, ove
             if not overwrite and outdir.is_finished_dataset(out_dir):  # an unfinished run restarts
                 raise InputError("this dataset folder was made with other options or inputs; choose another "
                                  "output folder or overwrite it", out_dir)
+            old_opts = old.get("options") if isinstance(old, dict) else None
+            old_split = old_opts.get("split") if isinstance(old_opts, dict) else None
+            if old_split is not None and split_problem(old_split):   # a hand-edited run.json: never trusted
+                log.warning("%s: run.json names split %r, not a folder name; its folder is left alone",
+                            out_dir, old_split)
+                old_split = None
             log.warning("%s: made with other options or inputs; discarding its records and %s/", out_dir,
-                        old.get("options", {}).get("split", options.split))
-            shutil.rmtree(state_dir / "records", ignore_errors=True)
-            for split in {old.get("options", {}).get("split"), options.split} - {None}:
-                shutil.rmtree(out_dir / str(split), ignore_errors=True)
+                        old_split or options.split)
+            rmtree_inside(out_dir, state_dir / "records")
+            for split in sorted({old_split, options.split} - {None}):
+                rmtree_inside(out_dir, out_dir / str(split))
+            for f in [out_dir / n for n in DISCARDED_FILES] + sorted(out_dir.glob("coco_*.json")):
+                if f.is_file():
+                    f.unlink()
     bop.write_text_if_changed(run_path, dumps_json(fingerprint))
+
+
+def rmtree_inside(out_dir: Path, path: Path) -> None:
+    """Delete the folder ``path`` (missing: nothing to do) only when it lies strictly inside ``out_dir``
+    (resolved: no '..', no symbolic link leading out); anything else is a bug, refused with InputError."""
+    root, target = Path(out_dir).resolve(), Path(path).resolve()
+    if target == root or root not in target.parents or Path(path).is_symlink():
+        raise InputError(f"refusing to delete {path}: not a folder inside the dataset folder", out_dir)
+    shutil.rmtree(target, ignore_errors=True)
 
 
 def record_path(out_dir: Path, scene_id: int, im_id: int, sensor: str | None = None) -> Path:
