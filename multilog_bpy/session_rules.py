@@ -9,7 +9,7 @@ cannot be mm, ...) is never half-used by another command. A command tolerates on
 =============  ==========================================================================
 command        tolerates
 =============  ==========================================================================
-``calibrate``  ``mask`` (hand masks: not read)
+``calibrate``  ``frame`` (photos: not read, only board images), ``mask`` (hand masks: not read)
 ``tune``       ``frame`` (photos: not read), ``board`` (not needed), ``mask`` (dropped by tune with reasons)
 ``annotate``   ``frame`` (the image is dropped, reason in report.json), ``board``, ``mask``
 ``scene``      ``board``, ``mask`` (frames are its camera backgrounds)
@@ -28,7 +28,7 @@ class SessionRuleError(InputError):
     """The session breaks a rule of ``session check``; the message is its first problem line."""
 
 
-COMMAND_TOLERATES = {"calibrate": ("mask",), "tune": ("frame", "board", "mask"),
+COMMAND_TOLERATES = {"calibrate": ("frame", "mask"), "tune": ("frame", "board", "mask"),
                      "annotate": ("frame", "board", "mask"), "scene": ("board", "mask")}
 
 

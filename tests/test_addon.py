@@ -126,3 +126,34 @@ def test_operators_headless(addon, tiny_session, tmp_path):
     from multilog_bpy.dataset.validate import validate_dataset
 
     assert validate_dataset(ds)["violations"] == []
+
+
+def test_open_workspace_applies_the_session_rules_of_scene(tiny_session, tmp_path):
+    """The add-on's workspace loads a session only as ``multilog scene`` would: a misspelt key or a truncated
+    frame (its camera background) is refused with the session-check line; a truncated hand mask (not used)
+    passes."""
+    import shutil
+
+    from multilog_bpy.blender.interactive import open_workspace
+    from multilog_bpy.session_rules import SessionRuleError
+
+    cal = tiny_session / "truth" / "calibration.json"
+    s = tmp_path / "s"
+    shutil.copytree(tiny_session, s)
+    toml = s / "session.toml"
+    good = toml.read_text()
+    toml.write_text(good.replace("T_marker_model =", "T_marker_modl =", 1))
+    with pytest.raises(SessionRuleError, match=r"session\.toml.*unknown key 'T_marker_modl'"):
+        open_workspace(s, cal)
+    toml.write_text(good)
+    frame = s / "cameras/cam01/frames/frame_000000.jpg"
+    frame_bytes = frame.read_bytes()
+    frame.write_bytes(frame_bytes[: len(frame_bytes) // 2])
+    with pytest.raises(SessionRuleError, match=r"frame_000000\.jpg.*truncated JPEG"):
+        open_workspace(s, cal)
+    frame.write_bytes(frame_bytes)
+    mask = s / "masks/cam01/frame_000000__box_1.png"         # a hand mask: kind "mask", not read by `scene`
+    mask.write_bytes(mask.read_bytes()[:60])
+    ws = open_workspace(s, cal)
+    assert Path(ws.session.root).resolve() == s.resolve()
+    assert sorted(c.name for c in ws.session.cameras) == sorted(read_calibration(cal).cameras)

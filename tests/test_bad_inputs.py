@@ -5,7 +5,9 @@ it (once per module), breaks one thing, runs one command and expects one of two 
 
 * ``error``: exit status 2, the expected text in one line that names the file, no traceback;
 * ``drop``: exit status 0, the affected image or instance in ``report.json`` with the expected reason, and
-  counted in the final ``dropped N images`` line.
+  counted in the final ``dropped N images`` line;
+* ``ok``: exit status 0 and the command's output file (``names``, beside the copy) written: the command does not
+  read the broken file (``session_rules.COMMAND_TOLERATES``).
 
 Add a case by appending a :class:`Case` to ``CASES``; then regenerate ``docs/bad-inputs.md`` (its table is
 made from ``CASES``, and ``test_doc_is_current`` fails until it is)::
@@ -201,9 +203,9 @@ class Case:
         breaks: 'session' (a copy of the tiny studio) or 'dataset' (a copy of the dataset annotated from it).
         breaker: changes the copy in place.
         command: argv for ``multilog`` from the copy's path.
-        expect: 'error' or 'drop'.
+        expect: 'error', 'drop' or 'ok'.
         line: text the error line / the drop reason must hold (a regular expression).
-        names: what the line must name (a path fragment), for errors.
+        names: what the line must name (a path fragment), for errors; for 'ok', the output file.
     """
 
     id: str
@@ -229,6 +231,8 @@ CASES = [
          "error", r"truncated JPEG \(no end-of-image marker", "frame_000000.jpg"),
     Case("truncated-jpeg-annotate", "the same, in `annotate`", "session", truncate_jpeg_frame, annotate, "drop",
          r"image file unreadable: truncated JPEG", FRAME),
+    Case("truncated-jpeg-calibrate", "the same, in `calibrate` (it reads the board images, not the frames)",
+         "session", truncate_jpeg_frame, calibrate, "ok", r"", "cal.json"),
     Case("corrupt-png-board", "a board PNG with one byte flipped", "session", corrupt_png_board, check, "error",
          r"corrupt PNG \(CRC mismatch in chunk 'IDAT'", "board_0000.png"),
     Case("corrupt-png-board-calibrate", "the same, in `calibrate`", "session", corrupt_png_board, calibrate,
@@ -337,6 +341,10 @@ def test_bad_input(case: Case, tiny_session, dataset, tmp_path, capsys):
             lines = [ln for ln in out.splitlines() if re.search(case.line, ln)]
             assert len(lines) == 1, (case.line, out, err)        # one line, never repeated
         assert case.names in lines[0], (case.names, lines[0])
+        return
+    if case.expect == "ok":
+        assert rc == 0, (rc, out, err)
+        assert (tmp_path / case.names).is_file(), list(tmp_path.iterdir())
         return
     assert case.expect == "drop"
     assert rc == 0, (rc, out, err)
@@ -519,7 +527,7 @@ def render_doc() -> str:
              "is a test on a copy of the tiny studio (or of a dataset annotated from it) changed in one place.",
              "**error**: exit status 2 and one line naming the file and the problem (no traceback). **drop**: the",
              "image or instance is left out, its reason in `report.json`, and counted in the final",
-             "`dropped N images` line.", "",
+             "`dropped N images` line. **ok**: the command does not read that file and succeeds.", "",
              "| bad input | command | outcome | the line says (pattern) |", "| --- | --- | --- | --- |"]
     for c in CASES:
         argv = c.command(Path("SESSION" if c.breaks == "session" else "DATASET"))

@@ -23,7 +23,8 @@ import numpy as np
 from ..calibration import Calibration, read_calibration, write_calibration
 from ..errors import InputError
 from ..imageio import read_image
-from ..session import Session, load_session
+from ..session import Session
+from ..session_rules import require_valid_session
 from ..transforms import T_from_euler, blender_to_opencv_cam, translation_T
 from .animation import frame_from_t_mocap, t_mocap_from_frame
 from .camera import set_camera_pose
@@ -66,13 +67,14 @@ _WORKSPACES: dict[tuple[str, str], Workspace] = {}
 
 
 def open_workspace(session_path: str | Path, calibration_path: str | Path) -> Workspace:
-    """Load (or reuse) the workspace of a session and calibration file."""
+    """Load (or reuse) the workspace of a session and calibration file. The session must pass the session
+    rules of ``multilog scene`` (``session_rules.require_valid_session``; SessionRuleError otherwise)."""
     key = (str(Path(session_path).resolve()), str(Path(calibration_path).resolve()))
     ws = _WORKSPACES.get(key)
     if ws is None:
         from ..mocap import load_session_trajectories
 
-        session = load_session(session_path)
+        session = require_valid_session(session_path, "scene")    # the rules of `multilog scene`
         calibration = read_calibration(calibration_path)
         ws = Workspace(session, calibration, Path(calibration_path), load_session_trajectories(session))
         _WORKSPACES.clear()  # one workspace at a time: objectives hold large arrays
