@@ -31,7 +31,7 @@ def tracked_span_mm(trajectories: dict, bodies) -> tuple[float, int]:
         tr = trajectories.get(b)
         if tr is None or not np.any(tr.valid):
             continue
-        pts.append(tr.T_mocap_body[tr.valid, :3, 3])
+        pts.append(tr.T_mocap_marker[tr.valid, :3, 3])
     if not pts:
         return 0.0, 0
     p = np.concatenate(pts)

@@ -63,6 +63,8 @@ def test_cli_sample_json_contract(capsys):
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     T = out["T_mocap_marker"]
+    assert sorted(out) == ["T_mocap_body", "T_mocap_marker", "reasons"]
+    assert out["T_mocap_body"] == T            # the key of earlier versions, kept (deprecated) for readers of it
     assert len(T) == 3 and T[2] is None and out["reasons"][2] == "before start"
     # Box at 0.03 s (lost frame) interpolated from 0.02 and 0.04: position linear in t, truth is linear
     np.testing.assert_allclose(np.array(T[0])[:3, 3], [-300 - 50 * 0.03, 500 + 10 * 0.03, 150 + 200 * 0.03],
@@ -72,3 +74,14 @@ def test_cli_sample_json_contract(capsys):
     assert out["T_mocap_marker"] == [None] and out["reasons"] == ["gap of 0.020 s > 0.010 s (lost tracking)"]
     assert main(["mocap", "sample", str(DATA / "vicon_tracker.csv"), "--body", "Nope", "--times", "0"]) == 2
     assert "no rigid body 'Nope'" in capsys.readouterr().err
+
+
+def test_deprecated_T_mocap_body_alias_is_read_only_in_calib():
+    """``PoseSample.T_mocap_body`` is the old name of ``T_mocap_marker``, kept for ``calib/`` until it is renamed
+    there; nothing else in the package reads it (plausibility.py did)."""
+    import re
+
+    pkg = Path(__file__).resolve().parents[1] / "multilog_bpy"
+    users = sorted(str(p.relative_to(pkg)) for p in pkg.rglob("*.py")
+                   if re.search(r"\.T_mocap_body\b", p.read_text()) and p.relative_to(pkg).parts[0] != "calib")
+    assert users == [], users

@@ -2,7 +2,9 @@
 
 JSON output is a contract (other tools read it):
 ``info --json``: ``{"bodies": {"<name>": {"frames", "valid", "rate_hz", "duration_s", "longest_gap_s"}}}``;
-``sample --json``: ``{"T_mocap_marker": [4x4 or null, ...], "reasons": [null or str, ...]}`` (our Z-up world, mm).
+``sample --json``: ``{"T_mocap_marker": [4x4 or null, ...], "reasons": [null or str, ...]}`` (our Z-up world, mm),
+and ``"T_mocap_body"``: the same list under the key of earlier versions, DEPRECATED (read ``T_mocap_marker``;
+the old key will be removed in a later release).
 """
 
 from __future__ import annotations
@@ -80,7 +82,8 @@ def run_sample(args) -> int:
     ps = trajs[args.body].sample(times, max_gap_s=args.max_gap_s)
     mats = [T_to_list(ps.T_mocap_marker[k]) if ps.valid[k] else None for k in range(len(times))]
     if args.json:
-        print(dumps_json({"T_mocap_marker": mats, "reasons": list(ps.reasons)}, indent=None), end="")
+        print(dumps_json({"T_mocap_marker": mats, "T_mocap_body": mats,      # T_mocap_body: deprecated alias
+                          "reasons": list(ps.reasons)}, indent=None), end="")
         return 0
     for t, m, r in zip(times, mats, ps.reasons, strict=True):
         if m is None:
