@@ -77,6 +77,20 @@ def _ours(root: Path) -> Path:
 # ---------------------------------------------------------------------------------------------- loaders
 
 
+def _check_camera_sizes(inout, ds: Path, split: dict, cameras: list[str], layout: str) -> None:
+    """camera_<name>.json, as get_camera_params reads it: the size our dataset_params.json records for the
+    camera, and the toolkit's split size (per sensor in the multisensor layout; one size else, None when the
+    cameras' sizes differ)."""
+    own = json.loads((ds / "dataset_params.json").read_text())["im_size_by_camera"]
+    for cam_name in cameras:
+        cp = inout.load_cam_params(str(ds / f"camera_{cam_name}.json"))
+        assert cp["im_size"] == tuple(own[cam_name]), (cam_name, cp["im_size"], own[cam_name])
+        want = split["im_size"][cam_name] if layout == "multisensor" else split["im_size"]
+        assert want is not None or layout != "multisensor"
+        if want is not None:
+            assert cp["im_size"] == tuple(want), (cam_name, cp["im_size"], want)
+
+
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_toolkit_loaders_read_every_file(datasets, dp, tiny_session, layout, model):
@@ -150,9 +164,7 @@ def test_toolkit_loaders_read_every_file(datasets, dp, tiny_session, layout, mod
     assert n_gt > 20
     written = {p for p in (ds / "train").rglob("*") if p.is_file()}
     assert written == read, sorted(map(str, written ^ read))[:5]
-    for cam_name in calib.cameras:       # camera_<name>.json, as get_camera_params reads it
-        cp = inout.load_cam_params(str(ds / f"camera_{cam_name}.json"))
-        assert cp["im_size"] == tuple(split["im_size"][cam_name]) if layout == "multisensor" else cp["im_size"]
+    _check_camera_sizes(inout, ds, split, list(calib.cameras), layout)
     if layout == "multisensor":
         targets = inout.load_json(ds / "test_targets_multiview_bop25.json")
         per = {}
