@@ -519,6 +519,16 @@ def test_overwrite_discards_only_inside_and_never_trusts_the_old_split(tmp_path)
     assert (root / "beside" / "keep.txt").is_file()
 
 
+def test_synth_out_below_a_file_is_refused_before_rendering(tmp_path, capsys):
+    (tmp_path / "blocker").write_text("a file\n")
+    capsys.readouterr()
+    rc = cli_main(["synth", str(REPO / "scenes" / "demo_warehouse.toml"), "--out", str(tmp_path / "blocker" / "s"),
+                   "--size", "tiny"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert re.search(r"cannot create the session folder: .*blocker is a file", err), err
+
+
 # -- the doc -----------------------------------------------------------------------------------------------
 def render_doc() -> str:
     """``docs/bad-inputs.md``, made from ``CASES``."""

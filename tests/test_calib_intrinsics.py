@@ -148,3 +148,23 @@ def test_two_radial_terms_are_chosen_where_the_lens_has_only_those():
     assert r.dist_model == "k1k2" and np.all(r.camera.dist[2:] == 0.0)
     with pytest.raises(CalibrationError, match="distortion model must be"):
         calibrate_intrinsics(corners, rig.grid_corner0_mm, rig.cameras["cam0"].size, dist_model="k4")
+
+
+def test_cli_truncated_jpeg_and_unwritable_out_are_one_line(shared_data, tmp_path, capsys):
+    """A board JPEG cut in half is named with what is wrong (the verified reader, not 'cannot read'); an
+    ``--out`` below a file is refused before the solve."""
+    import shutil
+
+    d = tmp_path / "left"
+    shutil.copytree(shared_data / "opencv-left", d)
+    victim = d / "left03.jpg"
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    capsys.readouterr()
+    assert main(["-q", "intrinsics", str(d), "--pattern", "9x6"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("multilog: ")]   # not tqdm's
+    assert len(err) == 1 and "left03.jpg" in err[0] and "truncated JPEG" in err[0], err
+    shutil.copy(shared_data / "opencv-left" / "left03.jpg", victim)
+    (tmp_path / "blocker").write_text("a file\n")
+    assert main(["intrinsics", str(d), "--pattern", "9x6", "--out", str(tmp_path / "blocker" / "k.json")]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("multilog: ")]
+    assert len(err) == 1 and "cannot create the intrinsics file" in err[0] and "blocker" in err[0], err

@@ -34,11 +34,11 @@ DETECTORS = ("auto", "classic", "sb")
 
 
 def read_gray(path: str | Path) -> np.ndarray:
-    """Read an image file as (H, W) uint8 grayscale; InputError naming the file if unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError("cannot read image", path)
-    return img
+    """Read an image file as (H, W) uint8 grayscale; ImageError (an InputError) naming the file and what is
+    wrong with it (truncated JPEG, corrupt PNG, ...) if unreadable (``imageio.read_image``)."""
+    from ..imageio import read_image
+
+    return read_image(path, cv2.IMREAD_GRAYSCALE)
 
 
 def _subpix_window(corners: np.ndarray, cols: int, rows: int, max_half: int) -> int:

@@ -34,9 +34,12 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..calib.intrinsics import intrinsics_from_images, list_images
+    from ..dataset.outdir import require_writable
     from ..fileio import dumps_json, write_json
 
     cols, rows = parse_pattern(args.pattern)
+    if args.out:
+        require_writable(args.out, what="intrinsics file")        # before the solve, not after it
     paths = list_images(args.image_dir)
     if not paths:
         raise InputError("no images (png, jpg, bmp, tif) in the folder", args.image_dir)

@@ -18,10 +18,12 @@ def register(sub) -> None:
 def run(args) -> int:
     import logging
 
+    from ..dataset.outdir import require_writable
     from ..synth import generate, load_studio
 
     spec = load_studio(args.studio)
     spec.size(args.size)  # fail early on an unknown size
+    require_writable(args.out, folder=True, what="session folder")   # before any rendering
 
     def factory(scene, samples):
         from ..blender.synth_render import StudioRenderer
