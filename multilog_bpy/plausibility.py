@@ -100,7 +100,7 @@ def board_motion_problem(camera, views, T_marker_corner0: np.ndarray, grid_corne
     cam_pts, Ts = [], []
     for v in views:
         ok, rvec, tvec = cv2.solvePnP(grid, np.asarray(v.corners_px, np.float64).reshape(-1, 1, 2), camera.K,
-                                      camera.dist if camera.dist.size else None)
+                                      camera.dist if camera.dist.size else np.zeros(5))
         if ok:
             cam_pts.append(cv2.Rodrigues(rvec)[0] @ centre_c0 + tvec.ravel())
             Ts.append(np.asarray(v.T_mocap_marker, np.float64))
@@ -116,7 +116,7 @@ def board_motion_problem(camera, views, T_marker_corner0: np.ndarray, grid_corne
     dt = T[i, :3, 3] - T[j, :3, 3]
     dRo = (T[i, :3, :3] - T[j, :3, :3]) @ o
     err = {F: float(np.median(np.abs(np.linalg.norm(F * dt + dRo, axis=1) / d_cam - 1.0))) for F in BOARD_FACTORS}
-    best = min(err, key=err.get)
+    best = min(err, key=err.__getitem__)
     if err[1.0] <= BOARD_MAX_REL_ERROR or best == 1.0 or err[best] > BOARD_MAX_REL_ERROR:
         return None
     k = int(np.argmax(d_cam))

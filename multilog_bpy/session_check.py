@@ -256,7 +256,7 @@ def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
         trajectories = load_session_trajectories(session)
     except MultilogError as exc:
         return [str(exc)]
-    problems = []
+    problems: list[str] = []
     needed = [("board", session.board.body)] + [(f"object {o.name!r}", o.body) for o in session.objects]
     for what, body in needed:
         kind = "board" if what == "board" else ""

@@ -52,4 +52,6 @@ def require_valid_session(root: str | Path | Session, command: str) -> Session:
     if fatal:
         more = f" (and {len(fatal) - 1} more problem(s): run multilog session check)" if len(fatal) > 1 else ""
         raise SessionRuleError(f"{fatal[0]}{more}")
+    if session is None:      # check_session reports why a session does not load: a fatal problem above
+        raise SessionRuleError(f"{root}: the session does not load")
     return session

@@ -215,7 +215,7 @@ def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
         models_info = _load_json(root / "models" / "models_info.json", problems, rel)
     else:
         problems.append("models/: missing")
-    obj_ids = set()
+    obj_ids: set[int] = set()
     n_images = n_inst = 0
     for sd in scenes:
         for sensor in scene_sensors(sd):
@@ -541,11 +541,11 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
         if a.get("id") in seen:
             problems.append(f"{aw}: duplicate id")
         seen.add(a.get("id"))
-        im = images.get(a.get("image_id"))
-        if im is None:
+        image = images.get(a.get("image_id"))
+        if image is None:
             problems.append(f"{aw}: unknown image_id {a.get('image_id')}")
             continue
-        _check_coco_annotation(sc, a, im, aw, crops)
+        _check_coco_annotation(sc, a, image, aw, crops)
 
 
 def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) -> None:

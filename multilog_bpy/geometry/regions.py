@@ -206,9 +206,10 @@ def hider_window(plan: RegionPlan, name: str, margin_px: int) -> tuple[Box | Non
         pj = plan.footprints[j].polygon
         if fp.polygon is not None and pj is not None:
             # the silhouettes lie inside the convex polygons: only their intersection can be hidden
-            r = polygon_overlap_box(fp.polygon, pj, margin_px, r)
-            if r is None:
+            overlap = polygon_overlap_box(fp.polygon, pj, margin_px, r)
+            if overlap is None:
                 continue
+            r = overlap
         hidden = union_box(r, hidden)
         hiders.append(j)
     return hidden, tuple(hiders)
