@@ -5,7 +5,9 @@ it (once per module), breaks one thing, runs one command and expects one of two 
 
 * ``error``: exit status 2, the expected text in one line that names the file, no traceback;
 * ``drop``: exit status 0, the affected image or instance in ``report.json`` with the expected reason, and
-  counted in the final ``dropped N images`` line.
+  counted in the final ``dropped N images`` line;
+* ``ok``: exit status 0 and the command's output file (``names``, beside the copy) written: the command does not
+  read the broken file (``session_rules.COMMAND_TOLERATES``).
 
 Add a case by appending a :class:`Case` to ``CASES``; then regenerate ``docs/bad-inputs.md`` (its table is
 made from ``CASES``, and ``test_doc_is_current`` fails until it is)::
@@ -149,6 +151,22 @@ def merged_coco_bbox_edited(d: Path) -> None:
     _edit_json(d / "coco_train.json", edit)
 
 
+def scene_gt_a_list(d: Path) -> None:
+    p = d / "train/000001/scene_gt.json"
+    p.write_text(json.dumps(list(json.loads(p.read_text()).values())))
+
+
+def merged_coco_a_list(d: Path) -> None:
+    p = d / "coco_train.json"
+    p.write_text(json.dumps([json.loads(p.read_text())]))
+
+
+def merged_coco_annotation_dropped(d: Path) -> None:
+    def drop(doc):
+        del doc["annotations"][2]
+    _edit_json(d / "coco_train.json", drop)
+
+
 def orphan_temporary(d: Path) -> None:
     (d / "train/000001/mask/.000000_000000.k2j3h4g5.tmp.png").write_bytes(b"")
 
@@ -185,9 +203,9 @@ class Case:
         breaks: 'session' (a copy of the tiny studio) or 'dataset' (a copy of the dataset annotated from it).
         breaker: changes the copy in place.
         command: argv for ``multilog`` from the copy's path.
-        expect: 'error' or 'drop'.
+        expect: 'error', 'drop' or 'ok'.
         line: text the error line / the drop reason must hold (a regular expression).
-        names: what the line must name (a path fragment), for errors.
+        names: what the line must name (a path fragment), for errors; for 'ok', the output file.
     """
 
     id: str
@@ -213,6 +231,8 @@ CASES = [
          "error", r"truncated JPEG \(no end-of-image marker", "frame_000000.jpg"),
     Case("truncated-jpeg-annotate", "the same, in `annotate`", "session", truncate_jpeg_frame, annotate, "drop",
          r"image file unreadable: truncated JPEG", FRAME),
+    Case("truncated-jpeg-calibrate", "the same, in `calibrate` (it reads the board images, not the frames)",
+         "session", truncate_jpeg_frame, calibrate, "ok", r"", "cal.json"),
     Case("corrupt-png-board", "a board PNG with one byte flipped", "session", corrupt_png_board, check, "error",
          r"corrupt PNG \(CRC mismatch in chunk 'IDAT'", "board_0000.png"),
     Case("corrupt-png-board-calibrate", "the same, in `calibrate`", "session", corrupt_png_board, calibrate,
@@ -248,6 +268,15 @@ CASES = [
          lambda s: annotate(s, "out"), "error", r"dataset folder is a file; expected a folder", "out"),
     Case("annotate-out-below-a-file", "`annotate --out` below a file", "session", out_below_a_file,
          lambda s: annotate(s, "blocker/ds"), "error", r"cannot create the dataset folder: .* is a file", "blocker"),
+    Case("annotate-split-empty", "`annotate --split \"\"` (with `--overwrite` it once deleted the whole folder)",
+         "session", foreign_out_folder, lambda s: annotate(s, "out") + ["--split", "", "--overwrite"], "error",
+         r"option split='' must be a non-empty folder name", "split"),
+    Case("annotate-split-outside", "`annotate --split ../x`", "session", lambda s: None,
+         lambda s: annotate(s) + ["--split", "../x"], "error", r"option split='\.\./x' must be one folder name",
+         "split"),
+    Case("annotate-split-hidden", "`annotate --split .multilog`", "session", lambda s: None,
+         lambda s: annotate(s) + ["--split", ".multilog"], "error", r"option split='\.multilog' must not start "
+         r"with '\.'", "split"),
     Case("calibrate-out-below-a-file", "`calibrate --out` below a file (refused before the solve)", "session",
          out_below_a_file, lambda s: calibrate(s, "blocker/cal.json"), "error",
          r"cannot create the calibration file: .* is a file", "blocker"),
@@ -261,6 +290,13 @@ CASES = [
          "error", r"scene_gt\.json: missing, but the scene's other files are there", "000002"),
     Case("validate-merged-coco-bbox", "`validate`: a bbox edited in coco_train.json", "dataset",
          merged_coco_bbox_edited, validate, "error", r"annotation 1: bbox differ from", "coco_train.json"),
+    Case("validate-scene-gt-list", "`validate`: scene_gt.json holding a JSON list", "dataset", scene_gt_a_list,
+         validate, "error", r"scene_gt\.json: expected a JSON object, got list", "train/000001"),
+    Case("validate-merged-coco-list", "`validate`: coco_train.json holding a JSON list", "dataset",
+         merged_coco_a_list, validate, "error", r"expected a JSON object, got list", "coco_train.json"),
+    Case("validate-merged-coco-annotation-dropped", "`validate`: an annotation deleted from coco_train.json",
+         "dataset", merged_coco_annotation_dropped, validate, "error", r"no annotation of .* gt \d+ \(it is in",
+         "coco_train.json"),
     Case("validate-orphan-tmp", "`validate`: an orphan temporary file", "dataset", orphan_temporary, validate,
          "error", r"orphan temporary file of an interrupted write", ".tmp.png"),
     Case("report-out-below-a-file", "`report --out` below a file", "dataset", lambda d: out_below_a_file(d),
@@ -305,6 +341,10 @@ def test_bad_input(case: Case, tiny_session, dataset, tmp_path, capsys):
             lines = [ln for ln in out.splitlines() if re.search(case.line, ln)]
             assert len(lines) == 1, (case.line, out, err)        # one line, never repeated
         assert case.names in lines[0], (case.names, lines[0])
+        return
+    if case.expect == "ok":
+        assert rc == 0, (rc, out, err)
+        assert (tmp_path / case.names).is_file(), list(tmp_path.iterdir())
         return
     assert case.expect == "drop"
     assert rc == 0, (rc, out, err)
@@ -418,6 +458,77 @@ def test_the_tolerance_of_the_pose_check_is_not_loose(dataset, tmp_path):
     assert len(v) >= n // 2, (len(v), n)
 
 
+def test_toolkit_pixel_convention_validates_and_still_catches_a_moved_pose(tiny_session, tmp_path, capsys):
+    """A ``--pixel-convention toolkit`` dataset (masks and depth rendered with cx, cy - 0.5) is clean at its
+    true poses; the 50 mm moves of the catalogue are still caught (masks across the view, depth along it)."""
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    d = tmp_path / "ds"
+    assert cli_main(annotate(tiny_session, str(d)) + ["--pixel-convention", "toolkit"]) == 0
+    assert json.loads((d / "dataset_params.json").read_text())["pixel_convention"] == "toolkit"
+    assert validate_dataset(d)["violations"] == []
+    for breaker, what in ((pose_moved_50mm, "edge"), (pose_moved_50mm_along_the_view, "visible pixels' depth")):
+        e = _copy(d, tmp_path / breaker.__name__)
+        breaker(e)
+        v = validate_dataset(e)["violations"]
+        assert [x for x in v if "image 0, gt 0: the pose does not match" in x and what in x], v
+
+
+@pytest.mark.parametrize("split", ["", ".", "..", "../x", "a/b", ".multilog", "models"])
+def test_split_option_is_one_plain_folder_name(split):
+    from multilog_bpy.dataset.annotate import AnnotateOptions
+
+    with pytest.raises(InputError, match=r"option split="):
+        AnnotateOptions(split=split)
+    AnnotateOptions(split="val_2")            # a plain name is fine
+
+
+def test_overwrite_discards_only_inside_and_never_trusts_the_old_split(tmp_path):
+    """``claim_folder`` with --overwrite: a run.json naming split '' or '../x' (edited by hand) deletes neither
+    the dataset folder nor a folder beside it; the old run's finished-run files go, so a stopped overwrite
+    does not look finished; the user's own files stay."""
+    from multilog_bpy.dataset import outdir
+    from multilog_bpy.dataset.annotate import AnnotateOptions
+    from multilog_bpy.dataset.annotate.resume import DISCARDED_FILES, claim_folder, rmtree_inside
+
+    for old_split in ("", "../beside", "train"):
+        root = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
+        out = root / "ds"
+        (root / "beside").mkdir(parents=True)
+        (root / "beside" / "keep.txt").write_text("mine\n")
+        (out / ".multilog" / "records" / "000001").mkdir(parents=True)
+        (out / ".multilog" / "run.json").write_text(json.dumps({"options": {"split": old_split}}))
+        (out / "train" / "000001").mkdir(parents=True)
+        (out / "notes.txt").write_text("mine\n")
+        for name in DISCARDED_FILES + ("coco_train.json", "coco_val.json"):
+            (out / name).write_text("{}")
+        assert outdir.is_finished_dataset(out)
+        claim_folder(out, {"format": "new"}, AnnotateOptions(split="train"), overwrite=True)
+        assert (root / "beside" / "keep.txt").read_text() == "mine\n"
+        assert (out / "notes.txt").read_text() == "mine\n"
+        assert not (out / "train").exists() and not (out / ".multilog" / "records").exists()
+        assert not outdir.is_finished_dataset(out)
+        assert not [n for n in DISCARDED_FILES if (out / n).exists()] and not list(out.glob("coco_*.json"))
+        assert json.loads((out / ".multilog" / "run.json").read_text()) == {"format": "new"}
+    for bad in (out, out / "..", out.parent / "beside", out / "train" / ".." / ".."):
+        with pytest.raises(InputError, match="refusing to delete"):
+            rmtree_inside(out, bad)
+    (out / "link").symlink_to(root / "beside")
+    with pytest.raises(InputError, match="refusing to delete"):
+        rmtree_inside(out, out / "link")
+    assert (root / "beside" / "keep.txt").is_file()
+
+
+def test_synth_out_below_a_file_is_refused_before_rendering(tmp_path, capsys):
+    (tmp_path / "blocker").write_text("a file\n")
+    capsys.readouterr()
+    rc = cli_main(["synth", str(REPO / "scenes" / "demo_warehouse.toml"), "--out", str(tmp_path / "blocker" / "s"),
+                   "--size", "tiny"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert re.search(r"cannot create the session folder: .*blocker is a file", err), err
+
+
 # -- the doc -----------------------------------------------------------------------------------------------
 def render_doc() -> str:
     """``docs/bad-inputs.md``, made from ``CASES``."""
@@ -426,7 +537,7 @@ def render_doc() -> str:
              "is a test on a copy of the tiny studio (or of a dataset annotated from it) changed in one place.",
              "**error**: exit status 2 and one line naming the file and the problem (no traceback). **drop**: the",
              "image or instance is left out, its reason in `report.json`, and counted in the final",
-             "`dropped N images` line.", "",
+             "`dropped N images` line. **ok**: the command does not read that file and succeeds.", "",
              "| bad input | command | outcome | the line says (pattern) |", "| --- | --- | --- | --- |"]
     for c in CASES:
         argv = c.command(Path("SESSION" if c.breaks == "session" else "DATASET"))

@@ -2,7 +2,9 @@
 
 Works on any BOP folder (ours or not): splits are the subfolders holding ``<6 digits>/scene_gt.json``
 (or, multi-sensor, ``scene_gt_<sensor>.json`` beside ``scene_camera_<sensor>.json``: each sensor's files
-are checked as a scene of their own, ``rgb_<sensor>/``, ``mask_<sensor>/``, ...).
+are checked as a scene of their own, ``rgb_<sensor>/``, ``mask_<sensor>/``, ...; a sensor is known from any
+of its files or folders, or from dataset_params.json's ``sensors``, and each of its missing files is named).
+Every JSON file read must hold a JSON object.
 Checked, each failure one line naming the file:
 
 * every referenced file exists (rgb/gray, depth if the scene has depth/, mask/ and mask_visib/ per gt,
@@ -18,7 +20,8 @@ Checked, each failure one line naming the file:
 * across files (``validate_pose.py``): the pose agrees with the amodal mask (the projected model's box
   against ``bbox_obj``, 1.5 px) and, where the depth is rendered, with the depth (visible pixels on the
   model's hull within 10 mm), no scene folder has lost its ``scene_gt.json``, every annotation of a merged
-  ``coco_<split>.json`` equals its scene's, and no temporary file of an interrupted write is left.
+  ``coco_<split>.json`` equals its scene's and every scene annotation is in it, and no temporary file of an
+  interrupted write is left.
 """
 
 from __future__ import annotations
@@ -76,20 +79,45 @@ def image_size(path: Path) -> tuple[int, int] | None:
     return None if im is None else (im.shape[1], im.shape[0])
 
 
-def _load_json(path: Path, problems: list, rel) -> object | None:
+def _load_json(path: Path, problems: list, rel) -> dict | None:
+    """The JSON object in ``path`` (every file validate reads holds one); None, with a problem, when the file
+    is missing, not JSON, or JSON of another type (a list, a number)."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         problems.append(f"{rel(path)}: missing")
+        return None
     except (OSError, ValueError) as exc:
         problems.append(f"{rel(path)}: not valid JSON ({exc})")
-    return None
+        return None
+    if not isinstance(doc, dict):
+        problems.append(f"{rel(path)}: expected a JSON object, got {type(doc).__name__}")
+        return None
+    return doc
 
 
 def _is_rotation(R, tol=1e-5) -> bool:
     R = np.asarray(R, dtype=np.float64)
     return R.shape == (3, 3) and bool(np.all(np.isfinite(R))) and \
         np.abs(R.T @ R - np.eye(3)).max() < tol and abs(np.linalg.det(R) - 1) < tol
+
+
+def _is_number(v: object) -> bool:
+    """A JSON number (not a bool, not a string that reads as one)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_box(v: object) -> bool:
+    """A BOP box: a list of 4 integers ``[x, y, w, h]``."""
+    return isinstance(v, list) and len(v) == 4 and all(_is_int(x) for x in v)
+
+
+def _is_rle_counts(v: object) -> bool:
+    return isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v)
 
 
 def _flat(v, n) -> np.ndarray | None:
@@ -100,15 +128,50 @@ def _flat(v, n) -> np.ndarray | None:
     return a if n is None or a.size == n else None
 
 
+SENSOR_FILES = ("scene_gt_info", "scene_gt_coco", "scene_camera", "scene_source", "scene_gt")
+"""Per-sensor scene files ``<name>_<sensor>.json`` (longest names first: ``scene_gt_info_<s>`` is not
+``scene_gt_<info_s>``)."""
+SENSOR_FOLDERS = ("mask_visib", "depth", "mask", "rgb", "gray")
+"""Per-sensor image folders ``<name>_<sensor>/`` (longest first)."""
+
+
+def declared_sensors(root: Path) -> list[str]:
+    """The ``sensors`` list of ``root/dataset_params.json`` (our multisensor datasets); [] when absent."""
+    try:
+        doc = json.loads((root / "dataset_params.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    sensors = doc.get("sensors") if isinstance(doc, dict) else None
+    return [x for x in sensors if isinstance(x, str) and x] if isinstance(sensors, list) else []
+
+
+def multisensor_names(sd: Path) -> list[str]:
+    """The sensors ``<s>`` that any per-sensor file (``scene_gt_<s>.json``, ``scene_camera_<s>.json``, ...) or
+    folder (``rgb_<s>/``, ``mask_<s>/``, ...) of scene folder ``sd`` names, and those of the dataset's
+    ``dataset_params.json``; sorted."""
+    found = set(declared_sensors(sd.parent.parent))
+    for p in sd.iterdir() if sd.is_dir() else ():
+        if p.is_file() and p.suffix == ".json":
+            names, stem = SENSOR_FILES, p.name[:-len(".json")]
+        elif p.is_dir():
+            names, stem = SENSOR_FOLDERS, p.name
+        else:
+            continue
+        if stem in names:       # a classic file or folder (scene_gt_info.json, mask_visib/)
+            continue
+        prefix = next((n for n in names if stem.startswith(n + "_") and len(stem) > len(n) + 1), None)
+        if prefix is not None:
+            found.add(stem[len(prefix) + 1:])
+    return sorted(found)
+
+
 def scene_sensors(sd: Path) -> list[str | None]:
     """The sensors of a scene folder: None for the classic files (``scene_gt.json``), and ``<s>`` for each
-    multi-sensor set (``scene_camera_<s>.json`` beside ``scene_gt_<s>.json``, BOP's IPD / XYZ-IBD)."""
+    multi-sensor set (BOP's IPD / XYZ-IBD), found from any of its files or folders
+    (:func:`multisensor_names`): a sensor whose ``scene_camera_<s>.json`` (or other file) is gone is still
+    checked, and its missing file reported."""
     out: list[str | None] = [None] if (sd / "scene_gt.json").is_file() else []
-    for f in sorted(sd.glob("scene_camera_*.json")):
-        s = f.name[len("scene_camera_"):-len(".json")]
-        if (sd / f"scene_gt_{s}.json").is_file():
-            out.append(s)
-    return out
+    return out + list(multisensor_names(sd))
 
 
 def find_scenes(root: Path) -> list[Path]:
@@ -152,7 +215,7 @@ def validate_dataset(root: str | Path, *, check_pixels: bool = True) -> dict:
         models_info = _load_json(root / "models" / "models_info.json", problems, rel)
     else:
         problems.append("models/: missing")
-    obj_ids = set()
+    obj_ids: set[int] = set()
     n_images = n_inst = 0
     for sd in scenes:
         for sensor in scene_sensors(sd):
@@ -234,14 +297,19 @@ def _check_scene_camera(sc: _Scene, key: str, c) -> None:
         sc.problems.append(f"{sc.file('scene_camera.json')}: no entry for image {key}")
         return
     where = f"{sc.file('scene_camera.json')}: image {key}"
+    if not isinstance(c, dict):
+        sc.problems.append(f"{where}: entry is {type(c).__name__}, expected an object")
+        return
     K = _flat(c.get("cam_K"), 9) if "cam_model" not in c else _cam_model_K(c["cam_model"])
     if "cam_K" in c and "cam_model" in c:
         sc.problems.append(f"{where}: cam_K and cam_model together (bop_toolkit reads one or the other)")
     if K is None or not np.all(np.isfinite(K)) or K[0] <= 0 or K[4] <= 0 or K[8] != 1:
         sc.problems.append(f"{where}: cam_K is not a valid 3x3 matrix")
     depth_scale = c.get("depth_scale", 1.0)
-    if not isinstance(depth_scale, (int, float)) or not depth_scale > 0:
+    if not _is_number(depth_scale) or not depth_scale > 0:
         sc.problems.append(f"{where}: depth_scale must be > 0")
+    if "image_timestamps_ns" in c and not _is_int(c["image_timestamps_ns"]):
+        sc.problems.append(f"{where}: image_timestamps_ns {c['image_timestamps_ns']!r} is not an integer")
     if "cam_R_w2c" in c:
         R = _flat(c["cam_R_w2c"], 9)
         t = _flat(c.get("cam_t_w2c"), 3)
@@ -347,6 +415,8 @@ def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
 def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
     """One scene folder (one sensor's files of it): ``(images, instances)``; problems go to ``sc``."""
     sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
+    if not (sd / sc.n("scene_gt.json")).exists():
+        return 0, 0         # validate_pose._scenes_without_gt reports it, with the files that are there
     gt = _load_json(sd / sc.n("scene_gt.json"), problems, rel)
     cam = _load_json(sd / sc.n("scene_camera.json"), problems, rel)
     info_path = sd / sc.n("scene_gt_info.json")
@@ -393,6 +463,12 @@ def _check_info(e, m, mv, depth, size, where, problems) -> None:
     missing = [k for k in keys if k not in e]
     if missing:
         problems.append(f"{where}: missing {', '.join(missing)}")
+        return
+    wrong = [f"{k} {e[k]!r} is not a box [x, y, w, h] of integers" for k in keys[:2] if not _is_box(e[k])]
+    wrong += [f"{k} {e[k]!r} is not an integer" for k in keys[2:5] if not _is_int(e[k])]
+    wrong += [f"visib_fract {e['visib_fract']!r} is not a number"] if not _is_number(e["visib_fract"]) else []
+    if wrong:
+        problems.append(f"{where}: {'; '.join(wrong)}")
         return
     if mv is not None:
         _check_info_visib(e, mv, where, problems)
@@ -450,8 +526,8 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
     if not isinstance(doc, dict):
         return
     images = {}
-    for im in doc.get("images", []):
-        fp = sd / im.get("file_name", "")
+    for im in _coco_images(doc, path, problems, rel):
+        fp = sd / im["file_name"]
         if not fp.is_file():
             problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
         images[im.get("id")] = im
@@ -460,16 +536,16 @@ def _validate_scene_coco(sc: _Scene, sizes: dict, crops: dict) -> None:
             problems.append(f"{rel(path)}: image {im.get('id')}: size {im.get('width')}x{im.get('height')} != "
                             f"{s[0]}x{s[1]}")
     seen = set()
-    for a in doc.get("annotations", []):
+    for a in _coco_annotations(doc, path, problems, rel):
         aw = f"{rel(path)}: annotation {a.get('id')}"
         if a.get("id") in seen:
             problems.append(f"{aw}: duplicate id")
         seen.add(a.get("id"))
-        im = images.get(a.get("image_id"))
-        if im is None:
+        image = images.get(a.get("image_id"))
+        if image is None:
             problems.append(f"{aw}: unknown image_id {a.get('image_id')}")
             continue
-        _check_coco_annotation(sc, a, im, aw, crops)
+        _check_coco_annotation(sc, a, image, aw, crops)
 
 
 def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) -> None:
@@ -479,7 +555,10 @@ def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) 
     seg = a.get("segmentation")
     if not isinstance(seg, dict) or not isinstance(seg.get("counts"), list):
         return
-    if list(seg.get("size", [])) != [im["height"], im["width"]]:
+    if not _is_rle_counts(seg["counts"]):
+        problems.append(f"{aw}: malformed RLE (counts must be non-negative integers)")
+        return
+    if seg.get("size") != [im["height"], im["width"]]:
         problems.append(f"{aw}: RLE size {seg.get('size')} != [{im['height']}, {im['width']}]")
         return
     try:
@@ -508,7 +587,7 @@ def _check_coco_annotation(sc: _Scene, a: dict, im: dict, aw: str, crops: dict) 
             problems.append(f"{aw}: RLE differs from {rel(mp)}")
     if m is not None and m.shape == (im["height"], im["width"]):
         box = coco_bbox_from_mask(m)
-        if list(a.get("bbox", [])) != box:
+        if a.get("bbox") != box:
             problems.append(f"{aw}: bbox {a.get('bbox')} != {box} from {rel(fp)}")
 
 
@@ -522,19 +601,64 @@ def _validate_merged_coco(path: Path, problems: list, rel) -> None:
     if not isinstance(doc, dict):
         return
     ids = set()
-    for im in doc.get("images", []):
+    for im in _coco_images(doc, path, problems, rel):
         if im.get("id") in ids:
             problems.append(f"{rel(path)}: duplicate image id {im.get('id')}")
         ids.add(im.get("id"))
-        if not (path.parent / im.get("file_name", "")).is_file():
+        if not (path.parent / im["file_name"]).is_file():
             problems.append(f"{rel(path)}: image {im.get('id')}: file_name {im.get('file_name')!r} does not exist")
     aids = set()
-    for a in doc.get("annotations", []):
+    for a in _coco_annotations(doc, path, problems, rel):
         if a.get("id") in aids:
             problems.append(f"{rel(path)}: duplicate annotation id {a.get('id')}")
         aids.add(a.get("id"))
         if a.get("image_id") not in ids:
             problems.append(f"{rel(path)}: annotation {a.get('id')}: unknown image_id {a.get('image_id')}")
         seg = a.get("segmentation")
-        if isinstance(seg, dict) and isinstance(seg.get("counts"), list) and rle_area(seg) != a.get("area"):
-            problems.append(f"{rel(path)}: annotation {a.get('id')}: RLE area != area {a.get('area')}")
+        if isinstance(seg, dict) and isinstance(seg.get("counts"), list):
+            if not _is_rle_counts(seg["counts"]):
+                problems.append(f"{rel(path)}: annotation {a.get('id')}: malformed RLE (counts must be "
+                                "non-negative integers)")
+            elif rle_area(seg) != a.get("area"):
+                problems.append(f"{rel(path)}: annotation {a.get('id')}: RLE area != area {a.get('area')}")
+
+
+def _coco_list(doc: dict, key: str, path: Path, problems: list, rel) -> list[dict]:
+    """``doc[key]`` (COCO ``images`` or ``annotations``): its objects; a problem for a non-list or an item
+    that is not an object."""
+    items = doc.get(key, [])
+    if not isinstance(items, list):
+        problems.append(f"{rel(path)}: {key} is {type(items).__name__}, expected a list")
+        return []
+    bad = [i for i, x in enumerate(items) if not isinstance(x, dict)]
+    if bad:
+        problems.append(f"{rel(path)}: {key}[{bad[0]}] is {type(items[bad[0]]).__name__}, expected an object"
+                        + (f" ({len(bad)} such items)" if len(bad) > 1 else ""))
+    return [x for x in items if isinstance(x, dict)]
+
+
+def _coco_images(doc: dict, path: Path, problems: list, rel) -> list[dict]:
+    """The COCO images with an integer ``id``, ``width``, ``height`` and a string ``file_name``; a problem for
+    each other one."""
+    out = []
+    for im in _coco_list(doc, "images", path, problems, rel):
+        bad = [k for k in ("id", "width", "height") if not _is_int(im.get(k))]
+        bad += [] if isinstance(im.get("file_name"), str) else ["file_name"]
+        if bad:
+            problems.append(f"{rel(path)}: image {im.get('id')!r}: {', '.join(bad)} missing or of the wrong type "
+                            "(id, width, height: integers; file_name: a string)")
+            continue
+        out.append(im)
+    return out
+
+
+def _coco_annotations(doc: dict, path: Path, problems: list, rel) -> list[dict]:
+    """The COCO annotations whose ``id`` and ``image_id`` are integers; a problem for each other one."""
+    out = []
+    for a in _coco_list(doc, "annotations", path, problems, rel):
+        bad = [k for k in ("id", "image_id") if not _is_int(a.get(k))]
+        if bad:
+            problems.append(f"{rel(path)}: annotation {a.get('id')!r}: {', '.join(bad)} missing or not an integer")
+            continue
+        out.append(a)
+    return out
