@@ -77,7 +77,8 @@ def main(argv=None):
     spec = dataclasses.replace(spec, sizes=dict(spec.sizes, **{args.size: sz}))
     print(f"studio {spec.name}, size {args.size}, {sz.board_captures} captures "
           f"{'along a walk' if sz.board_walk else 'planned'}, mocap errors "
-          f"{'off' if args.no_mocap_errors or not sz.mocap_capture_errors else 'on'}: bias {spec.mocap.capture_bias_mm} mm / "
+          f"{'off' if args.no_mocap_errors or not sz.mocap_capture_errors else 'on'}: "
+          f"bias {spec.mocap.capture_bias_mm} mm / "
           f"{spec.mocap.capture_bias_deg} deg, {spec.mocap.outlier_captures} outliers")
     allr, cov_c, cov_r, meds, worsts = [], [], [], [], []
     for seed in range(args.start, args.start + args.seeds):

@@ -23,7 +23,8 @@ def test_report_shows_held_out_error_and_flag(tmp_path):
                                      extra={"fit_rms_measured_poses_px": 0.5, "held_out_rms_px": 2.345,
                                             "held_out_flagged": True})}
     write_calibration(root / "calibration" / "s.json", Calibration(cameras=cams))
-    (root / "dataset_info.json").write_text(json.dumps({"sessions": [{"name": "s", "calibration": "calibration/s.json"}]}))
+    info = {"sessions": [{"name": "s", "calibration": "calibration/s.json"}]}
+    (root / "dataset_info.json").write_text(json.dumps(info))
     html = build_report(root)
     assert "held-out px" in html and "rms px (measured poses)" in html
     assert "0.412" in html and "0.487" in html

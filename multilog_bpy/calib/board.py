@@ -86,7 +86,8 @@ def grid_is_regular(corners: np.ndarray, cols: int, rows: int, *, tol_px: float 
         if a.shape[1] < 3:
             continue
         d2 = np.linalg.norm(a[:, :-2] - 2 * a[:, 1:-1] + a[:, 2:], axis=-1)
-        spacing = 0.5 * (np.linalg.norm(a[:, 1:-1] - a[:, :-2], axis=-1) + np.linalg.norm(a[:, 2:] - a[:, 1:-1], axis=-1))
+        spacing = 0.5 * (np.linalg.norm(a[:, 1:-1] - a[:, :-2], axis=-1)
+                         + np.linalg.norm(a[:, 2:] - a[:, 1:-1], axis=-1))
         if np.any(d2 > np.maximum(tol_px, tol_frac * spacing)):
             return False
     return True

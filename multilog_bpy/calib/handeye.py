@@ -137,9 +137,9 @@ def solve_handeye(camera: Camera, views: list[BoardView], grid_corner0_mm: np.nd
     """
     grid = np.asarray(grid_corner0_mm, np.float64)
     orders = grid_orderings(cols, rows, mirrors=False)
-    V, O = len(views), len(orders)
-    T_cam_corner0_pnp = np.tile(np.eye(4), (V, O, 1, 1))
-    valid = np.zeros((V, O), bool)
+    V, n_orders = len(views), len(orders)
+    T_cam_corner0_pnp = np.tile(np.eye(4), (V, n_orders, 1, 1))
+    valid = np.zeros((V, n_orders), bool)
     for i, v in enumerate(views):
         for k, (_, perm) in enumerate(orders):
             T = _planar_pnp(camera, grid, v.corners_px[perm])
@@ -157,12 +157,13 @@ def solve_handeye(camera: Camera, views: list[BoardView], grid_corner0_mm: np.nd
                                "closed-form hand-eye start is degenerate")
     T_cam_mocap_cf, T_marker_corner0 = None, None
     for _round in range(3):
-        T_cam_mocap_cf, T_marker_corner0 = _shah([T_cam_corner0_pnp[i, choice[i]] for i in use], [views[i].T_mocap_marker for i in use])
+        T_cam_mocap_cf, T_marker_corner0 = _shah([T_cam_corner0_pnp[i, choice[i]] for i in use],
+                                                 [views[i].T_mocap_marker for i in use])
         # re-read every view against the closed-form prediction (repairs greedy mistakes)
         new = choice.copy()
         for i in range(V):
             pred = T_cam_mocap_cf @ views[i].T_mocap_marker @ T_marker_corner0
-            errs = [pose_error(T_cam_corner0_pnp[i, k], pred)[1] if valid[i, k] else np.inf for k in range(O)]
+            errs = [pose_error(T_cam_corner0_pnp[i, k], pred)[1] if valid[i, k] else np.inf for k in range(n_orders)]
             new[i] = int(np.argmin(errs)) if np.isfinite(min(errs)) else -1
         if np.array_equal(new, choice):
             break
@@ -172,7 +173,8 @@ def solve_handeye(camera: Camera, views: list[BoardView], grid_corner0_mm: np.nd
     T_cam_mocap = T_cam_mocap_cf
     for i in use:
         v = views[i]
-        uv, front = camera.project_world(T_cam_mocap, (v.T_mocap_marker @ T_marker_corner0 @ np.c_[grid, np.ones(len(grid))].T
+        uv, front = camera.project_world(T_cam_mocap, (v.T_mocap_marker @ T_marker_corner0
+                                                       @ np.c_[grid, np.ones(len(grid))].T
                                                        ).T[:, :3])
         e = np.linalg.norm(uv - v.corners_px[orders[choice[i]][1]], axis=1)
         errs.append(float(np.median(e)) if front.all() else np.inf)

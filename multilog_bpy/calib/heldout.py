@@ -72,8 +72,8 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     init = {n: c.T_mocap_cam for n, c in result.cameras.items()}
     err = {n: {} for n in views}
     for f in range(k):
-        train = {n: [v for v, c in zip(views[n], caps[n]) if fold_of[c] != f] for n in views}
-        test = {n: [v for v, c in zip(views[n], caps[n]) if fold_of[c] == f] for n in views}
+        train = {n: [v for v, c in zip(views[n], caps[n], strict=False) if fold_of[c] != f] for n in views}
+        test = {n: [v for v, c in zip(views[n], caps[n], strict=False) if fold_of[c] == f] for n in views}
         solvable = {n for n in views if len(train[n]) >= MIN_VIEWS and test[n]}
         if not solvable:
             continue
@@ -86,7 +86,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
         for n in solvable & set(j.cameras):
             c = j.cameras[n]
             for v, e in zip(test[n], reprojection_errors(c.camera, invert_T(c.T_mocap_cam), test[n],
-                                                          j.T_marker_corner0, grid_corner0_mm)):
+                                                          j.T_marker_corner0, grid_corner0_mm), strict=False):
                 err[n][v.name] = e
     out = {}
     for n, c in result.cameras.items():
@@ -95,7 +95,8 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
         allc = np.concatenate(list(err[n].values()))
         rms = float(np.sqrt(np.mean(np.square(allc))))
         fit = c.rms_measured_poses_px if np.isfinite(c.rms_measured_poses_px) else c.rms_px
-        out[n] = HeldOut(rms_px=rms, per_view_rms_px={v: float(np.sqrt(np.mean(np.square(e)))) for v, e in err[n].items()},
+        out[n] = HeldOut(rms_px=rms,
+                         per_view_rms_px={v: float(np.sqrt(np.mean(np.square(e)))) for v, e in err[n].items()},
                          fit_rms_px=float(fit), flagged=bool(rms > FLAG_RATIO * fit and rms - fit > FLAG_MIN_PX))
     return out
 

@@ -160,7 +160,7 @@ class _Problem:
         self.free = []
         if self.refine_intrinsics and free_views:
             for n in sorted(self.refine_intrinsics & set(self.names), key=self.names.index):
-                for uv, T0 in zip(free_views.get(n, ()), free_T0.get(n, ())):
+                for uv, T0 in zip(free_views.get(n, ()), free_T0.get(n, ()), strict=False):
                     self.free.append((n, np.asarray(uv, np.float64), np.asarray(T0, np.float64), slice(k, k + 6)))
                     k += 6
         # tracked-pose errors: one 6-vector per capture (a board pose seen by one or more cameras),
@@ -253,7 +253,8 @@ class _Problem:
     def residuals_camera(self, x, n, T_marker_corner0=None):
         T_marker_corner0 = self.board_T(x) if T_marker_corner0 is None else T_marker_corner0
         T_cam_corner0 = self.cam_T(x, n) @ self.marker_T(x, n) @ T_marker_corner0  # (V, 4, 4)
-        pts = (np.einsum("vij,nj->vni", T_cam_corner0[:, :3, :3], self.grid) + T_cam_corner0[:, None, :3, 3]).reshape(-1, 3)
+        pts = (np.einsum("vij,nj->vni", T_cam_corner0[:, :3, :3], self.grid)
+               + T_cam_corner0[:, None, :3, 3]).reshape(-1, 3)
         return self._project_cam(self.camera(x, n), pts, self.obs[n])
 
     def residuals_free(self, x, n):
@@ -278,7 +279,8 @@ class _Problem:
     def column_groups(self):
         """Groups of structurally orthogonal columns for finite differences: [[(column, rows), ...], ...]."""
         rows = {n: np.arange(self.res_slice[n].start, self.res_slice[n].stop) for n in self.names}
-        free_rows = {n: [np.arange(rs.start, rs.stop) for f, rs in zip(self.free, self.free_res) if f[0] == n]
+        free_rows = {n: [np.arange(rs.start, rs.stop)
+                         for f, rs in zip(self.free, self.free_res, strict=False) if f[0] == n]
                      for n in self.names}
         groups = []
         if self.refine_board:
@@ -306,7 +308,7 @@ class _Problem:
                        for j in range(6)]
         if self.free:
             groups += [[(sl.start + j, np.arange(rs.start, rs.stop)) for (_, _, _, sl), rs in
-                        zip(self.free, self.free_res)] for j in range(6)]
+                        zip(self.free, self.free_res, strict=False)] for j in range(6)]
         return groups
 
     def jacobian(self, x, f0, step: float = 1e-6):
@@ -399,7 +401,7 @@ def _solve_vce(prob, x, loss, f_scale, estimate_pose: bool, max_iter: int = 5):
         prob.corner_sigma_px = max(s_c, 1e-3)
         prob.pose_sigma = new_sig
         now = (prob.corner_sigma_px, *(prob.pose_sigma or (1.0, 1.0)))
-        if max(abs(a / b - 1.0) for a, b in zip(now, old)) < 0.05:
+        if max(abs(a / b - 1.0) for a, b in zip(now, old, strict=False)) < 0.05:
             break
     else:
         return x, r, J, w, cost
@@ -414,7 +416,8 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     unknowns under their prior (values unchanged): (problem with them, x in its layout, covariance)."""
     refine = prob.refine_intrinsics | set(consider)
     fv = {n: v for n, v in (free_views or {}).items() if n in prob.refine_intrinsics}
-    p2 = _Problem(prob.cameras, views, prob.T0, prob.T_marker_corner0_start, prob.grid, prob.refine_board, refine, fv, free_T0,
+    p2 = _Problem(prob.cameras, views, prob.T0, prob.T_marker_corner0_start, prob.grid, prob.refine_board, refine,
+                  fv, free_T0,
                   board_prior, prob.captures, prob.pose_sigma, prob.corner_sigma_px,
                   {**(intrinsics_prior or {}), **consider})
     x2 = np.zeros(p2.n_params)
@@ -424,7 +427,7 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
         x2[p2.cam_slice[n]] = x[prob.cam_slice[n]]
         if n in prob.refine_intrinsics:
             x2[p2.intr_slice[n]] = x[prob.intr_slice[n]]
-    for (_, _, _, s1), (_, _, _, s2_) in zip(prob.free, p2.free):
+    for (_, _, _, s1), (_, _, _, s2_) in zip(prob.free, p2.free, strict=False):
         x2[s2_] = x[s1]
     x2[p2.pose_start:p2.pose_start + 6 * p2.n_captures] = x[prob.pose_start:prob.pose_start + 6 * prob.n_captures]
     r2 = p2(x2)
@@ -502,6 +505,98 @@ def _lm(prob, x, loss: str, f_scale: float, max_iter: int = 100):
     return x, r, prob.jacobian(x, r), w, cost
 
 
+def _usable_cameras(cameras: dict, views: dict, T_mocap_cam_init: dict, min_views: int
+                    ) -> tuple[list[str], dict[str, list[BoardView]], list[str]]:
+    """The cameras with ``min_views`` views (sorted names), their views (copied lists) and a message for each
+    camera left out; CalibrationError when none is left."""
+    names = sorted(n for n in cameras if n in views and n in T_mocap_cam_init)
+    views = {n: list(views[n]) for n in names}
+    messages = []
+    for n in list(names):
+        if len(views[n]) < min_views:
+            msg = f"camera {n!r}: only {len(views[n])} view(s), need {min_views}; left out of the joint solve"
+            log.warning(msg)
+            messages.append(msg)
+            names.remove(n)
+    if not names:
+        raise CalibrationError("joint solve: no camera has enough board views")
+    return names, views, messages
+
+
+def _refined_cameras(refine_intrinsics, names: list[str]) -> set[str]:
+    """``refine_intrinsics`` (True, False/None or camera names) as the set of cameras whose K is refined."""
+    if refine_intrinsics is True:
+        return set(names)
+    if refine_intrinsics is False or refine_intrinsics is None:
+        return set()
+    return set(refine_intrinsics) & set(names)
+
+
+def _free_view_starts(cameras: dict, names: list[str], free_views: dict, grid_corner0_mm: np.ndarray
+                      ) -> tuple[dict[str, list], dict[str, list[np.ndarray]]]:
+    """The free (untracked) views PnP can place, per camera, and their start poses ``T_cam_corner0``."""
+    grid = np.asarray(grid_corner0_mm, np.float64)
+    kept_free: dict[str, list] = {}
+    free_T0: dict[str, list[np.ndarray]] = {}
+    for n in names:
+        kept_free[n], free_T0[n] = [], []
+        for uv in free_views.get(n, ()):
+            ok, rvec, tvec = cv2.solvePnP(grid, np.asarray(uv, np.float64), cameras[n].K, cameras[n].dist,
+                                          flags=cv2.SOLVEPNP_IPPE)
+            if ok:
+                rvec, tvec = cv2.solvePnPRefineLM(grid, np.asarray(uv, np.float64), cameras[n].K,
+                                                  cameras[n].dist, rvec, tvec)
+                kept_free[n].append(uv)
+                free_T0[n].append(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()))
+    return kept_free, free_T0
+
+
+def _pose_noise_start(pose_noise) -> tuple[tuple[float, float] | None, bool]:
+    """``(sigma_mm, sigma_rad)`` start of the tracked-pose noise (None: poses exact) and whether to estimate
+    it, from ``solve_joint``'s ``pose_noise``."""
+    if pose_noise is None:
+        return None, False
+    if isinstance(pose_noise, str):
+        if pose_noise != "estimate":
+            raise CalibrationError(f"pose_noise must be 'estimate', (mm, deg) or None, got {pose_noise!r}")
+        return (POSE_SIGMA_START[0], float(np.radians(POSE_SIGMA_START[1]))), True
+    return (float(pose_noise[0]), float(np.radians(float(pose_noise[1])))), False
+
+
+def _pose_outliers(prob: _Problem, x: np.ndarray) -> dict[int, str]:
+    """Captures whose tracked-pose correction exceeds POSE_OUTLIER_Z sigmas: capture -> reason."""
+    bad_caps: dict[int, str] = {}
+    if not prob.n_captures:
+        return bad_caps
+    d = prob.pose_delta(x)
+    z2 = np.sum((d[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + np.sum((d[:, 3:6] / prob.pose_sigma[1]) ** 2, axis=1)
+    for c in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2):
+        bad_caps[int(c)] = (f"joint: tracked pose off by {np.linalg.norm(d[c, 0:3]):.2f} mm / "
+                            f"{np.degrees(np.linalg.norm(d[c, 3:6])):.3f} deg "
+                            f"({np.sqrt(z2[c]):.1f} sigma > {POSE_OUTLIER_Z:g})")
+    return bad_caps
+
+
+def _drop_outlier_views(prob: _Problem, fun: np.ndarray, n: str, views: list, drops: list, bad_caps: dict,
+                        outlier_factor: float, outlier_min_px: float, min_views: int) -> bool:
+    """Drop camera ``n``'s outlier views (RMS far above its median, or of an outlier capture) from ``views``
+    into ``drops``, keeping ``min_views``; whether any was dropped."""
+    r = fun[prob.res_slice[n]].reshape(-1, 2)
+    e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
+    per_view = np.sqrt(np.mean(e ** 2, axis=1))
+    limit = max(outlier_factor * float(np.median(per_view)), outlier_min_px)
+    caps = prob.captures[n] if prob.n_captures else np.full(len(per_view), -1)
+    bad = [i for i in np.argsort(-per_view) if per_view[i] > limit or caps[i] in bad_caps]
+    bad = bad[:max(0, len(views) - min_views)]
+    for i in sorted(bad, reverse=True):
+        reason = bad_caps.get(caps[i]) or \
+            f"joint: view RMS {per_view[i]:.2f} px > {limit:.2f} px ({outlier_factor:g} x median)"
+        log.info("camera %s: dropping view %s: %s", n, views[i].name, reason)
+        drops.append((views[i].name, reason))
+        views.pop(i)
+    return bool(bad)
+
+
 def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                 T_mocap_cam_init: dict[str, np.ndarray], T_marker_corner0_init: np.ndarray,
                 grid_corner0_mm: np.ndarray, *, refine_board: bool = True, refine_intrinsics=False,
@@ -545,18 +640,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     Raises:
         CalibrationError when no camera has ``min_views`` views.
     """
-    names = sorted(n for n in cameras if n in views and n in T_mocap_cam_init)
-    views = {n: list(views[n]) for n in names}
-    drops = {n: [] for n in names}
-    messages = []
-    for n in list(names):
-        if len(views[n]) < min_views:
-            msg = f"camera {n!r}: only {len(views[n])} view(s), need {min_views}; left out of the joint solve"
-            log.warning(msg)
-            messages.append(msg)
-            names.remove(n)
-    if not names:
-        raise CalibrationError("joint solve: no camera has enough board views")
+    names, views, messages = _usable_cameras(cameras, views, T_mocap_cam_init, min_views)
+    drops: dict[str, list] = {n: [] for n in names}
     all_markers = np.concatenate([np.stack([v.T_mocap_marker for v in views[n]]) for n in names])
     spread = rotation_spread_deg(all_markers)
     if refine_board and spread < MIN_ROTATION_SPREAD_DEG:
@@ -566,35 +651,11 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         messages.append(msg)
         refine_board = False
     T_cam_mocap0 = {n: invert_T(T_mocap_cam_init[n]) for n in names}
-    if refine_intrinsics is True:
-        refine_intrinsics = set(names)
-    elif refine_intrinsics is False or refine_intrinsics is None:
-        refine_intrinsics = set()
-    else:
-        refine_intrinsics = set(refine_intrinsics) & set(names)
-    free_T0 = {}
+    refine_intrinsics = _refined_cameras(refine_intrinsics, names)
+    free_T0: dict[str, list[np.ndarray]] = {}
     if refine_intrinsics and free_views:
-        grid = np.asarray(grid_corner0_mm, np.float64)
-        kept_free = {}
-        for n in names:
-            kept_free[n], free_T0[n] = [], []
-            for uv in free_views.get(n, ()):
-                ok, rvec, tvec = cv2.solvePnP(grid, np.asarray(uv, np.float64), cameras[n].K, cameras[n].dist,
-                                              flags=cv2.SOLVEPNP_IPPE)
-                if ok:
-                    rvec, tvec = cv2.solvePnPRefineLM(grid, np.asarray(uv, np.float64), cameras[n].K,
-                                                      cameras[n].dist, rvec, tvec)
-                    kept_free[n].append(uv)
-                    free_T0[n].append(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()))
-        free_views = kept_free
-    if pose_noise is None:
-        pose_sigma, estimate_pose = None, False
-    elif isinstance(pose_noise, str):
-        if pose_noise != "estimate":
-            raise CalibrationError(f"pose_noise must be 'estimate', (mm, deg) or None, got {pose_noise!r}")
-        pose_sigma, estimate_pose = (POSE_SIGMA_START[0], np.radians(POSE_SIGMA_START[1])), True
-    else:
-        pose_sigma, estimate_pose = (float(pose_noise[0]), np.radians(float(pose_noise[1]))), False
+        free_views, free_T0 = _free_view_starts(cameras, names, free_views, grid_corner0_mm)
+    pose_sigma, estimate_pose = _pose_noise_start(pose_noise)
     x, corner_sigma = None, float(corner_sigma_px)
     for _round in range(max_rounds):
         prob = _Problem({n: cameras[n] for n in names}, views, T_cam_mocap0,
@@ -604,31 +665,11 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         x0 = np.zeros(prob.n_params) if x is None or len(x) != prob.n_params else x
         x, fun, J, w, cost = _solve_vce(prob, x0, loss, f_scale_px, estimate_pose)
         pose_sigma, corner_sigma = prob.pose_sigma, prob.corner_sigma_px
+        bad_caps = _pose_outliers(prob, x)
         changed = False
-        bad_caps = {}
-        if prob.n_captures:
-            d = prob.pose_delta(x)
-            z2 = np.sum((d[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + np.sum((d[:, 3:6] / prob.pose_sigma[1]) ** 2,
-                                                                                  axis=1)
-            for c in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2):
-                bad_caps[int(c)] = (f"joint: tracked pose off by {np.linalg.norm(d[c, 0:3]):.2f} mm / "
-                                    f"{np.degrees(np.linalg.norm(d[c, 3:6])):.3f} deg "
-                                    f"({np.sqrt(z2[c]):.1f} sigma > {POSE_OUTLIER_Z:g})")
         for n in names:
-            r = fun[prob.res_slice[n]].reshape(-1, 2)
-            e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
-            per_view = np.sqrt(np.mean(e ** 2, axis=1))
-            limit = max(outlier_factor * float(np.median(per_view)), outlier_min_px)
-            caps = prob.captures[n] if prob.n_captures else np.full(len(per_view), -1)
-            bad = [i for i in np.argsort(-per_view) if per_view[i] > limit or caps[i] in bad_caps]
-            bad = bad[:max(0, len(views[n]) - min_views)]
-            for i in sorted(bad, reverse=True):
-                reason = bad_caps.get(caps[i]) or \
-                    f"joint: view RMS {per_view[i]:.2f} px > {limit:.2f} px ({outlier_factor:g} x median)"
-                log.info("camera %s: dropping view %s: %s", n, views[n][i].name, reason)
-                drops[n].append((views[n][i].name, reason))
-                views[n].pop(i)
-                changed = True
+            changed |= _drop_outlier_views(prob, fun, n, views[n], drops[n], bad_caps, outlier_factor,
+                                           outlier_min_px, min_views)
         if not changed:
             break
     # Uncertainties from the Gauss-Newton covariance.

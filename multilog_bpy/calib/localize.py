@@ -146,12 +146,12 @@ def orient_views(camera: Camera, views: list[BoardView], T_marker_corner0: np.nd
                 E[i, k] = np.median(np.linalg.norm(uv - v.corners_px[perm], axis=1))
         return E
 
-    best, best_score, best_E = None, np.inf, None
+    _best, best_score, best_E = None, np.inf, None
     for T in proposals:
         E = errors(T)
         score = float(np.median(E.min(axis=1)))
         if score < best_score:
-            best, best_score, best_E = T, score, E
+            best_score, best_E = score, E
     kept, dropped = [], []
     for i, v in enumerate(views):
         k = int(np.argmin(best_E[i]))

@@ -164,9 +164,10 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
     """The studio's calibration data without rendering: its rig, board print, board captures (planned or
     along a walk, as the size's ``board_walk`` says), the mocap's errors (white noise averaged over a still
     board's 25 samples, and where the size's ``mocap_capture_errors`` says, per-capture bias and outliers as
-    ``spec.mocap`` says; all off with ``mocap_errors`` False) and ``intrinsics_views`` close-ups per camera. A capture gives a view in every camera where
-    ``studio.board_detectable`` holds (no occluders); corners are the true projections plus
-    ``corner_noise_px`` (the detector's accuracy on rendered boards is 0.05-0.07 px, docs/calibration.md).
+    ``spec.mocap`` says; all off with ``mocap_errors`` False) and ``intrinsics_views`` close-ups per camera. A
+    capture gives a view in every camera where ``studio.board_detectable`` holds (no occluders); corners are the
+    true projections plus ``corner_noise_px`` (the detector's accuracy on rendered boards is 0.05-0.07 px,
+    docs/calibration.md).
     """
     from ..synth.board import make_board_print
     from ..synth.board_path import board_path_poses
@@ -182,7 +183,9 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
     sheet = board.sheet_mm
     half = (spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2)
     rng = _rng(seed, "board_poses")
-    det = lambda c, T: board_detectable(c, T, sheet, [], min_px=DETECT_MIN_PX * sz.scale)
+
+    def det(c, T):
+        return board_detectable(c, T, sheet, [], min_px=DETECT_MIN_PX * sz.scale)
     if sz.board_walk:
         poses = board_path_poses(cams, sheet, sz.board_captures, half, rng, detectable=det)
     else:
@@ -223,12 +226,14 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
                        (0.12 + 0.29 * gy + irng.uniform(0, 0.18)) * c.camera.height]
                 T = board_pose_facing(c.camera, c.T_mocap_cam, uv0, irng.uniform(1700.0, 3200.0), sheet, irng,
                                       tilt_max_deg=45.0)
-                uv, front = c.camera.project_world(invert_T(c.T_mocap_cam), board_points_mocap(T, T_marker_corner0, grid))
+                uv, front = c.camera.project_world(invert_T(c.T_mocap_cam),
+                                                   board_points_mocap(T, T_marker_corner0, grid))
                 if front.all() and uv.min() > 5 and uv[:, 0].max() < c.camera.width - 6 and \
                         uv[:, 1].max() < c.camera.height - 6:
                     free[c.name].append(uv + nrng.normal(0.0, corner_noise_px, uv.shape))
                     break
-    T_nom = T_marker_corner0 @ make_T(Rotation.from_rotvec(_unit(erng) * np.radians(spec.board.nominal_error_deg)).as_matrix(),
+    R_nom = Rotation.from_rotvec(_unit(erng) * np.radians(spec.board.nominal_error_deg)).as_matrix()
+    T_nom = T_marker_corner0 @ make_T(R_nom,
                           _unit(erng) * spec.board.nominal_error_mm)
     rig = SimRig(cameras={c.name: c.camera for c in cams}, T_mocap_cam={c.name: c.T_mocap_cam for c in cams},
                  T_marker_corner0_true=T_marker_corner0, T_marker_corner0_nominal=T_nom, grid_corner0_mm=grid,

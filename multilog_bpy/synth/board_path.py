@@ -1,12 +1,12 @@
 """Board captures as a person makes them: carried through the hall along a walk (a size's ``board_walk``).
 
-Instead of planning poses per camera (``studio._board_poses``), a person walks a closed loop through six
-random waypoints around the hall and stops ``n`` times at even spacing along it. At each stop they hold the
-board beside them at 0.5-2.2 m, turned roughly towards one of the cameras (each camera in turn, in a new
-random order every round; nothing planned about where in its image or how far) and tilted and rolled at random (up to ``oblique_deg`` off that camera); the capture is
-kept when that camera sees the board (they check its live view), and every other camera that sees it too
-gets a view, so that far, small and oblique views are common. A stop where no turn (of ``tries``) is seen
-is skipped and the walk goes on (around the loop again if need be).
+Instead of planning poses per camera (``studio._board_poses``), a person walks a closed loop through six random
+waypoints around the hall and stops ``n`` times at even spacing along it. At each stop they hold the board beside
+them at 0.5-2.2 m, turned roughly towards one of the cameras (each camera in turn, in a new random order every
+round; nothing planned about where in its image or how far) and tilted and rolled at random (up to ``oblique_deg``
+off that camera); the capture is kept when that camera sees the board (they check its live view), and every other
+camera that sees it too gets a view, so that far, small and oblique views are common. A stop where no turn (of
+``tries``) is seen is skipped and the walk goes on (around the loop again if need be).
 """
 
 from __future__ import annotations
@@ -84,7 +84,8 @@ def board_path_poses(cams, sheet_mm: tuple, n: int, half_room: tuple, rng: np.ra
     per_loop = max(round(length / step), 1)
     while len(out) < n:
         if not turn or failed > per_loop // 2:  # the cameras in turn, each round in a new random order (a
-            turn, failed = [int(i) for i in rng.permutation(len(cams))], 0  # camera not seen for half a loop: next round
+            # camera not seen for half a loop: next round
+            turn, failed = [int(i) for i in rng.permutation(len(cams))], 0
         if stops > 8 * max(n, per_loop):
             raise InputError(f"board path: only {len(out)} of {n} captures seen by a camera along the walk")
         stops += 1
