@@ -248,9 +248,45 @@ def _camera_checks(name, c, cam0, held, decision, zhang_std) -> dict:
     if c.sigma_intrinsics is not None:
         d = np.array([c.camera.K[0, 0] - cam0.K[0, 0], c.camera.K[1, 1] - cam0.K[1, 1],
                       c.camera.K[0, 2] - cam0.K[0, 2], c.camera.K[1, 2] - cam0.K[1, 2]])
-        out["K_change_px"] = dict(zip(("fx", "fy", "cx", "cy"), d.tolist()))
+        out["K_change_px"] = dict(zip(("fx", "fy", "cx", "cy"), d.tolist(), strict=True))
         if zhang_std is not None:
-            out["K_change_sigma_zhang"] = dict(zip(("fx", "fy", "cx", "cy"), (d / np.asarray(zhang_std[:4])).tolist()))
+            out["K_change_sigma_zhang"] = dict(zip(("fx", "fy", "cx", "cy"),
+                                                   (d / np.asarray(zhang_std[:4])).tolist(), strict=True))
+    return out
+
+
+def _orient_and_solve_paper(session, cams: dict, raw: dict, dropped0: dict, T_start: np.ndarray,
+                            grid: np.ndarray, report: dict, errors: dict) -> tuple[dict, dict]:
+    """Each camera's views in corner0 order and its paper (PnP) solution; a camera that fails is reported
+    and removed from ``cams``. Returns (oriented views, paper results) by camera."""
+    oriented, paper = {}, {}
+    for n in list(cams):
+        rep = report["cameras"][n]
+        try:
+            views, d2 = orient_views(cams[n], raw[n], T_start, grid, session.board.cols, session.board.rows,
+                                     name=n) if raw[n] else ([], [])
+            res = solve_paper(cams[n], views, T_start, grid, name=n, dropped=dropped0[n] + d2)
+        except MultilogError as exc:
+            _fail(n, exc, errors, rep)
+            del cams[n]
+            continue
+        oriented[n], paper[n] = views, res
+        rep.update({"status": "ok", "paper_rms_px": res.rms_px, "paper_views_used": len(res.views),
+                    "orderings": {o: sum(v.ordering == o for v in views)
+                                  for o in sorted({v.ordering for v in views})}})
+    return oriented, paper
+
+
+def _paper_calibrations(session, cams: dict, paper: dict, report: dict) -> dict[str, CameraCalibration]:
+    """The paper method's result: each camera's PnP pose, its views used and dropped in the report."""
+    out = {}
+    for n, res in paper.items():
+        out[n] = CameraCalibration(
+            camera=cams[n], T_mocap_cam=res.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
+            rms_px=res.rms_px, n_views=len(res.views),
+            extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
+        report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
+                                     "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
     return out
 
 
@@ -300,36 +336,18 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     _check_units(cams, raw, T_marker_corner0_nominal, grid, traj.source or session.mocap.files[0])
     T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
     if method == "joint" and refine_board and cams:
-        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows, T_marker_corner0_nominal)
+        T_start, prior, note = board_start(cams, raw, grid, session.board.cols, session.board.rows,
+                                           T_marker_corner0_nominal)
         report["board_start"] = note
         if note.get("message"):
             report["messages"].append(note["message"])
-    oriented, paper = {}, {}
-    for n in list(cams):
-        rep = report["cameras"][n]
-        try:
-            views, d2 = orient_views(cams[n], raw[n], T_start, grid, session.board.cols, session.board.rows,
-                                     name=n) if raw[n] else ([], [])
-            res = solve_paper(cams[n], views, T_start, grid, name=n, dropped=dropped0[n] + d2)
-        except MultilogError as exc:
-            _fail(n, exc, errors, rep)
-            del cams[n]
-            continue
-        oriented[n], paper[n] = views, res
-        rep.update({"status": "ok", "paper_rms_px": res.rms_px, "paper_views_used": len(res.views),
-                    "orderings": {o: sum(v.ordering == o for v in views) for o in sorted({v.ordering for v in views})}})
+    oriented, paper = _orient_and_solve_paper(session, cams, raw, dropped0, T_start, grid, report, errors)
     if not cams:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
 
     out, T_marker_corner0 = {}, T_marker_corner0_nominal
     if method == "paper":
-        for n, res in paper.items():
-            out[n] = CameraCalibration(
-                camera=cams[n], T_mocap_cam=res.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
-                rms_px=res.rms_px, n_views=len(res.views),
-                extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
-            report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
-                                         "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
+        out = _paper_calibrations(session, cams, paper, report)
         report["board"] = {"refined": False, "T_marker_corner0": T_to_list(T_marker_corner0)}
     else:
         candidates = {"fixed": set(), "refine": set(cams)}.get(intrinsics) if intrinsics != "auto" else \
