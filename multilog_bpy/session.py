@@ -35,8 +35,8 @@ class MocapSource:
         units: 'mm', 'cm', 'm' or 'auto' (take it from the file; an error where the file does not say).
         max_gap_s: longest gap between two valid samples that may be interpolated across.
         tum_bodies: for TUM files, the body name of each file (defaults to the file stem).
-        marker_bodies: body name -> the names of >= 3 markers it is fitted from (``mocap.markers``; issue
-            16: exports without rigid-body columns).
+        marker_bodies: body name -> the names of >= 3 markers it is fitted from (fitted by
+            ``multilog_bpy.mocap.markers``; issue 16: exports without rigid-body columns).
     """
 
     files: tuple[Path, ...]

@@ -155,3 +155,36 @@ def test_session_bayer_pattern_per_camera(tmp_path):
     (root / "session.toml").write_text(toml.replace('name = "cam0"\n', 'name = "cam0"\nbayer = "RGB"\n'))
     with pytest.raises(MultilogError, match="cameras\\[0\\].bayer: 'RGB' is not one of RGGB, BGGR, GRBG, GBRG"):
         load_session(root)
+
+
+def test_calibrate_reads_board_photos_of_a_bayer_camera_demosaiced(tmp_path):
+    """calib's reader demosaics a Bayer camera's board photo as annotate and session init do: the corners
+    found on the mosaic read with the camera's pattern equal those of the colour image it was made from."""
+    import cv2
+
+    from multilog_bpy.calib.board import detect_corners, read_gray
+
+    cols, rows, sq = 9, 6, 24
+    board = np.full(((rows + 1) * sq + 2 * sq, (cols + 1) * sq + 2 * sq), 255, np.uint8)
+    for r in range(rows + 1):
+        for c in range(cols + 1):
+            if (r + c) % 2 == 0:
+                board[sq + r * sq:sq + (r + 1) * sq, sq + c * sq:sq + (c + 1) * sq] = 0
+    colour = cv2.GaussianBlur(cv2.cvtColor(board, cv2.COLOR_GRAY2BGR), (5, 5), 1.2)
+    colour[:, :, 0] = (colour[:, :, 0] * 0.4).astype(np.uint8)          # a tint: the channels differ
+    mosaic = np.zeros(colour.shape[:2], np.uint8)                      # RGGB: R at (0, 0), B at (1, 1)
+    mosaic[0::2, 0::2] = colour[0::2, 0::2, 2]
+    mosaic[0::2, 1::2] = colour[0::2, 1::2, 1]
+    mosaic[1::2, 0::2] = colour[1::2, 0::2, 1]
+    mosaic[1::2, 1::2] = colour[1::2, 1::2, 0]
+    cv2.imwrite(str(tmp_path / "raw.png"), mosaic)
+    cv2.imwrite(str(tmp_path / "colour.png"), colour)
+    want = detect_corners(read_gray(tmp_path / "colour.png"), cols, rows)
+    got = detect_corners(read_gray(tmp_path / "raw.png", "RGGB"), cols, rows)
+    assert want is not None and got is not None
+    assert np.abs(np.asarray(got) - np.asarray(want)).max() < 0.1
+    demosaiced, plain = read_gray(tmp_path / "raw.png", "RGGB"), read_gray(tmp_path / "raw.png")
+    truth = read_gray(tmp_path / "colour.png")
+    assert demosaiced.shape == mosaic.shape
+    err = [float(np.abs(x.astype(float) - truth).mean()) for x in (demosaiced, plain)]
+    assert err[0] < 0.5 * err[1], err          # the mosaic read as grey is the wrong image

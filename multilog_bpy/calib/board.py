@@ -33,11 +33,15 @@ log = logging.getLogger(__name__)
 DETECTORS = ("auto", "classic", "sb")
 
 
-def read_gray(path: str | Path) -> np.ndarray:
+def read_gray(path: str | Path, bayer: str | None = None) -> np.ndarray:
     """Read an image file as (H, W) uint8 grayscale; ImageError (an InputError) naming the file and what is
-    wrong with it (truncated JPEG, corrupt PNG, ...) if unreadable (``imageio.read_image``)."""
-    from ..imageio import read_image
+    wrong with it (truncated JPEG, corrupt PNG, ...) if unreadable (``imageio.read_image``). ``bayer``: the
+    camera's raw Bayer pattern (``[[cameras]] bayer``): the mosaic is demosaiced first, as annotate and
+    ``session init`` read the same files (``imageio.read_camera_image``)."""
+    from ..imageio import read_camera_image, read_image
 
+    if bayer:
+        return cv2.cvtColor(read_camera_image(path, bayer), cv2.COLOR_BGR2GRAY)
     return read_image(path, cv2.IMREAD_GRAYSCALE)
 
 

@@ -34,7 +34,9 @@ INTRINSICS_MODES = ("auto", "fixed", "refine")
 
 
 def _detect_all(session, camera: str, records, detector: str, progress: bool):
-    """{record.path: corners or None} and the image size (width, height)."""
+    """{record.path: corners or None} and the image size (width, height). Raw Bayer frames (the camera's
+    ``bayer``) are demosaiced before detection."""
+    bayer = session.camera(camera).bayer
     out, size = {}, None
     for r in tqdm(records, desc=f"detect {camera}", disable=not progress or len(records) < 2, leave=False):
         path = session.root / r.path
@@ -42,9 +44,9 @@ def _detect_all(session, camera: str, records, detector: str, progress: bool):
             st = path.stat()
         except OSError:
             raise CalibrationError(f"camera {camera!r}: image not found", path) from None
-        key = (str(path), st.st_mtime_ns, st.st_size, session.board.cols, session.board.rows, detector)
+        key = (str(path), st.st_mtime_ns, st.st_size, session.board.cols, session.board.rows, detector, bayer)
         if key not in _DETECTIONS:
-            img = read_gray(path)
+            img = read_gray(path, bayer)
             _DETECTIONS[key] = ((img.shape[1], img.shape[0]),
                                 detect_corners(img, session.board.cols, session.board.rows, detector=detector))
         s, out[r.path] = _DETECTIONS[key]

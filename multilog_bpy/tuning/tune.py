@@ -253,7 +253,7 @@ def tune_session(session: Session, calibration: Calibration, method: str = "opti
     """Tune every camera (or those named in ``cameras``) of ``calibration`` against the session's masks.
 
     Cameras are independent: ``map_cameras(fn, args_list)`` (default: in order, here) runs
-    ``fn(*args)`` per camera and returns the results in order (``tuning.ray_map.ray_map_cameras``: one
+    ``fn(*args)`` per camera and returns the results in order (``ray_support.ray_map_cameras``: one
     Ray task per camera, ``multilog tune --engine ray``).
     Returns the tuned calibration (cameras without usable masks unchanged) and a :class:`TuningReport`.
     """
