@@ -34,7 +34,7 @@ def _open(path: Path):
         raise ImageError("video not found", path)
     try:
         container = av.open(str(path))
-    except (av.error.FFmpegError, OSError) as exc:  # type: ignore[attr-defined]
+    except (av.error.FFmpegError, OSError) as exc:
         raise ImageError(f"video cannot be opened: {exc}", path) from None
     if not container.streams.video:
         container.close()
@@ -56,7 +56,7 @@ def video_times(path: str | Path) -> np.ndarray:
         stream = container.streams.video[0]
         pts = [p for p in container.demux(stream) if p.pts is not None and p.size > 0]
         times = np.sort(np.array([_time_s(p, stream) for p in pts], dtype=np.float64))
-    except av.error.FFmpegError as exc:  # type: ignore[attr-defined]
+    except av.error.FFmpegError as exc:
         raise ImageError(f"video cannot be read: {exc}", path) from None
     finally:
         container.close()
@@ -94,7 +94,7 @@ def iter_video_frames(path: str | Path, *, keep: set[int] | None = None, bayer: 
             else:
                 img = frame.to_ndarray(format="bgr24")
             yield i, _time_s(frame, stream), to_bgr8(img, path)
-    except av.error.FFmpegError as exc:  # type: ignore[attr-defined]
+    except av.error.FFmpegError as exc:
         raise ImageError(f"video cannot be decoded: {exc}", path) from None
     finally:
         container.close()
@@ -137,6 +137,7 @@ def write_video(path: str | Path, frames, times_s, *, codec: str = "libx264", cr
     """Encode BGR uint8 frames with presentation times ``times_s`` (s, increasing; 1 ms resolution) into
     ``path`` (container from the suffix): the tests' and the studio's raw-export writer."""
     import av
+    from av.video.stream import VideoStream
 
     from .fileio import atomic_path
 
@@ -150,6 +151,8 @@ def write_video(path: str | Path, frames, times_s, *, codec: str = "libx264", cr
                                             ".mov": "mov"}[path.suffix.lower()])
         try:
             stream = out.add_stream(codec, rate=rate)
+            if not isinstance(stream, VideoStream):  # a video codec name gives a video stream
+                raise ImageError(f"codec {codec!r} is not a video codec", path)
             stream.width, stream.height = w, h
             stream.codec_context.time_base = MS  # frame pts in ms (rate is only nominal)
             stream.time_base = MS  # the muxer may change it when it writes the header: frames keep MS
