@@ -109,4 +109,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    import _results
+
+    sys.exit(_results.run(main))
