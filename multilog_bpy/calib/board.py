@@ -121,9 +121,13 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         attempts += [(gray, 1, cv2.findChessboardCornersSB, f) for f in SB_FLAGS]
         # last resort for boards of ~8-12 px squares: the classic detector on the image upsampled 2x (pixel
         # centres: u_big = 2 u + 0.5), refined on the original
-        big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
-        attempts += [(big, 2, find, f) for find, f in classic]
+        attempts += [(None, 2, find, f) for find, f in classic]  # None: the upsampled image, made when reached
+    big = None
     for img, scale, find, flags in attempts:
+        if img is None:
+            if big is None:
+                big = cv2.resize(gray, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+            img = big
         ok, c = find(img, size, flags=flags)
         if not ok:
             continue
