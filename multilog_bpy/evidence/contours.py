@@ -1,0 +1,119 @@
+"""A mesh's occluding contour as 3D points: the part of a silhouette's outline that the mesh itself draws.
+
+For a camera centre ``c`` (model frame), a mesh edge lies on the occluding contour when its two faces lie on
+the same side of the plane through ``c`` and the edge (one faces the camera, the other turns away; a test
+that needs no consistent winding), or when it has only one face (an open border). Points sampled along those
+edges, moved into a camera with the pose and projected with the camera's distortion, land exactly on the
+silhouette's outline: unlike the pixels of a rasterised silhouette, they move smoothly with the pose,
+which is what a Gauss-Newton fit of the camera needs.
+
+Contour edges hidden behind the mesh itself or another object are not on the outline of the frame's union
+silhouette; :func:`visible_on_outline` keeps the points that are (within a pixel), given that silhouette.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import GeometryError
+from ..mesh import Mesh
+from ..transforms import invert_T, transform_points
+from .edges import pixel_of
+
+
+@dataclass(frozen=True, eq=False)
+class ContourMesh:
+    """A mesh's unique edges with the vertices opposite them (model frame, mm).
+
+    Attributes:
+        vertices_mm: (V, 3) float64, welded vertices.
+        edges: (E, 2) int64, vertex indices of each edge.
+        opposite: (E, 2) int64, the third vertex of the edge's first and second face (-1: no second face,
+            an open border). Edges of more than two faces keep their first two.
+    """
+
+    vertices_mm: np.ndarray
+    edges: np.ndarray
+    opposite: np.ndarray
+
+    @classmethod
+    def from_mesh(cls, mesh: Mesh, weld_mm: float = 1e-3) -> "ContourMesh":
+        """Weld vertices closer than ``weld_mm`` (meshes that repeat vertices per face), then pair faces
+        across their shared edges. Degenerate faces are ignored."""
+        v = np.asarray(mesh.vertices_mm, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+        if not len(f):
+            raise GeometryError("mesh has no triangles; a contour needs faces")
+        uniq, inverse = np.unique(np.round(v / weld_mm), axis=0, return_inverse=True)
+        vw = np.zeros((len(uniq), 3))
+        np.add.at(vw, inverse.reshape(-1), v)
+        vw /= np.bincount(inverse.reshape(-1), minlength=len(uniq))[:, None]
+        f = inverse.reshape(-1)[f]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+        e = np.sort(e, axis=1)
+        key = e[:, 0] * len(vw) + e[:, 1]
+        order = np.argsort(key, kind="stable")
+        key, e, opp = key[order], e[order], opp[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        counts = np.diff(np.r_[starts, len(key)])
+        second = np.where(counts >= 2, opp[np.minimum(starts + 1, len(opp) - 1)], -1)
+        return cls(vw, e[starts], np.stack([opp[starts], second], 1))
+
+    @property
+    def n_edges(self) -> int:
+        return int(len(self.edges))
+
+    def contour_edges(self, T_cam_obj: np.ndarray, z_near_mm: float = 1.0) -> np.ndarray:
+        """Indices ``(K,) int64`` of the occluding-contour edges seen from the camera at ``T_cam_obj``
+        (model -> OpenCV camera, mm), both ends at least ``z_near_mm`` in front of it."""
+        c = invert_T(np.asarray(T_cam_obj, dtype=np.float64))[:3, 3]
+        v = self.vertices_mm
+        a, b = v[self.edges[:, 0]] - c, v[self.edges[:, 1]] - c
+        n = np.cross(a, b)
+        o1 = v[self.opposite[:, 0]] - c
+        s1 = np.einsum("ij,ij->i", n, o1)
+        border = self.opposite[:, 1] < 0
+        o2 = v[np.where(border, self.opposite[:, 0], self.opposite[:, 1])] - c
+        s2 = np.einsum("ij,ij->i", n, o2)
+        on = border | (s1 * s2 > 0)
+        z = transform_points(T_cam_obj, v)[:, 2]
+        on &= (z[self.edges[:, 0]] >= z_near_mm) & (z[self.edges[:, 1]] >= z_near_mm)
+        return np.flatnonzero(on)
+
+    def sample(self, edge_idx: np.ndarray, edge_len_px: np.ndarray, step_px: float = 1.5
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(M, 3)`` mm (model frame) spaced about ``step_px`` along each edge of ``edge_idx``
+        whose image length is ``edge_len_px (K,)`` (at least one point per edge, at segment centres), and
+        the edge each came from ``(M,) int64``."""
+        idx = np.asarray(edge_idx, dtype=np.int64)
+        k = np.maximum(np.ceil(np.nan_to_num(np.asarray(edge_len_px, float), nan=0.0,
+                                              posinf=1e4) / step_px), 1).astype(np.int64)
+        k = np.minimum(k, 10000)
+        rep = np.repeat(np.arange(len(idx)), k)
+        start = np.cumsum(k) - k
+        t = (np.arange(len(rep)) - start[rep] + 0.5) / k[rep]
+        a = self.vertices_mm[self.edges[idx[rep], 0]]
+        b = self.vertices_mm[self.edges[idx[rep], 1]]
+        return a + t[:, None] * (b - a), idx[rep]
+
+
+def outline_band(silhouette: np.ndarray, width_px: int = 1) -> np.ndarray:
+    """``(H, W) bool``: pixels within ``width_px`` (chessboard) of the outline of ``silhouette (H, W) bool``
+    (inside or outside)."""
+    m = np.asarray(silhouette, dtype=np.uint8)
+    k = np.ones((2 * width_px + 1, 2 * width_px + 1), np.uint8)
+    return cv2.dilate(m, k).astype(bool) & ~cv2.erode(m, k, borderType=cv2.BORDER_REPLICATE).astype(bool)
+
+
+def visible_on_outline(uv_px: np.ndarray, band: np.ndarray) -> np.ndarray:
+    """``(M,) bool``: which projected points ``uv_px (M, 2)`` fall on ``band`` (:func:`outline_band` of the
+    frame's union silhouette), i.e. draw a visible part of the outline."""
+    x, y, ok = pixel_of(uv_px, band.shape)
+    out = np.zeros(len(x), dtype=bool)
+    out[ok] = band[y[ok], x[ok]]
+    return out

@@ -1,0 +1,248 @@
+"""Edges as point sets with normals, and a per-pixel lookup of the nearest one.
+
+An :class:`EdgeMap` is what silhouettes are compared with: sub-pixel edge points ``points_px (N, 2)``
+(OpenCV pixels, integer coordinates at pixel centres), their unit normals ``normals (N, 2)``, and for every
+pixel of the image the index of the nearest edge point (``nearest (H, W) int32``) and the distance of the
+pixel centre to the nearest edge pixel centre (``dist_px (H, W) float32``: the classic distance transform,
+for chamfer scores). Two sources:
+
+* :func:`image_edges`: a photo's edges: Canny on the blurred image's gradients (the strongest colour
+  channel's at each pixel), each edge pixel moved along its
+  gradient to the peak of the gradient magnitude (a parabola through three samples), so that a step edge
+  between two pixel centres lies on the half-pixel line between them, not on either pixel.
+* :func:`mask_edges`: the boundary of a bool mask (a hand mask, a foreground mask, a rasterised
+  silhouette): one point midway between every pair of 4-neighbour pixels of which one is in the mask and
+  the other not, normal pointing out of the mask; pairs with a pixel outside ``valid`` are left out.
+
+:meth:`EdgeMap.residuals` gives the signed point-to-line distance of query points to their nearest edge
+point (``n . (x - e)``, px): continuous in the query position along a straight edge, which is what lets a
+Gauss-Newton step converge (see :mod:`multilog_bpy.evidence.scores`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+
+
+def pixel_of(uv_px: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixel ``(x, y)`` (each ``(M,) int64``) whose centre is nearest each point ``uv_px (M, 2)`` px
+    (halves round up), and ``ok (M,) bool``: finite and inside an image of ``shape (H, W, ...)``
+    (x, y are 0 where not ok)."""
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    H, W = int(shape[0]), int(shape[1])
+    with np.errstate(invalid="ignore"):
+        xf = np.floor(uv[:, 0] + 0.5)
+        yf = np.floor(uv[:, 1] + 0.5)
+        ok = np.isfinite(xf) & np.isfinite(yf) & (xf >= 0) & (xf < W) & (yf >= 0) & (yf < H)
+    return np.where(ok, xf, 0).astype(np.int64), np.where(ok, yf, 0).astype(np.int64), ok
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeMap:
+    """Edge points of one image and the nearest-point lookup (see module).
+
+    Attributes:
+        points_px: (N, 2) float64, sub-pixel edge positions (px).
+        normals: (N, 2) float64, unit normals (for mask edges pointing out of the mask; for photo edges
+            along the gradient, i.e. towards the brighter side of the strongest channel).
+        strength: (N,) float64, gradient magnitude (grey levels per px) or 1 for mask edges.
+        nearest: (H, W) int32, index of the edge point whose pixel is nearest to each pixel centre (OpenCV's
+            5x5 distance transform: the nearest to within about 2 % of the distance; -1 when there are
+            no edges).
+        dist_px: (H, W) float32, distance from each pixel centre to the nearest edge pixel centre (px, the
+            same 5x5 transform; ``inf`` when there is no edge).
+    """
+
+    points_px: np.ndarray
+    normals: np.ndarray
+    strength: np.ndarray
+    nearest: np.ndarray
+    dist_px: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the image."""
+        return (int(self.nearest.shape[0]), int(self.nearest.shape[1]))
+
+    def __len__(self) -> int:
+        return int(len(self.points_px))
+
+    def lookup(self, uv_px: np.ndarray) -> np.ndarray:
+        """Index ``(M,) int64`` of the nearest edge point of each query ``uv_px (M, 2)`` px (the nearest to
+        its pixel centre); -1 for queries outside the image, not finite, or when there are no edges."""
+        x, y, ok = pixel_of(uv_px, self.shape)
+        out = np.full(len(x), -1, dtype=np.int64)
+        out[ok] = self.nearest[y[ok], x[ok]]
+        return out
+
+    def residuals(self, uv_px: np.ndarray, max_px: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Signed point-to-line distance of each query ``uv_px (M, 2)`` to its nearest edge point:
+        ``normal . (uv - point)`` px, ``(M,) float64``, and ``ok (M,) bool`` (a nearest point exists and the
+        query lies within ``max_px`` of it, Euclidean). Residuals where not ok are 0."""
+        uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        idx = self.lookup(uv)
+        ok = idx >= 0
+        r = np.zeros(len(uv))
+        if ok.any():
+            d = uv[ok] - self.points_px[idx[ok]]
+            r[ok] = np.einsum("ij,ij->i", d, self.normals[idx[ok]])
+            far = np.hypot(d[:, 0], d[:, 1]) > max_px
+            sub = ok.copy()
+            sub[ok] = far
+            ok &= ~sub
+            r[~ok] = 0.0
+        return r, ok
+
+    def distance(self, uv_px: np.ndarray) -> np.ndarray:
+        """Euclidean distance ``(M,) float64`` px of each query to the edge point of :meth:`lookup` (whose
+        pixel is nearest the query's pixel: within about half a pixel of the exact nearest sub-pixel
+        point; ``inf`` where there is none): the sub-pixel chamfer distance."""
+        uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+        idx = self.lookup(uv)
+        out = np.full(len(uv), np.inf)
+        ok = idx >= 0
+        out[ok] = np.linalg.norm(uv[ok] - self.points_px[idx[ok]], axis=1)
+        return out
+
+
+def edge_map(points_px: np.ndarray, normals: np.ndarray, shape: tuple[int, ...],
+             strength: np.ndarray | None = None) -> EdgeMap:
+    """An :class:`EdgeMap` of given edge points ``(N, 2)`` px with unit normals ``(N, 2)`` in an image of
+    ``shape (H, W)``. Points outside the image are dropped; where several points round to the same pixel,
+    the first one is that pixel's edge point."""
+    H, W = int(shape[0]), int(shape[1])
+    if H <= 0 or W <= 0:
+        raise InputError(f"edge map of an empty image ({W}x{H})")
+    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 2)
+    s = np.ones(len(p)) if strength is None else np.asarray(strength, dtype=np.float64).reshape(-1)
+    x, y, ok = pixel_of(p, (H, W))
+    ok &= np.isfinite(n).all(1)
+    p, n, s, x, y = p[ok], n[ok], s[ok], x[ok], y[ok]
+    flat = y * W + x
+    _, first = np.unique(flat, return_index=True)
+    first = np.sort(first)
+    p, n, s, flat = p[first], n[first], s[first], flat[first]
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.where(norm > 0, norm, 1.0)
+    if not len(p):
+        return EdgeMap(p, n, s, np.full((H, W), -1, np.int32), np.full((H, W), np.inf, np.float32))
+    src = np.ones(H * W, np.uint8)
+    src[flat] = 0
+    dist, labels = cv2.distanceTransformWithLabels(src.reshape(H, W), cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                   labelType=cv2.DIST_LABEL_PIXEL)
+    # labels number the zero pixels 1.. in row-major scan order, the order of sorted ``flat``
+    order = np.argsort(flat, kind="stable")
+    nearest = order[labels.astype(np.int64) - 1].astype(np.int32)
+    return EdgeMap(p, n, s, nearest, dist.astype(np.float32))
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``img (H, W)`` sampled at float pixel coordinates (clamped to the image), bilinear."""
+    H, W = img.shape
+    x = np.clip(x, 0, W - 1)
+    y = np.clip(y, 0, H - 1)
+    x0 = np.minimum(np.floor(x).astype(np.int64), W - 2) if W > 1 else np.zeros(len(x), np.int64)
+    y0 = np.minimum(np.floor(y).astype(np.int64), H - 2) if H > 1 else np.zeros(len(y), np.int64)
+    fx = x - x0
+    fy = y - y0
+    x1 = np.minimum(x0 + 1, W - 1)
+    y1 = np.minimum(y0 + 1, H - 1)
+    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
+            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """``(H, W) float32`` grey levels (0..255 scale) of a BGR ``(H, W, 3)``, BGRA or grey image."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] >= 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img[:, :, :3]), cv2.COLOR_BGR2GRAY)
+    elif img.ndim == 3:
+        img = img[:, :, 0]
+    if img.dtype == np.uint16:
+        return img.astype(np.float32) / 257.0
+    return img.astype(np.float32)
+
+
+def _gradients(image: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(gx, gy)``, each ``(H, W) float32`` grey levels per px: per pixel the gradient of the colour
+    channel where it is strongest (a blue box on a grey floor has little grey-level contrast)."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img[:, :, :3]
+    g = img.astype(np.float32) / (257.0 if img.dtype == np.uint16 else 1.0)
+    blurred = cv2.GaussianBlur(g, (0, 0), sigma_px) if sigma_px > 0 else g
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    if gx.ndim == 2:
+        return gx, gy
+    pick = np.argmax(gx * gx + gy * gy, axis=2)[:, :, None]
+    return np.take_along_axis(gx, pick, 2)[:, :, 0], np.take_along_axis(gy, pick, 2)[:, :, 0]
+
+
+def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, high: float = 8.0) -> EdgeMap:
+    """The edges of a photo (BGR ``(H, W, 3)`` uint8, or grey) as an :class:`EdgeMap` (see module).
+
+    Gradients are taken per colour channel after a Gaussian blur, and each pixel keeps the strongest
+    channel's; Canny (L2) then thins them and keeps the connected strong ones.
+
+    Args:
+        sigma_px: Gaussian blur before the gradients (px).
+        low, high: Canny's hysteresis thresholds on the gradient magnitude (grey levels per px; a step
+            of contrast C blurred with sigma 1 px peaks at about 0.4 C per px).
+    """
+    gx, gy = _gradients(image, sigma_px)
+    shape = gx.shape
+    # Canny on the same gradients (in Sobel's raw units, x8)
+    edges = cv2.Canny(np.round(gx * 8).astype(np.int16), np.round(gy * 8).astype(np.int16), low * 8, high * 8,
+                      L2gradient=True)
+    ys, xs = np.nonzero(edges)
+    if not len(xs):
+        return edge_map(np.zeros((0, 2)), np.zeros((0, 2)), shape)
+    mag = np.hypot(gx, gy)
+    g = np.stack([gx[ys, xs], gy[ys, xs]], 1).astype(np.float64)
+    m0 = np.linalg.norm(g, axis=1)
+    n = g / np.maximum(m0, 1e-12)[:, None]
+    xf, yf = xs.astype(np.float64), ys.astype(np.float64)
+    mm = _bilinear(mag, xf - n[:, 0], yf - n[:, 1])
+    mp = _bilinear(mag, xf + n[:, 0], yf + n[:, 1])
+    denom = mm - 2 * m0 + mp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.where(denom < 0, 0.5 * (mm - mp) / denom, 0.0)
+    delta = np.clip(np.nan_to_num(delta), -0.5, 0.5)
+    pts = np.stack([xf + delta * n[:, 0], yf + delta * n[:, 1]], 1)
+    return edge_map(pts, n, shape, strength=m0)
+
+
+def boundary_points(mask: np.ndarray, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary of ``mask (H, W) bool``: midpoints ``(N, 2)`` px between 4-neighbours of which one is
+    in the mask and the other not, and unit normals ``(N, 2)`` pointing out of the mask. With ``valid
+    (H, W) bool``, only pairs whose two pixels are valid. Pixels outside the image count as outside the
+    mask but not as valid: the image border is no boundary."""
+    m = np.asarray(mask, dtype=bool)
+    v = np.ones_like(m) if valid is None else np.asarray(valid, dtype=bool)
+    pts, nrm = [], []
+    # horizontal pairs (x, x+1)
+    a, b = m[:, :-1], m[:, 1:]
+    ok = (a != b) & v[:, :-1] & v[:, 1:]
+    ys, xs = np.nonzero(ok)
+    pts.append(np.stack([xs + 0.5, ys.astype(np.float64)], 1))
+    nrm.append(np.stack([np.where(a[ys, xs], 1.0, -1.0), np.zeros(len(xs))], 1))
+    # vertical pairs (y, y+1)
+    a, b = m[:-1, :], m[1:, :]
+    ok = (a != b) & v[:-1, :] & v[1:, :]
+    ys, xs = np.nonzero(ok)
+    pts.append(np.stack([xs.astype(np.float64), ys + 0.5], 1))
+    nrm.append(np.stack([np.zeros(len(xs)), np.where(a[ys, xs], 1.0, -1.0)], 1))
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def mask_edges(mask: np.ndarray, valid: np.ndarray | None = None) -> EdgeMap:
+    """The boundary of ``mask (H, W) bool`` as an :class:`EdgeMap` (see :func:`boundary_points`)."""
+    pts, nrm = boundary_points(mask, valid)
+    return edge_map(pts, nrm, np.asarray(mask).shape)

@@ -1,0 +1,225 @@
+"""A session camera's evidence: its frames' edges and foreground against a background built from them.
+
+:func:`build_camera_evidence` reads a camera's recording frames (``kind == 'frames'`` in its
+timestamps.csv), places every tracked object at its mocap pose at ``t_cam_s + clock_offset_s`` through the
+given calibration, and builds:
+
+* the cover mask of each frame: the union of the objects' silhouettes, dilated by ``margin_px`` (room for
+  the calibration's and the clock's error), and from these the :class:`~.background.BackgroundModel`;
+* per frame (:class:`FrameEvidence`): the photo's edges (:func:`~.edges.image_edges`), its foreground
+  against the background (:func:`~.background.foreground`) and that foreground's boundary as an
+  :class:`~.edges.EdgeMap` (boundaries touching unknown background left out).
+
+Objects: :class:`SceneObject` holds what every consumer needs of a tracked object (its trajectory, its
+mesh ready for silhouettes and for contours). Pure numpy/OpenCV, no bpy.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..calibration import Calibration
+from ..errors import InputError
+from ..imageio import ImageError, read_camera_image
+from ..mesh import Mesh, read_ply
+from ..session import ImageRecord, Session
+from ..transforms import invert_T
+from ..tuning.silhouette import (
+    Projector,
+    Rect,
+    SilhouetteMesh,
+    prepare_mesh,
+    project_triangles,
+    rasterize_triangles,
+    triangles_bbox,
+)
+from .background import BackgroundModel, build_background, foreground
+from .contours import ContourMesh
+from .edges import EdgeMap, image_edges, mask_edges
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class SceneObject:
+    """A tracked object as the evidence code sees it.
+
+    Attributes:
+        name: session object name.
+        mesh: its silhouette mesh (model frame, mm; subdivided for the camera's distortion).
+        contour: its :class:`~.contours.ContourMesh`.
+        track: its body's trajectory (``sample(t_mocap_s, max_gap_s)``).
+        T_marker_model: (4, 4) float64 mm, model frame -> body marker frame.
+    """
+
+    name: str
+    mesh: SilhouetteMesh
+    contour: ContourMesh
+    track: object
+    T_marker_model: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def poses(self, t_mocap_s: np.ndarray, max_gap_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """``T_mocap_obj (M, 4, 4)`` mm (NaN where invalid) and ``valid (M,) bool`` at ``t_mocap_s (M,)``."""
+        s = self.track.sample(np.asarray(t_mocap_s, dtype=np.float64), max_gap_s=max_gap_s)  # type: ignore[attr-defined]
+        return np.asarray(s.T_mocap_marker) @ self.T_marker_model, np.asarray(s.valid, dtype=bool)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameEvidence:
+    """One recording frame's evidence.
+
+    Attributes:
+        record: the frame's :class:`~multilog_bpy.session.ImageRecord` (path, ``t_cam_s``).
+        edges: the photo's edges.
+        fg: (H, W) bool, foreground against the background (False where unknown).
+        fg_valid: (H, W) bool, where the background is known.
+        image: (H, W, 3) uint8 BGR, the frame, when kept (``keep_images``), else None.
+    ``fg_edges``: the foreground's boundary (pairs inside ``fg_valid`` only), built on first use.
+    """
+
+    record: ImageRecord
+    edges: EdgeMap
+    fg: np.ndarray
+    fg_valid: np.ndarray
+    image: np.ndarray | None = None
+
+    @functools.cached_property
+    def fg_edges(self) -> EdgeMap:
+        return mask_edges(self.fg, self.fg_valid)
+
+    @property
+    def t_cam_s(self) -> float:
+        return float(self.record.t_cam_s)
+
+
+@dataclass(frozen=True, eq=False)
+class CameraEvidence:
+    """A camera's background and per-frame evidence (see module); ``objects``: name -> SceneObject,
+    ``max_gap_s``: the session's mocap gap limit; ``dropped``: one line per unreadable frame."""
+
+    camera: str
+    background: BackgroundModel
+    frames: tuple
+    objects: dict
+    max_gap_s: float
+    dropped: tuple = ()
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def scene_objects(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
+                  meshes: dict | None = None, max_edge_px: float = 100.0, dropped: list | None = None,
+                  min_depth_mm: float = 300.0) -> dict:
+    """name -> :class:`SceneObject` of every session object whose body the mocap has (others are dropped
+    with a line in ``dropped``). ``meshes``: a cache mesh path -> Mesh shared between cameras."""
+    meshes = {} if meshes is None else meshes
+    dropped = [] if dropped is None else dropped
+    cc = calibration[camera]
+    out = {}
+    contours: dict = {}
+    for obj in session.objects:
+        traj = trajectories.get(obj.body)
+        if traj is None:
+            dropped.append(f"object {obj.name!r}: mocap has no body {obj.body!r}; left out of the evidence")
+            continue
+        key = str(obj.mesh)
+        if key not in meshes:
+            meshes[key] = read_ply(obj.mesh)
+        mesh: Mesh = meshes[key]
+        if key not in contours:
+            contours[key] = ContourMesh.from_mesh(mesh)
+        out[obj.name] = SceneObject(obj.name, prepare_mesh(mesh, cc.camera, min_depth_mm=min_depth_mm,
+                                                           max_edge_px=max_edge_px),
+                                    contours[key], traj, obj.T_marker_model)
+    return out
+
+
+def paste_silhouette(canvas: np.ndarray, projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray
+                     ) -> Rect | None:
+    """OR the silhouette of ``mesh`` at ``T_cam_obj (4, 4)`` mm into ``canvas (H, W) bool`` (the camera's
+    whole image), rasterising only its box clipped to the image; returns that box (None: not in view)."""
+    tri = project_triangles(projector, mesh, T_cam_obj)
+    bb = triangles_bbox(tri)
+    if bb is None:
+        return None
+    H, W = canvas.shape
+    x0, y0, x1, y1 = max(bb[0], 0), max(bb[1], 0), min(bb[2], W), min(bb[3], H)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    canvas[y0:y1, x0:x1] |= rasterize_triangles(tri, (x0, y0, x1, y1))
+    return (x0, y0, x1, y1)
+
+
+def cover_mask(camera_calibration, objects: dict, t_mocap_s: float, max_gap_s: float, margin_px: int,
+               projector: Projector | None = None) -> np.ndarray:
+    """``(H, W) bool``: the union of the objects' silhouettes at ``t_mocap_s`` through the camera at
+    ``camera_calibration.T_mocap_cam``, dilated by ``margin_px``."""
+    cc = camera_calibration
+    cam = cc.camera
+    projector = projector or Projector.for_camera(cam)
+    T_cam_mocap = invert_T(cc.T_mocap_cam)
+    out = np.zeros((cam.height, cam.width), bool)
+    for o in objects.values():
+        T, ok = o.poses(np.array([t_mocap_s]), max_gap_s)
+        if ok[0]:
+            paste_silhouette(out, projector, o.mesh, T_cam_mocap @ T[0])
+    if margin_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
+        out = cv2.dilate(out.astype(np.uint8), k).astype(bool)
+    return out
+
+
+def build_camera_evidence(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
+                          records: list | None = None, meshes: dict | None = None, margin_px: int = 12,
+                          fg_threshold: float = 25.0, keep_images: bool = False,
+                          objects: dict | None = None) -> CameraEvidence:
+    """The :class:`CameraEvidence` of ``camera`` (see module).
+
+    Args:
+        records: the frames to use (default: every ``frames`` image of the camera).
+        margin_px: dilation of the cover masks (px).
+        fg_threshold: grey levels a channel must differ from the background by to be foreground.
+        keep_images: keep each frame's image in its FrameEvidence.
+        objects: name -> SceneObject (default: :func:`scene_objects`).
+    Unreadable frames are dropped with their reason (``dropped``); no readable frame raises InputError.
+    """
+    cc = calibration[camera]
+    spec = session.camera(camera)
+    dropped: list = []
+    if objects is None:
+        objects = scene_objects(session, calibration, camera, trajectories, meshes=meshes, dropped=dropped)
+    recs = list(session.images(camera, "frames")) if records is None else list(records)
+    images, used = [], []
+    for rec in recs:
+        try:
+            img = read_camera_image(session.root / rec.path, spec.bayer)
+        except ImageError as exc:
+            dropped.append(f"{session.root / rec.path}: {exc.message}; frame left out of the evidence")
+            continue
+        if img.shape[:2] != (cc.camera.height, cc.camera.width):
+            dropped.append(f"{session.root / rec.path}: {img.shape[1]}x{img.shape[0]} px, camera {camera!r} is "
+                           f"{cc.camera.width}x{cc.camera.height}; frame left out of the evidence")
+            continue
+        images.append(img)
+        used.append(rec)
+    if not images:
+        raise InputError(f"camera {camera!r}: no readable recording frame for image evidence",
+                         session.camera_dir(camera))
+    projector = Projector.for_camera(cc.camera)
+    max_gap = session.mocap.max_gap_s
+    covers = [cover_mask(cc, objects, r.t_cam_s + cc.clock_offset_s, max_gap, margin_px, projector)
+              for r in used]
+    bg = build_background(images, covers)
+    frames = []
+    for rec, img in zip(used, images, strict=True):
+        fg, valid = foreground(img, bg, threshold=fg_threshold)
+        frames.append(FrameEvidence(rec, image_edges(img), fg, valid, img if keep_images else None))
+    for line in dropped:
+        log.info("camera %s: %s", camera, line)
+    return CameraEvidence(camera, bg, tuple(frames), objects, max_gap, tuple(dropped))
