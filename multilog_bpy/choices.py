@@ -54,5 +54,11 @@ PIXEL_CONVENTION = Choices("pixel_convention", (
     ("toolkit", "bop_toolkit", "masks and depth sample pixel i at x = i + 0.5, as bop_toolkit's GL renderer "
      "draws them (half a pixel up-left of the projection; undistorted images only)")), "opencv")
 TUNE_METHOD = Choices("tune_method", (
-    ("optimize", "Optimize", "continuous coarse-to-fine search"),
-    ("grid", "Grid", "the paper's grid search")), "optimize")
+    ("contour", "Contour", "Gauss-Newton on contour-to-edge distances: masks or photos, fast"),
+    ("optimize", "Optimize", "continuous coarse-to-fine search of the masks' IoU"),
+    ("grid", "Grid", "the paper's grid search of the masks' IoU")), "contour")
+TUNE_EVIDENCE = Choices("tune_evidence", (
+    ("auto", "Auto", "the hand masks where the camera has masks/, its photos otherwise"),
+    ("masks", "Masks", "the hand-drawn masks (masks/<camera>/)"),
+    ("photos", "Photos", "the recording's own frames: edges against a background model, no hand work"),
+    ("both", "Both", "masks and photos together")), "auto")

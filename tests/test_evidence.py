@@ -101,18 +101,27 @@ def test_shifted_silhouette_scores_worse_by_a_known_amount(d):
     assert chamfer(pts, em).mean_px > chamfer(contour_of(square((100, 120), 30 + d - 1, 30, s))[0], em).mean_px
 
 
-def step_image(x_edge, shape=(40, 60), dark=40.0, bright=200.0):
-    """A vertical step edge at x = x_edge (px, pixel centres at integers), area-sampled."""
+def step_image(x_edge, shape=(40, 60), dark=0.02, bright=0.8):
+    """A vertical step edge at x = x_edge (px, pixel centres at integers), area-sampled in linear light
+    (``dark``, ``bright`` in 0..1) and sRGB-encoded, as a renderer or a camera writes it."""
     H, W = shape
     x = np.arange(W)
     cover = np.clip(x + 0.5 - x_edge, 0, 1)  # share of each pixel right of the edge
-    row = dark + (bright - dark) * cover
-    return np.repeat(row[None], H, 0).astype(np.uint8)
+    lin = dark + (bright - dark) * cover
+    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    return np.repeat(np.round(srgb * 255)[None], H, 0).astype(np.uint8)
 
 
 @pytest.mark.parametrize("x_edge", [25.5, 25.8, 26.2])
 def test_image_edges_are_subpixel(x_edge):
-    em = image_edges(step_image(x_edge))
+    # without linearising, the encoded mix of a cut pixel is brighter than halfway: the edge moves dark-wards
+    # (an edge on a pixel border cuts no pixel: no bias)
+    biased = np.median(image_edges(step_image(x_edge), linear=False).points_px[:, 0])
+    if x_edge % 1 == 0.5:
+        assert biased == pytest.approx(x_edge, abs=0.05)
+    else:
+        assert biased < x_edge - 0.12
+    em = image_edges(step_image(x_edge), linear=True)
     inner = (em.points_px[:, 1] > 5) & (em.points_px[:, 1] < 34)
     assert inner.sum() >= 25
     assert np.allclose(em.points_px[inner, 0], x_edge, atol=0.12)

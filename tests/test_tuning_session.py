@@ -81,7 +81,7 @@ def test_cli_tune_optimize(session_dir, tmp_path, capsys):
     root, pb = session_dir
     out, report = tmp_path / "tuned.json", tmp_path / "report.json"
     rc = main(["tune", str(root), "--calibration", str(root / "calibration.json"), "--out", str(out),
-               "--report", str(report), "--restarts", "1"])
+               "--report", str(report), "--restarts", "1", "--method", "optimize"])
     text = capsys.readouterr().out
     assert rc == 0, text
     assert "cam0" in text and "tuned" in text and "2 mask(s) dropped" in text

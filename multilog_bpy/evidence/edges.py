@@ -169,13 +169,23 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return img.astype(np.float32)
 
 
-def _gradients(image: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+def srgb_to_linear(image: np.ndarray) -> np.ndarray:
+    """``float32`` linear light on a 0..255 scale of an sRGB-encoded image (uint8 0..255, uint16 0..65535
+    or float 0..255): the IEC 61966-2-1 curve."""
+    img = np.asarray(image)
+    c = img.astype(np.float32) / (65535.0 if img.dtype == np.uint16 else 255.0)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return (lin * 255.0).astype(np.float32)
+
+
+def _gradients(image: np.ndarray, sigma_px: float, linear: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(gx, gy)``, each ``(H, W) float32`` grey levels per px: per pixel the gradient of the colour
-    channel where it is strongest (a blue box on a grey floor has little grey-level contrast)."""
+    channel where it is strongest (a blue box on a grey floor has little grey-level contrast); with
+    ``linear``, of the image in linear light (:func:`srgb_to_linear`)."""
     img = np.asarray(image)
     if img.ndim == 3:
         img = img[:, :, :3]
-    g = img.astype(np.float32) / (257.0 if img.dtype == np.uint16 else 1.0)
+    g = srgb_to_linear(img) if linear else img.astype(np.float32) / (257.0 if img.dtype == np.uint16 else 1.0)
     blurred = cv2.GaussianBlur(g, (0, 0), sigma_px) if sigma_px > 0 else g
     gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3) / 8.0
     gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3) / 8.0
@@ -185,7 +195,8 @@ def _gradients(image: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarr
     return np.take_along_axis(gx, pick, 2)[:, :, 0], np.take_along_axis(gy, pick, 2)[:, :, 0]
 
 
-def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, high: float = 8.0) -> EdgeMap:
+def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, high: float = 8.0,
+                linear: bool = False) -> EdgeMap:
     """The edges of a photo (BGR ``(H, W, 3)`` uint8, or grey) as an :class:`EdgeMap` (see module).
 
     Gradients are taken per colour channel after a Gaussian blur, and each pixel keeps the strongest
@@ -193,10 +204,15 @@ def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, h
 
     Args:
         sigma_px: Gaussian blur before the gradients (px).
-        low, high: Canny's hysteresis thresholds on the gradient magnitude (grey levels per px; a step
-            of contrast C blurred with sigma 1 px peaks at about 0.4 C per px).
+        low, high: Canny's hysteresis thresholds on the gradient magnitude (levels per px, on a 0..255
+            scale; a step of contrast C blurred with sigma 1 px peaks at about 0.4 C per px).
+        linear: work in linear light (:func:`srgb_to_linear`). A pixel that an edge cuts mixes the two
+            sides' *light*; in sRGB-encoded values the mix is not halfway, and an ideally area-sampled edge
+            is found up to a few tenths of a pixel towards the dark side without it (the tests show it).
+            Off by default: on the synthetic studio's Cycles renders (pixel filter, denoiser, JPEG) tuning
+            from the encoded values came out closer to the truth (benchmarks/tuning_photos.py).
     """
-    gx, gy = _gradients(image, sigma_px)
+    gx, gy = _gradients(image, sigma_px, linear)
     shape = gx.shape
     # Canny on the same gradients (in Sobel's raw units, x8)
     edges = cv2.Canny(np.round(gx * 8).astype(np.int16), np.round(gy * 8).astype(np.int16), low * 8, high * 8,

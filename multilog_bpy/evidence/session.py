@@ -29,6 +29,7 @@ from ..imageio import ImageError, read_camera_image
 from ..mesh import Mesh, read_ply
 from ..session import ImageRecord, Session
 from ..transforms import invert_T
+from ..tuning.objective import fill_enclosed_holes
 from ..tuning.silhouette import (
     Projector,
     Rect,
@@ -113,11 +114,26 @@ class CameraEvidence:
         return len(self.frames)
 
 
+def _closest_depth_mm(cc, traj, T_marker_model: np.ndarray, radius_mm: float, n: int = 200) -> float:
+    """The closest (camera z, mm) the object comes to the camera over its track (``n`` samples), less its
+    radius; at least 100 mm."""
+    t = np.asarray(traj.t_mocap_s, dtype=np.float64)
+    if not len(t):
+        return 100.0
+    s = traj.sample(t[np.linspace(0, len(t) - 1, min(n, len(t))).round().astype(np.int64)])
+    T = np.asarray(s.T_mocap_marker)[np.asarray(s.valid, dtype=bool)] @ T_marker_model
+    if not len(T):
+        return 100.0
+    z = (invert_T(cc.T_mocap_cam) @ T)[:, 2, 3]
+    return max(float(z.min()) - radius_mm, 100.0)
+
+
 def scene_objects(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
-                  meshes: dict | None = None, max_edge_px: float = 100.0, dropped: list | None = None,
-                  min_depth_mm: float = 300.0) -> dict:
+                  meshes: dict | None = None, max_edge_px: float = 100.0, dropped: list | None = None) -> dict:
     """name -> :class:`SceneObject` of every session object whose body the mocap has (others are dropped
-    with a line in ``dropped``). ``meshes``: a cache mesh path -> Mesh shared between cameras."""
+    with a line in ``dropped``). ``meshes``: a cache mesh path -> Mesh shared between cameras. Meshes are
+    subdivided for a distorted camera so that no edge spans more than ``max_edge_px`` where the object
+    comes closest to it (:func:`~multilog_bpy.tuning.silhouette.prepare_mesh`)."""
     meshes = {} if meshes is None else meshes
     dropped = [] if dropped is None else dropped
     cc = calibration[camera]
@@ -134,17 +150,25 @@ def scene_objects(session: Session, calibration: Calibration, camera: str, traje
         mesh: Mesh = meshes[key]
         if key not in contours:
             contours[key] = ContourMesh.from_mesh(mesh)
-        out[obj.name] = SceneObject(obj.name, prepare_mesh(mesh, cc.camera, min_depth_mm=min_depth_mm,
+        radius = float(np.linalg.norm(mesh.vertices_mm, axis=1).max()) if len(mesh.vertices_mm) else 0.0
+        depth = _closest_depth_mm(cc, traj, obj.T_marker_model, radius)
+        out[obj.name] = SceneObject(obj.name, prepare_mesh(mesh, cc.camera, min_depth_mm=depth,
                                                            max_edge_px=max_edge_px),
                                     contours[key], traj, obj.T_marker_model)
     return out
 
 
-def paste_silhouette(canvas: np.ndarray, projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray
-                     ) -> Rect | None:
-    """OR the silhouette of ``mesh`` at ``T_cam_obj (4, 4)`` mm into ``canvas (H, W) bool`` (the camera's
-    whole image), rasterising only its box clipped to the image; returns that box (None: not in view)."""
+def paste_silhouette(canvas: np.ndarray, projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray,
+                     *, scale: float = 1.0, fill_holes: bool = False) -> Rect | None:
+    """OR the silhouette of ``mesh`` at ``T_cam_obj (4, 4)`` mm into ``canvas (h, w) bool``, rasterising
+    only its box clipped to the canvas; returns that box (None: not in view).
+
+    ``scale``: the canvas is the camera's image scaled by this factor (0.5: half size; image pixel
+    centre ``u`` is at ``(u + 0.5) * scale - 0.5``), coarser and faster where a pixel or two does not
+    matter. ``fill_holes``: fill the silhouette's enclosed holes (an annotator's outline)."""
     tri = project_triangles(projector, mesh, T_cam_obj)
+    if scale != 1.0:
+        tri = (tri + 0.5) * scale - 0.5
     bb = triangles_bbox(tri)
     if bb is None:
         return None
@@ -152,33 +176,46 @@ def paste_silhouette(canvas: np.ndarray, projector: Projector, mesh: SilhouetteM
     x0, y0, x1, y1 = max(bb[0], 0), max(bb[1], 0), min(bb[2], W), min(bb[3], H)
     if x0 >= x1 or y0 >= y1:
         return None
-    canvas[y0:y1, x0:x1] |= rasterize_triangles(tri, (x0, y0, x1, y1))
+    crop = rasterize_triangles(tri, (x0, y0, x1, y1))
+    if fill_holes and crop.any():
+        crop = fill_enclosed_holes(crop)
+    canvas[y0:y1, x0:x1] |= crop
     return (x0, y0, x1, y1)
+
+
+def scaled_shape(camera, scale: float) -> tuple[int, int]:
+    """``(h, w)`` of the camera's image at ``scale`` (see :func:`paste_silhouette`)."""
+    return (max(int(np.ceil(camera.height * scale)), 1), max(int(np.ceil(camera.width * scale)), 1))
+
+
+COVER_SCALE = 0.25
+"""Cover masks are rasterised at this scale (then dilated and enlarged): they are margins anyway."""
 
 
 def cover_mask(camera_calibration, objects: dict, t_mocap_s: float, max_gap_s: float, margin_px: int,
                projector: Projector | None = None) -> np.ndarray:
     """``(H, W) bool``: the union of the objects' silhouettes at ``t_mocap_s`` through the camera at
-    ``camera_calibration.T_mocap_cam``, dilated by ``margin_px``."""
+    ``camera_calibration.T_mocap_cam``, dilated by ``margin_px`` (rasterised at :data:`COVER_SCALE` and
+    dilated by one coarse pixel more: a slightly larger margin, never a smaller one)."""
     cc = camera_calibration
     cam = cc.camera
     projector = projector or Projector.for_camera(cam)
     T_cam_mocap = invert_T(cc.T_mocap_cam)
-    out = np.zeros((cam.height, cam.width), bool)
+    small = np.zeros(scaled_shape(cam, COVER_SCALE), bool)
     for o in objects.values():
         T, ok = o.poses(np.array([t_mocap_s]), max_gap_s)
         if ok[0]:
-            paste_silhouette(out, projector, o.mesh, T_cam_mocap @ T[0])
-    if margin_px > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
-        out = cv2.dilate(out.astype(np.uint8), k).astype(bool)
-    return out
+            paste_silhouette(small, projector, o.mesh, T_cam_mocap @ T[0], scale=COVER_SCALE)
+    r = int(np.ceil(margin_px * COVER_SCALE)) + 1  # + 1: the coarse pixel's own extent
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    small = cv2.dilate(small.astype(np.uint8), k)
+    return cv2.resize(small, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
 def build_camera_evidence(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
                           records: list | None = None, meshes: dict | None = None, margin_px: int = 12,
                           fg_threshold: float = 25.0, keep_images: bool = False,
-                          objects: dict | None = None) -> CameraEvidence:
+                          objects: dict | None = None, edge_options: dict | None = None) -> CameraEvidence:
     """The :class:`CameraEvidence` of ``camera`` (see module).
 
     Args:
@@ -187,6 +224,7 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
         fg_threshold: grey levels a channel must differ from the background by to be foreground.
         keep_images: keep each frame's image in its FrameEvidence.
         objects: name -> SceneObject (default: :func:`scene_objects`).
+        edge_options: keyword arguments of :func:`~.edges.image_edges` (thresholds, blur, linear).
     Unreadable frames are dropped with their reason (``dropped``); no readable frame raises InputError.
     """
     cc = calibration[camera]
@@ -219,7 +257,8 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
     frames = []
     for rec, img in zip(used, images, strict=True):
         fg, valid = foreground(img, bg, threshold=fg_threshold)
-        frames.append(FrameEvidence(rec, image_edges(img), fg, valid, img if keep_images else None))
+        frames.append(FrameEvidence(rec, image_edges(img, **(edge_options or {})), fg, valid,
+                                    img if keep_images else None))
     for line in dropped:
         log.info("camera %s: %s", camera, line)
     return CameraEvidence(camera, bg, tuple(frames), objects, max_gap, tuple(dropped))

@@ -30,12 +30,17 @@ from .silhouette import prepare_mesh
 
 log = logging.getLogger(__name__)
 
-METHODS = ("optimize", "grid")
+METHODS = ("contour", "optimize", "grid")
+"""``contour``: Gauss-Newton on contour-to-edge distances (:mod:`.contour_fit`; masks, photos or both);
+``optimize`` / ``grid``: the IoU searches of :mod:`.search` (hand masks only)."""
+IOU_METHODS = ("optimize", "grid")
 
 
 @dataclass(frozen=True)
 class CameraTuningReport:
-    """Before/after numbers of one camera (IoUs are means over masks; None where there were none)."""
+    """Before/after numbers of one camera (IoUs are means over masks; None where there were none; the
+    ``*_px`` fields: the contour method's robust RMS contour-to-edge distance, px, on the fit and the
+    held-out images, None for the IoU methods)."""
 
     camera: str
     method: str
@@ -54,6 +59,11 @@ class CameraTuningReport:
     centre_shift_mm: tuple = (0.0, 0.0, 0.0)
     n_evaluations: int = 0
     seconds: float = 0.0
+    evidence: str = "masks"
+    fit_px_before: float | None = None
+    fit_px_after: float | None = None
+    holdout_px_before: float | None = None
+    holdout_px_after: float | None = None
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -74,19 +84,27 @@ class TuningReport:
                 "dropped": list(self.dropped)}
 
     def format_table(self) -> str:
-        """A text table: per camera IoU before -> after (fit, held-out) and the correction applied."""
+        """A text table: per camera IoU before -> after (fit, held-out), the contour score before -> after
+        (contour method) and the correction applied."""
         def f(x):
             return "   -  " if x is None else f"{x:.4f}"
-        lines = [f"{'camera':<12} {'masks':>9}  {'fit IoU':>16}  {'held-out IoU':>16}  {'moved mm':>8} "
-                 f"{'(view)':>7} {'deg':>6} {'clock ms':>8}  result"]
+
+        def g(x):
+            return "  -  " if x is None else f"{x:5.3f}"
+        lines = [f"{'camera':<12} {'evidence':<8} {'images':>9}  {'fit IoU':>16}  {'held-out IoU':>16}  "
+                 f"{'fit px':>14}  {'held-out px':>14}  {'moved mm':>8} {'(view)':>7} {'deg':>6} {'clock ms':>8}  "
+                 f"result"]
         for c in self.cameras:
             lines.append(
-                f"{c.camera:<12} {c.n_fit:>4}+{c.n_holdout:<4}  {f(c.fit_iou_before)} -> {f(c.fit_iou_after)}  "
-                f"{f(c.holdout_iou_before)} -> {f(c.holdout_iou_after)}  {c.translation_mm:8.2f} "
-                f"{c.along_view_mm:7.2f} {c.rotation_deg:6.3f} {c.clock_ms:8.2f}  "
+                f"{c.camera:<12} {c.evidence:<8} {c.n_fit:>4}+{c.n_holdout:<4}  "
+                f"{f(c.fit_iou_before)} -> {f(c.fit_iou_after)}  "
+                f"{f(c.holdout_iou_before)} -> {f(c.holdout_iou_after)}  "
+                f"{g(c.fit_px_before)} -> {g(c.fit_px_after)}  {g(c.holdout_px_before)} -> {g(c.holdout_px_after)}  "
+                f"{c.translation_mm:8.2f} {c.along_view_mm:7.2f} {c.rotation_deg:6.3f} {c.clock_ms:8.2f}  "
                 f"{'tuned' if c.accepted else 'kept'}{': ' + c.note if c.note else ''}")
         if self.dropped:
-            lines.append(f"{len(self.dropped)} mask(s) dropped (see the log)")
+            what = "mask(s)" if all(c.evidence == "masks" for c in self.cameras) else "mask(s) or frame(s)"
+            lines.append(f"{len(self.dropped)} {what} dropped (see the log)")
         return "\n".join(lines)
 
 
@@ -193,6 +211,23 @@ def _map_here(fn, args_list) -> list:
     return [fn(*a) for a in args_list]
 
 
+def process_map_cameras(workers: int):
+    """A ``map_cameras`` for :func:`tune_session` that runs up to ``workers`` cameras at once in local
+    processes (``fork`` where the platform has it); results in order, errors re-raised as they are."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    def map_cameras(fn, args_list: list) -> list:
+        if workers <= 1 or len(args_list) <= 1:
+            return _map_here(fn, args_list)
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
+        with ProcessPoolExecutor(max_workers=min(workers, len(args_list)), mp_context=ctx) as pool:
+            return list(pool.map(fn, *zip(*args_list, strict=True)))
+
+    return map_cameras
+
+
 def tune_camera(objective: CameraObjective, calibration: Calibration, camera: str, *,
                 method: str = "optimize", holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
                 progress: bool = True, **search_options) -> tuple[Calibration, CameraTuningReport]:
@@ -201,8 +236,9 @@ def tune_camera(objective: CameraObjective, calibration: Calibration, camera: st
 
     ``search_options`` go to :func:`~.search.optimize` or :func:`~.search.grid_search`.
     """
-    if method not in METHODS:
-        raise InputError(f"unknown tuning method {method!r} (choose from {', '.join(METHODS)})")
+    if method not in IOU_METHODS:
+        raise InputError(f"unknown tuning method {method!r} for masks' IoU (choose from {', '.join(IOU_METHODS)}; "
+                         f"contour: tune_camera_contour)")
     cc = calibration[camera]
     if not len(objective):
         return calibration, CameraTuningReport(camera, method, 0, 0, None, None, None, None, False, "no masks")
@@ -236,21 +272,48 @@ def tune_camera(objective: CameraObjective, calibration: Calibration, camera: st
 
 
 def _tune_one(session: Session, calibration: Calibration, name: str, trajectories: dict, method: str,
-              holdout_fraction: float, holdout_tolerance: float, progress: bool, search_options: dict):
+              holdout_fraction: float, holdout_tolerance: float, progress: bool, search_options: dict,
+              evidence: str = "auto"):
     """One camera, independent of the others: ``(its tuned CameraCalibration, its report, its drops)``."""
+    from .evidence_tune import build_contour_objective, resolve_evidence, tune_camera_contour
+
     dropped: list = []
-    objective = build_camera_objective(session, calibration, name, trajectories, meshes={}, dropped=dropped)
-    log.info("camera %s: %d mask(s)", name, len(objective))
-    tuned, rep = tune_camera(objective, calibration, name, method=method, holdout_fraction=holdout_fraction,
-                             holdout_tolerance=holdout_tolerance, progress=progress, **search_options)
+    ev = resolve_evidence(session, name, evidence)
+    if method in IOU_METHODS and ev != "masks":
+        raise InputError(f"camera {name!r}: --method {method} needs hand masks (it compares masks' IoU); "
+                         f"use --method contour for {ev} evidence", session.masks_dir() / name)
+    meshes: dict = {}
+    objective = None
+    if ev in ("masks", "both"):
+        objective = build_camera_objective(session, calibration, name, trajectories, meshes=meshes, dropped=dropped)
+        log.info("camera %s: %d mask(s)", name, len(objective))
+    if method in IOU_METHODS:
+        assert objective is not None
+        tuned, rep = tune_camera(objective, calibration, name, method=method, holdout_fraction=holdout_fraction,
+                                 holdout_tolerance=holdout_tolerance, progress=progress, **search_options)
+        return tuned[name], rep, dropped
+    options = dict(search_options)
+    fg_weight = float(options.pop("fg_weight", 0.0))
+    contour = build_contour_objective(session, calibration, name, trajectories, ev, mask_objective=objective,
+                                      meshes=meshes, dropped=dropped, fg_weight=fg_weight)
+    log.info("camera %s: %d image(s) of %s evidence", name, len(contour), ev)
+    tuned, rep = tune_camera_contour(contour, calibration, name, evidence=ev, mask_objective=objective,
+                                     holdout_fraction=holdout_fraction, holdout_tolerance=holdout_tolerance,
+                                     **options)
     return tuned[name], rep, dropped
 
 
-def tune_session(session: Session, calibration: Calibration, method: str = "optimize", *,
+def tune_session(session: Session, calibration: Calibration, method: str = "contour", *,
                  cameras=None, holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
                  trajectories: dict | None = None, progress: bool = True, map_cameras=None,
-                 **search_options) -> tuple[Calibration, TuningReport]:
-    """Tune every camera (or those named in ``cameras``) of ``calibration`` against the session's masks.
+                 evidence: str = "auto", **search_options) -> tuple[Calibration, TuningReport]:
+    """Tune every camera (or those named in ``cameras``) of ``calibration`` against the session's hand
+    masks, its photos or both (``evidence``: see :mod:`.evidence_tune`; ``auto``: masks where a camera has
+    them, photos otherwise).
+
+    ``method``: ``contour`` (any evidence; ``search_options`` go to
+    :func:`~.evidence_tune.tune_camera_contour`: ``tune_clock``, ``fg_weight``, ``holdout_tolerance_px``,
+    ``max_rounds``, ``max_nfev``), ``optimize`` or ``grid`` (hand masks only; options to the searches).
 
     Cameras are independent: ``map_cameras(fn, args_list)`` (default: in order, here) runs
     ``fn(*args)`` per camera and returns the results in order (``ray_support.ray_map_cameras``: one
@@ -270,7 +333,7 @@ def tune_session(session: Session, calibration: Calibration, method: str = "opti
         if n not in session_cams:
             raise InputError(f"camera {n!r} of the calibration is not in the session", session.root / "session.toml")
     args = [(session, calibration, n, trajectories, method, holdout_fraction, holdout_tolerance, progress,
-             search_options) for n in names]
+             search_options, evidence) for n in names]
     results = (map_cameras or _map_here)(_tune_one, args)
     cams = dict(calibration.cameras)
     reports, dropped = [], []
@@ -279,7 +342,7 @@ def tune_session(session: Session, calibration: Calibration, method: str = "opti
         reports.append(rep)
         dropped.extend(drops)
     extra = dict(calibration.extra)
-    extra["tuning"] = {"method": method, "holdout_fraction": holdout_fraction,
+    extra["tuning"] = {"method": method, "evidence": evidence, "holdout_fraction": holdout_fraction,
                        "cameras_tuned": sorted(r.camera for r in reports if r.accepted)}
     calibration = replace(calibration, cameras=cams, extra=extra)
     return calibration, TuningReport(method, tuple(reports), tuple(dropped))

@@ -1,0 +1,159 @@
+"""Session glue of the contour method: a camera's :class:`~.contour_fit.ContourObjective` from its hand
+masks, its photos or both, and the tuning of one camera with the held-out guard.
+
+Evidence (``--evidence``): ``masks`` (each hand mask's boundary, holes filled, scores its own object),
+``photos`` (each recording frame's sub-pixel edges, optionally its foreground's boundary,
+:mod:`multilog_bpy.evidence.session`), ``both`` (all of these terms), ``auto`` (``masks`` where the session
+has a ``masks/<camera>/`` folder with PNG files, ``photos`` otherwise).
+
+Guard: whole images are held out of the fit (:func:`~.objective.split_holdout`, every 4th by default);
+their contour score (robust RMS, px) is computed before and after, and a correction that raises it by more
+than ``holdout_tolerance_px`` is rejected. Where there are masks, the held-out masks' IoU must not fall by
+more than ``holdout_tolerance`` either (the IoU guard of the other methods).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..calibration import Calibration
+from ..errors import InputError
+from ..evidence.edges import boundary_points, edge_map
+from ..evidence.session import build_camera_evidence, scene_objects
+from ..session import Session
+from .contour_fit import ContourImage, ContourObjective, EdgeTerm, fit_contours
+from .objective import CameraObjective, fill_enclosed_holes, split_holdout
+from .search import camera_change
+
+log = logging.getLogger(__name__)
+
+EVIDENCE = ("auto", "masks", "photos", "both")
+
+
+def has_masks(session: Session, camera: str) -> bool:
+    """Whether ``masks/<camera>/`` holds any PNG file."""
+    folder = session.masks_dir() / camera
+    return folder.is_dir() and any(folder.glob("*.png"))
+
+
+def resolve_evidence(session: Session, camera: str, evidence: str) -> str:
+    """``masks``, ``photos`` or ``both`` for ``camera`` (``auto``: masks where it has masks, else photos)."""
+    if evidence not in EVIDENCE:
+        raise InputError(f"unknown evidence {evidence!r} (choose from {', '.join(EVIDENCE)})")
+    if evidence == "auto":
+        return "masks" if has_masks(session, camera) else "photos"
+    return evidence
+
+
+def mask_images(mask_objective: CameraObjective) -> list[ContourImage]:
+    """One :class:`ContourImage` per masked image: the boundary of each mask (enclosed holes filled)
+    in one edge map of the image; every object of the objective is placed (occluders too), each mask's
+    object is scored, and silhouettes are hole-filled like the masks."""
+    cam = mask_objective.camera
+    by_image: dict = {}
+    for o in mask_objective.observations:
+        by_image.setdefault((o.t_cam_s, o.image), []).append(o)
+    out = []
+    for (t, image), obs in sorted(by_image.items()):
+        pts, nrm = [], []
+        for o in obs:
+            m = np.zeros((cam.height, cam.width), bool)
+            x0, y0, x1, y1 = o.rect
+            m[y0:y1, x0:x1] = fill_enclosed_holes(o.mask)
+            p, n = boundary_points(m)
+            pts.append(p)
+            nrm.append(n)
+        em = edge_map(np.concatenate(pts), np.concatenate(nrm), (cam.height, cam.width))
+        term = EdgeTerm(em, 1.0, None, frozenset(o.object_name for o in obs))
+        out.append(ContourImage(image, float(t), tuple(mask_objective.objects), (term,), fill_holes=True))
+    return out
+
+
+def build_contour_objective(session: Session, calibration: Calibration, camera: str, trajectories: dict,
+                            evidence: str, *, mask_objective: CameraObjective | None = None,
+                            meshes: dict | None = None, dropped: list | None = None,
+                            fg_weight: float = 0.0) -> ContourObjective:
+    """The :class:`ContourObjective` of ``camera`` for ``evidence`` (``masks``, ``photos`` or ``both``;
+    see module). ``mask_objective``: the camera's mask objective (needed for masks and both).
+    ``fg_weight``: weight of the photos' foreground-boundary term (0: not used)."""
+    dropped = [] if dropped is None else dropped
+    objects = scene_objects(session, calibration, camera, trajectories, meshes=meshes, dropped=dropped)
+    images: list[ContourImage] = []
+    if evidence in ("masks", "both"):
+        if mask_objective is None:
+            raise InputError(f"camera {camera!r}: mask evidence needs the mask objective")
+        images += [ContourImage(im.image, im.t_cam_s, tuple(objects), im.terms, im.fill_holes)
+                   for im in mask_images(mask_objective)]
+    if evidence in ("photos", "both"):
+        ev = build_camera_evidence(session, calibration, camera, trajectories, objects=objects)
+        dropped.extend(ev.dropped)
+        for f in ev.frames:
+            terms = [EdgeTerm(f.edges, 1.0)]
+            if fg_weight > 0:
+                terms.append(EdgeTerm(f.fg_edges, fg_weight, f.fg_valid))
+            images.append(ContourImage(f.record.path, f.t_cam_s, tuple(objects), tuple(terms)))
+    return ContourObjective(calibration[camera].camera, images, objects, max_gap_s=session.mocap.max_gap_s)
+
+
+def tune_camera_contour(objective: ContourObjective, calibration: Calibration, camera: str, *,
+                        evidence: str, mask_objective: CameraObjective | None = None,
+                        holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
+                        holdout_tolerance_px: float = 0.0, tune_clock: bool = True, **fit_options):
+    """Tune one camera with :func:`~.contour_fit.fit_contours` on ``objective`` (held-out images kept out
+    of the fit, the guard of the module); returns ``(calibration, CameraTuningReport)`` as
+    :func:`~.tune.tune_camera` does."""
+    from .tune import CameraTuningReport
+
+    cc = calibration[camera]
+    if not len(objective):
+        return calibration, CameraTuningReport(camera, "contour", 0, 0, None, None, None, None, False,
+                                               f"no {evidence} evidence", evidence=evidence)
+    fit_idx, hold_idx = split_holdout(objective.images, holdout_fraction)
+    fit, hold = objective.subset(fit_idx), objective.subset(hold_idx)
+    held_names = {objective.images[i].image for i in hold_idx}
+    res = fit_contours(fit, cc.T_mocap_cam, cc.clock_offset_s, tune_clock=tune_clock, **fit_options)
+    T1, off1 = res.T_mocap_cam, res.clock_offset_s
+    accepted, note = res.accepted, res.note
+    hb = ha = None
+    if len(hold):
+        hb = hold.score(cc.T_mocap_cam, cc.clock_offset_s).robust_rms_px
+        ha = hold.score(T1, off1).robust_rms_px
+        if accepted and ha > hb + holdout_tolerance_px:
+            accepted = False
+            note = f"held-out contour score rose from {hb:.3f} to {ha:.3f} px (over-fit?); initial pose kept"
+    ious = [None, None, None, None]
+    if mask_objective is not None and len(mask_objective):
+        m_fit = [i for i, o in enumerate(mask_objective.observations) if o.image not in held_names]
+        m_hold = [i for i, o in enumerate(mask_objective.observations) if o.image in held_names]
+        mf = mask_objective.subset(m_fit) if m_fit else None
+        mh = mask_objective.subset(m_hold) if m_hold else None
+        ious = [mf.mean_iou(cc.T_mocap_cam, cc.clock_offset_s) if mf else None,
+                mf.mean_iou(T1, off1) if mf else None,
+                mh.mean_iou(cc.T_mocap_cam, cc.clock_offset_s) if mh else None,
+                mh.mean_iou(T1, off1) if mh else None]
+        if accepted and ious[2] is not None and ious[3] < ious[2] - holdout_tolerance:
+            accepted = False
+            note = f"held-out IoU fell from {ious[2]:.4f} to {ious[3]:.4f} (over-fit?); initial pose kept"
+    if not accepted:
+        T1, off1 = cc.T_mocap_cam, cc.clock_offset_s
+        ious[1], ious[3] = ious[0], ious[2]
+        ha = hb
+    if note:
+        log.warning("camera %s: %s", camera, note)
+    change = camera_change(cc.T_mocap_cam, T1)
+    report = CameraTuningReport(
+        camera=camera, method="contour", n_fit=len(fit), n_holdout=len(hold),
+        fit_iou_before=ious[0], fit_iou_after=ious[1], holdout_iou_before=ious[2], holdout_iou_after=ious[3],
+        accepted=accepted, note=note, translation_mm=change["translation_mm"],
+        along_view_mm=change["along_view_mm"], rotation_deg=change["rotation_deg"],
+        clock_ms=(off1 - cc.clock_offset_s) * 1000.0, centre_shift_mm=tuple(change["centre_shift_mm"]),
+        n_evaluations=res.n_evaluations, seconds=res.seconds, evidence=evidence,
+        fit_px_before=res.score_before.robust_rms_px,
+        fit_px_after=res.score_after.robust_rms_px if accepted else res.score_before.robust_rms_px,
+        holdout_px_before=hb, holdout_px_after=ha)
+    extra = dict(cc.extra)
+    extra["tuning"] = {k: v for k, v in report.to_dict().items() if k not in ("camera", "seconds")}
+    calibration = calibration.with_camera(camera, T_mocap_cam=T1, clock_offset_s=off1, extra=extra)
+    return calibration, report
