@@ -54,15 +54,26 @@ def _selected_camera(context) -> str:
 
 
 def _refresh_iou(context, name: str) -> float:
+    """Update the camera's live readout (masks' IoU, contour distance of the chosen evidence); the IoU."""
     from multilog_bpy.blender import interactive
 
-    iou, n = interactive.camera_iou(context.scene, _workspace(context), name)
     s = _settings(context)
+    r = interactive.camera_readout(context.scene, _workspace(context), name, s.tune_evidence)
     for item in s.cameras:
         if item.name == name:
-            item.iou = -1.0 if iou != iou else iou
-            item.n_masks = n
-    return iou
+            item.iou = -1.0 if r["iou"] != r["iou"] else r["iou"]
+            item.n_masks = r["n_masks"]
+            item.contour_px = -1.0 if r["contour_px"] != r["contour_px"] else r["contour_px"]
+            item.evidence = r["evidence"]
+    return r["iou"]
+
+
+def _readout_text(context, name: str) -> str:
+    item = next(i for i in _settings(context).cameras if i.name == name)
+    parts = [f"IoU {item.iou:.4f}"] if item.iou >= 0 else []
+    if item.contour_px >= 0:
+        parts.append(f"contour {item.contour_px:.3f} px ({item.evidence})")
+    return f"{name}: " + (", ".join(parts) if parts else "no evidence")
 
 
 class MULTILOG_OT_build_scene(bpy.types.Operator):
@@ -136,15 +147,15 @@ class MULTILOG_OT_nudge_camera(bpy.types.Operator):
             step = s.step_ms if self.axis == "dt" else s.step_deg if self.axis.startswith("r") else s.step_mm
             name = _selected_camera(context)
             interactive.nudge_camera(context.scene, name, self.axis, self.sign * step)
-            iou = _refresh_iou(context, name)
-            s.status = f"{name}: IoU {iou:.4f}" if iou == iou else f"{name}: no masks"
+            _refresh_iou(context, name)
+            s.status = _readout_text(context, name)
             return {"FINISHED"}
 
         return _run(self, go)
 
 
 class MULTILOG_OT_auto_tune(bpy.types.Operator):
-    """Tune the selected camera against its hand-drawn masks (6 DoF and clock offset)"""
+    """Tune the selected camera against its hand-drawn masks or its photos (6 DoF and clock offset)"""
 
     bl_idname = "multilog.auto_tune"
     bl_label = "Auto-tune"
@@ -156,9 +167,9 @@ class MULTILOG_OT_auto_tune(bpy.types.Operator):
 
             s = _settings(context)
             name = _selected_camera(context)
-            report = interactive.auto_tune(context.scene, _workspace(context), name, s.tune_method)
-            iou = _refresh_iou(context, name)
-            s.status = (f"{name}: IoU {report.fit_iou_before:.4f} -> {iou:.4f}, "
+            report = interactive.auto_tune(context.scene, _workspace(context), name, s.tune_method, s.tune_evidence)
+            _refresh_iou(context, name)
+            s.status = (f"{_readout_text(context, name)}, "
                         f"{report.translation_mm:.1f} mm, {report.rotation_deg:.3f} deg, {report.clock_ms:+.1f} ms"
                         + ("" if report.accepted else f" (not accepted: {report.note})"))
             self.report({"INFO"}, s.status)

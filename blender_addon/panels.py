@@ -7,7 +7,10 @@ class MULTILOG_UL_cameras(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row()
         row.label(text=item.name, icon="CAMERA_DATA")
-        row.label(text=f"IoU {item.iou:.3f} ({item.n_masks})" if item.iou >= 0 else "")
+        text = f"IoU {item.iou:.3f} ({item.n_masks})" if item.iou >= 0 else ""
+        if item.contour_px >= 0:
+            text += f" {item.contour_px:.2f} px ({item.evidence})"
+        row.label(text=text)
 
 
 class _Panel:
@@ -64,6 +67,7 @@ class MULTILOG_PT_tune(_Panel, bpy.types.Panel):
                 plus.axis, plus.sign = axis, 1.0
         row = layout.row(align=True)
         row.prop(s, "tune_method", text="")
+        row.prop(s, "tune_evidence", text="")
         row.operator("multilog.auto_tune", icon="AUTO")
         layout.prop(s, "tuned_path")
         layout.operator("multilog.save_calibration", icon="FILE_TICK")

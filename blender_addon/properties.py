@@ -10,7 +10,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_METHOD, Choices
+from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_EVIDENCE, TUNE_METHOD, Choices
 
 
 def _enum(choices: Choices, name: str):
@@ -25,6 +25,9 @@ class MULTILOG_PG_camera(bpy.types.PropertyGroup):
     name: StringProperty(name="Camera")
     iou: FloatProperty(name="IoU", default=-1.0, description="Mean IoU of its hand masks (-1: not computed)")
     n_masks: IntProperty(name="Masks", default=0)
+    contour_px: FloatProperty(name="Contour px", default=-1.0,
+                              description="Robust RMS contour-to-edge distance of its evidence (px; -1: not computed)")
+    evidence: StringProperty(name="Evidence", default="", description="The evidence the readout used")
 
 
 class MULTILOG_PG_settings(bpy.types.PropertyGroup):
@@ -45,6 +48,7 @@ class MULTILOG_PG_settings(bpy.types.PropertyGroup):
     step_ms: FloatProperty(name="Step", default=5.0, min=0.1, soft_max=100.0,
                            description="Clock offset step (milliseconds)")
     tune_method: _enum(TUNE_METHOD, "Method")
+    tune_evidence: _enum(TUNE_EVIDENCE, "Evidence")
     image_model: _enum(IMAGE_MODEL, "Images")
     layout: _enum(LAYOUT, "Layout")
     status: StringProperty(name="Status", default="")

@@ -89,3 +89,28 @@ mesh = "meshes/klt.ply"
 body = "KLT1"
 """)
     return root
+
+
+def _toml_T(T) -> str:
+    return "[" + ", ".join("[" + ", ".join(f"{x:.12g}" for x in row) + "]" for row in T) + "]"
+
+
+def write_problem_session(root: Path, problem, name: str) -> Path:
+    """A session folder for a synthetic tuning problem (``multilog_bpy.tuning.synthetic.make_problem``):
+    its tracks as a Motive CSV, its meshes as PLY, ``session.toml`` with one camera ``cam0`` and no images
+    yet (the caller adds ``cameras/cam0/``)."""
+    from multilog_bpy.mocap import write_motive_csv
+
+    write_motive_csv(root / "mocap" / "take.csv", {n: o.track for n, o in problem.objects.items()})
+    objects_toml = []
+    for i, (obj_name, obj) in enumerate(sorted(problem.objects.items()), 1):
+        write_ply(root / "meshes" / f"{obj_name}.ply", problem.meshes[obj_name])
+        objects_toml.append(f'[[objects]]\nname = "{obj_name}"\nobj_id = {i}\nclass = "{obj_name}"\n'
+                            f'mesh = "meshes/{obj_name}.ply"\nbody = "{obj_name}"\n'
+                            f"T_marker_model = {_toml_T(obj.T_marker_model)}\n")
+    (root / "session.toml").write_text(
+        f'format = "multilog-session/1"\nname = "{name}"\n\n[mocap]\nfiles = ["mocap/take.csv"]\n\n'
+        '[board]\nbody = "Board"\ncols = 9\nrows = 6\nsquare_mm = 100.0\n\n[[cameras]]\nname = "cam0"\n\n'
+        + "\n".join(objects_toml))
+    return root
+

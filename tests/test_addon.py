@@ -65,9 +65,10 @@ def test_operators_headless(addon, tiny_session, tmp_path):
     write_calibration(cal_path, start)
 
     s = bpy.context.scene.multilog
-    from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_METHOD  # the CLI's choices, defined once
+    from multilog_bpy.choices import IMAGE_MODEL, LAYOUT, TUNE_EVIDENCE, TUNE_METHOD  # the CLI's, defined once
 
-    for prop, ch in (("layout", LAYOUT), ("image_model", IMAGE_MODEL), ("tune_method", TUNE_METHOD)):
+    for prop, ch in (("layout", LAYOUT), ("image_model", IMAGE_MODEL), ("tune_method", TUNE_METHOD),
+                     ("tune_evidence", TUNE_EVIDENCE)):
         assert tuple(s.bl_rna.properties[prop].enum_items.keys()) == ch.values and getattr(s, prop) == ch.default
     s.session_path = str(tiny_session)
     s.calibration_path = str(cal_path)
@@ -115,6 +116,14 @@ def test_operators_headless(addon, tiny_session, tmp_path):
     # untouched cameras are saved as they came
     for other in cams[1:]:
         np.testing.assert_allclose(tuned[other].T_mocap_cam, start[other].T_mocap_cam, atol=1e-3)
+    # the same choice of evidence as `multilog tune --evidence`: the readout and Auto-tune on the photos
+    assert s.cameras[0].evidence == "masks" and s.cameras[0].contour_px >= 0  # auto: this camera has masks
+    s.tune_evidence = "photos"
+    assert bpy.ops.multilog.nudge_camera(axis="tx", sign=1.0) == {"FINISHED"}
+    px0 = s.cameras[0].contour_px
+    assert s.cameras[0].evidence == "photos" and s.cameras[0].iou < 0 and px0 > 0 and "photos" in s.status
+    assert bpy.ops.multilog.auto_tune() == {"FINISHED"}
+    assert 0 <= s.cameras[0].contour_px < px0, (px0, s.cameras[0].contour_px, s.status)
 
     # render annotations: the same code path as `multilog annotate`, in a child process
     assert bpy.ops.multilog.render_annotations() == {"FINISHED"}, s.status

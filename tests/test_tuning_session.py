@@ -6,11 +6,10 @@ import json
 import cv2
 import numpy as np
 import pytest
+from sessionkit import write_problem_session
 
 from multilog_bpy.calibration import Calibration, CameraCalibration, read_calibration, write_calibration
 from multilog_bpy.cli import main
-from multilog_bpy.mesh import write_ply
-from multilog_bpy.mocap import write_motive_csv
 from multilog_bpy.session import load_session
 from multilog_bpy.tuning import build_camera_objective, tune_session
 from multilog_bpy.tuning.search import apply_correction
@@ -19,25 +18,11 @@ from multilog_bpy.tuning.synthetic import make_problem, reprojection_error_px
 PERTURB = np.array([-17.32, 17.32, 17.32, -0.1732, 0.1732, 0.1732, -20.0])
 
 
-def _toml_T(T):
-    return "[" + ", ".join("[" + ", ".join(f"{x:.12g}" for x in row) + "]" for row in T) + "]"
-
-
 @pytest.fixture(scope="module")
 def session_dir(tmp_path_factory):
     pb = make_problem(n_images=6, ragged_px=2.5, seed=3)
     root = tmp_path_factory.mktemp("tune_session")
-    write_motive_csv(root / "mocap" / "take.csv", {n: o.track for n, o in pb.objects.items()})
-    objects_toml = []
-    for i, (name, obj) in enumerate(sorted(pb.objects.items()), 1):
-        write_ply(root / "meshes" / f"{name}.ply", pb.meshes[name])
-        objects_toml.append(f'[[objects]]\nname = "{name}"\nobj_id = {i}\nclass = "{name}"\n'
-                            f'mesh = "meshes/{name}.ply"\nbody = "{name}"\n'
-                            f"T_marker_model = {_toml_T(obj.T_marker_model)}\n")
-    (root / "session.toml").write_text(
-        'format = "multilog-session/1"\nname = "tune_test"\n\n[mocap]\nfiles = ["mocap/take.csv"]\n\n'
-        '[board]\nbody = "Board"\ncols = 9\nrows = 6\nsquare_mm = 100.0\n\n[[cameras]]\nname = "cam0"\n\n'
-        + "\n".join(objects_toml))
+    write_problem_session(root, pb, "tune_test")
     cam_dir = root / "cameras" / "cam0"
     cam_dir.mkdir(parents=True)
     rows = sorted({(o.image, o.t_cam_s) for o in pb.observations}, key=lambda r: r[1])

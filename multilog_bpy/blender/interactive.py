@@ -49,6 +49,24 @@ class Workspace:
     trajectories: dict
     objectives: dict = field(default_factory=dict)
     meshes: dict = field(default_factory=dict)
+    contour_objectives: dict = field(default_factory=dict)
+
+    def contour_objective(self, camera: str, evidence: str = "auto"):
+        """``(evidence, ContourObjective)`` of ``camera`` for ``evidence`` (auto, masks, photos, both;
+        auto: masks where the camera has them, photos otherwise), built once per evidence."""
+        from ..tuning.evidence_tune import build_contour_objective, resolve_evidence
+
+        ev = resolve_evidence(self.session, camera, evidence)
+        key = (camera, ev)
+        if key not in self.contour_objectives:
+            masks = self.objective(camera) if ev in ("masks", "both") else None
+            dropped: list = []
+            self.contour_objectives[key] = build_contour_objective(
+                self.session, self.calibration, camera, self.trajectories, ev, mask_objective=masks,
+                meshes=self.meshes, dropped=dropped)
+            for d in dropped:
+                log.info("%s", d)
+        return ev, self.contour_objectives[key]
 
     def objective(self, camera: str):
         """The tuning objective (hand masks vs silhouettes) of ``camera``, built once."""
@@ -178,13 +196,33 @@ def camera_iou(scene: bpy.types.Scene, ws: Workspace, name: str) -> tuple[float,
     return float(objective.mean_iou(T, offset)), len(objective)
 
 
-def auto_tune(scene: bpy.types.Scene, ws: Workspace, name: str, method: str = "optimize"):
+def camera_readout(scene: bpy.types.Scene, ws: Workspace, name: str, evidence: str = "auto") -> dict:
+    """The live readout of camera ``name`` at the scene's camera state, for ``evidence``: ``iou`` (mean
+    IoU of its hand masks, NaN without masks or for photo evidence), ``n_masks``, ``contour_px`` (the
+    contour method's robust RMS contour-to-edge distance over its images, px), ``n_images`` and the
+    resolved ``evidence``."""
+    T, offset = camera_state(scene, name)
+    ev, contour = ws.contour_objective(name, evidence)
+    iou, n_masks = (camera_iou(scene, ws, name) if ev in ("masks", "both") else (float("nan"), 0))
+    px = float(contour.score(T, offset).robust_rms_px) if len(contour) else float("nan")
+    return {"iou": iou, "n_masks": n_masks, "contour_px": px, "n_images": len(contour), "evidence": ev}
+
+
+def auto_tune(scene: bpy.types.Scene, ws: Workspace, name: str, method: str = "contour", evidence: str = "auto"):
     """Run the tuner on camera ``name`` from its current scene state; apply the result to the scene.
+    ``method``: contour (with ``evidence``: auto, masks, photos, both), optimize or grid (hand masks).
     Returns the tuning report of the camera."""
     from ..tuning.tune import tune_camera
 
     cal = calibration_from_scene(scene, ws.calibration)
-    tuned, report = tune_camera(ws.objective(name), cal, name, method=method, progress=False)
+    if method == "contour":
+        from ..tuning.evidence_tune import tune_camera_contour
+
+        ev, contour = ws.contour_objective(name, evidence)
+        masks = ws.objective(name) if ev in ("masks", "both") else None
+        tuned, report = tune_camera_contour(contour, cal, name, evidence=ev, mask_objective=masks)
+    else:
+        tuned, report = tune_camera(ws.objective(name), cal, name, method=method, progress=False)
     cc = tuned[name]
     set_camera_state(scene, name, cc.T_mocap_cam, cc.clock_offset_s)
     return report

@@ -6,7 +6,15 @@ occluding contour as 3D points (:mod:`.contours`) and scores of a silhouette aga
 
 from .background import BackgroundModel, build_background, difference, foreground
 from .contours import ContourMesh, outline_band, visible_on_outline
-from .edges import EdgeMap, boundary_points, edge_map, image_edges, mask_edges, to_grey
+from .edges import (
+    EdgeMap,
+    boundary_points,
+    edge_map,
+    image_edges,
+    mask_edges,
+    smooth_boundary_points,
+    to_grey,
+)
 from .scores import (
     ChamferScore,
     ForegroundAgreement,
@@ -20,6 +28,7 @@ from .scores import (
 
 __all__ = ["BackgroundModel", "build_background", "difference", "foreground",
            "ContourMesh", "outline_band", "visible_on_outline",
-           "EdgeMap", "boundary_points", "edge_map", "image_edges", "mask_edges", "to_grey",
+           "EdgeMap", "boundary_points", "edge_map", "image_edges", "mask_edges", "smooth_boundary_points",
+           "to_grey",
            "ChamferScore", "ForegroundAgreement", "cauchy_cost", "chamfer", "contour_of", "foreground_agreement",
            "robust_weights", "signed_residuals"]

@@ -258,7 +258,25 @@ def boundary_points(mask: np.ndarray, valid: np.ndarray | None = None) -> tuple[
     return np.concatenate(pts), np.concatenate(nrm)
 
 
-def mask_edges(mask: np.ndarray, valid: np.ndarray | None = None) -> EdgeMap:
-    """The boundary of ``mask (H, W) bool`` as an :class:`EdgeMap` (see :func:`boundary_points`)."""
-    pts, nrm = boundary_points(mask, valid)
+def mask_edges(mask: np.ndarray, valid: np.ndarray | None = None, smooth_px: float = 1.5) -> EdgeMap:
+    """The boundary of ``mask (H, W) bool`` as an :class:`EdgeMap` (:func:`smooth_boundary_points`)."""
+    pts, nrm = smooth_boundary_points(mask, valid, smooth_px)
     return edge_map(pts, nrm, np.asarray(mask).shape)
+
+
+def smooth_boundary_points(mask: np.ndarray, valid: np.ndarray | None = None, smooth_px: float = 1.5
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """The midpoints of :func:`boundary_points` with normals taken from the gradient of the mask blurred
+    by ``smooth_px`` (a staircase along a slanted outline gets the outline's normal, not the steps'
+    axis-aligned ones; ``smooth_px = 0``: the axis-aligned normals): ``(N, 2)`` px, ``(N, 2)`` unit."""
+    m = np.asarray(mask, dtype=bool)
+    pts, nrm = boundary_points(m, valid)
+    if smooth_px > 0 and len(pts):
+        b = cv2.GaussianBlur(m.astype(np.float32), (0, 0), smooth_px)
+        gx = cv2.Sobel(b, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(b, cv2.CV_32F, 0, 1, ksize=3)
+        g = -np.stack([_bilinear(gx, pts[:, 0], pts[:, 1]), _bilinear(gy, pts[:, 0], pts[:, 1])], 1)
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        good = (norm[:, 0] > 1e-6) & (np.einsum("ij,ij->i", g, nrm) > 0)
+        nrm = np.where(good[:, None], g / np.maximum(norm, 1e-12), nrm)
+    return pts, nrm

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..errors import InputError
-from ..evidence.edges import boundary_points, edge_map
+from ..evidence.edges import edge_map, smooth_boundary_points
 from ..evidence.session import build_camera_evidence, scene_objects
 from ..session import Session
 from .contour_fit import ContourImage, ContourObjective, EdgeTerm, fit_contours
@@ -48,9 +48,10 @@ def resolve_evidence(session: Session, camera: str, evidence: str) -> str:
 
 
 def mask_images(mask_objective: CameraObjective) -> list[ContourImage]:
-    """One :class:`ContourImage` per masked image: the boundary of each mask (enclosed holes filled)
-    in one edge map of the image; every object of the objective is placed (occluders too), each mask's
-    object is scored, and silhouettes are hole-filled like the masks."""
+    """One :class:`ContourImage` per masked image: the boundary of each mask (enclosed holes filled;
+    :func:`~multilog_bpy.evidence.edges.smooth_boundary_points`) in one edge map of the image; every
+    object of the objective is placed (occluders too), each mask's object is scored, and silhouettes are
+    hole-filled like the masks."""
     cam = mask_objective.camera
     by_image: dict = {}
     for o in mask_objective.observations:
@@ -58,11 +59,14 @@ def mask_images(mask_objective: CameraObjective) -> list[ContourImage]:
     out = []
     for (t, image), obs in sorted(by_image.items()):
         pts, nrm = [], []
-        for o in obs:
-            m = np.zeros((cam.height, cam.width), bool)
+        for o in obs:  # each mask on its box grown by a margin (the blur of the normals needs room)
             x0, y0, x1, y1 = o.rect
-            m[y0:y1, x0:x1] = fill_enclosed_holes(o.mask)
-            p, n = boundary_points(m)
+            g = 4
+            bx0, by0, bx1, by1 = max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, cam.width), min(y1 + g, cam.height)
+            m = np.zeros((by1 - by0, bx1 - bx0), bool)
+            m[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0] = fill_enclosed_holes(o.mask)
+            p, n = smooth_boundary_points(m)
+            p = p + np.array([bx0, by0], dtype=np.float64)
             pts.append(p)
             nrm.append(n)
         em = edge_map(np.concatenate(pts), np.concatenate(nrm), (cam.height, cam.width))

@@ -68,13 +68,19 @@ def _reference_silhouette(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, sup
     ``Camera.project`` (OpenCV), filled one by one with ``cv2.fillConvexPoly`` on a ``supersample``-times
     finer grid (OpenCV's fill includes the edges, about half a fine pixel of outward bias) and reduced
     by area: a pixel is set when at least half of it is covered."""
+    return reference_coverage(camera, mesh, T_cam_obj, supersample) >= 0.5
+
+
+def reference_coverage(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, supersample: int = 8) -> np.ndarray:
+    """``(H, W) float64`` in [0, 1]: the share of each pixel the mesh covers (the supersampled fill of
+    :func:`_reference_silhouette`, before its threshold)."""
     v, f = subdivide(mesh.vertices_mm, mesh.faces, 60.0)
     p = transform_points(T_cam_obj, v)
     uv, _ = camera.project(p)
     W, H, S = camera.width, camera.height, supersample
     lo = np.clip(np.floor(uv.min(0)) - 2, 0, [W, H]).astype(int)
     hi = np.clip(np.ceil(uv.max(0)) + 3, 0, [W, H]).astype(int)
-    out = np.zeros((H, W), bool)
+    out = np.zeros((H, W))
     if np.any(hi <= lo):
         return out
     # fine pixel (i, j) has its centre at coarse ((i + 0.5) / S - 0.5 + lo)
@@ -82,8 +88,7 @@ def _reference_silhouette(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, sup
     img = np.zeros(((hi[1] - lo[1]) * S, (hi[0] - lo[0]) * S), np.uint8)
     for tri in fine[f]:
         cv2.fillConvexPoly(img, np.round(tri * 256).astype(np.int32), 1, lineType=cv2.LINE_8, shift=8)
-    cover = img.reshape(hi[1] - lo[1], S, hi[0] - lo[0], S).mean(axis=(1, 3))
-    out[lo[1]:hi[1], lo[0]:hi[0]] = cover >= 0.5
+    out[lo[1]:hi[1], lo[0]:hi[0]] = img.reshape(hi[1] - lo[1], S, hi[0] - lo[0], S).mean(axis=(1, 3))
     return out
 
 
@@ -158,3 +163,47 @@ def reprojection_error_px(problem: SyntheticProblem, T_mocap_cam: np.ndarray, cl
         uv_est, _ = problem.camera.project_world(invert_T(T_mocap_cam) @ T_est, v)
         errs.append(np.linalg.norm(uv_est - uv_true, axis=1))
     return float(np.concatenate(errs).mean())
+
+
+OBJECT_COLOURS_BGR = {"box": (60, 120, 200), "pallet": (90, 160, 210), "cube": (200, 110, 40)}
+
+
+def floor_image(camera: Camera, seed: int = 0) -> np.ndarray:
+    """A ``(H, W, 3) uint8`` room for :func:`render_photo`: mid grey with low-contrast smooth blotches and a
+    few sharp dark lines (floor markings), deterministic for a ``seed``."""
+    rng = np.random.default_rng(seed)
+    H, W = camera.height, camera.width
+    noise = cv2.GaussianBlur(rng.standard_normal((H, W)).astype(np.float32), (0, 0), 25.0)
+    noise *= 12.0 / max(float(np.abs(noise).max()), 1e-9)
+    img = np.clip(np.stack([np.full((H, W), 140.0, np.float32) + noise] * 3, -1), 0, 255).astype(np.uint8)
+    for _ in range(4):
+        p0 = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        p1 = (int(rng.integers(0, W)), int(rng.integers(0, H)))
+        cv2.line(img, p0, p1, (40, 170, 190), 6, cv2.LINE_AA)
+    return img
+
+
+def render_photo(problem: SyntheticProblem, t_cam_s: float, room: np.ndarray, *, noise_sd: float = 2.0,
+                 seed: int = 0, occluder: tuple | None = None) -> np.ndarray:
+    """A photo ``(H, W, 3) uint8`` BGR of the problem's objects at ``t_cam_s`` through the true camera over
+    ``room``: each object a flat colour (:data:`OBJECT_COLOURS_BGR`) with its top a little brighter,
+    area-sampled edges (:func:`reference_coverage`), far objects first, then Gaussian noise of
+    ``noise_sd`` grey levels. ``occluder``: an untracked ``(x0, y0, x1, y1)`` grey block drawn over all."""
+    T_cam_mocap = invert_T(problem.T_mocap_cam)
+    img = room.astype(np.float64)
+    items = []
+    for name, obj in problem.objects.items():
+        s = obj.track.sample([t_cam_s + problem.clock_offset_s])
+        if not s.valid[0]:
+            continue
+        T_cam_obj = T_cam_mocap @ s.T_mocap_marker[0] @ obj.T_marker_model
+        items.append((float(T_cam_obj[2, 3]), name, T_cam_obj))
+    for _, name, T_cam_obj in sorted(items, key=lambda it: -it[0]):
+        cover = reference_coverage(problem.camera, problem.meshes[name], T_cam_obj)[:, :, None]
+        img = img * (1 - cover) + np.asarray(OBJECT_COLOURS_BGR.get(name, (128, 60, 160)), float) * cover
+    if occluder is not None:
+        x0, y0, x1, y1 = occluder
+        img[y0:y1, x0:x1] = (110, 110, 110)
+    rng = np.random.default_rng(seed)
+    img += rng.normal(0.0, noise_sd, img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)

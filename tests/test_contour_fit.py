@@ -1,0 +1,90 @@
+"""The contour method against synthetic truth: photos (edges only, no hand work) and hand masks."""
+
+import numpy as np
+import pytest
+
+from multilog_bpy.evidence import ContourMesh, image_edges
+from multilog_bpy.evidence.session import SceneObject
+from multilog_bpy.tuning.contour_fit import ContourImage, ContourObjective, EdgeTerm, fit_contours
+from multilog_bpy.tuning.evidence_tune import mask_images
+from multilog_bpy.tuning.objective import CameraObjective
+from multilog_bpy.tuning.search import apply_correction
+from multilog_bpy.tuning.synthetic import floor_image, make_problem, render_photo, reprojection_error_px
+
+PERTURB = np.array([-17.32, 17.32, 17.32, -0.1732, 0.1732, 0.1732, -20.0])
+TIMES = np.linspace(0.6, 9.6, 10)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    pb = make_problem(n_images=6, ragged_px=2.5, seed=3)
+    room = floor_image(pb.camera, seed=1)
+    photos = [render_photo(pb, t, room, seed=k) for k, t in enumerate(TIMES)]
+    objects = {n: SceneObject(n, o.mesh, ContourMesh.from_mesh(pb.meshes[n]), o.track, o.T_marker_model)
+               for n, o in pb.objects.items()}
+    return pb, photos, objects
+
+
+def photo_objective(pb, photos, objects, occluder_frames=()):
+    images = []
+    for k, (t, ph) in enumerate(zip(TIMES, photos, strict=True)):
+        images.append(ContourImage(f"frames/{k:04d}.png", float(t), tuple(objects), (EdgeTerm(image_edges(ph)),)))
+    return ContourObjective(pb.camera, images, objects)
+
+
+def test_photos_recover_the_camera(problem):
+    pb, photos, objects = problem
+    objective = photo_objective(pb, photos, objects)
+    T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB)
+    err0 = reprojection_error_px(pb, T0, off0)
+    assert err0 > 5.0
+    res = fit_contours(objective, T0, off0)
+    err = reprojection_error_px(pb, res.T_mocap_cam, res.clock_offset_s)
+    print(f"photos: {err0:.2f} -> {err:.3f} px, clock {1000 * (res.clock_offset_s - pb.clock_offset_s):+.2f} ms, "
+          f"{res.n_evaluations} evaluations, {res.rounds} rounds")
+    assert res.accepted and res.score_after.robust_rms_px < res.score_before.robust_rms_px
+    assert err <= 0.2
+    assert res.clock_offset_s == pytest.approx(pb.clock_offset_s, abs=0.004)
+    # far fewer evaluations than the IoU pattern search (about 1900, docs/tuning.md)
+    assert res.n_evaluations <= 200
+    # at the truth the contours sit on the photo's edges to well under a pixel
+    at_truth = objective.score(pb.T_mocap_cam, pb.clock_offset_s)
+    assert at_truth.median_px < 0.3 and at_truth.inlier_fraction > 0.9
+
+
+def test_photos_with_an_untracked_occluder(problem):
+    # a grey block (a shelf nobody tracks) in front of the pallet's path in every photo
+    pb, _, objects = problem
+    room = floor_image(pb.camera, seed=1)
+    block = (520, 300, 700, 560)
+    photos = [render_photo(pb, t, room, seed=k, occluder=block) for k, t in enumerate(TIMES)]
+    objective = photo_objective(pb, photos, objects)
+    T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB)
+    res = fit_contours(objective, T0, off0)
+    err = reprojection_error_px(pb, res.T_mocap_cam, res.clock_offset_s)
+    print(f"occluded: {err:.3f} px")
+    assert err <= 0.3
+
+
+def test_masks_through_the_contour_method(problem):
+    pb, _, objects = problem
+    masks = CameraObjective(pb.camera, pb.observations, pb.objects)
+    images = mask_images(masks)
+    assert len(images) == len({o.image for o in pb.observations})
+    assert all(im.fill_holes and im.terms[0].objects for im in images)
+    objective = ContourObjective(pb.camera, [ContourImage(im.image, im.t_cam_s, tuple(objects), im.terms, True)
+                                             for im in images], objects)
+    T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB)
+    res = fit_contours(objective, T0, off0)
+    err = reprojection_error_px(pb, res.T_mocap_cam, res.clock_offset_s)
+    print(f"masks: {err:.3f} px, {res.n_evaluations} evaluations")
+    assert err <= 0.5  # masks with ragged edges of up to 2.5 px, as the IoU search's test
+    assert masks.mean_iou(res.T_mocap_cam, res.clock_offset_s) > masks.mean_iou(T0, off0) + 0.1
+
+
+def test_unknown_object_is_an_error(problem):
+    pb, photos, objects = problem
+    from multilog_bpy.errors import InputError
+
+    with pytest.raises(InputError, match="unknown object"):
+        ContourObjective(pb.camera, [ContourImage("a", 1.0, ("ghost",), ())], objects)

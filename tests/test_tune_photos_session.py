@@ -1,0 +1,85 @@
+"""A session with no masks/ through the whole chain after calibration: `multilog tune` (photo evidence by
+default), `multilog annotate` with the tuned calibration (the session has no board views: its
+calibration is given, perturbed from the truth). The session is written from the synthetic tuning
+problem (known truth): Motive CSV mocap, PLY meshes, photos rendered from the truth (numpy, no bpy)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from sessionkit import write_problem_session
+
+from multilog_bpy.calibration import Calibration, CameraCalibration, read_calibration, write_calibration
+from multilog_bpy.cli import main
+from multilog_bpy.session import load_session
+from multilog_bpy.tuning.search import apply_correction
+from multilog_bpy.tuning.synthetic import floor_image, make_problem, render_photo, reprojection_error_px
+
+PERTURB = np.array([-17.32, 17.32, 17.32, -0.1732, 0.1732, 0.1732, -20.0])
+TIMES = np.linspace(0.6, 9.6, 12)
+
+
+@pytest.fixture(scope="module")
+def photo_session(tmp_path_factory):
+    pb = make_problem(n_images=4, ragged_px=0.0, seed=5)
+    root = tmp_path_factory.mktemp("photo_session")
+    write_problem_session(root, pb, "photo_test")
+    frames = root / "cameras" / "cam0" / "frames"
+    frames.mkdir(parents=True)
+    room = floor_image(pb.camera, seed=2)
+    rows = []
+    for k, t in enumerate(TIMES):
+        cv2.imwrite(str(frames / f"{k:04d}.jpg"), render_photo(pb, float(t), room, seed=k),
+                    [cv2.IMWRITE_JPEG_QUALITY, 92])
+        rows.append(f"frames/{k:04d}.jpg,{t:.6f}\n")
+    (root / "cameras" / "cam0" / "timestamps.csv").write_text("image,t_cam_s\n" + "".join(rows))
+    T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB)
+    write_calibration(root / "calibration.json",
+                      Calibration({"cam0": CameraCalibration(pb.camera, T0, off0, rms_px=0.4, n_views=12)}))
+    return root, pb
+
+
+def test_no_masks_whole_chain(photo_session, tmp_path, capsys):
+    root, pb = photo_session
+    assert not (root / "masks").exists()
+    out, report = tmp_path / "tuned.json", tmp_path / "report.json"
+    rc = main(["tune", str(root), "--calibration", str(root / "calibration.json"), "--out", str(out),
+               "--report", str(report)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "photos" in text and "tuned" in text
+    before = read_calibration(root / "calibration.json")["cam0"]
+    tuned = read_calibration(out)["cam0"]
+    err0 = reprojection_error_px(pb, before.T_mocap_cam, before.clock_offset_s)
+    err = reprojection_error_px(pb, tuned.T_mocap_cam, tuned.clock_offset_s)
+    print(text, f"\nreprojection error {err0:.2f} -> {err:.3f} px")
+    assert err <= 0.3 < 5.0 < err0
+    rep = json.loads(report.read_text())["cameras"][0]
+    assert rep["evidence"] == "photos" and rep["method"] == "contour" and rep["accepted"]
+    assert rep["n_holdout"] == 3 and rep["holdout_px_after"] < rep["holdout_px_before"]
+    assert rep["fit_iou_before"] is None  # no masks, no IoU
+    assert tuned.extra["tuning"]["evidence"] == "photos"
+    # the tuned calibration annotates the session (numpy renderer): every frame gets its instances
+    ds = tmp_path / "dataset"
+    rc = main(["annotate", str(root), "--calibration", str(out), "--out", str(ds), "--renderer", "numpy",
+               "--no-progress"])
+    assert rc == 0, capsys.readouterr()
+    gt = [json.loads(p.read_text()) for p in sorted(ds.rglob("scene_gt.json"))]
+    assert gt and sum(len(v) for g in gt for v in g.values()) >= len(TIMES)
+
+
+def test_photo_evidence_errors(photo_session, tmp_path, capsys):
+    root, _ = photo_session
+    out = tmp_path / "x.json"
+    # the IoU methods need masks; this session has none
+    rc = main(["tune", str(root), "--calibration", str(root / "calibration.json"), "--out", str(out),
+               "--method", "optimize"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "needs hand masks" in err and err.count("\n") == 1
+    rc = main(["tune", str(root), "--calibration", str(root / "calibration.json"), "--out", str(out),
+               "--evidence", "masks"])
+    err = capsys.readouterr().err
+    assert rc == 0 or (rc == 2 and err.count("\n") == 1)
+    session = load_session(root)
+    assert session.images("cam0", "frames")
