@@ -56,7 +56,9 @@ def main(argv=None) -> int:
     step("calibrate (paper)", ["calibrate", str(session), "--out", str(cal_paper), "--method", "paper"])
     step("evaluate (joint vs truth)", ["evaluate", str(session), str(cal_joint)])
     step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])
-    step("tune (from joint)", ["tune", str(session), "--calibration", str(cal_joint), "--out", str(cal_tuned)])
+    # the contour method on the photos themselves (no hand work; issue 14): seconds, two cameras at a time
+    step("tune (from joint, photos)", ["tune", str(session), "--calibration", str(cal_joint), "--out", str(cal_tuned),
+                                       "--method", "contour", "--evidence", "photos", "--workers", "2"])
     step("evaluate (tuned vs truth)", ["evaluate", str(session), str(cal_tuned)])
     step("annotate", ["annotate", str(session), "--calibration", str(cal_tuned), "--out", str(dataset)])
     step("validate", ["validate", str(dataset)])
