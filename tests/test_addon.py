@@ -97,6 +97,7 @@ def test_operators_headless(addon, tiny_session, tmp_path):
     np.testing.assert_allclose(T_after[:3, 3] - T_before[:3, 3], 7.0 * T_before[:3, 0], atol=1e-2)
     assert bpy.ops.multilog.nudge_camera(axis="tx", sign=-1.0) == {"FINISHED"}
 
+    s.tune_method = "optimize"  # the masks' IoU search: the IoU must rise
     assert bpy.ops.multilog.auto_tune() == {"FINISHED"}
     assert s.cameras[0].iou > iou0 + 0.01, (iou0, s.cameras[0].iou)
     assert bpy.ops.multilog.save_calibration() == {"FINISHED"}
@@ -118,7 +119,7 @@ def test_operators_headless(addon, tiny_session, tmp_path):
         np.testing.assert_allclose(tuned[other].T_mocap_cam, start[other].T_mocap_cam, atol=1e-3)
     # the same choice of evidence as `multilog tune --evidence`: the readout and Auto-tune on the photos
     assert s.cameras[0].evidence == "masks" and s.cameras[0].contour_px >= 0  # auto: this camera has masks
-    s.tune_evidence = "photos"
+    s.tune_method, s.tune_evidence = "contour", "photos"
     assert bpy.ops.multilog.nudge_camera(axis="tx", sign=1.0) == {"FINISHED"}
     px0 = s.cameras[0].contour_px
     assert s.cameras[0].evidence == "photos" and s.cameras[0].iou < 0 and px0 > 0 and "photos" in s.status

@@ -58,12 +58,17 @@ class EdgeTerm:
         weight: the term's weight (residuals are multiplied by its square root).
         valid: (H, W) bool, where the term applies (a point elsewhere has no residual in it), or None.
         objects: names of the objects it scores (None: every object of the image).
+        outward: the edges bound regions (hand masks, foreground) and their normals point out of them: a
+            uniform dilation of the regions (an annotator who draws a little outside the object, a
+            foreground threshold) is fitted as one offset (px) over all such terms, so it cannot pull
+            the camera closer.
     """
 
     edges: EdgeMap
     weight: float = 1.0
     valid: np.ndarray | None = None
     objects: frozenset | None = None
+    outward: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,11 +168,17 @@ class ContourObjective:
         self.max_sin = float(np.sin(np.radians(max_angle_deg)))
         self.projector = Projector.for_camera(camera)
         self.image_weights = np.ones(len(self.images))
+        self.offset_px = 0.0
         self.n_evaluations = 0
         self._cache: OrderedDict = OrderedDict()
 
     def __len__(self) -> int:
         return len(self.images)
+
+    @property
+    def has_outward(self) -> bool:
+        """Whether any term is ``outward`` (then :func:`fit_contours` fits :attr:`offset_px`)."""
+        return any(t.outward for im in self.images for t in im.terms)
 
     @property
     def observations(self) -> tuple:
@@ -180,6 +191,7 @@ class ContourObjective:
                                max_gap_s=self.max_gap_s, step_px=self.step_px, max_points=self.max_points,
                                max_px=self.max_px, scale_px=self.scale_px, max_angle_deg=self.max_angle_deg)
         sub.image_weights = self.image_weights[list(indices)].copy()
+        sub.offset_px = self.offset_px
         return sub
 
     # -- poses ----------------------------------------------------------------------------------------------
@@ -320,6 +332,7 @@ class ContourObjective:
         status = np.full(R, -1, np.int8)
         nrm = np.zeros((R, 2))
         w = np.ones(R)
+        outward = np.zeros(R, bool)
         for k, (i, j) in enumerate(selection.terms):
             a, b = selection.term_slices[k], selection.term_slices[k + 1]
             term = self.images[i].terms[j]
@@ -341,11 +354,14 @@ class ContourObjective:
                 applies = inside & term.valid[y, x]
                 rr = np.where(applies, rr, 0.0)
                 st = np.where(applies, st, np.int8(-1))
+            if term.outward:
+                rr = np.where(st == 1, rr + self.offset_px, rr)
+                outward[a:b] = st == 1
             r[a:b] = rr
             status[a:b] = st
             nrm[a:b] = np.where((st == 1)[:, None], n_k, 0.0)
             w[a:b] = np.sqrt(term.weight * self.image_weights[i])
-        return r, status, nrm, w
+        return r, status, nrm, w, outward
 
     def residuals(self, T_mocap_cam: np.ndarray, clock_offset_s: float, selection: Selection, *,
                   max_px: float | None = None, with_ok: bool = False):
@@ -357,7 +373,7 @@ class ContourObjective:
         self.n_evaluations += 1
         max_px = self.max_px if max_px is None else float(max_px)
         uv = self.project_selection(T_mocap_cam, clock_offset_s, selection)
-        r, status, _, w = self._rows(uv, selection, max_px)
+        r, status, _, w, _ = self._rows(uv, selection, max_px)
         if with_ok:
             return r * w, status, selection.row_image
         return r * w
@@ -392,6 +408,8 @@ class ContourFitResult:
         accepted: whether the fit improved the score.
         rounds: point re-selections done; n_evaluations: residual evaluations; seconds: wall time.
         note: why not accepted, or "".
+        offset_px: the fitted offset of the ``outward`` terms (px; 0 without such terms); both scores
+            are computed with it.
     """
 
     T_mocap_cam: np.ndarray
@@ -405,6 +423,7 @@ class ContourFitResult:
     seconds: float
     note: str = ""
     image_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    offset_px: float = 0.0
 
 
 STAGES = ((2.0, 10.0), (1.0, 5.0))
@@ -431,6 +450,7 @@ def fit_contours(objective: ContourObjective, T_mocap_cam0: np.ndarray, clock_of
                  tol_px: float = 0.1) -> ContourFitResult:
     """Fit the camera pose (and clock offset) to ``objective``'s evidence from an initial pose.
 
+    With ``outward`` terms (masks) a uniform offset of their regions is fitted too (:class:`EdgeTerm`).
     Stages of :data:`STAGES` (robust scale and capture distance, wide to tight); in each, rounds of:
     choose contour points at the current pose, Gauss-Newton/trust-region steps on them
     (``least_squares``, Cauchy loss, at most ``max_nfev`` evaluations), re-weight images; a stage ends
@@ -443,13 +463,15 @@ def fit_contours(objective: ContourObjective, T_mocap_cam0: np.ndarray, clock_of
     before = objective.score(T0, clock_offset0_s)
     pivot = objects_centre_cam_mm(objective, T0, clock_offset0_s)
     n_par = 7 if tune_clock else 6
-    x = np.zeros(n_par)
-    x_scale = np.array([10.0, 10.0, 10.0, 0.1, 0.1, 0.1, 10.0])[:n_par]
-    lo = np.array([-500.0, -500.0, -500.0, -10.0, -10.0, -10.0, -500.0])[:n_par]
+    n_x = n_par + (1 if objective.has_outward else 0)  # + the outward terms' offset (px)
+    x = np.zeros(n_x)
+    x_scale = np.append(np.array([10.0, 10.0, 10.0, 0.1, 0.1, 0.1, 10.0])[:n_par], [0.3])[:n_x]
+    lo = np.append(np.array([-500.0, -500.0, -500.0, -10.0, -10.0, -10.0, -500.0])[:n_par], [-3.0])[:n_x]
+    objective.offset_px = 0.0
 
     def pose(v):
         p = np.zeros(7)
-        p[:n_par] = v
+        p[:n_par] = v[:n_par]
         return apply_correction(T0, clock_offset0_s, p, pivot)
 
     rounds = 0
@@ -462,7 +484,7 @@ def fit_contours(objective: ContourObjective, T_mocap_cam0: np.ndarray, clock_of
             if sel.n_points < n_par:
                 break
 
-            fun, jac = _problem(objective, sel, pose, max_px)
+            fun, jac = _problem(objective, sel, pose, max_px, n_par)
             res = least_squares(fun, x, jac=jac, loss="cauchy", f_scale=scale, x_scale=x_scale,
                                 max_nfev=max_nfev, bounds=(lo, -lo), method="trf")
             T1, off1 = pose(res.x)
@@ -473,25 +495,30 @@ def fit_contours(objective: ContourObjective, T_mocap_cam0: np.ndarray, clock_of
             moved = float(np.linalg.norm(uv1[ok] - uv0[ok], axis=1).mean()) if ok.any() else 0.0
             x = res.x
             objective.image_weights = np.ones(len(objective))
+            objective.offset_px = float(x[n_par]) if n_x > n_par else 0.0
             r, status, where = objective.residuals(T1, off1, sel, max_px=max_px, with_ok=True)
             objective.image_weights = _image_weights(r, status == 1, where, len(objective))
             if moved < tol_px:
                 break
     T, off = pose(x)
     objective.image_weights = np.ones(len(objective))
+    offset = float(x[n_par]) if n_x > n_par else 0.0
+    objective.offset_px = offset
     after = objective.score(T, off)
+    if offset:
+        before = objective.score(T0, clock_offset0_s)  # compared with the same offset
     accepted = after.robust_rms_px < before.robust_rms_px
     note = "" if accepted else (f"contour score did not improve ({before.robust_rms_px:.3f} -> "
                                 f"{after.robust_rms_px:.3f} px); initial pose kept")
     p = np.zeros(7)
-    p[:n_par] = x
+    p[:n_par] = x[:n_par]
     return ContourFitResult(T_mocap_cam=T if accepted else T0, clock_offset_s=off if accepted else clock_offset0_s,
                             correction=p if accepted else np.zeros(7), score_before=before, score_after=after,
                             accepted=accepted, rounds=rounds, n_evaluations=objective.n_evaluations - n0,
-                            seconds=time.perf_counter() - t_start, note=note)
+                            seconds=time.perf_counter() - t_start, note=note, offset_px=offset)
 
 
-def _problem(objective: ContourObjective, sel: Selection, pose, max_px: float):
+def _problem(objective: ContourObjective, sel: Selection, pose, max_px: float, n_pose: int):
     """``fun(v)`` and ``jac(v)`` for ``least_squares`` on correction ``v``: the Jacobian of each matched
     row is its edge normal times the points' image motion (finite differences of the projection alone:
     the correspondences are held fixed for the derivative, as in point-to-line ICP); unmatched rows are flat."""
@@ -503,8 +530,10 @@ def _problem(objective: ContourObjective, sel: Selection, pose, max_px: float):
             T, off = pose(v)
             uv = objective.project_selection(T, off, sel)
             objective.n_evaluations += 1
-            r, status, nrm, w = objective._rows(uv, sel, max_px)
-            last.update(key=key, uv=uv, r=r * w, nrm=nrm * w[:, None])
+            if len(v) > n_pose:
+                objective.offset_px = float(v[n_pose])
+            r, status, nrm, w, outward = objective._rows(uv, sel, max_px)
+            last.update(key=key, uv=uv, r=r * w, nrm=nrm * w[:, None], dr_db=outward * w)
         return last
 
     def fun(v):
@@ -514,7 +543,9 @@ def _problem(objective: ContourObjective, sel: Selection, pose, max_px: float):
         e = evaluate(v)
         uv0 = e["uv"][sel.row_point]
         J = np.zeros((sel.n_rows, len(v)))
-        for k in range(len(v)):
+        if len(v) > n_pose:
+            J[:, n_pose] = e["dr_db"]
+        for k in range(n_pose):
             h = 1e-3 * (1.0 if k not in (3, 4, 5) else 0.01)  # mm / ms, deg
             dv = v.copy()
             dv[k] += h

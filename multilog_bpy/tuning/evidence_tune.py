@@ -70,7 +70,7 @@ def mask_images(mask_objective: CameraObjective) -> list[ContourImage]:
             pts.append(p)
             nrm.append(n)
         em = edge_map(np.concatenate(pts), np.concatenate(nrm), (cam.height, cam.width))
-        term = EdgeTerm(em, 1.0, None, frozenset(o.object_name for o in obs))
+        term = EdgeTerm(em, 1.0, None, frozenset(o.object_name for o in obs), outward=True)
         out.append(ContourImage(image, float(t), tuple(mask_objective.objects), (term,), fill_holes=True))
     return out
 
@@ -96,7 +96,7 @@ def build_contour_objective(session: Session, calibration: Calibration, camera: 
         for f in ev.frames:
             terms = [EdgeTerm(f.edges, 1.0)]
             if fg_weight > 0:
-                terms.append(EdgeTerm(f.fg_edges, fg_weight, f.fg_valid))
+                terms.append(EdgeTerm(f.fg_edges, fg_weight, f.fg_valid, outward=True))
             images.append(ContourImage(f.record.path, f.t_cam_s, tuple(objects), tuple(terms)))
     return ContourObjective(calibration[camera].camera, images, objects, max_gap_s=session.mocap.max_gap_s)
 
@@ -122,6 +122,7 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
     accepted, note = res.accepted, res.note
     hb = ha = None
     if len(hold):
+        hold.offset_px = res.offset_px  # the offset of the masks' regions fitted on the fit images
         hb = hold.score(cc.T_mocap_cam, cc.clock_offset_s).robust_rms_px
         ha = hold.score(T1, off1).robust_rms_px
         if accepted and ha > hb + holdout_tolerance_px:
