@@ -22,6 +22,14 @@ MOCAP_FORMATS = ("auto", "motive", "vicon", "tum")
 UP_AXES = ("auto", "y", "z")
 LENGTH_UNITS = ("auto", "mm", "cm", "m")
 BAYER_NAMES = ("RGGB", "BGGR", "GRBG", "GBRG")  # imageio.BAYER_PATTERNS (issue 16)
+DEFAULT_MAX_SPEED_MM_S = 5000.0
+"""What a tracked body can do (``mocap.glitches``; issue 14): faster than 5 m/s between two samples is a jump."""
+DEFAULT_MAX_ANGULAR_RATE_DEG_S = 720.0
+"""Two turns a second: a marker swap's flip (180 deg in one sample) is far beyond it."""
+DEFAULT_MAX_ACCEL_MM_S2 = 200000.0
+"""20 g there and back; second differences of 120 Hz samples with 0.3 mm noise stay below ~60 000."""
+DEFAULT_MAX_GLITCH_S = 2.0
+"""The longest excursion (a run between two jumps) taken for a glitch rather than for the body's motion."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,8 @@ class MocapSource:
         tum_bodies: for TUM files, the body name of each file (defaults to the file stem).
         marker_bodies: body name -> the names of >= 3 markers it is fitted from (fitted by
             ``multilog_bpy.mocap.markers``; issue 16: exports without rigid-body columns).
+        max_speed_mm_s, max_angular_rate_deg_s, max_accel_mm_s2, max_glitch_s: what a tracked object's
+            body can do; beyond it a step is a mocap glitch (``multilog_bpy.mocap.glitches``; issue 14).
     """
 
     files: tuple[Path, ...]
@@ -46,6 +56,10 @@ class MocapSource:
     max_gap_s: float = 0.05
     tum_bodies: tuple[str, ...] = ()
     marker_bodies: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    max_speed_mm_s: float = DEFAULT_MAX_SPEED_MM_S
+    max_angular_rate_deg_s: float = DEFAULT_MAX_ANGULAR_RATE_DEG_S
+    max_accel_mm_s2: float = DEFAULT_MAX_ACCEL_MM_S2
+    max_glitch_s: float = DEFAULT_MAX_GLITCH_S
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,7 +193,8 @@ def _get(table: dict, key: str, typ, path: Path, where: str, default=...):
 SESSION_KEYS = {
     "session": ("format", "name", "mocap", "board", "cameras", "objects"),
     "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
-              "marker_bodies"),  # issue 16
+              "marker_bodies",  # issue 16
+              "max_speed_mm_s", "max_angular_rate_deg_s", "max_accel_mm_s2", "max_glitch_s"),  # issue 14
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
     "cameras": ("name", "intrinsics", "clock_offset_s", "bayer"),  # bayer: issue 16
     "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
@@ -258,9 +273,16 @@ def _mocap_source(m: dict, toml_path: Path, root: Path) -> MocapSource:
         if val not in allowed:
             raise _err(toml_path, f"mocap.{key}: {val!r} is not one of {', '.join(allowed)}")
     tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
+    limits = {}
+    for key, default in (("max_speed_mm_s", DEFAULT_MAX_SPEED_MM_S),
+                         ("max_angular_rate_deg_s", DEFAULT_MAX_ANGULAR_RATE_DEG_S),
+                         ("max_accel_mm_s2", DEFAULT_MAX_ACCEL_MM_S2), ("max_glitch_s", DEFAULT_MAX_GLITCH_S)):
+        limits[key] = _get(m, key, float, toml_path, "mocap", default)
+        if not limits[key] > 0:                    # inf (TOML ``inf``) switches the test off
+            raise _err(toml_path, f"mocap.{key}: must be > 0, got {limits[key]!r}")
     return MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
                        max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
-                       tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path))
+                       tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path), **limits)
 
 
 def load_session(root: str | Path) -> Session:

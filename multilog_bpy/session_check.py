@@ -27,6 +27,8 @@ class Problem(str):
       needs them);
     * ``"mask"``: a hand-drawn mask is misnamed, unreadable or of the wrong size (only ``tune`` reads masks,
       and it drops such a mask with its reason);
+    * ``"glitch"``: a tracked object's body jumps or flips beyond the session's limits (``mocap.glitches``;
+      ``annotate`` drops the instances at those instants with the glitch as the reason);
     * ``""``: anything else, a problem for every command."""
 
     kind: str = ""
@@ -42,8 +44,14 @@ MESH_EXTENT_MM = (20.0, 30000.0)
 wrong."""
 
 
-def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
-    """Return (session or None if it cannot even load, problems). Never raises for bad input."""
+GLITCH_LINES_PER_BODY = 5
+"""At most this many glitch lines per body; the rest are counted in one more line."""
+
+
+def check_session(root: str | Path, glitch_overrides: dict | None = None) -> tuple[Session | None, list[str]]:
+    """Return (session or None if it cannot even load, problems). Never raises for bad input.
+
+    ``glitch_overrides``: mocap glitch limits replacing the session's (``GlitchLimits.of_session``)."""
     try:
         session = load_session(root)
     except MultilogError as exc:
@@ -60,7 +68,7 @@ def check_session(root: str | Path) -> tuple[Session | None, list[str]]:
         if not f.is_file():
             problems.append(f"{_rel(session, f)}: mocap file not found")
     if not any("mocap file not found" in p for p in problems):
-        problems.extend(_check_mocap(session, extents))
+        problems.extend(_check_mocap(session, extents, glitch_overrides or {}))
     problems.extend(_check_masks(session, image_sizes))
     return session, problems
 
@@ -246,8 +254,9 @@ def _safe_records(session: Session, camera: str):
         return []
 
 
-def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
-    """Read the mocap export(s), check that every named body is present and that its lengths can be mm."""
+def _check_mocap(session: Session, mesh_extents_mm: dict, glitch_overrides: dict) -> list[str]:
+    """Read the mocap export(s), check that every named body is present, that its lengths can be mm and
+    that the objects' bodies do not jump or flip beyond the glitch limits."""
     try:
         from .mocap import load_session_trajectories
     except ImportError:  # the mocap room is not built yet
@@ -271,4 +280,24 @@ def _check_mocap(session: Session, mesh_extents_mm: dict) -> list[str]:
     units = units_problem(session, trajectories, mesh_extents_mm)
     if units:
         problems.append(units)
+    else:                       # lengths that are not mm would make every limit wrong
+        problems.extend(_check_glitches(session, trajectories, glitch_overrides))
+    return problems
+
+
+def _check_glitches(session: Session, trajectories: dict, overrides: dict) -> list[str]:
+    """One line per mocap glitch of an object's body (at most GLITCH_LINES_PER_BODY per body), kind
+    ``glitch``."""
+    from .mocap.glitches import GlitchLimits, session_glitches
+
+    problems: list[str] = []
+    for body, glitches in session_glitches(session, trajectories, GlitchLimits.of_session(session, **overrides)
+                                           ).items():
+        src = trajectories[body].source or session.mocap.files[0]
+        for g in glitches[:GLITCH_LINES_PER_BODY]:
+            problems.append(Problem(f"{src}: {g.reason}, t_mocap {g.t_start_s:.3f}..{g.t_end_s:.3f} s "
+                                    "(annotate drops its instances)", kind="glitch"))
+        if len(glitches) > GLITCH_LINES_PER_BODY:
+            problems.append(Problem(f"{src}: {len(glitches) - GLITCH_LINES_PER_BODY} more mocap glitches of body "
+                                    f"{body!r} (limits too tight? mocap.max_* in session.toml)", kind="glitch"))
     return problems

@@ -9,10 +9,13 @@ cannot be mm, ...) is never half-used by another command. A command tolerates on
 =============  ==========================================================================
 command        tolerates
 =============  ==========================================================================
-``calibrate``  ``frame`` (photos: not read, only board images), ``mask`` (hand masks: not read)
-``tune``       ``frame`` (photos: not read), ``board`` (not needed), ``mask`` (dropped by tune with reasons)
-``annotate``   ``frame`` (the image is dropped, reason in report.json), ``board``, ``mask``
-``scene``      ``board``, ``mask`` (frames are its camera backgrounds)
+``calibrate``  ``frame`` (photos: not read, only board images), ``mask`` (hand masks: not read),
+               ``glitch`` (objects' bodies: not read)
+``tune``       ``frame`` (photos: not read), ``board`` (not needed), ``mask`` (dropped by tune with reasons),
+               ``glitch`` (tune does not drop glitch instants yet; issue 14)
+``annotate``   ``frame`` (the image is dropped, reason in report.json), ``board``, ``mask``, ``glitch``
+               (the instances at a glitch instant are dropped, reason in report.json)
+``scene``      ``board``, ``mask`` (frames are its camera backgrounds), ``glitch`` (shown as recorded)
 =============  ==========================================================================
 """
 
@@ -28,8 +31,8 @@ class SessionRuleError(InputError):
     """The session breaks a rule of ``session check``; the message is its first problem line."""
 
 
-COMMAND_TOLERATES = {"calibrate": ("frame", "mask"), "tune": ("frame", "board", "mask"),
-                     "annotate": ("frame", "board", "mask"), "scene": ("board", "mask")}
+COMMAND_TOLERATES = {"calibrate": ("frame", "mask", "glitch"), "tune": ("frame", "board", "mask", "glitch"),
+                     "annotate": ("frame", "board", "mask", "glitch"), "scene": ("board", "mask", "glitch")}
 
 
 def require_valid_session(root: str | Path | Session, command: str) -> Session:

@@ -39,6 +39,7 @@ def register(sub) -> None:
     p.add_argument("--progress-json", action="store_true",
                    help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the "
                         "add-on reads)")
+    add_glitch_arguments(p)
     add_engine_arguments(p)
     g = p.add_argument_group("ray engine (docs/scale-out.md)")
     g.add_argument("--shard-size", type=int, default=64, help="images per shard (default 64)")
@@ -48,6 +49,25 @@ def register(sub) -> None:
     g.add_argument("--cpus-per-shard", type=float, default=1.0,
                    help="CPUs a shard takes on its node (Cycles threads; default 1)")
     p.set_defaults(func=run)
+
+
+def add_glitch_arguments(p) -> None:
+    """The mocap glitch limits (annotate, session check; docs/mocap.md "Glitches"): default the session's."""
+    g = p.add_argument_group("mocap glitches (default: the session's mocap.* keys, else the built-in limits)")
+    g.add_argument("--max-speed-mm-s", type=float, default=None, help="fastest a tracked body moves (5000)")
+    g.add_argument("--max-angular-rate-deg-s", type=float, default=None,
+                   help="fastest a tracked body turns (720)")
+    g.add_argument("--max-accel-mm-s2", type=float, default=None,
+                   help="largest acceleration there and back of a step between two samples (200000)")
+    g.add_argument("--max-glitch-s", type=float, default=None,
+                   help="longest run between two jumps taken for a glitch (2.0)")
+
+
+def glitch_overrides(args) -> dict:
+    """The glitch limits given on the command line (None where not given)."""
+    from ..dataset.annotate.options import GLITCH_KEYS
+
+    return {k: getattr(args, k) for k in GLITCH_KEYS}
 
 
 def add_engine_arguments(p) -> None:
@@ -66,7 +86,8 @@ def run(args) -> int:
                               pixel_convention=args.pixel_convention,
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
-                              rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)
+                              rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress,
+                              **glitch_overrides(args))
     if args.engine == "ray":
         from ..ray_support import import_ray
 

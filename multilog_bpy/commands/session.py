@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from .annotate import add_glitch_arguments, glitch_overrides
+
 
 def register(sub) -> None:
     p = sub.add_parser("session", help="inspect a session folder")
     ssub = p.add_subparsers(dest="session_command", metavar="ACTION", required=True)
     c = ssub.add_parser("check", help="validate a session folder; every problem one line, exit 2 if any")
     c.add_argument("session", help="session folder (with session.toml)")
+    add_glitch_arguments(c)
     c.set_defaults(func=run_check)
     i = ssub.add_parser("init", help="write a session folder + session.toml from raw exports (docs/session-init.md)")
     i.add_argument("out", help="session folder to write (new or empty)")
@@ -34,7 +37,7 @@ def register(sub) -> None:
 def run_check(args) -> int:
     from ..session_check import check_session
 
-    session, problems = check_session(args.session)
+    session, problems = check_session(args.session, glitch_overrides(args))
     for p in problems:
         print(p)
     if problems:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -17,6 +18,7 @@ LAYOUTS = LAYOUT.values
 DEPTH_MODES = DEPTH.values
 IMAGE_MODELS = IMAGE_MODEL.values
 RGB_FORMATS = RGB_FORMAT.values
+GLITCH_KEYS = ("max_speed_mm_s", "max_angular_rate_deg_s", "max_accel_mm_s2", "max_glitch_s")
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,9 @@ class AnnotateOptions:
         jpeg_quality: quality of re-encoded JPEGs.
         snap_tolerance_s: passed to ``group_snaps`` (None: its default).
         max_gap_s: longest mocap gap to interpolate across (None: the session's ``mocap.max_gap_s``).
+        max_speed_mm_s, max_angular_rate_deg_s, max_accel_mm_s2, max_glitch_s: the mocap glitch limits
+            (``mocap.glitches``; None: the session's ``mocap.*`` keys); an instance at a glitch instant is
+            dropped before rendering with the glitch as its reason.
         dataset_name: COCO supercategory / description.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
     """
@@ -65,6 +70,10 @@ class AnnotateOptions:
     jpeg_quality: int = 95
     snap_tolerance_s: float | None = None
     max_gap_s: float | None = None
+    max_speed_mm_s: float | None = None
+    max_angular_rate_deg_s: float | None = None
+    max_accel_mm_s2: float | None = None
+    max_glitch_s: float | None = None
     dataset_name: str = "multilog"
     workers: int = 2
     max_pending: int = 6
@@ -80,16 +89,27 @@ class AnnotateOptions:
                              "pinhole cameras only)")
         if not self.depth_scale > 0 or not self.mock_depth_mm > 0:
             raise InputError("depth_scale and mock_depth_mm must be > 0")
+        for key in GLITCH_KEYS:
+            value = getattr(self, key)
+            if value is not None and not value > 0:
+                raise InputError(f"option {key}={value!r} must be > 0 (inf switches the test off)")
         if self.workers < 1 or self.max_pending < 1:
             raise InputError("workers and max_pending must be >= 1")
         problem = split_problem(self.split)
         if problem:
             raise InputError(f"option split={self.split!r} {problem}")
 
+    def glitch_overrides(self) -> dict:
+        """The glitch limits given here (``GlitchLimits.of_session(session, **overrides)``)."""
+        return {k: getattr(self, k) for k in GLITCH_KEYS}
+
     def fingerprint_dict(self) -> dict:
         d = asdict(self)
         for k in ("workers", "max_pending", "progress"):
             d.pop(k)
+        for k in GLITCH_KEYS:                      # inf (a test switched off) is no JSON number
+            if d[k] is not None and not math.isfinite(d[k]):
+                d[k] = str(d[k])
         return d
 
 

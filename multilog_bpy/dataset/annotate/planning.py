@@ -14,6 +14,7 @@ from ...camera import Camera
 from ...errors import InputError
 from ...imageio import image_exists
 from ...mesh import Mesh, read_ply
+from ...mocap.glitches import GlitchLimits, glitch_reasons, session_glitches
 from ...session import ImageRecord, Session
 from ...transforms import transform_points
 from ..types import RenderObject
@@ -194,13 +195,15 @@ def _load_trajectories(inp: SessionInput) -> dict:
 def _pose_job(job: ImageJob, inp: SessionInput, cm: CameraModel, samples: dict, k: int,
               meshes: dict[int, Mesh]) -> None:
     """Fill ``job``'s poses (``T_cam_obj = T_cam_mocap @ T_mocap_marker(t) @ T_marker_model``) and its
-    instance drops (no mocap pose, projection outside the image); ``samples``: object -> (samples or
-    None, reason)."""
+    instance drops (no mocap pose, a mocap glitch, projection outside the image); ``samples``: object ->
+    (samples or None, reason, glitch reason per instant)."""
     session, r = inp.session, job.record
     for o in session.objects:
-        obj_samples, why = samples[o.name]
+        obj_samples, why, glitch = samples[o.name]
         if obj_samples is not None and not obj_samples.valid[k]:
             why = f"no valid mocap pose: {obj_samples.reasons[k]}"
+        elif obj_samples is not None and glitch[k] is not None:
+            why = glitch[k]
         if why is None:
             T_cam_obj = cm.T_cam_mocap @ obj_samples.T_mocap_marker[k] @ o.T_marker_model
             why = outside_reason(cm.cull, T_cam_obj, meshes[o.obj_id])
@@ -220,10 +223,12 @@ def plan_session(s_idx: int, inp: SessionInput, first_scene: int, options: Annot
     ids, n_scenes = _layout_ids(session, frames, t_mocap, options, first_scene)
     trajs = _load_trajectories(inp)
     max_gap = options.max_gap_s if options.max_gap_s is not None else session.mocap.max_gap_s
+    glitches = session_glitches(session, trajs, GlitchLimits.of_session(session, **options.glitch_overrides()))
     jobs = []
     for c, recs in frames.items():
-        samples = {o.name: (trajs[o.body].sample(t_mocap[c], max_gap), None) if o.body in trajs
-                   else (None, f"no mocap body {o.body!r} in the export") for o in session.objects}
+        samples = {o.name: (trajs[o.body].sample(t_mocap[c], max_gap), None,
+                            glitch_reasons(glitches[o.body], t_mocap[c])) if o.body in trajs
+                   else (None, f"no mocap body {o.body!r} in the export", None) for o in session.objects}
         for k, r in enumerate(recs):
             if (c, k) not in ids:
                 drops.append(drop_entry(session.name, r, "in no snap", t_mocap_s=float(t_mocap[c][k])))
