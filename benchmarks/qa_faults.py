@@ -44,6 +44,7 @@ sys.path.insert(0, str(ROOT))
 from multilog_bpy.calibration import read_calibration  # noqa: E402
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput  # noqa: E402
 from multilog_bpy.dataset.annotate.planning import collect_models, plan_session  # noqa: E402
+from multilog_bpy.dataset.annotate.qa_pass import run_qa  # noqa: E402
 from multilog_bpy.session import load_session  # noqa: E402
 from multilog_bpy.synth.faults import Fault, write_faulty_session  # noqa: E402
 from multilog_bpy.transforms import transform_points  # noqa: E402
@@ -90,6 +91,8 @@ def main() -> int:
     ap.add_argument("--session", default="/work/baseline/demo/session")
     ap.add_argument("--calibration", default="/work/baseline/demo/tuned.json")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON anyway)")
+    ap.add_argument("--misaligned-px", type=float, default=1.5, help="the QA's misaligned limit (px)")
+    ap.add_argument("--rows", help="write one JSON line per instance here (scores, true error, cause)")
     args = ap.parse_args()
     src = Path(args.session)
     truth_cal = read_calibration(src / "truth" / "calibration.json")
@@ -101,8 +104,13 @@ def main() -> int:
         inp = SessionInput(session, cal, calibration_path=args.calibration)
         meshes, _ = collect_models([inp])
         t0, c0 = time.perf_counter(), time.process_time()
-        plan = plan_session(0, inp, 1, AnnotateOptions(progress=False), meshes, direct_raw=False)
+        options = AnnotateOptions(progress=False, qa_misaligned_px=args.misaligned_px)
+        plan = plan_session(0, inp, 1, options, meshes, direct_raw=False)
         plan_s, plan_cpu = time.perf_counter() - t0, time.process_time() - c0
+        t0 = time.perf_counter()
+        qa_cpu = run_qa([inp], plan.jobs, options)
+        qa_s = time.perf_counter() - t0
+    rows = []
     counts: dict = defaultdict(lambda: [0, 0])           # (cause, faulty?) -> [instances, caught]
     glitch_instants = glitch_caught = 0
     flip = next(f for f in FAULTS if f.kind == "flip")
@@ -123,19 +131,25 @@ def main() -> int:
             why = dropped.get(o.name)
             if why is not None and "mocap glitch" not in why:
                 continue                                  # dropped for another reason (no pose, outside)
-            caught = why is not None
-            if caught:
+            entry = job.qa.get(o.name, {})
+            caught = why is not None or bool(entry.get("flags"))
+            if why is not None:
                 err = np.inf
             else:
                 err = projected_error_px(cm.raw, job.poses[o.name], tc.camera, T_true, v)
             cause = _cause(o.body, job.record.camera, job.t_mocap_s)
+            rows.append({"image": job.record.path, "object": o.name, "cause": cause, "err_px": err,
+                         "glitch": why is not None, **entry})
             c = counts[(cause, bool(err >= ERROR_PX))]
             c[0] += 1
             c[1] += int(caught)
             if o.body == flip.target and _touches(flip, job.t_mocap_s):   # the annotation's instant
                 glitch_instants += 1
                 glitch_caught += int(caught)
-    print(f"faulty copy of {src}: {len(plan.jobs)} images planned in {plan_s:.1f} s wall, {plan_cpu:.1f} s CPU")
+    print(f"faulty copy of {src}: {len(plan.jobs)} images planned in {plan_s:.1f} s wall, {plan_cpu:.1f} s CPU; "
+          f"QA {qa_s:.1f} s wall, {qa_cpu:.1f} s CPU")
+    if args.rows:
+        Path(args.rows).write_text("\n".join(json.dumps(r, default=str) for r in rows) + "\n")
     print(f"{'fault':<14}{'instances':>10}{'>= 2 px':>9}{'caught':>8}{'< 2 px':>8}{'caught':>8}")
     faulty_n = faulty_c = clean_n = clean_c = 0
     for cause in ["", *[f.kind for f in FAULTS]]:
@@ -147,9 +161,9 @@ def main() -> int:
            "caught_ge_2px_pct": round(100.0 * faulty_c / max(faulty_n, 1), 1),
            "clean": clean_n, "clean_flagged_pct": round(100.0 * clean_c / max(clean_n, 1), 2),
            "glitch_instants": glitch_instants, "glitch_instants_caught": glitch_caught,
-           "photo_qa": "not measured (evidence core pending)"}
+           "qa_cpu_s": round(qa_cpu, 1), "qa_wall_s": round(qa_s, 1)}
     print(f"goal >= 95 % of the >= 2 px instances caught: {res['caught_ge_2px_pct']} % "
-          f"({faulty_c} of {faulty_n}; mocap-glitch drops only, photo QA not yet measured)")
+          f"({faulty_c} of {faulty_n}: mocap-glitch drops and QA flags)")
     print(f"goal <= 2 % of the clean instances flagged: {res['clean_flagged_pct']} % ({clean_c} of {clean_n})")
     print(f"goal every glitch instant dropped or flagged: {glitch_caught} of {glitch_instants}")
     print(json.dumps(res, sort_keys=True))

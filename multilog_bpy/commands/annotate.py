@@ -40,6 +40,15 @@ def register(sub) -> None:
                    help="print progress as JSON lines on stdout ({\"stage\", \"done\", \"total\"}; what the "
                         "add-on reads)")
     add_glitch_arguments(p)
+    q = p.add_argument_group("QA: every instance scored against its photo (docs/dataset-format.md \"QA\")")
+    q.add_argument("--no-qa", action="store_true", help="no QA scores (no scene_qa.json)")
+    q.add_argument("--qa-drop", action="store_true",
+                   help="drop the instances the QA flags (before rendering; reasons in report.json)")
+    q.add_argument("--qa-misaligned-px", type=float, default=1.5,
+                   help="flag 'misaligned' when the photo's edges fit the contour better this far away (1.5)")
+    q.add_argument("--qa-pose-jump-px", type=float, default=2.0,
+                   help="flag 'pose_jump' when the pose differs by this much from the frames before and after, "
+                        "which agree (2.0)")
     add_engine_arguments(p)
     g = p.add_argument_group("ray engine (docs/scale-out.md)")
     g.add_argument("--shard-size", type=int, default=64, help="images per shard (default 64)")
@@ -87,7 +96,8 @@ def run(args) -> int:
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress,
-                              **glitch_overrides(args))
+                              qa=not args.no_qa, qa_drop=args.qa_drop, qa_misaligned_px=args.qa_misaligned_px,
+                              qa_pose_jump_px=args.qa_pose_jump_px, **glitch_overrides(args))
     if args.engine == "ray":
         from ..ray_support import import_ray
 

@@ -9,7 +9,9 @@ Drops are decided in :mod:`multilog_bpy.dataset.annotate`; each is a dict
 * ``no mocap body ...``, ``no valid mocap pose: <why>`` (instance: lost tracking, gap, before start...);
 * ``projection outside the image`` (instance; the paper's filter, also ``(behind the camera)``);
 * ``N visible px < M`` (instance, below ``min_px_visib``);
-* ``no instance left`` (image, unless ``keep_empty``).
+* ``no instance left`` (image, unless ``keep_empty``);
+* ``mocap glitch of body ...`` (instance: a jump or flip beyond the session's limits; ``mocap.glitches``);
+* ``qa <flags>: <why>`` (instance, with ``qa_drop``: flagged by the photo QA; ``dataset.qa``).
 """
 
 from __future__ import annotations
@@ -34,6 +36,10 @@ def reason_key(reason: str) -> str:
         return "image size differs from the calibration"
     if reason.startswith("no mocap body"):
         return "no mocap body"
+    if reason.startswith("mocap glitch"):
+        return "mocap glitch: " + ("flip" if ": flip" in reason else "jump")
+    if reason.startswith("qa "):
+        return reason.split(":", 1)[0]
     return reason
 
 

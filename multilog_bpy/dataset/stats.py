@@ -15,7 +15,8 @@ from .bop import write_text_if_changed
 
 def compute_stats(records: list[dict], session_names: list[str], obj_classes: dict[int, str]) -> dict:
     """Per session and in total: frames (images written), instances, annotation time (s and min, over
-    every image considered), instances per class and per camera, frames per camera."""
+    every image considered), instances per class and per camera, frames per camera, and where the records
+    hold QA scores (issue 14) ``qa``: instances scored and flagged, flags by kind, flagged per camera."""
 
     def block(recs):
         kept = [r for r in recs if r["kept"]]
@@ -27,7 +28,13 @@ def compute_stats(records: list[dict], session_names: list[str], obj_classes: di
                 per_class[obj_classes.get(g["obj_id"], str(g["obj_id"]))] += 1
             per_cam_inst[r["camera"]] += len(r["gt"])
         t = sum(r["annotation_time_s"] for r in recs)
+        qa = [(r["camera"], e) for r in kept for e in r.get("qa", [])]
+        qa_block = {"instances_scored": sum(1 for _, e in qa if e.get("edge_px") is not None),
+                    "instances_flagged": sum(1 for _, e in qa if e.get("flags")),
+                    "flags": dict(sorted(Counter(f for _, e in qa for f in e.get("flags", [])).items())),
+                    "flagged_per_camera": dict(sorted(Counter(c for c, e in qa if e.get("flags")).items()))}
         return {"frames": len(kept), "instances": sum(len(r["gt"]) for r in kept),
+                **({"qa": qa_block} if any("qa" in r for r in kept) else {}),
                 "scenes": len({r["scene_id"] for r in kept}),
                 "annotation_time_s": round(t, 3), "annotation_time_min": round(t / 60.0, 3),
                 "instances_per_class": dict(sorted(per_class.items())),
@@ -53,6 +60,13 @@ def stats_markdown(stats: dict) -> str:
               "|---|" + "---:|" * len(cols)]
     for k in classes:
         lines.append(f"| {k} | " + " | ".join(str(get(c)["instances_per_class"].get(k, 0)) for c in cols) + " |")
+    if any("qa" in get(c) for c in cols):
+        lines += ["", "## QA (scene_qa.json)", "", "| | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+        for label, key in (("Instances scored", "instances_scored"), ("Instances flagged", "instances_flagged")):
+            lines.append(f"| {label} | " + " | ".join(str(get(c).get("qa", {}).get(key, 0)) for c in cols) + " |")
+        for flag in sorted({f for c in cols for f in get(c).get("qa", {}).get("flags", {})}):
+            lines.append(f"| {flag} | " + " | ".join(str(get(c).get("qa", {}).get("flags", {}).get(flag, 0))
+                                                    for c in cols) + " |")
     lines += ["", "## Per camera", "", "| Session | Camera | Frames | Instances |", "|---|---|---:|---:|"]
     for s in names:
         for cam, v in stats["sessions"][s]["per_camera"].items():

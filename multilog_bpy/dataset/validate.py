@@ -128,10 +128,11 @@ def _flat(v, n) -> np.ndarray | None:
     return a if n is None or a.size == n else None
 
 
-SENSOR_FILES = ("scene_gt_info", "scene_gt_coco", "scene_camera", "scene_source", "scene_gt")
+SENSOR_FILES: tuple[str, ...] = ("scene_gt_info", "scene_gt_coco", "scene_camera", "scene_source", "scene_qa",
+                                 "scene_gt")
 """Per-sensor scene files ``<name>_<sensor>.json`` (longest names first: ``scene_gt_info_<s>`` is not
 ``scene_gt_<info_s>``)."""
-SENSOR_FOLDERS = ("mask_visib", "depth", "mask", "rgb", "gray")
+SENSOR_FOLDERS: tuple[str, ...] = ("mask_visib", "depth", "mask", "rgb", "gray")
 """Per-sensor image folders ``<name>_<sensor>/`` (longest first)."""
 
 
@@ -412,6 +413,73 @@ def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
                     sc.problems.append(f"{sc.rel(src)}: image {key} is not in {sc.n('scene_gt.json')}")
 
 
+QA_FRACTIONS = ("edge_inliers", "fit_inliers", "fg_known", "fg_precision")
+
+
+def _qa_entry_problem(e, gt_id: int, instance) -> str | None:
+    """Why one ``scene_qa.json`` entry is not what ``dataset.qa`` writes (None when it is)."""
+    from .qa import QA_FLAGS, TRUNCATE_PX
+
+    if not isinstance(e, dict):
+        return "not an object"
+    if e.get("gt_id") != gt_id:
+        return f"gt_id {e.get('gt_id')!r}, expected {gt_id}"
+    if not isinstance(e.get("object"), str) or (instance is not None and e["object"] != instance):
+        return f"object {e.get('object')!r}, scene_source.json says {instance!r}"
+    flags, why = e.get("flags"), e.get("why")
+    if not isinstance(flags, list) or any(f not in QA_FLAGS for f in flags) or len(set(flags)) != len(flags):
+        return f"flags {flags!r} are not distinct ones of {', '.join(QA_FLAGS)}"
+    if not isinstance(why, list) or not all(isinstance(w, str) for w in why) or len(why) < len(flags):
+        return "why must hold a reason (text) per flag"
+    if not _is_int(e.get("n_points")) or e["n_points"] < 0:
+        return f"n_points {e.get('n_points')!r} is not a count"
+    for key in QA_FRACTIONS:
+        v = e.get(key)
+        if v is not None and not (_is_number(v) and 0.0 <= v <= 1.0):
+            return f"{key} {v!r} is not null or in [0, 1]"
+    for key in ("edge_px", "fit_px"):
+        v = e.get(key)
+        if v is not None and not (_is_number(v) and 0.0 <= v <= TRUNCATE_PX):
+            return f"{key} {v!r} is not null or in [0, {TRUNCATE_PX:g}] px"
+    shift = e.get("shift_px")
+    if shift is not None and not (isinstance(shift, list) and len(shift) == 2 and all(_is_number(x) for x in shift)):
+        return f"shift_px {shift!r} is not null or [dx, dy]"
+    if (e.get("edge_px") is None) != (shift is None):
+        return "edge_px and shift_px must be both null (not scored) or both given"
+    return None
+
+
+def _check_scene_qa(sc: _Scene, gt: dict) -> None:
+    """``scene_qa.json`` (ours, issue 14): per image of scene_gt.json one entry per gt in its order, each
+    naming the instance scene_source.json names, with its scores in range and known flags."""
+    path = sc.sd / sc.n("scene_qa.json")
+    qa = _load_json(path, sc.problems, sc.rel)
+    if not isinstance(qa, dict):
+        return
+    src_path = sc.sd / sc.n("scene_source.json")
+    src = _load_json(src_path, [], sc.rel) if src_path.exists() else None
+    src = src if isinstance(src, dict) else {}
+    for key in qa:
+        if key not in gt:
+            sc.problems.append(f"{sc.rel(path)}: image {key} is not in {sc.n('scene_gt.json')}")
+    for key, insts in gt.items():
+        if key not in qa:
+            sc.problems.append(f"{sc.rel(path)}: image {key} has no entry")
+            continue
+        entries = qa[key]
+        n = len(insts) if isinstance(insts, list) else 0
+        if not isinstance(entries, list) or len(entries) != n:
+            sc.problems.append(f"{sc.rel(path)}: image {key}: {len(entries) if isinstance(entries, list) else '?'} "
+                               f"entries for {n} instances in {sc.n('scene_gt.json')}")
+            continue
+        names = src.get(key, {}).get("instances") if isinstance(src.get(key), dict) else None
+        for gt_id, e in enumerate(entries):
+            why = _qa_entry_problem(e, gt_id, names[gt_id] if isinstance(names, list) and gt_id < len(names)
+                                    else None)
+            if why:
+                sc.problems.append(f"{sc.rel(path)}: image {key}, gt {gt_id}: {why}")
+
+
 def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
     """One scene folder (one sensor's files of it): ``(images, instances)``; problems go to ``sc``."""
     sd, problems, rel, check_pixels = sc.sd, sc.problems, sc.rel, sc.check_pixels
@@ -448,6 +516,8 @@ def _validate_scene(sc: _Scene, obj_ids: set) -> tuple[int, int]:
                 _check_info(infos[gt_id], m, mv, depth, size, f"{sc.file('scene_gt_info.json')}: image {key}, "
                             f"gt {gt_id}", problems)
     _check_stray_keys(sc, gt, info)
+    if (sd / sc.n("scene_qa.json")).exists():
+        _check_scene_qa(sc, gt)
     if (sd / sc.n("scene_gt_coco.json")).exists():
         _validate_scene_coco(sc, sizes, crops)
     return len(gt), n_inst

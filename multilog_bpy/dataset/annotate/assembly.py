@@ -63,8 +63,12 @@ def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, sensor: str | 
             anns.append(b)
     doc = coco.coco_document(bop.suffixed(f"{options.dataset_name}_{options.split}_{sid:06d}", sensor), cats,
                              images, anns)
-    for name, content in (("scene_camera.json", cam), ("scene_gt.json", gt), ("scene_gt_info.json", info),
-                          ("scene_source.json", src)):
+    files = [("scene_camera.json", cam), ("scene_gt.json", gt), ("scene_gt_info.json", info),
+             ("scene_source.json", src)]
+    if options.qa:      # ours, beside the BOP files (docs/dataset-format.md "QA")
+        files.append(("scene_qa.json", {rec["im_id"]: [dict(e, gt_id=i) for i, e in enumerate(rec.get("qa", []))]
+                                        for rec in recs}))
+    for name, content in files:
         bop.write_text_if_changed(sdir / bop.suffixed(name, sensor), bop.dumps_bop_json(content))
     bop.write_text_if_changed(sdir / bop.suffixed("scene_gt_coco.json", sensor), dumps_json(doc, indent=None))
     return doc

@@ -52,6 +52,9 @@ class AnnotateOptions:
         max_speed_mm_s, max_angular_rate_deg_s, max_accel_mm_s2, max_glitch_s: the mocap glitch limits
             (``mocap.glitches``; None: the session's ``mocap.*`` keys); an instance at a glitch instant is
             dropped before rendering with the glitch as its reason.
+        qa: score every planned instance against its photo (``dataset.qa``; ``scene_qa.json``).
+        qa_drop: drop the instances the QA flags (before rendering; reasons in report.json).
+        qa_misaligned_px, qa_pose_jump_px: the QA's ``misaligned`` and ``pose_jump`` limits (px).
         dataset_name: COCO supercategory / description.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
     """
@@ -74,6 +77,10 @@ class AnnotateOptions:
     max_angular_rate_deg_s: float | None = None
     max_accel_mm_s2: float | None = None
     max_glitch_s: float | None = None
+    qa: bool = True
+    qa_drop: bool = False
+    qa_misaligned_px: float = 1.5
+    qa_pose_jump_px: float = 2.0
     dataset_name: str = "multilog"
     workers: int = 2
     max_pending: int = 6
@@ -93,6 +100,10 @@ class AnnotateOptions:
             value = getattr(self, key)
             if value is not None and not value > 0:
                 raise InputError(f"option {key}={value!r} must be > 0 (inf switches the test off)")
+        if not self.qa_misaligned_px > 0 or not self.qa_pose_jump_px > 0:
+            raise InputError("qa_misaligned_px and qa_pose_jump_px must be > 0")
+        if self.qa_drop and not self.qa:
+            raise InputError("qa_drop needs qa (drop what the QA flags)")
         if self.workers < 1 or self.max_pending < 1:
             raise InputError("workers and max_pending must be >= 1")
         problem = split_problem(self.split)

@@ -61,6 +61,7 @@ class ImageJob:
     drops: list = field(default_factory=list)         # dicts (instance-level drops before rendering)
     image_drop: str | None = None                     # reason the whole image is dropped before render
     sensor: str | None = None                         # the BOP sensor (multisensor layout: the camera)
+    qa: dict = field(default_factory=dict)            # instance -> QA entry (``qa_pass``; issue 14)
 
 
 @dataclass(frozen=True, eq=False)

@@ -196,6 +196,10 @@ def prepare_run(inputs: Sequence[SessionInput], out_dir: str | Path, renderer_na
     claim_folder(out_dir, dataset_fingerprint(inputs, options, renderer_name, meshes), options, overwrite)
     bop.write_models(out_dir, meshes, tmp_dir=out_dir / ".multilog")
     jobs, cam_models, pre_drops = _plan(inputs, options, meshes, accepts_distorted)
+    if options.qa:                      # photos against poses, before rendering: the same for every engine
+        from .qa_pass import run_qa
+
+        run_qa(inputs, jobs, options)
     write_cameras(out_dir, cam_models, inputs, options)
     paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
     return RunPlan(out_dir, jobs, cam_models, pre_drops, obj_classes, paths)

@@ -271,4 +271,5 @@ def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept:
             "t_mocap_s": job.t_mocap_s, "kept": kept, "width": cm.out.width, "height": cm.out.height,
             "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, cam_model, t_ns),
             "gt": e.gt, "gt_info": e.gt_info, "coco": e.coco, "instances": list(e.instances), "files": e.files,
-            "drops": e.drops, "annotation_time_s": round(float(time_s), 6)}
+            "drops": e.drops, "annotation_time_s": round(float(time_s), 6),
+            **({"qa": [dict(job.qa[n], object=n) for n in e.instances if n in job.qa]} if options.qa else {})}

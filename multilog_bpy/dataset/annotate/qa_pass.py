@@ -1,0 +1,134 @@
+"""The QA pass of ``annotate`` (issue 14): after planning, before rendering, every planned instance is
+scored against its photo (:mod:`multilog_bpy.dataset.qa`) and, with ``qa_drop``, a flagged one is dropped
+with its reasons. It reads poses and photos only, never a render: every engine (local, Ray) writes the same
+scores, whichever renderer draws the masks."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...errors import MultilogError
+from ...evidence.background import build_background
+from ...evidence.contours import ContourMesh
+from ...imageio import read_camera_image
+from ...mesh import read_ply
+from ...tuning.silhouette import Projector, prepare_mesh
+from ..qa import QAObject, QAOptions, _box_corners, _hull_mask, contour_points, pose_jumps, score_image
+from .options import AnnotateOptions, SessionInput
+from .planning import ImageJob, drop_entry
+
+log = logging.getLogger(__name__)
+
+BACKGROUND_FRAMES = 60
+"""At most this many frames (evenly spaced in time) build a camera's background model."""
+COVER_MARGIN_PX = 12
+"""Dilation of the planned silhouettes in the background's cover masks (room for calibration error)."""
+
+
+def qa_options(options: AnnotateOptions) -> QAOptions:
+    return QAOptions(misaligned_px=options.qa_misaligned_px, pose_jump_px=options.qa_pose_jump_px)
+
+
+def _read(inp: SessionInput, job: ImageJob, camera) -> np.ndarray | None:
+    """The job's photo (BGR uint8), None when it does not read or has another size (finish_image then
+    drops the image with its reason)."""
+    try:
+        img = read_camera_image(inp.session.root / job.record.path, inp.session.camera(job.record.camera).bayer)
+    except MultilogError:
+        return None
+    return img if img.shape[:2] == (camera.height, camera.width) else None
+
+
+def _cover(projector: Projector, objects: dict, poses: dict, shape: tuple[int, int]) -> np.ndarray:
+    """Where the planned instances may be: the convex hulls of their projected contours, dilated by
+    COVER_MARGIN_PX."""
+    out = np.zeros(shape, bool)
+    for name, T in poses.items():
+        out |= _hull_mask(contour_points(objects[name].contour, projector, T, 4.0)[0], shape)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1, 2 * COVER_MARGIN_PX + 1))
+    return cv2.dilate(out.astype(np.uint8), k).astype(bool)
+
+
+def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOptions, meshes: dict) -> None:
+    """Score every instance of ``jobs`` (one camera of one session, sorted by time) into ``job.qa``
+    (``meshes``: a cache, mesh file -> (Mesh, ContourMesh), shared by the cameras)."""
+    session = inp.session
+    cam = inp.calibration[camera].camera
+    objects, prepared = {}, {}
+    for o in session.objects:
+        key = str(Path(o.mesh).resolve())
+        if key not in meshes:
+            mesh = read_ply(o.mesh)
+            meshes[key] = (mesh, ContourMesh.from_mesh(mesh))
+        if key not in prepared:
+            prepared[key] = QAObject(prepare_mesh(meshes[key][0], cam, min_depth_mm=300.0), meshes[key][1])
+        objects[o.name] = prepared[key]
+    readable = [j for j in jobs if j.image_drop is None]
+    if not readable:
+        return
+    projector = Projector.for_camera(cam)
+    shape = (cam.height, cam.width)
+    pick = np.unique(np.linspace(0, len(readable) - 1, min(BACKGROUND_FRAMES, len(readable))).round().astype(int))
+    images: dict[int, np.ndarray] = {}
+    bg_imgs, covers = [], []
+    for i in pick:
+        job = readable[int(i)]
+        img = _read(inp, job, cam)
+        if img is not None:
+            images[id(job)] = img
+            bg_imgs.append(img)
+            covers.append(_cover(projector, objects, job.poses, shape))
+    if not bg_imgs:
+        return
+    bg = build_background(bg_imgs, covers)
+    del bg_imgs, covers
+    for job in readable:
+        if not job.poses:
+            continue
+        img = images.pop(id(job), None)
+        if img is None:
+            img = _read(inp, job, cam)
+        if img is not None:
+            job.qa = score_image(projector, objects, job.poses, img, bg, qa)
+    corners = {o.name: _box_corners(objects[o.name].contour.vertices_mm) for o in session.objects}
+    for job, jumps in zip(readable, pose_jumps(cam, [j.poses for j in readable], corners, qa.pose_jump_px),
+                          strict=True):
+        for name, why in jumps.items():
+            if name in job.qa:
+                job.qa[name]["flags"].append("pose_jump")
+                job.qa[name]["why"].append(why)
+
+
+def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
+    """Fill ``job.qa`` of every job; with
+    ``options.qa_drop`` move each flagged instance from ``job.poses`` to ``job.drops`` (reason ``qa
+    <flags>: <why>``). Returns the CPU seconds it took."""
+    c0 = time.process_time()
+    qa = qa_options(options)
+    by_cam: dict[tuple[int, str], list[ImageJob]] = {}
+    for job in jobs:
+        by_cam.setdefault((job.session_idx, job.record.camera), []).append(job)
+    meshes: dict = {}
+    for (s_idx, camera), cam_jobs in sorted(by_cam.items()):
+        cam_jobs.sort(key=lambda j: (j.record.t_cam_s, j.record.path))
+        _camera_pass(inputs[s_idx], camera, cam_jobs, qa, meshes)
+    if options.qa_drop:
+        for job in jobs:
+            for name in sorted(job.qa):
+                entry = job.qa[name]
+                if entry["flags"]:
+                    del job.poses[name]
+                    job.drops.append(drop_entry(inputs[job.session_idx].session.name, job.record,
+                                                f"qa {'+'.join(entry['flags'])}: {'; '.join(entry['why'])}",
+                                                name, job.t_mocap_s, job.scene_id, job.im_id))
+            job.qa = {n: e for n, e in job.qa.items() if n in job.poses}
+    cpu = time.process_time() - c0
+    n = sum(len(j.qa) for j in jobs)
+    log.info("QA: %d instances scored, %d flagged, %.1f s CPU", n,
+             sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu)
+    return cpu

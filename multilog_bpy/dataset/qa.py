@@ -1,0 +1,351 @@
+"""Annotation QA: every instance scored against its photo (issue 14), no hand work.
+
+For one planned instance (its pose ``T_cam_obj`` through the calibrated raw camera, distortion included)
+and its photo, against the camera's background model (:mod:`multilog_bpy.evidence`, built from the
+camera's own recording frames):
+
+* the **occluding contour** of the mesh projected into the photo, sampled every ``contour_step_px``, keeping
+  the points on the visible outline of the union of every planned instance of the image (a part hidden
+  behind another tracked object is not scored);
+* ``edge_px``: the mean distance of those points to the photo's nearest edge, each distance truncated at
+  ``TRUNCATE_PX`` (0: every point on an edge; ``TRUNCATE_PX``: no edge anywhere near), ``edge_inliers`` the
+  share of points within ``INLIER_PX``;
+* ``shift_px`` ``[dx, dy]``: the image translation of the contour that fits the photo's edges best (every
+  integer shift within ``search_px`` by the same truncated mean, then sub-pixel by robust Gauss-Newton on
+  the signed point-to-edge distances); ``fit_px`` and ``fit_inliers`` the scores there;
+* ``fg_precision``: the share of the instance's silhouette pixels the photo calls foreground (differs from
+  the background by > 25 grey levels), counted where the background is known; ``fg_known`` the share of
+  the silhouette where it is (a body that never moves covers its pixels in every frame: unknown, ``null``
+  precision below ``MIN_FG_KNOWN``).
+
+Flags, each with its reason (``QAOptions`` sets the numbers):
+
+* ``misaligned``: ``|shift_px| > misaligned_px`` and the shifted contour fits clearly better
+  (``fit_px <= FIT_GAIN * edge_px``, ``edge_px - fit_px > FIT_IMPROVEMENT_PX`` and ``fit_inliers -
+  edge_inliers > INLIER_GAIN``): the photo says the object is elsewhere;
+* ``no_evidence``: even at the best shift fewer than ``no_evidence_inliers`` of the contour lies on photo
+  edges, and the foreground (where known) covers less than ``no_evidence_fg`` of the silhouette: the photo
+  shows nothing there;
+* ``pose_jump``: the same body's pose in the camera's image before and after agree with each other within
+  ``pose_jump_px`` (mean box-corner displacement) but this one differs from both by more.
+
+Pure numpy / OpenCV / scipy, no bpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..evidence.contours import ContourMesh, outline_band, visible_on_outline
+from ..evidence.edges import EdgeMap, edge_map
+from ..evidence.session import paste_silhouette
+from ..transforms import transform_points
+from ..tuning.silhouette import Projector, SilhouetteMesh
+
+QA_FLAGS = ("misaligned", "no_evidence", "pose_jump")
+TRUNCATE_PX = 3.0
+"""Contour-to-edge distances count at most this much (an untracked occluder or clutter costs no more)."""
+INLIER_PX = 1.5
+"""A contour point this close to a photo edge is on it."""
+FIT_GAIN = 0.8
+"""A shift is believed when its fit is at most this fraction of the fit where the annotation is, ..."""
+FIT_IMPROVEMENT_PX = 0.3
+"""... at least this much lower (px) ..."""
+INLIER_GAIN = 0.1
+"""... and puts at least this share more of the contour on photo edges."""
+MIN_FG_KNOWN = 0.3
+"""Below this share of known background under the silhouette, ``fg_precision`` is null."""
+MIN_POINTS = 12
+"""Fewer visible contour points than this: the instance is not scored (too small or hidden)."""
+
+
+@dataclass(frozen=True)
+class QAOptions:
+    """The QA's numbers (see the module docstring)."""
+
+    misaligned_px: float = 1.5
+    search_px: int = 12
+    no_evidence_inliers: float = 0.25
+    no_evidence_fg: float = 0.25
+    pose_jump_px: float = 2.0
+    contour_step_px: float = 2.0
+
+
+@dataclass(frozen=True)
+class ShiftFit:
+    """The contour's best translation against the edges and the scores at zero and there (px)."""
+
+    shift_px: np.ndarray
+    edge_px: float
+    edge_inliers: float
+    fit_px: float
+    fit_inliers: float
+
+
+ORIENTATIONS = 1
+"""Edge orientation bins (axial, 180 / ORIENTATIONS deg apart): a contour point is matched only with photo
+edges whose normal lies within ``ORIENTATION_TOL_DEG`` of its own (oriented chamfer matching). On the demo
+studio 4 bins of +-30 deg separated faulty from clean instances worse than no split
+(benchmarks/qa_faults.py), so the default is one bin taking every edge."""
+ORIENTATION_TOL_DEG = 90.0
+
+
+@dataclass(frozen=True, eq=False)
+class OrientedEdges:
+    """A photo's edges split by orientation: ``maps[b]`` an :class:`EdgeMap` of the edge points whose
+    normal is within ORIENTATION_TOL_DEG of bin b's (b * 180 / ORIENTATIONS deg, axial), and ``trunc[b]``
+    its distance transform truncated at TRUNCATE_PX, padded by ``pad`` px (float32)."""
+
+    maps: tuple
+    trunc: tuple
+    pad: int
+
+    @classmethod
+    def of(cls, edges: EdgeMap, pad: int) -> "OrientedEdges":
+        ang = np.degrees(np.arctan2(edges.normals[:, 1], edges.normals[:, 0])) % 180.0
+        maps, trunc = [], []
+        for b in range(ORIENTATIONS):
+            c = b * 180.0 / ORIENTATIONS
+            d = np.abs((ang - c + 90.0) % 180.0 - 90.0)
+            keep = d <= ORIENTATION_TOL_DEG
+            m = edge_map(edges.points_px[keep], edges.normals[keep], edges.shape, edges.strength[keep])
+            maps.append(m)
+            D = np.minimum(np.nan_to_num(m.dist_px, posinf=TRUNCATE_PX), TRUNCATE_PX).astype(np.float32)
+            trunc.append(np.pad(D, pad, constant_values=np.float32(TRUNCATE_PX)))
+        return cls(tuple(maps), tuple(trunc), int(pad))
+
+
+def orientation_bin(normals: np.ndarray) -> np.ndarray:
+    """``(M,) int`` the orientation bin of unit normals ``(M, 2)`` (nearest bin centre, axial)."""
+    ang = np.degrees(np.arctan2(normals[:, 1], normals[:, 0])) % 180.0
+    return np.floor(ang / (180.0 / ORIENTATIONS) + 0.5).astype(np.int64) % ORIENTATIONS
+
+
+def _scores(oe: OrientedEdges, uv: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """Truncated oriented distances ``(M,)`` px of points ``uv (M, 2)`` with orientation bins ``bins``."""
+    out = np.full(len(uv), TRUNCATE_PX)
+    for b in range(ORIENTATIONS):
+        m = bins == b
+        if m.any():
+            out[m] = np.minimum(oe.maps[b].distance(uv[m]), TRUNCATE_PX)
+    return out
+
+
+def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_px: int) -> ShiftFit:
+    """:class:`ShiftFit` of contour points ``uv_px (M, 2)`` with unit normals ``(M, 2)`` against the oriented
+    edges ``oe``: every shift on a 2 px grid within ``search_px`` (the truncated mean on the distance
+    transforms), the best one's 1 px neighbours, then up to 10 steps of Cauchy-weighted Gauss-Newton on the
+    signed distances, at most one pixel from the best integer shift."""
+    uv = np.asarray(uv_px, np.float64)
+    bins = orientation_bin(np.asarray(normals, np.float64))
+    H, W = oe.maps[0].shape
+    R = min(int(search_px), oe.pad)
+    xi = np.clip(np.floor(uv[:, 0] + 0.5).astype(np.int64), 0, W - 1) + oe.pad
+    yi = np.clip(np.floor(uv[:, 1] + 0.5).astype(np.int64), 0, H - 1) + oe.pad
+    groups = [(oe.trunc[b], xi[bins == b], yi[bins == b]) for b in range(ORIENTATIONS) if (bins == b).any()]
+
+    def cost(dx: int, dy: int) -> float:
+        return float(sum(D[y + dy, x + dx].sum() for D, x, y in groups)) / len(uv)
+
+    grid = [(dx, dy) for dy in range(-R, R + 1, 2) for dx in range(-R, R + 1, 2)]
+    best = min(grid, key=lambda d: (cost(*d), abs(d[0]) + abs(d[1])))
+    near = [(best[0] + a, best[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1)
+            if abs(best[0] + a) <= R and abs(best[1] + b) <= R]
+    best = min(near, key=lambda d: (cost(*d), abs(d[0]) + abs(d[1])))
+    d0 = np.array(best, np.float64)
+    d = d0.copy()
+    for _ in range(10):
+        rows, J = [], []
+        for b in range(ORIENTATIONS):
+            m = bins == b
+            if not m.any():
+                continue
+            r, ok = oe.maps[b].residuals(uv[m] + d, max_px=TRUNCATE_PX)
+            if ok.any():
+                rows.append(r[ok])
+                J.append(oe.maps[b].normals[oe.maps[b].lookup(uv[m][ok] + d)])
+        if not rows or sum(len(r) for r in rows) < 3:
+            break
+        r, n = np.concatenate(rows), np.concatenate(J)
+        w = 1.0 / (1.0 + (r / INLIER_PX) ** 2)
+        A = (n * w[:, None]).T @ n + 1e-3 * np.eye(2)
+        step = -np.linalg.solve(A, (n * (w * r)[:, None]).sum(0))
+        d = d0 + np.clip(d + step - d0, -1.0, 1.0)
+        if np.hypot(*step) < 1e-3:
+            break
+    at0, at_d, at_d0 = _scores(oe, uv, bins), _scores(oe, uv + d, bins), _scores(oe, uv + d0, bins)
+    if at_d.mean() > at_d0.mean():                          # the refinement must not lose the grid's fit
+        d, at_d = d0, at_d0
+    return ShiftFit(d, float(at0.mean()), float(np.mean(at0 <= INLIER_PX)), float(at_d.mean()),
+                    float(np.mean(at_d <= INLIER_PX)))
+
+
+def contour_points(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The occluding contour of ``contour`` at ``T_cam_obj`` (model -> camera, mm) as pixels ``(M, 2)``
+    about ``step_px`` apart (the raw camera's distortion included) and each point's unit image normal
+    ``(M, 2)`` (perpendicular to its projected contour edge; its sign is arbitrary)."""
+    e = contour.contour_edges(T_cam_obj)
+    if not len(e):
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    ends = projector.project(transform_points(T_cam_obj, np.concatenate(
+        [contour.vertices_mm[contour.edges[e, 0]], contour.vertices_mm[contour.edges[e, 1]]]))).reshape(2, -1, 2)
+    along = ends[1] - ends[0]
+    pts, src = contour.sample(e, np.linalg.norm(along, axis=1), step_px=step_px)
+    pos = {int(k): i for i, k in enumerate(e)}
+    t = along[[pos[int(k)] for k in src]]
+    n = np.stack([-t[:, 1], t[:, 0]], 1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return projector.project(transform_points(T_cam_obj, pts)), n
+
+
+@dataclass(frozen=True, eq=False)
+class QAObject:
+    """What the QA needs of an object: its silhouette mesh (prepared for the camera's distortion,
+    ``tuning.silhouette.prepare_mesh``) and its contour mesh (model frame, mm)."""
+
+    mesh: SilhouetteMesh
+    contour: ContourMesh
+
+
+def _hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W) bool``: the convex hull of points ``uv (M, 2)`` (px) filled (pixel centres inside)."""
+    out = np.zeros(shape, np.uint8)
+    if len(uv) >= 3:
+        hull = cv2.convexHull(np.round(uv * 16).astype(np.int32).reshape(-1, 1, 2))
+        cv2.fillConvexPoly(out, hull, (1,), lineType=cv2.LINE_8, shift=4)
+    return out.astype(bool)
+
+
+def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, int, int, int] | None:
+    """``(x0, y0, x1, y1)`` the box of all points of ``uvs`` grown by ``margin_px``, clipped to the image."""
+    pts = [u for u in uvs if len(u)]
+    if not pts:
+        return None
+    p = np.concatenate(pts)
+    p = p[np.isfinite(p).all(1)]
+    if not len(p):
+        return None
+    H, W = shape
+    x0, y0 = np.floor(p.min(0)).astype(int) - margin_px
+    x1, y1 = np.ceil(p.max(0)).astype(int) + margin_px + 1
+    x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), W), min(int(y1), H)
+    return None if x0 >= x1 or y0 >= y1 else (x0, y0, x1, y1)
+
+
+def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndarray, background,
+                options: QAOptions) -> dict:
+    """name -> QA entry (without ``pose_jump``) of every instance of one photo.
+
+    Args:
+        projector: the raw camera's projector.
+        objects: name -> :class:`QAObject` (or anything with a ``contour``).
+        poses: name -> ``T_cam_obj (4, 4)`` mm, every planned instance of the image.
+        image: the photo, ``(H, W, 3) uint8`` BGR (raw).
+        background: the camera's :class:`~multilog_bpy.evidence.background.BackgroundModel`.
+    The edges and the foreground are computed over the box of all instances grown by the search range only.
+    (Convex hulls of the contours instead of the rasterised silhouettes were 3x faster but separated faulty
+    from clean instances worse on the demo: the hull's outline of a concave body keeps hidden contour parts.)
+    """
+    from ..evidence.background import BackgroundModel, foreground
+    from ..evidence.edges import image_edges
+
+    H, W = image.shape[:2]
+    cont = {n: contour_points(objects[n].contour, projector, poses[n], options.contour_step_px) for n in sorted(poses)}
+    pad = int(options.search_px) + int(TRUNCATE_PX) + 2
+    roi = image_roi([c[0] for c in cont.values()], (H, W), pad + 4)
+    out: dict = {}
+    if roi is None:
+        return out
+    x0, y0, x1, y1 = roi
+    off = np.array([x0, y0], np.float64)
+    shape = (y1 - y0, x1 - x0)
+    crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+    bg = BackgroundModel(np.ascontiguousarray(background.image[y0:y1, x0:x1]),
+                         np.ascontiguousarray(background.n_free[y0:y1, x0:x1]), background.n_frames)
+    fg, fg_valid = foreground(crop, bg)
+    oe = OrientedEdges.of(image_edges(crop), pad)
+    sils = {}
+    union = np.zeros((H, W), bool)
+    for n in cont:
+        canvas = np.zeros((H, W), bool)
+        paste_silhouette(canvas, projector, objects[n].mesh, poses[n])
+        sils[n] = canvas[y0:y1, x0:x1]
+        union |= canvas
+    union = union[y0:y1, x0:x1]
+    band = outline_band(union)
+    for name, (uv, nrm) in cont.items():
+        uv = uv - off
+        keep = np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 1] > -0.5) & (uv[:, 0] < shape[1] - 0.5) \
+            & (uv[:, 1] < shape[0] - 0.5)
+        uv, nrm = uv[keep], nrm[keep]
+        vis = visible_on_outline(uv, band)
+        uv, nrm = uv[vis], nrm[vis]
+        sil = sils[name]
+        n_sil = int(sil.sum())
+        known = int((sil & fg_valid).sum())
+        fg_known = known / n_sil if n_sil else 0.0
+        prec = float((sil & fg).sum() / known) if known and fg_known >= MIN_FG_KNOWN else None
+        entry: dict = {"n_points": int(len(uv)), "fg_known": round(fg_known, 4),
+                       "fg_precision": None if prec is None else round(prec, 4)}
+        if len(uv) < MIN_POINTS:
+            entry.update(edge_px=None, edge_inliers=None, fit_px=None, fit_inliers=None, shift_px=None,
+                         flags=[], why=[f"not scored: {len(uv)} visible contour points < {MIN_POINTS}"])
+            out[name] = entry
+            continue
+        f = fit_shift(uv, nrm, oe, options.search_px)
+        flags, why = [], []
+        shift = float(np.hypot(*f.shift_px))
+        if shift > options.misaligned_px and f.fit_px <= FIT_GAIN * f.edge_px \
+                and f.edge_px - f.fit_px > FIT_IMPROVEMENT_PX and f.fit_inliers - f.edge_inliers > INLIER_GAIN:
+            flags.append("misaligned")
+            why.append(f"misaligned: the photo's edges fit {shift:.1f} px away ({f.shift_px[0]:+.1f}, "
+                       f"{f.shift_px[1]:+.1f}) > {options.misaligned_px:g} px (fit {f.fit_px:.2f} px vs "
+                       f"{f.edge_px:.2f} px here)")
+        if f.fit_inliers < options.no_evidence_inliers and (prec is None or prec < options.no_evidence_fg):
+            flags.append("no_evidence")
+            fg_txt = "unknown" if prec is None else f"{100 * prec:.0f} %"
+            why.append(f"no_evidence: {100 * f.fit_inliers:.0f} % of the contour on photo edges "
+                       f"(< {100 * options.no_evidence_inliers:.0f} %), foreground {fg_txt}")
+        entry.update(edge_px=round(f.edge_px, 4), edge_inliers=round(f.edge_inliers, 4),
+                     fit_px=round(f.fit_px, 4), fit_inliers=round(f.fit_inliers, 4),
+                     shift_px=[round(float(f.shift_px[0]), 3), round(float(f.shift_px[1]), 3)],
+                     flags=flags, why=why)
+        out[name] = entry
+    return out
+
+
+def _box_corners(mesh_vertices_mm: np.ndarray) -> np.ndarray:
+    lo, hi = mesh_vertices_mm.min(0), mesh_vertices_mm.max(0)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def pose_jumps(camera, poses_in_time: list[dict], corners: dict, limit_px: float) -> list[dict]:
+    """Per image of one camera, in time order (``poses_in_time[k]``: name -> ``T_cam_obj``), name -> the
+    ``pose_jump`` reason of the instances that jump (see module). ``corners``: name -> (8, 3) mm box
+    corners; ``camera`` projects them (``Camera.project``)."""
+    def px(k, name):
+        T = poses_in_time[k].get(name)
+        if T is None:
+            return None
+        p = transform_points(T, corners[name])
+        if (p[:, 2] <= 1.0).any():
+            return None
+        return camera.project(p)[0]
+
+    out: list[dict] = [{} for _ in poses_in_time]
+    for k in range(1, len(poses_in_time) - 1):
+        for name in poses_in_time[k]:
+            a, b, c = px(k - 1, name), px(k, name), px(k + 1, name)
+            if a is None or b is None or c is None:
+                continue
+            d_ac = float(np.linalg.norm(a - c, axis=1).mean())
+            d_ab = float(np.linalg.norm(a - b, axis=1).mean())
+            d_bc = float(np.linalg.norm(b - c, axis=1).mean())
+            if d_ac <= limit_px < min(d_ab, d_bc):
+                out[k][name] = (f"pose_jump: {d_ab:.1f} px from the image before and {d_bc:.1f} px from the one "
+                                f"after, which agree within {d_ac:.1f} px (> {limit_px:g} px)")
+    return out
