@@ -195,8 +195,9 @@ def _index_images(scenes: list[Path]) -> tuple[dict[str, list[tuple[Path, str, i
     return by_cam, visib
 
 
-def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
-    """The report's HTML text for the dataset folder ``dataset``."""
+def build_report(dataset: str | Path, *, frames_per_camera: int = 3, qa_per_group: int = 4) -> str:
+    """The report's HTML text for the dataset folder ``dataset`` (``qa_per_group``: worst QA instances shown
+    per camera and per body)."""
     root = Path(dataset)
     scenes = require_scenes(root)
     info = _object(root / "dataset_info.json")
@@ -238,6 +239,11 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     for cam in sorted(by_cam):
         out += _camera_frames(cam, by_cam[cam], frames_per_camera, models_info, classes)
 
+    # QA (scene_qa.json, ours)
+    qa_items = _qa_items(scenes)
+    if qa_items:
+        out += _qa_section(qa_items, qa_per_group)
+
     # Calibration
     with _reading(root / "dataset_info.json", " (sessions)"):
         sessions = list(info.get("sessions") or [])
@@ -255,6 +261,105 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
             out.append(_drops(rep["drops"]))
     out.append("</body></html>")
     return "\n".join(out)
+
+
+def _qa_items(scenes: list[Path]) -> list[tuple]:
+    """Every ``scene_qa.json`` entry as ``(badness, scene dir, sensor, im_id, gt_id, camera, entry)``, worst
+    first: flagged before unflagged, then by ``edge_px`` (the contour's distance to the photo's edges)."""
+    items = []
+    for sd in scenes:
+        for sensor in scene_sensors(sd):
+            qa_path = sd / bop.suffixed("scene_qa.json", sensor)
+            if not qa_path.is_file():
+                continue
+            qa = _object(qa_path)
+            src = _object(sd / bop.suffixed("scene_source.json", sensor))
+            with _reading(qa_path):
+                for k in _image_keys(qa, qa_path):
+                    cam = str(src.get(k, {}).get("camera", sensor or f"scene {sd.name}"))
+                    for gt_id, raw in enumerate(qa[k]):
+                        e = _qa_entry(raw)
+                        bad = (1 if e["flags"] else 0, e["edge_px"] if e["edge_px"] is not None else -1.0)
+                        items.append((bad, sd, sensor, int(k), gt_id, cam, e))
+    items.sort(key=lambda it: (-it[0][0], -it[0][1], it[1].name, it[3], it[4]))
+    return items
+
+
+def _qa_entry(raw: dict) -> dict:
+    """The fields of one ``scene_qa.json`` entry the report shows, converted (a malformed one raises one of
+    MALFORMED, which the caller names the file for)."""
+    def opt(v):
+        return None if v is None else float(v)
+
+    scored = raw["edge_px"] is not None
+    return {"object": str(raw["object"]), "flags": [str(f) for f in raw["flags"]],
+            "why": [str(w) for w in raw["why"]], "edge_px": opt(raw["edge_px"]),
+            "edge_inliers": float(raw["edge_inliers"]) if scored else None,
+            "shift_px": [float(raw["shift_px"][0]), float(raw["shift_px"][1])] if scored else None}
+
+
+def qa_overlay(sd: Path, sensor: str | None, im_id: int, gt_id: int, entry: dict, pad: int = 30,
+               scale: int = 3) -> np.ndarray | None:
+    """A crop of the photo around one instance, enlarged ``scale`` times: the annotation's visible mask
+    outline in red and that outline moved by the QA's ``shift_px`` (where the photo's edges say the object
+    is) in green. BGR uint8, None when the photo or the mask is missing."""
+    def sub(name: str) -> Path:
+        return sd / bop.suffixed(name, sensor)
+
+    rgb = next((sub(d) / f"{im_id:06d}{e}" for d in ("rgb", "gray") for e in RGB_EXTS
+                if (sub(d) / f"{im_id:06d}{e}").is_file()), None)
+    mp = sub("mask_visib") / f"{im_id:06d}_{gt_id:06d}.png"
+    img = cv2.imread(str(rgb), cv2.IMREAD_COLOR) if rgb is not None else None
+    m = cv2.imread(str(mp), cv2.IMREAD_GRAYSCALE) if mp.is_file() else None
+    if img is None or m is None or not m.any():
+        return None
+    ys, xs = np.nonzero(m)
+    H, W = m.shape
+    x0, y0 = max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0)
+    x1, y1 = min(int(xs.max()) + pad + 1, W), min(int(ys.max()) + pad + 1, H)
+    crop = cv2.resize(img[y0:y1, x0:x1], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    cs, _ = cv2.findContours((m[y0:y1, x0:x1] > 0).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cs = [((c.astype(np.float64) + 0.5) * scale) for c in cs]
+    cv2.polylines(crop, [c.round().astype(np.int32) for c in cs], True, (0, 0, 255), 1, cv2.LINE_AA)
+    shift = entry.get("shift_px")
+    if shift is not None and np.hypot(*shift) > 0.25:
+        moved = [(c + np.asarray(shift, np.float64) * scale).round().astype(np.int32) for c in cs]
+        cv2.polylines(crop, moved, True, (0, 220, 0), 1, cv2.LINE_AA)
+    return crop
+
+
+def _qa_figure(it: tuple) -> str:
+    _, sd, sensor, im_id, gt_id, cam, e = it
+    img = qa_overlay(sd, sensor, im_id, gt_id, e)
+    flags = ", ".join(e["flags"]) or "no flag"
+    scores = (f"edge {e['edge_px']:.2f} px, on edges {100 * e['edge_inliers']:.0f} %, shift "
+              f"({e['shift_px'][0]:+.1f}, {e['shift_px'][1]:+.1f}) px" if e["edge_px"] is not None else "not scored")
+    cap = (f"<b>{_esc(e['object'])}</b> in {_esc(cam)}, scene {_esc(sd.name)} image {im_id:06d} gt {gt_id}: "
+           f"<b>{_esc(flags)}</b><br>{_esc(scores)}<br>{_esc('; '.join(e['why']))}")
+    pic = (f"<img src='data:image/jpeg;base64,{_jpeg_b64(img, max_w=360)}'>" if img is not None
+           else "<p>(photo or mask missing)</p>")
+    return f"<figure style='max-width:380px'>{pic}<figcaption>{cap}</figcaption></figure>"
+
+
+def _qa_section(items: list[tuple], per_group: int) -> list[str]:
+    """The worst QA instances by camera and by body (scene_qa.json), with their overlays."""
+    n_flag = sum(1 for it in items if it[6]["flags"])
+    flags = Counter(f for it in items for f in it[6]["flags"])
+    out = [f"<h2>QA: the photos check the annotations</h2><p>{len(items)} instances scored against their photos, "
+           f"{n_flag} flagged ({_esc(', '.join(f'{k} {v}' for k, v in sorted(flags.items())) or 'none')}). "
+           "Worst first (flagged, then farthest from the photo's edges). Red: the annotation's visible outline; "
+           "green: the same outline moved to where the photo's edges fit best (scene_qa.json shift_px).</p>"]
+    for title, group_of in (("by camera", lambda it: it[5]), ("by body", lambda it: it[6]["object"])):
+        groups: dict[str, list] = defaultdict(list)
+        for it in items:
+            groups[group_of(it)].append(it)
+        out.append(f"<h3>Worst instances {title}</h3>")
+        for name in sorted(groups):
+            worst = groups[name][:per_group]
+            n_g = sum(1 for it in groups[name] if it[6]["flags"])
+            out.append(f"<h4>{_esc(name)}: {n_g} of {len(groups[name])} flagged</h4><div class='frames'>"
+                       + "".join(_qa_figure(it) for it in worst) + "</div>")
+    return out
 
 
 def _summary(rep: dict, path: Path) -> str:
