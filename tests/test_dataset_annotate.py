@@ -418,7 +418,11 @@ def test_two_sessions_one_dataset_and_cli(scen, tmp_path, capsys):
     assert len({im["id"] for im in merged["images"]}) == 18
     assert cli_main(["report", str(out), "--out", str(tmp_path / "r.html")]) == 0
     html = (tmp_path / "r.html").read_text()
-    assert html.count("data:image/jpeg;base64,") == 9           # 3 cameras x 3 frames
+    frames, qa = html.split("<h2>QA: the photos check the annotations</h2>")
+    assert frames.count("data:image/jpeg;base64,") == 9         # 3 cameras x 3 frames
+    assert "Worst instances by camera" in qa and "Worst instances by body" in qa  # then the worst QA instances
+    # 4 per camera (3) and per body in view (3: far_box never is)
+    assert qa.split("<h2>")[0].count("data:image/jpeg;base64,") == 3 * 4 + 3 * 4
     assert "Annotation time [min]" in html and "scen2" in html and "no valid mocap pose" in html
 
 
