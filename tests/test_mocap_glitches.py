@@ -167,6 +167,8 @@ def test_annotate_drops_every_glitch_instant_with_its_reason_and_nothing_else(fa
     assert {(d["object"], d["camera"], round(d["t_mocap_s"], 3)) for d in glitch} == \
         {("klt_1", c, t) for c in ("cam_a", "cam_c") for t in (0.5, 0.7)} | {("klt_1", "cam_b", 0.58)}  # 80 ms late
     assert all("flip" in d["reason"] for d in glitch)
+    summary = json.loads((out / "report.json").read_text())["summary"]
+    assert summary["instance_drops_by_reason"]["mocap glitch: flip"] == 5
     gt = [json.loads(p.read_text()) for p in sorted((out / "train").glob("*/scene_gt.json"))]
     n_inst = sum(len(v) for g in gt for v in g.values())
     out2 = tmp_path / "ds2"                         # limits off: the flipped instances are written instead
