@@ -142,3 +142,15 @@ def test_a_shifted_marker_frame_is_misaligned_and_qa_drop_drops_it(kit, tmp_path
     assert validate_dataset(out2)["violations"] == []
     assert json.loads((out2 / "report.json").read_text())["summary"]["instance_drops_by_reason"][
         "qa misaligned"] == len(pal)
+
+
+def test_an_object_annotated_where_the_photo_shows_nothing_has_no_evidence(kit, tmp_path):
+    scen, _ = kit
+    root = write_faulty_session(scen.root, tmp_path / "far", [Fault("marker_frame", "KLT2", offset_mm=1500.0)])
+    out = tmp_path / "ds"
+    annotate([SessionInput(load_session(root), scen.calibration)], out, scen.backend(), AnnotateOptions(**QUIET))
+    qa = _qa(out)
+    klt2 = [e for key, e in qa.items() if key[2] == "klt_2" and e["edge_px"] is not None]
+    assert len(klt2) >= 3 and all("no_evidence" in e["flags"] for e in klt2)
+    assert all(e["fit_inliers"] < 0.25 for e in klt2)
+    assert all(w.startswith("no_evidence: ") for e in klt2 for w in e["why"] if "no_evidence" in w)

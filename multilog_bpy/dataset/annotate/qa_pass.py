@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 
 BACKGROUND_FRAMES = 60
 """At most this many frames (evenly spaced in time) build a camera's background model."""
+MIN_DEPTH_MM = 300.0
+"""The nearest a silhouette mesh is prepared for (``prepare_mesh``), whatever the planned poses say."""
 COVER_MARGIN_PX = 12
 """Dilation of the planned silhouettes in the background's cover masks (room for calibration error)."""
 
@@ -59,15 +61,18 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
     (``meshes``: a cache, mesh file -> (Mesh, ContourMesh), shared by the cameras)."""
     session = inp.session
     cam = inp.calibration[camera].camera
-    objects, prepared = {}, {}
+    objects = {}
     for o in session.objects:
         key = str(Path(o.mesh).resolve())
         if key not in meshes:
             mesh = read_ply(o.mesh)
             meshes[key] = (mesh, ContourMesh.from_mesh(mesh))
-        if key not in prepared:
-            prepared[key] = QAObject(prepare_mesh(meshes[key][0], cam, min_depth_mm=300.0), meshes[key][1])
-        objects[o.name] = prepared[key]
+        mesh = meshes[key][0]
+        # subdivided for the distortion only as finely as the nearest this object comes to this camera needs
+        radius = float(np.linalg.norm(mesh.vertices_mm, axis=1).max())
+        z = [float(j.poses[o.name][2, 3]) for j in jobs if o.name in j.poses]
+        near = max(min(z, default=np.inf) - radius, MIN_DEPTH_MM)
+        objects[o.name] = QAObject(prepare_mesh(mesh, cam, min_depth_mm=min(near, 1e6)), meshes[key][1])
     readable = [j for j in jobs if j.image_drop is None]
     if not readable:
         return
