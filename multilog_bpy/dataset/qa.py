@@ -22,7 +22,8 @@ Flags, each with its reason (``QAOptions`` sets the numbers):
 
 * ``misaligned``: ``|shift_px| > misaligned_px`` and the shifted contour fits clearly better
   (``fit_px <= FIT_GAIN * edge_px``, ``edge_px - fit_px > FIT_IMPROVEMENT_PX`` and ``fit_inliers -
-  edge_inliers > INLIER_GAIN``): the photo says the object is elsewhere;
+  edge_inliers > INLIER_GAIN``) on both sides (the side facing away from the shift fits no worse after it:
+  a shadow beside one side pulls only that side): the photo says the object is elsewhere;
 * ``no_evidence``: even at the best shift fewer than ``no_evidence_inliers`` of the contour lies on photo
   edges, and the foreground (where known) covers less than ``no_evidence_fg`` of the silhouette: the photo
   shows nothing there;
@@ -211,6 +212,33 @@ class QAObject:
     contour: ContourMesh
 
 
+TRAILING_TOLERANCE_PX = 0.1
+"""How much worse the contour's trailing side may fit after the shift (see :func:`_trailing_side_agrees`)."""
+
+
+def _trailing_side_agrees(uv: np.ndarray, normals: np.ndarray, sil: np.ndarray, oe: OrientedEdges,
+                          shift_px: np.ndarray) -> bool:
+    """A whole object that is elsewhere moves all its outline: the side facing away from the shift (outward
+    normal . shift < -0.5 |shift|) fits the photo's edges at least about as well after the shift as before
+    (within TRAILING_TOLERANCE_PX). A shadow or a parallel edge beside one side pulls only that side; the
+    other side, on its edges where the annotation is, then falls off them. ``sil``: the instance's
+    silhouette, orienting the normals outward."""
+    probe = np.floor(uv + 2.0 * normals + 0.5).astype(np.int64)
+    H, W = sil.shape
+    inside = np.zeros(len(uv), bool)
+    ok = (probe[:, 0] >= 0) & (probe[:, 0] < W) & (probe[:, 1] >= 0) & (probe[:, 1] < H)
+    inside[ok] = sil[probe[ok, 1], probe[ok, 0]]
+    out_n = np.where(inside[:, None], -normals, normals)
+    u = np.asarray(shift_px, np.float64) / max(float(np.hypot(*shift_px)), 1e-9)
+    trailing = out_n @ u < -0.5
+    if trailing.sum() < 3:
+        return True                     # no side faces away: nothing to contradict the shift
+    bins = orientation_bin(normals[trailing])
+    before = _scores(oe, uv[trailing], bins).mean()
+    after = _scores(oe, uv[trailing] + shift_px, bins).mean()
+    return bool(after <= before + TRAILING_TOLERANCE_PX)
+
+
 def _hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """``(H, W) bool``: the convex hull of points ``uv (M, 2)`` (px) filled (pixel centres inside)."""
     out = np.zeros(shape, np.uint8)
@@ -300,7 +328,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         flags, why = [], []
         shift = float(np.hypot(*f.shift_px))
         if shift > options.misaligned_px and f.fit_px <= FIT_GAIN * f.edge_px \
-                and f.edge_px - f.fit_px > FIT_IMPROVEMENT_PX and f.fit_inliers - f.edge_inliers > INLIER_GAIN:
+                and f.edge_px - f.fit_px > FIT_IMPROVEMENT_PX and f.fit_inliers - f.edge_inliers > INLIER_GAIN \
+                and _trailing_side_agrees(uv, nrm, sil, oe, f.shift_px):
             flags.append("misaligned")
             why.append(f"misaligned: the photo's edges fit {shift:.1f} px away ({f.shift_px[0]:+.1f}, "
                        f"{f.shift_px[1]:+.1f}) > {options.misaligned_px:g} px (fit {f.fit_px:.2f} px vs "
