@@ -128,6 +128,12 @@ def test_toolkit_loaders_read_every_file(datasets, dp, tiny_session, layout, mod
                               .replace("scene_gt", "scene_source")).read_text())
             read.add(Path(paths["scene_gt_tpath"]).parent / Path(paths["scene_gt_tpath"]).name
                      .replace("scene_gt", "scene_source"))
+            # ours too (issue 14): the QA scores, one entry per gt entry, readable by the toolkit's JSON loader
+            qa_path = Path(paths["scene_gt_tpath"]).parent / Path(paths["scene_gt_tpath"]).name.replace(
+                "scene_gt", "scene_qa")
+            qa = inout.load_json(str(qa_path), keys_to_int=True)
+            assert sorted(qa) == sorted(gts) and all(len(qa[k]) == len(gts[k]) for k in gts)
+            read.add(qa_path)
             for im_id in sorted(gts):
                 cam, s = cams[im_id], src[str(im_id)]
                 if sensor:

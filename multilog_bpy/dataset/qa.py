@@ -148,14 +148,16 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
     yi = np.clip(np.floor(uv[:, 1] + 0.5).astype(np.int64), 0, H - 1) + oe.pad
     groups = [(oe.trunc[b], xi[bins == b], yi[bins == b]) for b in range(ORIENTATIONS) if (bins == b).any()]
 
-    def cost(dx: int, dy: int) -> float:
-        return float(sum(D[y + dy, x + dx].sum() for D, x, y in groups)) / len(uv)
+    def best_of(cands: list) -> tuple[int, int]:
+        """The candidate shift with the lowest truncated mean (ties: the smaller shift), all at once."""
+        c = np.asarray(cands, np.int64)
+        cost = sum(D[y[None, :] + c[:, 1:2], x[None, :] + c[:, 0:1]].sum(1) for D, x, y in groups) / len(uv)
+        k = min(range(len(c)), key=lambda i: (float(cost[i]), abs(int(c[i, 0])) + abs(int(c[i, 1]))))
+        return int(c[k, 0]), int(c[k, 1])
 
-    grid = [(dx, dy) for dy in range(-R, R + 1, 2) for dx in range(-R, R + 1, 2)]
-    best = min(grid, key=lambda d: (cost(*d), abs(d[0]) + abs(d[1])))
-    near = [(best[0] + a, best[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1)
-            if abs(best[0] + a) <= R and abs(best[1] + b) <= R]
-    best = min(near, key=lambda d: (cost(*d), abs(d[0]) + abs(d[1])))
+    best = best_of([(dx, dy) for dy in range(-R, R + 1, 2) for dx in range(-R, R + 1, 2)])
+    best = best_of([(best[0] + a, best[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1)
+                    if abs(best[0] + a) <= R and abs(best[1] + b) <= R])
     d0 = np.array(best, np.float64)
     d = d0.copy()
     for _ in range(10):
@@ -239,7 +241,7 @@ def _trailing_side_agrees(uv: np.ndarray, normals: np.ndarray, sil: np.ndarray, 
     return bool(after <= before + TRAILING_TOLERANCE_PX)
 
 
-def _hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """``(H, W) bool``: the convex hull of points ``uv (M, 2)`` (px) filled (pixel centres inside)."""
     out = np.zeros(shape, np.uint8)
     if len(uv) >= 3:
@@ -265,7 +267,7 @@ def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, i
 
 
 def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndarray, background,
-                options: QAOptions) -> dict:
+                options: QAOptions, background_origin: tuple[int, int] = (0, 0)) -> dict:
     """name -> QA entry (without ``pose_jump``) of every instance of one photo.
 
     Args:
@@ -273,7 +275,9 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         objects: name -> :class:`QAObject` (or anything with a ``contour``).
         poses: name -> ``T_cam_obj (4, 4)`` mm, every planned instance of the image.
         image: the photo, ``(H, W, 3) uint8`` BGR (raw).
-        background: the camera's :class:`~multilog_bpy.evidence.background.BackgroundModel`.
+        background: the camera's :class:`~multilog_bpy.evidence.background.BackgroundModel`, of the image
+            or of a box of it whose top-left pixel is ``background_origin`` (x, y); pixels outside it count as
+            unknown background.
     The edges and the foreground are computed over the box of all instances grown by the search range only.
     (Convex hulls of the contours instead of the rasterised silhouettes were 3x faster but separated faulty
     from clean instances worse on the demo: the hull's outline of a concave body keeps hidden contour parts.)
@@ -292,8 +296,15 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     off = np.array([x0, y0], np.float64)
     shape = (y1 - y0, x1 - x0)
     crop = np.ascontiguousarray(image[y0:y1, x0:x1])
-    bg = BackgroundModel(np.ascontiguousarray(background.image[y0:y1, x0:x1]),
-                         np.ascontiguousarray(background.n_free[y0:y1, x0:x1]), background.n_frames)
+    bx, by = background_origin
+    bg_img = np.zeros((y1 - y0, x1 - x0, 3), np.uint8)
+    bg_free = np.zeros((y1 - y0, x1 - x0), np.int32)
+    bh, bw = background.n_free.shape
+    ix0, iy0, ix1, iy1 = max(x0, bx), max(y0, by), min(x1, bx + bw), min(y1, by + bh)
+    if ix0 < ix1 and iy0 < iy1:
+        bg_img[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = background.image[iy0 - by:iy1 - by, ix0 - bx:ix1 - bx]
+        bg_free[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = background.n_free[iy0 - by:iy1 - by, ix0 - bx:ix1 - bx]
+    bg = BackgroundModel(bg_img, bg_free, background.n_frames)
     fg, fg_valid = foreground(crop, bg)
     oe = OrientedEdges.of(image_edges(crop), pad)
     sils = {}
@@ -347,7 +358,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     return out
 
 
-def _box_corners(mesh_vertices_mm: np.ndarray) -> np.ndarray:
+def box_corners(mesh_vertices_mm: np.ndarray) -> np.ndarray:
+    """The 8 corners ``(8, 3)`` mm of the axis-aligned box of vertices ``(N, 3)`` mm."""
     lo, hi = mesh_vertices_mm.min(0), mesh_vertices_mm.max(0)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 

@@ -18,7 +18,17 @@ from ...evidence.contours import ContourMesh
 from ...imageio import read_camera_image
 from ...mesh import read_ply
 from ...tuning.silhouette import Projector, prepare_mesh
-from ..qa import QAObject, QAOptions, _box_corners, _hull_mask, contour_points, pose_jumps, score_image
+from ..qa import (
+    TRUNCATE_PX,
+    QAObject,
+    QAOptions,
+    box_corners,
+    contour_points,
+    hull_mask,
+    image_roi,
+    pose_jumps,
+    score_image,
+)
 from .options import AnnotateOptions, SessionInput
 from .planning import ImageJob, drop_entry
 
@@ -46,12 +56,12 @@ def _read(inp: SessionInput, job: ImageJob, camera) -> np.ndarray | None:
     return img if img.shape[:2] == (camera.height, camera.width) else None
 
 
-def _cover(projector: Projector, objects: dict, poses: dict, shape: tuple[int, int]) -> np.ndarray:
-    """Where the planned instances may be: the convex hulls of their projected contours, dilated by
-    COVER_MARGIN_PX."""
+def _cover(contours: list, shape: tuple[int, int], origin: tuple[int, int]) -> np.ndarray:
+    """Where the planned instances may be, in the box of ``shape`` whose top-left pixel is ``origin``: the
+    convex hulls of their projected contours (``contours``: (M, 2) px each), dilated by COVER_MARGIN_PX."""
     out = np.zeros(shape, bool)
-    for name, T in poses.items():
-        out |= _hull_mask(contour_points(objects[name].contour, projector, T, 4.0)[0], shape)
+    for uv in contours:
+        out |= hull_mask(uv - np.asarray(origin, np.float64), shape)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1, 2 * COVER_MARGIN_PX + 1))
     return cv2.dilate(out.astype(np.uint8), k).astype(bool)
 
@@ -78,6 +88,14 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
         return
     projector = Projector.for_camera(cam)
     shape = (cam.height, cam.width)
+    # the background is only ever read inside the boxes the instances are scored in: build it there
+    pad = int(qa.search_px) + int(TRUNCATE_PX) + 6 + COVER_MARGIN_PX
+    contours_of = {id(j): [contour_points(objects[n].contour, projector, T, 4.0)[0] for n, T in j.poses.items()]
+                   for j in readable}
+    roi = image_roi([u for c in contours_of.values() for u in c], shape, pad)
+    if roi is None:
+        return
+    x0, y0, x1, y1 = roi
     pick = np.unique(np.linspace(0, len(readable) - 1, min(BACKGROUND_FRAMES, len(readable))).round().astype(int))
     images: dict[int, np.ndarray] = {}
     bg_imgs, covers = [], []
@@ -86,8 +104,8 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
         img = _read(inp, job, cam)
         if img is not None:
             images[id(job)] = img
-            bg_imgs.append(img)
-            covers.append(_cover(projector, objects, job.poses, shape))
+            bg_imgs.append(img[y0:y1, x0:x1])
+            covers.append(_cover(contours_of[id(job)], (y1 - y0, x1 - x0), (x0, y0)))
     if not bg_imgs:
         return
     bg = build_background(bg_imgs, covers)
@@ -99,8 +117,8 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
         if img is None:
             img = _read(inp, job, cam)
         if img is not None:
-            job.qa = score_image(projector, objects, job.poses, img, bg, qa)
-    corners = {o.name: _box_corners(objects[o.name].contour.vertices_mm) for o in session.objects}
+            job.qa = score_image(projector, objects, job.poses, img, bg, qa, background_origin=(x0, y0))
+    corners = {o.name: box_corners(objects[o.name].contour.vertices_mm) for o in session.objects}
     for job, jumps in zip(readable, pose_jumps(cam, [j.poses for j in readable], corners, qa.pose_jump_px),
                           strict=True):
         for name, why in jumps.items():
