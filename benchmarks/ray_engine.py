@@ -20,7 +20,6 @@ The last stdout line is JSON. Usage: ``python benchmarks/ray_engine.py [--render
 from __future__ import annotations
 
 import argparse
-import copy
 import hashlib
 import json
 import os
@@ -120,8 +119,13 @@ def merge(n_shards: int) -> dict:
     from multilog_bpy.dataset import bop
     from multilog_bpy.dataset.annotate import AnnotateOptions
     from multilog_bpy.dataset.annotate.assembly import write_scenes
-    from multilog_bpy.dataset.annotate.ray_engine import SHARD_VERSION, _keys_sha, merge_shards, shard_path
-    from multilog_bpy.fileio import write_json
+    from multilog_bpy.dataset.annotate.ray_engine import (
+        gc_paused,
+        merge_shards,
+        pack_shard,
+        shard_path,
+    )
+    from multilog_bpy.fileio import atomic_write_bytes
 
     tmp = _tmp()
     try:
@@ -130,7 +134,7 @@ def merge(n_shards: int) -> dict:
         jobs = []
         t = time.perf_counter()
         for i in range(n_shards):
-            rec = copy.deepcopy(template)
+            rec = dict(template)  # a shallow copy: written at once, the shared parts never changed
             rec["scene_id"], rec["im_id"] = 1 + i // 1000, i % 1000
             rgb = bop.rgb_name(rec["im_id"], "png")
             rec["files"] = [rgb]
@@ -139,18 +143,26 @@ def merge(n_shards: int) -> dict:
             f.touch()
             key = [rec["scene_id"], "", rec["im_id"]]
             jobs.append(_Key(*key))
-            write_json(shard_path(tmp / "ds", i, i + 1), {"version": SHARD_VERSION, "keys_sha": _keys_sha([key]),
-                                                          "records": [rec]}, indent=None)
+            atomic_write_bytes(shard_path(tmp / "ds", i, i + 1), pack_shard([key], [rec]))
         make_s = time.perf_counter() - t
-        t = time.perf_counter()
-        records = merge_shards([(i, i + 1) for i in range(n_shards)], jobs, tmp / "ds", opts.split)
-        read_s = time.perf_counter() - t
-        scenes = write_scenes(tmp / "ds", opts, records, {1: "box", 2: "pallet", 3: "klt"})
-        merge_s = time.perf_counter() - t
+        t, c = time.perf_counter(), time.process_time()
+        with gc_paused():  # as the driver merges (ray_engine.annotate_ray)
+            records = merge_shards([(i, i + 1) for i in range(n_shards)], jobs, tmp / "ds", opts.split)
+            read_s, read_cpu = time.perf_counter() - t, time.process_time() - c
+            scenes = write_scenes(tmp / "ds", opts, records, {1: "box", 2: "pallet", 3: "klt"})
+        merge_s, merge_cpu = time.perf_counter() - t, time.process_time() - c
         return {"shard_records": n_shards, "scenes": len(scenes), "write_records_s": round(make_s, 1),
-                "merge_read_s": round(read_s, 1), "merge_total_s": round(merge_s, 1)}
+                "merge_read_s": round(read_s, 1), "merge_total_s": round(merge_s, 1),
+                "merge_read_cpu_s": round(read_cpu, 1), "merge_total_cpu_s": round(merge_cpu, 1),
+                "merge_peak_rss_mb": round(_peak_rss_mb())}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 class _Key:

@@ -244,6 +244,19 @@ def test_a_shard_needs_no_mocap(scen, local_ds, tmp_path):
         assert read_shard(shard_path(out, a, b), [job_key(j) for j in plan.jobs[a:b]], out, "train") is not None
     recs = merge_shards(shards, plan.jobs, out, "train")
     assert [(r["scene_id"], r["im_id"]) for r in recs] == [(j.scene_id, j.im_id) for j in plan.jobs]
+    # the MessagePack shard records hold the image records exactly as their JSON files (floats, ints, types)
+    from multilog_bpy.dataset.annotate.resume import record_path
+
+    as_json = [json.loads(record_path(out, j.scene_id, j.im_id, j.sensor).read_text()) for j in plan.jobs]
+    assert recs == as_json and json.dumps(recs, sort_keys=True) == json.dumps(as_json, sort_keys=True)
+    # a truncated or foreign shard file is not a finished shard
+    first = shard_path(out, *shards[0])
+    keys0 = [job_key(j) for j in plan.jobs[slice(*shards[0])]]
+    good = first.read_bytes()
+    for bad in (good[: len(good) // 2], b"{not msgpack", good + b"\x00"):
+        first.write_bytes(bad)
+        assert read_shard(first, keys0, out, "train") is None
+    first.write_bytes(good)
     # a shard record of another plan (other images) is not taken for this one
     assert read_shard(shard_path(out, *shards[0]), [[99, "", 0]], out, "train") is None
     shutil.rmtree(out / "train" / "000001")                  # its files gone: the shard is not done

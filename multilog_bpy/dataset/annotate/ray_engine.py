@@ -8,7 +8,7 @@ once through Ray's object store: workers never read the mocap. A worker renders 
 backend (made once per worker process, which Ray recycles after ``shards_per_process`` shards:
 ``max_calls``; bpy's memory is not ours to trust over days), writes every image's files and record
 atomically (the local writer, :func:`~.writing.finish_image`), then the shard record
-``.multilog/shards/<first>-<last>.json`` (its images' keys and records) atomically: a shard is done when
+``.multilog/shards/<first>-<last>.msgpack`` (its images' keys and records, MessagePack) atomically: a shard is done when
 its record is there, never half-done. Ray retries a shard whose worker dies (``max_retries``); the retry
 skips the images the dead attempt finished (their records), and their bytes are the same anyway.
 
@@ -24,11 +24,13 @@ complete are skipped, images with a complete record are not rendered again (eith
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import logging
 import os
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
@@ -36,7 +38,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from ...errors import MultilogError
-from ...fileio import read_json, write_json
+from ...fileio import atomic_write_bytes, read_json
 from ...ray_support import EngineError, connect, import_ray
 from ..types import RenderBackend
 from .assembly import assemble
@@ -46,7 +48,8 @@ from .run import _Progress, _render_and_write, prepare_run
 
 log = logging.getLogger(__name__)
 
-SHARD_VERSION = 1
+SHARD_VERSION = 2
+"""2: MessagePack (1 was JSON); a shard record of another version is not finished (rendered again)."""
 SHARDS_DIR = "shards"
 
 
@@ -121,7 +124,26 @@ def plan_shards(session_idx: np.ndarray, shard_size: int) -> list[tuple[int, int
 
 
 def shard_path(out_dir: Path, start: int, stop: int) -> Path:
-    return Path(out_dir) / ".multilog" / SHARDS_DIR / f"{start:09d}-{stop - 1:09d}.json"
+    return Path(out_dir) / ".multilog" / SHARDS_DIR / f"{start:09d}-{stop - 1:09d}.msgpack"
+
+
+def pack_shard(keys: list, records: list[dict]) -> bytes:
+    """A shard record's bytes: MessagePack of ``{"version", "keys_sha", "records"}``. The records are the
+    image records as their JSON files hold them, and MessagePack keeps every JSON value exactly (floats as
+    float64, ints, str, bool, None); the driver decodes it ~3x faster than JSON and it is half the size."""
+    import msgpack
+
+    return msgpack.packb({"version": SHARD_VERSION, "keys_sha": _keys_sha(keys), "records": records},
+                         use_bin_type=True)
+
+
+def _unpack(data: bytes):
+    import msgpack
+
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except (ValueError, TypeError, msgpack.UnpackException):
+        return None
 
 
 def job_key(job) -> list:
@@ -132,25 +154,60 @@ def _keys_sha(keys: list) -> str:
     return hashlib.sha256(json.dumps(keys).encode()).hexdigest()[:16]
 
 
-def read_shard(path: Path, keys: list, out_dir: Path, split: str) -> list[dict] | None:
+def read_shard(path: Path, keys: list, out_dir: Path, split: str, listing: "FileListing | None" = None
+               ) -> list[dict] | None:
     """The records of a finished shard whose images are ``keys``, or None (missing, unreadable, another
-    plan's or another version's shard, or a file of its images missing)."""
+    plan's or another version's shard, or a file of its images missing). ``listing``: the folder listings
+    to check the files against (one ``os.listdir`` a folder instead of a ``stat`` a file; the merge's)."""
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        with open(path, "rb") as f:
+            doc = _unpack(f.read())
+    except OSError:
         return None
-    if doc.get("version") != SHARD_VERSION or doc.get("keys_sha") != _keys_sha(keys):
+    if not isinstance(doc, dict) or doc.get("version") != SHARD_VERSION or doc.get("keys_sha") != _keys_sha(keys):
         return None
     recs = doc.get("records", [])
     if len(recs) != len(keys) or any(r.get("version") != RECORD_VERSION for r in recs):
         return None
-    from .. import bop
-
-    for r in recs:
-        sdir = bop.scene_dir(out_dir, split, r["scene_id"])
-        if not all((sdir / f).is_file() for f in r.get("files", [])):
-            return None
+    has = (listing or FileListing(out_dir, split)).has
+    if not all(has(r["scene_id"], f) for r in recs for f in r.get("files", [])):
+        return None
     return recs
+
+
+class FileListing:
+    """Which files exist in a dataset's scene folders, from one ``os.listdir`` per folder (cached): the
+    merge checks 10^5 images' files without a ``stat`` each. Valid while no file of the folders is removed
+    (the merge runs after the workers)."""
+
+    def __init__(self, out_dir: Path, split: str):
+        self.base = os.path.join(str(out_dir), split)
+        self._dirs: dict[tuple[int, str], frozenset[str]] = {}
+
+    def has(self, scene_id: int, rel: str) -> bool:
+        sub, _, name = rel.rpartition("/")
+        key = (scene_id, sub)
+        names = self._dirs.get(key)
+        if names is None:
+            try:
+                names = frozenset(os.listdir(os.path.join(self.base, f"{int(scene_id):06d}", sub)))
+            except OSError:
+                names = frozenset()
+            self._dirs[key] = names
+        return name in names
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """The cyclic garbage collector off (restored after): the merge builds ~50 containers an image, none
+    cyclic, and every full collection would walk all of them again (a third of the merge's time at 10^5)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 class _Count:
@@ -186,18 +243,24 @@ def run_shard(out_dir: str, start: int, stop: int, jobs: list, inputs: Sequence[
     if pending:
         _render_and_write(pending, inputs, cam_models, _worker_backend(spec),
                           WriteContext(options, obj_classes, out), _Count())
-    keys = [job_key(j) for j in jobs]
-    write_json(shard_path(out, start, stop), {"version": SHARD_VERSION, "keys_sha": _keys_sha(keys),
-                                              "records": [read_json(p) for p in paths]}, indent=None)
+    atomic_write_bytes(shard_path(out, start, stop),
+                       pack_shard([job_key(j) for j in jobs], [read_json(p) for p in paths]))
     return {"rendered": len(pending), "skipped": len(jobs) - len(pending), "pid": os.getpid()}
 
 
-def merge_shards(shards: Sequence[tuple[int, int]], jobs: list, out_dir: Path, split: str) -> list[dict]:
+def merge_shards(shards: Sequence[tuple[int, int]], jobs: list, out_dir: Path, split: str,
+                 known: dict | None = None) -> list[dict]:
     """The image records of every shard, in shard order (= dataset order); a shard without a complete
-    record is a MultilogError."""
+    record is a MultilogError. ``known``: ``{(start, stop): records}`` already read and checked (the
+    driver's look for finished shards), not read again."""
     records: list[dict] = []
+    listing = FileListing(out_dir, split)
+    known = known or {}
     for start, stop in shards:
-        recs = read_shard(shard_path(out_dir, start, stop), [job_key(j) for j in jobs[start:stop]], out_dir, split)
+        recs = known.get((start, stop))
+        if recs is None:
+            recs = read_shard(shard_path(out_dir, start, stop), [job_key(j) for j in jobs[start:stop]], out_dir,
+                              split, listing)
         if recs is None:
             raise MultilogError(f"shard {start}-{stop - 1} has no complete record", shard_path(out_dir, start, stop))
         records.extend(recs)
@@ -233,8 +296,12 @@ def annotate_ray(inputs: Sequence[SessionInput], out_dir: str | Path, spec: Back
     out = plan.out_dir
     jobs = plan.jobs
     shards = plan_shards(np.array([j.session_idx for j in jobs], np.int64), ray_options.shard_size)
-    todo = [(a, b) for a, b in shards
-            if read_shard(shard_path(out, a, b), [job_key(j) for j in jobs[a:b]], out, options.split) is None]
+    listing = FileListing(out, options.split)
+    with gc_paused():
+        done = {(a, b): read_shard(shard_path(out, a, b), [job_key(j) for j in jobs[a:b]], out, options.split,
+                                   listing) for a, b in shards if shard_path(out, a, b).is_file()}
+    done = {k: v for k, v in done.items() if v is not None}
+    todo = [(a, b) for a, b in shards if (a, b) not in done]
     bar = _Progress(len(jobs), options.progress, progress)
     bar.advance(len(jobs) - sum(b - a for a, b in todo))
     rendered = 0
@@ -259,7 +326,8 @@ def annotate_ray(inputs: Sequence[SessionInput], out_dir: str | Path, spec: Back
                 bar.advance(res["rendered"] + res["skipped"])
     finally:
         bar.close()
-    records = merge_shards(shards, jobs, out, options.split)
-    return assemble(out, inputs, options, records, plan.pre_drops, plan.obj_classes,
-                    rendered=rendered, skipped=len(jobs) - rendered)
+    with gc_paused():
+        records = merge_shards(shards, jobs, out, options.split, done)
+        return assemble(out, inputs, options, records, plan.pre_drops, plan.obj_classes,
+                        rendered=rendered, skipped=len(jobs) - rendered)
 
