@@ -188,3 +188,47 @@ def test_calibrate_reads_board_photos_of_a_bayer_camera_demosaiced(tmp_path):
     assert demosaiced.shape == mosaic.shape
     err = [float(np.abs(x.astype(float) - truth).mean()) for x in (demosaiced, plain)]
     assert err[0] < 0.5 * err[1], err          # the mosaic read as grey is the wrong image
+
+
+def test_intrinsics_command_demosaics_bayer_images(tmp_path, capsys):
+    """``multilog intrinsics DIR --bayer PATTERN``: the same K from a folder of raw GBRG mosaics as from the
+    colour photos they sample, and the true K of the simulated camera; colour photos given --bayer are one
+    clear error naming the file."""
+    import json
+
+    import cv2
+
+    from multilog_bpy.calib.simulate import render_board_image, simulate_rig
+    from multilog_bpy.cli import main
+    from multilog_bpy.transforms import invert_T
+
+    rig = simulate_rig(n_cameras=1, n_views=8, width=640, height=480, f_px=560, seed=5, scramble_order=False,
+                       dist=(-0.12, 0.03, 0.0, 0.0, 0.0), noise_px=0.0)
+    cam = rig.cameras["cam0"]
+    (tmp_path / "colour").mkdir()
+    (tmp_path / "raw").mkdir()
+    for i, v in enumerate(rig.views["cam0"]):
+        grey = render_board_image(cam, invert_T(rig.T_mocap_cam["cam0"]) @ v.T_mocap_marker @ rig.T_marker_corner0_true,
+                                  rig.cols, rig.rows, rig.square_mm)
+        colour = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)                # channel gains of a raw sensor (no
+        colour[:, :, 0] = (colour[:, :, 0] * 0.35).astype(np.uint8)     # white balance): blue and red weak
+        colour[:, :, 2] = (colour[:, :, 2] * 0.6).astype(np.uint8)
+        cv2.imwrite(str(tmp_path / "colour" / f"b{i:02d}.png"), colour)
+        cv2.imwrite(str(tmp_path / "raw" / f"b{i:02d}.png"), _mosaic(colour, "GBRG"))
+
+    def k_of(folder, *extra):
+        rc = main(["-q", "intrinsics", str(tmp_path / folder), "--pattern", f"{rig.cols}x{rig.rows}", "--json",
+                   *extra])
+        out, err = capsys.readouterr()
+        return rc, (json.loads(out) if rc == 0 else err)
+
+    _, want = k_of("colour")
+    rc, got = k_of("raw", "--bayer", "gbrg")
+    assert rc == 0 and got["n_views"] == want["n_views"] == 8
+    np.testing.assert_allclose(np.asarray(got["K"]), np.asarray(want["K"]), atol=1.0)  # demosaic: ~0.5 px
+    assert abs(got["K"][0][0] - cam.fx) < 3.0 and abs(got["K"][1][2] - cam.cy) < 4.0
+    rc, err = k_of("colour", "--bayer", "RGGB")              # colour photos are not mosaics: one clear line
+    assert rc == 2 and "b00.png" in err and "a raw Bayer frame is one 8- or 16-bit channel" in err
+    with pytest.raises(SystemExit) as e:
+        main(["intrinsics", str(tmp_path / "raw"), "--pattern", "9x6", "--bayer", "RGB"])
+    assert e.value.code == 2 and "invalid choice: 'RGB'" in capsys.readouterr().err

@@ -206,8 +206,9 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
 
 
 def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str = "auto",
-                     progress: bool = True, label: str = "") -> tuple[dict, list, tuple | None]:
-    """Detect the board in each image.
+                     progress: bool = True, label: str = "", bayer: str | None = None
+                     ) -> tuple[dict, list, tuple | None]:
+    """Detect the board in each image (raw Bayer mosaics of pattern ``bayer`` demosaiced first).
 
     Returns ``(corners_by_path, dropped, image_size)``: ``{str(path): (N, 2) float64}`` for images where the
     board was found, ``[(path, reason), ...]`` for the others, and the (width, height) of the first image.
@@ -215,7 +216,7 @@ def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str =
     """
     found, dropped, size = {}, [], None
     for p in tqdm(paths, desc=f"detect {label}".strip(), disable=not progress or len(paths) < 2, leave=False):
-        img = read_gray(p)
+        img = read_gray(p, bayer)
         s = (img.shape[1], img.shape[0])
         if size is None:
             size = s
@@ -232,12 +233,15 @@ def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str =
 
 def intrinsics_from_images(paths: list[str | Path], cols: int, rows: int, square_mm: float = 1.0, *,
                            name: str = "camera", detector: str = "auto", flags: int = 0,
-                           progress: bool = True, dist_model: str | None = None) -> IntrinsicsResult:
-    """Detect a cols x rows board in ``paths`` and calibrate. Raises CalibrationError naming ``name``."""
+                           progress: bool = True, dist_model: str | None = None,
+                           bayer: str | None = None) -> IntrinsicsResult:
+    """Detect a cols x rows board in ``paths`` (``bayer``: the raw Bayer pattern of the images, demosaiced
+    as calibrate reads a Bayer camera's photos) and calibrate. Raises CalibrationError naming ``name``."""
     paths = [Path(p) for p in paths]
     if not paths:
         raise CalibrationError(f"camera {name!r}: no board images")
-    found, dropped, size = detect_in_images(paths, cols, rows, detector=detector, progress=progress, label=name)
+    found, dropped, size = detect_in_images(paths, cols, rows, detector=detector, progress=progress, label=name,
+                                            bayer=bayer)
     keys = [str(p) for p in paths if str(p) in found]
     return calibrate_intrinsics([found[k] for k in keys], board_grid_mm(cols, rows, square_mm), size,
                                 names=keys, name=name, flags=flags, dropped=tuple(dropped), dist_model=dist_model)

@@ -1,4 +1,4 @@
-"""``multilog intrinsics IMAGE_DIR --pattern COLSxROWS [--square-mm S] [--json] [--out FILE]``."""
+"""``multilog intrinsics IMAGE_DIR --pattern COLSxROWS [--square-mm S] [--bayer PATTERN] [--json] [--out FILE]``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 from ..errors import InputError
+from ..session import BAYER_NAMES
 
 
 def parse_pattern(text: str) -> tuple[int, int]:
@@ -26,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--dist-model", default="auto", choices=("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"),
                    help="distortion model: auto (default) = the simplest within 1 %% of the best leave-one-view-out "
                         "RMS; or forced (k1k2p1p2k3 is OpenCV's default)")
+    p.add_argument("--bayer", type=str.upper, choices=BAYER_NAMES, metavar="PATTERN",
+                   help="the images are raw Bayer mosaics of this pattern (RGGB, BGGR, GRBG, GBRG): demosaiced "
+                        "before detection, as calibrate reads a camera with session.toml's bayer")
     p.add_argument("--name", default="camera", help="camera name used in messages")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--out", help="also write the JSON to this file")
@@ -44,7 +48,7 @@ def run(args) -> int:
     if not paths:
         raise InputError("no images (png, jpg, bmp, tif) in the folder", args.image_dir)
     res = intrinsics_from_images(paths, cols, rows, args.square_mm, name=args.name, detector=args.detector,
-                                 dist_model=args.dist_model)
+                                 dist_model=args.dist_model, bayer=args.bayer)
     d = res.to_json_dict()
     if args.out:
         write_json(args.out, d)
