@@ -138,7 +138,7 @@ def test_init_refuses_what_it_cannot_decide(raw, tmp_path):
         (tmp_path / "busy").mkdir()
         (tmp_path / "busy" / "x").write_text("x")
         init_session(tmp_path / "busy", inp)
-    with pytest.raises(InputError, match="square size is not known: give --square-mm"):
+    with pytest.raises(InputError, match="square size is not known .*: give --square-mm"):
         init_session(tmp_path / "a", find_inputs(raw))
     with pytest.raises(InputError, match="--board-body 'nope' is not a body"):
         init_session(tmp_path / "b", find_inputs(raw, square_mm=25.0, board_body="nope"))
@@ -217,6 +217,27 @@ def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
             ib = read_image(got.root / rb.path, cv2.IMREAD_COLOR).astype(np.int16)
             assert ia.shape == ib.shape and float(np.abs(ia - ib).mean()) < 3.0, (cam.name, ra.path)
     assert any("#" in r.path for r in got.images("cam01", "frames"))  # frames stay in the video
+    # Clock offsets: found from the board's still periods (the export's shifts: 1.7e9 s, -29 s), to within a
+    # still period; written into session.toml, so that calibrate finds the board poses.
+    for cam in cur.cameras:
+        assert abs(got.camera(cam.name).clock_offset_s - (cam.clock_offset_s - shifts[cam.name])) < 0.3, cam.name
+    # calibrate works from what session init writes (no nominal board offset: the identity, the closed-form
+    # start) and gives the curated session's cameras within the JPEG/H.264 decoding difference.
+    calib = {}
+    for name, root in (("cur", tiny_session), ("got", out)):
+        calib[name] = tmp_path / f"{name}.json"
+        assert main(["-q", "calibrate", str(root), "--out", str(calib[name]), "--heldout-folds", "0"]) == 0
+    from multilog_bpy.calibration import read_calibration
+    from multilog_bpy.transforms import pose_error
+
+    a_cal, b_cal = (read_calibration(calib[k]) for k in ("cur", "got"))
+    for cam in cur.cameras:
+        dt, dr = pose_error(a_cal.cameras[cam.name].T_mocap_cam, b_cal.cameras[cam.name].T_mocap_cam)
+        assert dt < 3.0 and dr < 0.1, (cam.name, dt, dr)
+    # Without --square-mm the size comes from the board's PnP poses against its mocap motion.
+    est = tmp_path / "est"
+    assert main(["-q", "session", "init", str(est), "--from", str(tmp_path / "raw")]) == 0
+    assert abs(load_session(est).board.square_mm - cur.board.square_mm) < 0.05 * cur.board.square_mm
 
 
 def test_raw_export_to_dataset_equals_the_curated_sessions(tmp_path):
@@ -282,7 +303,8 @@ def test_init_on_the_real_exports_says_what_it_needs(raw, shared_data, tmp_path)
                                          "with --mocap-units"):
         init(motive122)
     with pytest.raises(InputError, match="which body is the board\\? none by name \\(bodies: RigidBody 01, "
-                                         "RigidBody 02\\); give --board-body NAME"):
+                                         "RigidBody 02\\); by motion: no body's still periods match the 7 board "
+                                         "sightings .*; give --board-body NAME"):
         init(motive122, units="mm")
     rep = init(motive122, units="mm", board_body="RigidBody 01")
     assert "bodies without a mesh (not annotated): RigidBody 02" in rep.check
@@ -311,3 +333,58 @@ def test_board_pattern_found_on_real_photos(shared_data):
     photos = sorted((shared_data / "opencv-left").glob("left*.jpg"))
     size, n = find_pattern(photos)
     assert size == (9, 6) and n == 4
+
+
+def _held_board_trajectory(name, holds, rate=120.0, t_end=40.0, seed=0):
+    """A body held still at ``holds`` [(t0, t1)] (a new pose each, 0.3 mm noise) and carried between them
+    (at ~200 mm/s); truth for the still-period match."""
+    from multilog_bpy.mocap.trajectory import Trajectory
+    from multilog_bpy.transforms import make_T
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, t_end, 1.0 / rate)
+    p = np.zeros((len(t), 3))
+    anchors = [(0.0, np.zeros(3))]
+    for k, (a, b) in enumerate(holds):
+        anchors += [(a, np.array([400.0 * (k + 1), 0.0, 0.0])), (b, np.array([400.0 * (k + 1), 0.0, 0.0]))]
+    anchors.append((t_end, np.array([400.0 * (len(holds) + 1), 0.0, 0.0])))
+    ta = np.array([x for x, _ in anchors])
+    for ax in range(3):
+        p[:, ax] = np.interp(t, ta, [q[ax] for _, q in anchors])
+    p += rng.normal(0.0, 0.3, p.shape)
+    T = np.stack([make_T(np.eye(3), q) for q in p])
+    return Trajectory(name, t, T, np.ones(len(t), bool))
+
+
+def test_board_body_from_still_periods_and_its_clock_offset():
+    """The board is the body whose still periods hold the board sightings; a static body and one moving on
+    another rhythm are not; two bodies held alike are ambiguous (a clear line); the sightings' offset to the
+    mocap clock (1.7e9 s here) is found to within a still period."""
+    from multilog_bpy.mocap.trajectory import Trajectory
+    from multilog_bpy.sessioninit.board_match import Sightings, choose_board_body, match_camera
+
+    holds = [(a, a + 1.5) for a in (2.0, 5.5, 11.0, 13.5, 19.0, 24.5, 27.0, 33.0)]   # 1.5 s holds
+    board = _held_board_trajectory("Thing A", holds)
+    other = _held_board_trajectory("Thing B", [(8.0, 9.0), (22.0, 23.0), (36.0, 37.0)], seed=1)
+    t = board.t_mocap_s
+    static = Trajectory("Shelf", t, np.tile(np.eye(4), (len(t), 1, 1)) + 0.0, np.ones(len(t), bool))
+    shift = 1.7e9
+    cams = [Sightings("c0", np.array([a + 0.7 for a, _ in holds[::2]]) + shift),
+            Sightings("c1", np.array([a + 0.9 for a, _ in holds[1::2]]) + shift)]
+    trajs = {b.body: b for b in (static, other, board)}
+    body, why = choose_board_body(trajs, cams)
+    assert body == "Thing A" and "its still periods match the 8 board sightings" in why, why
+    for s in cams:
+        m = match_camera(s, board, 8, 5, 0.05)
+        assert m.offset_s is not None and abs(m.offset_s + shift) < 0.75, m   # half a hold
+        assert m.square_mm is None                                            # no corners: no size
+    # a regular rhythm (a hold every 4 s) places the sightings at several offsets: none is taken without
+    # the board's turns (which need corners)
+    regular = _held_board_trajectory("R", [(2.0 + 4.0 * k, 3.5 + 4.0 * k) for k in range(8)])
+    m = match_camera(Sightings("c2", np.array([2.7 + 4.0 * k for k in range(0, 8, 2)]) + shift), regular, 8, 5, 0.05)
+    assert m.offset_s is None and "offsets place its sightings alike" in m.why, m
+    twin = _held_board_trajectory("Thing C", holds, seed=2)
+    body, why = choose_board_body({**trajs, "Thing C": twin}, cams)
+    assert body is None and why.startswith("ambiguous: the still periods of Thing") and "Thing A" in why
+    body, why = choose_board_body({"Shelf": static, "Thing B": other}, cams)
+    assert body is None and why.startswith("no body's still periods match the 8 board sightings"), why

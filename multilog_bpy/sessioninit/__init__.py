@@ -16,11 +16,13 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 from ..fileio import atomic_write_text
 from ..session import IMAGE_SUFFIXES
 from ..videoio import VIDEO_SUFFIXES
-from .board import find_pattern, shows_board
+from .board import find_pattern
 from .naming import match_bodies, mesh_scale_to_mm, normalise
 from .times import Times, folder_times, video_frame_times
 
@@ -92,12 +94,14 @@ def init_session(out: str | Path, inp: InitInputs) -> InitReport:
         raise InputError("the output folder exists and is not empty", out)
     rep = InitReport(out)
     trajs, mocap_toml = _mocap(inp, rep)
-    board_body = _board_body(inp, trajs, rep)
-    square = _square(inp, rep)
     cams = {}
     for name, src in inp.cameras.items():
         cams[name] = _camera_images(name, Path(src), inp, rep)
     size = _board_size(inp, cams, rep)
+    sightings, found = _sightings(cams, size, inp)
+    board_body = _board_body(inp, trajs, rep, sightings)
+    matches = _clock_offsets(inp, trajs[board_body], sightings, size, rep)
+    square = _square(inp, matches, rep)
     out.mkdir(parents=True, exist_ok=True)
     objects = _objects(out, inp, list(trajs), board_body, rep)
     mocap_rel = []
@@ -107,9 +111,11 @@ def init_session(out: str | Path, inp: InitInputs) -> InitReport:
         mocap_rel.append(rel)
     cam_toml = []
     for name, (items, times) in cams.items():
-        _write_camera(out, name, items, times, size, inp, rep)
+        _write_camera(out, name, items, times, found, inp, rep)
         bayer = f'bayer = "{inp.bayer[name]}"\n' if name in inp.bayer else ""
-        cam_toml.append(f'[[cameras]]\nname = "{name}"\n{bayer}')
+        offset = matches[name].offset_s if name in matches else None
+        clock = f"clock_offset_s = {offset!r}\n" if offset is not None else ""
+        cam_toml.append(f'[[cameras]]\nname = "{name}"\n{bayer}{clock}')
     toml = [f'format = "multilog-session/1"\nname = "{out.name}"\n', "[mocap]",
             "files = [" + ", ".join(f'"{r}"' for r in mocap_rel) + "]", *mocap_toml, "",
             "[board]", f'body = "{board_body}"', f"cols = {size[0]}", f"rows = {size[1]}",
@@ -155,7 +161,7 @@ def _mocap(inp: InitInputs, rep: InitReport):
     return trajs, toml
 
 
-def _board_body(inp: InitInputs, trajs: dict, rep: InitReport) -> str:
+def _board_body(inp: InitInputs, trajs: dict, rep: InitReport, sightings: list) -> str:
     if inp.board_body:
         if inp.board_body not in trajs:
             raise InputError(f"--board-body {inp.board_body!r} is not a body of the export(s) (bodies: "
@@ -163,11 +169,64 @@ def _board_body(inp: InitInputs, trajs: dict, rep: InitReport) -> str:
         rep.decided.append(f"board body: {inp.board_body} (--board-body)")
         return inp.board_body
     cands = [b for b in trajs if any(w in normalise(b) for w in BOARD_WORDS)]
-    if len(cands) != 1:
+    if len(cands) == 1:
+        rep.decided.append(f"board body: {cands[0]} (its name)")
+        return cands[0]
+    from .board_match import choose_board_body
+
+    body, why = choose_board_body({b: trajs[b] for b in (cands or trajs)}, sightings)
+    if body is None:
         raise InputError(f"which body is the board? {'none' if not cands else ', '.join(cands)} by name "
-                         f"(bodies: {', '.join(trajs)}); give --board-body NAME", inp.mocap[0])
-    rep.decided.append(f"board body: {cands[0]} (its name)")
-    return cands[0]
+                         f"(bodies: {', '.join(trajs)}); by motion: {why}; give --board-body NAME", inp.mocap[0])
+    rep.decided.append(f"board body: {body} ({why})")
+    return body
+
+
+def _sightings(cams: dict, size: tuple[int, int], inp: InitInputs):
+    """Per camera the board photos' detections (``board_match.Sightings``: times, corners, and the
+    ``intrinsics/`` photos' corners for Zhang), and ``found``: {image path: board found} of the photos of
+    a mixed folder (its board photos are the images showing the board)."""
+    from ..calib.board import detect_corners, read_gray
+    from ..imageio import ImageError
+    from .board_match import Sightings
+
+    out, found = [], {}
+    for name, (items, times) in cams.items():
+        t, corners, intr, wh = [], [], [], (0, 0)
+        for (kind, src, sname), ts in zip(items, times, strict=True):
+            if kind not in ("board", "intrinsics", "") or "#" in sname:
+                continue
+            try:
+                gray = read_gray(src, inp.bayer.get(name))
+            except ImageError:
+                continue
+            c = detect_corners(gray, size[0], size[1])
+            wh = (gray.shape[1], gray.shape[0])
+            if kind == "":
+                found[src] = c is not None
+            if c is not None:
+                (intr if kind == "intrinsics" else corners).append(c)
+                if kind != "intrinsics":
+                    t.append(ts)
+        out.append(Sightings(name, np.asarray(t, np.float64), corners, wh, intr))
+    return out, found
+
+
+def _clock_offsets(inp: InitInputs, traj, sightings: list, size: tuple[int, int], rep: InitReport) -> dict:
+    """{camera: board_match.CameraMatch}: each camera's rough clock offset from the board's still periods
+    (and its square-size estimate); a camera without one gets a check line."""
+    from .board_match import match_camera
+
+    out = {}
+    for s in sightings:
+        m = out[s.camera] = match_camera(s, traj, size[0], size[1], 0.05)
+        if m.offset_s is None:
+            rep.check.append(f"camera {s.camera}: no clock offset found from the board ({m.why}): set its "
+                             "[[cameras]] clock_offset_s (t_mocap = t_cam + offset)")
+        else:
+            rep.decided.append(f"camera {s.camera}: clock offset {m.offset_s:.3f} s, rough ({m.why}; the clocks "
+                               "step refines it)")
+    return out
 
 
 def _camera_images(name: str, src: Path, inp: InitInputs, rep: InitReport):
@@ -220,12 +279,25 @@ def _board_size(inp: InitInputs, cams: dict, rep: InitReport) -> tuple[int, int]
     return size
 
 
-def _square(inp: InitInputs, rep: InitReport) -> float:
-    if not inp.square_mm or inp.square_mm <= 0:
-        raise InputError("the board's square size is not known: give --square-mm (measure the printed board)",
+def _square(inp: InitInputs, matches: dict, rep: InitReport) -> float:
+    if inp.square_mm:
+        if inp.square_mm <= 0:
+            raise InputError("--square-mm must be > 0", inp.mocap[0])
+        rep.decided.append(f"board square: {inp.square_mm:g} mm (--square-mm)")
+        return inp.square_mm
+    est = {n: m.square_mm for n, m in matches.items() if m.square_mm}
+    if not est:
+        raise InputError("the board's square size is not known (no camera's photos and mocap give it: "
+                         "see the clock offset lines): give --square-mm (measure the printed board)",
                          inp.mocap[0])
-    rep.decided.append(f"board square: {inp.square_mm:g} mm (--square-mm)")
-    return inp.square_mm
+    square = round(float(np.median(list(est.values()))), 1)
+    each = ", ".join(f"{n} {v:.2f}" for n, v in est.items())
+    rep.decided.append(f"board square: {square:g} mm from the board's PnP poses against its mocap motion "
+                       f"(per camera: {each} mm)")
+    spread = (max(est.values()) - min(est.values())) / square
+    rep.check.append(f"the board's square size, {square:g} mm, was estimated (spread {100 * spread:.1f} % over "
+                     f"{len(est)} camera(s)): measure the print and give --square-mm if it differs")
+    return square
 
 
 def _objects(out: Path, inp: InitInputs, bodies: list[str], board_body: str, rep: InitReport) -> list[str]:
@@ -267,14 +339,14 @@ def _place(src: Path, dst: Path, copy: bool) -> None:
         os.symlink(src.resolve(), dst)
 
 
-def _write_camera(out: Path, name: str, items, times, size, inp: InitInputs, rep: InitReport) -> None:
+def _write_camera(out: Path, name: str, items, times, found: dict, inp: InitInputs, rep: InitReport) -> None:
     cdir = out / "cameras" / name
     rows = ["image,t_cam_s"]
     n_board = 0
     placed: set[Path] = set()
     for (kind, src, sname), t in zip(items, times, strict=True):
         if kind == "":  # one mixed folder: the images showing the board are the board photos
-            kind = "board" if shows_board(src, size, inp.bayer.get(name)) else "frames"
+            kind = "board" if found.get(src) else "frames"
         n_board += kind == "board"
         if "#" in sname:  # a video frame: the video is placed once, frames are refs into it
             video = src
