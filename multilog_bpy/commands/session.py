@@ -18,7 +18,8 @@ def register(sub) -> None:
                    help="per camera a folder of images (optionally board/, frames/ inside) or a video file")
     i.add_argument("--meshes", metavar="DIR", help="folder of PLY meshes, named like the bodies")
     i.add_argument("--board-body", help="the board's rigid-body name (default: the body named like a board)")
-    i.add_argument("--square-mm", type=float, help="the board's square size (mm)")
+    i.add_argument("--square-mm", type=float,
+                   help="the board's square size (mm; default: estimated from the photos and the mocap)")
     i.add_argument("--board-size", help="inner corners COLSxROWS (default: found on the photos)")
     i.add_argument("--mocap-units", default="auto", choices=("auto", "mm", "cm", "m"),
                    help="length units of the export where it does not state them")
