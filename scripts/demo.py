@@ -7,6 +7,13 @@
 Every step is the same call a user makes (``multilog_bpy.cli.main``); the demo stops at the first failure
 with that step's exit status. Output goes under ``--out`` (default ``demo_out/<size>/``); a rerun reuses a
 finished synthetic session and dataset (both are deterministic and resumable).
+
+``--raw-export``: the studio's session is first written as a raw export (``synth/raw_export.py``: a video
+for the first camera, JPEGs with epoch times in their names for the others, the Motive CSV, one model in
+metres, no session.toml), and ``session init`` makes the session the rest runs on, with no hand-written
+file: the board body, clock offsets and square size are found from the mocap and the photos. The steps
+against the truth (``evaluate``) are left out: the export carries no truth. It costs the export (JPEG and
+H.264 encoding) and session init's board detection on top of the plain demo.
 """
 
 from __future__ import annotations
@@ -32,32 +39,57 @@ def step(title: str, argv: list[str]) -> None:
         sys.exit(rc)
 
 
+def _from_raw_export(session: Path, out: Path) -> Path:
+    """``session`` written as a raw export under ``out/raw_export`` and back through ``session init``
+    (``out/from_raw/session``, beside the steps' outputs); both reused when there. Returns the new session folder."""
+    from multilog_bpy.synth.raw_export import raw_export
+
+    raw, init = out / "raw_export", out / "from_raw" / "session"
+    if not raw.is_dir():
+        print(f"\n=== raw export: {session} -> {raw}", flush=True)
+        t0 = time.perf_counter()
+        first = sorted(p.name for p in (session / "cameras").iterdir())[0]
+        raw_export(session, raw, video_cameras=(first,))
+        print(f"--- raw export: ok in {time.perf_counter() - t0:.1f} s", flush=True)
+    if not (init / "session.toml").is_file():
+        step("session init", ["session", "init", str(init), "--from", str(raw)])
+    return init
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="output folder (default demo_out/<size>)")
     ap.add_argument("--size", default="demo", choices=["tiny", "demo", "full"], help="synthetic studio size")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--raw-export", action="store_true",
+                    help="go through a raw export and session init (no truth: evaluate is left out)")
     args = ap.parse_args(argv)
     out = (args.out or REPO / "demo_out" / args.size).resolve()
     session = out / "session"
-    cal_joint, cal_paper, cal_tuned = out / "calibration.json", out / "calibration_paper.json", out / "tuned.json"
-    dataset, blend = out / "dataset", out / "scene.blend"
+    res = out / "from_raw" if args.raw_export else out      # what the steps write
+    cal_joint, cal_paper, cal_tuned = res / "calibration.json", res / "calibration_paper.json", res / "tuned.json"
+    dataset, blend = res / "dataset", res / "scene.blend"
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
+    res.mkdir(parents=True, exist_ok=True)
     if not (session / "session.toml").is_file():
         step("synthetic studio", ["synth", str(REPO / "scenes" / "demo_warehouse.toml"), "--out", str(session),
                                   "--size", args.size, "--seed", str(args.seed)])
     else:
         print(f"=== synthetic studio: reusing {session}")
+    truth = True
+    if args.raw_export:
+        session, truth = _from_raw_export(session, out), False
     step("session check", ["session", "check", str(session)])
     # 3 folds for the held-out check (the default 10 re-solves the joint problem 22 times: minutes here)
     step("calibrate (joint)", ["calibrate", str(session), "--out", str(cal_joint), "--method", "joint",
                                "--heldout-folds", "3"])
     step("calibrate (paper)", ["calibrate", str(session), "--out", str(cal_paper), "--method", "paper"])
-    step("evaluate (joint vs truth)", ["evaluate", str(session), str(cal_joint)])
-    step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])
+    if truth:
+        step("evaluate (joint vs truth)", ["evaluate", str(session), str(cal_joint)])
+        step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])
     step("tune (from joint)", ["tune", str(session), "--calibration", str(cal_joint), "--out", str(cal_tuned)])
-    step("evaluate (tuned vs truth)", ["evaluate", str(session), str(cal_tuned)])
+    if truth:
+        step("evaluate (tuned vs truth)", ["evaluate", str(session), str(cal_tuned)])
     step("annotate", ["annotate", str(session), "--calibration", str(cal_tuned), "--out", str(dataset)])
     step("validate", ["validate", str(dataset)])
     step("report", ["report", str(dataset), "--out", str(dataset / "report.html")])

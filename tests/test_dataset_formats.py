@@ -300,3 +300,31 @@ def test_render_types_reject_bad_shapes_and_keep_the_depth_dtype():
     assert band.dtype == np.float64 and np.array_equal(band[1 - r0:3 - r0, 2], [1000.05, 999.95])
     crops = ImageRender("c", 5, 4, [(2, 1, d[1:3, 2:3])], ())
     assert crops.depth_mm.dtype == np.float64 and np.array_equal(crops.depth_mm, d)
+
+
+def test_coco_text_equals_the_encoded_documents():
+    """The merge's text path (each annotation encoded once, ids spliced in) gives the bytes of
+    ``dumps_json(coco_document(...))`` and ``dumps_json(merge_scenes(...))`` (floats, unicode, nested RLE)."""
+    from multilog_bpy.dataset import coco
+    from multilog_bpy.fileio import dumps_json
+
+    cats = coco.categories({1: "pallet", 7: "Kiste \u00e4"}, "ds")
+    scenes, docs = [], []
+    for sid in (1, 4):
+        images = [coco.image_info(im, f"rgb/{im:06d}.png", 64, 48) for im in (3, 0, 5)]
+        anns = []
+        for k, im in enumerate((0, 0, 3, 5)):
+            anns.append({"id": 0, "image_id": im, "category_id": 1 if k % 2 else 7, "iscrowd": 0,
+                         "area": 10 + k, "bbox": [1, 2, 3 + k, 4], "ignore": k == 2, "bop_gt_id": k,
+                         "segmentation": {"counts": [5, 3 + k, 1000 - k], "size": [48, 64]},
+                         "width": 64, "height": 48, "score": 0.1 * k})
+        for k, a in enumerate(anns):
+            a["id"] = k + 1
+        doc = coco.coco_document(f"ds_train_{sid:06d}", cats, images, anns)
+        texts = [f"{p[0]}{a['id']}{p[1]}{a['image_id']}{p[2]}" for a in anns for p in [coco.annotation_parts(a)]]
+        assert coco.document_text(f"ds_train_{sid:06d}", cats, images, texts) == dumps_json(doc, indent=None)
+        docs.append((sid, f"train/{sid:06d}", doc))
+        scenes.append((sid, f"train/{sid:06d}", images, [(a["image_id"], coco.annotation_parts(a)) for a in anns]))
+    want = dumps_json(coco.merge_scenes(docs, "ds_train", cats), indent=None)
+    assert coco.merged_text(scenes, "ds_train", cats) == want
+    assert '"id":8,"ignore":false,"image_id":6' in want            # ids renumbered across the scenes

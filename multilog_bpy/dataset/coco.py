@@ -135,3 +135,50 @@ def merge_scenes(scene_docs: list[tuple[int, str, dict]], description: str, cats
             b["image_id"] = id_map[a["image_id"]]
             anns.append(b)
     return coco_document(description, cats, images, anns)
+
+
+# -- the same documents as text, each annotation encoded once (the scene file and the merged file) --------
+_SENTINEL_ID, _SENTINEL_IMAGE = -7_770_001, -7_770_002
+"""Stand-ins for ``id`` and ``image_id`` while an annotation is encoded (no COCO value is negative)."""
+
+
+def annotation_parts(ann: dict) -> tuple[str, str, str]:
+    """``(a, b, c)`` with ``a + str(id) + b + str(image_id) + c`` the compact sorted JSON of ``ann`` with
+    that ``id`` and ``image_id`` (``fileio.dumps_json(..., indent=None)`` less its newline)."""
+    import json
+
+    d = dict(ann)
+    d["id"], d["image_id"] = _SENTINEL_ID, _SENTINEL_IMAGE
+    text = json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    a, sep1, rest = text.partition(f'"id":{_SENTINEL_ID}')
+    b, sep2, c = rest.partition(f'"image_id":{_SENTINEL_IMAGE}')
+    if not sep1 or not sep2 or str(_SENTINEL_ID) in a + b + c or str(_SENTINEL_IMAGE) in a + b + c:
+        raise ValueError("a COCO annotation holds the encoder's stand-in values")
+    return a + '"id":', b + '"image_id":', c
+
+
+def document_text(description: str, cats: list[dict], images: list[dict], ann_texts: list[str]) -> str:
+    """``fileio.dumps_json(coco_document(...), indent=None)`` with the annotations given as their text."""
+    from ..fileio import dumps_json
+
+    rest = dumps_json(coco_document(description, cats, images, []), indent=None)
+    head = '{"annotations":[],'
+    assert rest.startswith(head)
+    return '{"annotations":[' + ",".join(ann_texts) + "]," + rest[len(head):]
+
+
+def merged_text(scenes: list[tuple[int, str, list[dict], list[tuple[int, tuple[str, str, str]]]]],
+                description: str, cats: list[dict]) -> str:
+    """The text of :func:`merge_scenes`'s document from per scene ``(scene_id, scene_dir_rel, images,
+    [(image_id, annotation_parts), ...])`` (annotations in id order), each annotation not encoded again."""
+    images: list[dict] = []
+    texts: list[str] = []
+    for scene_id, rel, scene_images, anns in scenes:
+        id_map = {}
+        for im in sorted(scene_images, key=lambda d: d["id"]):
+            id_map[im["id"]] = len(images) + 1
+            images.append(image_info(len(images) + 1, f"{rel}/{im['file_name']}", im["width"], im["height"],
+                                     scene_id=int(scene_id), im_id=int(im["id"])))
+        for image_id, (a, b, c) in anns:
+            texts.append(f"{a}{len(texts) + 1}{b}{id_map[image_id]}{c}")
+    return document_text(description, cats, images, texts)

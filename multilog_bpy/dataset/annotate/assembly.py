@@ -38,8 +38,9 @@ def write_cameras(out_dir: Path, cam_models: dict, inputs: Sequence[SessionInput
 
 
 def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, sensor: str | None, recs: list[dict],
-               cats) -> dict:
-    """Write one scene's JSON files (of one sensor in the multisensor layout); returns its COCO document.
+               cats) -> tuple[list[dict], list]:
+    """Write one scene's JSON files (of one sensor in the multisensor layout); returns its COCO images and
+    annotations (``(image_id, coco.annotation_parts)`` in id order) for the merged file.
 
     ``scene_source.json`` is the provenance: per image its session, camera, source file, both instants,
     and ``instances``, the tracked instance (session object name) of every gt entry in gt_id order."""
@@ -50,7 +51,7 @@ def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, sensor: str | 
     src = {rec["im_id"]: {"camera": rec["camera"], "image": rec["image"], "instances": rec["instances"],
                           "session": rec["session"], "t_cam_s": rec["t_cam_s"], "t_mocap_s": rec["t_mocap_s"]}
            for rec in recs}
-    images, anns = [], []
+    images, anns, texts = [], [], []
     rgb_dir = bop.suffixed("rgb", sensor) + "/"
     for rec in recs:
         rgb = next(f for f in rec["files"] if f.startswith(rgb_dir))
@@ -58,16 +59,16 @@ def _scene_doc(out_dir: Path, options: AnnotateOptions, sid: int, sensor: str | 
         for a in rec["coco"]:
             if a is None:
                 continue
-            b = dict(a)
-            b["id"] = len(anns) + 1
-            anns.append(b)
-    doc = coco.coco_document(bop.suffixed(f"{options.dataset_name}_{options.split}_{sid:06d}", sensor), cats,
-                             images, anns)
+            parts = coco.annotation_parts(a)          # encoded once: the scene file and the merged file
+            anns.append((a["image_id"], parts))
+            texts.append(f"{parts[0]}{len(texts) + 1}{parts[1]}{a['image_id']}{parts[2]}")
+    text = coco.document_text(bop.suffixed(f"{options.dataset_name}_{options.split}_{sid:06d}", sensor), cats,
+                              images, texts)
     for name, content in (("scene_camera.json", cam), ("scene_gt.json", gt), ("scene_gt_info.json", info),
                           ("scene_source.json", src)):
         bop.write_text_if_changed(sdir / bop.suffixed(name, sensor), bop.dumps_bop_json(content))
-    bop.write_text_if_changed(sdir / bop.suffixed("scene_gt_coco.json", sensor), dumps_json(doc, indent=None))
-    return doc
+    bop.write_text_if_changed(sdir / bop.suffixed("scene_gt_coco.json", sensor), text)
+    return images, anns
 
 
 def write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], obj_classes: dict) -> list[int]:
@@ -77,13 +78,13 @@ def write_scenes(out_dir: Path, options: AnnotateOptions, records: list[dict], o
         if rec["kept"]:
             by_scene.setdefault((rec["scene_id"], rec.get("sensor") or ""), []).append(rec)
     cats = coco.categories(obj_classes, options.dataset_name)
-    scene_docs = []
+    scenes = []
     for sid, sensor in sorted(by_scene):
-        doc = _scene_doc(out_dir, options, sid, sensor or None,
-                         sorted(by_scene[(sid, sensor)], key=lambda x: x["im_id"]), cats)
-        scene_docs.append((sid, f"{options.split}/{sid:06d}", doc))
-    merged = coco.merge_scenes(scene_docs, f"{options.dataset_name}_{options.split}", cats)
-    bop.write_text_if_changed(out_dir / f"coco_{options.split}.json", dumps_json(merged, indent=None))
+        images, anns = _scene_doc(out_dir, options, sid, sensor or None,
+                                  sorted(by_scene[(sid, sensor)], key=lambda x: x["im_id"]), cats)
+        scenes.append((sid, f"{options.split}/{sid:06d}", images, anns))
+    bop.write_text_if_changed(out_dir / f"coco_{options.split}.json",
+                              coco.merged_text(scenes, f"{options.dataset_name}_{options.split}", cats))
     return sorted({sid for sid, _ in by_scene})
 
 
