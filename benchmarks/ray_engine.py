@@ -12,9 +12,12 @@ and the merge of 10^5 shard records.
    traced memory (tracemalloc) of a second pass (on top of the manifest's 4 bytes an image).
 3. ``merge``: ``--shards`` shard records (one image each, 100 scenes) written, then merged
    (:func:`~multilog_bpy.dataset.annotate.ray_engine.merge_shards`: read, checked, in order) and assembled
-   into the scene files and COCO (:func:`~multilog_bpy.dataset.annotate.assembly.write_scenes`): seconds.
+   into the scene files and COCO (:func:`~multilog_bpy.dataset.annotate.assembly.write_scenes`) with the
+   collector paused as the driver does: seconds, wall and CPU, and the peak RSS.
 
-The last stdout line is JSON. Usage: ``python benchmarks/ray_engine.py [--renderer numpy] [--frames 12]``.
+The last stdout line is JSON. Usage: ``python benchmarks/ray_engine.py [--renderer numpy] [--frames 12]``;
+with Cycles at a small size (a few dozen images, ~3 min here with the merge):
+``python benchmarks/ray_engine.py --renderer blender --render-workers 2 --frames 8 --scale 1``.
 """
 
 from __future__ import annotations
