@@ -5,6 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 DEMO_SIZE ?= demo
 DEMO_OUT ?= demo_out/$(DEMO_SIZE)
+DEMO_ARGS ?=
 
 .PHONY: demo test test-fast lint venv clean
 
@@ -17,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 demo: venv
-	$(PY) scripts/demo.py --out $(DEMO_OUT) --size $(DEMO_SIZE)
+	$(PY) scripts/demo.py --out $(DEMO_OUT) --size $(DEMO_SIZE) $(DEMO_ARGS)
 
 test: venv
 	$(PY) -m pytest -q
