@@ -11,9 +11,10 @@ finished synthetic session and dataset (both are deterministic and resumable).
 ``--raw-export``: the studio's session is first written as a raw export (``synth/raw_export.py``: a video
 for the first camera, JPEGs with epoch times in their names for the others, the Motive CSV, one model in
 metres, no session.toml), and ``session init`` makes the session the rest runs on, with no hand-written
-file: the board body, clock offsets and square size are found from the mocap and the photos. The steps
-against the truth (``evaluate``) are left out: the export carries no truth. It costs the export (JPEG and
-H.264 encoding) and session init's board detection on top of the plain demo.
+file: the board body and clock offsets are found from the mocap and the photos, the square size is given
+as a person measures it (``--square-mm``). The steps against the truth (``evaluate``) and the paper's
+calibration method (it needs the nominal board offset) are left out: the export carries neither. It costs
+the export (JPEG and H.264 encoding) and session init's board detection on top of the plain demo.
 """
 
 from __future__ import annotations
@@ -52,7 +53,12 @@ def _from_raw_export(session: Path, out: Path) -> Path:
         raw_export(session, raw, video_cameras=(first,))
         print(f"--- raw export: ok in {time.perf_counter() - t0:.1f} s", flush=True)
     if not (init / "session.toml").is_file():
-        step("session init", ["session", "init", str(init), "--from", str(raw)])
+        # the square size as a person measures it on the print: session init's own estimate (a check line)
+        # is only as good as each camera's Zhang focal length, a few % on the tiny studio's small boards
+        from multilog_bpy.session import load_session
+
+        square = load_session(session).board.square_mm
+        step("session init", ["session", "init", str(init), "--from", str(raw), "--square-mm", f"{square:g}"])
     return init
 
 
@@ -83,7 +89,8 @@ def main(argv=None) -> int:
     # 3 folds for the held-out check (the default 10 re-solves the joint problem 22 times: minutes here)
     step("calibrate (joint)", ["calibrate", str(session), "--out", str(cal_joint), "--method", "joint",
                                "--heldout-folds", "3"])
-    step("calibrate (paper)", ["calibrate", str(session), "--out", str(cal_paper), "--method", "paper"])
+    if truth:  # the paper's method needs the nominal board offset, which a raw export does not carry
+        step("calibrate (paper)", ["calibrate", str(session), "--out", str(cal_paper), "--method", "paper"])
     if truth:
         step("evaluate (joint vs truth)", ["evaluate", str(session), str(cal_joint)])
         step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])
