@@ -181,8 +181,7 @@ def _zhang(s: Sightings, cols: int, rows: int):
 
     try:
         return calibrate_intrinsics(s.corners + s.intrinsics_corners, board_grid_mm(cols, rows, 1.0), s.size,
-                                    name=s.camera,
-                                    dist_model="k1k2").camera
+                                    name=s.camera, dist_model="k1k2").camera
     except MultilogError:
         return None
 
@@ -199,12 +198,9 @@ def match_camera(s: Sightings, traj, cols: int, rows: int, max_gap_s: float) -> 
     if T_pnp is None and len(plateaus) > 1:
         return CameraMatch(s.camera, None, f"{len(plateaus)} offsets place its sightings alike (a regular capture "
                                            "rhythm) and no intrinsics from its photos tell them apart")
-    best, best_d = None, np.inf
-    for lo, hi in plateaus:
-        mid = 0.0 if lo <= 0.0 <= hi else (lo + hi) / 2
-        if T_pnp is None:
-            best = mid
-            continue
+    mids = [0.0 if lo <= 0.0 <= hi else (lo + hi) / 2 for lo, hi in plateaus]
+    best, best_d = (mids[0] if len(mids) == 1 else None), np.inf     # one candidate: taken as it is
+    for mid in mids if T_pnp is not None else []:
         smp = traj.sample(s.t_cam_s + mid, max_gap_s=max_gap_s)
         if smp.valid.sum() < 3:
             continue
@@ -212,7 +208,8 @@ def match_camera(s: Sightings, traj, cols: int, rows: int, max_gap_s: float) -> 
         if d < best_d:
             best, best_d = mid, d
     if best is None:
-        return CameraMatch(s.camera, None, "no offset places its sightings on valid board poses")
+        return CameraMatch(s.camera, None, f"{len(mids)} candidate offsets and the board's turns tell none of "
+                                           "them (too few valid poses or turns)")
     how = (f"{n} of {len(s.t_cam_s)} sightings in the board's still periods, {len(plateaus)} candidate "
            f"offset(s)" + (f", the board's turns agree to {best_d:.2f} deg" if np.isfinite(best_d) else ""))
     square = None if T_pnp is None else _square_size(camera, s.corners, T_pnp, valid,
