@@ -108,7 +108,7 @@ def calibrated_demo(root: Path):
                         T_marker_corner0=rig.T_marker_corner0_true)
     write_calibration(root / "truth" / "calibration.json", truth)
     session = load_session(root)
-    est, _ = calibrate_session(session, "joint", progress=False)
+    est, _ = calibrate_session(session, "joint", clock="fixed", progress=False)
     write_calibration(root / "calibration.json", est)
     ev = evaluate_calibration(est, truth)
     print("calibration errors:", json.dumps(ev.get("summary", {}), sort_keys=True))

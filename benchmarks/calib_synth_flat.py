@@ -71,7 +71,7 @@ def main():
     session = load_session(out)
     for method, intr in (("paper", "auto"), ("joint", "fixed"), ("joint", "auto")):
         t = time.perf_counter()
-        calib, report = calibrate_session(session, method, intrinsics=intr, progress=False)
+        calib, report = calibrate_session(session, method, intrinsics=intr, clock="fixed", progress=False)
         dt = time.perf_counter() - t
         path = out.parent / f"{out.name}_{method}_{intr}.json"
         write_calibration(path, calib)

@@ -1,5 +1,5 @@
-"""The calibration file (``multilog-calibration/1``): every camera's intrinsics, pose in the mocap frame and
-clock offset, plus the board's marker-to-corner offset. See ``docs/calibration-format.md``.
+"""The calibration file (``multilog-calibration/2``): every camera's intrinsics, pose in the mocap frame and
+clock (offset, drift, reference instant), plus the board's marker-to-corner offset. See ``docs/calibration-format.md``.
 
 Lengths in mm, times in s. ``T_mocap_cam`` maps OpenCV camera-frame points into the mocap (world) frame.
 """
@@ -16,7 +16,9 @@ from .errors import InputError, MultilogError
 from .fileio import read_json, write_json
 from .transforms import T_from_list, T_to_list, invert_T
 
-CALIBRATION_FORMAT = "multilog-calibration/1"
+CALIBRATION_FORMAT = "multilog-calibration/2"
+CALIBRATION_FORMATS_READ = ("multilog-calibration/1", CALIBRATION_FORMAT)
+"""Formats read: version 1 files have no drift (read as drift 0, reference 0)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,7 +28,9 @@ class CameraCalibration:
     Attributes:
         camera: intrinsics (K, dist, image size).
         T_mocap_cam: (4, 4) camera pose in the mocap frame (mm).
-        clock_offset_s: ``t_mocap_s = t_cam_s + clock_offset_s``.
+        clock_offset_s, clock_drift_ppm, clock_ref_s: the clock model
+            ``t_mocap_s = t_cam_s + clock_offset_s + clock_drift_ppm * 1e-6 * (t_cam_s - clock_ref_s)``
+            (:meth:`t_mocap_s`, ``mocap.sync.image_t_mocap_s``).
         rms_px: reprojection RMS of the solve that produced it (NaN if unknown).
         n_views: board views used.
         extra: further JSON-serialisable fields kept verbatim (uncertainties, dropped views, ...).
@@ -38,6 +42,13 @@ class CameraCalibration:
     rms_px: float = float("nan")
     n_views: int = 0
     extra: dict = field(default_factory=dict)
+    clock_drift_ppm: float = 0.0
+    clock_ref_s: float = 0.0
+
+    def t_mocap_s(self, t_cam_s) -> np.ndarray:
+        """Mocap-clock instants (N,) s of camera-clock times ``t_cam_s`` by this camera's clock model."""
+        from .mocap.sync import image_t_mocap_s
+        return image_t_mocap_s(t_cam_s, self.clock_offset_s, self.clock_drift_ppm, self.clock_ref_s)
 
     @property
     def T_cam_mocap(self) -> np.ndarray:
@@ -47,6 +58,7 @@ class CameraCalibration:
         d = dict(self.extra)
         d.update(self.camera.to_dict())
         d.update({"T_mocap_cam": T_to_list(self.T_mocap_cam), "clock_offset_s": float(self.clock_offset_s),
+                  "clock_drift_ppm": float(self.clock_drift_ppm), "clock_ref_s": float(self.clock_ref_s),
                   "rms_px": None if not np.isfinite(self.rms_px) else float(self.rms_px),
                   "n_views": int(self.n_views)})
         return d
@@ -86,14 +98,17 @@ class Calibration:
         return d
 
 
-_CAM_KEYS = ("width", "height", "K", "dist", "T_mocap_cam", "clock_offset_s", "rms_px", "n_views")
+_CAM_KEYS = ("width", "height", "K", "dist", "T_mocap_cam", "clock_offset_s", "clock_drift_ppm", "clock_ref_s",
+             "rms_px", "n_views")
 
 
 def calibration_from_dict(d: dict, source: str | Path | None = None) -> Calibration:
-    """Parse a ``multilog-calibration/1`` dict; raises InputError naming ``source`` and the field."""
-    if not isinstance(d, dict) or d.get("format") != CALIBRATION_FORMAT:
+    """Parse a ``multilog-calibration/2`` (or ``/1``: drift 0) dict; raises InputError naming ``source`` and
+    the field."""
+    if not isinstance(d, dict) or d.get("format") not in CALIBRATION_FORMATS_READ:
         got = d.get("format") if isinstance(d, dict) else type(d).__name__
-        raise InputError(f"not a calibration file: format is {got!r}, expected {CALIBRATION_FORMAT!r}", source)
+        raise InputError(f"not a calibration file: format is {got!r}, expected one of "
+                         f"{', '.join(CALIBRATION_FORMATS_READ)}", source)
     cams_in = d.get("cameras")
     if not isinstance(cams_in, dict) or not cams_in:
         raise InputError("'cameras' must be a non-empty object", source)
@@ -107,6 +122,7 @@ def calibration_from_dict(d: dict, source: str | Path | None = None) -> Calibrat
             rms = c.get("rms_px")
             cams[name] = CameraCalibration(
                 camera=camera, T_mocap_cam=T, clock_offset_s=float(c.get("clock_offset_s", 0.0)),
+                clock_drift_ppm=float(c.get("clock_drift_ppm", 0.0)), clock_ref_s=float(c.get("clock_ref_s", 0.0)),
                 rms_px=float("nan") if rms is None else float(rms), n_views=int(c.get("n_views", 0)),
                 extra={k: v for k, v in c.items() if k not in _CAM_KEYS})
         except MultilogError as exc:

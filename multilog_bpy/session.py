@@ -80,7 +80,11 @@ class CameraSpec:
     Attributes:
         name: camera name (folder ``cameras/<name>/``).
         intrinsics: optional path of an intrinsics JSON (``multilog intrinsics --json`` output).
-        clock_offset_s: initial clock offset, ``t_mocap_s = t_cam_s + clock_offset_s``.
+        clock_offset_s: initial clock offset (the clock model, ``mocap.sync.image_t_mocap_s``).
+        clock_drift_ppm: initial clock drift (ppm), 0 by default.
+        clock_ref_s: the camera-clock instant the offset refers to, 0 by default.
+        clock_given: session.toml gives ``clock_offset_s`` (``calibrate`` keeps these values, with a line
+            saying so, when the board cannot establish the clock; with no clock given it leaves the camera out).
         bayer: raw Bayer pattern of its frames (``imageio.BAYER_PATTERNS``: RGGB, BGGR, GRBG, GBRG), None for
             colour or mono frames (issue 16).
     """
@@ -88,7 +92,10 @@ class CameraSpec:
     name: str
     intrinsics: Path | None = None
     clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 0.0
+    clock_ref_s: float = 0.0
     bayer: str | None = None
+    clock_given: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,12 +122,19 @@ class ObjectSpec:
 @dataclass(frozen=True)
 class ImageRecord:
     """One image of one camera: path relative to the session, kind ('board', 'intrinsics' or 'frames'),
-    and its camera-clock timestamp ``t_cam_s``."""
+    its camera-clock timestamp ``t_cam_s`` (NaN when only ``mocap_frame`` is given) and, for a
+    hardware-triggered image, ``mocap_frame``: the 0-based frame of the mocap export it was exposed at."""
 
     camera: str
     path: str
     kind: str
     t_cam_s: float
+    mocap_frame: int | None = None
+
+    @property
+    def t_cam_or_none(self) -> float | None:
+        """``t_cam_s``, or None for a frame-only (hardware-triggered) record: what JSON files carry."""
+        return None if not np.isfinite(self.t_cam_s) else float(self.t_cam_s)
 
 
 @dataclass(frozen=True)
@@ -181,7 +195,8 @@ SESSION_KEYS = {
     "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
               "marker_bodies"),  # issue 16
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
-    "cameras": ("name", "intrinsics", "clock_offset_s", "bayer"),  # bayer: issue 16
+    "cameras": ("name", "intrinsics", "clock_offset_s", "clock_drift_ppm", "clock_ref_s",  # clock: issue 13
+                "bayer"),  # bayer: issue 16
     "objects": ("name", "obj_id", "class", "mesh", "body", "T_marker_model"),
 }
 """The keys ``session.toml`` knows, per table (``cameras`` and ``objects``: per entry). Any other key is an
@@ -298,7 +313,9 @@ def load_session(root: str | Path) -> Session:
         cams.append(CameraSpec(name=_get(c, "name", str, toml_path, where),
                                intrinsics=None if intr is None else root / intr,
                                clock_offset_s=_get(c, "clock_offset_s", float, toml_path, where, 0.0),
-                               bayer=_bayer(c, toml_path, where)))
+                               clock_drift_ppm=_get(c, "clock_drift_ppm", float, toml_path, where, 0.0),
+                               clock_ref_s=_get(c, "clock_ref_s", float, toml_path, where, 0.0),
+                               bayer=_bayer(c, toml_path, where), clock_given="clock_offset_s" in c))
     objs = []
     for i, o in enumerate(_get(data, "objects", list, toml_path, "session", [])):
         where = f"objects[{i}]"
@@ -319,11 +336,13 @@ def load_session(root: str | Path) -> Session:
 
 
 def read_timestamps(path: Path, camera: str, session_root: Path, *, sort: bool = True) -> list[ImageRecord]:
-    """Read ``cameras/<camera>/timestamps.csv``: header ``image,t_cam_s``; image paths relative to the
-    camera folder, the first path component naming the kind (board/, intrinsics/, frames/).
+    """Read ``cameras/<camera>/timestamps.csv``: header ``image,t_cam_s`` or ``image,t_cam_s,mocap_frame``;
+    image paths relative to the camera folder, the first path component naming the kind (board/,
+    intrinsics/, frames/). With the third column, a row may give ``mocap_frame`` (integer >= 0, the 0-based
+    frame of the mocap export, for hardware-triggered images) and leave ``t_cam_s`` empty.
 
-    Returns records sorted by (kind, t_cam_s), or in file order with ``sort=False`` (for checking the file).
-    Raises InputError/FormatError naming file and row.
+    Returns records sorted by (kind, t_cam_s) (frame-only records by frame, after the timed ones), or in file
+    order with ``sort=False`` (for checking the file). Raises InputError/FormatError naming file and row.
     """
     from .errors import FormatError
 
@@ -332,8 +351,10 @@ def read_timestamps(path: Path, camera: str, session_root: Path, *, sort: bool =
     except FileNotFoundError:
         raise InputError("timestamps file not found", path) from None
     rows = list(csv.reader(text.splitlines()))
-    if not rows or [c.strip() for c in rows[0][:2]] != ["image", "t_cam_s"]:
-        raise FormatError("header must be 'image,t_cam_s'", path, row=1)
+    head = [c.strip() for c in rows[0]] if rows else []
+    if head not in (["image", "t_cam_s"], ["image", "t_cam_s", "mocap_frame"]):
+        raise FormatError("header must be 'image,t_cam_s' or 'image,t_cam_s,mocap_frame'", path, row=1)
+    with_frame = len(head) == 3
     out = []
     for i, row in enumerate(rows[1:], 2):
         if not row or not "".join(row).strip():
@@ -341,19 +362,36 @@ def read_timestamps(path: Path, camera: str, session_root: Path, *, sort: bool =
         if len(row) < 2:
             raise FormatError("expected 2 cells", path, row=i)
         rel = row[0].strip()
-        try:
-            t = float(row[1])
-        except ValueError:
-            raise FormatError(f"t_cam_s {row[1]!r} is not a number", path, row=i, column=2) from None
-        if not np.isfinite(t):
-            raise FormatError("t_cam_s is not finite", path, row=i, column=2)
+        frame = None
+        cell = row[2].strip() if with_frame and len(row) > 2 else ""
+        if cell:
+            try:
+                frame = int(cell)
+            except ValueError:
+                raise FormatError(f"mocap_frame {cell!r} is not an integer", path, row=i, column=3) from None
+            if frame < 0:
+                raise FormatError(f"mocap_frame {frame} is negative", path, row=i, column=3)
+        if frame is not None and not row[1].strip():
+            t = float("nan")
+        else:
+            try:
+                t = float(row[1])
+            except ValueError:
+                raise FormatError(f"t_cam_s {row[1]!r} is not a number", path, row=i, column=2) from None
+            if not np.isfinite(t):
+                raise FormatError("t_cam_s is not finite", path, row=i, column=2)
         kind = rel.split("/", 1)[0]
         if kind not in ("board", "intrinsics", "frames"):
             raise FormatError(f"image path {rel!r} must start with board/, intrinsics/ or frames/", path,
                               row=i, column=1)
         session_rel = (path.parent / rel).relative_to(session_root).as_posix()
-        out.append(ImageRecord(camera=camera, path=session_rel, kind=kind, t_cam_s=t))
-    return sorted(out, key=lambda r: (r.kind, r.t_cam_s, r.path)) if sort else out
+        out.append(ImageRecord(camera=camera, path=session_rel, kind=kind, t_cam_s=t, mocap_frame=frame))
+    return sorted(out, key=_record_order) if sort else out
+
+
+def _record_order(r: ImageRecord) -> tuple:
+    timed = bool(np.isfinite(r.t_cam_s))
+    return (r.kind, not timed, r.t_cam_s if timed else float(r.mocap_frame or 0), r.path)
 
 
 def mask_path(session: Session, camera: str, image_stem: str, object_name: str) -> Path:

@@ -102,12 +102,13 @@ def _check_timestamps(session: Session, camera: str, ts_path: Path, records: lis
         problems.append(f"{_rel(session, ts_path)}: image "
                         f"{Path(path).relative_to(Path('cameras') / camera).as_posix()!r} listed twice")
     for kind, recs in by_kind.items():
-        ts = np.array([r.t_cam_s for r in recs])
+        timed = [r for r in recs if np.isfinite(r.t_cam_s)]  # frame-only rows (mocap_frame) carry no clock
+        ts = np.array([r.t_cam_s for r in timed])
         bad = np.flatnonzero(np.diff(ts) <= 0)
         if bad.size:
             i = int(bad[0])
             problems.append(f"{_rel(session, ts_path)}: {kind} timestamps not strictly increasing at "
-                            f"{Path(recs[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
+                            f"{Path(timed[i + 1].path).name} ({ts[i + 1]:.6f} after {ts[i]:.6f})")
     return problems
 
 

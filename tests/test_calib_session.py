@@ -115,7 +115,7 @@ def session_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def joint(session_dir):
-    return calibrate_session(load_session(session_dir[0]), "joint", progress=False)
+    return calibrate_session(load_session(session_dir[0]), "joint", clock="fixed", progress=False)
 
 
 def test_joint_session_calibration_meets_the_numbers(session_dir, joint):
@@ -157,7 +157,8 @@ def test_joint_session_calibration_meets_the_numbers(session_dir, joint):
 def test_fixed_zhang_intrinsics_limit_the_rotation(session_dir, joint):
     root, _ = session_dir
     truth = read_calibration(root / "truth" / "calibration.json")
-    fixed, report = calibrate_session(load_session(root), "joint", intrinsics="fixed", progress=False)
+    fixed, report = calibrate_session(load_session(root), "joint", intrinsics="fixed", clock="fixed",
+                                       progress=False)
     ev0, ev1 = evaluate_calibration(fixed, truth), evaluate_calibration(joint[0], truth)
     assert not report["cameras"]["cam1"]["intrinsics_refined"]
     # Zhang on 12 small views leaves the principal point 1-2 px off: a rotation of ~c / f that no extrinsic
@@ -189,7 +190,7 @@ def test_bad_input_is_dropped_with_reasons(session_dir, joint):
 def test_paper_method_is_worse_than_joint(session_dir, joint):
     root, _ = session_dir
     truth = read_calibration(root / "truth" / "calibration.json")
-    paper, report = calibrate_session(load_session(root), "paper", progress=False)
+    paper, report = calibrate_session(load_session(root), "paper", clock="fixed", progress=False)
     ev_p = evaluate_calibration(paper, truth)
     ev_j = evaluate_calibration(joint[0], truth)
     assert not report["board"]["refined"]
@@ -201,11 +202,13 @@ def test_paper_method_is_worse_than_joint(session_dir, joint):
 def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
     root, _ = session_dir
     out = tmp_path / "calibration.json"
-    rc = main(["-q", "calibrate", str(root), "--out", str(out), "--report", str(tmp_path / "report.json")])
+    rc = main(["-q", "calibrate", str(root), "--out", str(out), "--report", str(tmp_path / "report.json"),
+               "--clock", "fixed"])
     assert rc == 1  # cam3 could not be calibrated; the others are written
     text = capsys.readouterr().out
     assert "cam3" in text and "failed" in text and "board offset" in text
     assert "held px" in text and "tracked-pose noise (estimated" in text
+    assert "session.toml (--clock fixed)" in text
     assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-noise", "0.3"]) == 2
     assert "--pose-noise must be" in capsys.readouterr().err
     calib = read_calibration(out)
@@ -230,10 +233,40 @@ def test_nothing_solvable_is_one_clear_error(session_dir, tmp_path):
 
     only_few = replace(s, cameras=tuple(c for c in s.cameras if c.name == "cam3"))
     with pytest.raises(CalibrationError, match="no camera could be calibrated.*cam3"):
-        calibrate_session(only_few, "joint", progress=False)
+        calibrate_session(only_few, "joint", clock="fixed", progress=False)
     bad_body = replace(s, board=replace(s.board, body="Wand"))
     with pytest.raises(CalibrationError, match="no rigid body 'Wand'.*Board"):
         calibrate_session(bad_body, "paper", progress=False)
+
+
+def test_clock_of_a_still_board_keeps_a_given_clock_and_refuses_without_one(session_dir, tmp_path):
+    """By default the clocks are estimated; this session's board is held still over every capture, so no
+    camera's offset can be established. session.toml gives every camera's clock_offset_s: it is kept, each
+    camera with one line saying it was not verified. Without a clock given, each camera fails with its reason
+    and the fix; none gets a silent offset."""
+    import shutil
+
+    root, _ = session_dir
+    calib, report = calibrate_session(load_session(root), "paper", progress=False)
+    for n in ("cam0", "cam1", "cam2"):
+        k = report["cameras"][n]["clock"]
+        assert k["mode"] == "given" and k["offset_s"] == CLOCK[n]
+        assert calib.cameras[n].clock_offset_s == CLOCK[n] and calib.cameras[n].clock_drift_ppm == 0.0
+        line = [m for m in report["messages"] if m.startswith(f"{n}: ")]
+        assert len(line) == 1 and "board still over every capture: offset known only within" in line[0] \
+            and "NOT verified" in line[0] and f"clock_offset_s = {CLOCK[n]:+.6f} s" in line[0]
+
+    bare = tmp_path / "noclock"
+    shutil.copytree(root, bare)
+    toml = bare / "session.toml"
+    toml.write_text("\n".join(x for x in toml.read_text().splitlines() if not x.startswith("clock_offset_s")))
+    with pytest.raises(CalibrationError) as exc:
+        calibrate_session(load_session(bare), "paper", progress=False)
+    msg = str(exc.value)
+    for n in ("cam0", "cam1", "cam2"):
+        assert f"{n}: board still over every capture: offset known only within" in msg
+    assert "cam3: board seen in 2 capture(s) only" in msg and "give clock_offset_s" in msg
+    assert "NOT verified" not in msg
 
 
 def test_still_board_pose_is_averaged_moving_one_is_not():

@@ -24,7 +24,7 @@ def test_calibration_round_trip_is_exact_and_deterministic(tmp_path):
     p = tmp_path / "calibration.json"
     write_calibration(p, _calib())
     d = json.loads(p.read_text())
-    assert d["format"] == "multilog-calibration/1" and d["method"] == "joint"
+    assert d["format"] == "multilog-calibration/2" and d["method"] == "joint"
     c = d["cameras"]["cam0"]
     assert set(c) >= {"width", "height", "K", "dist", "T_mocap_cam", "clock_offset_s", "rms_px", "n_views"}
     back = read_calibration(p)

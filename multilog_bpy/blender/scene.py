@@ -11,7 +11,8 @@ and the recording's photos as camera backgrounds (``multilog scene``).
 - Scene fps = mocap rate; frame <-> ``t_mocap_s`` as in ``animation.py`` (custom props on the scene).
 - Background images: the photos of each camera (``kind``), undistorted to the camera's pinhole K and
   written as JPEG under ``background_dir``; each one is shown (alpha keyed, CONSTANT) from its own frame
-  (``t_cam_s + clock_offset_s``) to the next photo's, so scrubbing the timeline shows objects over photos.
+  (the clock model, ``mocap.sync.records_t_mocap_s``) to the next photo's, so scrubbing the timeline shows
+  objects over photos.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..imageio import image_problem
 from ..mesh import Mesh, read_ply
+from ..mocap.sync import export_frame_times_s, records_t_mocap_s
 from .animation import frame_from_t_mocap, key_constant_alpha_windows, keyframe_trajectory, set_scene_timing
 from .camera import create_camera, use_camera
 from .mesh import create_mesh_object
@@ -112,6 +114,7 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
 
     scene = reset_scene() if reset else bpy.context.scene
     t0, t_end, rate = _timing(trajectories)
+    frame_times = export_frame_times_s(trajectories)
     set_scene_timing(scene, t0, rate, t_end)
     scene["multilog_session"] = session.name
     cams_coll = _collection(scene, "Cameras")
@@ -130,6 +133,8 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
         pinholes[spec.name] = pin
         obj = create_camera(spec.name, pin, cc.T_mocap_cam, collection=cams_coll)
         obj["multilog_clock_offset_s"] = float(cc.clock_offset_s)
+        obj["multilog_clock_drift_ppm"] = float(cc.clock_drift_ppm)
+        obj["multilog_clock_ref_s"] = float(cc.clock_ref_s)
         cam_objs[spec.name] = obj
     if not cam_objs:
         raise InputError("no session camera is in the calibration", session.root / "session.toml")
@@ -178,7 +183,7 @@ def build_scene(session, calibration, trajectories: dict, *, alpha: float = 0.0,
             cc = calibration[name]
             raw_cam, pin = cc.camera, pinholes[name]
             maps = None if raw_cam.is_pinhole else raw_cam.undistort_maps(pin)
-            frames = frame_from_t_mocap(np.array([r.t_cam_s for r in records]) + cc.clock_offset_s, t0, rate)
+            frames = frame_from_t_mocap(records_t_mocap_s(records, cc, frame_times), t0, rate)
             data = cam_obj.data
             data.show_background_images = True
             for k, rec in enumerate(tqdm(records, desc=f"backgrounds {name}", disable=not progress, leave=False)):

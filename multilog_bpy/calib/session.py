@@ -11,6 +11,7 @@ when none can be, one CalibrationError lists every camera's problem.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -105,10 +106,57 @@ def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, av
     return make_T(mean_rot.as_matrix(), p.mean(0)), True
 
 
-def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto"):
+def camera_clock(session, spec, camera, found, corners, traj, clock: str) -> dict:
+    """The clock of one camera as the report's ``clock`` entry: ``mode`` 'hardware' (every board image names
+    its ``mocap_frame``: exact, nothing estimated), 'fixed' (the session's values) or 'estimated'
+    (:func:`.clock.estimate_clock` on the PnP rotations of its board views) or 'given' (the board cannot
+    establish it but session.toml gives a clock: kept, with a ``message`` saying it was not verified), with
+    ``offset_s``, ``drift_ppm``, ``ref_s`` (and sigmas and evidence). Raises ClockError when the board cannot
+    establish it and session.toml gives none."""
+    from .clock import ClockError, estimate_clock
+    from .localize import _planar_pnp
+
+    if found and all(r.mocap_frame is not None for r in found):
+        return {"mode": "hardware", "offset_s": spec.clock_offset_s, "drift_ppm": spec.clock_drift_ppm,
+                "ref_s": spec.clock_ref_s, "evidence": "hardware-triggered: board images give mocap_frame"}
+    if clock == "fixed":
+        return {"mode": "fixed", "offset_s": spec.clock_offset_s, "drift_ppm": spec.clock_drift_ppm,
+                "ref_s": spec.clock_ref_s, "evidence": "session.toml (--clock fixed)"}
+    grid = session.board.corners_corner0_mm()
+    ts, Rs = [], []
+    for r in found:
+        if r.mocap_frame is None:
+            T = _planar_pnp(camera, grid, corners[r.path])
+            if T is not None:
+                ts.append(r.t_cam_s)
+                Rs.append(T[:3, :3])
+    try:
+        est = estimate_clock(np.array(ts), np.array(Rs).reshape(-1, 3, 3), traj,
+                             readings=4 if session.board.cols == session.board.rows else 2, name=spec.name,
+                             max_gap_s=session.mocap.max_gap_s)
+    except ClockError as exc:
+        if not spec.clock_given:  # nothing to fall back on: the camera is left out, with the reason and the fix
+            raise
+        msg = (f"{exc}: kept session.toml's clock (clock_offset_s = {spec.clock_offset_s:+.6f} s, "
+               f"drift {spec.clock_drift_ppm:+.1f} ppm), NOT verified by the board")
+        log.warning(msg)
+        return {"mode": "given", "offset_s": spec.clock_offset_s, "drift_ppm": spec.clock_drift_ppm,
+                "ref_s": spec.clock_ref_s, "evidence": "session.toml (not verifiable from the board)",
+                "message": msg}
+    return {"mode": "estimated", **est.to_dict()}
+
+
+def _clock_fields(rep: dict) -> dict:
+    c = rep["clock"]
+    return {"clock_offset_s": float(c["offset_s"]), "clock_drift_ppm": float(c["drift_ppm"]),
+            "clock_ref_s": float(c["ref_s"])}
+
+
+def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto",
+                  clock="estimate"):
     """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
-    joint solve's free views) of one camera; fills ``report``."""
-    from ..mocap.sync import image_t_mocap_s
+    joint solve's free views) of one camera; fills ``report`` (with its ``clock``, :func:`camera_clock`)."""
+    from ..mocap.sync import export_frame_times_s, records_t_mocap_s
 
     name = spec.name
     board_recs = session.images(name, "board")
@@ -141,7 +189,9 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
                                 "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage,
                                 "dist_model": res.dist_model, "model_loo_rms_px": res.model_loo_rms_px}
     found = [r for r in board_recs if corners.get(r.path) is not None]
-    t = image_t_mocap_s(np.array([r.t_cam_s for r in found], np.float64), spec.clock_offset_s)
+    report["clock"] = camera_clock(session, spec, camera, found, corners, traj, clock)
+    t = records_t_mocap_s(found, replace(spec, **_clock_fields(report)), export_frame_times_s([traj]),
+                          session.camera_dir(name) / "timestamps.csv")
     samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
     views, n_avg = [], 0
     for i, r in enumerate(found):
@@ -284,9 +334,10 @@ def _paper_calibrations(session, cams: dict, paper: dict, report: dict) -> dict[
     out = {}
     for n, res in paper.items():
         out[n] = CameraCalibration(
-            camera=cams[n], T_mocap_cam=res.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
+            camera=cams[n], T_mocap_cam=res.T_mocap_cam, **_clock_fields(report["cameras"][n]),
             rms_px=res.rms_px, n_views=len(res.views),
-            extra={"method": "paper", "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
+            extra={"method": "paper", "clock": report["cameras"][n]["clock"],
+                   "dropped_views": [{"view": v, "reason": r} for v, r in res.dropped]})
         report["cameras"][n].update({"views_used": len(res.views), "views_dropped": len(res.dropped),
                                      "rms_px": res.rms_px, "dropped": [list(d) for d in res.dropped]})
     return out
@@ -294,7 +345,7 @@ def _paper_calibrations(session, cams: dict, paper: dict, report: dict) -> dict[
 
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
                       intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
-                      heldout_folds: int = FOLDS, dist_model: str = "auto",
+                      heldout_folds: int = FOLDS, dist_model: str = "auto", clock: str = "estimate",
                       progress: bool = True) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
@@ -313,6 +364,9 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             error; or one of ``intrinsics.DIST_MODELS``).
         heldout_folds: joint only: folds of the held-out error (0: no held-out error, 'auto' refines all
             candidates untested).
+        clock: 'estimate' (default: every camera's clock offset and drift from its board views,
+            :func:`camera_clock`; a camera whose clock cannot be established fails with the reason) or
+            'fixed' (the session's clock values). Hardware-triggered cameras (``mocap_frame``) need none.
     Returns:
         (Calibration, report): the report is a JSON-serialisable dict with per camera status, views
         used / dropped (with reasons), RMS, uncertainties, and the board offset found.
@@ -321,6 +375,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     """
     if method not in METHODS:
         raise CalibrationError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if clock not in ("estimate", "fixed"):
+        raise CalibrationError(f"clock must be estimate or fixed, got {clock!r}")
     if intrinsics not in INTRINSICS_MODES:
         raise CalibrationError(f"intrinsics must be one of {', '.join(INTRINSICS_MODES)}, got {intrinsics!r}")
     traj = _board_trajectory(session)
@@ -332,9 +388,11 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         rep = report["cameras"].setdefault(spec.name, {})
         try:
             cams[spec.name], raw[spec.name], dropped0[spec.name], free[spec.name] = _camera_views(
-                session, spec, traj, detector, progress, rep, average_s, dist_model)
+                session, spec, traj, detector, progress, rep, average_s, dist_model, clock)
         except MultilogError as exc:
             _fail(spec.name, exc, errors, rep)
+    report["messages"] += [r["clock"]["message"] for r in report["cameras"].values()
+                           if r.get("clock", {}).get("message")]
     _check_units(cams, raw, T_marker_corner0_nominal, grid, traj.source or session.mocap.files[0])
     T_start, prior = T_marker_corner0_nominal, BOARD_PRIOR
     if method == "joint" and refine_board and cams:
@@ -395,9 +453,10 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 log.warning(msg)
                 report["messages"].append(msg)
             out[n] = CameraCalibration(
-                camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=session.camera(n).clock_offset_s,
+                camera=c.camera, T_mocap_cam=c.T_mocap_cam, **_clock_fields(report["cameras"][n]),
                 rms_px=c.rms_px, n_views=len(c.views),
-                extra={"method": "joint", "intrinsics_refined": n in refine, **check,
+                extra={"method": "joint", "clock": report["cameras"][n]["clock"], "intrinsics_refined": n in refine,
+                       **check,
                        "sigma_center_mm": _json_clean(c.sigma_center_mm),
                        "sigma_rotation_deg": _json_clean(c.sigma_rotation_deg),
                        "dropped_views": [{"view": v, "reason": r} for v, r in drops]})

@@ -1,5 +1,5 @@
 """``multilog calibrate SESSION --out calibration.json [--method joint|paper] [--intrinsics auto|fixed|refine]
-[--fixed-board] [--report FILE]``."""
+[--clock estimate|fixed] [--fixed-board] [--report FILE]``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,10 @@ def register(sub) -> None:
     p.add_argument("--dist-model", default="auto", choices=("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"),
                    help="distortion model of the cameras calibrated here by Zhang: auto (default, by leave-one-"
                         "view-out error) or forced")
+    p.add_argument("--clock", choices=("estimate", "fixed"), default="estimate",
+                   help="every camera's clock offset and drift from its board views (estimate, default; a camera "
+                        "whose clock cannot be established is left out with the reason) or the session's values "
+                        "(fixed); hardware-triggered cameras (mocap_frame) need neither")
     p.add_argument("--report", help="also write the full report (views, drops, reasons) as JSON")
     p.set_defaults(func=run)
 
@@ -62,6 +66,14 @@ def format_report(report: dict) -> str:
                      f"{'refined' if c.get('intrinsics_refined') else 'fixed'}"
                      f" ({'zhang' if c.get('intrinsics', {}).get('source') == 'zhang' else 'file'})"
                      + _k_note(c) + ("  FLAGGED: held-out far above the fit" if c.get("held_out_flagged") else ""))
+    lines.append(f"{'camera':<12} clock: offset s, drift ppm (1-sigma), evidence")
+    for name, c in sorted(report["cameras"].items()):
+        k = c.get("clock")
+        if k:
+            sig = (f" (+-{_f(k.get('sigma_offset_s'), '.4f')} s, +-{_f(k.get('sigma_drift_ppm'), '.1f')} ppm)"
+                   if k["mode"] == "estimated" else "")
+            lines.append(f"{name:<12} {k['mode']:<9} {k['offset_s']:+.4f} s, {k['drift_ppm']:+.1f} ppm{sig}: "
+                         f"{k['evidence']}")
     b = report.get("board", {})
     if b.get("refined"):
         T = b["T_marker_corner0"]
@@ -112,7 +124,8 @@ def run(args) -> int:
     calib, report = calibrate_session(session, args.method, detector=args.detector,
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics,
                                       pose_noise=parse_pose_noise(args.pose_noise),
-                                      heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model)
+                                      heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model,
+                                      clock=args.clock)
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)

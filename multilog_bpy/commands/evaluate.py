@@ -20,6 +20,7 @@ def format_evaluation(ev: dict) -> str:
     if s:
         lines.append(f"median centre {s['median_center_mm']:.3f} mm, rotation {s['median_rotation_deg']:.4f} deg; "
                      f"worst {s['max_center_mm']:.3f} mm, {s['max_rotation_deg']:.4f} deg")
+    lines.append("clock s: the largest |estimated - true| instant over the camera's images")
     b = ev["board"]
     lines.append(f"board offset error: {b['translation_mm']:.3f} mm, {b['rotation_deg']:.4f} deg")
     for n in ev.get("missing", []):

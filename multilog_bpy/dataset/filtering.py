@@ -38,7 +38,8 @@ def reason_key(reason: str) -> str:
 
 
 def _sort_key(d: dict):
-    return (d["session"], d["camera"], d["t_cam_s"], d["image"], d["object"] or "", d["reason"])
+    return (d["session"], d["camera"], d["t_cam_s"] is None, d["t_cam_s"] or 0.0,  # None: mocap_frame
+            d["image"], d["object"] or "", d["reason"])
 
 
 def summarize(records: list[dict], drops: list[dict]) -> dict:

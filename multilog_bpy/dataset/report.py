@@ -358,7 +358,8 @@ def _drops(drops: list) -> str:
                                                     for k, v in sorted(cnt.items())])
             + "<details><summary>every drop</summary>" + _table(
                 ["session", "camera", "image", "t_cam_s", "object", "reason", "scene", "im"],
-                [[d["session"], d["camera"], d["image"], f"{float(d['t_cam_s']):.4f}", d["object"] or "(image)",
+                [[d["session"], d["camera"], d["image"],
+                  "-" if d["t_cam_s"] is None else f"{float(d['t_cam_s']):.4f}", d["object"] or "(image)",
                   d["reason"], d["scene_id"] if d["scene_id"] is not None else "-",
                   d["im_id"] if d["im_id"] is not None else "-"] for d in drops], "drops") + "</details>")
 

@@ -1,6 +1,14 @@
 """Camera clocks and snaps.
 
-A camera's clock maps to the mocap clock by ``t_mocap_s = t_cam_s + clock_offset_s``. A *snap* is one
+A camera's clock maps to the mocap clock by the clock model (:func:`image_t_mocap_s`, the one place where a
+camera time becomes a mocap time)::
+
+    t_mocap_s = t_cam_s + clock_offset_s + clock_drift_ppm * 1e-6 * (t_cam_s - clock_ref_s)
+
+with ``clock_ref_s`` a reference instant of that camera's clock (its first image, say), so that the offset is
+the one at that instant and stays well conditioned whatever the clock's origin (epoch seconds included).
+An image of a hardware-triggered camera names its mocap frame instead (``mocap_frame`` in timestamps.csv);
+its instant is then that frame's time in the export, exactly (:func:`records_t_mocap_s`). A *snap* is one
 simultaneous capture of several cameras (the paper's BOP "scene"): images of different cameras whose mocap
 times lie within a tolerance of each other. An image with no partner is a snap of its own; none is dropped.
 """
@@ -17,9 +25,48 @@ from ..errors import InputError
 log = logging.getLogger(__name__)
 
 
-def image_t_mocap_s(t_cam_s, clock_offset_s: float) -> np.ndarray:
-    """Mocap-clock times of images: ``t_cam_s (N,) float64 s + clock_offset_s`` -> (N,) float64 s."""
-    return np.asarray(t_cam_s, dtype=np.float64) + float(clock_offset_s)
+def image_t_mocap_s(t_cam_s, clock_offset_s: float, clock_drift_ppm: float = 0.0,
+                    clock_ref_s: float = 0.0) -> np.ndarray:
+    """Mocap-clock times of camera-clock times ``t_cam_s`` (N,) s by the clock model (module docstring).
+
+    The difference ``t_cam_s - clock_ref_s`` is formed first, so epoch-second clocks lose no precision."""
+    t = np.asarray(t_cam_s, dtype=np.float64)
+    return t + float(clock_offset_s) + float(clock_drift_ppm) * 1e-6 * (t - float(clock_ref_s))
+
+
+def clock_of(c) -> tuple[float, float, float]:
+    """``(clock_offset_s, clock_drift_ppm, clock_ref_s)`` of anything carrying them (a CameraCalibration, a
+    CameraSpec); drift and reference default to 0."""
+    return (float(c.clock_offset_s), float(getattr(c, "clock_drift_ppm", 0.0)),
+            float(getattr(c, "clock_ref_s", 0.0)))
+
+
+def export_frame_times_s(trajectories) -> np.ndarray:
+    """The mocap export's time of every frame, (F,) s, frame ``n`` at index ``n`` (the exports' rows,
+    tracked or not, share one time column; the longest trajectory is taken)."""
+    trajs = list(trajectories.values()) if isinstance(trajectories, dict) else list(trajectories)
+    if not trajs:
+        return np.zeros(0)
+    return np.asarray(max(trajs, key=len).t_mocap_s, dtype=np.float64)
+
+
+def records_t_mocap_s(records, clock, frame_times_s=None, source=None) -> np.ndarray:
+    """Mocap-clock instants of image records (N,) s: a record with ``mocap_frame`` (hardware-triggered)
+    takes that frame's time in the export exactly (``frame_times_s``, :func:`export_frame_times_s`), the
+    others the clock model with ``clock`` (a CameraCalibration or CameraSpec, see :func:`clock_of`).
+
+    Raises InputError naming ``source`` when a frame number lies outside the export."""
+    recs = list(records)
+    out = image_t_mocap_s(np.array([r.t_cam_s for r in recs], np.float64), *clock_of(clock))
+    frames = [(i, r.mocap_frame) for i, r in enumerate(recs) if getattr(r, "mocap_frame", None) is not None]
+    if frames:
+        ft = np.zeros(0) if frame_times_s is None else np.asarray(frame_times_s, np.float64)
+        for i, f in frames:
+            if not 0 <= f < ft.size:
+                raise InputError(f"{recs[i].path}: mocap_frame {f} outside the mocap export's frames 0..{ft.size - 1}",
+                                 source)
+            out[i] = ft[f]
+    return out
 
 
 @dataclass(frozen=True, eq=False)

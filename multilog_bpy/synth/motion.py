@@ -207,6 +207,17 @@ class BoardMotion:
     hold_s: float
     move_s: float
     leave_s: float = 0.5
+    wobble_deg: float = 0.0
+    """Issue 13: a hand's wobble on top of holds and moves, up to this per axis (0 = held still)."""
+    wobble_seed: int = 0
+
+    def _wobble(self, t: np.ndarray) -> np.ndarray:
+        """(N, 3, 3) wobble rotations (about the marker frame's axes) at ``t``."""
+        rng = np.random.default_rng(self.wobble_seed)
+        f = rng.uniform(0.2, 0.5, 3)
+        ph = rng.uniform(0, 2 * np.pi, 3)
+        rv = np.radians(self.wobble_deg) * np.sin(2 * np.pi * f * t[:, None] + ph)
+        return Rotation.from_rotvec(rv).as_matrix()
 
     @property
     def end_s(self) -> float:
@@ -233,6 +244,8 @@ class BoardMotion:
                 R = Slerp([0.0, 1.0], rots[[k, k + 1]])([u]).as_matrix()[0]
                 p = (1 - u) * self.T_mocap_marker[k, :3, 3] + u * self.T_mocap_marker[k + 1, :3, 3]
                 out[n] = make_T(R, p)
+        if self.wobble_deg > 0:
+            out[:, :3, :3] = out[:, :3, :3] @ self._wobble(t)
         return out, t <= self.end_s
 
 

@@ -25,14 +25,18 @@ class RigCamera:
     Attributes:
         camera: true intrinsics at the generated size (K, dist in OpenCV order, width, height).
         T_mocap_cam: (4, 4) float64 mm, OpenCV camera frame -> mocap world.
-        clock_offset_s: ``t_mocap_s = t_cam_s + clock_offset_s``.
+        clock_offset_s, clock_drift_ppm, clock_ref_s: the clock model (``mocap.sync.image_t_mocap_s``).
         trigger_phase_s: this camera's constant trigger delay relative to the nominal snap time.
+        hardware: triggered by the mocap (images on mocap frames, stamped with ``mocap_frame``).
     """
 
     camera: Camera
     T_mocap_cam: np.ndarray
     clock_offset_s: float
     trigger_phase_s: float
+    clock_drift_ppm: float = 0.0
+    clock_ref_s: float = 0.0
+    hardware: bool = False
 
     @property
     def name(self) -> str:

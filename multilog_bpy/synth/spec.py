@@ -144,7 +144,7 @@ class SizeSpec:
         snaps: recording snaps (all cameras at ``fps``).
         masked_frames: frames per camera with hand-drawn masks.
         samples: Cycles samples per pixel.
-        board_walk, mocap_capture_errors: see the fields.
+        board_walk, mocap_capture_errors, clock_*, hardware_triggered, board_wobble_deg: see the fields.
     """
 
     cameras: tuple[str, ...] = ()
@@ -162,6 +162,19 @@ class SizeSpec:
     mocap_capture_errors: bool = False
     """Apply the mocap's per-capture bias, outlier captures and latency (``MocapSpec.capture_bias_*``,
     ``outlier_*``, ``latency_s``; :mod:`.mocap_errors`)."""
+    clock_origin_s: float = 0.0
+    """Issue 13: the camera clocks count from this origin (e.g. epoch seconds): a camera reads about
+    ``clock_origin_s + t_mocap_s``; it is their ``clock_ref_s``."""
+    clock_spread_s: float = 0.0
+    """Issue 13: per-camera clock offsets drawn over +-this (s) on top of the rig's small ones."""
+    clock_drift_ppm: float = 0.0
+    """Issue 13: per-camera clock drifts drawn over +-this (ppm)."""
+    hardware_triggered: tuple[str, ...] = ()
+    """Issue 13: cameras triggered by the mocap's sync output: every image on a mocap frame, stamped with
+    ``mocap_frame`` (no clock, no trigger phase, no jitter)."""
+    board_wobble_deg: float = 0.0
+    """Issue 13: the hand-held board is never still: a wobble of up to this (deg per axis, 0.2-0.5 Hz) on
+    top of its holds and moves, seen by the cameras and the mocap alike (makes the clock observable)."""
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from ..calib.clock_sim import true_t_cam
 from ..calibration import Calibration, CameraCalibration, write_calibration
 from ..errors import InputError
 from ..fileio import atomic_path, atomic_write_text, dumps_json, write_json
@@ -397,7 +398,7 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     sz: SizeSpec = spec.size(size)
     rig_all = make_rig(spec.cameras, spec.room, _rng(seed, "rig"), scale=sz.scale, exact_clocks=no_noise)
     names = list(sz.cameras) or [c.name for c in rig_all]
-    cams = [c for c in rig_all if c.name in names]
+    cams = _with_clocks([c for c in rig_all if c.name in names], spec, sz, _rng(seed, "clocks"), no_noise)
     result = SynthResult(root=out, cameras=[c.name for c in cams])
     half_room = (spec.room.size_mm[0] / 2, spec.room.size_mm[1] / 2)
     models: dict[int, Mesh] = {}
@@ -420,11 +421,12 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
         poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, objects, half_room, brng,
                              boxes=boxes, min_px=DETECT_MIN_PX * sz.scale)
     board_motion = BoardMotion(capture_t_s=tl.capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
-                               hold_s=spec.board.hold_s, move_s=spec.board.move_s)
+                               hold_s=spec.board.hold_s, move_s=spec.board.move_s,
+                               wobble_deg=sz.board_wobble_deg, wobble_seed=int(seed))
     intr_rng = _rng(seed, "intrinsics_poses")
     intr_poses = {c.name: _intrinsics_views(c, sz.intrinsics_views, board, boxes, intr_rng, result) for c in cams}
-    caps = _captures(cams, intr_poses, poses, board, tl, 0.0 if no_noise else spec.cameras.jitter_s,
-                     _rng(seed, "jitter"))
+    caps = _captures(cams, intr_poses, poses, board, board_motion, tl, 0.0 if no_noise else spec.cameras.jitter_s,
+                     _rng(seed, "jitter"), spec.mocap.rate_hz)
 
     # -- static files: models, session.toml, mocap -------------------------------------------------------------
     out.mkdir(parents=True, exist_ok=True)
@@ -432,7 +434,7 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
         write_ply(out / f"models/obj_{oid:06d}.ply", mesh)
     T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
                                 _rng(seed, "nominal"))
-    _write_session_toml(out, spec, cams, objects, T_nominal)
+    _write_session_toml(out, spec, cams, objects, T_nominal, None if _has_clocks(sz) else 0.0)
     _write_mocap(out, spec, objects, board_motion, tl.t_end, seed, no_noise,
                  capture_errors=sz.mocap_capture_errors)  # issue 20
 
@@ -535,10 +537,11 @@ def _intrinsics_views(c: RigCamera, n: int, board: BoardPrint, boxes, rng: np.ra
     return views
 
 
-def _captures(cams: list[RigCamera], intr_poses: dict, poses: list, board: BoardPrint, tl: _Timeline,
-              jitter_s: float, jrng: np.random.Generator) -> dict[str, list[Capture]]:
+def _captures(cams: list[RigCamera], intr_poses: dict, poses: list, board: BoardPrint, board_motion: BoardMotion,
+              tl: _Timeline, jitter_s: float, jrng: np.random.Generator, rate_hz: float) -> dict[str, list[Capture]]:
     """Every image's true instant and content per camera: intrinsics views (before the take), board
-    captures where the board faces the camera, and the snaps."""
+    captures where the board faces the camera (where it is waved: its pose at the image's instant), and
+    the snaps. A hardware-triggered camera's images fall on mocap frames (``_trigger``)."""
     caps: dict[str, list[Capture]] = {c.name: [] for c in cams}
     for c in cams:
         t0 = -60.0 - 3.0 * len(intr_poses[c.name])
@@ -550,11 +553,12 @@ def _captures(cams: list[RigCamera], intr_poses: dict, poses: list, board: Board
             _, facing, any_in = board_view_quality(c.camera, T_cam_marker, board.sheet_mm, 0.0)
             if not any_in or facing < 0.15:
                 continue
-            t = float(tl.capture_t[k] + c.trigger_phase_s + jrng.normal(0.0, jitter_s))
-            caps[c.name].append(Capture(c.name, "board", f"board/board_{k:04d}.png", t, k, T))
+            t = _trigger(float(tl.capture_t[k] + c.trigger_phase_s + jrng.normal(0.0, jitter_s)), c, rate_hz)
+            T_at = board_motion.T_at(np.array([t]))[0][0] if board_motion.wobble_deg > 0 else T  # waved: at t
+            caps[c.name].append(Capture(c.name, "board", f"board/board_{k:04d}.png", t, k, T_at))
     for n, tn in enumerate(tl.snap_t):
         for c in cams:
-            t = float(tn + c.trigger_phase_s + jrng.normal(0.0, jitter_s))
+            t = _trigger(float(tn + c.trigger_phase_s + jrng.normal(0.0, jitter_s)), c, rate_hz)
             caps[c.name].append(Capture(c.name, "frames", f"frames/frame_{n:06d}{FRAME_SUFFIX}", t, n))
     return caps
 
@@ -586,7 +590,9 @@ def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: Boar
     """``truth/``: the true calibration, board poses, image poses and the studio's summary."""
     calib = Calibration(
         cameras={c.name: CameraCalibration(camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=c.clock_offset_s,
-                                           rms_px=0.0, n_views=0, extra={"trigger_phase_s": c.trigger_phase_s})
+                                           clock_drift_ppm=c.clock_drift_ppm, clock_ref_s=c.clock_ref_s,
+                                           rms_px=0.0, n_views=0, extra={"trigger_phase_s": c.trigger_phase_s,
+                                                  "hardware_triggered": c.hardware})
                  for c in cams},
         T_marker_corner0=board.T_marker_corner0,
         extra={"method": "synth truth", "session": spec.name, "seed": int(seed), "size": size})
@@ -607,7 +613,7 @@ def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: Boar
 
 
 def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], objects: list[SynthObject],
-                        T_nominal: np.ndarray) -> None:
+                        T_nominal: np.ndarray, given_clock: float | None = 0.0) -> None:
     b = spec.board
     lines = ['format = "multilog-session/1"', f'name = "{spec.name}"', "",
              "[mocap]", f'files = ["{spec.mocap.file}"]', 'format = "motive"', f'up_axis = "{spec.mocap.up_axis}"',
@@ -616,11 +622,42 @@ def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], obje
              "# nominal offset of the first inner corner from the marker frame (as measured by hand)",
              f"T_marker_corner0 = {_toml_T(T_nominal)}", ""]
     for c in cams:
-        lines += ["[[cameras]]", f'name = "{c.name}"', "clock_offset_s = 0.0", ""]
+        # issue 13: with the size's clock options no clock is given (calibrate estimates it); without them the
+        # nominal 0 (the rig's offsets are tens of ms) that calibrate keeps where the board cannot establish it
+        lines += ["[[cameras]]", f'name = "{c.name}"'] + ([] if given_clock is None else [
+            f"clock_offset_s = {given_clock}"]) + [""]
     for o in objects:
         lines += ["[[objects]]", f'name = "{o.name}"', f"obj_id = {o.obj_id}", f'class = "{o.object_class}"',
                   f'mesh = "{o.mesh_rel}"', f'body = "{o.body}"', f"T_marker_model = {_toml_T(o.T_marker_model)}", ""]
     atomic_write_text(out / "session.toml", "\n".join(lines))
+
+
+def _has_clocks(sz: SizeSpec) -> bool:
+    """The size sets camera clocks of its own (issue 13): session.toml then gives none."""
+    return bool(sz.clock_origin_s or sz.clock_spread_s or sz.clock_drift_ppm)
+
+
+def _with_clocks(cams: list[RigCamera], spec: StudioSpec, sz: SizeSpec, rng: np.random.Generator,
+                 no_noise: bool) -> list[RigCamera]:
+    """Issue 13: the size's camera clocks (origin, offsets of seconds, drift) and hardware-triggered cameras."""
+    from dataclasses import replace as _replace
+
+    out = []
+    for c in cams:
+        spread, ppm = rng.uniform(-1.0, 1.0, 2)
+        if c.name in sz.hardware_triggered:
+            out.append(_replace(c, clock_offset_s=0.0, trigger_phase_s=0.0, hardware=True))
+        elif no_noise:
+            out.append(c)
+        else:
+            out.append(_replace(c, clock_offset_s=c.clock_offset_s - sz.clock_origin_s + spread * sz.clock_spread_s,
+                                clock_drift_ppm=float(ppm * sz.clock_drift_ppm), clock_ref_s=sz.clock_origin_s))
+    return out
+
+
+def _trigger(t_mocap_s: float, c: RigCamera, rate_hz: float) -> float:
+    """A hardware-triggered camera's image falls on the mocap frame nearest to its nominal instant."""
+    return float(round(t_mocap_s * rate_hz) / rate_hz) if c.hardware else t_mocap_s
 
 
 def _write_mocap(out: Path, spec: StudioSpec, objects: list[SynthObject], board_motion: BoardMotion, t_end: float,
@@ -736,8 +773,13 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
             n_masks += _hand_masks(out, cam, c.name, Path(cap.rel).stem, objects, props, poses, T_cam_mocap, srng, sz)
         bar.update(1)
     kind_order = {"intrinsics": 0, "board": 1, "frames": 2}
-    stamps = ["image,t_cam_s"] + [f"{q.rel},{q.t_mocap_s - c.clock_offset_s:.6f}"
-                                  for q in sorted(caps, key=lambda q: (kind_order[q.kind], q.t_mocap_s))]
+    stamps = ["image,t_cam_s,mocap_frame" if c.hardware else "image,t_cam_s"]
+    for q in sorted(caps, key=lambda q: (kind_order[q.kind], q.t_mocap_s)):
+        if c.hardware and q.kind != "intrinsics":  # on a mocap frame (``_trigger``): its number, exactly
+            stamps.append(f"{q.rel},,{int(round(q.t_mocap_s * spec.mocap.rate_hz))}")
+        else:  # the camera's own clock (a hardware-triggered camera's intrinsics images: the mocap's)
+            t_cam = true_t_cam(q.t_mocap_s, c.clock_offset_s, c.clock_drift_ppm, c.clock_ref_s)
+            stamps.append(f"{q.rel},{float(t_cam):.6f}" + ("," if c.hardware else ""))
     atomic_write_text(cdir / "timestamps.csv", "\n".join(stamps) + "\n")
     return counts, lines, n_masks
 

@@ -61,7 +61,9 @@ class MaskObservation:
     Attributes:
         image: the image's path relative to the session (or any id naming the image).
         object_name: the object the mask outlines.
-        t_cam_s: the image's camera-clock time (s).
+        t_cam_s: the image's camera-clock time (s) with the drift removed: the pose is taken at
+            ``t_cam_s + clock_offset_s`` (``tune`` builds it as the clock model's instant minus the offset, so
+            drift and hardware-triggered frames are honoured while the offset is tuned).
         mask: (h, w) bool, the mask cropped to ``rect``.
         rect: (x0, y0, x1, y1) where the crop sits in the image (px, end exclusive).
         path: the mask file ("" when built in memory).

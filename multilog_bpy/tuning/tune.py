@@ -1,8 +1,9 @@
 """Session glue: gather every camera's hand masks, tune its pose and clock offset, report before/after.
 
 Masks live at ``masks/<camera>/<image stem>__<object name>.png`` (:func:`multilog_bpy.session.mask_path`);
-the image's ``t_cam_s`` comes from the camera's ``timestamps.csv``; the object's pose at
-``t_mocap_s = t_cam_s + clock_offset_s`` from the session's mocap (``load_session_trajectories``), with
+the image's ``t_cam_s`` comes from the camera's ``timestamps.csv``; the object's pose at its mocap instant
+(the clock model, ``mocap.sync.records_t_mocap_s``; the drift is kept, the offset tuned) from the
+session's mocap (``load_session_trajectories``), with
 ``T_mocap_obj = T_mocap_marker @ T_marker_model``. Every mask that cannot be used is dropped with a logged
 reason (and listed in the report).
 
@@ -22,6 +23,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..mesh import read_ply
+from ..mocap.sync import export_frame_times_s, records_t_mocap_s
 from ..session import Session, mask_path
 from ..transforms import invert_T
 from .objective import CameraObjective, MaskObservation, TrackedObject, read_mask, split_holdout
@@ -147,16 +149,20 @@ def build_camera_objective(session: Session, calibration: Calibration, camera: s
             dropped.append(msg)
 
     obs, tracked = [], {}
+    frame_times = export_frame_times_s(trajectories)
+    ts_path = session.camera_dir(camera) / "timestamps.csv"
     for rec, obj, p in candidates:
+        # the observation's time: t_mocap - clock_offset_s (drift removed, hardware-triggered frames exact)
+        t_obs = float(records_t_mocap_s([rec], cc, frame_times, ts_path)[0]) - cc.clock_offset_s
         traj = trajectories.get(obj.body)
         if traj is None:
             msg = f"{p}: mocap has no body {obj.body!r} for object {obj.name!r}; dropped"
             log.warning(msg)
             dropped.append(msg)
             continue
-        s = traj.sample([rec.t_cam_s + cc.clock_offset_s], max_gap_s=session.mocap.max_gap_s)
+        s = traj.sample([t_obs + cc.clock_offset_s], max_gap_s=session.mocap.max_gap_s)
         if not s.valid[0]:
-            msg = f"{p}: no pose of {obj.body!r} at t_mocap {rec.t_cam_s + cc.clock_offset_s:.4f} s " \
+            msg = f"{p}: no pose of {obj.body!r} at t_mocap {t_obs + cc.clock_offset_s:.4f} s " \
                   f"({s.reasons[0]}); dropped"
             log.info(msg)
             dropped.append(msg)
@@ -167,7 +173,7 @@ def build_camera_objective(session: Session, calibration: Calibration, camera: s
             log.info(msg)
             dropped.append(msg)
             continue
-        obs.append(MaskObservation.from_mask(rec.path, obj.name, rec.t_cam_s, mask, str(p)))
+        obs.append(MaskObservation.from_mask(rec.path, obj.name, t_obs, mask, str(p)))
         tracked.setdefault(obj.name, (obj, traj))
 
     # Meshes, subdivided for this camera's distortion at the closest the objects come.

@@ -1,7 +1,8 @@
 """Orchestration of ``multilog annotate``: sessions + calibrations -> a BOP/COCO dataset folder.
 
-The core decides everything except the pixels: which images, at which instant (the image's own
-``t_mocap_s = t_cam_s + clock_offset_s``), the relative poses
+The core decides everything except the pixels: which images, at which instant (the image's own, by
+the clock model ``mocap.sync.records_t_mocap_s``: offset, drift, or a hardware-triggered image's mocap
+frame), the relative poses
 ``T_cam_obj = inv(T_mocap_cam) @ T_mocap_marker(t) @ T_marker_model``, the layout (scene and image ids),
 the filters and their reasons, provenance and statistics. The pixels come from a
 :class:`~multilog_bpy.dataset.types.RenderBackend` (``render_many(jobs)`` yields ``(key, ImageRender)`` in

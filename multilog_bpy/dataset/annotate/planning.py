@@ -14,6 +14,7 @@ from ...camera import Camera
 from ...errors import InputError
 from ...imageio import image_exists
 from ...mesh import Mesh, read_ply
+from ...mocap.sync import export_frame_times_s, records_t_mocap_s
 from ...session import ImageRecord, Session
 from ...transforms import transform_points
 from ..types import RenderObject
@@ -76,7 +77,8 @@ class SessionPlan:
 def drop_entry(session: str, rec: ImageRecord, reason: str, obj: str | None = None, t_mocap_s=None,
                scene_id=None, im_id=None) -> dict:
     """One drop as ``report.json`` lists it."""
-    return {"session": session, "camera": rec.camera, "image": rec.path, "t_cam_s": rec.t_cam_s,
+    return {"session": session, "camera": rec.camera, "image": rec.path, "t_cam_s": rec.t_cam_or_none,
+            "mocap_frame": rec.mocap_frame,
             "t_mocap_s": t_mocap_s, "object": obj, "reason": reason, "scene_id": scene_id, "im_id": im_id}
 
 
@@ -216,9 +218,11 @@ def plan_session(s_idx: int, inp: SessionInput, first_scene: int, options: Annot
     session = inp.session
     drops: list[dict] = []
     models, frames = _session_cameras(inp, options, direct_raw, drops)
-    t_mocap = {c: np.array([r.t_cam_s for r in recs]) + models[c].clock_offset_s for c, recs in frames.items()}
-    ids, n_scenes = _layout_ids(session, frames, t_mocap, options, first_scene)
     trajs = _load_trajectories(inp)
+    frame_times = export_frame_times_s(trajs)  # hardware-triggered images (mocap_frame): their frame's time
+    t_mocap = {c: records_t_mocap_s(recs, inp.calibration[c], frame_times, session.camera_dir(c) / "timestamps.csv")
+               for c, recs in frames.items()}
+    ids, n_scenes = _layout_ids(session, frames, t_mocap, options, first_scene)
     max_gap = options.max_gap_s if options.max_gap_s is not None else session.mocap.max_gap_s
     jobs = []
     for c, recs in frames.items():

@@ -267,8 +267,9 @@ def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept:
     cam_model = bop.cam_model_block(cm.raw) if options.image_model == "raw" else None
     t_ns = int(round(job.t_mocap_s * 1e9))
     return {"version": RECORD_VERSION, "scene_id": job.scene_id, "im_id": job.im_id, "sensor": job.sensor,
-            "session": task.inp.session.name, "camera": r.camera, "image": r.path, "t_cam_s": r.t_cam_s,
-            "t_mocap_s": job.t_mocap_s, "kept": kept, "width": cm.out.width, "height": cm.out.height,
+            "session": task.inp.session.name, "camera": r.camera, "image": r.path, "t_cam_s": r.t_cam_or_none,
+            "mocap_frame": r.mocap_frame, "t_mocap_s": job.t_mocap_s, "kept": kept, "width": cm.out.width,
+            "height": cm.out.height,
             "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, cam_model, t_ns),
             "gt": e.gt, "gt_info": e.gt_info, "coco": e.coco, "instances": list(e.instances), "files": e.files,
             "drops": e.drops, "annotation_time_s": round(float(time_s), 6)}

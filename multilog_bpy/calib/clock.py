@@ -1,0 +1,293 @@
+"""A camera's clock (offset and drift) from the recording itself, with no prior.
+
+The clock model is ``mocap.sync.image_t_mocap_s``::
+
+    t_mocap_s = t_cam_s + clock_offset_s + clock_drift_ppm * 1e-6 * (t_cam_s - clock_ref_s)
+
+Evidence that does not depend on the unknown extrinsics ``T_mocap_cam`` nor on the board offset
+``T_marker_corner0``: the rotation angle between two board poses. The camera sees
+``R_cam_corner(t) = R_cam_mocap @ R_mocap_marker(t) @ R_marker_corner``, so
+``R_cam_corner(t_i)^T @ R_cam_corner(t_j)`` is a conjugate of ``R_mocap_marker(t_i)^T @ R_mocap_marker(t_j)``
+and has the same rotation angle. A detection read from another start corner of a symmetric grid turns the
+camera's pose about the board normal by 180 deg (90 deg for a square grid); the angle of a pair is compared
+with every such reading and the closest is taken.
+
+1. Coarse (:func:`coarse_offsets`): every offset that puts the images inside the mocap take, on the mocap's
+   own sample grid (nearest sample), scored by a truncated sum of squared angle differences over the pairs.
+   Whatever the camera clock's origin (epoch seconds, seconds since boot), the search covers it.
+2. The answer must be unique: a second, separate minimum scoring nearly as well (captures of a board held
+   still in only a few poses, too few captures), or a flat basin wider than :data:`MAX_BASIN_S` (the board
+   still over every capture), refuses the camera with one line saying why and what would fix it.
+3. Fine (:func:`estimate_clock`): offset and drift by robust least squares on the same angles with the
+   mocap interpolated (SLERP), their 1-sigma from the Jacobian (inflated by pairs / views, as the pairs
+   share views); the drift is kept at 0 (and said so) where
+   the captures cannot pin it.
+
+Uses: ``multilog calibrate`` (per camera, before the board poses are sampled), and any pair of pose
+streams on two clocks (``benchmarks/clock_real.py`` on a real Vicon stream and a camera's target poses).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from ..errors import CalibrationError
+
+COARSE_SIGMA_DEG = 1.0
+"""Angle difference (deg) of one pair that counts as one unit of the coarse score (nearest-sample times)."""
+COARSE_CAP = 9.0
+"""A pair contributes at most this much to the coarse score (a wrong pair never dominates)."""
+MIN_MARGIN = 6.0
+"""A second minimum must score at least this much worse than the best (in coarse units) to be excluded."""
+MAX_BASIN_S = 0.05
+"""Widest interval (s) of offsets scoring as well as the best (within 1 unit) still taken as one answer."""
+SEPARATE_S = 0.25
+"""Minima closer than this (s) are one minimum."""
+MAX_PAIR_LAG = 30
+"""Pairs of each view with its next MAX_PAIR_LAG views (all pairs for small capture sets)."""
+FINE_SCALE_DEG = 0.2
+"""Soft-L1 scale (deg) of the fine fit."""
+FD_STEP_MS = 0.05
+"""Finite-difference step (ms) of the fine fit's Jacobian."""
+MAX_DRIFT_SIGMA_PPM = 20.0
+"""The drift is solved only where its 1-sigma would be below this; otherwise it is kept at 0."""
+
+
+class ClockError(CalibrationError):
+    """The clock of a camera cannot be established from its captures (the message says why and the fix)."""
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """One camera's clock.
+
+    Attributes:
+        offset_s, drift_ppm, ref_s: the clock model's parameters (``ref_s`` = the first image's t_cam_s).
+        sigma_offset_s, sigma_drift_ppm: 1-sigma (drift sigma NaN when the drift was not solved).
+        drift_solved: False when the captures could not pin the drift (kept at 0).
+        n_views, n_pairs: board poses and pairs of them used.
+        rms_deg: RMS angle difference of the pairs at the solution (after the robust fit).
+        runner_up_s: the best offset of the next separate minimum of the coarse search (None if none).
+        margin: its coarse score minus the best's (coarse units).
+        evidence: one line saying what the estimate rests on.
+    """
+
+    offset_s: float
+    drift_ppm: float
+    ref_s: float
+    sigma_offset_s: float
+    sigma_drift_ppm: float
+    drift_solved: bool
+    n_views: int
+    n_pairs: int
+    rms_deg: float
+    runner_up_s: float | None
+    margin: float
+    evidence: str
+
+    def to_dict(self) -> dict:
+        def f(x):
+            return None if x is None or not np.isfinite(x) else float(x)
+        return {"offset_s": float(self.offset_s), "drift_ppm": float(self.drift_ppm), "ref_s": float(self.ref_s),
+                "sigma_offset_s": f(self.sigma_offset_s), "sigma_drift_ppm": f(self.sigma_drift_ppm),
+                "drift_solved": bool(self.drift_solved), "n_views": int(self.n_views),
+                "n_pairs": int(self.n_pairs), "rms_deg": f(self.rms_deg), "runner_up_s": f(self.runner_up_s),
+                "margin": f(self.margin), "evidence": self.evidence}
+
+
+def symmetry_rotations(readings: int) -> np.ndarray:
+    """Rotations about the board normal (z of corner0) between the ``readings`` readings of a grid (2 for a
+    chessboard, 4 for a square one, 1 for an unambiguous target): (readings, 3, 3)."""
+    return Rotation.from_euler("z", (np.arange(readings) * 2 * np.pi / readings)[:, None]).as_matrix()
+
+
+def pair_indices(n: int, max_lag: int = MAX_PAIR_LAG) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, j), i < j <= i + max_lag, of n views in time order."""
+    ii, jj = [], []
+    for lag in range(1, min(n - 1, max_lag) + 1):
+        ii.append(np.arange(n - lag))
+        jj.append(np.arange(lag, n))
+    if not ii:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(ii), np.concatenate(jj)
+
+
+def _angle_deg(tr: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def camera_pair_angles(R_cam_board: np.ndarray, i: np.ndarray, j: np.ndarray, sym: np.ndarray) -> np.ndarray:
+    """Angles (P, G) deg of ``R_i^T R_j g`` for every pair and every symmetry ``g``."""
+    rel = np.einsum("pki,pkj->pij", R_cam_board[i], R_cam_board[j])  # R_i^T R_j
+    return _angle_deg(np.einsum("pij,gji->pg", rel, sym))
+
+
+def _pair_cost(a_cam: np.ndarray, a_moc: np.ndarray, sigma_deg: float) -> np.ndarray:
+    """Per pair, the squared difference to the closest symmetric reading, in sigma units (truncated)."""
+    d = np.min(np.abs(a_cam[..., :] - a_moc[..., None]), axis=-1) / sigma_deg
+    return np.minimum(d * d, COARSE_CAP)
+
+
+def coarse_offsets(t_cam_s: np.ndarray, R_cam_board: np.ndarray, t_mocap_s: np.ndarray, R_mocap: np.ndarray,
+                   sym: np.ndarray, max_lag: int = MAX_PAIR_LAG) -> tuple[np.ndarray, np.ndarray]:
+    """Score every candidate offset (on the mocap sample grid) that puts all views inside the take.
+
+    Args:
+        t_cam_s: (N,) camera times of the views, sorted.
+        R_cam_board: (N, 3, 3) board rotations seen by PnP.
+        t_mocap_s: (M,) valid mocap sample times (sorted); R_mocap: (M, 3, 3) the board body's rotations.
+    Returns:
+        (offsets (K,) s, scores (K,)) where score = sum over pairs of the truncated squared angle difference.
+    """
+    t = np.asarray(t_cam_s, np.float64)
+    tm = np.asarray(t_mocap_s, np.float64)
+    step = float(np.median(np.diff(tm)))
+    lo, hi = tm[0], tm[-1] - (t[-1] - t[0])  # the first view's mocap instant
+    if hi < lo:
+        return np.zeros(0), np.zeros(0)
+    rel = np.arange(lo, hi + 0.5 * step, step)  # t_mocap of the first view
+    i, j = pair_indices(t.size, max_lag)
+    a_cam = camera_pair_angles(R_cam_board, i, j, sym)
+    tau = t - t[0]
+    scores = np.zeros(rel.size)
+    chunk = max(1, int(1e6 // max(1, rel.size)))
+    idx = np.empty((t.size, rel.size), np.int64)
+    for v in range(t.size):
+        q = rel + tau[v]
+        k = np.clip(np.searchsorted(tm, q), 1, tm.size - 1)
+        idx[v] = np.where(np.abs(tm[k - 1] - q) <= np.abs(tm[k] - q), k - 1, k)
+    for s in range(0, i.size, chunk):
+        ii, jj = i[s:s + chunk], j[s:s + chunk]
+        tr = np.einsum("pkab,pkab->pk", R_mocap[idx[ii]], R_mocap[idx[jj]])  # trace(Ri^T Rj)
+        scores += _pair_cost(a_cam[s:s + chunk][:, None, :], _angle_deg(tr), COARSE_SIGMA_DEG).sum(0)
+    return rel - t[0], scores
+
+
+def _minima(offsets: np.ndarray, scores: np.ndarray) -> tuple[int, int | None, tuple[float, float]]:
+    """(index of the best, index of the best separate minimum or None, basin (lo, hi) s of the best)."""
+    b = int(np.argmin(scores))
+    near = scores <= scores[b] + 1.0
+    lo = hi = b
+    while lo > 0 and near[lo - 1]:
+        lo -= 1
+    while hi < scores.size - 1 and near[hi + 1]:
+        hi += 1
+    far = np.abs(offsets - offsets[b]) > SEPARATE_S
+    far[lo:hi + 1] = False
+    second = int(np.flatnonzero(far)[np.argmin(scores[far])]) if far.any() else None
+    return b, second, (float(offsets[lo]), float(offsets[hi]))
+
+
+def estimate_clock(t_cam_s, R_cam_board, trajectory, *, readings: int = 2, name: str = "camera",
+                   solve_drift: bool = True, max_gap_s: float = 0.1, max_lag: int = MAX_PAIR_LAG) -> ClockEstimate:
+    """A camera's clock from its board views and the board body's trajectory (see the module docstring).
+
+    Args:
+        t_cam_s: (N,) camera-clock times of the views.
+        R_cam_board: (N, 3, 3) board rotations in the camera (PnP), corners in any of the grid's readings.
+        trajectory: the board body's ``Trajectory`` (mocap clock).
+        readings: the grid's readings about its normal (:func:`symmetry_rotations`): 2 for a chessboard, 4
+            for a square grid, 1 for a target whose pose is unambiguous.
+    Raises:
+        ClockError (one line: why and what would fix it) when the clock cannot be established.
+    """
+    t = np.asarray(t_cam_s, np.float64)
+    R = np.asarray(R_cam_board, np.float64)
+    order = np.argsort(t, kind="stable")
+    t, R = t[order], R[order]
+    sym = symmetry_rotations(readings)
+    fix = "capture the board while moving it (or in more poses), or give clock_offset_s"
+    if t.size < 3:
+        raise ClockError(f"{name}: board seen in {t.size} capture(s) only: clock offset ambiguous; {fix}")
+    valid = trajectory.valid
+    tm = trajectory.t_mocap_s[valid]
+    Rm = trajectory.T_mocap_body[valid][:, :3, :3]
+    if tm.size < 2:
+        raise ClockError(f"{name}: the board body has no valid mocap samples: no clock can be found")
+    offsets, scores = coarse_offsets(t, R, tm, Rm, sym, max_lag)
+    if offsets.size == 0:
+        raise ClockError(f"{name}: the captures span {t[-1] - t[0]:.1f} s, longer than the mocap take "
+                         f"({tm[-1] - tm[0]:.1f} s): no offset puts them inside it; give clock_offset_s")
+    b, second, (blo, bhi) = _minima(offsets, scores)
+    margin = float(scores[second] - scores[b]) if second is not None else float("inf")
+    if second is not None and margin < MIN_MARGIN:
+        raise ClockError(f"{name}: board seen in {t.size} captures: offset ambiguous between "
+                         f"{offsets[b]:+.3f} s and {offsets[second]:+.3f} s; {fix}")
+    if bhi - blo > MAX_BASIN_S:
+        raise ClockError(f"{name}: board still over every capture: offset known only within "
+                         f"{blo:+.3f} .. {bhi:+.3f} s; {fix}")
+    i, j = pair_indices(t.size, max_lag)
+    a_cam = camera_pair_angles(R, i, j, sym)
+    ref = float(t[0])
+    tau = t - ref
+    ok_fit = []
+
+    span = float(tau[-1])
+    off0 = float(offsets[b])
+    u = tau / max(span, 1e-9)  # 0..1 over the captures
+
+    # unknowns in ms: the offset's change from the coarse answer and the drift's effect at the last capture
+    def residuals(p, drift: bool):
+        shift = 1e-3 * (p[0] + (p[1] * u if drift else 0.0))
+        s = trajectory.sample(t + off0 + shift, max_gap_s=max_gap_s)
+        ok = s.valid[i] & s.valid[j]
+        Rs = np.where(s.valid[:, None, None], s.T_mocap_body[:, :3, :3], np.eye(3))
+        a_moc = _angle_deg(np.einsum("pab,pab->p", Rs[i], Rs[j]))
+        d = np.min(np.abs(a_cam - a_moc[:, None]), axis=1)
+        ok_fit.append(ok)
+        return np.where(ok, d, 0.0)
+
+    def jac(p, drift: bool):
+        # central differences with a fixed step of FD_STEP_MS (a relative step would vanish at p = 0 and
+        # be lost against epoch-second times)
+        cols = []
+        for k in range(p.size):
+            e = np.zeros(p.size)
+            e[k] = FD_STEP_MS
+            cols.append((residuals(p + e, drift) - residuals(p - e, drift)) / (2 * FD_STEP_MS))
+        return np.stack(cols, 1)
+
+    def fit(drift: bool):
+        p0 = np.zeros(2 if drift else 1)
+        sol = least_squares(residuals, p0, jac=jac, args=(drift,), loss="soft_l1", f_scale=FINE_SCALE_DEG,
+                            x_scale=10.0)
+        r = residuals(sol.x, drift)
+        ok = ok_fit[-1]
+        n = int(ok.sum())
+        dof = max(1, n - sol.x.size)
+        s2 = float((r[ok] ** 2).sum() / dof)
+        J = sol.jac[ok]
+        try:
+            # pairs share views: the data are N poses, not P pairs; inflate by P / N (conservative)
+            cov = np.linalg.inv(J.T @ J) * s2 * max(1.0, n / t.size)
+        except np.linalg.LinAlgError:
+            cov = np.full((sol.x.size, sol.x.size), np.inf)
+        # back to (offset s, drift ppm): offset = off0 + p0 ms, drift = p1 ms / span
+        A = np.diag([1e-3, 1e-3 / max(span, 1e-9) * 1e6][:sol.x.size])
+        return sol.x @ A + np.array([off0, 0.0][:sol.x.size]), A @ cov @ A, \
+            float(np.sqrt((r[ok] ** 2).mean())) if n else float("nan"), n
+
+    x, cov, rms, n = fit(False)
+    drift_solved, sig_ppm, ppm = False, float("nan"), 0.0
+    why_drift = "drift kept at 0"
+    if solve_drift:
+        xd, covd, rmsd, nd = fit(True)
+        sd = float(np.sqrt(max(covd[1, 1], 0.0))) if np.isfinite(covd[1, 1]) else float("inf")
+        if sd < MAX_DRIFT_SIGMA_PPM:
+            x, cov, rms, n, ppm, sig_ppm, drift_solved = xd, covd, rmsd, nd, float(xd[1]), sd, True
+        else:
+            why_drift = f"drift not observable (1-sigma {sd:.0f} ppm over {span:.1f} s of captures): kept at 0"
+    if n < 2:
+        raise ClockError(f"{name}: fewer than 2 pairs of captures have mocap poses at the solution; {fix}")
+    sig_off = float(np.sqrt(max(cov[0, 0], 0.0)))
+    evidence = (f"rotation angles of {n} pairs of {t.size} board poses over {span:.1f} s (coarse margin "
+                f"{'inf' if not np.isfinite(margin) else f'{margin:.0f}'}); "
+                + ("drift solved" if drift_solved else why_drift))
+    return ClockEstimate(offset_s=float(x[0]), drift_ppm=ppm, ref_s=ref, sigma_offset_s=sig_off,
+                         sigma_drift_ppm=sig_ppm, drift_solved=drift_solved, n_views=int(t.size), n_pairs=n,
+                         rms_deg=rms, runner_up_s=None if second is None else float(offsets[second]),
+                         margin=margin, evidence=evidence)

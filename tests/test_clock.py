@@ -1,0 +1,192 @@
+"""Camera clocks: the clock model, the calibration schema 2 round trip, mocap_frame (hardware-triggered)
+images, and the estimator (offset and drift from board rotation angles) on simulated views."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from multilog_bpy.calib.clock import ClockError, estimate_clock
+from multilog_bpy.calib.clock_sim import board_motion, clock_views, true_t_cam
+from multilog_bpy.calib.evaluate import clock_error_s
+from multilog_bpy.calibration import (
+    CALIBRATION_FORMAT,
+    Calibration,
+    CameraCalibration,
+    calibration_from_dict,
+    read_calibration,
+    write_calibration,
+)
+from multilog_bpy.camera import Camera
+from multilog_bpy.errors import InputError
+from multilog_bpy.mocap.sync import export_frame_times_s, image_t_mocap_s, records_t_mocap_s
+from multilog_bpy.mocap.trajectory import trajectory_from_arrays
+from multilog_bpy.session import CameraSpec, read_timestamps
+
+EPOCH = 1.7e9
+
+
+def test_clock_model_by_hand():
+    # offset 5 s at the reference 100 s; 50 ppm: 100 s later the camera is 5 ms further behind the mocap
+    np.testing.assert_allclose(image_t_mocap_s([100.0, 200.0], 5.0, 50.0, 100.0), [105.0, 205.005], atol=1e-12)
+    # epoch-second clocks keep sub-microsecond precision (the difference to the reference is formed first)
+    t = image_t_mocap_s([EPOCH + 600.0], -EPOCH + 3.0, -20.0, EPOCH)
+    assert abs(t[0] - (603.0 - 20e-6 * 600.0)) < 1e-6
+    # the inverse used by the simulator
+    np.testing.assert_allclose(image_t_mocap_s(true_t_cam([10.0, 700.0], -EPOCH, 37.0, EPOCH), -EPOCH, 37.0, EPOCH),
+                               [10.0, 700.0], atol=1e-6)
+
+
+def _cam():
+    return Camera("c", 640, 480, np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), np.zeros(5))
+
+
+def test_calibration_schema_2_round_trip_and_version_1_reads_with_drift_0(tmp_path):
+    cc = CameraCalibration(camera=_cam(), T_mocap_cam=np.eye(4), clock_offset_s=-EPOCH + 1.25, clock_drift_ppm=-42.5,
+                           clock_ref_s=EPOCH + 0.5, extra={"clock": {"mode": "estimated"}})
+    p = tmp_path / "c.json"
+    write_calibration(p, Calibration(cameras={"c": cc}))
+    d = json.loads(p.read_text())
+    assert d["format"] == CALIBRATION_FORMAT == "multilog-calibration/2"
+    back = read_calibration(p)["c"]
+    assert (back.clock_offset_s, back.clock_drift_ppm, back.clock_ref_s) == (-EPOCH + 1.25, -42.5, EPOCH + 0.5)
+    assert back.extra == {"clock": {"mode": "estimated"}}
+    np.testing.assert_allclose(back.t_mocap_s([EPOCH + 100.5]), [1.25 + 100.5 - 42.5e-6 * 100.0], atol=1e-6)
+    # a version-1 file (no drift fields) reads with drift 0 and reference 0
+    d["format"] = "multilog-calibration/1"
+    for k in ("clock_drift_ppm", "clock_ref_s"):
+        del d["cameras"]["c"][k]
+    old = calibration_from_dict(d)["c"]
+    assert (old.clock_offset_s, old.clock_drift_ppm, old.clock_ref_s) == (-EPOCH + 1.25, 0.0, 0.0)
+    d["format"] = "multilog-calibration/3"
+    with pytest.raises(InputError, match="multilog-calibration/1, multilog-calibration/2"):
+        calibration_from_dict(d, "x.json")
+
+
+def test_mocap_frame_images_take_the_export_frame_time_exactly(tmp_path):
+    root = tmp_path
+    cdir = root / "cameras" / "hw"
+    cdir.mkdir(parents=True)
+    (cdir / "timestamps.csv").write_text("image,t_cam_s,mocap_frame\nframes/a.jpg,,7\nframes/b.jpg,12.5,\n"
+                                         "board/c.png,,3\n")
+    recs = read_timestamps(cdir / "timestamps.csv", "hw", root)
+    assert [(r.path.split("/")[-1], r.mocap_frame) for r in recs] == [("c.png", 3), ("b.jpg", None), ("a.jpg", 7)]
+    t = np.arange(20) / 120.0 + 0.004  # the export's time column (a frame of 120 Hz, not on a round instant)
+    traj = trajectory_from_arrays("b", t, np.tile([0, 0, 0, 1.0], (20, 1)), np.zeros((20, 3)))
+    frames = export_frame_times_s({"b": traj})
+    out = records_t_mocap_s(recs, CameraSpec("hw", clock_offset_s=1.0, clock_drift_ppm=100.0, clock_ref_s=12.0),
+                            frames)
+    assert out[0] == t[3] and out[2] == t[7]  # exact, no clock involved
+    assert out[1] == pytest.approx(12.5 + 1.0 + 100e-6 * 0.5, abs=1e-12)
+    (cdir / "timestamps.csv").write_text("image,t_cam_s,mocap_frame\nframes/a.jpg,,25\n")
+    with pytest.raises(InputError, match=r"mocap_frame 25 outside the mocap export's frames 0..19"):
+        records_t_mocap_s(read_timestamps(cdir / "timestamps.csv", "hw", root), CameraSpec("hw"), frames)
+    for bad, what in (("-1", "negative"), ("2.5", "not an integer")):
+        (cdir / "timestamps.csv").write_text(f"image,t_cam_s,mocap_frame\nframes/a.jpg,,{bad}\n")
+        with pytest.raises(InputError, match=what):
+            read_timestamps(cdir / "timestamps.csv", "hw", root)
+    # hardware-triggered images are exact in the evaluation: only the clock-stamped ones count
+    est = CameraCalibration(camera=_cam(), T_mocap_cam=np.eye(4), clock_offset_s=1.002)
+    true = CameraCalibration(camera=_cam(), T_mocap_cam=np.eye(4), clock_offset_s=1.0)
+    assert clock_error_s(est, true, [np.nan, np.nan]) == pytest.approx(0.002)  # fallback: at the reference
+    assert clock_error_s(est, true, [np.nan, 5.0]) == pytest.approx(0.002)
+
+
+@pytest.mark.parametrize("moving", ["mixed", "waved"])
+def test_known_offset_and_drift_are_found_with_no_prior(moving):
+    """Epoch-origin camera clock, offset of seconds, 42 ppm drift over an 11-minute take, views read from
+    random start corners: the clock error over every view is within 2 ms, the truth within ~3 sigma."""
+    traj = board_motion(660.0, moving=moving, seed=1)
+    tm = np.sort(np.random.default_rng(0).uniform(5, 650, 30))
+    v = clock_views(traj, tm, offset_s=-EPOCH + 3.7, drift_ppm=42.0, ref_s=EPOCH, seed=2)
+    est = estimate_clock(v.t_cam_s, v.R_cam_board, traj, name="cam01")
+    err = image_t_mocap_s(v.t_cam_s, est.offset_s, est.drift_ppm, est.ref_s) - tm
+    assert np.abs(err).max() < 2e-3
+    assert est.drift_solved and abs(est.drift_ppm - 42.0) < max(3 * est.sigma_drift_ppm, 1.0)
+    assert est.ref_s == v.t_cam_s.min()
+    true_off = -EPOCH + 3.7 + 42e-6 * (est.ref_s - EPOCH)
+    assert abs(est.offset_s - true_off) < max(3 * est.sigma_offset_s, 5e-4)
+    assert est.margin > 100 and "rotation angles of 435 pairs of 30 board poses" in est.evidence
+
+
+def test_drift_is_kept_at_0_when_the_captures_cannot_pin_it():
+    traj = board_motion(120.0, moving="waved", seed=3)
+    tm = np.linspace(40.0, 41.5, 12)  # 1.5 s of captures: the drift is not observable
+    v = clock_views(traj, tm, offset_s=2.5, drift_ppm=0.0, ref_s=0.0, seed=4)
+    est = estimate_clock(v.t_cam_s, v.R_cam_board, traj)
+    assert not est.drift_solved and est.drift_ppm == 0.0 and "drift not observable" in est.evidence
+    assert abs(est.offset_s - 2.5) < 2e-3
+
+
+def test_ambiguous_capture_sets_are_refused():
+    traj = board_motion(300.0, moving="mixed", seed=5)
+    with pytest.raises(ClockError, match="cam03: board seen in 2 capture"):
+        v = clock_views(traj, [20.0, 30.0], offset_s=12.4, drift_ppm=0.0, ref_s=0.0)
+        estimate_clock(v.t_cam_s, v.R_cam_board, traj, name="cam03")
+    # a board held still over every capture: the offset is known only within the holds
+    still = board_motion(300.0, moving="still", seed=6)  # 4 s segments: a move over the first 1 s, then still
+    tm = 4.0 * np.arange(5, 25) + 2.5  # mid-hold
+    v = clock_views(still, tm, offset_s=12.4, drift_ppm=0.0, ref_s=0.0, seed=7)
+    with pytest.raises(ClockError, match=r"board still over every capture: offset known only within"):
+        estimate_clock(v.t_cam_s, v.R_cam_board, still, name="cam04")
+    # a rotation about one axis by 30 deg sin(2 pi t / 10 s): the angle between two poses is unchanged by a
+    # shift of a period, and by half a period (the sine changes sign): offsets 5 s apart fit equally well
+    t = np.arange(0, 200, 0.01)
+    ang = np.radians(30) * np.sin(2 * np.pi * t / 10.0)
+    q = np.stack([np.sin(ang / 2), np.zeros_like(t), np.zeros_like(t), np.cos(ang / 2)], 1)
+    periodic = trajectory_from_arrays("board", t, q, np.zeros((t.size, 3)))
+    tm = np.sort(np.random.default_rng(8).uniform(80, 100, 10))
+    v = clock_views(periodic, tm, offset_s=12.4, drift_ppm=0.0, ref_s=0.0, seed=9)
+    with pytest.raises(ClockError, match=r"cam05: board seen in 10 captures: offset ambiguous between") as exc:
+        estimate_clock(v.t_cam_s, v.R_cam_board, periodic, name="cam05", solve_drift=False)
+    got = sorted(float(x.split(" s")[0]) for x in str(exc.value).split("between ")[1].split(" and "))
+    k = (np.array(got) - 12.4) / 5.0  # both are the truth plus whole half-periods
+    assert np.abs(k - np.round(k)).max() < 0.01 and got[0] != got[1]
+
+
+def test_captures_longer_than_the_take_are_refused():
+    traj = board_motion(30.0, moving="waved", seed=10)
+    with pytest.raises(ClockError, match="longer than the mocap take"):
+        estimate_clock(np.array([0.0, 20.0, 40.0]), np.tile(np.eye(3), (3, 1, 1)), traj)
+
+
+def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
+    """The studio's epoch-origin, seconds-offset, drifting clocks and a hardware-triggered camera: every
+    image's stamp maps back to its true instant through the truth's clock model (or its mocap frame)."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from multilog_bpy.synth.spec import load_studio
+    from multilog_bpy.synth.studio import generate
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_synth import STUDIO, FlatRenderer
+
+    spec = load_studio(STUDIO)
+    sz = dataclasses.replace(spec.sizes["tiny"], clock_origin_s=EPOCH, clock_spread_s=10.0, clock_drift_ppm=50.0,
+                             hardware_triggered=("cam03",), board_wobble_deg=2.0, snaps=3)
+    spec = dataclasses.replace(spec, sizes={**spec.sizes, "tiny": sz})
+    out = tmp_path / "s"
+    generate(spec, out, size="tiny", seed=1, renderer_factory=FlatRenderer, progress=False)
+    truth = read_calibration(out / "truth" / "calibration.json")
+    lines = [json.loads(x) for x in (out / "truth" / "image_poses.jsonl").read_text().splitlines()]
+    true_t = {(d["camera"], d["image"]): d["t_mocap_s"] for d in lines}
+    c1, c3 = truth["cam01"], truth["cam03"]
+    assert c1.clock_ref_s == EPOCH and abs(c1.clock_offset_s + EPOCH) <= 10.1 and abs(c1.clock_drift_ppm) <= 50
+    assert (c3.clock_offset_s, c3.clock_drift_ppm) == (0.0, 0.0) and c3.extra["hardware_triggered"]
+    assert "clock_offset_s" not in (out / "session.toml").read_text()  # no clock given
+    recs = read_timestamps(out / "cameras/cam01/timestamps.csv", "cam01", out)
+    assert all(r.mocap_frame is None and r.t_cam_s > EPOCH - 200 for r in recs)
+    got = c1.t_mocap_s([r.t_cam_s for r in recs])
+    np.testing.assert_allclose(got, [true_t[("cam01", r.path)] for r in recs], atol=2e-6)
+    recs = [r for r in read_timestamps(out / "cameras/cam03/timestamps.csv", "cam03", out) if r.kind != "intrinsics"]
+    assert recs and all(r.mocap_frame is not None for r in recs)
+    from multilog_bpy.mocap import load_session_trajectories
+    from multilog_bpy.session import load_session
+
+    frames = export_frame_times_s(load_session_trajectories(load_session(out)))
+    exact = records_t_mocap_s(recs, CameraSpec("cam03"), frames)
+    np.testing.assert_allclose(exact, [true_t[("cam03", r.path)] for r in recs], atol=1e-9)
