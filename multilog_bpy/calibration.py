@@ -101,6 +101,9 @@ class Calibration:
 _CAM_KEYS = ("width", "height", "K", "dist", "T_mocap_cam", "clock_offset_s", "clock_drift_ppm", "clock_ref_s",
              "rms_px", "n_views")
 
+_CLOCK_KEYS = ("clock_offset_s", "clock_drift_ppm", "clock_ref_s")
+"""Required in a version-2 file (version 1: offset optional, no drift: read as 0)."""
+
 
 def calibration_from_dict(d: dict, source: str | Path | None = None) -> Calibration:
     """Parse a ``multilog-calibration/2`` (or ``/1``: drift 0) dict; raises InputError naming ``source`` and
@@ -120,6 +123,9 @@ def calibration_from_dict(d: dict, source: str | Path | None = None) -> Calibrat
             camera = Camera.from_dict(name, c)
             T = T_from_list(c.get("T_mocap_cam"), what=f"cameras.{name}.T_mocap_cam")
             rms = c.get("rms_px")
+            missing = [k for k in _CLOCK_KEYS if k not in c] if d["format"] == CALIBRATION_FORMAT else []
+            if missing:  # written by every version-2 writer: a missing one is a damaged file, not a default
+                raise InputError(f"cameras.{name}: {', '.join(missing)} missing (required in {CALIBRATION_FORMAT})")
             cams[name] = CameraCalibration(
                 camera=camera, T_mocap_cam=T, clock_offset_s=float(c.get("clock_offset_s", 0.0)),
                 clock_drift_ppm=float(c.get("clock_drift_ppm", 0.0)), clock_ref_s=float(c.get("clock_ref_s", 0.0)),

@@ -60,6 +60,10 @@ def test_calibration_schema_2_round_trip_and_version_1_reads_with_drift_0(tmp_pa
         del d["cameras"]["c"][k]
     old = calibration_from_dict(d)["c"]
     assert (old.clock_offset_s, old.clock_drift_ppm, old.clock_ref_s) == (-EPOCH + 1.25, 0.0, 0.0)
+    # a version-2 file lacking one of them is damaged (a misspelt key would otherwise read as drift 0)
+    d["format"] = "multilog-calibration/2"
+    with pytest.raises(InputError, match=r"x.json.*cameras.c: clock_drift_ppm, clock_ref_s missing"):
+        calibration_from_dict(d, "x.json")
     d["format"] = "multilog-calibration/3"
     with pytest.raises(InputError, match="multilog-calibration/1, multilog-calibration/2"):
         calibration_from_dict(d, "x.json")
@@ -190,3 +194,39 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
     frames = export_frame_times_s(load_session_trajectories(load_session(out)))
     exact = records_t_mocap_s(recs, CameraSpec("cam03"), frames)
     np.testing.assert_allclose(exact, [true_t[("cam03", r.path)] for r in recs], atol=1e-9)
+
+
+def test_motion_clock_finds_offset_and_drift_through_unknown_rotations():
+    """Stream a (30 Hz, its own epoch clock: offset -EPOCH + 0.0173 s, drift +80 ppm over 200 s) is the rig
+    of stream b (100 Hz mocap) seen through a hand-eye rotation and another world, with 0.5 deg of pose noise
+    and 3 % outlier poses. The fit recovers offset, drift and both rotations; started 40 ms off."""
+    from scipy.spatial.transform import Rotation
+
+    from multilog_bpy.calib.clock import estimate_clock_motion
+
+    rng = np.random.default_rng(4)
+    tb = np.arange(0.0, 210.0, 0.01)
+
+    def rig(t):  # smooth, non-repeating 3-axis motion, ~40-90 deg/s
+        rv = np.stack([0.9 * np.sin(0.7 * t) + 0.3 * np.sin(2.3 * t), 0.6 * np.cos(1.1 * t + 0.4),
+                       0.8 * np.sin(0.5 * t + 1.0) + 0.2 * np.cos(3.1 * t)], 1)
+        return Rotation.from_rotvec(rv)
+
+    qb = rig(tb).as_quat()
+    traj = trajectory_from_arrays("rig", tb, qb, np.zeros((tb.size, 3)))
+    X = Rotation.from_euler("xyz", [30, -100, 45], degrees=True)   # R_b_a
+    Y = Rotation.from_euler("xyz", [-10, 20, 170], degrees=True)   # R_wa_wb
+    off, ppm, ref = -EPOCH + 0.0173, 80.0, EPOCH + 5.0
+    t_mocap = np.sort(rng.uniform(5.0, 205.0, 6000))
+    t_a = true_t_cam(t_mocap, off, ppm, ref)
+    noise = Rotation.from_rotvec(np.radians(0.5) * rng.normal(size=(t_mocap.size, 3)))
+    Ra = (Y * rig(t_mocap) * X * noise).as_matrix()
+    bad = rng.random(t_mocap.size) < 0.03
+    Ra[bad] = Rotation.random(int(bad.sum()), random_state=1).as_matrix()
+    # the estimate's reference is its first sample: compare the instants it gives
+    e = estimate_clock_motion(t_a, Ra, traj, (off + ppm * 1e-6 * (t_a[0] - ref)) + 0.040)
+    got = image_t_mocap_s(t_a, e.offset_s, e.drift_ppm, e.ref_s)
+    assert e.drift_solved and abs(e.drift_ppm - ppm) < 3.0 * e.sigma_drift_ppm + 1.0
+    assert np.abs(got - t_mocap).max() < 0.5e-3 and e.sigma_offset_s < 0.4e-3
+    assert np.degrees((Rotation.from_matrix(e.R_b_a) * X.inv()).magnitude()) < 0.1
+    assert np.degrees((Rotation.from_matrix(e.R_wa_wb) * Y.inv()).magnitude()) < 0.1

@@ -62,7 +62,20 @@ class ClockError(CalibrationError):
 
 
 @dataclass(frozen=True)
-class ClockEstimate:
+class ClockFit:
+    """A fitted clock model: ``offset_s``, ``drift_ppm``, ``ref_s``, their 1-sigma and whether the drift was
+    solved (see :class:`ClockEstimate`, :class:`MotionClock`)."""
+
+    offset_s: float
+    drift_ppm: float
+    ref_s: float
+    sigma_offset_s: float
+    sigma_drift_ppm: float
+    drift_solved: bool
+
+
+@dataclass(frozen=True)
+class ClockEstimate(ClockFit):
     """One camera's clock.
 
     Attributes:
@@ -76,12 +89,6 @@ class ClockEstimate:
         evidence: one line saying what the estimate rests on.
     """
 
-    offset_s: float
-    drift_ppm: float
-    ref_s: float
-    sigma_offset_s: float
-    sigma_drift_ppm: float
-    drift_solved: bool
     n_views: int
     n_pairs: int
     rms_deg: float
@@ -291,3 +298,135 @@ def estimate_clock(t_cam_s, R_cam_board, trajectory, *, readings: int = 2, name:
                          sigma_drift_ppm=sig_ppm, drift_solved=drift_solved, n_views=int(t.size), n_pairs=n,
                          rms_deg=rms, runner_up_s=None if second is None else float(offsets[second]),
                          margin=margin, evidence=evidence)
+
+
+MOTION_SCALE_DEG = 1.0
+"""Soft-L1 scale (deg) of :func:`estimate_clock_motion`'s orientation residuals."""
+
+
+@dataclass(frozen=True)
+class MotionClock(ClockFit):
+    """The clock between two orientation streams of one rigid rig, with the rotations that align them.
+
+    Attributes:
+        offset_s, drift_ppm, ref_s: the clock model (``ref_s``: the first sample of stream a).
+        sigma_offset_s, sigma_drift_ppm: 1-sigma (drift sigma NaN when not solved).
+        drift_solved: False when the span cannot pin the drift (kept at 0).
+        R_b_a: (3, 3) the rig's rotation from stream a's body to stream b's (hand-eye rotation).
+        R_wa_wb: (3, 3) stream b's world in stream a's world.
+        rms_deg: RMS orientation residual (deg) of the samples kept; n_used, n: samples used / given.
+    """
+
+    R_b_a: np.ndarray
+    R_wa_wb: np.ndarray
+    rms_deg: float
+    n_used: int
+    n: int
+
+
+def _rotvec_deg(R: np.ndarray) -> np.ndarray:
+    return np.degrees(Rotation.from_matrix(R).as_rotvec())
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Rotation X minimising sum w |a - X b|^2 over rows of a, b (N, 3)."""
+    w = np.ones(len(a)) if w is None else w
+    U, _, Vt = np.linalg.svd((a * w[:, None]).T @ b)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def estimate_clock_motion(t_a, R_a, trajectory, offset0_s: float, *, max_gap_s: float = 0.1,
+                          solve_drift: bool = True, max_lag_s: float = 0.5) -> MotionClock:
+    """Fine clock of orientation stream a (``t_a`` (N,) s on its own clock, ``R_a`` (N, 3, 3)) against
+    ``trajectory`` (stream b, the mocap clock), both of one rigid rig, near ``offset0_s`` (a coarse answer,
+    e.g. :func:`estimate_clock`'s, within the rig's motion's correlation time).
+
+    Model: ``R_a(t) = R_wa_wb @ R_b(t_mocap(t)) @ R_b_a`` with the clock model's ``t_mocap`` and two unknown
+    constant rotations (the worlds', the bodies'). Unlike the angle of a pair of poses, every orientation
+    residual is sensitive to the offset through the whole angular-velocity vector (3 components, not its
+    norm) at its instant, stream b continuous between its samples (SLERP). The rotations start from the
+    relative rotations of nearby pairs (the hand-eye rotation by Kabsch on their rotation vectors, the
+    worlds' as the chordal mean); then offset, drift and both rotations are fitted together by robust least
+    squares (soft-L1, :data:`MOTION_SCALE_DEG`), so that outlier poses (mis-detections) weigh little.
+    The 1-sigma comes from the Jacobian with the residual scale of the inliers."""
+    t = np.asarray(t_a, np.float64)
+    R = np.asarray(R_a, np.float64)
+    ref = float(t[0])
+    span = max(float(t[-1] - t[0]), 1e-9)
+    u = (t - ref) / span
+
+    # both clocks rebased near 0: a shift of microseconds is not lost against epoch-second times
+    from dataclasses import replace as _replace
+
+    base = ref + offset0_s
+    traj = _replace(trajectory, t_mocap_s=trajectory.t_mocap_s - base)
+    t_rel = t - ref
+
+    def sample(shift_s):
+        s = traj.sample(t_rel + shift_s, max_gap_s=max_gap_s)
+        return np.where(s.valid[:, None, None], s.T_mocap_body[:, :3, :3], np.eye(3)), s.valid
+
+    # start: relative rotations of pairs within max_lag_s, a's = X^T b's X -> rotvecs r_a = X^T r_b
+    Rb, ok = sample(0.0)
+    i = np.arange(t.size - 1)
+    j = i + 1
+    near = ok[i] & ok[j] & (t[j] - t[i] <= max_lag_s)
+    ra = Rotation.from_matrix(np.einsum("nba,nbc->nac", R[i], R[j])).as_rotvec()[near]
+    rb = Rotation.from_matrix(np.einsum("nba,nbc->nac", Rb[i], Rb[j])).as_rotvec()[near]
+    X = _kabsch(rb, ra)  # r_b ~ X r_a: X = R_b_a
+    for _ in range(3):  # reweight: pairs far off (outlier poses) drop out
+        e = np.linalg.norm(rb - ra @ X.T, axis=1)
+        w = 1.0 / (1.0 + (e / max(np.median(e), 1e-6)) ** 2)
+        X = _kabsch(rb, ra, w)
+    Y0 = np.einsum("nab,bc,ndc->nad", R[ok], X.T, Rb[ok])  # R_a X^T R_b^T
+    Y = Rotation.from_matrix(Y0).mean().as_matrix()
+
+    def residuals(p, drift: bool):
+        shift = 1e-3 * (p[0] + (p[1] * u if drift else 0.0))
+        k = 2 if drift else 1
+        Xp = Rotation.from_rotvec(np.radians(p[k:k + 3])).as_matrix() @ X
+        Yp = Rotation.from_rotvec(np.radians(p[k + 3:k + 6])).as_matrix() @ Y
+        Rbs, v = sample(shift)
+        pred = np.einsum("ab,nbc,cd->nad", Yp, Rbs, Xp)
+        r = _rotvec_deg(np.einsum("nba,nbc->nac", pred, R)) @ W.T  # W: whitening (body frame of a)
+        return np.where(v[:, None], r, 0.0).ravel()
+
+    def fit(drift: bool):
+        p0 = np.zeros(8 if drift else 7)
+        sol = least_squares(residuals, p0, args=(drift,), loss="soft_l1", f_scale=MOTION_SCALE_DEG,
+                            diff_step=1e-4, x_scale=1.0)
+        r = residuals(sol.x, drift).reshape(-1, 3)
+        e = np.linalg.norm(r, axis=1)
+        inl = e < 3.0 * np.sqrt(3.0) * MOTION_SCALE_DEG * max(1.0, float(np.median(e)) / MOTION_SCALE_DEG)
+        J = sol.jac.reshape(t.size, 3, -1)[inl].reshape(-1, sol.x.size)
+        s2 = float((r[inl] ** 2).sum() / max(1, r[inl].size - sol.x.size))
+        try:
+            cov = np.linalg.inv(J.T @ J) * s2
+        except np.linalg.LinAlgError:
+            cov = np.full((sol.x.size, sol.x.size), np.inf)
+        return sol.x, cov, float(np.sqrt((e[inl] ** 2).mean())), int(inl.sum())
+
+    # pose streams are noisier about some body axes (a camera's tilt against its roll): a first fit gives the
+    # inliers' residual covariance, the second weighs by its inverse (scaled to keep MOTION_SCALE_DEG in deg)
+    W = np.eye(3)
+    p, cov, rms, n_used = fit(False)
+    r0 = residuals(p, False).reshape(-1, 3)
+    e0 = np.linalg.norm(r0, axis=1)
+    C = np.cov(r0[e0 < 3.0 * np.median(e0)].T)
+    evals, evecs = np.linalg.eigh(C)
+    W = evecs @ np.diag(np.sqrt(evals.mean() / np.maximum(evals, 1e-12))) @ evecs.T
+    p, cov, rms, n_used = fit(False)
+    drift_solved, ppm, sig_ppm = False, 0.0, float("nan")
+    k = 1
+    if solve_drift:
+        pd, covd, rmsd, nd = fit(True)
+        sd = float(np.sqrt(max(covd[1, 1], 0.0))) * 1e3 / span if np.isfinite(covd[1, 1]) else float("inf")
+        if sd < MAX_DRIFT_SIGMA_PPM:
+            p, cov, rms, n_used, k = pd, covd, rmsd, nd, 2
+            drift_solved, ppm, sig_ppm = True, float(pd[1]) * 1e3 / span, sd
+    Xf = Rotation.from_rotvec(np.radians(p[k:k + 3])).as_matrix() @ X
+    Yf = Rotation.from_rotvec(np.radians(p[k + 3:k + 6])).as_matrix() @ Y
+    return MotionClock(offset_s=offset0_s + 1e-3 * float(p[0]), drift_ppm=ppm, ref_s=ref,
+                       sigma_offset_s=1e-3 * float(np.sqrt(max(cov[0, 0], 0.0))), sigma_drift_ppm=sig_ppm,
+                       drift_solved=drift_solved, R_b_a=Xf, R_wa_wb=Yf, rms_deg=rms, n_used=n_used, n=int(t.size))
