@@ -50,6 +50,9 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="/tmp/calib_flat")
     ap.add_argument("--reuse", action="store_true", help="keep an existing session in --out")
+    ap.add_argument("--clock", default="estimate", choices=("estimate", "fixed"), help="calibrate's --clock")
+    ap.add_argument("--runs", default="paper:auto,joint:fixed,joint:auto",
+                    help="comma-separated METHOD:INTRINSICS calibrations to run")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from multilog_bpy.calib.evaluate import evaluate_session
@@ -69,9 +72,9 @@ def main():
                  overwrite=True, progress=False)
         print(f"generated {out} in {time.perf_counter() - t:.1f} s")
     session = load_session(out)
-    for method, intr in (("paper", "auto"), ("joint", "fixed"), ("joint", "auto")):
+    for method, intr in (r.split(":") for r in args.runs.split(",")):
         t = time.perf_counter()
-        calib, report = calibrate_session(session, method, intrinsics=intr, clock="fixed", progress=False)
+        calib, report = calibrate_session(session, method, intrinsics=intr, clock=args.clock, progress=False)
         dt = time.perf_counter() - t
         path = out.parent / f"{out.name}_{method}_{intr}.json"
         write_calibration(path, calib)

@@ -311,3 +311,36 @@ def test_board_pattern_found_on_real_photos(shared_data):
     photos = sorted((shared_data / "opencv-left").glob("left*.jpg"))
     size, n = find_pattern(photos)
     assert size == (9, 6) and n == 4
+
+
+def test_mocap_frame_column_of_a_hardware_triggered_camera(tmp_path):
+    """Issue 13: a timestamps file may name each image's mocap frame (time empty) beside timed rows; session
+    init carries both into the session's timestamps.csv, which reads back with the same frames and times."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.session import read_timestamps
+    from multilog_bpy.sessioninit import _write_camera
+
+    d = tmp_path / "raw" / "frames"
+    d.mkdir(parents=True)
+    for k in range(3):
+        cv2.imwrite(str(d / f"f{k}.png"), _scene(32, 24, k))
+    (d / "timestamps.csv").write_text("image,time,mocap_frame\nf0.png,,120\nf1.png,,132\nf2.png,7.25,\n")
+    got = folder_times(d, sorted(d.glob("*.png")), None)
+    assert got.mocap_frames == (120, 132, None) and np.isnan(got.t_s[:2]).all() and got.t_s[2] == 7.25
+    assert "'mocap_frame'" in got.source
+    (d / "timestamps.csv").write_text("image,time,mocap_frame\nf0.png,,\nf1.png,1,\nf2.png,2,\n")
+    with pytest.raises(InputError, match="neither a time nor a mocap_frame"):
+        folder_times(d, sorted(d.glob("*.png")), None)
+    (d / "timestamps.csv").write_text("image,time,mocap_frame\nf0.png,,-3\nf1.png,1,\nf2.png,2,\n")
+    with pytest.raises(InputError, match="mocap_frame -3 is negative"):
+        folder_times(d, sorted(d.glob("*.png")), None)
+
+    out = tmp_path / "session"
+    rep = SimpleNamespace(check=[], decided=[])
+    items = [("frames", d / n, n) for n in got.names]
+    _write_camera(out, "hw", items, list(got.t_s), list(got.mocap_frames), None,
+                  SimpleNamespace(copy=True, bayer={}), rep)
+    recs = read_timestamps(out / "cameras" / "hw" / "timestamps.csv", "hw", out, sort=False)
+    assert [r.mocap_frame for r in recs] == [120, 132, None]
+    assert np.isnan(recs[0].t_cam_s) and recs[2].t_cam_s == 7.25

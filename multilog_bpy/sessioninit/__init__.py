@@ -106,8 +106,8 @@ def init_session(out: str | Path, inp: InitInputs) -> InitReport:
         _place(f, out / rel, inp.copy)
         mocap_rel.append(rel)
     cam_toml = []
-    for name, (items, times) in cams.items():
-        _write_camera(out, name, items, times, size, inp, rep)
+    for name, (items, times, frames) in cams.items():
+        _write_camera(out, name, items, times, frames, size, inp, rep)
         bayer = f'bayer = "{inp.bayer[name]}"\n' if name in inp.bayer else ""
         cam_toml.append(f'[[cameras]]\nname = "{name}"\n{bayer}')
     toml = [f'format = "multilog-session/1"\nname = "{out.name}"\n', "[mocap]",
@@ -171,17 +171,18 @@ def _board_body(inp: InitInputs, trajs: dict, rep: InitReport) -> str:
 
 
 def _camera_images(name: str, src: Path, inp: InitInputs, rep: InitReport):
-    """``(items, times)``: items = [(kind, source path or video ref, session name)], times matching."""
+    """``(items, times, frames)``: items = [(kind, source path or video ref, session name)], times and mocap
+    frames (None where not given: hardware-triggered images only) matching."""
     if src.is_file() and src.suffix.lower() in VIDEO_SUFFIXES:
         t = video_frame_times(src)
         rep.decided.append(f"camera {name}: {len(t.names)} frames of {src.name}; times: {t.source}")
-        return [("frames", src, n) for n in t.names], t.t_s
+        return [("frames", src, n) for n in t.names], t.t_s, [None] * len(t.names)
     if not src.is_dir():
         raise InputError(f"camera {name}: not a folder of images nor a video file "
                          f"({', '.join(VIDEO_SUFFIXES)})", src)
     sub = [k for k in ("board", "intrinsics", "frames") if (src / k).is_dir()]
     groups = {k: src / k for k in sub} if sub else {"": src}
-    items, times, sources = [], [], set()
+    items, times, frames, sources = [], [], [], set()
     for kind, folder in groups.items():
         images = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         videos = sorted(p for p in folder.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
@@ -190,16 +191,18 @@ def _camera_images(name: str, src: Path, inp: InitInputs, rep: InitReport):
                 t = video_frame_times(v)
                 items += [("frames", v, n) for n in t.names]
                 times += t.t_s
+                frames += [None] * len(t.names)
                 sources.add(t.source)
         if images:
             t = folder_times(folder, images, inp.fps.get(name))
             items += [(kind, folder / n, n) for n in t.names]
             times += t.t_s
+            frames += list(t.mocap_frames) or [None] * len(t.names)
             sources.add(t.source)
     if not items:
         raise InputError(f"camera {name}: no images ({', '.join(IMAGE_SUFFIXES)}) nor videos", src)
     rep.decided.append(f"camera {name}: {len(items)} images; times: {'; '.join(sorted(sources))}")
-    return items, list(times)
+    return items, list(times), frames
 
 
 def _board_size(inp: InitInputs, cams: dict, rep: InitReport) -> tuple[int, int]:
@@ -267,12 +270,13 @@ def _place(src: Path, dst: Path, copy: bool) -> None:
         os.symlink(src.resolve(), dst)
 
 
-def _write_camera(out: Path, name: str, items, times, size, inp: InitInputs, rep: InitReport) -> None:
+def _write_camera(out: Path, name: str, items, times, frames, size, inp: InitInputs, rep: InitReport) -> None:
     cdir = out / "cameras" / name
-    rows = ["image,t_cam_s"]
+    hardware = any(f is not None for f in frames)  # issue 13: the mocap_frame column (docs/session-format.md)
+    rows = ["image,t_cam_s,mocap_frame" if hardware else "image,t_cam_s"]
     n_board = 0
     placed: set[Path] = set()
-    for (kind, src, sname), t in zip(items, times, strict=True):
+    for (kind, src, sname), t, f in zip(items, times, frames, strict=True):
         if kind == "":  # one mixed folder: the images showing the board are the board photos
             kind = "board" if shows_board(src, size, inp.bayer.get(name)) else "frames"
         n_board += kind == "board"
@@ -283,7 +287,8 @@ def _write_camera(out: Path, name: str, items, times, size, inp: InitInputs, rep
                 placed.add(video)
         else:
             _place(src, cdir / kind / sname, inp.copy)
-        rows.append(f"{kind}/{sname},{t!r}")
+        stamp = "" if t != t else repr(t)  # NaN: only the mocap frame is known
+        rows.append(f"{kind}/{sname},{stamp}" + (f",{'' if f is None else f}" if hardware else ""))
     atomic_write_text(cdir / "timestamps.csv", "\n".join(rows) + "\n")
     if n_board == 0:
         rep.check.append(f"camera {name}: no board photo (calibrate needs some)")

@@ -56,6 +56,9 @@ class Times:
     names: tuple[str, ...]
     t_s: tuple[float, ...]
     source: str
+    mocap_frames: tuple[int | None, ...] = ()
+    """Issue 13: per image the mocap frame a hardware-triggered camera names (a ``mocap_frame`` column; its
+    ``t_s`` may then be NaN), None where not given; empty when the source has no such column."""
 
 
 def folder_times(folder: Path, images: list[Path], fps: float | None) -> Times:
@@ -82,15 +85,17 @@ def _from_file(folder: Path, images: list[Path]) -> Times | None:
     head = [c.strip().lower() for c in rows[0]] if rows else []
     icol = next((head.index(c) for c in IMAGE_COLUMNS if c in head), None)
     tcol = next((head.index(c) for c in TIME_COLUMNS if c in head), None)
+    fcol = head.index("mocap_frame") if "mocap_frame" in head else None  # hardware-triggered (issue 13)
     try:
-        if icol is not None and tcol is not None:
-            scale = TIME_COLUMNS[head[tcol]]
-            table = {Path(r[icol].strip()).name: float(r[tcol]) * scale for r in rows[1:]}
+        if icol is not None and (tcol is not None or fcol is not None):
+            table = {Path(r[icol].strip()).name: _stamp(r, tcol, fcol, TIME_COLUMNS.get(head[tcol or 0], 1.0),
+                                                        path) for r in rows[1:]}
             missing = [n for n in names if n not in table]
             if missing:
                 raise InputError(f"{len(missing)} image(s) not listed, first {missing[0]!r}", path)
-            return Times(tuple(names), tuple(table[n] for n in names),
-                         f"{path.name} (columns {rows[0][icol].strip()!r}, {rows[0][tcol].strip()!r})")
+            cols = ", ".join(repr(rows[0][c].strip()) for c in (icol, tcol, fcol) if c is not None)
+            return Times(tuple(names), tuple(table[n][0] for n in names), f"{path.name} (columns {cols})",
+                         tuple(table[n][1] for n in names) if fcol is not None else ())
         if all(len(r) == 1 for r in rows):
             vals = [float(r[0]) for r in rows[1:]] if head and not _is_number(head[0]) else [float(r[0]) for r in rows]
             if len(vals) != len(names):
@@ -101,6 +106,22 @@ def _from_file(folder: Path, images: list[Path]) -> Times | None:
     raise InputError("a timestamps file needs a header naming an image column "
                      f"({', '.join(IMAGE_COLUMNS)}) and a time column (t_cam_s, time, timestamp, ...), or "
                      "one time per line", path)
+
+
+def _stamp(row: list[str], tcol: int | None, fcol: int | None, scale: float, path: Path):
+    """``(t_s, mocap_frame)`` of one timestamps row: the time may be empty (NaN) where the row gives a
+    mocap frame (an integer >= 0); a row with neither is an InputError."""
+    cell = lambda c: row[c].strip() if c is not None and c < len(row) else ""  # noqa: E731
+    frame = None
+    if cell(fcol):
+        frame = int(cell(fcol))
+        if frame < 0:
+            raise InputError(f"mocap_frame {frame} is negative", path)
+    if not cell(tcol):
+        if frame is None:
+            raise InputError(f"row {','.join(row)!r}: neither a time nor a mocap_frame", path)
+        return float("nan"), frame
+    return float(cell(tcol)) * scale, frame
 
 
 def _is_number(s: str) -> bool:

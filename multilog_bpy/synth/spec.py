@@ -144,7 +144,8 @@ class SizeSpec:
         snaps: recording snaps (all cameras at ``fps``).
         masked_frames: frames per camera with hand-drawn masks.
         samples: Cycles samples per pixel.
-        board_walk, mocap_capture_errors, clock_*, hardware_triggered, board_wobble_deg: see the fields.
+        board_walk, mocap_capture_errors, clock_*, hardware_triggered, board_wobble_deg, take_s: see the
+            fields.
     """
 
     cameras: tuple[str, ...] = ()
@@ -175,6 +176,10 @@ class SizeSpec:
     board_wobble_deg: float = 0.0
     """Issue 13: the hand-held board is never still: a wobble of up to this (deg per axis, 0.2-0.5 Hz) on
     top of its holds and moves, seen by the cameras and the mocap alike (makes the clock observable)."""
+    take_s: float = 0.0
+    """Issue 13: the take lasts at least this (s): the board captures are spread over it (the board carried
+    and moved between them), the recording at its end; long enough for clock drift to matter. Adds mocap
+    samples, no images."""
 
 
 @dataclass(frozen=True)

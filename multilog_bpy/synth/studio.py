@@ -477,7 +477,9 @@ class _Timeline:
 def _timeline(spec: StudioSpec, sz: SizeSpec) -> _Timeline:
     b = spec.board
     t_first = 1.0 + b.move_s
-    capture_t = t_first + np.arange(sz.board_captures) * (b.hold_s + b.move_s) + b.hold_s / 2
+    tail = 2.5 + RAMP_S + sz.snaps / spec.cameras.fps  # from the last capture to the take's end (below)
+    step = max(b.hold_s + b.move_s, (sz.take_s - t_first - tail) / max(1, sz.board_captures - 1))  # issue 13
+    capture_t = t_first + np.arange(sz.board_captures) * step + b.hold_s / 2
     board_end = float(capture_t[-1] + b.hold_s / 2 + 0.5)
     t_rec0 = board_end + 1.0
     snap_t = t_rec0 + RAMP_S + 0.5 + np.arange(sz.snaps) / spec.cameras.fps
