@@ -112,7 +112,7 @@ def test_known_offset_and_drift_are_found_with_no_prior(moving):
     assert est.ref_s == v.t_cam_s.min()
     true_off = -EPOCH + 3.7 + 42e-6 * (est.ref_s - EPOCH)
     assert abs(est.offset_s - true_off) < max(3 * est.sigma_offset_s, 5e-4)
-    assert est.margin > 100 and "rotation angles of 435 pairs of 30 board poses" in est.evidence
+    assert est.margin > 100 and "whole rotations of 30 of 30 board poses" in est.evidence
 
 
 def test_drift_is_kept_at_0_when_the_captures_cannot_pin_it():

@@ -36,6 +36,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from ..errors import CalibrationError
+from ..mocap.sync import image_t_mocap_s
 
 COARSE_SIGMA_DEG = 1.0
 """Angle difference (deg) of one pair that counts as one unit of the coarse score (nearest-sample times)."""
@@ -291,13 +292,55 @@ def estimate_clock(t_cam_s, R_cam_board, trajectory, *, readings: int = 2, name:
     if n < 2:
         raise ClockError(f"{name}: fewer than 2 pairs of captures have mocap poses at the solution; {fix}")
     sig_off = float(np.sqrt(max(cov[0, 0], 0.0)))
-    evidence = (f"rotation angles of {n} pairs of {t.size} board poses over {span:.1f} s (coarse margin "
+    how = f"rotation angles of {n} pairs of {t.size} board poses"
+    vec = _vector_refit(t, R, trajectory, float(x[0]), sym, max_gap_s, solve_drift)
+    if vec is not None and vec.sigma_offset_s < sig_off:  # the whole rotations: 3 components per view
+        x, ppm, sig_off, sig_ppm, drift_solved = [vec.offset_s], vec.drift_ppm, vec.sigma_offset_s, \
+            vec.sigma_drift_ppm, vec.drift_solved
+        why_drift = "drift not observable: kept at 0" if solve_drift else why_drift
+        how = f"whole rotations of {vec.n_used} of {t.size} board poses (camera and board-offset rotations " \
+              f"unknown; pair angles gave the start)"
+    evidence = (f"{how} over {span:.1f} s (coarse margin "
                 f"{'inf' if not np.isfinite(margin) else f'{margin:.0f}'}); "
                 + ("drift solved" if drift_solved else why_drift))
     return ClockEstimate(offset_s=float(x[0]), drift_ppm=ppm, ref_s=ref, sigma_offset_s=sig_off,
                          sigma_drift_ppm=sig_ppm, drift_solved=drift_solved, n_views=int(t.size), n_pairs=n,
                          rms_deg=rms, runner_up_s=None if second is None else float(offsets[second]),
                          margin=margin, evidence=evidence)
+
+
+MIN_VECTOR_VIEWS = 6
+"""The whole-rotation refit (:func:`_vector_refit`) needs this many views (8 unknowns, 3 residuals a view)."""
+
+
+def _vector_refit(t, R, trajectory, offset_s, sym, max_gap_s, solve_drift) -> MotionClock | None:
+    """The fine clock from the board views' whole rotations (:func:`estimate_clock_motion`: the camera's
+    rotation and the board's marker-to-corner rotation as unknowns), each view's grid reading resolved first
+    (the one whose angle to the first view agrees with the mocap's at ``offset_s``), then again at the fit.
+    None with too few views or mocap poses, or when a fit fails."""
+    s = trajectory.sample(t + offset_s, max_gap_s=max_gap_s)
+    if t.size < MIN_VECTOR_VIEWS or s.valid.sum() < MIN_VECTOR_VIEWS:
+        return None
+    keep = s.valid
+    t, R, Rm = t[keep], R[keep], s.T_mocap_body[keep][:, :3, :3]
+    Rc = np.einsum("nab,gbc->ngac", R, sym)  # every view in every reading
+    moc = _angle_deg(np.einsum("ab,nab->n", Rm[0], Rm))  # angle of view 0 to each view, mocap
+    g = np.argmin(np.abs(_angle_deg(np.einsum("ab,ngab->ng", R[0], Rc)) - moc[:, None]), axis=1)
+    fit = None
+    try:
+        for _ in range(2):
+            fit = estimate_clock_motion(t, Rc[np.arange(t.size), g], trajectory, offset_s, max_gap_s=max_gap_s,
+                                        solve_drift=solve_drift)
+            sm = trajectory.sample(image_t_mocap_s(t, fit.offset_s, fit.drift_ppm, fit.ref_s), max_gap_s=max_gap_s)
+            Rs = np.where(sm.valid[:, None, None], sm.T_mocap_body[:, :3, :3], np.eye(3))
+            pred = np.einsum("ab,nbc,cd->nad", fit.R_wa_wb, Rs, fit.R_b_a)
+            g_new = np.argmin(_angle_deg(np.einsum("nab,ngab->ng", pred, Rc)), axis=1)
+            if (g_new == g).all():
+                break
+            g = g_new
+    except (np.linalg.LinAlgError, ValueError, ClockError):
+        return None
+    return fit
 
 
 MOTION_SCALE_DEG = 1.0
@@ -337,7 +380,7 @@ def _kabsch(a: np.ndarray, b: np.ndarray, w: np.ndarray | None = None) -> np.nda
 
 
 def estimate_clock_motion(t_a, R_a, trajectory, offset0_s: float, *, max_gap_s: float = 0.1,
-                          solve_drift: bool = True, max_lag_s: float = 0.5) -> MotionClock:
+                          solve_drift: bool = True) -> MotionClock:
     """Fine clock of orientation stream a (``t_a`` (N,) s on its own clock, ``R_a`` (N, 3, 3)) against
     ``trajectory`` (stream b, the mocap clock), both of one rigid rig, near ``offset0_s`` (a coarse answer,
     e.g. :func:`estimate_clock`'s, within the rig's motion's correlation time).
@@ -367,13 +410,17 @@ def estimate_clock_motion(t_a, R_a, trajectory, offset0_s: float, *, max_gap_s: 
         s = traj.sample(t_rel + shift_s, max_gap_s=max_gap_s)
         return np.where(s.valid[:, None, None], s.T_mocap_body[:, :3, :3], np.eye(3)), s.valid
 
-    # start: relative rotations of pairs within max_lag_s, a's = X^T b's X -> rotvecs r_a = X^T r_b
+    # start: relative rotations of consecutive poses, a's = X^T b's X -> rotation vectors r_a = X^T r_b (any
+    # angle; those near 180 deg, whose axis flips sign, are left out)
     Rb, ok = sample(0.0)
     i = np.arange(t.size - 1)
     j = i + 1
-    near = ok[i] & ok[j] & (t[j] - t[i] <= max_lag_s)
-    ra = Rotation.from_matrix(np.einsum("nba,nbc->nac", R[i], R[j])).as_rotvec()[near]
-    rb = Rotation.from_matrix(np.einsum("nba,nbc->nac", Rb[i], Rb[j])).as_rotvec()[near]
+    ra = Rotation.from_matrix(np.einsum("nba,nbc->nac", R[i], R[j])).as_rotvec()
+    rb = Rotation.from_matrix(np.einsum("nba,nbc->nac", Rb[i], Rb[j])).as_rotvec()
+    near = ok[i] & ok[j] & (np.maximum(np.linalg.norm(ra, axis=1), np.linalg.norm(rb, axis=1)) < np.radians(150))
+    if near.sum() < 3:
+        raise ClockError(f"only {int(near.sum())} pairs of consecutive poses have mocap poses near the start offset")
+    ra, rb = ra[near], rb[near]
     X = _kabsch(rb, ra)  # r_b ~ X r_a: X = R_b_a
     for _ in range(3):  # reweight: pairs far off (outlier poses) drop out
         e = np.linalg.norm(rb - ra @ X.T, axis=1)
@@ -392,13 +439,20 @@ def estimate_clock_motion(t_a, R_a, trajectory, offset0_s: float, *, max_gap_s: 
         r = _rotvec_deg(np.einsum("nba,nbc->nac", pred, R)) @ W.T  # W: whitening (body frame of a)
         return np.where(v[:, None], r, 0.0).ravel()
 
+    def valid_at(p, drift: bool) -> np.ndarray:
+        v = sample(1e-3 * (p[0] + (p[1] * u if drift else 0.0)))[1]
+        if v.sum() < MIN_VECTOR_VIEWS:
+            raise ClockError(f"only {int(v.sum())} of {t.size} poses have a mocap pose at the solution")
+        return v
+
     def fit(drift: bool):
         p0 = np.zeros(8 if drift else 7)
         sol = least_squares(residuals, p0, args=(drift,), loss="soft_l1", f_scale=MOTION_SCALE_DEG,
                             diff_step=1e-4, x_scale=1.0)
         r = residuals(sol.x, drift).reshape(-1, 3)
         e = np.linalg.norm(r, axis=1)
-        inl = e < 3.0 * np.sqrt(3.0) * MOTION_SCALE_DEG * max(1.0, float(np.median(e)) / MOTION_SCALE_DEG)
+        v = valid_at(sol.x, drift)
+        inl = v & (e < 3.0 * np.sqrt(3.0) * max(MOTION_SCALE_DEG, float(np.median(e[v]))))
         J = sol.jac.reshape(t.size, 3, -1)[inl].reshape(-1, sol.x.size)
         s2 = float((r[inl] ** 2).sum() / max(1, r[inl].size - sol.x.size))
         try:
@@ -413,10 +467,12 @@ def estimate_clock_motion(t_a, R_a, trajectory, offset0_s: float, *, max_gap_s: 
     p, cov, rms, n_used = fit(False)
     r0 = residuals(p, False).reshape(-1, 3)
     e0 = np.linalg.norm(r0, axis=1)
-    C = np.cov(r0[e0 < 3.0 * np.median(e0)].T)
-    evals, evecs = np.linalg.eigh(C)
-    W = evecs @ np.diag(np.sqrt(evals.mean() / np.maximum(evals, 1e-12))) @ evecs.T
-    p, cov, rms, n_used = fit(False)
+    v0 = valid_at(p, False)
+    sel = v0 & (e0 < 3.0 * np.median(e0[v0]))
+    if sel.sum() >= 10:
+        evals, evecs = np.linalg.eigh(np.cov(r0[sel].T))
+        W = evecs @ np.diag(np.sqrt(evals.mean() / np.maximum(evals, 1e-12))) @ evecs.T
+        p, cov, rms, n_used = fit(False)
     drift_solved, ppm, sig_ppm = False, 0.0, float("nan")
     k = 1
     if solve_drift:
