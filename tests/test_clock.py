@@ -171,7 +171,7 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
 
     spec = load_studio(STUDIO)
     sz = dataclasses.replace(spec.sizes["tiny"], clock_origin_s=EPOCH, clock_spread_s=10.0, clock_drift_ppm=50.0,
-                             hardware_triggered=("cam03",), board_wobble_deg=2.0, snaps=3)
+                             hardware_triggered=("cam03",), board_wobble_deg=2.0, snaps=3, take_s=90.0)
     spec = dataclasses.replace(spec, sizes={**spec.sizes, "tiny": sz})
     out = tmp_path / "s"
     generate(spec, out, size="tiny", seed=1, renderer_factory=FlatRenderer, progress=False)
@@ -192,6 +192,10 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
     from multilog_bpy.session import load_session
 
     frames = export_frame_times_s(load_session_trajectories(load_session(out)))
+    # take_s: the take lasts >= 90 s (mocap to its end), the captures spread evenly over it
+    assert frames[-1] >= 90.0 - 1e-6
+    cap_t = [b["t_mocap_s"] for b in json.loads((out / "truth" / "board_poses.json").read_text())]
+    assert np.allclose(np.diff(cap_t), np.diff(cap_t)[0]) and np.diff(cap_t)[0] > 5.0 and cap_t[-1] > 75.0
     exact = records_t_mocap_s(recs, CameraSpec("cam03"), frames)
     np.testing.assert_allclose(exact, [true_t[("cam03", r.path)] for r in recs], atol=1e-9)
 
