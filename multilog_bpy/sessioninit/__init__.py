@@ -209,9 +209,9 @@ def _board_size(inp: InitInputs, cams: dict, rep: InitReport) -> tuple[int, int]
     if inp.board_size:
         rep.decided.append(f"board pattern: {inp.board_size[0]}x{inp.board_size[1]} inner corners (--board-size)")
         return inp.board_size
-    photos = [p for items, _ in cams.values() for k, p, _ in items if k == "board"]
+    photos = [p for items, *_ in cams.values() for k, p, _ in items if k == "board"]
     if not photos:  # no board/ folders: search every camera's first, middle and last image
-        photos = [it[1] for items, _ in cams.values() for it in (items[0], items[len(items) // 2], items[-1])
+        photos = [it[1] for items, *_ in cams.values() for it in (items[0], items[len(items) // 2], items[-1])
                   if it[0] != "frames" or it[1].suffix.lower() in IMAGE_SUFFIXES]
     size, n = find_pattern(photos)
     if n == 0:
