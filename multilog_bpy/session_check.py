@@ -111,6 +111,28 @@ def _check_timestamps(session: Session, camera: str, ts_path: Path, records: lis
     return problems
 
 
+_IMAGE_CHECKS: dict = {}
+"""(path, mtime_ns, size in bytes) -> ((width, height) or None, problem or None): an image file is decoded
+once per process however often it is checked (every command checks its session first; ``scripts/demo.py``
+runs them all in one process, so ``calibrate``, ``tune`` and ``annotate`` do not decode every image again)."""
+
+
+def _image_check(p: Path) -> tuple[tuple[int, int] | None, str | None]:
+    """((width, height), None) when the image at ``p`` decodes intact, else (None, why)."""
+    try:
+        st = p.stat()
+        key = (str(p), st.st_mtime_ns, st.st_size)
+    except OSError:  # a frame of a video file (video.mp4#N): not cached
+        key = None
+    if key is not None and key in _IMAGE_CHECKS:
+        return _IMAGE_CHECKS[key]
+    img, why = image_problem(p)
+    out = (None, why) if why or img is None else ((int(img.shape[1]), int(img.shape[0])), None)
+    if key is not None:
+        _IMAGE_CHECKS[key] = out
+    return out
+
+
 def _check_images(session: Session, cdir: Path, records: list[ImageRecord],
                   image_sizes: dict[str, tuple[int, int]]) -> list[str]:
     """Listed images exist, decode intact (``imageio.image_problem``) and share one size; every image on disk
@@ -123,12 +145,12 @@ def _check_images(session: Session, cdir: Path, records: list[ImageRecord],
         if not image_exists(p):  # issue 16: a frame of a video file (video.mp4#N) exists with its video
             problems.append(Problem(f"{r.path}: image listed in timestamps.csv not found", kind=kind))
             continue
-        img, why = image_problem(p)
-        if why or img is None:
+        wh, why = _image_check(p)
+        if why or wh is None:
             problems.append(Problem(f"{r.path}: {why}", kind=kind))
             continue
-        sizes[(img.shape[1], img.shape[0])].append(r.path)
-        image_sizes[r.path] = (img.shape[1], img.shape[0])
+        sizes[wh].append(r.path)
+        image_sizes[r.path] = wh
     if len(sizes) > 1:
         desc = ", ".join(f"{w}x{h} ({len(v)} images, e.g. {Path(v[0]).name})"
                          for (w, h), v in sorted(sizes.items()))
