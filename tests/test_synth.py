@@ -346,9 +346,11 @@ def test_hand_masks_are_unbiased_and_smooth():
 
 
 @pytest.mark.slow
-def test_demo_board_walk_gives_every_camera_seven_detectable_views(tmp_path, monkeypatch):
-    """The demo's board is carried along a walk (board.captures = 'path'); every camera sees >= 7 boards a
-    detector finds, and more than a third of the views are far (sheet < 160 px) or oblique (> 25 deg)."""
+def test_demo_board_walk_passes_every_camera_and_keeps_hard_views(tmp_path, monkeypatch):
+    """The demo's board is carried along a walk past every camera (synth/board_path.py): every camera is
+    turned to at least 3 times with the board at 3-6.5 m (the distances a person walks up to), sees >= 5
+    boards a detector finds, and more than a third of the views are far (sheet < 160 px) or oblique
+    (> 25 deg)."""
     from multilog_bpy.synth import studio
     from multilog_bpy.synth.motion import board_view_quality
 
@@ -371,9 +373,11 @@ def test_demo_board_walk_gives_every_camera_seven_detectable_views(tmp_path, mon
                  progress=False)
     assert len(got["poses"]) == 60
     hard = total = 0
-    for cam in got["cams"]:
+    for i, cam in enumerate(got["cams"]):
+        turned = [np.linalg.norm(T[:3, 3] - cam.T_mocap_cam[:3, 3]) for ci, T in got["poses"] if ci == i]
+        assert sum(3000.0 < d < 6500.0 for d in turned) >= 3, (cam.name, np.round(turned))
         seen = [T for _, T in got["poses"] if studio.board_detectable(cam, T, got["sheet"], [])]
-        assert len(seen) >= 7, cam.name
+        assert len(seen) >= 5, cam.name
         for T in seen:
             T_cm = np.linalg.inv(cam.T_mocap_cam) @ T
             _, facing, _ = board_view_quality(cam.camera, T_cm, got["sheet"])

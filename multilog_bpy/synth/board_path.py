@@ -1,12 +1,16 @@
 """Board captures as a person makes them: carried through the hall along a walk (a size's ``board_walk``).
 
-Instead of planning poses per camera (``studio._board_poses``), a person walks a closed loop through six random
-waypoints around the hall and stops ``n`` times at even spacing along it. At each stop they hold the board beside
-them at 0.5-2.2 m, turned roughly towards one of the cameras (each camera in turn, in a new random order every
-round; nothing planned about where in its image or how far) and tilted and rolled at random (up to ``oblique_deg``
-off that camera); the capture is kept when that camera sees the board (they check its live view), and every other
-camera that sees it too gets a view, so that far, small and oblique views are common. A stop where no turn (of
-``tries``) is seen is skipped and the walk goes on (around the loop again if need be).
+Instead of planning poses per camera (``studio._board_poses``), a person walks a closed loop past every camera
+and stops ``n`` times along it, as often on every leg between two cameras' waypoints. The loop goes through
+one waypoint per camera (in the order the cameras hang around the hall), 2.5-4.5 m in front of it across the
+floor and up to 1 m to its side: where a person who knows that far boards calibrate poorly walks to show a
+camera the board (at 4-6 m a 120 mm square is 15-25 px; from across the hall, 7-8 m, 11-13 px). At each stop
+they hold the board beside them at 0.5-2.2 m, turned roughly towards the camera they are passing (the nearest
+waypoint's; 30 % of the time the next nearest; nothing planned about where in its image or how far) and
+tilted and rolled at random (up to ``oblique_deg`` off that camera); the capture is kept when that camera
+sees the board (they check its live view), and every other camera that sees it too gets a view, so that far,
+small and oblique views are still common. A stop where no turn (of ``tries``) is seen is skipped and the walk
+goes on (around the loop again if need be).
 """
 
 from __future__ import annotations
@@ -17,29 +21,43 @@ from scipy.spatial.transform import Rotation
 from ..errors import InputError
 from ..transforms import make_T
 
-WAYPOINTS = 6
 INSET_MM = 1200.0
 """Distance of the walk from the walls."""
+IN_FRONT_MM = (2500.0, 4500.0)
+"""How far in front of each camera (across the floor) the walk passes it ..."""
+ASIDE_MM = 1000.0
+"""... and how far to its side at most."""
+TRIES_PER_CAMERA = 10
+"""Board poses a person tries for one camera at a stop before turning to the next nearest."""
 
 
-def _loop(half_room: tuple, rng: np.random.Generator) -> np.ndarray:
-    """(WAYPOINTS + 1, 2) closed polyline through the hall: one waypoint per sector of 360 / WAYPOINTS deg
-    about the centre (a loop, no crossing), 30-100 % of the way to the inset walls."""
+def _loop(cams, half_room: tuple, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A closed polyline through the hall, (len(cams) + 1, 2) mm, and its waypoints' cameras (len(cams),):
+    one waypoint per camera, IN_FRONT_MM in front of it along its viewing direction on the floor and up to
+    ASIDE_MM to its side, inside the walls' inset; in the order of the cameras' azimuths about the hall
+    centre (a loop past every camera)."""
     hx, hy = half_room[0] - INSET_MM, half_room[1] - INSET_MM
-    a = (np.arange(WAYPOINTS) + rng.uniform(0.1, 0.9, WAYPOINTS)) * 2 * np.pi / WAYPOINTS
-    r = rng.uniform(0.3, 1.0, WAYPOINTS)
-    p = np.column_stack([r * hx * np.cos(a), r * hy * np.sin(a)])
-    return np.vstack([p, p[:1]])
+    pts, az = [], []
+    for c in cams:
+        pos, z = c.T_mocap_cam[:3, 3], c.T_mocap_cam[:3, 2]
+        ahead = z[:2] / max(np.linalg.norm(z[:2]), 1e-9)
+        side = np.array([-ahead[1], ahead[0]])
+        p = pos[:2] + rng.uniform(*IN_FRONT_MM) * ahead + rng.uniform(-ASIDE_MM, ASIDE_MM) * side
+        pts.append(np.clip(p, [-hx, -hy], [hx, hy]))
+        az.append(np.arctan2(pos[1], pos[0]))
+    order = np.argsort(az)
+    p = np.array(pts)[order]
+    return np.vstack([p, p[:1]]), order
 
 
-def _along(loop: np.ndarray, s: float) -> np.ndarray:
-    """The point at arc length ``s`` (mm, modulo the loop length) of the closed polyline."""
-    seg = np.linalg.norm(np.diff(loop, axis=0), axis=1)
-    s = s % seg.sum()
-    i = int(np.searchsorted(np.cumsum(seg), s, side="right"))
-    i = min(i, len(seg) - 1)
-    u = (s - (np.cumsum(seg)[i] - seg[i])) / max(seg[i], 1e-9)
-    return loop[i] + u * (loop[i + 1] - loop[i])
+def _along(loop: np.ndarray, u: float) -> np.ndarray:
+    """The point at parameter ``u`` (modulo the number of legs) of the closed polyline: leg ``floor(u)``, the
+    fraction ``u - floor(u)`` of the way along it (each leg, from one camera's waypoint to the next, gets the
+    same share of the stops whatever its length)."""
+    legs = len(loop) - 1
+    u = u % legs
+    i = min(int(u), legs - 1)
+    return loop[i] + (u - i) * (loop[i + 1] - loop[i])
 
 
 def board_pose_towards(centre_mm: np.ndarray, target_mm: np.ndarray, sheet_mm: tuple, rng: np.random.Generator, *,
@@ -65,36 +83,35 @@ def board_pose_towards(centre_mm: np.ndarray, target_mm: np.ndarray, sheet_mm: t
 
 def board_path_poses(cams, sheet_mm: tuple, n: int, half_room: tuple, rng: np.random.Generator, *, detectable,
                      clear=lambda T: True, z_range=(500.0, 2200.0), oblique_deg: float = 40.0, tries: int = 30,
-                     step_mm: float | None = None) -> list[tuple[int, np.ndarray]]:
+                     ) -> list[tuple[int, np.ndarray]]:
     """``n`` board poses along a walk (module docstring) as (index of the camera turned to, T_mocap_marker).
 
     Args:
         cams: RigCameras (``T_mocap_cam``, ``camera``).
         detectable: ``(cam, T) -> bool``, whether a camera would find the board (e.g. ``studio.board_detectable``).
         clear: ``T -> bool``, the sheet clear of objects and props.
-        step_mm: spacing of the stops (default: the loop length / n).
     Raises:
-        InputError when the walk has not made ``n`` captures after 8 rounds of the loop.
+        InputError when the walk has not made ``n`` captures after 8 rounds of the loop (8 n stops).
     """
-    loop = _loop(half_room, rng)
-    length = float(np.sum(np.linalg.norm(np.diff(loop, axis=0), axis=1)))
-    step = step_mm or length / max(n, 1)
+    loop, loop_cams = _loop(cams, half_room, rng)
+    step = (len(loop) - 1) / max(n, 1)  # n stops per round of the loop, the same number on every leg
     pos = np.array([c.T_mocap_cam[:3, 3] for c in cams])
-    out, s, stops, turn, failed = [], 0.0, 0, [], 0
-    per_loop = max(round(length / step), 1)
+    out, s, stops = [], 0.0, 0
     while len(out) < n:
-        if not turn or failed > per_loop // 2:  # the cameras in turn, each round in a new random order (a
-            # camera not seen for half a loop: next round
-            turn, failed = [int(i) for i in rng.permutation(len(cams))], 0
-        if stops > 8 * max(n, per_loop):
+        if stops > 8 * n:
             raise InputError(f"board path: only {len(out)} of {n} captures seen by a camera along the walk")
         stops += 1
         p = _along(loop, s + rng.uniform(-0.2, 0.2) * step)
         s += step
+        # turned to the camera being passed (the nearest waypoint's) or, less often, the next; where neither
+        # sees the board from here, the camera of the next nearest waypoint
+        near = [int(loop_cams[i]) for i in np.argsort(np.linalg.norm(loop[:-1] - p, axis=1))]
+        if rng.uniform() < 0.3:
+            near[:2] = near[1::-1]
         for a in range(tries):
             side = rng.normal(size=2)
             centre = np.r_[p + 400.0 * side / np.linalg.norm(side), rng.uniform(*z_range)]
-            ci = turn[a % len(turn)]  # the next camera in turn; if it cannot see from here, the one after
+            ci = near[(a // TRIES_PER_CAMERA) % len(near)]
             T = board_pose_towards(centre, pos[ci], sheet_mm, rng, oblique_deg=oblique_deg)
             corners = (np.array([[0, 0, 0, 1], [sheet_mm[0], 0, 0, 1], [sheet_mm[0], sheet_mm[1], 0, 1],
                                  [0, sheet_mm[1], 0, 1]], float) @ T.T)[:, :3]
@@ -102,8 +119,5 @@ def board_path_poses(cams, sheet_mm: tuple, n: int, half_room: tuple, rng: np.ra
                 continue
             if detectable(cams[ci], T):
                 out.append((ci, T))
-                turn.remove(ci)
-                failed = -1
                 break
-        failed += 1
     return out
