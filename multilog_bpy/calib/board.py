@@ -11,8 +11,8 @@ orderings are listed as well: they fit a board seen from behind and are rejected
 
 Detector: ``"classic"`` is ``findChessboardCorners`` + ``cornerSubPix`` (what the OpenCV reference figures of
 ``/work/shared/data/opencv-left`` used, and ~20x faster than SB); ``"sb"`` is ``findChessboardCornersSB``
-with ``CALIB_CB_ACCURACY``, then plain, then ``EXHAUSTIVE | ACCURACY``, then the classic detector on the
-image upsampled 2x, each followed by ``cornerSubPix``; ``"auto"`` tries classic, then those (which find the
+with ``EXHAUSTIVE | ACCURACY``, then the classic detector on the image upsampled 2x, each followed by
+``cornerSubPix``; ``"auto"`` tries classic, then those (which find the
 small, distant boards that the classic detector misses). Corners are refined in two cornerSubPix passes (a coarse
 wide window, then OpenCV's usual 5 px one) and a grid with a corner off its neighbours' smooth grid is
 rejected (:func:`grid_is_regular`).
@@ -115,13 +115,14 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
         raise InputError(f"detector must be one of {', '.join(DETECTORS)}, got {detector!r}")
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     size = (int(cols), int(rows))
-    classic = [(cv2.findChessboardCorners, f) for f in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH)]
-    attempts = [(gray, 1, find, f) for find, f in classic] if detector in ("auto", "classic") else []
+    find = cv2.findChessboardCorners
+    attempts = [(gray, 1, find, f) for f in (*CLASSIC_FLAGS, cv2.CALIB_CB_ADAPTIVE_THRESH)] \
+        if detector in ("auto", "classic") else []
     if detector != "classic":
         attempts += [(gray, 1, cv2.findChessboardCornersSB, f) for f in SB_FLAGS]
         # last resort for boards of ~8-12 px squares: the classic detector on the image upsampled 2x (pixel
-        # centres: u_big = 2 u + 0.5), refined on the original
-        attempts += [(None, 2, find, f) for find, f in classic]  # None: the upsampled image, made when reached
+        # centres: u_big = 2 u + 0.5), refined on the original; None: the upsampled image, made when reached
+        attempts += [(None, 2, find, f) for f in UPSAMPLED_FLAGS]
     big = None
     for img, scale, find, flags in attempts:
         if img is None:
@@ -141,10 +142,18 @@ def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "
     return None
 
 
-SB_FLAGS = (cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE, 0,
-            cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
-"""findChessboardCornersSB flags, tried in turn (then the classic detector on a 2x upsampled image): the
-union of what OpenCV's plain calls find on small, far, tilted boards (``tests/test_calib_detector.py``)."""
+SB_FLAGS = (cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY,)
+"""findChessboardCornersSB flags, tried in turn (then the classic detector on a 2x upsampled image). Each
+fallback costs 0.2-1.8 s of CPU on a 1296 x 1024 image without a findable board (most of a board walk's
+misses: partly in view, too oblique). On 150 board images of the rendered demo studio every OpenCV call was
+run: SB plain and SB with ACCURACY | NORMALIZE_IMAGE found no board that the attempts kept here miss, nor did
+the classic detector without FAST_CHECK on the upsampled image; they are not tried (session 4 tried all
+nine attempts). On the 154 board images of cam01-cam05 both find the same 132 boards
+(``benchmarks/calib_detector.py``; 208 of the 242 images in all)."""
+UPSAMPLED_FLAGS = (cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK, CLASSIC_FLAGS[0])
+"""findChessboardCorners flags on the 2x upsampled image, tried in turn (the second, with NORMALIZE_IMAGE, is
+the only one of the detector's attempts to find one of the 242 boards, cam01/board_0018 of the demo studio
+measured in ``benchmarks/calib_detector.py``)."""
 
 
 def grid_orderings(cols: int, rows: int, *, mirrors: bool = True) -> list[tuple[str, np.ndarray]]:
