@@ -50,7 +50,9 @@ def main(argv=None) -> int:
     else:
         print(f"=== synthetic studio: reusing {session}")
     step("session check", ["session", "check", str(session)])
-    step("calibrate (joint)", ["calibrate", str(session), "--out", str(cal_joint), "--method", "joint"])
+    # 3 folds for the held-out check (the default 10 re-solves the joint problem 22 times: minutes here)
+    step("calibrate (joint)", ["calibrate", str(session), "--out", str(cal_joint), "--method", "joint",
+                               "--heldout-folds", "3"])
     step("calibrate (paper)", ["calibrate", str(session), "--out", str(cal_paper), "--method", "paper"])
     step("evaluate (joint vs truth)", ["evaluate", str(session), str(cal_joint)])
     step("evaluate (paper vs truth)", ["evaluate", str(session), str(cal_paper)])

@@ -4,7 +4,7 @@
 by one or more cameras; :func:`.joint.group_captures`), solves again without each fold and predicts the
 left-out views from their *measured* tracked poses: each view's corners predicted by a calibration that
 never saw them. With one fold per capture this is leave-one-view-out; ``folds`` caps the number of solves
-(default FOLDS). The figure needs no truth: a camera whose held-out error is far above its fit is flagged.
+(default 10). The figure needs no truth: a camera whose held-out error is far above its fit is flagged.
 
 :func:`choose_intrinsics` refines a camera's K and distortion only where that lowers its held-out error
 significantly (paired over its views: mean gain > 2 standard errors), otherwise keeps them.
@@ -24,9 +24,7 @@ from .localize import MIN_VIEWS, reprojection_errors
 
 log = logging.getLogger(__name__)
 
-FOLDS = 3
-"""Default folds: ``choose_intrinsics`` costs 2 x (1 + FOLDS) solves (8 with 3 folds; with 10 it was 22, 25 min
-of calibrate on the demo); each left-out view is still predicted by a calibration without it."""
+FOLDS = 10
 FLAG_RATIO = 1.5
 """A camera whose held-out RMS exceeds FLAG_RATIO x its fit RMS (measured poses) and the fit by FLAG_MIN_PX
 is flagged."""

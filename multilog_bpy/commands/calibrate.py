@@ -19,10 +19,9 @@ def register(sub) -> None:
     p.add_argument("--pose-noise", default="estimate", metavar="estimate|exact|MM,DEG",
                    help="joint: tracked-pose errors per capture, their noise estimated from the residuals "
                         "(estimate, default), given per axis for the mocap system (e.g. 0.3,0.05), or none (exact)")
-    p.add_argument("--heldout-folds", type=int, default=3, metavar="N",
-                   help="joint: folds of the held-out (views left out) error, each one more solve (with "
-                        "--intrinsics auto twice: K fixed and refined); 0: none, and --intrinsics auto then "
-                        "refines the Zhang cameras untested (default 3)")
+    p.add_argument("--heldout-folds", type=int, default=10, metavar="N",
+                   help="joint: folds of the held-out (views left out) error; 0: none, and --intrinsics auto then "
+                        "refines the Zhang cameras untested (default 10)")
     p.add_argument("--dist-model", default="auto", choices=("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"),
                    help="distortion model of the cameras calibrated here by Zhang: auto (default, by leave-one-"
                         "view-out error) or forced")
