@@ -132,6 +132,19 @@ class ObjectStudioSpec:
 
 
 @dataclass(frozen=True)
+class MoverSpec:
+    """Untracked movers of the recording (:mod:`.movers`): ``people`` workers (capsule figures) pacing back
+    and forth at up to a speed drawn from ``person_speed_mm_s`` and ``vehicles`` forklifts at up to
+    ``vehicle_speed_mm_s``, each placed so that it crosses the line of sight between a tracked object and
+    a camera during the recording (the mocap does not see them; they hide parts of tracked objects)."""
+
+    people: int = 0
+    vehicles: int = 0
+    person_speed_mm_s: tuple[float, float] = (500.0, 1300.0)
+    vehicle_speed_mm_s: float = 1500.0
+
+
+@dataclass(frozen=True)
 class SizeSpec:
     """How much one ``--size`` generates.
 
@@ -177,6 +190,7 @@ class StudioSpec:
     objects: tuple[ObjectStudioSpec, ...]
     sizes: dict = field(default_factory=dict)
     path: Path | None = None
+    movers: MoverSpec = MoverSpec()
 
     def size(self, name: str) -> SizeSpec:
         if name not in self.sizes:
@@ -253,7 +267,7 @@ def load_studio(path: str | Path) -> StudioSpec:
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:
         raise InputError("name: expected a non-empty string", path)
-    known = {"format", "name", "room", "light", "cameras", "board", "mocap", "objects", "sizes"}
+    known = {"format", "name", "room", "light", "cameras", "board", "mocap", "objects", "sizes", "movers"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise InputError(f"unknown top-level key(s) {', '.join(unknown)}", path)
@@ -262,13 +276,17 @@ def load_studio(path: str | Path) -> StudioSpec:
     cams = _table(CameraRigSpec, data.get("cameras", {}), path, "cameras")
     board = _table(BoardStudioSpec, data.get("board", {}), path, "board")
     mocap = _table(MocapSpec, data.get("mocap", {}), path, "mocap")
+    movers = _table(MoverSpec, data.get("movers", {}), path, "movers")
+    if movers.people < 0 or movers.vehicles < 0 or movers.vehicle_speed_mm_s <= 0:
+        raise InputError("movers: people and vehicles must be >= 0 and vehicle_speed_mm_s > 0", path)
+    _check_range(movers.person_speed_mm_s, "movers.person_speed_mm_s", path, positive=True)
     _check_cameras(cams, path)
     _check_board(board, path)
     _check_mocap(mocap, path)
     objs = _objects(data.get("objects", []), path)
     sizes = _sizes(data.get("sizes", {}), cams, path)
     return StudioSpec(name=name, room=room, light=light, cameras=cams, board=board, mocap=mocap,
-                      objects=tuple(objs), sizes=sizes, path=path)
+                      objects=tuple(objs), sizes=sizes, path=path, movers=movers)
 
 
 def _check_cameras(cams: CameraRigSpec, path: Path) -> None:

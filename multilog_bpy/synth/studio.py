@@ -68,7 +68,8 @@ from .motion import (
     mocap_samples,
     plan_paths,
 )
-from .raster import rasterize_depth, rasterize_scene
+from .movers import Mover, plan_movers
+from .raster import RasterResult, rasterize_depth, rasterize_scene
 from .rig import RigCamera, make_rig
 from .scene import RenderItem, RenderScene, SynthJob, room_items
 from .spec import SizeSpec, StudioSpec
@@ -430,6 +431,9 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     out.mkdir(parents=True, exist_ok=True)
     for oid, mesh in sorted(models.items()):
         write_ply(out / f"models/obj_{oid:06d}.ply", mesh)
+    movers = _place_movers(spec, objects, props, cams, half_room, tl, seed, result)
+    for m in movers:
+        write_ply(out / f"truth/movers/{m.name}.ply", m.mesh)
     T_nominal = _nominal_offset(board.T_marker_corner0, spec.board.nominal_error_mm, spec.board.nominal_error_deg,
                                 _rng(seed, "nominal"))
     _write_session_toml(out, spec, cams, objects, T_nominal)
@@ -437,11 +441,12 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
                  capture_errors=sz.mocap_capture_errors)  # issue 20
 
     items += [RenderItem(o.name, o.mesh, o.material, o.pass_index, None) for o in objects]
+    items += [RenderItem(m.name, m.mesh, m.material, 0, None) for m in movers]
     renderer = renderer_factory(RenderScene(light=spec.light, items=tuple(items)), sz.samples)
-    shoot = _Shoot(out, spec, sz, objects, props, board, renderer, seed, result, tl.snap_t)
+    shoot = _Shoot(out, spec, sz, objects, props, board, renderer, seed, result, tl.snap_t, movers)
     truth_lines = _render_images(shoot, cams, caps, progress)
     _write_truth(out, spec, cams, board, board_motion, tl, T_nominal, objects, result, truth_lines,
-                 size=size, seed=seed, no_noise=no_noise)
+                 size=size, seed=seed, no_noise=no_noise, movers=movers)
     for msg in result.dropped:
         log.info("dropped: %s", msg)
     return result
@@ -499,6 +504,17 @@ def _place_objects(spec: StudioSpec, models: dict, tl: _Timeline, half_room, see
                                    T_marker_model=_marker_offset(models[o.obj_id], mrng), path=p,
                                    material=MATERIALS[o.model], pass_index=i + 1))
     return objects
+
+
+def _place_movers(spec: StudioSpec, objects: list[SynthObject], props: list[RenderItem], cams: list[RigCamera],
+                  half_room, tl: _Timeline, seed: int, result: SynthResult) -> list[Mover]:
+    """The untracked movers (:mod:`.movers`), each crossing a line of sight in the middle of the recording."""
+    span = float(tl.snap_t[-1] - tl.snap_t[0])
+    window = (float(tl.snap_t[0]) + 0.2 * span, float(tl.snap_t[-1]) - 0.2 * span)
+    movers, dropped = plan_movers(spec.movers, objects, props, cams, half_room,
+                                  np.arange(tl.t_rec0, tl.t_end + 0.1, 0.1), window, _rng(seed, "movers"))
+    result.dropped += dropped
+    return movers
 
 
 def _intrinsics_view(c: RigCamera, board: BoardPrint, boxes, frac, rng: np.random.Generator,
@@ -582,7 +598,7 @@ def _render_images(shoot: "_Shoot", cams: list[RigCamera], caps: dict, progress:
 
 def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: BoardPrint, board_motion: BoardMotion,
                  tl: _Timeline, T_nominal: np.ndarray, objects: list[SynthObject], result: SynthResult,
-                 truth_lines: list[dict], *, size: str, seed: int, no_noise: bool) -> None:
+                 truth_lines: list[dict], *, size: str, seed: int, no_noise: bool, movers: list[Mover]) -> None:
     """``truth/``: the true calibration, board poses, image poses and the studio's summary."""
     calib = Calibration(
         cameras={c.name: CameraCalibration(camera=c.camera, T_mocap_cam=c.T_mocap_cam, clock_offset_s=c.clock_offset_s,
@@ -603,7 +619,9 @@ def _write_truth(out: Path, spec: StudioSpec, cams: list[RigCamera], board: Boar
                   "leaves_volume_s": board_motion.end_s, "markers_mm": board.markers_mm.tolist()},
         "take": {"t_end_s": tl.t_end, "recording_start_s": tl.t_rec0, "snap_t_s": [float(t) for t in tl.snap_t]},
         "objects": {o.name: {"motion": o.path.kind, "moving": o.moving, "T_marker_model": T_to_list(o.T_marker_model)}
-                    for o in objects}})
+                    for o in objects},
+        "movers": {m.name: {"kind": m.kind, "target": m.target, "camera": m.camera, "t_cross_s": m.path.t_cross_s}
+                   for m in movers}})
 
 
 def _write_session_toml(out: Path, spec: StudioSpec, cams: list[RigCamera], objects: list[SynthObject],
@@ -663,6 +681,7 @@ class _Shoot:
     seed: int
     result: SynthResult
     snap_t: np.ndarray
+    movers: list[Mover] = field(default_factory=list)
 
     @property
     def moving(self) -> list[SynthObject]:
@@ -678,25 +697,31 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
     cdir = out / "cameras" / c.name
     lines, counts, n_masks = [], {"intrinsics": 0, "board": 0, "frames": 0}, 0
     moving_names = tuple(o.name for o in moving)
+    mover_names = tuple(m.name for m in shoot.movers)   # issue 15: untracked, in the recording's frames only
     rest = {o.name: o.path.T_at(np.array([0.0]))[0] for o in objects}
 
     def poses_at(t: float) -> dict:
-        return {o.name: (o.path.T_at(np.array([t]))[0] if o.moving else rest[o.name]) for o in objects}
+        return {o.name: (o.path.T_at(np.array([t]))[0] if o.moving else rest[o.name]) for o in objects} | \
+            {m.name: m.path.T_at(np.array([t]))[0] for m in shoot.movers}
 
     def frame_image(poses: dict, key: str) -> np.ndarray:
         img = background.copy()
         boxes = []
-        for o in moving:
-            v = transform_points(poses[o.name], o.mesh.vertices_mm)
+        shown = [(o.name, o.mesh) for o in moving] + [(m.name, m.mesh) for m in shoot.movers if m.name in poses]
+        for name, mesh in shown:
+            v = transform_points(poses[name], mesh.vertices_mm)
             pts = np.concatenate([v, _shadow_points(v, spec.light.sun_direction)])
             boxes.append(_bbox_px(cam, transform_points(T_cam_mocap, pts)))
+        hidden = tuple(n for n in mover_names if n not in poses)
         for k, box in enumerate(merge_boxes(boxes, touching=True)):
-            crop = renderer.render(SynthJob(f"{c.name}/{key}/{k}", cam, c.T_mocap_cam, poses, region=box), "rgb")
+            crop = renderer.render(SynthJob(f"{c.name}/{key}/{k}", cam, c.T_mocap_cam, poses, hidden=hidden,
+                                            region=box), "rgb")
             _paste(img, crop, box)
         return img
 
     # the static room (moving objects hidden), then the room at rest for board and intrinsics images
-    background = renderer.render(SynthJob(f"{c.name}/static", cam, c.T_mocap_cam, rest, hidden=moving_names), "rgb")
+    background = renderer.render(SynthJob(f"{c.name}/static", cam, c.T_mocap_cam, rest,
+                                          hidden=moving_names + mover_names), "rgb")
     at_rest = frame_image(rest, "rest")
     occluders = [(o.mesh, T_cam_mocap @ rest[o.name]) for o in objects] + \
                 [(p.mesh, T_cam_mocap @ p.T_world_obj) for p in props]
@@ -732,8 +757,10 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
         lines.append({"camera": c.name, "image": f"cameras/{c.name}/{cap.rel}", "t_mocap_s": cap.t_mocap_s,
                       "T_mocap_obj": {o.name: T_to_list(poses[o.name]) for o in objects},
                       "T_mocap_marker": None if T_mocap_marker is None else T_to_list(T_mocap_marker)})
-        if cap.kind == "frames" and cap.index in mask_frames:
-            n_masks += _hand_masks(out, cam, c.name, Path(cap.rel).stem, objects, props, poses, T_cam_mocap, srng, sz)
+        if cap.kind == "frames":
+            rr = _visible_truth(out, cam, c.name, cap.rel, objects, props, shoot.movers, poses, T_cam_mocap, lines[-1])
+            if cap.index in mask_frames:
+                n_masks += _hand_masks(out, c.name, Path(cap.rel).stem, objects, rr, srng, sz)
         bar.update(1)
     kind_order = {"intrinsics": 0, "board": 1, "frames": 2}
     stamps = ["image,t_cam_s"] + [f"{q.rel},{q.t_mocap_s - c.clock_offset_s:.6f}"
@@ -755,15 +782,57 @@ def _sheet_mesh(board: BoardPrint) -> Mesh:
     return _SHEETS[key]
 
 
-def _hand_masks(out: Path, cam, cam_name: str, stem: str, objects: list[SynthObject], props: list[RenderItem],
-                poses: dict, T_cam_mocap: np.ndarray, rng: np.random.Generator, sz: SizeSpec,
-                max_objects: int = 4) -> int:
-    """Masks of up to ``max_objects`` well-visible objects of one frame, spread over the image (the
-    largest moving one first, then each time the candidate farthest from those already chosen); returns
-    how many were written."""
-    meshes = [o.mesh for o in objects] + [p.mesh for p in props]
-    Ts = [T_cam_mocap @ poses[o.name] for o in objects] + [T_cam_mocap @ p.T_world_obj for p in props]
-    rr = rasterize_scene(cam, meshes, Ts)
+VISIB_DIR = "truth/visib"
+"""Per recording frame, ``<camera>/<frame stem>.png``: the true visible mask of every tracked instance."""
+
+
+def _visible_truth(out: Path, cam, cam_name: str, rel: str, objects: list[SynthObject], props: list[RenderItem],
+                   movers: list[Mover], poses: dict, T_cam_mocap: np.ndarray, line: dict):
+    """Rasterise one frame's tracked objects, props and movers (one z-buffer, the true lens); write the
+    label image ``truth/visib/<cam>/<stem>.png`` (uint8: 1 + the object's index in the session, 0 where no
+    tracked object is the front-most surface) and add ``"visib"`` to the frame's truth ``line``: per object
+    ``px_amodal`` (its silhouette in the image), ``px_visib_tracked`` (what the other tracked objects leave),
+    ``px_visib`` (what props and movers leave of that) and ``occluders`` (the untracked things in front of
+    it). Returns the raster (objects first, in session order)."""
+    n = len(objects)
+    tracked = rasterize_scene(cam, [o.mesh for o in objects], [T_cam_mocap @ poses[o.name] for o in objects])
+    untracked = [p.name for p in props] + [m.name for m in movers]
+    other = rasterize_scene(cam, [p.mesh for p in props] + [m.mesh for m in movers],
+                            [T_cam_mocap @ p.T_world_obj for p in props] +
+                            [T_cam_mocap @ poses[m.name] for m in movers])
+    front = other.depth_mm < tracked.depth_mm
+    rr = RasterResult(ids=np.where(front, other.ids + n, tracked.ids).astype(np.int32),
+                      depth_mm=np.minimum(other.depth_mm, tracked.depth_mm), masks=tracked.masks + other.masks)
+    tracked_ids = tracked.ids
+    label = np.where((rr.ids >= 0) & (rr.ids < n), rr.ids + 1, 0).astype(np.uint8)
+    stats = {}
+    for i, o in enumerate(objects):
+        amodal = int(rr.masks[i].sum())
+        if amodal == 0:
+            continue
+        vis_t = tracked_ids == i
+        covered = rr.ids[vis_t & (rr.ids >= n)]
+        stats[o.name] = {"px_amodal": amodal, "px_visib_tracked": int(vis_t.sum()),
+                         "px_visib": int((label == i + 1).sum()),
+                         "occluders": sorted({untracked[j - n] for j in np.unique(covered)})}
+    _write_mask_labels(out / VISIB_DIR / cam_name / f"{Path(rel).stem}.png", label)
+    line["visib"] = {"mask": f"{VISIB_DIR}/{cam_name}/{Path(rel).stem}.png", "objects": stats}
+    line["T_mocap_mover"] = {m.name: T_to_list(poses[m.name]) for m in movers}
+    return rr
+
+
+def _write_mask_labels(path: Path, label: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), label):
+            raise InputError("cannot write image", path)
+
+
+def _hand_masks(out: Path, cam_name: str, stem: str, objects: list[SynthObject], rr, rng: np.random.Generator,
+                sz: SizeSpec, max_objects: int = 4) -> int:
+    """Masks of up to ``max_objects`` well-visible objects of one frame (``rr``: the frame's raster of
+    objects, props and movers; :func:`_visible_truth`), spread over the image (the largest moving one
+    first, then each time the candidate farthest from those already chosen); returns how many were
+    written."""
     min_px = 400 * sz.scale ** 2
     cand = {}
     for i, o in enumerate(objects):
