@@ -53,6 +53,10 @@ PIXEL_CONVENTION = Choices("pixel_convention", (
     ("opencv", "OpenCV", "masks and depth sample pixel i at x = i in cam_K (the true projection)"),
     ("toolkit", "bop_toolkit", "masks and depth sample pixel i at x = i + 0.5, as bop_toolkit's GL renderer "
      "draws them (half a pixel up-left of the projection; undistorted images only)")), "opencv")
+OCCLUDERS = Choices("occluders", (
+    ("detect", "Detect", "remove from mask_visib the pixels the photo shows hidden by something untracked "
+     "(people, vehicles; the instance is flagged untracked_occluder)"),
+    ("ignore", "Ignore", "visible masks as the tracked objects alone give them")), "detect")
 TUNE_METHOD = Choices("tune_method", (
     ("optimize", "Optimize", "continuous coarse-to-fine search"),
     ("grid", "Grid", "the paper's grid search")), "optimize")

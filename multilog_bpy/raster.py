@@ -43,17 +43,23 @@ def select_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray, *, nea
     """The rows of ``faces (F, 3) int`` worth filling: all three vertices beyond ``near_mm`` (camera z), for a
     distorted camera inside :func:`monotonic_radius`, and with ``cull`` facing the camera (counter-clockwise
     seen from outside, i.e. the outward normal points at the camera)."""
+    return faces[selected_rows(camera, v_cam_mm, faces, near_mm=near_mm, cull=cull)]
+
+
+def selected_rows(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray, *, near_mm: float = NEAR_MM,
+                  cull: bool = True) -> np.ndarray:
+    """The indices (int64) of the rows :func:`select_faces` keeps, in order."""
     v = v_cam_mm
-    faces = faces[np.all(v[faces][:, :, 2] > near_mm, axis=1)]
-    if not camera.is_pinhole and len(faces):
+    rows = np.nonzero(np.all(v[faces][:, :, 2] > near_mm, axis=1))[0]
+    if not camera.is_pinhole and len(rows):
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.hypot(v[:, 0], v[:, 1]) / v[:, 2]
-        faces = faces[np.all(r[faces] < monotonic_radius(camera), axis=1)]
-    if cull and len(faces):
-        t = v[faces]
+        rows = rows[np.all(r[faces[rows]] < monotonic_radius(camera), axis=1)]
+    if cull and len(rows):
+        t = v[faces[rows]]
         n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-        faces = faces[np.einsum("ij,ij->i", n, t[:, 0]) < 0]
-    return faces
+        rows = rows[np.einsum("ij,ij->i", n, t[:, 0]) < 0]
+    return rows
 
 
 def project_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,7 +89,8 @@ def _weights(a, b, c, area, px, py, tol: float):
 
 
 def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray, *, origin: tuple = (0, 0),
-         edge_tol: float = 0.0, chunk: int = 1 << 21, big_px: int = 256) -> None:
+         edge_tol: float = 0.0, chunk: int = 1 << 21, big_px: int = 256, face_ids: np.ndarray | None = None,
+         face_index: np.ndarray | None = None) -> None:
     """Z-buffer triangles into ``zbuf`` in place (keeps the minimum camera z, mm).
 
     Args:
@@ -95,6 +102,9 @@ def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray,
         chunk: about how many (triangle, pixel of its box) pairs to evaluate at once (bounds memory).
         big_px: triangles whose pixel box is larger are filled one by one (one broadcast each, no sort);
             the smaller ones all together. Both paths compute the same numbers; this only sets the speed.
+        face_ids: optional (h, w) int array like ``zbuf``: where a triangle wins the z-test, it receives
+            ``face_index[f]`` (the row of ``faces``, or ``face_index (F,)`` when given: e.g. the rows of the
+            mesh's faces that ``select_faces`` kept).
     """
     h, w = zbuf.shape
     ox, oy = int(origin[0]), int(origin[1])
@@ -123,6 +133,9 @@ def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray,
         with np.errstate(divide="ignore", invalid="ignore"):
             d = 1.0 / (w0 * inv_z[i0] + w1 * inv_z[i1] + w2 * inv_z[i2])
         sub = zbuf[lo[f, 1] - oy:hi[f, 1] - oy + 1, lo[f, 0] - ox:hi[f, 0] - ox + 1]
+        if face_ids is not None:
+            win = face_ids[lo[f, 1] - oy:hi[f, 1] - oy + 1, lo[f, 0] - ox:hi[f, 0] - ox + 1]
+            win[inside & (d < sub)] = f if face_index is None else face_index[f]
         np.minimum(sub, np.where(inside, d, np.inf), out=sub)
     ids = np.nonzero(keep & ~big)[0]                            # small: vectorised over (triangle, pixel)
     if not ids.size:
@@ -152,6 +165,24 @@ def fill(uv: np.ndarray, inv_z: np.ndarray, faces: np.ndarray, zbuf: np.ndarray,
         cur = zbuf[ys, xs]
         better = d < cur
         zbuf[ys[better], xs[better]] = d[better]
+        if face_ids is not None:
+            fw = f[inside][order][better]
+            face_ids[ys[better], xs[better]] = fw if face_index is None else face_index[fw]
+
+
+def face_image(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: float = NEAR_MM,
+               cull: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(depth (H, W) float64 mm, inf where empty; face (H, W) int32, the front-most triangle's row in
+    ``mesh.faces``, -1 where empty)`` of one mesh at ``T_cam_obj`` (model -> camera)."""
+    v = to_camera(mesh, T_cam_obj)
+    zbuf = np.full((camera.height, camera.width), np.inf)
+    face = np.full((camera.height, camera.width), -1, np.int32)
+    rows = selected_rows(camera, v, mesh.faces, near_mm=near_mm, cull=cull)
+    if len(rows):
+        faces = mesh.faces[rows]
+        uv, inv_z = project_faces(camera, v, faces)
+        fill(uv, inv_z, faces, zbuf, face_ids=face, face_index=rows)
+    return zbuf, face
 
 
 def depth_image(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: float = NEAR_MM,

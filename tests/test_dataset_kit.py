@@ -160,3 +160,20 @@ def make_scenario(root: Path, *, n_frames: int = 4, name: str = "scen1", marker_
     write_calibration(cal_path, calibration)
     return Scenario(root=root, session=load_session(root), calibration=calibration, calibration_path=cal_path,
                     objects=objects, trajectories=trajs, frame_t_mocap=frame_t, marker_model=marker_model)
+
+
+def paint_occluder(scen: Scenario, camera: str, frame: int, frac: float = 0.45) -> np.ndarray:
+    """Paint a magenta rectangle ("a person", untracked) over the left ``frac`` of the largest object seen in
+    frame ``frame`` of ``camera`` (the kit paints object j in a flat colour); returns the rectangle's
+    (H, W) bool mask on the photo."""
+    path = scen.root / "cameras" / camera / "frames" / f"{frame:06d}.png"
+    img = cv2.imread(str(path))
+    colours = [((60 * j + 80) % 255, (140 + 50 * j) % 255, (200 - 40 * j) % 255) for j in range(len(OBJECTS))]
+    largest = max((np.all(img == c, axis=2) for c in colours), key=lambda m: int(m.sum()))
+    ys, xs = np.nonzero(largest)
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    rect = np.zeros(largest.shape, bool)
+    rect[max(y0 - 5, 0):y1 + 5, max(x0 - 5, 0):x0 + int(frac * (x1 - x0))] = True
+    img[rect] = (255, 0, 255)
+    cv2.imwrite(str(path), img)
+    return rect

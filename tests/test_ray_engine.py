@@ -19,7 +19,7 @@ import pytest
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 import ray  # noqa: E402
 from ray.cluster_utils import Cluster  # noqa: E402
-from test_dataset_kit import make_scenario
+from test_dataset_kit import make_scenario, paint_occluder
 
 from multilog_bpy.cli import main as cli_main
 from multilog_bpy.commands.annotate import backend_spec
@@ -86,7 +86,9 @@ def cluster():
 
 @pytest.fixture(scope="module")
 def scen(tmp_path_factory):
-    return make_scenario(tmp_path_factory.mktemp("scen") / "s1", n_frames=4)
+    s = make_scenario(tmp_path_factory.mktemp("scen") / "s1", n_frames=4)
+    paint_occluder(s, "cam_a", 1)  # an untracked occluder (issue 15): both engines must find it alike
+    return s
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +115,7 @@ def test_ray_dataset_equals_local_byte_for_byte(cluster, scen, local_ds, tmp_pat
                        RayOptions(shard_size=2))
     want = dataset_bytes(local_ds)
     assert len(want) > 20 and dataset_bytes(out) == want
+    assert json.loads((out / "occluders.json").read_text())["flagged"] == 1
     n_jobs = res.rendered_now + res.skipped_done
     shards = sorted((out / ".multilog" / "shards").iterdir())
     assert len(shards) == -(-n_jobs // 2) and res.skipped_done < n_jobs

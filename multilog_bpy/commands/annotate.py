@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..choices import DEPTH, ENGINE, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RENDERER, RGB_FORMAT
+from ..choices import DEPTH, ENGINE, IMAGE_MODEL, LAYOUT, OCCLUDERS, PIXEL_CONVENTION, RENDERER, RGB_FORMAT
 
 
 def register(sub) -> None:
@@ -22,6 +22,7 @@ def register(sub) -> None:
     p.add_argument("--alpha", type=float, default=0.0, help="undistortion alpha (0: no black border)")
     p.add_argument("--pixel-convention", choices=PIXEL_CONVENTION.values, default=PIXEL_CONVENTION.default,
                    help=PIXEL_CONVENTION.help())
+    p.add_argument("--occluders", choices=OCCLUDERS.values, default=OCCLUDERS.default, help=OCCLUDERS.help())
     p.add_argument("--split", default="train", help="BOP split folder (default train)")
     p.add_argument("--depth-scale", type=float, default=1.0, help="mm per depth unit (default 1.0)")
     p.add_argument("--mock-depth-mm", type=float, default=1000.0, help="distance of mock depth (mm)")
@@ -63,7 +64,7 @@ def run(args) -> int:
     from ..dataset.outdir import prepare_dataset_dir
 
     options = AnnotateOptions(layout=args.layout, depth=args.depth, image_model=args.image_model, alpha=args.alpha,
-                              pixel_convention=args.pixel_convention,
+                              pixel_convention=args.pixel_convention, occluders=args.occluders,
                               split=args.split, depth_scale=args.depth_scale, mock_depth_mm=args.mock_depth_mm,
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress)

@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_write_text
 from . import bop
+from .coco import rle_decode
 from .validate import RGB_EXTS, require_scenes, scene_sensors
 
 log = logging.getLogger(__name__)
@@ -238,6 +239,11 @@ def build_report(dataset: str | Path, *, frames_per_camera: int = 3) -> str:
     for cam in sorted(by_cam):
         out += _camera_frames(cam, by_cam[cam], frames_per_camera, models_info, classes)
 
+    occ_path = root / "occluders.json"      # issue 15: what annotate --occluders detect found
+    if occ_path.is_file():
+        with _reading(occ_path):
+            out += _occluders(root, _object(occ_path), info, models_info, classes)
+
     # Calibration
     with _reading(root / "dataset_info.json", " (sessions)"):
         sessions = list(info.get("sessions") or [])
@@ -307,6 +313,38 @@ def _camera_frames(cam: str, items: list, frames_per_camera: int, models_info: d
         if src:
             with _reading(sd / bop.suffixed("scene_source.json", sensor), f" (image {im_id})"):
                 cap += f"<br>{_esc(src.get('image', ''))} t_mocap {float(src.get('t_mocap_s', 0)):.3f} s"
+        out.append(f"<figure><img src='data:image/jpeg;base64,{_jpeg_b64(img)}'><figcaption>{cap}"
+                   f"</figcaption></figure>")
+    out.append("</div>")
+    return out
+
+
+def _occluders(root: Path, qa: dict, info: dict, models_info: dict, classes: dict, max_images: int = 6
+               ) -> list[str]:
+    """The untracked occluders section: counts, and a few images with the removed pixels tinted magenta."""
+    rows = [r for r in qa.get("instances", []) if r.get("flags")]
+    out = ["<h2>Untracked occluders</h2>",
+           f"<p>{int(qa.get('examined', 0))} instances examined, {len(rows)} flagged <code>untracked_occluder</code>"
+           " (occluders.json): the magenta pixels were in the modelled visible mask, the photo shows something"
+           " untracked there, and they were removed from mask_visib.</p><div class='frames'>"]
+    by_image: dict = defaultdict(list)
+    for r in rows:
+        by_image[(int(r["scene_id"]), r.get("sensor") or "", int(r["im_id"]))].append(r)
+    split = str(info.get("split", "train"))
+    for (sid, sensor, im_id), rs in sorted(by_image.items(), key=lambda kv: -len(kv[1]))[:max_images]:
+        sd = root / split / f"{sid:06d}"
+        gt = _object(sd / bop.suffixed("scene_gt.json", sensor or None)).get(str(im_id), [])
+        cam_e = _object(sd / bop.suffixed("scene_camera.json", sensor or None)).get(str(im_id), {})
+        gi = _object(sd / bop.suffixed("scene_gt_info.json", sensor or None)).get(str(im_id))
+        img = overlay(sd, im_id, cam_e, gt, gi, models_info, classes, sensor or None)
+        if img is None:
+            continue
+        for r in rs:
+            m = rle_decode(r["occluded_rle"]) if "occluded_rle" in r else None
+            if m is not None and m.shape == img.shape[:2]:
+                img[m] = (0.45 * img[m] + 0.55 * np.array([255, 0, 255])).astype(np.uint8)
+        cap = f"scene {sid:06d}, image {im_id:06d}: " + ", ".join(
+            f"{_esc(r['object'])} {r['visib_fract_modelled']:.2f} &rarr; {r['visib_fract']:.2f}" for r in rs)
         out.append(f"<figure><img src='data:image/jpeg;base64,{_jpeg_b64(img)}'><figcaption>{cap}"
                    f"</figcaption></figure>")
     out.append("</div>")

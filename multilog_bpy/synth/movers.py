@@ -53,7 +53,7 @@ def person_mesh(rng: np.random.Generator, max_edge_mm: float = 100.0) -> Mesh:
 def forklift_mesh(max_edge_mm: float = 150.0) -> Mesh:
     """A counterbalance forklift 3.0 x 1.1 x 2.2 m with its forks lowered (x forward)."""
     b = _Builder(max_edge_mm)
-    yellow, dark, metal = (235, 180, 20), (35, 35, 35), (120, 120, 125)
+    yellow, dark, metal = (235, 180, 20), (22, 22, 22), (120, 120, 125)
     b.box([-1200, -550, 250], [700, 550, 1100], yellow)                     # body
     b.box([-1350, -540, 250], [-1200, 540, 1250], dark)                     # counterweight
     b.box([-600, -400, 1100], [100, 400, 1250], dark)                       # seat block
@@ -186,7 +186,7 @@ def plan_movers(spec, objects: list, props: list, cams: list, half_room: tuple, 
                 u = cam.T_mocap_cam[:2, 3] - oxy
                 u = u / max(np.linalg.norm(u), 1e-9)
                 d = footprint_radius_mm(obj.mesh) + r + float(rng.uniform(150.0, 1400.0 if kind == "person"
-                                                                           else 3500.0))
+                                                                           else 2500.0))
                 mid = oxy + d * u
                 ang = np.arctan2(u[1], u[0]) + rng.choice([-1.0, 1.0]) * np.pi / 2 + np.radians(rng.uniform(-30, 30))
                 target, cam_name = obj.name, cam.name
@@ -195,9 +195,9 @@ def plan_movers(spec, objects: list, props: list, cams: list, half_room: tuple, 
                 ang, target, cam_name = rng.uniform(-np.pi, np.pi), "", ""
             dir_xy = np.array([np.cos(ang), np.sin(ang)])
             if kind == "forklift":
-                amp, speed = float(rng.uniform(300.0, 1000.0)), spec.vehicle_speed_mm_s * rng.uniform(0.6, 1.0)
+                amp, speed = float(rng.uniform(800.0, 1800.0)), spec.vehicle_speed_mm_s * rng.uniform(0.8, 1.0)
             else:
-                amp, speed = float(rng.uniform(1000.0, 2500.0)), float(rng.uniform(*spec.person_speed_mm_s))
+                amp, speed = float(rng.uniform(2000.0, 3000.0)), float(rng.uniform(*spec.person_speed_mm_s))
             path = MoverPath(mid, dir_xy, amp, speed / amp, t_cross, turns=kind != "forklift")
             tracks = _circle_tracks(path, circles, t_check)
             if any(np.any(np.abs(xy[:, 0]) > half_room[0] - WALL_GAP_MM - rc) or

@@ -140,8 +140,8 @@ class MoverSpec:
 
     people: int = 0
     vehicles: int = 0
-    person_speed_mm_s: tuple[float, float] = (500.0, 1300.0)
-    vehicle_speed_mm_s: float = 1500.0
+    person_speed_mm_s: tuple[float, float] = (1000.0, 1500.0)
+    vehicle_speed_mm_s: float = 2500.0
 
 
 @dataclass(frozen=True)

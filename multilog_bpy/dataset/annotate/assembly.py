@@ -124,6 +124,10 @@ def assemble(out_dir: Path, inputs: Sequence[SessionInput], options: AnnotateOpt
              pre_drops: list[dict], obj_classes: dict, *, rendered: int, skipped: int) -> AnnotateResult:
     """Scene files, COCO, dataset_info, report and statistics from the records; the run's result."""
     scene_ids = write_scenes(out_dir, options, records, obj_classes)
+    if options.occluders == "detect":  # issue 15: the per-instance QA file of untracked occluders
+        from .occluding import QA_FILE, qa_document
+
+        bop.write_text_if_changed(out_dir / QA_FILE, dumps_json(qa_document(records)))
     info = {"format": DATASET_FORMAT, "layout": options.layout, "split": options.split,
             "image_model": options.image_model, "depth": options.depth, "depth_scale": options.depth_scale,
             "options": options.fingerprint_dict(),

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Callable
 
 from ...calibration import Calibration
-from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RGB_FORMAT
+from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, OCCLUDERS, PIXEL_CONVENTION, RGB_FORMAT
 from ...errors import InputError
 from ...session import Session
 
@@ -48,6 +48,8 @@ class AnnotateOptions:
         snap_tolerance_s: passed to ``group_snaps`` (None: its default).
         max_gap_s: longest mocap gap to interpolate across (None: the session's ``mocap.max_gap_s``).
         dataset_name: COCO supercategory / description.
+        occluders: 'detect' (pixels of a visible mask that the photo shows hidden by something untracked
+            are removed, the instance flagged; :mod:`multilog_bpy.dataset.occluders`) or 'ignore'.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
     """
 
@@ -66,12 +68,13 @@ class AnnotateOptions:
     snap_tolerance_s: float | None = None
     max_gap_s: float | None = None
     dataset_name: str = "multilog"
+    occluders: str = OCCLUDERS.default
     workers: int = 2
     max_pending: int = 6
     progress: bool = True
 
     def __post_init__(self):
-        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT, PIXEL_CONVENTION):
+        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT, PIXEL_CONVENTION, OCCLUDERS):
             value = getattr(self, choices.name)
             if value not in choices.values:
                 raise InputError(f"option {choices.name}={value!r} is not one of {', '.join(choices.values)}")

@@ -60,6 +60,7 @@ class ImageJob:
     drops: list = field(default_factory=list)         # dicts (instance-level drops before rendering)
     image_drop: str | None = None                     # reason the whole image is dropped before render
     sensor: str | None = None                         # the BOP sensor (multisensor layout: the camera)
+    occluded: object = None                           # OccludedMap of untracked occluders (issue 15), or None
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,6 +16,7 @@ from ...fileio import read_json
 from .. import bop, outdir
 from ..types import RenderBackend, RenderJob
 from .assembly import assemble, write_cameras
+from .occluding import find_occluders
 from .options import AnnotateOptions, AnnotateResult, Progress, ProgressFn, SessionInput
 from .planning import ImageJob, collect_models, plan_session
 from .resume import claim_folder, dataset_fingerprint, record_complete, record_path
@@ -198,4 +199,6 @@ def prepare_run(inputs: Sequence[SessionInput], out_dir: str | Path, renderer_na
     jobs, cam_models, pre_drops = _plan(inputs, options, meshes, accepts_distorted)
     write_cameras(out_dir, cam_models, inputs, options)
     paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
+    if options.occluders == "detect" and not all(record_complete(paths[id(j)], out_dir, options.split) for j in jobs):
+        find_occluders(jobs, inputs, cam_models, meshes)  # issue 15: from every image, also when resuming
     return RunPlan(out_dir, jobs, cam_models, pre_drops, obj_classes, paths)

@@ -17,6 +17,7 @@ from ...imageio import camera_image_problem
 from .. import bop, coco
 from ..gt_info import gt_info_entry, inclusive_bbox_from_mask
 from ..types import ImageRender, InstanceRender, MaskCrop
+from .occluding import remove_occluded
 from .options import RECORD_VERSION, AnnotateOptions, SessionInput
 from .planning import CameraModel, ImageJob, drop_entry
 from .resume import write_record
@@ -228,6 +229,9 @@ def finish_image(task: ImageTask, ctx: WriteContext) -> dict:
     if image_drop is None and task.render is not None:
         insts, depth_band = _rendered_instances(task)
         kept = _filter_instances(task, insts, ctx.options.min_px_visib, drops)
+    occluders = None
+    if image_drop is None and task.job.occluded is not None and kept:  # issue 15: untracked occluders
+        kept, occluders = remove_occluded(kept, task.job.occluded, task.camera.undistort_maps)
     if image_drop is None and not kept and not ctx.options.keep_empty:
         image_drop = "no instance left"
     if image_drop is not None:
@@ -242,7 +246,7 @@ def finish_image(task: ImageTask, ctx: WriteContext) -> dict:
     if depth_rel is not None:
         files.append(depth_rel)
     gts, infos, anns = _write_instances(task, kept, depth_valid, sdir, files)
-    entries = ImageEntries(gts, infos, anns, files, drops, [i.obj_name for i in kept])
+    entries = ImageEntries(gts, infos, anns, files, drops, [i.obj_name for i in kept], occluders)
     rec = _record(task, ctx.options, entries, kept=True, time_s=task.render_s + time.perf_counter() - t0)
     write_record(task.record_path, rec)
     return rec
@@ -251,7 +255,8 @@ def finish_image(task: ImageTask, ctx: WriteContext) -> dict:
 @dataclass(frozen=True)
 class ImageEntries:
     """What one image adds to its scene's files: scene_gt, scene_gt_info and COCO entries (one per kept
-    instance), its files (relative to the scene folder), its drops and the kept instances' names."""
+    instance), its files (relative to the scene folder), its drops, the kept instances' names and their
+    untracked-occluder QA entries (:func:`.occluding.remove_occluded`; None when not detected)."""
 
     gt: list = field(default_factory=list)
     gt_info: list = field(default_factory=list)
@@ -259,6 +264,7 @@ class ImageEntries:
     files: list = field(default_factory=list)
     drops: list = field(default_factory=list)
     instances: list = field(default_factory=list)
+    occluders: list | None = None
 
 
 def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept: bool, time_s: float) -> dict:
@@ -271,4 +277,5 @@ def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept:
             "t_mocap_s": job.t_mocap_s, "kept": kept, "width": cm.out.width, "height": cm.out.height,
             "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, cam_model, t_ns),
             "gt": e.gt, "gt_info": e.gt_info, "coco": e.coco, "instances": list(e.instances), "files": e.files,
-            "drops": e.drops, "annotation_time_s": round(float(time_s), 6)}
+            "drops": e.drops, "annotation_time_s": round(float(time_s), 6),
+            **({"occluders": e.occluders} if e.occluders is not None else {})}

@@ -1,0 +1,262 @@
+"""Untracked occluders: the pixels of an instance's visible mask that the photo shows to be something else.
+
+The mocap tracks the objects; people, forklifts and carts in front of them are not tracked, so a renderer
+counts their pixels as visible object pixels. We predict every photo from what the recording itself says
+and remove the pixels that contradict the prediction:
+
+* the **background** of each camera (:func:`multilog_bpy.evidence.build_background`: per pixel the median
+  of the frames where no tracked object covers it; where an object covers a pixel in every frame, as a
+  standing object does, the median of all frames, i.e. that object's own look, robust to the frames in
+  which something passes in front of it);
+* each tracked object's **appearance**: a colour per mesh triangle, the median over every frame and camera
+  that sees the triangle (a triangle's mean colour in each view, the views' median: robust to the views in
+  which it was hidden). A photo pixel matches it within ``OBJECT_TOL`` grey levels after the best gain in
+  ``GAIN_RANGE`` (shading changes as moving objects turn; vignetting).
+
+A pixel of an object's rasterised visible region is **occluded** when it matches neither the background
+within ``BACKGROUND_TOL`` nor the object; the occluded pixels are cleaned (an opening removes specks along
+edges and compression noise, components under ``MIN_AREA_PX`` go, a closing fills the gaps of textured
+occluders). An instance is flagged (``untracked_occluder``) and loses those pixels when they are at least
+``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else it is left as rendered.
+
+Everything runs on the raw photos at ``scale`` (half resolution by default) with the core rasteriser
+(:func:`multilog_bpy.raster.face_image`) at the annotated poses; :func:`occluded_pixels` carries a frame's
+result onto an output-image mask (nearest neighbour through the camera model's undistortion map).
+``docs/dataset-format.md`` (Untracked occluders).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..evidence.background import BackgroundModel, build_background
+from ..mesh import Mesh
+from ..raster import face_image
+
+SCALE = 0.5
+"""Working resolution (fraction of the raw image)."""
+BACKGROUND_TOL = 28.0
+"""A pixel matches the background when no channel differs by more (grey levels, after a 3 x 3 blur)."""
+OBJECT_TOL = 34.0
+"""... and the object when no channel differs by more from its triangle's colour times the best gain."""
+GAIN_RANGE = (0.6, 1.6)
+COVER_MARGIN_PX = 4
+"""Objects' silhouettes are grown by this (working pixels) for the background model (pose and clock error)."""
+MIN_AREA_PX = 6
+"""Occluded components smaller than this (working pixels) are noise."""
+FLAG_FRACTION = 0.03
+FLAG_MIN_PX = 24
+"""An instance is flagged when its occluded pixels reach FLAG_FRACTION of its visible pixels and FLAG_MIN_PX
+(output pixels)."""
+FLAG = "untracked_occluder"
+
+
+def scaled_camera(camera: Camera, scale: float) -> Camera:
+    """``camera`` resampled by ``scale`` (pixel centres kept: ``x' = (x + 0.5) s - 0.5``), distortion unchanged."""
+    K = np.array(camera.K, dtype=np.float64)
+    K[:2, :2] *= scale
+    K[:2, 2] = (K[:2, 2] + 0.5) * scale - 0.5
+    return camera.with_(K=K, width=max(1, int(round(camera.width * scale))),
+                        height=max(1, int(round(camera.height * scale))))
+
+
+def _blur(img: np.ndarray) -> np.ndarray:
+    return cv2.blur(img, (3, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class FrameObjects:
+    """One frame at the working resolution: the front-most tracked object per pixel and its triangle.
+
+    Attributes:
+        index: (h, w) int16, position of the object in ``names`` (-1: none).
+        face: (h, w) int32, the triangle (row of the object's mesh faces), -1 where none.
+        names: the instances rasterised, in order.
+    """
+
+    index: np.ndarray
+    face: np.ndarray
+    names: tuple
+
+
+def rasterize_objects(camera: Camera, meshes: Sequence[Mesh], T_cam_objs: Sequence[np.ndarray],
+                      names: Sequence[str]) -> FrameObjects:
+    """The front-most of ``meshes`` (model frame, mm) at ``T_cam_objs`` (model -> OpenCV camera) per pixel
+    of ``camera`` (the working camera, with distortion)."""
+    H, W = camera.height, camera.width
+    zbuf = np.full((H, W), np.inf)
+    index = np.full((H, W), -1, np.int16)
+    face = np.full((H, W), -1, np.int32)
+    for i, (mesh, T) in enumerate(zip(meshes, T_cam_objs, strict=True)):
+        d, f = face_image(camera, mesh, T)
+        closer = d < zbuf
+        zbuf[closer] = d[closer]
+        index[closer] = i
+        face[closer] = f[closer]
+    return FrameObjects(index, face, tuple(names))
+
+
+@dataclass
+class Appearance:
+    """Colour observations of one object's triangles: per view, the mean colour (BGR) of each triangle seen
+    in its interior; :meth:`colours` is the per-triangle median over the views."""
+
+    n_faces: int
+    faces: list = field(default_factory=list)
+    values: list = field(default_factory=list)
+
+    def add(self, photo: np.ndarray, face: np.ndarray, region: np.ndarray) -> None:
+        """Add one view: ``photo (h, w, 3)`` float32, ``face (h, w)`` triangle ids, ``region (h, w) bool`` the
+        object's front-most pixels (eroded by a pixel: no mixed edge pixels)."""
+        inner = cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        f = face[inner]
+        if not f.size:
+            return
+        cnt = np.bincount(f, minlength=self.n_faces)
+        seen = np.nonzero(cnt)[0]
+        cols = np.stack([np.bincount(f, weights=photo[..., c][inner], minlength=self.n_faces)[seen] / cnt[seen]
+                         for c in range(3)], -1)
+        self.faces.append(seen)
+        self.values.append(cols.astype(np.float32))
+
+    def colours(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(colour (F, 3) float32 BGR, known (F,) bool)``: per triangle the median of its views' colours."""
+        out = np.zeros((self.n_faces, 3), np.float32)
+        known = np.zeros(self.n_faces, bool)
+        if not self.faces:
+            return out, known
+        f = np.concatenate(self.faces)
+        v = np.concatenate(self.values)
+        cnt = np.bincount(f, minlength=self.n_faces)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        seen = cnt > 0
+        mid = (start + (cnt - 1) // 2)[seen]
+        for c in range(3):
+            order = np.lexsort((v[:, c], f))
+            out[seen, c] = v[order, c][mid]
+        known[seen] = True
+        return out, known
+
+
+def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarray, known: np.ndarray,
+                  region: np.ndarray) -> np.ndarray:
+    """``(h, w) bool``: pixels of ``region`` where ``photo`` matches neither ``background`` nor the object's
+    ``predicted`` colour (where ``known``), cleaned (see the module docstring). Images ``(h, w, 3)``
+    float32 BGR at the working resolution, blurred alike."""
+    bg_like = np.abs(photo - background).max(axis=2) <= BACKGROUND_TOL
+    num = (photo * predicted).sum(axis=2)
+    den = np.maximum((predicted * predicted).sum(axis=2), 1e-6)
+    gain = np.clip(num / den, *GAIN_RANGE)[..., None]
+    obj_like = (np.abs(photo - gain * predicted).max(axis=2) <= OBJECT_TOL) | ~known
+    occ = (region & ~bg_like & ~obj_like).astype(np.uint8)
+    if not occ.any():
+        return occ.astype(bool)
+    occ = cv2.morphologyEx(occ, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(occ, connectivity=8)
+    small = np.nonzero(stats[:, cv2.CC_STAT_AREA] < MIN_AREA_PX)[0]
+    occ[np.isin(lab, small[small > 0])] = 0
+    occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    return (occ > 0) & region
+
+
+@dataclass(frozen=True, eq=False)
+class OccludedMap:
+    """A frame's detected occluders at the working resolution: ``label (h, w) uint8`` is 1 + the position in
+    ``names`` of the instance whose visible pixel is hidden there, 0 elsewhere; ``scale`` the working
+    resolution's scale of the raw image."""
+
+    label: np.ndarray
+    names: tuple
+    scale: float
+
+
+def occluded_pixels(occ: OccludedMap, name: str, x0: int, y0: int, shape: tuple, raw_xy: tuple | None
+                    ) -> np.ndarray:
+    """``(h, w) bool``: where the output-image window at ``(x0, y0)`` of ``shape`` lies on pixels detected as
+    hiding instance ``name``. ``raw_xy``: the output -> raw pixel maps (``Camera.undistort_maps``), None when
+    the output image is the raw one."""
+    h, w = shape
+    if name not in occ.names or h == 0 or w == 0:
+        return np.zeros(shape, bool)
+    k = occ.names.index(name) + 1
+    if raw_xy is None:
+        ys, xs = np.mgrid[y0:y0 + h, x0:x0 + w].astype(np.float32)
+    else:
+        xs, ys = raw_xy[0][y0:y0 + h, x0:x0 + w], raw_xy[1][y0:y0 + h, x0:x0 + w]
+    lh, lw = occ.label.shape
+    u = np.rint((xs + 0.5) * occ.scale - 0.5).astype(np.int64)
+    v = np.rint((ys + 0.5) * occ.scale - 0.5).astype(np.int64)
+    inside = (u >= 0) & (u < lw) & (v >= 0) & (v < lh)
+    out = np.zeros(shape, bool)
+    out[inside] = occ.label[v[inside], u[inside]] == k
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class FrameInput:
+    """One frame to examine: a key, its camera's name, the working camera, a loader of the photo at the
+    working resolution (``() -> (h, w, 3) uint8 BGR`` or None when unreadable) and the instances with their
+    meshes and ``T_cam_obj``."""
+
+    key: object
+    camera: str
+    work_camera: Camera
+    load: Callable[[], np.ndarray | None]
+    names: tuple
+    meshes: tuple
+    T_cam_objs: tuple
+
+
+def detect_occluders(frames: Sequence[FrameInput], *, scale: float = SCALE) -> dict:
+    """``key -> OccludedMap`` (frames whose photo could not be read are left out): background per camera,
+    appearance per instance over all frames, then each frame's occluded pixels (module docstring)."""
+    by_cam: dict[str, list[FrameInput]] = {}
+    for fr in frames:
+        by_cam.setdefault(fr.camera, []).append(fr)
+    looks: dict[str, Appearance] = {}
+    kept: list[tuple[FrameInput, np.ndarray, FrameObjects, BackgroundModel]] = []
+    for cam in sorted(by_cam):
+        photos, rasters, used = [], [], []
+        for fr in by_cam[cam]:
+            img = fr.load()
+            if img is None:
+                continue
+            photos.append(_blur(img))
+            rasters.append(rasterize_objects(fr.work_camera, fr.meshes, fr.T_cam_objs, fr.names))
+            used.append(fr)
+        if not photos:
+            continue
+        grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1,) * 2)
+        covered = [cv2.dilate((r.index >= 0).astype(np.uint8), grow) > 0 for r in rasters]
+        bg = build_background(photos, covered)
+        for fr, img, r in zip(used, photos, rasters, strict=True):
+            pf = img.astype(np.float32)
+            for i, (name, mesh) in enumerate(zip(fr.names, fr.meshes, strict=True)):
+                look = looks.setdefault(name, Appearance(len(mesh.faces)))
+                look.add(pf, r.face, r.index == i)
+            kept.append((fr, img, r, bg))
+    colours = {name: look.colours() for name, look in looks.items()}
+    out = {}
+    for fr, img, r, bg in kept:
+        label = np.zeros(r.index.shape, np.uint8)
+        if (r.index >= 0).any():
+            ys, xs = np.nonzero(r.index >= 0)
+            y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+            pf = img[y0:y1, x0:x1].astype(np.float32)
+            bgf = bg.image[y0:y1, x0:x1].astype(np.float32)
+            idx, face = r.index[y0:y1, x0:x1], r.face[y0:y1, x0:x1]
+            for i, name in enumerate(fr.names):
+                region = idx == i
+                if not region.any():
+                    continue
+                col, known = colours[name]
+                fi = np.where(region, face, 0)
+                occ = occluded_mask(pf, bgf, col[fi], known[fi] & region, region)
+                label[y0:y1, x0:x1][occ] = i + 1
+        out[fr.key] = OccludedMap(label, fr.names, scale)
+    return out

@@ -1,0 +1,196 @@
+"""Untracked occluders (issue 15): hand-built photos of known objects with a known rectangle in front.
+
+The photos are made here: a textured room, a box whose triangles have known colours (rasterised with the
+core z-buffer at the true pose), and in some frames a flat rectangle ("a person") in front of it. Detection
+must find the rectangle's part over the box, nothing elsewhere and nothing in the frames without it.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from multilog_bpy.camera import Camera
+from multilog_bpy.dataset.occluders import (
+    SCALE,
+    Appearance,
+    FrameInput,
+    OccludedMap,
+    detect_occluders,
+    occluded_pixels,
+    scaled_camera,
+)
+from multilog_bpy.raster import depth_image, face_image
+from multilog_bpy.synth.meshes import _Builder
+from multilog_bpy.transforms import make_T
+
+W, H = 320, 240
+CAM = Camera("c", W, H, np.array([[260.0, 0, 159.5], [0, 260.0, 119.5], [0, 0, 1]]), np.array([-0.1, 0.02, 0, 0, 0]))
+
+
+def _box():
+    b = _Builder(60.0)
+    b.box([-300, -200, -150], [300, 200, 150], (0, 0, 0))
+    return b.mesh()
+
+
+BOX = _box()
+FACE_RGB = np.random.default_rng(1).integers(60, 200, (len(BOX.faces), 3)).astype(np.uint8)
+FACE_RGB[:, 1] = FACE_RGB[:, 0]          # greyish-warm colours, nothing like the rectangle's magenta
+
+
+def _room(rng) -> np.ndarray:
+    base = cv2.resize(rng.integers(70, 140, (24, 32, 3)).astype(np.uint8), (W, H), interpolation=cv2.INTER_CUBIC)
+    return base
+
+
+def _pose(k: int, moving: bool) -> np.ndarray:
+    ang = np.radians(25 + (12 * k if moving else 0))
+    R = cv2.Rodrigues(np.array([0.5, ang, 0.2]))[0]
+    return make_T(R, [(-180 + 45 * k) if moving else 0.0, 0.0, 1800.0])
+
+
+def _photo(room: np.ndarray, T: np.ndarray, rect: tuple | None, rng) -> tuple[np.ndarray, np.ndarray]:
+    """(photo BGR uint8, true visible mask of the box at full resolution)."""
+    img = room.copy()
+    _, face = face_image(CAM, BOX, T)
+    on = face >= 0
+    img[on] = FACE_RGB[face[on]]
+    vis = on.copy()
+    if rect is not None:
+        x0, y0, x1, y1 = rect
+        img[y0:y1, x0:x1] = (200, 40, 210)
+        vis[y0:y1, x0:x1] = False
+    noise = rng.normal(0, 2.0, img.shape)
+    return np.clip(img + noise, 0, 255).astype(np.uint8), vis
+
+
+def _frames(moving: bool, rects: dict):
+    rng = np.random.default_rng(7)
+    room = _room(rng)
+    work = scaled_camera(CAM, SCALE)
+    frames, truth = [], {}
+    for k in range(8):
+        T = _pose(k, moving)
+        img, vis = _photo(room, T, rects.get(k), rng)
+        small = cv2.resize(img, (work.width, work.height), interpolation=cv2.INTER_AREA)
+        frames.append(FrameInput(k, "c", work, (lambda s=small: s), ("box",), (BOX,), (T,)))
+        truth[k] = (vis, np.isfinite(depth_image(CAM, BOX, T)))
+    return frames, truth
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
+    rects = {2: (135, 70, 170, 200), 5: (150, 40, 260, 105)}
+    frames, truth = _frames(moving, rects)
+    found = detect_occluders(frames)
+    assert sorted(found) == list(range(8))
+    for k, occ in found.items():
+        vis, amodal = truth[k]
+        got = occluded_pixels(occ, "box", 0, 0, (H, W), None) & amodal
+        want = amodal & ~vis
+        if k in rects:
+            inter, union = (got & want).sum(), (got | want).sum()
+            assert want.sum() > 800 and inter / union >= 0.85, (k, inter / union)
+            # what is left of the visible mask matches the true visible part
+            left = amodal & ~got
+            assert (left & vis).sum() / (left | vis).sum() >= 0.95
+        else:
+            assert got.sum() <= 4, (k, got.sum())
+
+
+def test_appearance_is_the_median_over_views_and_ignores_the_hidden_ones():
+    look = Appearance(n_faces=3)
+    face = np.array([[0, 0, 1, 1, 2, 2]] * 3, np.int32)
+    region = np.ones(face.shape, bool)
+    face = np.pad(face, 1, constant_values=-1)
+    region = np.pad(region, 1)
+    for value in (10.0, 12.0, 200.0, 11.0, 13.0):      # one view hidden (200), four true ones
+        photo = np.full(face.shape + (3,), value, np.float32)
+        photo[:, 5:] = 50.0                               # triangle 2 always 50 (its interior)
+        look.add(photo, face, region)
+    col, known = look.colours()
+    assert known[0] and known[1]
+    assert col[0, 0] == 12.0                              # median of 10, 11, 12, 13, 200 (lower middle)
+    assert col[2, 0] == 50.0
+
+
+def test_occluded_pixels_follow_the_undistortion_map():
+    label = np.zeros((4, 6), np.uint8)
+    label[1, 2] = 1
+    occ = OccludedMap(label, ("a", "b"), 0.5)
+    # raw image 8 x 12; pixel (x, y) = (4..5, 2..3) lands on working pixel (2, 1)
+    got = occluded_pixels(occ, "a", 0, 0, (8, 12), None)
+    assert set(zip(*np.nonzero(got), strict=True)) == {(2, 4), (2, 5), (3, 4), (3, 5)}
+    assert not occluded_pixels(occ, "b", 0, 0, (8, 12), None).any()
+    # an output window of 2 x 2 whose map points at raw (4.2, 2.9): inside; and at (-3, 0): outside
+    mx = np.array([[4.2, -3.0], [4.2, 4.2]], np.float32)
+    my = np.array([[2.9, 0.0], [2.1, 2.1]], np.float32)
+    got = occluded_pixels(occ, "a", 0, 0, (2, 2), (mx, my))
+    np.testing.assert_array_equal(got, [[True, False], [True, True]])
+
+
+# -- annotate: the writer, the QA file, validate, the report -----------------------------------------------------
+
+def _visib(ds, name_of_image: str) -> dict:
+    """object name -> (mask_visib (H, W) bool, gt_info entry) of the image whose source is ``name_of_image``."""
+    import json
+
+    for sd in sorted((ds / "train").iterdir()):
+        src = json.loads((sd / "scene_source.json").read_text())
+        info = json.loads((sd / "scene_gt_info.json").read_text())
+        for im, s in src.items():
+            if s["image"] == name_of_image:
+                return {n: (cv2.imread(str(sd / "mask_visib" / f"{int(im):06d}_{g:06d}.png"), 0) > 0, info[im][g])
+                        for g, n in enumerate(s["instances"])}
+    raise AssertionError(name_of_image)
+
+
+@pytest.mark.slow  # two annotate runs of the dataset kit's scenario
+def test_annotate_removes_a_painted_person_from_one_instance_only(tmp_path):
+    import json
+
+    from test_dataset_kit import make_scenario, paint_occluder
+
+    from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
+    from multilog_bpy.dataset.report import build_report
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    scen = make_scenario(tmp_path / "s", n_frames=4)
+    rect = paint_occluder(scen, "cam_a", 1)
+    inp = [SessionInput(scen.session, scen.calibration)]
+    annotate(inp, tmp_path / "det", scen.backend(), AnnotateOptions(progress=False))
+    annotate(inp, tmp_path / "ign", scen.backend(), AnnotateOptions(progress=False, occluders="ignore"))
+    assert not (tmp_path / "ign/occluders.json").exists()
+    qa = json.loads((tmp_path / "det/occluders.json").read_text())
+    flagged = [r for r in qa["instances"] if r["flags"]]
+    assert qa["format"] == "multilog-occluders/1" and qa["examined"] > 10
+    assert len(flagged) == 1 and flagged[0]["camera"] == "cam_a" and flagged[0]["flags"] == ["untracked_occluder"]
+    f = flagged[0]
+    image = "cameras/cam_a/frames/000001.png"
+    det, ign = _visib(tmp_path / "det", image), _visib(tmp_path / "ign", image)
+    m_det, info = det[f["object"]]
+    m_ign, _ = ign[f["object"]]
+    # the photo is the raw image; cam_a is a pinhole, so the output image is the raw one
+    removed, want = m_ign & ~m_det, m_ign & rect
+    assert not (m_det & ~m_ign).any()                                   # a subset of the modelled mask
+    assert (removed & want).sum() / (removed | want).sum() >= 0.9
+    assert info["px_count_visib"] == m_det.sum() == f["px_count_visib"]
+    assert f["px_count_visib_modelled"] == m_ign.sum() and f["px_occluded"] == removed.sum()
+    assert abs(info["visib_fract"] - m_det.sum() / info["px_count_all"]) < 1e-6
+    assert info["visib_fract"] < f["visib_fract_modelled"]
+    from multilog_bpy.dataset.coco import rle_decode
+
+    np.testing.assert_array_equal(rle_decode(f["occluded_rle"]), removed)
+    # every other instance of every image is as rendered
+    for name in det:
+        if name != f["object"]:
+            np.testing.assert_array_equal(det[name][0], ign[name][0])
+    coco = json.loads((tmp_path / "det/coco_train.json").read_text())
+    assert sum(a["area"] for a in coco["annotations"]) == \
+        sum(a["area"] for a in json.loads((tmp_path / "ign/coco_train.json").read_text())["annotations"]) \
+        - removed.sum()
+    assert validate_dataset(tmp_path / "det")["violations"] == []
+    html = build_report(tmp_path / "det")
+    assert "Untracked occluders" in html and "1 flagged" in html
