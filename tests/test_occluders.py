@@ -194,3 +194,41 @@ def test_annotate_removes_a_painted_person_from_one_instance_only(tmp_path):
     assert validate_dataset(tmp_path / "det")["violations"] == []
     html = build_report(tmp_path / "det")
     assert "Untracked occluders" in html and "1 flagged" in html
+
+
+# -- the studio at tiny size (Cycles; conftest's tiny_session) ---------------------------------------------------
+
+def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_session, tmp_path):
+    """The tiny studio annotated at the true calibration with and without detection: the dataset
+    validates; instances no untracked thing hides keep their masks (IoU with the truth's visible masks as
+    without detection, hardly any flagged); hidden ones are no worse and the ones flagged lose pixels that
+    the truth says are hidden. (Tiny has 5 frames a camera, in all of which a mover may stand in front of
+    the same object: the demo studio measures the goals, benchmarks/occluders.py.)"""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "occluders.py"
+    spec = importlib.util.spec_from_file_location("bench_occluders", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows = {}
+    for mode in ("ignore", "detect"):
+        bench.run_annotate(tiny_session, tmp_path / mode, mode, "numpy")
+        rows[mode] = bench.score(tiny_session, tmp_path / mode)
+    assert validate_dataset(tmp_path / "detect")["violations"] == []
+    det, ign = rows["detect"], rows["ignore"]
+    assert len(det) == len(ign) > 50
+    clean = [i for i, r in enumerate(det) if not r["untracked"]]
+    hidden = [i for i, r in enumerate(det) if r["lowered"] >= 0.1]
+    assert len(clean) > 20 and len(hidden) > 5
+    assert sum(det[i]["flagged"] for i in clean) <= 1
+    assert np.mean([det[i]["iou"] for i in clean]) >= np.mean([ign[i]["iou"] for i in clean]) - 0.002
+    assert np.mean([det[i]["iou"] for i in hidden]) >= np.mean([ign[i]["iou"] for i in hidden])
+    for i in hidden:
+        if det[i]["flagged"]:
+            assert det[i]["iou"] > ign[i]["iou"]
+    qa = json.loads((tmp_path / "detect/occluders.json").read_text())
+    assert qa["examined"] == len(det)

@@ -726,6 +726,7 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
     occluders = [(o.mesh, T_cam_mocap @ rest[o.name]) for o in objects] + \
                 [(p.mesh, T_cam_mocap @ p.T_world_obj) for p in props]
     rest_depth = None
+    props_rr = None
     und = None
     srng_base = zlib.crc32(c.name.encode())
     mask_frames = set(np.unique(np.linspace(0, len(snap_t) - 1, sz.masked_frames).round().astype(int)).tolist()) \
@@ -758,7 +759,10 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
                       "T_mocap_obj": {o.name: T_to_list(poses[o.name]) for o in objects},
                       "T_mocap_marker": None if T_mocap_marker is None else T_to_list(T_mocap_marker)})
         if cap.kind == "frames":
-            rr = _visible_truth(out, cam, c.name, cap.rel, objects, props, shoot.movers, poses, T_cam_mocap, lines[-1])
+            if props_rr is None:           # the props stand still: rasterised once per camera
+                props_rr = rasterize_scene(cam, [p.mesh for p in props], [T_cam_mocap @ p.T_world_obj for p in props])
+            rr = _visible_truth(out, cam, c.name, cap.rel, objects, props, props_rr, shoot.movers, poses,
+                                T_cam_mocap, lines[-1])
             if cap.index in mask_frames:
                 n_masks += _hand_masks(out, c.name, Path(cap.rel).stem, objects, rr, srng, sz)
         bar.update(1)
@@ -787,19 +791,21 @@ VISIB_DIR = "truth/visib"
 
 
 def _visible_truth(out: Path, cam, cam_name: str, rel: str, objects: list[SynthObject], props: list[RenderItem],
-                   movers: list[Mover], poses: dict, T_cam_mocap: np.ndarray, line: dict):
+                   props_rr: RasterResult, movers: list[Mover], poses: dict, T_cam_mocap: np.ndarray, line: dict):
     """Rasterise one frame's tracked objects, props and movers (one z-buffer, the true lens); write the
     label image ``truth/visib/<cam>/<stem>.png`` (uint8: 1 + the object's index in the session, 0 where no
     tracked object is the front-most surface) and add ``"visib"`` to the frame's truth ``line``: per object
     ``px_amodal`` (its silhouette in the image), ``px_visib_tracked`` (what the other tracked objects leave),
     ``px_visib`` (what props and movers leave of that) and ``occluders`` (the untracked things in front of
-    it). Returns the raster (objects first, in session order)."""
+    it). ``props_rr``: the props' raster (they stand still). Returns the raster (objects first, in session
+    order, then props and movers)."""
     n = len(objects)
     tracked = rasterize_scene(cam, [o.mesh for o in objects], [T_cam_mocap @ poses[o.name] for o in objects])
     untracked = [p.name for p in props] + [m.name for m in movers]
-    other = rasterize_scene(cam, [p.mesh for p in props] + [m.mesh for m in movers],
-                            [T_cam_mocap @ p.T_world_obj for p in props] +
-                            [T_cam_mocap @ poses[m.name] for m in movers])
+    mv = rasterize_scene(cam, [m.mesh for m in movers], [T_cam_mocap @ poses[m.name] for m in movers])
+    mv_front = mv.depth_mm < props_rr.depth_mm
+    other = RasterResult(ids=np.where(mv_front, mv.ids + len(props), props_rr.ids).astype(np.int32),
+                         depth_mm=np.minimum(mv.depth_mm, props_rr.depth_mm), masks=props_rr.masks + mv.masks)
     front = other.depth_mm < tracked.depth_mm
     rr = RasterResult(ids=np.where(front, other.ids + n, tracked.ids).astype(np.int32),
                       depth_mm=np.minimum(other.depth_mm, tracked.depth_mm), masks=tracked.masks + other.masks)
