@@ -16,6 +16,8 @@ Users: :mod:`multilog_bpy.synth.raster` (truth and hand masks, distorted cameras
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .camera import Camera
@@ -34,8 +36,14 @@ def to_camera(mesh: Mesh, T_cam_obj: np.ndarray) -> np.ndarray:
 
 def monotonic_radius(camera: Camera, r_max: float = 5.0) -> float:
     """Largest undistorted radius (normalised, x/z) up to which the radial distortion keeps increasing
-    (:func:`multilog_bpy.geometry.distortion.fold_back_radius`); beyond it, points fold back into the image."""
-    return fold_back_radius(camera.dist, r_max)
+    (:func:`multilog_bpy.geometry.distortion.fold_back_radius`); beyond it, points fold back into the image.
+    Remembered per distortion (a camera's triangles are filled object after object)."""
+    return _fold_back(tuple(float(c) for c in camera.dist), float(r_max))
+
+
+@functools.lru_cache(maxsize=64)
+def _fold_back(dist: tuple, r_max: float) -> float:
+    return fold_back_radius(np.array(dist), r_max)
 
 
 def select_faces(camera: Camera, v_cam_mm: np.ndarray, faces: np.ndarray, *, near_mm: float = NEAR_MM,
@@ -174,15 +182,36 @@ def face_image(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: fl
                cull: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(depth (H, W) float64 mm, inf where empty; face (H, W) int32, the front-most triangle's row in
     ``mesh.faces``, -1 where empty)`` of one mesh at ``T_cam_obj`` (model -> camera)."""
-    v = to_camera(mesh, T_cam_obj)
     zbuf = np.full((camera.height, camera.width), np.inf)
     face = np.full((camera.height, camera.width), -1, np.int32)
-    rows = selected_rows(camera, v, mesh.faces, near_mm=near_mm, cull=cull)
-    if len(rows):
-        faces = mesh.faces[rows]
-        uv, inv_z = project_faces(camera, v, faces)
-        fill(uv, inv_z, faces, zbuf, face_ids=face, face_index=rows)
+    win = face_window(camera, mesh, T_cam_obj, near_mm=near_mm, cull=cull)
+    if win is not None:
+        x0, y0, d, f = win
+        zbuf[y0:y0 + d.shape[0], x0:x0 + d.shape[1]] = d
+        face[y0:y0 + d.shape[0], x0:x0 + d.shape[1]] = f
     return zbuf, face
+
+
+def face_window(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: float = NEAR_MM,
+                cull: bool = True) -> tuple[int, int, np.ndarray, np.ndarray] | None:
+    """:func:`face_image` on the window of the image that the projected triangles' box covers:
+    ``(x0, y0, depth (h, w), face (h, w))``, or None when no triangle falls in the image."""
+    v = to_camera(mesh, T_cam_obj)
+    rows = selected_rows(camera, v, mesh.faces, near_mm=near_mm, cull=cull)
+    if not len(rows):
+        return None
+    faces = mesh.faces[rows]
+    uv, inv_z = project_faces(camera, v, faces)
+    used = uv[np.unique(faces)]
+    x0, y0 = (max(int(np.ceil(c)), 0) for c in used.min(axis=0))
+    x1 = min(int(np.floor(used[:, 0].max())) + 1, camera.width)
+    y1 = min(int(np.floor(used[:, 1].max())) + 1, camera.height)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    zbuf = np.full((y1 - y0, x1 - x0), np.inf)
+    face = np.full((y1 - y0, x1 - x0), -1, np.int32)
+    fill(uv, inv_z, faces, zbuf, origin=(x0, y0), face_ids=face, face_index=rows)
+    return x0, y0, zbuf, face
 
 
 def depth_image(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, *, near_mm: float = NEAR_MM,

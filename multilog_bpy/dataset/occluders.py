@@ -19,7 +19,8 @@ edges and compression noise, components under ``MIN_AREA_PX`` go, a closing fill
 occluders). An instance is flagged (``untracked_occluder``) and loses those pixels when they are at least
 ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else it is left as rendered.
 
-Everything runs on the raw photos at ``scale`` (half resolution by default) with the core rasteriser
+Everything runs on the raw photos at the working resolution (:func:`working_scale`: half resolution for
+images 1000 px wide or more, else their own) with the core rasteriser
 (:func:`multilog_bpy.raster.face_image`) at the annotated poses; :func:`occluded_pixels` carries a frame's
 result onto an output-image mask (nearest neighbour through the camera model's undistortion map).
 ``docs/dataset-format.md`` (Untracked occluders).
@@ -34,12 +35,14 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..evidence.background import BackgroundModel, build_background
+from ..evidence.background import build_background
 from ..mesh import Mesh
-from ..raster import face_image
+from ..raster import face_window
 
 SCALE = 0.5
-"""Working resolution (fraction of the raw image)."""
+"""Working resolution (fraction of the raw image) of images at least WIDE_PX wide; smaller ones are
+examined at their own resolution (:func:`working_scale`)."""
+WIDE_PX = 1000
 BACKGROUND_TOL = 28.0
 """A pixel matches the background when no channel differs by more (grey levels, after a 3 x 3 blur)."""
 OBJECT_TOL = 34.0
@@ -54,6 +57,11 @@ FLAG_MIN_PX = 24
 """An instance is flagged when its occluded pixels reach FLAG_FRACTION of its visible pixels and FLAG_MIN_PX
 (output pixels)."""
 FLAG = "untracked_occluder"
+
+
+def working_scale(width: int) -> float:
+    """The working resolution's scale for an image ``width`` px wide."""
+    return SCALE if width >= WIDE_PX else 1.0
 
 
 def scaled_camera(camera: Camera, scale: float) -> Camera:
@@ -93,11 +101,15 @@ def rasterize_objects(camera: Camera, meshes: Sequence[Mesh], T_cam_objs: Sequen
     index = np.full((H, W), -1, np.int16)
     face = np.full((H, W), -1, np.int32)
     for i, (mesh, T) in enumerate(zip(meshes, T_cam_objs, strict=True)):
-        d, f = face_image(camera, mesh, T)
-        closer = d < zbuf
-        zbuf[closer] = d[closer]
-        index[closer] = i
-        face[closer] = f[closer]
+        win = face_window(camera, mesh, T)
+        if win is None:
+            continue
+        x0, y0, d, f = win
+        sl = (slice(y0, y0 + d.shape[0]), slice(x0, x0 + d.shape[1]))
+        closer = d < zbuf[sl]
+        zbuf[sl][closer] = d[closer]
+        index[sl][closer] = i
+        face[sl][closer] = f[closer]
     return FrameObjects(index, face, tuple(names))
 
 
@@ -201,7 +213,7 @@ def occluded_pixels(occ: OccludedMap, name: str, x0: int, y0: int, shape: tuple,
 class FrameInput:
     """One frame to examine: a key, its camera's name, the working camera, a loader of the photo at the
     working resolution (``() -> (h, w, 3) uint8 BGR`` or None when unreadable) and the instances with their
-    meshes and ``T_cam_obj``."""
+    meshes and ``T_cam_obj``, and the working camera's scale of the raw image."""
 
     key: object
     camera: str
@@ -210,16 +222,32 @@ class FrameInput:
     names: tuple
     meshes: tuple
     T_cam_objs: tuple
+    scale: float = SCALE
 
 
-def detect_occluders(frames: Sequence[FrameInput], *, scale: float = SCALE) -> dict:
+def _background(photos: list, rasters: list) -> np.ndarray:
+    """(h, w, 3) uint8: one camera's :func:`~multilog_bpy.evidence.build_background` image, computed only in
+    the box of the pixels that any frame's objects cover (the detection looks nowhere else; zero outside).
+    Cover masks: the objects' silhouettes grown by COVER_MARGIN_PX."""
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1,) * 2)
+    covered = [cv2.dilate((r.index >= 0).astype(np.uint8), grow) > 0 for r in rasters]
+    out = np.zeros_like(photos[0])
+    ys, xs = np.nonzero(np.logical_or.reduce(covered))
+    if not ys.size:
+        return out
+    sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
+    out[sl] = build_background([p[sl] for p in photos], [c[sl] for c in covered]).image
+    return out
+
+
+def detect_occluders(frames: Sequence[FrameInput]) -> dict:
     """``key -> OccludedMap`` (frames whose photo could not be read are left out): background per camera,
     appearance per instance over all frames, then each frame's occluded pixels (module docstring)."""
     by_cam: dict[str, list[FrameInput]] = {}
     for fr in frames:
         by_cam.setdefault(fr.camera, []).append(fr)
     looks: dict[str, Appearance] = {}
-    kept: list[tuple[FrameInput, np.ndarray, FrameObjects, BackgroundModel]] = []
+    kept: list[tuple[FrameInput, np.ndarray, FrameObjects, np.ndarray]] = []
     for cam in sorted(by_cam):
         photos, rasters, used = [], [], []
         for fr in by_cam[cam]:
@@ -231,9 +259,7 @@ def detect_occluders(frames: Sequence[FrameInput], *, scale: float = SCALE) -> d
             used.append(fr)
         if not photos:
             continue
-        grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1,) * 2)
-        covered = [cv2.dilate((r.index >= 0).astype(np.uint8), grow) > 0 for r in rasters]
-        bg = build_background(photos, covered)
+        bg = _background(photos, rasters)
         for fr, img, r in zip(used, photos, rasters, strict=True):
             pf = img.astype(np.float32)
             for i, (name, mesh) in enumerate(zip(fr.names, fr.meshes, strict=True)):
@@ -244,19 +270,16 @@ def detect_occluders(frames: Sequence[FrameInput], *, scale: float = SCALE) -> d
     out = {}
     for fr, img, r, bg in kept:
         label = np.zeros(r.index.shape, np.uint8)
-        if (r.index >= 0).any():
-            ys, xs = np.nonzero(r.index >= 0)
-            y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-            pf = img[y0:y1, x0:x1].astype(np.float32)
-            bgf = bg.image[y0:y1, x0:x1].astype(np.float32)
-            idx, face = r.index[y0:y1, x0:x1], r.face[y0:y1, x0:x1]
-            for i, name in enumerate(fr.names):
-                region = idx == i
-                if not region.any():
-                    continue
-                col, known = colours[name]
-                fi = np.where(region, face, 0)
-                occ = occluded_mask(pf, bgf, col[fi], known[fi] & region, region)
-                label[y0:y1, x0:x1][occ] = i + 1
-        out[fr.key] = OccludedMap(label, fr.names, scale)
+        for i, name in enumerate(fr.names):
+            ys, xs = np.nonzero(r.index == i)
+            if not ys.size:
+                continue
+            sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
+            region = r.index[sl] == i
+            col, known = colours[name]
+            fi = np.where(region, r.face[sl], 0)
+            occ = occluded_mask(img[sl].astype(np.float32), bg[sl].astype(np.float32), col[fi],
+                                known[fi] & region, region)
+            label[sl][occ] = i + 1
+        out[fr.key] = OccludedMap(label, fr.names, fr.scale)
     return out

@@ -23,11 +23,11 @@ from ..occluders import (
     FLAG,
     FLAG_FRACTION,
     FLAG_MIN_PX,
-    SCALE,
     FrameInput,
     detect_occluders,
     occluded_pixels,
     scaled_camera,
+    working_scale,
 )
 from ..types import InstanceRender, MaskCrop
 
@@ -37,13 +37,16 @@ QA_FILE = "occluders.json"
 QA_FORMAT = "multilog-occluders/1"
 
 
-def _loader(path: Path, bayer: str | None, work: Camera):
+def _loader(path: Path, bayer: str | None, work: Camera, scale: float):
     """``() -> (h, w, 3) uint8 BGR`` at the working size (None when unreadable): JPEG and PNG colour images
-    decoded reduced by OpenCV (``IMREAD_REDUCED_COLOR_2``), others read in full and resized."""
+    decoded by OpenCV (at half size ``IMREAD_REDUCED_COLOR_2`` for ``scale`` 0.5), others through the
+    verified reader, resized."""
+    flag = {0.5: cv2.IMREAD_REDUCED_COLOR_2, 1.0: cv2.IMREAD_COLOR}.get(scale)
+
     def load() -> np.ndarray | None:
         img = None
-        if not bayer and SCALE == 0.5 and path.suffix.lower() in (".jpg", ".jpeg", ".png"):
-            img = cv2.imread(str(path), cv2.IMREAD_REDUCED_COLOR_2)
+        if not bayer and flag is not None and path.suffix.lower() in (".jpg", ".jpeg", ".png"):
+            img = cv2.imread(str(path), flag)
         if img is None:
             full, _ = camera_image_problem(path, bayer)
             if full is None:
@@ -66,15 +69,16 @@ def find_occluders(jobs: Sequence, inputs: Sequence, cam_models: dict, meshes: d
         inp = inputs[job.session_idx]
         session = inp.session
         cm = cam_models[(job.session_idx, job.record.camera)]
-        wc = work_cams.setdefault((job.session_idx, job.record.camera), scaled_camera(cm.raw, SCALE))
+        scale = working_scale(cm.raw.width)
+        wc = work_cams.setdefault((job.session_idx, job.record.camera), scaled_camera(cm.raw, scale))
         objs = [o for o in session.objects if o.name in job.poses]
         frames.append(FrameInput(
             key=k, camera=f"{job.session_idx}/{job.record.camera}", work_camera=wc,
-            load=_loader(session.root / job.record.path, session.camera(job.record.camera).bayer, wc),
+            load=_loader(session.root / job.record.path, session.camera(job.record.camera).bayer, wc, scale),
             names=tuple(o.name for o in objs), meshes=tuple(meshes[o.obj_id] for o in objs),
-            T_cam_objs=tuple(np.asarray(job.poses[o.name], dtype=np.float64) for o in objs)))
+            T_cam_objs=tuple(np.asarray(job.poses[o.name], dtype=np.float64) for o in objs), scale=scale))
         by_key[k] = job
-    found = detect_occluders(frames, scale=SCALE)
+    found = detect_occluders(frames)
     for k, occ in found.items():
         by_key[k].occluded = occ
     return len(found)
