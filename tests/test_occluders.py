@@ -36,8 +36,10 @@ def _box():
 
 
 BOX = _box()
-FACE_RGB = np.random.default_rng(1).integers(60, 200, (len(BOX.faces), 3)).astype(np.uint8)
-FACE_RGB[:, 1] = FACE_RGB[:, 0]          # greyish-warm colours, nothing like the rectangle's magenta
+_N = np.cross(*(BOX.vertices_mm[BOX.faces[:, k]] - BOX.vertices_mm[BOX.faces[:, 0]] for k in (1, 2)))
+_SIDE = np.argmax(np.abs(_N), axis=1) * 2 + (np.take_along_axis(_N, np.argmax(np.abs(_N), 1)[:, None], 1)[:, 0] > 0)
+FACE_RGB = np.array([[70, 70, 150], [90, 90, 170], [120, 120, 60], [150, 150, 80], [60, 110, 110],
+                     [80, 140, 140]], np.uint8)[_SIDE]   # a colour per side, nothing like the rectangle's magenta
 
 
 def _room(rng) -> np.ndarray:
@@ -82,7 +84,7 @@ def _frames(moving: bool, rects: dict):
 
 @pytest.mark.parametrize("moving", [False, True])
 def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
-    rects = {2: (135, 70, 170, 200), 5: (150, 40, 260, 105)}
+    rects = {2: (135, 70, 170, 200), 5: (150, 40, 260, 122)}
     frames, truth = _frames(moving, rects)
     found = detect_occluders(frames)
     assert sorted(found) == list(range(8))
@@ -92,10 +94,12 @@ def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
         want = amodal & ~vis
         if k in rects:
             inter, union = (got & want).sum(), (got | want).sum()
-            assert want.sum() > 800 and inter / union >= 0.85, (k, inter / union)
-            # what is left of the visible mask matches the true visible part
+            # found at the working resolution (half): its edge may be a working pixel off all round
+            assert want.sum() > 800 and inter / union >= 0.7, (k, inter / union)
+            # what is left of the visible mask matches the true visible part (without detection: <= 0.8)
             left = amodal & ~got
-            assert (left & vis).sum() / (left | vis).sum() >= 0.95
+            assert (left & vis).sum() / (left | vis).sum() >= 0.87
+            assert vis.sum() / amodal.sum() <= 0.8
         else:
             assert got.sum() <= 4, (k, got.sum())
 

@@ -43,9 +43,9 @@ SCALE = 0.5
 """Working resolution (fraction of the raw image) of images at least WIDE_PX wide; smaller ones are
 examined at their own resolution (:func:`working_scale`)."""
 WIDE_PX = 1000
-BACKGROUND_TOL = 28.0
+BACKGROUND_TOL = 14.0
 """A pixel matches the background when no channel differs by more (grey levels, after a 3 x 3 blur)."""
-OBJECT_TOL = 34.0
+OBJECT_TOL = 15.0
 """... and the object when no channel differs by more from its triangle's colour times the best gain."""
 GAIN_RANGE = (0.6, 1.6)
 COVER_MARGIN_PX = 4
