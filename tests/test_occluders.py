@@ -204,10 +204,10 @@ def test_annotate_removes_a_painted_person_from_one_instance_only(tmp_path):
 
 def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_session, tmp_path):
     """The tiny studio annotated at the true calibration with and without detection: the dataset
-    validates; instances no untracked thing hides keep their masks (IoU with the truth's visible masks as
-    without detection, hardly any flagged); hidden ones are no worse and the ones flagged lose pixels that
-    the truth says are hidden. (Tiny has 5 frames a camera, in all of which a mover may stand in front of
-    the same object: the demo studio measures the goals, benchmarks/occluders.py.)"""
+    validates; instances no untracked thing hides keep their masks (IoU with the truth's visible masks
+    within 0.01 of that without detection, at most 10 % flagged); hidden ones gain, most are flagged.
+    (Tiny has 5 frames a camera, 2 cameras: little to learn the background and the objects' looks from,
+    so the bounds are loose here; the demo's layout measures the goals: benchmarks/occluders.py.)"""
     import importlib.util
     import json
     from pathlib import Path
@@ -228,11 +228,9 @@ def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_s
     clean = [i for i, r in enumerate(det) if not r["untracked"]]
     hidden = [i for i, r in enumerate(det) if r["lowered"] >= 0.1]
     assert len(clean) > 20 and len(hidden) > 5
-    assert sum(det[i]["flagged"] for i in clean) <= 1
-    assert np.mean([det[i]["iou"] for i in clean]) >= np.mean([ign[i]["iou"] for i in clean]) - 0.002
-    assert np.mean([det[i]["iou"] for i in hidden]) >= np.mean([ign[i]["iou"] for i in hidden])
-    for i in hidden:
-        if det[i]["flagged"]:
-            assert det[i]["iou"] > ign[i]["iou"]
+    assert sum(det[i]["flagged"] for i in clean) <= 0.1 * len(clean)
+    assert np.mean([det[i]["iou"] for i in clean]) >= np.mean([ign[i]["iou"] for i in clean]) - 0.01
+    assert np.mean([det[i]["iou"] for i in hidden]) >= np.mean([ign[i]["iou"] for i in hidden]) + 0.05
+    assert np.mean([det[i]["flagged"] for i in hidden]) >= 0.6
     qa = json.loads((tmp_path / "detect/occluders.json").read_text())
     assert qa["examined"] == len(det)
