@@ -33,7 +33,8 @@ def _annotate(session: Path, root: Path, layout: str, model: str, renderer: str)
 
     out = root / boptk.NAME
     args = ["-q", "annotate", str(session), "--calibration", str(session / "truth" / "calibration.json"),
-            "--out", str(out), "--layout", layout, "--image-model", model, "--no-progress"]
+            "--out", str(out), "--layout", layout, "--image-model", model, "--no-progress",
+            "--occluders", "ignore"]  # the toolkit's visible masks come from the models alone (issue 15)
     if renderer == "numpy":
         args += ["--renderer", "numpy"]
     else:
@@ -420,7 +421,8 @@ def test_toolkit_pixel_convention_matches_the_unshifted_toolkit(tiny_session, da
 
     root = tmp_path / "tk"
     args = ["-q", "annotate", str(tiny_session), "--calibration", str(tiny_session / "truth" / "calibration.json"),
-            "--out", str(root / boptk.NAME), "--renderer", "numpy", "--pixel-convention", "toolkit", "--no-progress"]
+            "--out", str(root / boptk.NAME), "--renderer", "numpy", "--pixel-convention", "toolkit", "--no-progress",
+            "--occluders", "ignore"]
     assert main(args) == 0
     assert json.loads((root / boptk.NAME / "dataset_params.json").read_text())["pixel_convention"] == "toolkit"
     d = _compare(root, _recompute(root, tmp_path / "theirs", 0.0, info=False), dp)
