@@ -764,7 +764,8 @@ def _camera_images(shoot: _Shoot, c: RigCamera, caps: list[Capture], bar):
             rr = _visible_truth(out, cam, c.name, cap.rel, objects, props, props_rr, shoot.movers, poses,
                                 T_cam_mocap, lines[-1])
             if cap.index in mask_frames:
-                n_masks += _hand_masks(out, c.name, Path(cap.rel).stem, objects, rr, srng, sz)
+                n_masks += _hand_masks(out, c.name, Path(cap.rel).stem, objects, rr, srng, sz,
+                                       first_mover=len(objects) + len(props))
         bar.update(1)
     kind_order = {"intrinsics": 0, "board": 1, "frames": 2}
     stamps = ["image,t_cam_s"] + [f"{q.rel},{q.t_mocap_s - c.clock_offset_s:.6f}"
@@ -834,17 +835,19 @@ def _write_mask_labels(path: Path, label: np.ndarray) -> None:
 
 
 def _hand_masks(out: Path, cam_name: str, stem: str, objects: list[SynthObject], rr, rng: np.random.Generator,
-                sz: SizeSpec, max_objects: int = 4) -> int:
+                sz: SizeSpec, max_objects: int = 4, first_mover: int | None = None) -> int:
     """Masks of up to ``max_objects`` well-visible objects of one frame (``rr``: the frame's raster of
     objects, props and movers; :func:`_visible_truth`), spread over the image (the largest moving one
     first, then each time the candidate farthest from those already chosen); returns how many were
-    written."""
+    written. Objects with a mover in front (``rr`` ids from ``first_mover`` on) are not masked: an
+    annotator picks well visible ones, and the tuner compares the masks with tracked objects alone."""
     min_px = 400 * sz.scale ** 2
     cand = {}
     for i, o in enumerate(objects):
         vis = rr.ids == i
         amodal = rr.masks[i].sum()
-        if vis.sum() >= min_px and vis.sum() >= 0.6 * amodal:
+        behind_mover = first_mover is not None and bool((rr.ids[rr.masks[i]] >= first_mover).any())
+        if vis.sum() >= min_px and vis.sum() >= 0.6 * amodal and not behind_mover:
             ys, xs = np.nonzero(vis)
             cand[i] = (int(o.moving), int(vis.sum()), np.array([xs.mean(), ys.mean()]))
     chosen = []
