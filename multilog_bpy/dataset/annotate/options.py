@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from ...calibration import Calibration
-from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, PIXEL_CONVENTION, RGB_FORMAT
+from ...choices import DEPTH, IMAGE_MODEL, LAYOUT, OCCLUDERS, PIXEL_CONVENTION, RGB_FORMAT
 from ...errors import InputError
 from ...session import Session
 
@@ -56,6 +56,8 @@ class AnnotateOptions:
         qa_drop: drop the instances the QA flags (before rendering; reasons in report.json).
         qa_misaligned_px, qa_pose_jump_px: the QA's ``misaligned`` and ``pose_jump`` limits (px).
         dataset_name: COCO supercategory / description.
+        occluders: 'detect' (pixels of a visible mask that the photo shows hidden by something untracked
+            are removed, the instance flagged; :mod:`multilog_bpy.dataset.occluders`) or 'ignore'.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
     """
 
@@ -82,12 +84,13 @@ class AnnotateOptions:
     qa_misaligned_px: float = 1.5
     qa_pose_jump_px: float = 2.0
     dataset_name: str = "multilog"
+    occluders: str = OCCLUDERS.default
     workers: int = 2
     max_pending: int = 6
     progress: bool = True
 
     def __post_init__(self):
-        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT, PIXEL_CONVENTION):
+        for choices in (LAYOUT, DEPTH, IMAGE_MODEL, RGB_FORMAT, PIXEL_CONVENTION, OCCLUDERS):
             value = getattr(self, choices.name)
             if value not in choices.values:
                 raise InputError(f"option {choices.name}={value!r} is not one of {', '.join(choices.values)}")

@@ -63,6 +63,7 @@ class ImageJob:
     image_drop: str | None = None                     # reason the whole image is dropped before render
     sensor: str | None = None                         # the BOP sensor (multisensor layout: the camera)
     qa: dict = field(default_factory=dict)            # instance -> QA entry (``qa_pass``; issue 14)
+    occluded: object = None                           # OccludedMap of untracked occluders (issue 15), or None
 
 
 @dataclass(frozen=True, eq=False)
