@@ -196,6 +196,17 @@ def test_annotate_removes_a_painted_person_from_one_instance_only(tmp_path):
         sum(a["area"] for a in json.loads((tmp_path / "ign/coco_train.json").read_text())["annotations"]) \
         - removed.sum()
     assert validate_dataset(tmp_path / "det")["violations"] == []
+    # the flag is folded into our QA file (scene_qa.json) too, on that instance alone, with its reason
+    occ_qa = []
+    for sdir in sorted((tmp_path / "det/train").iterdir()):
+        src = json.loads((sdir / "scene_source.json").read_text())
+        sqa = json.loads((sdir / "scene_qa.json").read_text())
+        occ_qa += [(src[i]["image"], q) for i, es in sqa.items() for q in es if "untracked_occluder" in q["flags"]]
+    assert [(im, q["object"]) for im, q in occ_qa] == [(image, f["object"])]
+    q = occ_qa[0][1]
+    assert len(q["why"]) == len(q["flags"]) and f"{f['px_occluded']} of {m_ign.sum()}" in q["why"][-1]
+    stats = json.loads((tmp_path / "det/stats.json").read_text())
+    assert stats["total"]["qa"]["flags"].get("untracked_occluder") == 1, stats["total"]["qa"]
     html = build_report(tmp_path / "det")
     assert "Untracked occluders" in html and "1 flagged" in html
 

@@ -28,7 +28,10 @@ Flags, each with its reason (``QAOptions`` sets the numbers):
   edges, and the foreground (where known) covers less than ``no_evidence_fg`` of the silhouette: the photo
   shows nothing there;
 * ``pose_jump``: the same body's pose in the camera's image before and after agree with each other within
-  ``pose_jump_px`` (mean box-corner displacement) but this one differs from both by more.
+  ``pose_jump_px`` (mean box-corner displacement) but this one differs from both by more;
+* ``untracked_occluder`` (set by the writer, not here: ``annotate/occluding.py``, issue 15): something the
+  mocap does not track hides part of the instance; its ``mask_visib`` lost those pixels, ``occluders.json``
+  has the detail.
 
 Pure numpy / OpenCV / scipy, no bpy.
 """
@@ -46,7 +49,7 @@ from ..evidence.session import paste_silhouette
 from ..transforms import transform_points
 from ..tuning.silhouette import Projector, SilhouetteMesh
 
-QA_FLAGS = ("misaligned", "no_evidence", "pose_jump")
+QA_FLAGS = ("misaligned", "no_evidence", "pose_jump", "untracked_occluder")  # the last: annotate/occluding.py
 TRUNCATE_PX = 3.0
 """Contour-to-edge distances count at most this much (an untracked occluder or clutter costs no more)."""
 INLIER_PX = 1.5

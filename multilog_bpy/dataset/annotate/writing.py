@@ -279,5 +279,24 @@ def _record(task: ImageTask, options: AnnotateOptions, e: ImageEntries, *, kept:
             "scene_camera": bop.scene_camera_entry(cm.out.K, cm.T_cam_mocap, options.depth_scale, cam_model, t_ns),
             "gt": e.gt, "gt_info": e.gt_info, "coco": e.coco, "instances": list(e.instances), "files": e.files,
             "drops": e.drops, "annotation_time_s": round(float(time_s), 6),
-            **({"qa": [dict(job.qa[n], object=n) for n in e.instances if n in job.qa]} if options.qa else {}),
+            **({"qa": _qa_entries(job.qa, e)} if options.qa else {}),
             **({"occluders": e.occluders} if e.occluders is not None else {})}
+
+
+def _qa_entries(qa: dict, e: ImageEntries) -> list[dict]:
+    """The image's ``scene_qa.json`` entries, one per written instance that the QA pass scored, with the
+    ``untracked_occluder`` flag of the occluder detection (issue 15; its detail is in ``occluders.json``)
+    folded in."""
+    occ = {o["object"]: o for o in (e.occluders or [])}
+    out = []
+    for n in e.instances:
+        if n not in qa:
+            continue
+        q = dict(qa[n], object=n)
+        o = occ.get(n)
+        if o is not None and o["flags"]:
+            q["flags"] = [*q["flags"], *o["flags"]]
+            q["why"] = [*q["why"], f"untracked occluder: {o['px_occluded']} of {o['px_count_visib_modelled']} "
+                                   "modelled visible px contradicted by the photo"]
+        out.append(q)
+    return out
