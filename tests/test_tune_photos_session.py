@@ -83,3 +83,22 @@ def test_photo_evidence_errors(photo_session, tmp_path, capsys):
     assert rc == 0 or (rc == 2 and err.count("\n") == 1)
     session = load_session(root)
     assert session.images("cam0", "frames")
+
+
+def test_a_second_tune_of_a_tuned_camera_keeps_it(photo_session, tmp_path, capsys):
+    """A camera already within ~0.05 px of the truth: tuning it again finds no held-out gain of at least
+    ``MIN_HOLDOUT_GAIN_PX`` (or a loss), so it is kept exactly as it was (no drift from noise-level 'gains')."""
+    from multilog_bpy.tuning.evidence_tune import MIN_HOLDOUT_GAIN_PX
+
+    root, pb = photo_session
+    first, second, report = tmp_path / "t1.json", tmp_path / "t2.json", tmp_path / "r2.json"
+    assert main(["-q", "tune", str(root), "--calibration", str(root / "calibration.json"), "--out", str(first)]) == 0
+    assert main(["-q", "tune", str(root), "--calibration", str(first), "--out", str(second),
+                 "--report", str(report)]) == 0
+    a, b = read_calibration(first)["cam0"], read_calibration(second)["cam0"]
+    rep = json.loads(report.read_text())["cameras"][0]
+    print(rep["note"], rep["holdout_px_before"], rep["holdout_px_after"])
+    assert not rep["accepted"] and ("no significant gain" in rep["note"] or "rose" in rep["note"])
+    assert rep["holdout_px_after"] == rep["holdout_px_before"]
+    np.testing.assert_array_equal(b.T_mocap_cam, a.T_mocap_cam)
+    assert b.clock_offset_s == a.clock_offset_s and MIN_HOLDOUT_GAIN_PX > 0

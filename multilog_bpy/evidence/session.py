@@ -27,6 +27,7 @@ from ..calibration import Calibration
 from ..errors import InputError
 from ..imageio import ImageError, read_camera_image
 from ..mesh import Mesh, read_ply
+from ..mocap.sync import export_frame_times_s, records_t_mocap_s
 from ..session import ImageRecord, Session
 from ..transforms import invert_T
 from ..tuning.objective import fill_enclosed_holes
@@ -88,6 +89,10 @@ class FrameEvidence:
     fg: np.ndarray
     fg_valid: np.ndarray
     image: np.ndarray | None = None
+    t_obs_s: float = float("nan")
+    """The frame's instant as the tuning objectives take it: ``t_mocap_s - clock_offset_s`` by the clock model
+    (``mocap.sync.records_t_mocap_s``: drift removed, a hardware-triggered frame's exact instant), so that the
+    objects are posed at ``t_cam_s + clock_offset_s`` while the offset is tuned; NaN: ``record.t_cam_s``."""
 
     @functools.cached_property
     def fg_edges(self) -> EdgeMap:
@@ -95,7 +100,7 @@ class FrameEvidence:
 
     @property
     def t_cam_s(self) -> float:
-        return float(self.record.t_cam_s)
+        return float(self.t_obs_s) if np.isfinite(self.t_obs_s) else float(self.record.t_cam_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,14 +256,16 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
                          session.camera_dir(camera))
     projector = Projector.for_camera(cc.camera)
     max_gap = session.mocap.max_gap_s
-    covers = [cover_mask(cc, objects, r.t_cam_s + cc.clock_offset_s, max_gap, margin_px, projector)
-              for r in used]
+    # the clock model (drift, hardware-triggered frames), as annotate and the mask objective take it
+    t_mocap = records_t_mocap_s(used, cc, export_frame_times_s(trajectories), session.camera_dir(camera) /
+                                "timestamps.csv")
+    covers = [cover_mask(cc, objects, float(t), max_gap, margin_px, projector) for t in t_mocap]
     bg = build_background(images, covers)
     frames = []
-    for rec, img in zip(used, images, strict=True):
+    for rec, img, t in zip(used, images, t_mocap, strict=True):
         fg, valid = foreground(img, bg, threshold=fg_threshold)
         frames.append(FrameEvidence(rec, image_edges(img, **(edge_options or {})), fg, valid,
-                                    img if keep_images else None))
+                                    img if keep_images else None, float(t) - cc.clock_offset_s))
     for line in dropped:
         log.info("camera %s: %s", camera, line)
     return CameraEvidence(camera, bg, tuple(frames), objects, max_gap, tuple(dropped))

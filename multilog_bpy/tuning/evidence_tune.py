@@ -32,6 +32,10 @@ log = logging.getLogger(__name__)
 EVIDENCE = ("auto", "masks", "photos", "both")
 
 
+
+MIN_HOLDOUT_GAIN_PX = 0.02
+"""A correction is kept only when it lowers the held-out contour score (robust RMS, px) by at least this."""
+
 def has_masks(session: Session, camera: str) -> bool:
     """Whether ``masks/<camera>/`` holds any PNG file."""
     folder = session.masks_dir() / camera
@@ -104,7 +108,8 @@ def build_contour_objective(session: Session, calibration: Calibration, camera: 
 def tune_camera_contour(objective: ContourObjective, calibration: Calibration, camera: str, *,
                         evidence: str, mask_objective: CameraObjective | None = None,
                         holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
-                        holdout_tolerance_px: float = 0.0, tune_clock: bool = True, **fit_options):
+                        holdout_tolerance_px: float = 0.0, min_holdout_gain_px: float = MIN_HOLDOUT_GAIN_PX,
+                        tune_clock: bool = True, **fit_options):
     """Tune one camera with :func:`~.contour_fit.fit_contours` on ``objective`` (held-out images kept out
     of the fit, the guard of the module); returns ``(calibration, CameraTuningReport)`` as
     :func:`~.tune.tune_camera` does."""
@@ -128,6 +133,12 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
         if accepted and ha > hb + holdout_tolerance_px:
             accepted = False
             note = f"held-out contour score rose from {hb:.3f} to {ha:.3f} px (over-fit?); initial pose kept"
+        elif accepted and hb - ha < min_holdout_gain_px:
+            # a gain below what shading and texture edges move the score by is no evidence that the camera
+            # was wrong (on the demo such 'gains' of 0.002-0.016 px moved good cameras 4-14 mm off the truth)
+            accepted = False
+            note = (f"held-out contour score improved by {hb - ha:.3f} px only (< {min_holdout_gain_px:g} px): "
+                    "no significant gain; initial pose kept")
     ious = [None, None, None, None]
     if mask_objective is not None and len(mask_objective):
         m_fit = [i for i, o in enumerate(mask_objective.observations) if o.image not in held_names]

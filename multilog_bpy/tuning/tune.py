@@ -70,6 +70,9 @@ class CameraTuningReport:
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
         d["centre_shift_mm"] = [float(x) for x in self.centre_shift_mm]
+        for k, v in d.items():  # a score that could not be computed (no contour point scored: inf) is None
+            if isinstance(v, float) and not np.isfinite(v):
+                d[k] = None
         return d
 
 

@@ -138,7 +138,7 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
         by_cam.setdefault((job.session_idx, job.record.camera), []).append(job)
     meshes: dict = {}
     for (s_idx, camera), cam_jobs in sorted(by_cam.items()):
-        cam_jobs.sort(key=lambda j: (j.record.t_cam_s, j.record.path))
+        cam_jobs.sort(key=lambda j: (j.t_mocap_s, j.record.path))  # t_cam_s is NaN for mocap_frame images
         _camera_pass(inputs[s_idx], camera, cam_jobs, qa, meshes)
     if options.qa_drop:
         for job in jobs:

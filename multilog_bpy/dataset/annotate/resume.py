@@ -40,7 +40,7 @@ def session_fingerprint(inp: SessionInput) -> dict:
     """What a dataset depends on in a session: its calibration, objects, frame list and mocap files
     (in-memory trajectories: their samples)."""
     s = inp.session
-    frames = [[c.name, r.path, r.t_cam_s, r.mocap_frame] for c in s.cameras for r in s.images(c.name, "frames")]
+    frames = [[c.name, r.path, r.t_cam_or_none, r.mocap_frame] for c in s.cameras for r in s.images(c.name, "frames")]
     if inp.trajectories is not None:
         mocap = {b: hashlib.sha256(np.nan_to_num(t.T_mocap_marker).tobytes() + t.t_mocap_s.tobytes()
                                    + t.valid.tobytes()).hexdigest()[:16] for b, t in sorted(inp.trajectories.items())}
