@@ -12,7 +12,7 @@ command        tolerates
 ``calibrate``  ``frame`` (photos: not read, only board images), ``mask`` (hand masks: not read),
                ``glitch`` (objects' bodies: not read)
 ``tune``       ``frame`` (photos: not read), ``board`` (not needed), ``mask`` (dropped by tune with reasons),
-               ``glitch`` (tune does not drop glitch instants yet; issue 14)
+               ``glitch`` (a mask at a glitch instant is dropped, a photo frame left out, with the reason)
 ``annotate``   ``frame`` (the image is dropped, reason in report.json), ``board``, ``mask``, ``glitch``
                (the instances at a glitch instant are dropped, reason in report.json)
 ``scene``      ``board``, ``mask`` (frames are its camera backgrounds), ``glitch`` (shown as recorded)

@@ -176,3 +176,56 @@ def test_annotate_drops_every_glitch_instant_with_its_reason_and_nothing_else(fa
                                                           max_speed_mm_s=np.inf, max_accel_mm_s2=np.inf))
     gt2 = [json.loads(p.read_text()) for p in sorted((out2 / "train").glob("*/scene_gt.json"))]
     assert sum(len(v) for g in gt2 for v in g.values()) == n_inst + 5
+
+
+def test_tune_leaves_out_the_glitch_instants_annotate_drops(faulty, tmp_path):
+    """tune poses objects from without_glitches trajectories: the flip's instants have no pose (the glitch
+    its reason), elsewhere every pose is the mocap's; a hand mask there is dropped, a photo frame left out
+    of the evidence, and tune_session runs on the faulty session."""
+    import cv2
+
+    from multilog_bpy.evidence.session import build_camera_evidence
+    from multilog_bpy.mocap.glitches import GlitchFreeTrajectory, without_glitches
+    from multilog_bpy.session import mask_path
+    from multilog_bpy.tuning.tune import build_camera_objective, tune_session
+
+    scen, faulty_root = faulty
+    root = tmp_path / "s"
+    shutil.copytree(faulty_root, root, symlinks=True)
+    session = load_session(root)
+    trajs = load_session_trajectories(session)
+    clean, found = without_glitches(session, trajs, GlitchLimits.of_session(session))
+    assert sorted(found) == ["KLT1"] and isinstance(clean["KLT1"], GlitchFreeTrajectory)
+    assert all(clean[b] is trajs[b] for b in trajs if b != "KLT1")
+    g = found["KLT1"][0]
+    t = np.array([0.3, g.t_start_s, 0.5, 0.7, g.t_end_s, 0.9])
+    s, s0 = clean["KLT1"].sample(t), trajs["KLT1"].sample(t)
+    assert s.valid.tolist() == [True, False, False, False, False, True]
+    assert all("mocap glitch of body 'KLT1': flip" in r for r in s.reasons[1:5])
+    np.testing.assert_array_equal(s.T_mocap_marker[[0, 5]], s0.T_mocap_marker[[0, 5]])
+    assert s0.valid.all()                                            # the raw mocap has a pose there
+    # a hand mask of klt_1 on every cam_a frame: the two at the flip are dropped with the glitch as reason
+    cal = scen.calibration
+    cam = cal["cam_a"].camera
+    recs = session.images("cam_a", "frames")
+    for r in recs:
+        p = mask_path(session, "cam_a", r.path.rsplit("/", 1)[-1].rsplit(".", 1)[0], "klt_1")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        m = np.zeros((cam.height, cam.width), np.uint8)
+        m[10:30, 10:30] = 255
+        cv2.imwrite(str(p), m)
+    dropped: list = []
+    obj = build_camera_objective(session, cal, "cam_a", clean, dropped=dropped)
+    assert len(obj) == len(recs) - 2
+    assert sum("mocap glitch of body 'KLT1': flip" in d for d in dropped) == 2
+    assert len(build_camera_objective(session, cal, "cam_a", trajs)) == len(recs)
+    ev = build_camera_evidence(session, cal, "cam_a", clean)
+    left_out = [d for d in ev.dropped if "frame left out of the evidence" in d]
+    assert len(ev) == len(recs) - 2 and len(left_out) == 2 and all("flip" in d for d in left_out)
+    assert sorted(round(float(f.t_cam_s + cal["cam_a"].clock_offset_s), 3) for f in ev.frames) == \
+        sorted(round(float(x), 3) for x in np.array([r.t_cam_s for r in recs]) + cal["cam_a"].clock_offset_s
+               if not 0.45 < x < 0.75)
+    assert len(build_camera_evidence(session, cal, "cam_a", trajs)) == len(recs)
+    _, report = tune_session(session, cal, "contour", cameras=["cam_a"], evidence="photos", progress=False)
+    assert report.cameras[0].camera == "cam_a"
+    assert sum("frame left out of the evidence" in d for d in report.dropped) == 2

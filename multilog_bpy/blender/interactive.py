@@ -12,6 +12,7 @@ Nudges are applied in the OpenCV camera frame (x right, y down, z forward): ``T_
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -51,6 +52,14 @@ class Workspace:
     meshes: dict = field(default_factory=dict)
     contour_objectives: dict = field(default_factory=dict)
 
+    @functools.cached_property
+    def tuning_trajectories(self) -> dict:
+        """The trajectories the objectives pose objects from: mocap glitch instants without a pose, as
+        ``multilog tune`` takes them (``mocap.glitches.without_glitches``, the session's limits)."""
+        from ..mocap.glitches import GlitchLimits, without_glitches
+
+        return without_glitches(self.session, self.trajectories, GlitchLimits.of_session(self.session))[0]
+
     def contour_objective(self, camera: str, evidence: str = "auto"):
         """``(evidence, ContourObjective)`` of ``camera`` for ``evidence`` (auto, masks, photos, both;
         auto: masks where the camera has them, photos otherwise), built once per evidence."""
@@ -62,7 +71,7 @@ class Workspace:
             masks = self.objective(camera) if ev in ("masks", "both") else None
             dropped: list = []
             self.contour_objectives[key] = build_contour_objective(
-                self.session, self.calibration, camera, self.trajectories, ev, mask_objective=masks,
+                self.session, self.calibration, camera, self.tuning_trajectories, ev, mask_objective=masks,
                 meshes=self.meshes, dropped=dropped)
             for d in dropped:
                 log.info("%s", d)
@@ -75,7 +84,8 @@ class Workspace:
 
             dropped: list = []
             self.objectives[camera] = build_camera_objective(self.session, self.calibration, camera,
-                                                             self.trajectories, meshes=self.meshes, dropped=dropped)
+                                                             self.tuning_trajectories, meshes=self.meshes,
+                                                             dropped=dropped)
             for d in dropped:
                 log.info("%s", d)
         return self.objectives[camera]

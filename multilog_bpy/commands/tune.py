@@ -28,9 +28,10 @@ def register(sub) -> None:
     p.add_argument("--holdout", type=float, default=0.25, metavar="FRACTION",
                    help="fraction of the masked images kept out of the fit (default 0.25)")
     p.add_argument("--report", help="also write the per-camera report as JSON here")
-    from .annotate import add_engine_arguments
+    from .annotate import add_engine_arguments, add_glitch_arguments
 
     add_engine_arguments(p)  # --engine ray: one Ray task per camera (docs/scale-out.md)
+    add_glitch_arguments(p)  # glitch instants are left out of the tuning, as annotate drops them
     g = p.add_argument_group("contour and optimize")
     g.add_argument("--no-clock", action="store_true", help="keep the clock offsets fixed")
     g = p.add_argument_group("optimize")
@@ -58,6 +59,7 @@ def run(args) -> int:
     from ..session_rules import require_valid_session
     from ..tuning import tune_session
     from ..tuning.tune import process_map_cameras
+    from .annotate import glitch_overrides
 
     map_cameras = None
     if args.engine == "ray":
@@ -86,7 +88,8 @@ def run(args) -> int:
                        threshold=args.threshold)
     tuned, report = tune_session(session, calibration, args.method, cameras=cameras,
                                  holdout_fraction=args.holdout, progress=sys.stderr.isatty(),
-                                 map_cameras=map_cameras, evidence=args.evidence, **options)
+                                 map_cameras=map_cameras, evidence=args.evidence,
+                                 glitch_overrides=glitch_overrides(args), **options)
     write_calibration(args.out, tuned)
     if args.report:
         write_json(args.report, report.to_dict())

@@ -1,7 +1,8 @@
 """A session camera's evidence: its frames' edges and foreground against a background built from them.
 
 :func:`build_camera_evidence` reads a camera's recording frames (``kind == 'frames'`` in its
-timestamps.csv), places every tracked object at its mocap pose at ``t_cam_s + clock_offset_s`` through the
+timestamps.csv; a frame at a mocap glitch of an object's body, ``mocap.glitches.without_glitches``, is
+left out), places every tracked object at its mocap pose at ``t_cam_s + clock_offset_s`` through the
 given calibration, and builds:
 
 * the cover mask of each frame: the union of the objects' silhouettes, dilated by ``margin_px`` (room for
@@ -217,6 +218,23 @@ def cover_mask(camera_calibration, objects: dict, t_mocap_s: float, max_gap_s: f
     return cv2.resize(small, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
+def _without_glitch_frames(session: Session, recs: list, t_mocap_s: np.ndarray, objects: dict,
+                           dropped: list) -> list:
+    """``recs`` less the frames at a mocap glitch of an object's body (its track a
+    ``mocap.glitches.GlitchFreeTrajectory``): the photo shows the body where the mocap does not say, so
+    neither the background nor the edges of that frame are used (one line in ``dropped`` each)."""
+    from ..mocap.glitches import glitch_reasons
+
+    why: list = [None] * len(recs)
+    for o in objects.values():
+        for k, w in enumerate(glitch_reasons(list(getattr(o.track, "glitches", ())), t_mocap_s)):
+            why[k] = why[k] or w
+    for rec, w in zip(recs, why, strict=True):
+        if w is not None:
+            dropped.append(f"{session.root / rec.path}: {w}; frame left out of the evidence")
+    return [r for r, w in zip(recs, why, strict=True) if w is None]
+
+
 def build_camera_evidence(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
                           records: list | None = None, meshes: dict | None = None, margin_px: int = 12,
                           fg_threshold: float = 25.0, keep_images: bool = False,
@@ -238,6 +256,10 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
     if objects is None:
         objects = scene_objects(session, calibration, camera, trajectories, meshes=meshes, dropped=dropped)
     recs = list(session.images(camera, "frames")) if records is None else list(records)
+    frame_times = export_frame_times_s(trajectories)
+    ts_path = session.camera_dir(camera) / "timestamps.csv"
+    recs = _without_glitch_frames(session, recs, records_t_mocap_s(recs, cc, frame_times, ts_path), objects,
+                                  dropped) if recs else recs
     images, used = [], []
     for rec in recs:
         try:
@@ -257,8 +279,7 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
     projector = Projector.for_camera(cc.camera)
     max_gap = session.mocap.max_gap_s
     # the clock model (drift, hardware-triggered frames), as annotate and the mask objective take it
-    t_mocap = records_t_mocap_s(used, cc, export_frame_times_s(trajectories), session.camera_dir(camera) /
-                                "timestamps.csv")
+    t_mocap = records_t_mocap_s(used, cc, frame_times, ts_path)
     covers = [cover_mask(cc, objects, float(t), max_gap, margin_px, projector) for t in t_mocap]
     bg = build_background(images, covers)
     frames = []

@@ -35,7 +35,7 @@ from ..session import (
     DEFAULT_MAX_GLITCH_S,
     DEFAULT_MAX_SPEED_MM_S,
 )
-from .trajectory import TIME_EPS_S, Trajectory
+from .trajectory import DEFAULT_MAX_GAP_S, TIME_EPS_S, PoseSamples, Trajectory
 
 
 @dataclass(frozen=True)
@@ -160,3 +160,36 @@ def session_glitches(session, trajectories: dict, limits: GlitchLimits) -> dict[
     """body -> its glitches, for the bodies of the session's objects that the export holds."""
     bodies = sorted({o.body for o in session.objects if o.body in trajectories})
     return {b: find_glitches(trajectories[b], limits) for b in bodies}
+
+
+@dataclass(frozen=True, eq=False)
+class GlitchFreeTrajectory(Trajectory):
+    """A :class:`Trajectory` whose instants inside one of ``glitches`` have no valid pose: ``sample`` gives
+    them ``valid = False`` with the glitch's reason (bounds included, as :func:`glitch_reasons`)."""
+
+    glitches: tuple = ()
+
+    def sample(self, t_mocap_s, max_gap_s: float = DEFAULT_MAX_GAP_S) -> PoseSamples:
+        s = super().sample(t_mocap_s, max_gap_s)
+        why = glitch_reasons(list(self.glitches), np.atleast_1d(np.asarray(t_mocap_s, np.float64)))
+        hit = np.array([w is not None for w in why], bool)
+        if not (hit & s.valid).any():
+            return s
+        T, ok = s.T_mocap_marker.copy(), s.valid.copy()
+        T[hit] = np.nan
+        ok[hit] = False
+        reasons = tuple(w if w is not None else r for w, r in zip(why, s.reasons, strict=True))
+        return PoseSamples(T, ok, reasons)
+
+
+def without_glitches(session, trajectories: dict, limits: GlitchLimits) -> tuple[dict, dict[str, list[Glitch]]]:
+    """``trajectories`` (body -> Trajectory) with each tracked object's body that has glitches under
+    ``limits`` replaced by a :class:`GlitchFreeTrajectory`, and body -> its glitches (the bodies that
+    have any)."""
+    found = {b: g for b, g in session_glitches(session, trajectories, limits).items() if g}
+    out = dict(trajectories)
+    for body, glitches in found.items():
+        tr = trajectories[body]
+        out[body] = GlitchFreeTrajectory(tr.body, tr.t_mocap_s, tr.T_mocap_marker, tr.valid, tr.source,
+                                         tuple(glitches))
+    return out, found

@@ -23,6 +23,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..mesh import read_ply
+from ..mocap.glitches import GlitchLimits, without_glitches
 from ..mocap.sync import export_frame_times_s, records_t_mocap_s
 from ..session import Session, mask_path
 from ..transforms import invert_T
@@ -315,7 +316,8 @@ def _tune_one(session: Session, calibration: Calibration, name: str, trajectorie
 def tune_session(session: Session, calibration: Calibration, method: str = "contour", *,
                  cameras=None, holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
                  trajectories: dict | None = None, progress: bool = True, map_cameras=None,
-                 evidence: str = "auto", **search_options) -> tuple[Calibration, TuningReport]:
+                 evidence: str = "auto", glitch_overrides: dict | None = None,
+                 **search_options) -> tuple[Calibration, TuningReport]:
     """Tune every camera (or those named in ``cameras``) of ``calibration`` against the session's hand
     masks, its photos or both (``evidence``: see :mod:`.evidence_tune`; ``auto``: masks where a camera has
     them, photos otherwise).
@@ -323,6 +325,9 @@ def tune_session(session: Session, calibration: Calibration, method: str = "cont
     ``method``: ``contour`` (any evidence; ``search_options`` go to
     :func:`~.evidence_tune.tune_camera_contour`: ``tune_clock``, ``fg_weight``, ``holdout_tolerance_px``,
     ``max_rounds``, ``max_nfev``), ``optimize`` or ``grid`` (hand masks only; options to the searches).
+
+    Mocap glitch instants (``mocap.glitches``, the session's limits with ``glitch_overrides``, as annotate
+    takes them) have no pose here: a hand mask there is dropped, a photo frame left out of the evidence.
 
     Cameras are independent: ``map_cameras(fn, args_list)`` (default: in order, here) runs
     ``fn(*args)`` per camera and returns the results in order (``ray_support.ray_map_cameras``: one
@@ -335,6 +340,10 @@ def tune_session(session: Session, calibration: Calibration, method: str = "cont
         from ..mocap import load_session_trajectories
 
         trajectories = load_session_trajectories(session)
+    trajectories, glitches = without_glitches(session, trajectories,
+                                              GlitchLimits.of_session(session, **(glitch_overrides or {})))
+    for body, gl in sorted(glitches.items()):
+        log.info("body %s: %d mocap glitch(es); their instants are left out of the tuning", body, len(gl))
     names = sorted(calibration.cameras) if cameras is None else list(cameras)
     session_cams = {c.name for c in session.cameras}
     for n in names:
