@@ -1,7 +1,8 @@
 """QA against injected faults (issue 14's goals) on a copy of the demo session.
 
 The copy (``multilog_bpy.synth.faults.write_faulty_session``: images linked, never the source written)
-carries four faults, placed in the demo's frame window (frames at ~89-93 s of the take):
+carries four faults, placed in the demo's frame window (frames at ~89-93 s of the take; a session whose
+frames start elsewhere gets them moved by the same whole number of seconds):
 
 * ``offset``: klt_1 (standing still) off by 15 mm / 1 deg for 3 s (longer than ``max_glitch_s``: the
   mocap check sees two jumps, not one excursion, and drops only the instants next to them);
@@ -78,6 +79,26 @@ def _touches(f: Fault, t: float) -> bool:
     return f.t_start_s - PERIOD_S < t < f.t_end_s + PERIOD_S
 
 
+def shifted_faults(shift_s: float) -> list:
+    """FAULTS with their windows moved by ``shift_s`` (mocap clock)."""
+    return [Fault(f.kind, f.target, f.t_start_s + shift_s, f.t_end_s + shift_s, f.offset_mm, f.offset_deg,
+                  f.clock_s) for f in FAULTS]
+
+
+def frame_window_shift_s(session, calibration) -> float:
+    """How far (whole seconds) the session's frames start after the demo's 89 s, where FAULTS sit: the
+    faults go into the session's own frame window (the demo of issue 13 has a 620 s take, its frames at
+    ~616 s)."""
+    from multilog_bpy.mocap import load_session_trajectories
+    from multilog_bpy.mocap.sync import export_frame_times_s, records_t_mocap_s
+
+    times = export_frame_times_s(load_session_trajectories(session))
+    t0 = min(float(np.nanmin(records_t_mocap_s(session.images(c.name, "frames"), calibration[c.name], times,
+                                               session.camera_dir(c.name) / "timestamps.csv")))
+             for c in session.cameras)
+    return float(round(t0 - 89.0))
+
+
 def _cause(body: str, camera: str, t: float) -> str:
     """The fault that touches this instance (the annotation's instant ``t``), '' for none."""
     for f in FAULTS:
@@ -91,13 +112,19 @@ def main() -> int:
     ap.add_argument("--session", default="/work/baseline/demo/session")
     ap.add_argument("--calibration", default="/work/baseline/demo/tuned.json")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON anyway)")
-    ap.add_argument("--misaligned-px", type=float, default=1.5, help="the QA's misaligned limit (px)")
+    ap.add_argument("--misaligned-px", type=float, default=2.0, help="the QA's misaligned limit (px)")
     ap.add_argument("--rows", help="write one JSON line per instance here (scores, true error, cause)")
     args = ap.parse_args()
     src = Path(args.session)
     truth_cal = read_calibration(src / "truth" / "calibration.json")
     truth = _truth_rows(src)
     cal = read_calibration(args.calibration)
+    global FAULTS
+    shift = frame_window_shift_s(load_session(src), cal)
+    FAULTS = shifted_faults(shift)
+    print(f"faults placed {shift:+.0f} s from the demo's window: " + "; ".join(
+        f"{f.kind} {f.target}" + (f" {f.t_start_s:.1f}-{f.t_end_s:.1f} s" if np.isfinite(f.t_start_s) else "")
+        for f in FAULTS))
     with tempfile.TemporaryDirectory(prefix="qa_faults_") as tmp:
         root = write_faulty_session(src, Path(tmp) / "faulty", FAULTS)
         session = load_session(root)

@@ -128,7 +128,7 @@ def test_a_shifted_marker_frame_is_misaligned_and_qa_drop_drops_it(kit, tmp_path
         moved = T_true[:3, 3] + 60.0 * T_true[:3, 0]
         want = (cal.camera.project(T_true[:3, 3][None])[0] - cal.camera.project(moved[None])[0])[0]
         np.testing.assert_allclose(e["shift_px"], want, atol=1.0)
-        assert "misaligned" in e["flags"] and e["why"][0].startswith("misaligned: the photo's edges fit")
+        assert "misaligned" in e["flags"] and e["why"][0].startswith("misaligned: the photo's edges put the object")
     assert not [key for key, e in qa.items() if key[2] != "pallet_1" and e["flags"]]
     # --qa-drop: the flagged instances are dropped before rendering with their reason, the rest stay
     out2 = tmp_path / "ds2"

@@ -45,8 +45,9 @@ def register(sub) -> None:
     q.add_argument("--no-qa", action="store_true", help="no QA scores (no scene_qa.json)")
     q.add_argument("--qa-drop", action="store_true",
                    help="drop the instances the QA flags (before rendering; reasons in report.json)")
-    q.add_argument("--qa-misaligned-px", type=float, default=1.5,
-                   help="flag 'misaligned' when the photo's edges fit the contour better this far away (1.5)")
+    q.add_argument("--qa-misaligned-px", type=float, default=2.0,
+                   help="flag 'misaligned' when the pose that fits the photo's edges best moves the mesh's vertices "
+                        "more than this on average (px; 2.0)")
     q.add_argument("--qa-pose-jump-px", type=float, default=2.0,
                    help="flag 'pose_jump' when the pose differs by this much from the frames before and after, "
                         "which agree (2.0)")

@@ -43,11 +43,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..evidence.contours import ContourMesh, outline_band, visible_on_outline
+from ..evidence.contours import ContourMesh
 from ..evidence.edges import EdgeMap, edge_map
-from ..evidence.session import paste_silhouette
 from ..transforms import transform_points
-from ..tuning.silhouette import Projector, SilhouetteMesh
+from ..tuning.silhouette import Projector, SilhouetteMesh, project_triangles, rasterize_triangles, triangles_bbox
 
 QA_FLAGS = ("misaligned", "no_evidence", "pose_jump", "untracked_occluder")  # the last: annotate/occluding.py
 TRUNCATE_PX = 3.0
@@ -70,7 +69,7 @@ MIN_POINTS = 12
 class QAOptions:
     """The QA's numbers (see the module docstring)."""
 
-    misaligned_px: float = 1.5
+    misaligned_px: float = 2.0
     search_px: int = 12
     no_evidence_inliers: float = 0.25
     no_evidence_fg: float = 0.25
@@ -194,9 +193,17 @@ def contour_points(contour: ContourMesh, projector: Projector, T_cam_obj: np.nda
     """The occluding contour of ``contour`` at ``T_cam_obj`` (model -> camera, mm) as pixels ``(M, 2)``
     about ``step_px`` apart (the raw camera's distortion included) and each point's unit image normal
     ``(M, 2)`` (perpendicular to its projected contour edge; its sign is arbitrary)."""
+    _, uv, n = contour_points_3d(contour, projector, T_cam_obj, step_px)
+    return uv, n
+
+
+def contour_points_3d(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`contour_points` with the points in the camera frame first: ``(M, 3)`` mm, ``(M, 2)`` px,
+    ``(M, 2)``."""
     e = contour.contour_edges(T_cam_obj)
     if not len(e):
-        return np.zeros((0, 2)), np.zeros((0, 2))
+        return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))
     ends = projector.project(transform_points(T_cam_obj, np.concatenate(
         [contour.vertices_mm[contour.edges[e, 0]], contour.vertices_mm[contour.edges[e, 1]]]))).reshape(2, -1, 2)
     along = ends[1] - ends[0]
@@ -205,7 +212,126 @@ def contour_points(contour: ContourMesh, projector: Projector, T_cam_obj: np.nda
     t = along[[pos[int(k)] for k in src]]
     n = np.stack([-t[:, 1], t[:, 0]], 1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return projector.project(transform_points(T_cam_obj, pts)), n
+    P = transform_points(T_cam_obj, pts)
+    return P, projector.project(P), n
+
+
+POSE_ITERATIONS = 12
+POSE_DAMPING = 0.01
+"""Levenberg damping of :func:`fit_pose` per unit of summed robust weight, in parameters scaled to about one
+pixel of image motion at the object's rim: a direction the visible contour hardly constrains (a turn about
+an axis of symmetry, the depth of a far object) stays where it is instead of following the noise."""
+
+
+@dataclass(frozen=True, eq=False)
+class PoseFit:
+    """The object's small rigid motion that fits the photo's edges best (:func:`fit_pose`).
+
+    Attributes:
+        T_delta: (4, 4) mm, in the camera frame: the fitted pose is ``T_delta @ T_cam_obj``.
+        pose_px: the mean distance (px) between where the annotation and where the fitted pose put the
+            mesh's vertices in the image (the benchmark's "true projected error" measured by the photo).
+        moved_px: (M, 2) px, each contour point's image displacement.
+        fit_px, fit_inliers: the contour's truncated mean distance and inlier share at the fitted pose.
+    """
+
+    T_delta: np.ndarray
+    pose_px: float
+    moved_px: np.ndarray
+    fit_px: float
+    fit_inliers: float
+
+
+def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, projector: Projector,
+             origin_px: np.ndarray, vertices_cam_mm: np.ndarray, init_shift_px: np.ndarray,
+             max_px: float, yaw_axis: np.ndarray | None = None) -> PoseFit:
+    """The rigid motion of an object (a turn about its centre and a translation, camera frame, mm) that
+    moves its visible contour points ``P_cam_mm (M, 3)`` (image normals ``(M, 2)``) onto the photo's edges
+    ``oe`` (whose pixel (0, 0) is the raw image's ``origin_px``): Levenberg-Marquardt with Cauchy weights on
+    the signed point-to-edge distances, from the image translation ``init_shift_px`` (the contour's best
+    shift, as a translation across the view at the object's depth); the pinhole Jacobian, the distortion in
+    the residuals. ``yaw_axis (3,)``: turn about this camera-frame axis only (the object's up axis: a body
+    on the floor turns about it, and the silhouette of a box constrains the other two turns poorly; on the
+    demo they followed shading and shadows), None: any turn. ``vertices_cam_mm (V, 3)``: the mesh at the
+    annotated pose (for ``pose_px``). A fit that moves the vertices by more than ``max_px`` on average, or
+    fits worse than its start, falls back to the start (the plain shift)."""
+    from scipy.spatial.transform import Rotation
+
+    P = np.asarray(P_cam_mm, np.float64)
+    V = np.asarray(vertices_cam_mm, np.float64)
+    cam = projector.camera
+    fx, fy = float(cam.fx), float(cam.fy)
+    c = V.mean(0)
+    z = max(float(c[2]), 1.0)
+    radius = max(float(np.linalg.norm(V - c, axis=1).max()), 1.0)
+    axes = np.eye(3) if yaw_axis is None else np.asarray(yaw_axis, np.float64).reshape(3, 1)
+    axes = axes / np.linalg.norm(axes, axis=0)
+    scale = np.array([fx * radius / z] * axes.shape[1] + [fx / z, fy / z, fx * radius / z ** 2])  # ~ px per unit
+    bins = orientation_bin(np.asarray(normals, np.float64))
+    off = np.asarray(origin_px, np.float64)
+    R0 = np.eye(3)
+    t0 = np.array([init_shift_px[0] * z / fx, init_shift_px[1] * z / fy, 0.0])
+
+    def moved(R, t, X):
+        return (X - c) @ R.T + c + t
+
+    def project(X):
+        return projector.project(X) - off
+
+    uv_a = project(P)
+    R, t = R0, t0
+    for _ in range(POSE_ITERATIONS):
+        Q = moved(R, t, P)
+        if (Q[:, 2] <= 1.0).any():
+            break
+        uv = project(Q)
+        res, G, A_pts = [], [], []
+        for b in range(ORIENTATIONS):
+            m = np.flatnonzero(bins == b)
+            if not len(m):
+                continue
+            r, ok = oe.maps[b].residuals(uv[m], max_px=TRUNCATE_PX)
+            if not ok.any():
+                continue
+            k = m[ok]
+            n_e = oe.maps[b].normals[oe.maps[b].lookup(uv[k])]
+            X, Y, Z = Q[k, 0], Q[k, 1], Q[k, 2]
+            # n_e . du/dQ (pinhole): (fx/Z n0, fy/Z n1, -(fx X n0 + fy Y n1)/Z^2)
+            G.append(np.stack([fx / Z * n_e[:, 0], fy / Z * n_e[:, 1],
+                               -(fx * X * n_e[:, 0] + fy * Y * n_e[:, 1]) / Z ** 2], 1))
+            res.append(r[ok])
+            A_pts.append(Q[k] - c - t)
+        if not res or sum(len(r) for r in res) < 6:
+            break
+        r, g, a = np.concatenate(res), np.concatenate(G), np.concatenate(A_pts)
+        J = np.concatenate([np.cross(a, g) @ axes, g], 1) / scale     # d r / d(scaled turn, translation)
+        w = 1.0 / (1.0 + (r / INLIER_PX) ** 2)
+        H = (J * w[:, None]).T @ J + POSE_DAMPING * w.sum() * np.eye(len(scale))
+        dx = np.clip(-np.linalg.solve(H, (J * (w * r)[:, None]).sum(0)), -1.0, 1.0)
+        d = dx / scale
+        R = Rotation.from_rotvec(axes @ d[:-3]).as_matrix() @ R
+        t = t + d[-3:]
+        if np.abs(dx).max() < 1e-3:
+            break
+
+    def result(R, t):
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = c + t - R @ c
+        Q = moved(R, t, P)
+        if (Q[:, 2] <= 1.0).any() or (moved(R, t, V)[:, 2] <= 1.0).any():
+            return None
+        uv = project(Q)
+        sc = _scores(oe, uv, bins)
+        err = float(np.linalg.norm(project(moved(R, t, V)) - project(V), axis=1).mean())
+        return PoseFit(T, err, uv - uv_a, float(sc.mean()), float(np.mean(sc <= INLIER_PX)))
+
+    out = result(R, t)
+    init = result(R0, t0)
+    assert init is not None
+    if out is None or out.pose_px > max_px or out.fit_px > init.fit_px:
+        return init
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,30 +344,47 @@ class QAObject:
 
 
 TRAILING_TOLERANCE_PX = 0.1
-"""How much worse the contour's trailing side may fit after the shift (see :func:`_trailing_side_agrees`)."""
+"""How much worse the contour's trailing side may fit after the motion (see :func:`_trailing_side_agrees`)."""
+LEADING_GAIN_PX = 0.2
+"""How much better (px, truncated mean) the contour's leading side must fit after the motion (see
+:func:`_trailing_side_agrees`)."""
+POSE_GAIN_PX = 0.25
+"""The turn of :func:`fit_pose` replaces the contour's plain shift only when it fits the photo's edges at
+least this much better (px, truncated mean): on clean instances of the demo the extra freedom gained up to
+~0.2 px by following shading and shadows, on a body turned by a late clock 0.3-0.9 px."""
 
 
 def _trailing_side_agrees(uv: np.ndarray, normals: np.ndarray, sil: np.ndarray, oe: OrientedEdges,
                           shift_px: np.ndarray) -> bool:
-    """A whole object that is elsewhere moves all its outline: the side facing away from the shift (outward
-    normal . shift < -0.5 |shift|) fits the photo's edges at least about as well after the shift as before
-    (within TRAILING_TOLERANCE_PX). A shadow or a parallel edge beside one side pulls only that side; the
-    other side, on its edges where the annotation is, then falls off them. ``sil``: the instance's
-    silhouette, orienting the normals outward."""
+    """A whole object that is elsewhere moves all its outline: the side that the motion pulls inwards
+    (outward normal . its displacement < -0.5 |displacement|) fits the photo's edges at least about as well
+    after the motion as before (within TRAILING_TOLERANCE_PX). A shadow or a parallel edge beside one side
+    pulls only that side; the other side, on its edges where the annotation is, then falls off them.
+    ``sil``: the instance's silhouette, orienting the normals outward; ``shift_px``: the displacement,
+    ``(2,)`` for all points or ``(M, 2)`` per point."""
     probe = np.floor(uv + 2.0 * normals + 0.5).astype(np.int64)
     H, W = sil.shape
     inside = np.zeros(len(uv), bool)
     ok = (probe[:, 0] >= 0) & (probe[:, 0] < W) & (probe[:, 1] >= 0) & (probe[:, 1] < H)
     inside[ok] = sil[probe[ok, 1], probe[ok, 0]]
     out_n = np.where(inside[:, None], -normals, normals)
-    u = np.asarray(shift_px, np.float64) / max(float(np.hypot(*shift_px)), 1e-9)
-    trailing = out_n @ u < -0.5
+    d = np.broadcast_to(np.asarray(shift_px, np.float64), uv.shape)
+    size = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+    trailing = np.einsum("ij,ij->i", out_n, d) < -0.5 * size
     if trailing.sum() < 3:
         return True                     # no side faces away: nothing to contradict the shift
     bins = orientation_bin(normals[trailing])
     before = _scores(oe, uv[trailing], bins).mean()
-    after = _scores(oe, uv[trailing] + shift_px, bins).mean()
-    return bool(after <= before + TRAILING_TOLERANCE_PX)
+    after = _scores(oe, uv[trailing] + d[trailing], bins).mean()
+    if after > before + TRAILING_TOLERANCE_PX:
+        return False
+    leading = np.einsum("ij,ij->i", out_n, d) > 0.5 * size
+    if leading.sum() >= 3:
+        bins = orientation_bin(normals[leading])
+        before = _scores(oe, uv[leading], bins).mean()
+        after = _scores(oe, uv[leading] + d[leading], bins).mean()
+        return bool(after <= before - LEADING_GAIN_PX)
+    return True
 
 
 def hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -269,6 +412,42 @@ def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, i
     return None if x0 >= x1 or y0 >= y1 else (x0, y0, x1, y1)
 
 
+OUTLINE_SUPERSAMPLE = 4
+"""The union of the image's silhouettes is rasterised this much finer (per instance, in its box) to tell
+which contour points lie on its outline."""
+OUTLINE_TOL_PX = 0.5
+"""A contour point is on the outline when it lies at most this far (px) inside the union of the image's
+silhouettes. Contours of parts another part overhangs by a pixel (a crate's walls under its rim, its ribs)
+are not outline: within the 1 px band of a pixel-resolution silhouette they were scored and pulled the fit
+(on the demo every frame of one crate in one camera was flagged 2.2 px off)."""
+
+
+def on_outline(uv_px: np.ndarray, tris: dict, shape: tuple[int, int]) -> np.ndarray:
+    """``(M,) bool``: which contour points ``uv_px (M, 2)`` (px, in a box of ``shape (h, w)``) lie within
+    OUTLINE_TOL_PX of the outline of the union of the triangles ``tris`` (name -> ``(K, 3, 2)`` px, the
+    same box): the union rasterised OUTLINE_SUPERSAMPLE times finer over the points' box, and each point's
+    distance inside it read from its distance transform (points outside it lie on the outline within the
+    rasterisation)."""
+    if not len(uv_px):
+        return np.zeros(0, bool)
+    S = OUTLINE_SUPERSAMPLE
+    g = 2
+    x0 = max(int(np.floor(uv_px[:, 0].min())) - g, 0)
+    y0 = max(int(np.floor(uv_px[:, 1].min())) - g, 0)
+    x1 = min(int(np.ceil(uv_px[:, 0].max())) + g + 1, shape[1])
+    y1 = min(int(np.ceil(uv_px[:, 1].max())) + g + 1, shape[0])
+    region = (S * x0, S * y0, S * x1, S * y1)
+    fine = np.zeros((S * (y1 - y0), S * (x1 - x0)), bool)
+    for tri in tris.values():
+        if len(tri):
+            fine |= rasterize_triangles((tri + 0.5) * S - 0.5, region)
+    d_in = cv2.distanceTransform(fine.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+    q = np.floor((uv_px + 0.5) * S - 0.5 + 0.5).astype(np.int64) - np.array([S * x0, S * y0])
+    q[:, 0] = np.clip(q[:, 0], 0, fine.shape[1] - 1)
+    q[:, 1] = np.clip(q[:, 1], 0, fine.shape[0] - 1)
+    return d_in[q[:, 1], q[:, 0]] <= OUTLINE_TOL_PX * S
+
+
 def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndarray, background,
                 options: QAOptions, background_origin: tuple[int, int] = (0, 0)) -> dict:
     """name -> QA entry (without ``pose_jump``) of every instance of one photo.
@@ -289,9 +468,10 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     from ..evidence.edges import image_edges
 
     H, W = image.shape[:2]
-    cont = {n: contour_points(objects[n].contour, projector, poses[n], options.contour_step_px) for n in sorted(poses)}
+    cont = {n: contour_points_3d(objects[n].contour, projector, poses[n], options.contour_step_px)
+            for n in sorted(poses)}
     pad = int(options.search_px) + int(TRUNCATE_PX) + 2
-    roi = image_roi([c[0] for c in cont.values()], (H, W), pad + 4)
+    roi = image_roi([c[1] for c in cont.values()], (H, W), pad + 4)
     out: dict = {}
     if roi is None:
         return out
@@ -310,23 +490,19 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     bg = BackgroundModel(bg_img, bg_free, background.n_frames)
     fg, fg_valid = foreground(crop, bg)
     oe = OrientedEdges.of(image_edges(crop), pad)
-    sils = {}
-    union = np.zeros((H, W), bool)
-    for n in cont:
-        canvas = np.zeros((H, W), bool)
-        paste_silhouette(canvas, projector, objects[n].mesh, poses[n])
-        sils[n] = canvas[y0:y1, x0:x1]
-        union |= canvas
-    union = union[y0:y1, x0:x1]
-    band = outline_band(union)
-    for name, (uv, nrm) in cont.items():
+    tris = {n: project_triangles(projector, objects[n].mesh, poses[n]) - off for n in cont}
+    for name, (P, uv, nrm) in cont.items():
         uv = uv - off
         keep = np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 1] > -0.5) & (uv[:, 0] < shape[1] - 0.5) \
             & (uv[:, 1] < shape[0] - 0.5)
-        uv, nrm = uv[keep], nrm[keep]
-        vis = visible_on_outline(uv, band)
-        uv, nrm = uv[vis], nrm[vis]
-        sil = sils[name]
+        keep[keep] = on_outline(uv[keep], tris, shape)
+        P, uv, nrm = P[keep], uv[keep], nrm[keep]
+        bb = triangles_bbox(tris[name])
+        sil = np.zeros(shape, bool)
+        if bb is not None:
+            bx0, by0, bx1, by1 = max(bb[0], 0), max(bb[1], 0), min(bb[2], shape[1]), min(bb[3], shape[0])
+            if bx0 < bx1 and by0 < by1:
+                sil[by0:by1, bx0:bx1] = rasterize_triangles(tris[name], (bx0, by0, bx1, by1))
         n_sil = int(sil.sum())
         known = int((sil & fg_valid).sum())
         fg_known = known / n_sil if n_sil else 0.0
@@ -335,19 +511,24 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
                        "fg_precision": None if prec is None else round(prec, 4)}
         if len(uv) < MIN_POINTS:
             entry.update(edge_px=None, edge_inliers=None, fit_px=None, fit_inliers=None, shift_px=None,
+                         pose_px=None, pose_fit_px=None, pose_fit_inliers=None,
                          flags=[], why=[f"not scored: {len(uv)} visible contour points < {MIN_POINTS}"])
             out[name] = entry
             continue
         f = fit_shift(uv, nrm, oe, options.search_px)
+        V = transform_points(poses[name], objects[name].contour.vertices_mm)
+        pf = fit_pose(P, nrm, oe, projector, off, V, f.shift_px, float(options.search_px), poses[name][:3, 2])
+        if pf.fit_px > f.fit_px - POSE_GAIN_PX:          # the turn explains no more than the shift alone
+            pf = PoseFit(np.eye(4), float(np.hypot(*f.shift_px)), np.broadcast_to(f.shift_px, uv.shape), f.fit_px,
+                         f.fit_inliers)
         flags, why = [], []
-        shift = float(np.hypot(*f.shift_px))
-        if shift > options.misaligned_px and f.fit_px <= FIT_GAIN * f.edge_px \
-                and f.edge_px - f.fit_px > FIT_IMPROVEMENT_PX and f.fit_inliers - f.edge_inliers > INLIER_GAIN \
-                and _trailing_side_agrees(uv, nrm, sil, oe, f.shift_px):
+        if pf.pose_px > options.misaligned_px and pf.fit_px <= FIT_GAIN * f.edge_px \
+                and f.edge_px - pf.fit_px > FIT_IMPROVEMENT_PX and pf.fit_inliers - f.edge_inliers > INLIER_GAIN \
+                and _trailing_side_agrees(uv, nrm, sil, oe, pf.moved_px):
             flags.append("misaligned")
-            why.append(f"misaligned: the photo's edges fit {shift:.1f} px away ({f.shift_px[0]:+.1f}, "
-                       f"{f.shift_px[1]:+.1f}) > {options.misaligned_px:g} px (fit {f.fit_px:.2f} px vs "
-                       f"{f.edge_px:.2f} px here)")
+            why.append(f"misaligned: the photo's edges put the object {pf.pose_px:.1f} px away (mean over its "
+                       f"vertices; shift alone ({f.shift_px[0]:+.1f}, {f.shift_px[1]:+.1f})) > "
+                       f"{options.misaligned_px:g} px (fit {pf.fit_px:.2f} px vs {f.edge_px:.2f} px here)")
         if f.fit_inliers < options.no_evidence_inliers and (prec is None or prec < options.no_evidence_fg):
             flags.append("no_evidence")
             fg_txt = "unknown" if prec is None else f"{100 * prec:.0f} %"
@@ -356,7 +537,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         entry.update(edge_px=round(f.edge_px, 4), edge_inliers=round(f.edge_inliers, 4),
                      fit_px=round(f.fit_px, 4), fit_inliers=round(f.fit_inliers, 4),
                      shift_px=[round(float(f.shift_px[0]), 3), round(float(f.shift_px[1]), 3)],
-                     flags=flags, why=why)
+                     pose_px=round(pf.pose_px, 4), pose_fit_px=round(pf.fit_px, 4),
+                     pose_fit_inliers=round(pf.fit_inliers, 4), flags=flags, why=why)
         out[name] = entry
     return out
 

@@ -81,7 +81,7 @@ class AnnotateOptions:
     max_glitch_s: float | None = None
     qa: bool = True
     qa_drop: bool = False
-    qa_misaligned_px: float = 1.5
+    qa_misaligned_px: float = 2.0
     qa_pose_jump_px: float = 2.0
     dataset_name: str = "multilog"
     occluders: str = OCCLUDERS.default
