@@ -154,3 +154,93 @@ def test_an_object_annotated_where_the_photo_shows_nothing_has_no_evidence(kit, 
     assert len(klt2) >= 3 and all("no_evidence" in e["flags"] for e in klt2)
     assert all(e["fit_inliers"] < 0.25 for e in klt2)
     assert all(w.startswith("no_evidence: ") for e in klt2 for w in e["why"] if "no_evidence" in w)
+
+
+def _box_scene(yaw_deg=0.0, shift_mm=(0.0, 0.0, 0.0)):
+    """A 400 x 300 x 250 mm box 3 m in front of a 640 x 480 pinhole camera, seen from above at an angle;
+    its contour points (camera frame, px, normals) and vertices at the annotated pose, and the edges of the
+    photo: the same box turned by ``yaw_deg`` about its up axis (model z) and moved by ``shift_mm``."""
+    from multilog_bpy.dataset.qa import contour_points_3d
+    from multilog_bpy.evidence.contours import ContourMesh
+    from multilog_bpy.mesh import box_mesh
+    from multilog_bpy.transforms import transform_points
+    from multilog_bpy.tuning.silhouette import Projector
+
+    cam = Camera("c", 640, 480, np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]]))
+    proj = Projector.for_camera(cam)
+    cm = ContourMesh.from_mesh(box_mesh((400.0, 300.0, 250.0)))
+    T = T_from_euler("xyz", [-120.0, 0.0, 30.0], [0.0, 0.0, 3000.0])
+    true = T @ T_from_euler("xyz", [0.0, 0.0, yaw_deg], shift_mm)
+    P, uv, n = contour_points_3d(cm, proj, T, 1.0)
+    _, uv_t, n_t = contour_points_3d(cm, proj, true, 0.25)
+    V = transform_points(T, cm.vertices_mm)
+    err = float(np.linalg.norm(cam.project(transform_points(true, cm.vertices_mm))[0] - cam.project(V)[0],
+                               axis=1).mean())
+    return cam, proj, T, P, uv, n, V, edge_map(uv_t, n_t, (480, 640)), err
+
+
+def test_fit_pose_finds_a_turn_the_shift_cannot_explain():
+    """A box turned 5 deg about its up axis (its vertices ~3 px off): the best plain shift leaves the
+    contour off the edges, the turn about the up axis puts it back and measures the vertices' motion."""
+    from multilog_bpy.dataset.qa import fit_pose
+
+    cam, proj, T, P, uv, n, V, em, err = _box_scene(yaw_deg=5.0)
+    assert 2.0 < err < 5.0
+    oe = OrientedEdges.of(em, pad=20)
+    f = fit_shift(uv, n, oe, search_px=12)
+    pf = fit_pose(P, n, oe, proj, np.zeros(2), V, f.shift_px, 12.0, yaw_axis=T[:3, 2])
+    assert pf.fit_px < 0.5 and pf.fit_inliers > 0.97        # (edge points one per pixel: ~0.4 px along a line)
+    assert f.fit_px > pf.fit_px + 0.25                       # the shift alone cannot explain the turn
+    assert pf.pose_px == pytest.approx(err, abs=0.25)
+    np.testing.assert_allclose(pf.T_delta[:3, :3] @ T[:3, 2], T[:3, 2], atol=1e-6)   # a turn about the up axis
+    angle = np.degrees(np.arccos((np.trace(pf.T_delta[:3, :3]) - 1.0) / 2.0))
+    assert angle == pytest.approx(5.0, abs=0.5)
+    # a box 10 mm across the view: the turn fit reports a translation of the same size as the shift
+    cam, proj, T, P, uv, n, V, em, err = _box_scene(shift_mm=(10.0, 0.0, 0.0))
+    oe = OrientedEdges.of(em, pad=20)
+    f = fit_shift(uv, n, oe, search_px=12)
+    pf = fit_pose(P, n, oe, proj, np.zeros(2), V, f.shift_px, 12.0, yaw_axis=T[:3, 2])
+    assert pf.pose_px == pytest.approx(err, abs=0.25) and pf.fit_px < 0.5
+
+
+def test_only_contour_points_on_the_union_outline_are_kept():
+    """A 20 px square under a 22 px one (a crate's wall under its rim: 1 px inside on every side): the
+    inner square's contour is not outline; a 4 px square beside them is, all but where the big one covers."""
+    from multilog_bpy.dataset.qa import FineSilhouettes, on_outline
+
+    def square(x0, y0, s):
+        lo, hi = -0.5, s - 0.5
+        a, b, c, d = [x0 + lo, y0 + lo], [x0 + hi, y0 + lo], [x0 + hi, y0 + hi], [x0 + lo, y0 + hi]
+        return np.array([[a, b, c], [a, c, d]], float)
+
+    tris = {"rim": square(10, 10, 22), "wall": square(11, 11, 20), "small": square(40, 12, 4)}
+    fine = FineSilhouettes(tris, {k: (int(np.ceil(t[..., 0].min())), int(np.ceil(t[..., 1].min())),
+                                      int(np.floor(t[..., 0].max())) + 1, int(np.floor(t[..., 1].max())) + 1)
+                                  for k, t in tris.items()}, (60, 60))
+    rim, _ = _rectangle(9.5, 9.5, 22.0, 22.0)
+    wall, _ = _rectangle(10.5, 10.5, 20.0, 20.0)
+    assert on_outline(rim, fine).all()
+    assert not on_outline(wall, fine).any()
+    assert on_outline(np.array([[39.5, 14.0], [43.5, 14.0], [41.0, 11.5]]), fine).all()
+    # the coarse silhouette: one sample per pixel, the pixels whose centres the square covers
+    sil = fine.coarse("small")
+    assert sil.sum() == 16 and sil[12:16, 40:44].all()
+
+
+def test_a_side_without_edges_does_not_vouch_for_a_shift():
+    """A contour whose far side has an edge 2 px inside (a rim's inner edge where its outer one has no
+    contrast) and whose near side has none (a face against its own shadow): a 2 px shift puts the far side on
+    the inner edge, but the side it pushes out finds nothing, so the motion is not the object's. The same
+    outline with every side 2 px off is a real shift."""
+    from multilog_bpy.dataset.qa import _trailing_side_agrees
+
+    pts, n = _rectangle(100.0, 80.0, 60.0, 40.0)
+    sil = np.zeros((240, 320), bool)
+    sil[80:121, 100:161] = True
+    far = n[:, 1] < -0.5                                   # the top side; the bottom one has no edge
+    edges = np.concatenate([pts[far] + [0.0, 2.0], pts[n[:, 0] != 0]])
+    normals = np.concatenate([n[far], n[n[:, 0] != 0]])
+    oe = OrientedEdges.of(edge_map(edges, normals, (240, 320)), pad=20)
+    assert not _trailing_side_agrees(pts, n, sil, oe, np.array([0.0, 2.0]))
+    oe = OrientedEdges.of(edge_map(pts + [0.0, 2.0], n, (240, 320)), pad=20)
+    assert _trailing_side_agrees(pts, n, sil, oe, np.array([0.0, 2.0]))

@@ -5,14 +5,21 @@ and its photo, against the camera's background model (:mod:`multilog_bpy.evidenc
 camera's own recording frames):
 
 * the **occluding contour** of the mesh projected into the photo, sampled every ``contour_step_px``, keeping
-  the points on the visible outline of the union of every planned instance of the image (a part hidden
-  behind another tracked object is not scored);
+  the points within ``OUTLINE_TOL_PX`` of the outline of the union of every planned instance of the image
+  (rasterised ``OUTLINE_SUPERSAMPLE`` times finer: a part hidden behind another tracked object, or a part of
+  the same mesh that another part overhangs by a pixel, is not scored);
 * ``edge_px``: the mean distance of those points to the photo's nearest edge, each distance truncated at
   ``TRUNCATE_PX`` (0: every point on an edge; ``TRUNCATE_PX``: no edge anywhere near), ``edge_inliers`` the
   share of points within ``INLIER_PX``;
 * ``shift_px`` ``[dx, dy]``: the image translation of the contour that fits the photo's edges best (every
   integer shift within ``search_px`` by the same truncated mean, then sub-pixel by robust Gauss-Newton on
   the signed point-to-edge distances); ``fit_px`` and ``fit_inliers`` the scores there;
+* ``pose_px``: how far the photo's edges put the object, as the mean distance (px) between where the
+  annotation and where the best-fitting rigid motion put the mesh's vertices in the image (the measure of
+  the benchmark's "true projected error"): the motion is a turn about the object's up axis plus a 3D
+  translation (:func:`fit_pose`, from ``shift_px``), taken when it fits at least ``POSE_GAIN_PX`` better
+  than the shift, else the shift itself (``pose_px = |shift_px|``); ``pose_fit_px`` and
+  ``pose_fit_inliers`` the scores of the motion taken;
 * ``fg_precision``: the share of the instance's silhouette pixels the photo calls foreground (differs from
   the background by > 25 grey levels), counted where the background is known; ``fg_known`` the share of
   the silhouette where it is (a body that never moves covers its pixels in every frame: unknown, ``null``
@@ -20,10 +27,13 @@ camera's own recording frames):
 
 Flags, each with its reason (``QAOptions`` sets the numbers):
 
-* ``misaligned``: ``|shift_px| > misaligned_px`` and the shifted contour fits clearly better
-  (``fit_px <= FIT_GAIN * edge_px``, ``edge_px - fit_px > FIT_IMPROVEMENT_PX`` and ``fit_inliers -
-  edge_inliers > INLIER_GAIN``) on both sides (the side facing away from the shift fits no worse after it:
-  a shadow beside one side pulls only that side): the photo says the object is elsewhere;
+* ``misaligned``: ``pose_px > misaligned_px`` (2 px: the size of error a dataset must not hold) and the
+  moved contour fits clearly better (``pose_fit_px <= FIT_GAIN * edge_px``, ``edge_px - pose_fit_px >
+  FIT_IMPROVEMENT_PX`` and ``pose_fit_inliers - edge_inliers > INLIER_GAIN``) on both sides: the side the
+  motion pulls inwards fits no worse after it (a shadow beside one side pulls only that side) and the side
+  it pushes outwards fits at least ``LEADING_GAIN_PX`` better (a far side whose outer edge has no contrast
+  and whose next edge lies a rim's width inside, with a near side against its own shadow, is not a shift):
+  the photo says the object is elsewhere;
 * ``no_evidence``: even at the best shift fewer than ``no_evidence_inliers`` of the contour lies on photo
   edges, and the foreground (where known) covers less than ``no_evidence_fg`` of the silhouette: the photo
   shows nothing there;
@@ -114,7 +124,8 @@ class OrientedEdges:
             c = b * 180.0 / ORIENTATIONS
             d = np.abs((ang - c + 90.0) % 180.0 - 90.0)
             keep = d <= ORIENTATION_TOL_DEG
-            m = edge_map(edges.points_px[keep], edges.normals[keep], edges.shape, edges.strength[keep])
+            m = edges if keep.all() else edge_map(edges.points_px[keep], edges.normals[keep], edges.shape,
+                                                  edges.strength[keep])
             maps.append(m)
             D = np.minimum(np.nan_to_num(m.dist_px, posinf=TRUNCATE_PX), TRUNCATE_PX).astype(np.float32)
             trunc.append(np.pad(D, pad, constant_values=np.float32(TRUNCATE_PX)))
@@ -216,7 +227,9 @@ def contour_points_3d(contour: ContourMesh, projector: Projector, T_cam_obj: np.
     return P, projector.project(P), n
 
 
-POSE_ITERATIONS = 12
+POSE_ITERATIONS = 6
+POSE_VERTICES = 400
+"""``pose_px`` is the mean over at most this many of the mesh's vertices (evenly taken from its list)."""
 POSE_DAMPING = 0.01
 """Levenberg damping of :func:`fit_pose` per unit of summed robust weight, in parameters scaled to about one
 pixel of image motion at the object's rim: a direction the visible contour hardly constrains (a turn about
@@ -259,6 +272,7 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
 
     P = np.asarray(P_cam_mm, np.float64)
     V = np.asarray(vertices_cam_mm, np.float64)
+    V = V[np.linspace(0, len(V) - 1, min(len(V), POSE_VERTICES)).round().astype(np.int64)]
     cam = projector.camera
     fx, fy = float(cam.fx), float(cam.fy)
     c = V.mean(0)
@@ -422,29 +436,75 @@ are not outline: within the 1 px band of a pixel-resolution silhouette they were
 (on the demo every frame of one crate in one camera was flagged 2.2 px off)."""
 
 
-def on_outline(uv_px: np.ndarray, tris: dict, shape: tuple[int, int]) -> np.ndarray:
-    """``(M,) bool``: which contour points ``uv_px (M, 2)`` (px, in a box of ``shape (h, w)``) lie within
-    OUTLINE_TOL_PX of the outline of the union of the triangles ``tris`` (name -> ``(K, 3, 2)`` px, the
-    same box): the union rasterised OUTLINE_SUPERSAMPLE times finer over the points' box, and each point's
-    distance inside it read from its distance transform (points outside it lie on the outline within the
-    rasterisation)."""
+class FineSilhouettes:
+    """The image's silhouettes rasterised OUTLINE_SUPERSAMPLE times finer, each object once over its own
+    box (clipped to the box of ``shape (h, w)``), on first use; :meth:`union` pastes them into a region."""
+
+    def __init__(self, tris: dict, boxes: dict, shape: tuple[int, int]):
+        self.tris, self.boxes, self.shape = tris, boxes, shape
+        self._fine: dict = {}
+
+    def _of(self, name: str):
+        if name not in self._fine:
+            S, bb = OUTLINE_SUPERSAMPLE, self.boxes[name]
+            r = None
+            if bb is not None:
+                x0, y0 = max(bb[0] - 1, 0), max(bb[1] - 1, 0)
+                x1, y1 = min(bb[2] + 1, self.shape[1]), min(bb[3] + 1, self.shape[0])
+                if x0 < x1 and y0 < y1:
+                    reg = (S * x0, S * y0, S * x1, S * y1)
+                    r = (reg, rasterize_triangles((self.tris[name] + 0.5) * S - 0.5, reg))
+            self._fine[name] = r
+        return self._fine[name]
+
+    def coarse(self, name: str) -> np.ndarray:
+        """``(h, w) bool``: the object's silhouette at image resolution, one fine sample per pixel (the
+        fine pixel whose centre lies 1/(2 OUTLINE_SUPERSAMPLE) px before the pixel's centre)."""
+        S = OUTLINE_SUPERSAMPLE
+        out = np.zeros(self.shape, bool)
+        got = self._of(name)
+        if got is not None:
+            (a0, b0, a1, b1), r = got
+            out[b0 // S:b1 // S, a0 // S:a1 // S] = r[S // 2 - 1::S, S // 2 - 1::S]
+        return out
+
+    def union(self, region: tuple[int, int, int, int]) -> np.ndarray:
+        """``(y1 - y0, x1 - x0) bool`` of the fine ``region (x0, y0, x1, y1)`` (fine pixels)."""
+        X0, Y0, X1, Y1 = region
+        out = np.zeros((Y1 - Y0, X1 - X0), bool)
+        S = OUTLINE_SUPERSAMPLE
+        for name, bb in self.boxes.items():
+            if bb is None or S * bb[0] >= X1 or S * bb[2] <= X0 or S * bb[1] >= Y1 or S * bb[3] <= Y0:
+                continue
+            got = self._of(name)
+            if got is None:
+                continue
+            (a0, b0, a1, b1), r = got
+            ix0, iy0, ix1, iy1 = max(a0, X0), max(b0, Y0), min(a1, X1), min(b1, Y1)
+            if ix0 < ix1 and iy0 < iy1:
+                out[iy0 - Y0:iy1 - Y0, ix0 - X0:ix1 - X0] |= r[iy0 - b0:iy1 - b0, ix0 - a0:ix1 - a0]
+        return out
+
+
+def on_outline(uv_px: np.ndarray, fine: FineSilhouettes) -> np.ndarray:
+    """``(M,) bool``: which contour points ``uv_px (M, 2)`` (px, in the box of ``fine``) lie within
+    OUTLINE_TOL_PX of the outline of the union of the image's silhouettes: that union, OUTLINE_SUPERSAMPLE
+    times finer, over the points' box, and each point's distance inside it read from its distance
+    transform (points outside it lie on the outline within the rasterisation)."""
     if not len(uv_px):
         return np.zeros(0, bool)
     S = OUTLINE_SUPERSAMPLE
     g = 2
+    h, w = fine.shape
     x0 = max(int(np.floor(uv_px[:, 0].min())) - g, 0)
     y0 = max(int(np.floor(uv_px[:, 1].min())) - g, 0)
-    x1 = min(int(np.ceil(uv_px[:, 0].max())) + g + 1, shape[1])
-    y1 = min(int(np.ceil(uv_px[:, 1].max())) + g + 1, shape[0])
-    region = (S * x0, S * y0, S * x1, S * y1)
-    fine = np.zeros((S * (y1 - y0), S * (x1 - x0)), bool)
-    for tri in tris.values():
-        if len(tri):
-            fine |= rasterize_triangles((tri + 0.5) * S - 0.5, region)
-    d_in = cv2.distanceTransform(fine.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+    x1 = min(int(np.ceil(uv_px[:, 0].max())) + g + 1, w)
+    y1 = min(int(np.ceil(uv_px[:, 1].max())) + g + 1, h)
+    union = fine.union((S * x0, S * y0, S * x1, S * y1))
+    d_in = cv2.distanceTransform(union.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
     q = np.floor((uv_px + 0.5) * S - 0.5 + 0.5).astype(np.int64) - np.array([S * x0, S * y0])
-    q[:, 0] = np.clip(q[:, 0], 0, fine.shape[1] - 1)
-    q[:, 1] = np.clip(q[:, 1], 0, fine.shape[0] - 1)
+    q[:, 0] = np.clip(q[:, 0], 0, union.shape[1] - 1)
+    q[:, 1] = np.clip(q[:, 1], 0, union.shape[0] - 1)
     return d_in[q[:, 1], q[:, 0]] <= OUTLINE_TOL_PX * S
 
 
@@ -491,18 +551,15 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     fg, fg_valid = foreground(crop, bg)
     oe = OrientedEdges.of(image_edges(crop), pad)
     tris = {n: project_triangles(projector, objects[n].mesh, poses[n]) - off for n in cont}
+    boxes = {n: triangles_bbox(t) for n, t in tris.items()}
+    fine = FineSilhouettes(tris, boxes, shape)
     for name, (P, uv, nrm) in cont.items():
         uv = uv - off
         keep = np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 1] > -0.5) & (uv[:, 0] < shape[1] - 0.5) \
             & (uv[:, 1] < shape[0] - 0.5)
-        keep[keep] = on_outline(uv[keep], tris, shape)
+        keep[keep] = on_outline(uv[keep], fine)
         P, uv, nrm = P[keep], uv[keep], nrm[keep]
-        bb = triangles_bbox(tris[name])
-        sil = np.zeros(shape, bool)
-        if bb is not None:
-            bx0, by0, bx1, by1 = max(bb[0], 0), max(bb[1], 0), min(bb[2], shape[1]), min(bb[3], shape[0])
-            if bx0 < bx1 and by0 < by1:
-                sil[by0:by1, bx0:bx1] = rasterize_triangles(tris[name], (bx0, by0, bx1, by1))
+        sil = fine.coarse(name)
         n_sil = int(sil.sum())
         known = int((sil & fg_valid).sum())
         fg_known = known / n_sil if n_sil else 0.0
@@ -517,8 +574,10 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
             continue
         f = fit_shift(uv, nrm, oe, options.search_px)
         V = transform_points(poses[name], objects[name].contour.vertices_mm)
-        pf = fit_pose(P, nrm, oe, projector, off, V, f.shift_px, float(options.search_px), poses[name][:3, 2])
-        if pf.fit_px > f.fit_px - POSE_GAIN_PX:          # the turn explains no more than the shift alone
+        pf = None
+        if f.edge_px > FIT_IMPROVEMENT_PX and f.edge_inliers < 1.0 - INLIER_GAIN:   # else nothing can flag it
+            pf = fit_pose(P, nrm, oe, projector, off, V, f.shift_px, float(options.search_px), poses[name][:3, 2])
+        if pf is None or pf.fit_px > f.fit_px - POSE_GAIN_PX:   # the turn explains no more than the shift alone
             pf = PoseFit(np.eye(4), float(np.hypot(*f.shift_px)), np.broadcast_to(f.shift_px, uv.shape), f.fit_px,
                          f.fit_inliers)
         flags, why = [], []

@@ -413,7 +413,7 @@ def _check_stray_keys(sc: _Scene, gt: dict, info) -> None:
                     sc.problems.append(f"{sc.rel(src)}: image {key} is not in {sc.n('scene_gt.json')}")
 
 
-QA_FRACTIONS = ("edge_inliers", "fit_inliers", "fg_known", "fg_precision")
+QA_FRACTIONS = ("edge_inliers", "fit_inliers", "pose_fit_inliers", "fg_known", "fg_precision")
 
 
 def _qa_entry_problem(e, gt_id: int, instance) -> str | None:
@@ -437,7 +437,10 @@ def _qa_entry_problem(e, gt_id: int, instance) -> str | None:
         v = e.get(key)
         if v is not None and not (_is_number(v) and 0.0 <= v <= 1.0):
             return f"{key} {v!r} is not null or in [0, 1]"
-    for key in ("edge_px", "fit_px"):
+    v = e.get("pose_px")
+    if v is not None and not (_is_number(v) and v >= 0.0):
+        return f"pose_px {v!r} is not null or >= 0 px"
+    for key in ("edge_px", "fit_px", "pose_fit_px"):
         v = e.get(key)
         if v is not None and not (_is_number(v) and 0.0 <= v <= TRUNCATE_PX):
             return f"{key} {v!r} is not null or in [0, {TRUNCATE_PX:g}] px"

@@ -191,8 +191,16 @@ def _gradients(image: np.ndarray, sigma_px: float, linear: bool = True) -> tuple
     gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3) / 8.0
     if gx.ndim == 2:
         return gx, gy
-    pick = np.argmax(gx * gx + gy * gy, axis=2)[:, :, None]
-    return np.take_along_axis(gx, pick, 2)[:, :, 0], np.take_along_axis(gy, pick, 2)[:, :, 0]
+    m2 = gx * gx + gy * gy
+    # per pixel the channel of the largest magnitude (the first of equal ones, as argmax), without an index
+    # array: each later channel replaces the pick where it is strictly larger
+    best, ox, oy = m2[:, :, 0], gx[:, :, 0], gy[:, :, 0]
+    for c in range(1, gx.shape[2]):
+        more = m2[:, :, c] > best
+        best = np.where(more, m2[:, :, c], best)
+        ox = np.where(more, gx[:, :, c], ox)
+        oy = np.where(more, gy[:, :, c], oy)
+    return ox, oy
 
 
 def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, high: float = 8.0,
