@@ -20,8 +20,8 @@ flagged; every glitch instant (the flipped body's instances inside the flip) and
 flagged; and the goals (>= 95 % of the >= 2 px instances caught, <= 2 % of the clean ones, every glitch
 instant).
 
-QA flags from the photos are not in this measurement yet (the per-instance scoring waits for the evidence
-core of issue 14): only the mocap-glitch drops count as caught.
+Caught: dropped as a mocap glitch or flagged by the QA (``dataset/qa.py``: ``misaligned``, ``no_evidence``,
+``pose_jump``; the same planning and QA pass as ``annotate``, no rendering).
 
 Usage: ``python benchmarks/qa_faults.py [--session /work/baseline/demo/session]
 [--calibration /work/baseline/demo/tuned.json] [--json]``. The last line is JSON.
