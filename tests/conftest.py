@@ -7,7 +7,10 @@ imports or touches ``bpy`` (in its setup, call or teardown: the ``pytest_runtest
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
+import tempfile
 import types
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +21,36 @@ pytest_plugins = ["pytester"]
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def pytest_configure(config) -> None:
+    """The board detection cache (calib/detection_cache.py) of this test run: a folder of its own, removed at
+    the end (never the user's ~/.cache); subprocesses inherit it through the environment."""
+    config._multilog_cache = tempfile.mkdtemp(prefix="multilog-test-cache-")
+    os.environ["MULTILOG_CACHE_DIR"] = config._multilog_cache
+
+
+def pytest_unconfigure(config) -> None:
+    folder = getattr(config, "_multilog_cache", None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.fixture
+def board_detector_calls(monkeypatch) -> dict:
+    """``{"calls": n}``: how often the board detector (``calib.board.detect_corners``) ran since the test began
+    (the detection cache calls it through its module, so the count sees every detection it makes)."""
+    from multilog_bpy.calib import board
+
+    n = {"calls": 0}
+    real = board.detect_corners
+
+    def counting(*args, **kw):
+        n["calls"] += 1
+        return real(*args, **kw)
+
+    monkeypatch.setattr(board, "detect_corners", counting)
+    return n
 
 
 @pytest.fixture

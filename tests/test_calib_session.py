@@ -292,3 +292,22 @@ def test_still_board_pose_is_averaged_moving_one_is_not():
     T_m, averaged = board_pose_at(moving, 1.0, T_at, 0.05)
     assert not averaged and T_m is T_at
     assert board_pose_at(still, 1.0, T_at, 0.05, average_s=0.0) == (T_at, False)
+
+
+def test_a_second_calibration_reads_every_detection_from_the_cache(session_dir, tmp_path, board_detector_calls):
+    """Issue 14 (the demo's time): the board detection cache (calib/detection_cache.py) across processes: the
+    second run of calibrate calls no detector and gives the same calibration."""
+    from multilog_bpy.calib.detection_cache import DetectionCache
+
+    n = board_detector_calls
+    session = load_session(session_dir[0])
+    first, _ = calibrate_session(session, "paper", clock="fixed", progress=False,
+                                 cache=DetectionCache(tmp_path / "cache"))
+    detected = n["calls"]
+    assert detected >= 30
+    again = DetectionCache(tmp_path / "cache")          # as a new process finds it: nothing in memory
+    second, _ = calibrate_session(session, "paper", clock="fixed", progress=False, cache=again)
+    assert n["calls"] == detected and again.stats["hits"] == detected and again.stats["detected"] == 0
+    for name, c in first.cameras.items():
+        assert np.array_equal(c.T_mocap_cam, second.cameras[name].T_mocap_cam)
+        assert np.array_equal(c.camera.K, second.cameras[name].camera.K)

@@ -31,6 +31,11 @@ from ..errors import InputError
 log = logging.getLogger(__name__)
 
 DETECTORS = ("auto", "classic", "sb")
+DETECTOR_VERSION = 1
+"""Bump when :func:`detect_corners` changes what it returns for an image: the board detection cache
+(:mod:`.detection_cache`) keys every entry by it (and by OpenCV's version and the settings below)."""
+SUBPIX_HALF_WINDOW = 5
+COARSE_HALF_WINDOW = 12
 
 
 def read_gray(path: str | Path, bayer: str | None = None) -> np.ndarray:
@@ -98,7 +103,8 @@ def grid_is_regular(corners: np.ndarray, cols: int, rows: int, *, tol_px: float 
 
 
 def detect_corners(image: np.ndarray, cols: int, rows: int, *, detector: str = "auto",
-                   subpix_half_window: int = 5, coarse_half_window: int = 12) -> np.ndarray | None:
+                   subpix_half_window: int = SUBPIX_HALF_WINDOW, coarse_half_window: int = COARSE_HALF_WINDOW
+                   ) -> np.ndarray | None:
     """Find the inner corners of a cols x rows checkerboard.
 
     Args:

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from ..camera import Camera
 from ..errors import CalibrationError, InputError, MultilogError
 from ..fileio import read_json
-from .board import coverage_fraction, detect_corners, read_gray
+from .board import coverage_fraction
 
 log = logging.getLogger(__name__)
 
@@ -206,23 +206,25 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
 
 
 def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str = "auto",
-                     progress: bool = True, label: str = "", bayer: str | None = None
+                     progress: bool = True, label: str = "", bayer: str | None = None, cache=None
                      ) -> tuple[dict, list, tuple | None]:
-    """Detect the board in each image (raw Bayer mosaics of pattern ``bayer`` demosaiced first).
+    """Detect the board in each image (raw Bayer mosaics of pattern ``bayer`` demosaiced first), through the
+    board detection cache ``cache`` (None: ``detection_cache.default_cache()``).
 
     Returns ``(corners_by_path, dropped, image_size)``: ``{str(path): (N, 2) float64}`` for images where the
     board was found, ``[(path, reason), ...]`` for the others, and the (width, height) of the first image.
     Raises InputError if two images differ in size.
     """
+    from .detection_cache import default_cache
+
+    cache = default_cache() if cache is None else cache
     found, dropped, size = {}, [], None
     for p in tqdm(paths, desc=f"detect {label}".strip(), disable=not progress or len(paths) < 2, leave=False):
-        img = read_gray(p, bayer)
-        s = (img.shape[1], img.shape[0])
+        s, c = cache.detect(p, cols, rows, detector=detector, bayer=bayer)
         if size is None:
             size = s
         elif s != size:
             raise InputError(f"image is {s[0]}x{s[1]}, the others are {size[0]}x{size[1]}", p)
-        c = detect_corners(img, cols, rows, detector=detector)
         if c is None:
             log.info("%s: board %dx%d not found, image dropped", p, cols, rows)
             dropped.append((str(p), f"board {cols}x{rows} not found"))
@@ -234,14 +236,14 @@ def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str =
 def intrinsics_from_images(paths: list[str | Path], cols: int, rows: int, square_mm: float = 1.0, *,
                            name: str = "camera", detector: str = "auto", flags: int = 0,
                            progress: bool = True, dist_model: str | None = None,
-                           bayer: str | None = None) -> IntrinsicsResult:
+                           bayer: str | None = None, cache=None) -> IntrinsicsResult:
     """Detect a cols x rows board in ``paths`` (``bayer``: the raw Bayer pattern of the images, demosaiced
     as calibrate reads a Bayer camera's photos) and calibrate. Raises CalibrationError naming ``name``."""
     paths = [Path(p) for p in paths]
     if not paths:
         raise CalibrationError(f"camera {name!r}: no board images")
     found, dropped, size = detect_in_images(paths, cols, rows, detector=detector, progress=progress, label=name,
-                                            bayer=bayer)
+                                            bayer=bayer, cache=cache)
     keys = [str(p) for p in paths if str(p) in found]
     return calibrate_intrinsics([found[k] for k in keys], board_grid_mm(cols, rows, square_mm), size,
                                 names=keys, name=name, flags=flags, dropped=tuple(dropped), dist_model=dist_model)

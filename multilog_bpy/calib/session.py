@@ -21,7 +21,7 @@ from ..calibration import Calibration, CameraCalibration
 from ..errors import CalibrationError, InputError, MultilogError
 from ..plausibility import board_motion_problem
 from ..transforms import T_to_list, make_T, pose_error
-from .board import detect_corners, read_gray
+from .detection_cache import default_cache
 from .handeye import board_offset_start
 from .heldout import FOLDS, choose_intrinsics, held_out
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
@@ -34,34 +34,23 @@ METHODS = ("joint", "paper")
 INTRINSICS_MODES = ("auto", "fixed", "refine")
 
 
-def _detect_all(session, camera: str, records, detector: str, progress: bool):
-    """{record.path: corners or None} and the image size (width, height). Raw Bayer frames (the camera's
-    ``bayer``) are demosaiced before detection."""
+def _detect_all(session, camera: str, records, detector: str, progress: bool, cache):
+    """{record.path: corners or None} and the image size (width, height), through the board detection cache
+    ``cache`` (:mod:`.detection_cache`: an image already searched, by this or an earlier run, is not searched
+    again). Raw Bayer frames (the camera's ``bayer``) are demosaiced before detection."""
     bayer = session.camera(camera).bayer
     out, size = {}, None
     for r in tqdm(records, desc=f"detect {camera}", disable=not progress or len(records) < 2, leave=False):
         path = session.root / r.path
-        try:
-            st = path.stat()
-        except OSError:
-            raise CalibrationError(f"camera {camera!r}: image not found", path) from None
-        key = (str(path), st.st_mtime_ns, st.st_size, session.board.cols, session.board.rows, detector, bayer)
-        if key not in _DETECTIONS:
-            img = read_gray(path, bayer)
-            _DETECTIONS[key] = ((img.shape[1], img.shape[0]),
-                                detect_corners(img, session.board.cols, session.board.rows, detector=detector))
-        s, out[r.path] = _DETECTIONS[key]
+        if not path.is_file():
+            raise CalibrationError(f"camera {camera!r}: image not found", path)
+        s, out[r.path] = cache.detect(path, session.board.cols, session.board.rows, detector=detector, bayer=bayer)
         if size is None:
             size = s
         elif s != size:
             raise CalibrationError(f"camera {camera!r}: image {r.path} is {s[0]}x{s[1]}, others "
                                    f"{size[0]}x{size[1]}")
     return out, size
-
-
-_DETECTIONS: dict = {}
-"""Corner detections of this process by (path, mtime, size, board, detector): re-running a calibration
-(another method, other options) does not detect again."""
 
 
 def _board_trajectory(session):
@@ -153,7 +142,7 @@ def _clock_fields(rep: dict) -> dict:
 
 
 def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto",
-                  clock="estimate"):
+                  clock="estimate", cache=None):
     """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
     joint solve's free views) of one camera; fills ``report`` (with its ``clock``, :func:`camera_clock`)."""
     from ..mocap.sync import export_frame_times_s, records_t_mocap_s
@@ -161,7 +150,8 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     name = spec.name
     board_recs = session.images(name, "board")
     intr_recs = session.images(name, "intrinsics") if spec.intrinsics is None else []
-    corners, size = _detect_all(session, name, board_recs + intr_recs, detector, progress)
+    corners, size = _detect_all(session, name, board_recs + intr_recs, detector, progress,
+                                default_cache() if cache is None else cache)
     dropped = [(p, f"board {session.board.cols}x{session.board.rows} not found")
                for p, c in corners.items() if c is None]
     for p, why in dropped:
@@ -346,7 +336,7 @@ def _paper_calibrations(session, cams: dict, paper: dict, report: dict) -> dict[
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
                       intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
                       heldout_folds: int = FOLDS, dist_model: str = "auto", clock: str = "estimate",
-                      progress: bool = True) -> tuple[Calibration, dict]:
+                      progress: bool = True, cache=None) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
     Args:
@@ -367,6 +357,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         clock: 'estimate' (default: every camera's clock offset and drift from its board views,
             :func:`camera_clock`; a camera whose clock cannot be established fails with the reason) or
             'fixed' (the session's clock values). Hardware-triggered cameras (``mocap_frame``) need none.
+        cache: the board detection cache (:class:`.detection_cache.DetectionCache`; None: the default one,
+            ``detection_cache.default_cache()``; ``DetectionCache(None)`` keeps nothing between runs).
     Returns:
         (Calibration, report): the report is a JSON-serialisable dict with per camera status, views
         used / dropped (with reasons), RMS, uncertainties, and the board offset found.
@@ -388,7 +380,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         rep = report["cameras"].setdefault(spec.name, {})
         try:
             cams[spec.name], raw[spec.name], dropped0[spec.name], free[spec.name] = _camera_views(
-                session, spec, traj, detector, progress, rep, average_s, dist_model, clock)
+                session, spec, traj, detector, progress, rep, average_s, dist_model, clock, cache)
         except MultilogError as exc:
             _fail(spec.name, exc, errors, rep)
     report["messages"] += [r["clock"]["message"] for r in report["cameras"].values()

@@ -1,7 +1,9 @@
 """``multilog calibrate SESSION --out calibration.json [--method joint|paper] [--intrinsics auto|fixed|refine]
-[--clock estimate|fixed] [--fixed-board] [--report FILE]``."""
+[--clock estimate|fixed] [--fixed-board] [--report FILE] [--no-cache] [--cache-dir DIR]``."""
 
 from __future__ import annotations
+
+from ..calib.detection_cache import add_cache_arguments, cache_from_arguments
 
 
 def register(sub) -> None:
@@ -30,6 +32,7 @@ def register(sub) -> None:
                         "whose clock cannot be established is left out with the reason) or the session's values "
                         "(fixed); hardware-triggered cameras (mocap_frame) need neither")
     p.add_argument("--report", help="also write the full report (views, drops, reasons) as JSON")
+    add_cache_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -125,11 +128,12 @@ def run(args) -> int:
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics,
                                       pose_noise=parse_pose_noise(args.pose_noise),
                                       heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model,
-                                      clock=args.clock)
+                                      clock=args.clock, cache=(cache := cache_from_arguments(args)))
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)
     print(format_report(report))
+    print(cache.summary())
     print(f"wrote {args.out}")
     failed = [n for n, c in report["cameras"].items() if c.get("status") != "ok"]
     return 1 if failed else 0

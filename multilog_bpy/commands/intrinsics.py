@@ -1,10 +1,12 @@
-"""``multilog intrinsics IMAGE_DIR --pattern COLSxROWS [--square-mm S] [--bayer PATTERN] [--json] [--out FILE]``."""
+"""``multilog intrinsics IMAGE_DIR --pattern COLSxROWS [--square-mm S] [--bayer PATTERN] [--json] [--out FILE]
+[--no-cache] [--cache-dir DIR]``."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
+from ..calib.detection_cache import add_cache_arguments, cache_from_arguments
 from ..errors import InputError
 from ..session import BAYER_NAMES
 
@@ -33,6 +35,7 @@ def register(sub) -> None:
     p.add_argument("--name", default="camera", help="camera name used in messages")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--out", help="also write the JSON to this file")
+    add_cache_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -48,7 +51,8 @@ def run(args) -> int:
     if not paths:
         raise InputError("no images (png, jpg, bmp, tif) in the folder", args.image_dir)
     res = intrinsics_from_images(paths, cols, rows, args.square_mm, name=args.name, detector=args.detector,
-                                 dist_model=args.dist_model, bayer=args.bayer)
+                                 dist_model=args.dist_model, bayer=args.bayer,
+                                 cache=cache_from_arguments(args))
     d = res.to_json_dict()
     if args.out:
         write_json(args.out, d)

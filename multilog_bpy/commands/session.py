@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..calib.detection_cache import add_cache_arguments, cache_from_arguments
 from .annotate import add_glitch_arguments, glitch_overrides
 
 
@@ -32,6 +33,7 @@ def register(sub) -> None:
     i.add_argument("--bayer", nargs="+", default=[], metavar="NAME=PATTERN",
                    help="a camera whose frames are raw Bayer mosaics: RGGB, BGGR, GRBG or GBRG")
     i.add_argument("--copy", action="store_true", help="copy the files instead of linking them")
+    add_cache_arguments(i)
     i.set_defaults(func=run_init)
 
 
@@ -75,7 +77,7 @@ def run_init(args) -> int:
     except ValueError:
         raise InputError("--fps NAME=RATE and --board-size COLSxROWS take numbers") from None
     opts = dict(board_body=args.board_body, square_mm=args.square_mm, board_size=size, units=args.mocap_units,
-                up_axis=args.up_axis, fps=fps, copy=args.copy,
+                up_axis=args.up_axis, fps=fps, copy=args.copy, cache=cache_from_arguments(args),
                 bayer={k: v.upper() for k, v in _pairs(args.bayer, "--bayer").items()})
     if args.from_dir:
         inp = find_inputs(args.from_dir, **opts)

@@ -57,6 +57,8 @@ class InitInputs:
     fps: dict[str, float] = field(default_factory=dict)
     bayer: dict[str, str] = field(default_factory=dict)
     copy: bool = False
+    cache: object = None
+    """The board detection cache (``calib.detection_cache.DetectionCache``; None: the default one)."""
 
 
 def find_inputs(folder: str | Path, **options) -> InitInputs:
@@ -186,10 +188,11 @@ def _sightings(cams: dict, size: tuple[int, int], inp: InitInputs):
     """Per camera the board photos' detections (``board_match.Sightings``: times, corners, and the
     ``intrinsics/`` photos' corners for Zhang), and ``found``: {image path: board found} of the photos of
     a mixed folder (its board photos are the images showing the board)."""
-    from ..calib.board import detect_corners, read_gray
+    from ..calib.detection_cache import default_cache
     from ..imageio import ImageError
     from .board_match import Sightings
 
+    cache = inp.cache or default_cache()
     out, found = [], {}
     for name, (items, times, *_) in cams.items():
         t, corners, intr, wh = [], [], [], (0, 0)
@@ -197,11 +200,9 @@ def _sightings(cams: dict, size: tuple[int, int], inp: InitInputs):
             if kind not in ("board", "intrinsics", "") or "#" in sname:
                 continue
             try:
-                gray = read_gray(src, inp.bayer.get(name))
+                wh, c = cache.detect(src, size[0], size[1], bayer=inp.bayer.get(name))
             except ImageError:
                 continue
-            c = detect_corners(gray, size[0], size[1])
-            wh = (gray.shape[1], gray.shape[0])
             if kind == "":
                 found[src] = c is not None
             if c is not None and (kind == "intrinsics" or np.isfinite(ts)):  # a mocap_frame image has no time
