@@ -230,20 +230,19 @@ class BoardMotion:
         K = len(self.capture_t_s)
         starts = self.capture_t_s - self.hold_s / 2
         ends = self.capture_t_s + self.hold_s / 2
-        out = np.empty((t.size, 4, 4))
-        rots = Rotation.from_matrix(self.T_mocap_marker[:, :3, :3])
-        for n, tn in enumerate(t):
-            k = int(np.searchsorted(starts, tn, side="right")) - 1
-            if k < 0:
-                out[n] = self.T_mocap_marker[0]
-            elif tn <= ends[k] or k == K - 1:
-                out[n] = self.T_mocap_marker[k]
-            else:  # moving from hold k to hold k+1
-                u = np.clip((tn - ends[k]) / (starts[k + 1] - ends[k]), 0.0, 1.0)
-                u = u * u * (3 - 2 * u)
-                R = Slerp([0.0, 1.0], rots[[k, k + 1]])([u]).as_matrix()[0]
-                p = (1 - u) * self.T_mocap_marker[k, :3, 3] + u * self.T_mocap_marker[k + 1, :3, 3]
-                out[n] = make_T(R, p)
+        T_k = self.T_mocap_marker
+        k = np.searchsorted(starts, t, side="right") - 1
+        kc = np.maximum(k, 0)
+        out = T_k[kc].copy()                        # before the first hold: the first hold's pose
+        moving = (k >= 0) & (t > ends[kc]) & (k < K - 1)
+        rots = Rotation.from_matrix(T_k[:, :3, :3])
+        for j in np.unique(k[moving]):              # moving from hold j to hold j+1: one Slerp per move
+            idx = np.flatnonzero(moving & (k == j))
+            u = np.clip((t[idx] - ends[j]) / (starts[j + 1] - ends[j]), 0.0, 1.0)
+            u = u * u * (3 - 2 * u)
+            R = Slerp([0.0, 1.0], rots[[j, j + 1]])(u).as_matrix()
+            p = (1 - u)[:, None] * T_k[j, :3, 3] + u[:, None] * T_k[j + 1, :3, 3]
+            out[idx] = make_T(R, p)
         if self.wobble_deg > 0:
             out[:, :3, :3] = out[:, :3, :3] @ self._wobble(t)
         return out, t <= self.end_s
