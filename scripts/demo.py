@@ -30,12 +30,20 @@ sys.path.insert(0, str(REPO))
 from multilog_bpy.cli import main as multilog  # noqa: E402
 
 
+def cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its children that have ended."""
+    import resource
+
+    return sum(getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+               for f in ("ru_utime", "ru_stime"))
+
+
 def step(title: str, argv: list[str]) -> None:
     print(f"\n=== {title}: multilog {' '.join(argv)}", flush=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_s()
     rc = multilog(argv)
-    print(f"--- {title}: {'ok' if rc == 0 else f'FAILED (exit {rc})'} in {time.perf_counter() - t0:.1f} s",
-          flush=True)
+    print(f"--- {title}: {'ok' if rc == 0 else f'FAILED (exit {rc})'} in {time.perf_counter() - t0:.1f} s "
+          f"(CPU {cpu_s() - c0:.1f} s)", flush=True)
     if rc != 0:
         sys.exit(rc)
 
@@ -75,7 +83,7 @@ def main(argv=None) -> int:
     res = out / "from_raw" if args.raw_export else out      # what the steps write
     cal_joint, cal_paper, cal_tuned = res / "calibration.json", res / "calibration_paper.json", res / "tuned.json"
     dataset, blend = res / "dataset", res / "scene.blend"
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_s()
     res.mkdir(parents=True, exist_ok=True)
     if not (session / "session.toml").is_file():
         step("synthetic studio", ["synth", str(REPO / "scenes" / "demo_warehouse.toml"), "--out", str(session),
@@ -102,7 +110,7 @@ def main(argv=None) -> int:
     step("validate", ["validate", str(dataset)])
     step("report", ["report", str(dataset), "--out", str(dataset / "report.html")])
     step("Blender scene", ["scene", str(session), "--calibration", str(cal_tuned), "--out", str(blend)])
-    print(f"\nDemo finished in {time.perf_counter() - t0:.0f} s.")
+    print(f"\nDemo finished in {time.perf_counter() - t0:.0f} s (CPU {cpu_s() - c0:.0f} s).")
     print(f"  session:      {session}")
     print(f"  calibration:  {cal_joint} (paper method: {cal_paper}; tuned: {cal_tuned})")
     print(f"  dataset:      {dataset} (BOP + COCO; stats in {dataset / 'stats.md'})")

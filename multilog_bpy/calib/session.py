@@ -53,6 +53,24 @@ def _detect_all(session, camera: str, records, detector: str, progress: bool, ca
     return out, size
 
 
+def _zhang_once(corners: list, grid, size, keys: list, name: str, dist_model: str):
+    """``calibrate_intrinsics`` of one camera's detections, once per process for the same inputs (the demo's
+    paper calibration after the joint one: the distortion model's leave-one-view-out choice is seconds)."""
+    import hashlib
+
+    h = hashlib.sha256(repr((size, keys, name, dist_model)).encode())
+    for a in (*corners, grid):
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    key = h.hexdigest()
+    if key not in _ZHANG:
+        _ZHANG[key] = calibrate_intrinsics(corners, grid, size, names=keys, name=name, dist_model=dist_model)
+    return _ZHANG[key]
+
+
+_ZHANG: dict = {}
+"""Zhang results of this process by the hash of their inputs (:func:`_zhang_once`)."""
+
+
 def _board_trajectory(session):
     from ..mocap import load_session_trajectories
 
@@ -170,8 +188,7 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         keys = [r.path for r in board_recs + intr_recs if corners.get(r.path) is not None]
         if size is None:
             raise CalibrationError(f"camera {name!r}: no board or intrinsics images")
-        res = calibrate_intrinsics([corners[k] for k in keys], grid, size, names=keys, name=name,
-                                   dist_model=dist_model)
+        res = _zhang_once([corners[k] for k in keys], grid, size, keys, name, dist_model)
         camera = res.camera
         report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
                                 "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
