@@ -65,8 +65,33 @@ def load_session_trajectories(session) -> dict[str, Trajectory]:
 
     TUM files take their body names from ``session.mocap.tum_bodies`` (in file order; default the stem).
     A body present in two files raises InputError naming the second file.
+
+    The last result is kept in memory by the files' (path, mtime, size) and the settings: the commands of one
+    process (the demo's session check, two calibrations, tune, annotate, scene: a 620 s take is seconds of
+    parsing each) read the export once. Its arrays are read-only: change a copy.
     """
     src = session.mocap
+    try:
+        key = (tuple((str(Path(f).resolve()), Path(f).stat().st_mtime_ns, Path(f).stat().st_size) for f in src.files),
+               src.format, src.units, src.up_axis, tuple(src.tum_bodies), repr(src.marker_bodies))
+    except OSError:
+        key = None
+    if key is not None and key in _LOADED:
+        return dict(_LOADED[key])
+    out = _load_session_trajectories(src)
+    if key is not None:
+        for tr in out.values():
+            for a in (tr.t_mocap_s, tr.T_mocap_marker, tr.valid):
+                a.setflags(write=False)
+        _LOADED.clear()      # one take in memory
+        _LOADED[key] = out
+    return dict(out)
+
+
+_LOADED: dict = {}
+
+
+def _load_session_trajectories(src) -> dict[str, Trajectory]:
     out: dict[str, Trajectory] = {}
     for i, f in enumerate(src.files):
         body = src.tum_bodies[i] if i < len(src.tum_bodies) else None
