@@ -100,6 +100,25 @@ def test_joint_drops_a_view_with_a_wrong_mocap_pose(rig, oriented):
     assert dt < 2.0 and dr < 0.02
 
 
+def test_the_result_is_of_the_views_kept_when_the_last_round_drops_one(rig, oriented):
+    """With max_rounds=1 the only round drops the bad view: the solution (and its K-consider covariance, which
+    rebuilt the problem from the views kept and crashed on the extra view: seen on the quick demo size's
+    held-out folds) is that of the views kept, as with rounds to spare."""
+    views = {n: list(v) for n, v in oriented.items()}
+    bad = views["cam2"][3]
+    views["cam2"][3] = replace(bad, T_mocap_marker=T_from_euler("xyz", [2.0, 0, 0], [15.0, 0, 0]) @ bad.T_mocap_marker)
+    init = {n: rig.T_mocap_cam[n] @ T_from_euler("xyz", [0, 0.3, 0], [20.0, -10.0, 5.0]) for n in rig.cameras}
+    sig = {n: [0.5] * 4 + [1e-3] * len(c.dist) for n, c in rig.cameras.items()}
+    one = solve_joint(rig.cameras, views, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm, max_rounds=1,
+                      intrinsics_sigma=sig)
+    four = solve_joint(rig.cameras, views, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm,
+                       intrinsics_sigma=sig)
+    assert [d[0] for d in one.cameras["cam2"].dropped] == [bad.name]
+    assert len(one.cameras["cam2"].views) == len(four.cameras["cam2"].views) == len(views["cam2"]) - 1
+    dt, dr = pose_error(one.cameras["cam2"].T_mocap_cam, four.cameras["cam2"].T_mocap_cam)
+    assert dt < 0.01 and dr < 1e-4
+
+
 def test_view_with_inconsistent_mocap_is_dropped_by_orientation(rig):
     n = "cam1"
     views = list(rig.views[n])

@@ -657,7 +657,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         free_views, free_T0 = _free_view_starts(cameras, names, free_views, grid_corner0_mm)
     pose_sigma, estimate_pose = _pose_noise_start(pose_noise)
     x, corner_sigma = None, float(corner_sigma_px)
-    for _round in range(max_rounds):
+    for _round in range(max_rounds + 1):
         prob = _Problem({n: cameras[n] for n in names}, views, T_cam_mocap0,
                         T_marker_corner0_init, grid_corner0_mm, refine_board, refine_intrinsics,
                         free_views, free_T0, board_prior, group_captures(views), pose_sigma, corner_sigma,
@@ -665,6 +665,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         x0 = np.zeros(prob.n_params) if x is None or len(x) != prob.n_params else x
         x, fun, J, w, cost = _solve_vce(prob, x0, loss, f_scale_px, estimate_pose)
         pose_sigma, corner_sigma = prob.pose_sigma, prob.corner_sigma_px
+        if _round == max_rounds:  # the last round's drops solved for: the result is of the views kept
+            break
         bad_caps = _pose_outliers(prob, x)
         changed = False
         for n in names:
