@@ -1,9 +1,10 @@
 # The README's two commands: `make demo` and `make test`. Both create the venv they need.
+# `make demo` runs the quick studio size (minutes); `make demo DEMO_SIZE=demo` the full 8-camera demo.
 # Developers: `make lint` (ruff + mypy, settings in pyproject.toml), `make test-fast` (the suite without bpy).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
-DEMO_SIZE ?= demo
+DEMO_SIZE ?= quick
 DEMO_OUT ?= demo_out/$(DEMO_SIZE)
 DEMO_ARGS ?=
 

@@ -10,10 +10,17 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
-from . import __version__
-from .errors import MultilogError
+# One BLAS thread unless the user says otherwise, set before numpy loads: the solves here are small dense
+# problems (a joint calibration's normal equations are a few hundred unknowns), where OpenBLAS's threads
+# spin more than they help; on 2 shared cores they cost the joint calibration 40 % more CPU and 45 % more wall
+# time for the same result (issue 14; docs/calibration.md). Processes we start (render, tune workers) inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from . import __version__  # noqa: E402
+from .errors import MultilogError  # noqa: E402
 
 COMMAND_MODULES = (
     "multilog_bpy.commands.session",

@@ -73,7 +73,8 @@ def _from_raw_export(session: Path, out: Path) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="output folder (default demo_out/<size>)")
-    ap.add_argument("--size", default="demo", choices=["tiny", "quick", "demo", "full"], help="synthetic studio size")
+    ap.add_argument("--size", default="quick", choices=["tiny", "quick", "demo", "full"],
+                    help="synthetic studio size (default quick: the README's make demo; demo: all 8 cameras)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--raw-export", action="store_true",
                     help="go through a raw export and session init (no truth: evaluate is left out)")

@@ -1,4 +1,4 @@
-"""``multilog synth STUDIO --out DIR [--size tiny|demo|full] [--seed N] [--no-noise]``."""
+"""``multilog synth STUDIO --out DIR [--size tiny|quick|demo|full] [--seed N] [--no-noise]``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ def register(sub) -> None:
     p = sub.add_parser("synth", help="generate a synthetic recording (session folder + truth/) from a studio TOML")
     p.add_argument("studio", help="studio definition, e.g. scenes/demo_warehouse.toml")
     p.add_argument("--out", required=True, help="output session folder")
-    p.add_argument("--size", default="tiny", help="tiny (tests, < 1 min), demo (8 cameras), full (benchmarks)")
+    p.add_argument("--size", default="tiny", help="tiny (tests, < 1 min), quick (make demo: 4 cameras, half "
+                   "resolution), demo (8 cameras), full (benchmarks)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same output)")
     p.add_argument("--no-noise", action="store_true", help="exact mocap (no noise, no dropouts) and exact clocks")
     p.add_argument("--samples", type=int, default=None, help="Cycles samples per pixel (default: the size's)")
