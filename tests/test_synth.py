@@ -440,15 +440,16 @@ def test_synth_core_does_not_import_bpy():
 def test_quick_size_is_the_demo_story_in_small(tmp_path):
     """Issue 14: the README's `make demo` size keeps what the demo shows (clocks for calibrate to estimate, none
     in session.toml, a hardware-triggered camera, the waved board walk, movers, the take's length) at 4 cameras
-    and half resolution, with intrinsics from the walk's own views (no close-ups)."""
+    and half resolution, the board waved harder and seen more often than at demo size (the drift is observable
+    only so at half resolution: issue 14's measurements in the report of branch s6demo)."""
     spec = load_studio(STUDIO)
     q, demo = spec.size("quick"), spec.size("demo")
     assert len(q.cameras) == 4 and set(q.hardware_triggered) <= set(q.cameras) and q.hardware_triggered
-    assert q.scale == 0.5 and q.intrinsics_views == 0 and q.masked_frames == 0
+    assert q.scale == 0.5 and q.intrinsics_views < demo.intrinsics_views and q.masked_frames == 0
     assert q.board_walk and q.mocap_capture_errors and q.take_s == demo.take_s
     assert (q.clock_origin_s, q.clock_spread_s, q.clock_drift_ppm) == \
         (demo.clock_origin_s, demo.clock_spread_s, demo.clock_drift_ppm)
-    assert q.board_wobble_deg >= demo.board_wobble_deg > 0
+    assert q.board_wobble_deg > demo.board_wobble_deg > 0 and q.snaps < demo.snaps
     assert spec.movers.people > 0
 
     class Planned(Exception):
