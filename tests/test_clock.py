@@ -156,7 +156,7 @@ def test_captures_longer_than_the_take_are_refused():
         estimate_clock(np.array([0.0, 20.0, 40.0]), np.tile(np.eye(3), (3, 1, 1)), traj)
 
 
-def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
+def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path, caplog):
     """The studio's epoch-origin, seconds-offset, drifting clocks and a hardware-triggered camera: every
     image's stamp maps back to its true instant through the truth's clock model (or its mocap frame)."""
     import dataclasses
@@ -198,6 +198,17 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
     assert np.allclose(np.diff(cap_t), np.diff(cap_t)[0]) and np.diff(cap_t)[0] > 5.0 and cap_t[-1] > 75.0
     exact = records_t_mocap_s(recs, CameraSpec("cam03"), frames)
     np.testing.assert_allclose(exact, [true_t[("cam03", r.path)] for r in recs], atol=1e-9)
+    # tune from the photos leaves the hardware-triggered camera's clock alone (its offset would move the objects
+    # off their exact instants, and evaluate would report the tuned value as a clock error)
+    import logging
+
+    from multilog_bpy.tuning import tune_session
+
+    start = truth.with_camera("cam03", clock_offset_s=0.004)
+    with caplog.at_level(logging.INFO, logger="multilog_bpy"):
+        tuned, rep = tune_session(load_session(out), start, cameras=["cam03"], evidence="photos", progress=False)
+    assert "camera cam03: hardware-triggered (mocap_frame for every frame): clock not tuned" in caplog.text
+    assert tuned["cam03"].clock_offset_s == 0.004 and rep.cameras[0].clock_ms == 0.0
 
 
 def test_motion_clock_finds_offset_and_drift_through_unknown_rotations():

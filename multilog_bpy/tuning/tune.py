@@ -289,6 +289,12 @@ def _tune_one(session: Session, calibration: Calibration, name: str, trajectorie
 
     dropped: list = []
     ev = resolve_evidence(session, name, evidence)
+    frames = session.images(name, "frames")
+    if frames and all(r.mocap_frame is not None for r in frames) and search_options.get("tune_clock", True):
+        # hardware-triggered: every recording frame's instant is its mocap frame's, exactly; the clock offset
+        # moves nothing tune sees, and a tuned value would only be reported as a (false) clock error
+        log.info("camera %s: hardware-triggered (mocap_frame for every frame): clock not tuned", name)
+        search_options = {**search_options, "tune_clock": False}
     if method in IOU_METHODS and ev != "masks":
         raise InputError(f"camera {name!r}: --method {method} needs hand masks (it compares masks' IoU); "
                          f"use --method contour for {ev} evidence", session.masks_dir() / name)
