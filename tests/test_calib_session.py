@@ -215,7 +215,8 @@ def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
     assert set(calib.cameras) == {"cam0", "cam1", "cam2"} and calib.extra["method"] == "joint"
     assert main(["evaluate", str(root), str(out), "--json"]) == 0
     ev = json.loads(capsys.readouterr().out)
-    assert set(ev["cameras"]["cam1"]) == {"center_mm", "rotation_deg", "f_px", "c_px", "clock_s"}
+    assert set(ev["cameras"]["cam1"]) == {"center_mm", "rotation_deg", "f_px", "c_px", "clock_s", "clock_bound_s"}
+    assert ev["cameras"]["cam1"]["clock_bound_s"] is None  # --clock fixed: nothing estimated, no bound
     assert set(ev["board"]) == {"translation_mm", "rotation_deg"}
     assert ev["board"]["translation_mm"] < 1.0
     assert main(["evaluate", str(root), str(out)]) == 0

@@ -3,6 +3,7 @@ images, and the estimator (offset and drift from board rotation angles) on simul
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -171,7 +172,8 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path):
 
     spec = load_studio(STUDIO)
     sz = dataclasses.replace(spec.sizes["tiny"], clock_origin_s=EPOCH, clock_spread_s=10.0, clock_drift_ppm=50.0,
-                             hardware_triggered=("cam03",), board_wobble_deg=2.0, snaps=3, take_s=90.0)
+                             hardware_triggered=("cam03",), board_wobble_deg=2.0, snaps=3, take_s=90.0,
+                             board_captures=10)
     spec = dataclasses.replace(spec, sizes={**spec.sizes, "tiny": sz})
     out = tmp_path / "s"
     generate(spec, out, size="tiny", seed=1, renderer_factory=FlatRenderer, progress=False)
@@ -234,3 +236,82 @@ def test_motion_clock_finds_offset_and_drift_through_unknown_rotations():
     assert np.abs(got - t_mocap).max() < 0.5e-3 and e.sigma_offset_s < 0.4e-3
     assert np.degrees((Rotation.from_matrix(e.R_b_a) * X.inv()).magnitude()) < 0.1
     assert np.degrees((Rotation.from_matrix(e.R_wa_wb) * Y.inv()).magnitude()) < 0.1
+
+
+def _estimate(offset_s, drift_ppm=0.0, sigma_offset_s=1e-3, sigma_drift_ppm=float("nan"), solved=False):
+    from multilog_bpy.calib.clock import ClockEstimate
+
+    return ClockEstimate(offset_s=offset_s, drift_ppm=drift_ppm, ref_s=0.0, sigma_offset_s=sigma_offset_s,
+                         sigma_drift_ppm=sigma_drift_ppm, drift_solved=solved, n_views=10, n_pairs=45,
+                         rms_deg=0.1, runner_up_s=None, margin=50.0, evidence="test")
+
+
+def test_a_given_clock_that_disagrees_with_the_estimate_is_said_in_one_line():
+    from multilog_bpy.calib.session import given_clock_disagreement
+
+    t = np.array([0.0, 50.0, 100.0])
+    # 10 ms apart, the estimate's 1-sigma 1 ms: 10 sigma; the estimate is used, and the line says so
+    msg = given_clock_disagreement(CameraSpec("cam01", clock_offset_s=0.010), _estimate(0.0), t)
+    assert msg is not None and "\n" not in msg
+    assert msg.startswith("cam01: ") and "+10.0 ms" in msg and "the estimate is used" in msg and "10 sigma" in msg
+    # 2 ms apart: within 3 sigma, nothing to say
+    assert given_clock_disagreement(CameraSpec("cam01", clock_offset_s=0.002), _estimate(0.0), t) is None
+    # the drift: the same offset, but the estimate drifts +10 ppm (1-sigma 1 ppm): at t = 100 s the given clock
+    # (no drift) is 10e-6 * 100 = 1 ms early; the sigma there is hypot(0.1 ms, 1e-6 * 100 s) = 0.141 ms: 7 sigma
+    est = _estimate(0.0, 10.0, sigma_offset_s=1e-4, sigma_drift_ppm=1.0, solved=True)
+    msg = given_clock_disagreement(CameraSpec("cam01", clock_offset_s=0.0), est, t)
+    assert msg is not None and "-1.0 ms" in msg and "1-sigma 0.1 ms" in msg and "7 sigma" in msg
+    # no views: nothing to compare
+    assert given_clock_disagreement(CameraSpec("cam01", clock_offset_s=1.0), _estimate(0.0), np.zeros(0)) is None
+
+
+def test_instant_uncertainty_by_hand():
+    from multilog_bpy.calib.clock import instant_uncertainty_s
+
+    # drift kept at 0, views around t = 100 s, offset 1-sigma 1 ms: at 100 s the offset's 1 ms; 100 s later
+    # the drift bound (100 ppm) adds 10 ms: hypot(1, 10) = 10.05 ms
+    est = dataclasses.replace(_estimate(0.0), t_mean_s=100.0)
+    np.testing.assert_allclose(instant_uncertainty_s(est, [100.0, 200.0, 0.0]),
+                               [1e-3, np.hypot(1e-3, 10e-3), np.hypot(1e-3, 10e-3)], rtol=1e-12)
+    # drift solved, 1-sigma 2 ppm about ref 0, offset 0.5 ms: at 1000 s hypot(0.5, 2) ms
+    est = _estimate(0.0, 10.0, sigma_offset_s=5e-4, sigma_drift_ppm=2.0, solved=True)
+    np.testing.assert_allclose(instant_uncertainty_s(est, [0.0, 1000.0]), [5e-4, np.hypot(5e-4, 2e-3)], rtol=1e-12)
+
+
+def test_an_unobservable_drift_is_reported_with_a_bound_that_holds():
+    """Captures over 30 s at the start of a 600 s take, the camera drifting 50 ppm: the drift is kept at 0, the
+    recording at the end is 27 ms off, and the bound says so (it covers the true error at every image) in one
+    line naming the camera and the fix; with captures over the whole take the drift is solved and nothing is
+    said."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.calib.clock import instant_uncertainty_s
+    from multilog_bpy.calib.session import clock_bound
+    from multilog_bpy.session import ImageRecord
+
+    traj = board_motion(620.0, moving="waved", seed=5)
+    tm = np.linspace(40.0, 70.0, 16)
+    v = clock_views(traj, tm, offset_s=-EPOCH + 1.3, drift_ppm=50.0, ref_s=EPOCH, seed=6)
+    est = estimate_clock(v.t_cam_s, v.R_cam_board, traj, name="cam03")
+    assert not est.drift_solved and est.t_mean_s == pytest.approx(v.t_cam_s.mean(), abs=1e-6)
+    t_rec = true_t_cam(np.arange(600.0, 605.0, 0.2), -EPOCH + 1.3, 50.0, EPOCH)   # the recording, at the end
+    t_all = np.r_[v.t_cam_s, t_rec]
+    true_err = np.abs(image_t_mocap_s(t_all, est.offset_s, 0.0, est.ref_s) - image_t_mocap_s(t_all, -EPOCH + 1.3,
+                                                                                             50.0, EPOCH))
+    assert true_err.max() > 0.025                                   # 50 ppm x 545 s
+    assert np.all(instant_uncertainty_s(est, t_all) >= true_err)    # the bound holds at every image
+    recs = [ImageRecord("cam03", f"b{i}", "board", float(t)) for i, t in enumerate(v.t_cam_s)] + \
+        [ImageRecord("cam03", f"f{i}", "frames", float(t)) for i, t in enumerate(t_rec)] + \
+        [ImageRecord("cam03", "i0", "intrinsics", float(v.t_cam_s[0] - 3000.0))]      # before the take: not used
+    session = SimpleNamespace(images=lambda name: recs)
+    bound, line = clock_bound(session, CameraSpec("cam03"), est)
+    assert bound == pytest.approx(float(instant_uncertainty_s(est, t_rec).max()))
+    assert 0.05 < bound < 0.06   # 100 ppm x (604.8 - 55) s = 55 ms
+    assert line.startswith("cam03: clock drift not observable") and "capture the board across the whole take" in line
+    # captures over the whole take: the drift is solved, its 1-sigma small, no line
+    tm = np.linspace(20.0, 590.0, 30)
+    v = clock_views(traj, tm, offset_s=-EPOCH + 1.3, drift_ppm=50.0, ref_s=EPOCH, seed=7)
+    est = estimate_clock(v.t_cam_s, v.R_cam_board, traj, name="cam03")
+    recs = [ImageRecord("cam03", f"b{i}", "board", float(t)) for i, t in enumerate(v.t_cam_s)]
+    bound, line = clock_bound(SimpleNamespace(images=lambda name: recs), CameraSpec("cam03"), est)
+    assert est.drift_solved and line is None and bound < 2e-3

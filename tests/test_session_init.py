@@ -186,14 +186,24 @@ def test_model_names():
 @pytest.mark.slow
 def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
     """The studio's session as a raw export (video + JPEGs with times in the names, Motive CSV, one model in
-    metres) -> session init: the same board, objects, meshes, images and times as the curated session."""
+    metres) -> session init: the same board, objects, meshes, images and times as the curated session; then
+    calibrate (clocks estimated from the waved board) and annotate, with no hand-written file: the curated
+    session's dataset (same instances, poses within the calibrations' difference, masks within the
+    JPEG/H.264 decoding difference)."""
+    import dataclasses
+
+    from multilog_bpy.calibration import read_calibration, write_calibration
+    from multilog_bpy.dataset.compare import compare_datasets
+    from multilog_bpy.mocap.sync import image_t_mocap_s
     from multilog_bpy.synth.raw_export import raw_export
+    from multilog_bpy.transforms import pose_error
 
     shifts = raw_export(tiny_session, tmp_path / "raw", video_cameras=("cam01",))
     assert not (tmp_path / "raw" / "session.toml").exists()
     out = tmp_path / "init"
     assert main(["-q", "session", "init", str(out), "--from", str(tmp_path / "raw"), "--square-mm", "120"]) == 0
     cur, got = load_session(tiny_session), load_session(out)
+    truth = read_calibration(tiny_session / "truth" / "calibration.json")
     assert got.board.body == cur.board.body
     assert {got.board.cols, got.board.rows} == {cur.board.cols, cur.board.rows}  # orientation: a check line
     assert got.board.square_mm == cur.board.square_mm
@@ -217,23 +227,62 @@ def test_raw_export_of_the_studio_back_to_its_session(tiny_session, tmp_path):
             ib = read_image(got.root / rb.path, cv2.IMREAD_COLOR).astype(np.int16)
             assert ia.shape == ib.shape and float(np.abs(ia - ib).mean()) < 3.0, (cam.name, ra.path)
     assert any("#" in r.path for r in got.images("cam01", "frames"))  # frames stay in the video
-    # Clock offsets: found from the board's still periods (the export's shifts: 1.7e9 s, -29 s), to within a
+    # Rough clock offsets from the board's still periods (the studio's clocks count epoch seconds, offsets of
+    # seconds; the export shifts the video's by -1.77e9 s): the true instants of the board photos to within a
     # still period; written into session.toml, so that calibrate finds the board poses.
+    def true_t(name, recs):
+        c = truth[name]
+        return image_t_mocap_s([r.t_cam_s for r in recs], c.clock_offset_s, c.clock_drift_ppm, c.clock_ref_s)
+
     for cam in cur.cameras:
-        assert abs(got.camera(cam.name).clock_offset_s - (cam.clock_offset_s - shifts[cam.name])) < 0.3, cam.name
+        recs = cur.images(cam.name, "board")
+        rough = np.array([r.t_cam_s + shifts[cam.name] for r in recs]) + got.camera(cam.name).clock_offset_s
+        assert np.abs(rough - true_t(cam.name, recs)).max() < 0.3, cam.name
     # calibrate works from what session init writes (no nominal board offset: the identity, the closed-form
-    # start) and gives the curated session's cameras within the JPEG/H.264 decoding difference.
+    # start) and gives the curated session's cameras within the JPEG/H.264 decoding difference; both estimate
+    # every clock from the waved board (none is given), to within 5 ms of the truth and 1 ms of each other.
     calib = {}
     for name, root in (("cur", tiny_session), ("got", out)):
         calib[name] = tmp_path / f"{name}.json"
         assert main(["-q", "calibrate", str(root), "--out", str(calib[name]), "--heldout-folds", "0"]) == 0
-    from multilog_bpy.calibration import read_calibration
-    from multilog_bpy.transforms import pose_error
-
     a_cal, b_cal = (read_calibration(calib[k]) for k in ("cur", "got"))
     for cam in cur.cameras:
         dt, dr = pose_error(a_cal.cameras[cam.name].T_mocap_cam, b_cal.cameras[cam.name].T_mocap_cam)
         assert dt < 3.0 and dr < 0.1, (cam.name, dt, dr)
+        ca, cb = a_cal[cam.name], b_cal[cam.name]
+        assert ca.extra["clock"]["mode"] == cb.extra["clock"]["mode"] == "estimated", cam.name
+        recs = [r for r in cur.images(cam.name) if r.kind != "intrinsics"]  # (the close-ups come before the take)
+        t_a = image_t_mocap_s([r.t_cam_s for r in recs], ca.clock_offset_s, ca.clock_drift_ppm, ca.clock_ref_s)
+        t_b = image_t_mocap_s([r.t_cam_s + shifts[cam.name] for r in recs], cb.clock_offset_s, cb.clock_drift_ppm,
+                              cb.clock_ref_s)
+        assert np.abs(t_b - t_a).max() < 1e-3, (cam.name, np.abs(t_b - t_a).max())
+        # the drift is kept at 0 over the 65 s take (up to 50 ppm: 3.3 ms); the offset's 1-sigma is 0.7-1.6 ms
+        assert np.abs(t_a - true_t(cam.name, recs)).max() < 5e-3, cam.name
+    # annotate both (the numpy renderer; QA and occluder detection on, as by default); the decoding difference
+    # alone: the raw export's photos annotated with the curated calibration (its clocks moved by the shifts)
+    dec = dataclasses.replace(a_cal, cameras={n: dataclasses.replace(
+        c, clock_offset_s=c.clock_offset_s - shifts[n], clock_ref_s=c.clock_ref_s + shifts[n])
+        for n, c in a_cal.cameras.items()})
+    write_calibration(tmp_path / "dec.json", dec)
+    for ds, root, cal in (("ds_cur", tiny_session, calib["cur"]), ("ds_raw", out, calib["got"]),
+                          ("ds_dec", out, tmp_path / "dec.json")):
+        assert main(["-q", "annotate", str(root), "--calibration", str(cal), "--out", str(tmp_path / ds),
+                     "--renderer", "numpy", "--no-progress"]) == 0
+    cmp = {(ds, sub): compare_datasets(tmp_path / "ds_cur", tmp_path / ds, sub=sub, images_by="instant")
+           for ds in ("ds_raw", "ds_dec") for sub in ("mask", "mask_visib")}
+    n_inst = sum(len(cur.images(c.name, "frames")) for c in cur.cameras) * len(cur.objects)
+    for c in cmp.values():   # the same images and instances (by object name), none only in one
+        assert c["images"] == 10 and c["instances"] == n_inst and c["only_a"] == c["only_b"] == 0, c
+    full, visib, dec_visib = cmp["ds_raw", "mask"], cmp["ds_raw", "mask_visib"], cmp["ds_dec", "mask_visib"]
+    # poses: the two calibrations differ by < 3 mm / 0.1 deg and their clocks by < 1 ms (the objects move at
+    # <= 1 m/s: < 1 mm); measured 1.2 mm, 0.03 deg
+    assert full["max_translation_mm"] < 3.0 and full["max_rotation_deg"] < 0.1, full
+    # full masks: geometry only (measured min IoU 0.985); visible masks: the occluder detection reads the
+    # photos, so they differ as much as the decoding alone makes them differ (measured 0.86 on a 157 px klt,
+    # for both)
+    assert full["min_iou"] > 0.97 and full["mean_iou"] > 0.99, full
+    assert visib["mean_iou"] > dec_visib["mean_iou"] - 0.01 and visib["min_iou"] > dec_visib["min_iou"] - 0.05, \
+        (visib, dec_visib)
     # Without --square-mm the size comes from the board's PnP poses against its mocap motion.
     est = tmp_path / "est"
     assert main(["-q", "session", "init", str(est), "--from", str(tmp_path / "raw")]) == 0

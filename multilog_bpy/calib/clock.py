@@ -56,6 +56,9 @@ FD_STEP_MS = 0.05
 """Finite-difference step (ms) of the fine fit's Jacobian."""
 MAX_DRIFT_SIGMA_PPM = 20.0
 """The drift is solved only where its 1-sigma would be below this; otherwise it is kept at 0."""
+DRIFT_BOUND_PPM = 100.0
+"""The largest drift assumed where the captures cannot pin it (quartz clocks differ by 20-100 ppm): with the
+drift kept at 0, :func:`instant_uncertainty_s` grows by this much per second away from the captures."""
 
 
 class ClockError(CalibrationError):
@@ -88,6 +91,7 @@ class ClockEstimate(ClockFit):
         runner_up_s: the best offset of the next separate minimum of the coarse search (None if none).
         margin: its coarse score minus the best's (coarse units).
         evidence: one line saying what the estimate rests on.
+        t_mean_s: the mean camera time of the views (where a drift-0 offset is right).
     """
 
     n_views: int
@@ -96,6 +100,7 @@ class ClockEstimate(ClockFit):
     runner_up_s: float | None
     margin: float
     evidence: str
+    t_mean_s: float = float("nan")
 
     def to_dict(self) -> dict:
         def f(x):
@@ -104,7 +109,21 @@ class ClockEstimate(ClockFit):
                 "sigma_offset_s": f(self.sigma_offset_s), "sigma_drift_ppm": f(self.sigma_drift_ppm),
                 "drift_solved": bool(self.drift_solved), "n_views": int(self.n_views),
                 "n_pairs": int(self.n_pairs), "rms_deg": f(self.rms_deg), "runner_up_s": f(self.runner_up_s),
-                "margin": f(self.margin), "evidence": self.evidence}
+                "margin": f(self.margin), "evidence": self.evidence, "t_mean_s": f(self.t_mean_s)}
+
+
+def instant_uncertainty_s(est: ClockEstimate, t_cam_s) -> np.ndarray:
+    """How far off the estimate's mocap instants of camera times ``t_cam_s`` may be (s, (N,)): with the drift
+    solved, the 1-sigma ``hypot(sigma_offset, sigma_drift * (t - ref))`` (their correlation left out: an upper
+    value); with the drift kept at 0, the offset's 1-sigma combined with :data:`DRIFT_BOUND_PPM` times the time
+    from the views' mean (the drift cannot be told from the captures, so only its bound is known)."""
+    t = np.asarray(t_cam_s, np.float64)
+    if est.drift_solved and np.isfinite(est.sigma_drift_ppm):
+        d = est.sigma_drift_ppm * 1e-6 * (t - est.ref_s)
+    else:
+        t0 = est.t_mean_s if np.isfinite(est.t_mean_s) else est.ref_s
+        d = DRIFT_BOUND_PPM * 1e-6 * (t - t0)
+    return np.hypot(est.sigma_offset_s, d)
 
 
 def symmetry_rotations(readings: int) -> np.ndarray:
@@ -306,7 +325,7 @@ def estimate_clock(t_cam_s, R_cam_board, trajectory, *, readings: int = 2, name:
     return ClockEstimate(offset_s=float(x[0]), drift_ppm=ppm, ref_s=ref, sigma_offset_s=sig_off,
                          sigma_drift_ppm=sig_ppm, drift_solved=drift_solved, n_views=int(t.size), n_pairs=n,
                          rms_deg=rms, runner_up_s=None if second is None else float(offsets[second]),
-                         margin=margin, evidence=evidence)
+                         margin=margin, evidence=evidence, t_mean_s=float(np.mean(t)))
 
 
 MIN_VECTOR_VIEWS = 6

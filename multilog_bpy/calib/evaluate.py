@@ -4,8 +4,9 @@ Per camera: centre error (mm, distance between the camera centres in the mocap f
 (deg, angle of ``R_est^T R_true``), focal error (px, the larger of |dfx|, |dfy|), principal-point error
 (px, Euclidean), clock error (s: the largest over the camera's images of |estimated instant - true
 instant|, both by the clock model; images with ``mocap_frame`` are exact in both, error 0; with no images
-given, the offset difference at the truth's reference instant). Board: translation (mm) and rotation (deg) error of
-``T_marker_corner0``. All errors are non-negative.
+given, the offset difference at the truth's reference instant) beside the bound calibrate gave for it
+(``clock_bound_s``, ``calib.clock.instant_uncertainty_s``; None where it gave none). Board: translation
+(mm) and rotation (deg) error of ``T_marker_corner0``. All errors are non-negative.
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def evaluate_calibration(calibration: Calibration, truth: Calibration, t_cam_by_
             "f_px": float(max(abs(c.camera.fx - t.camera.fx), abs(c.camera.fy - t.camera.fy))),
             "c_px": float(np.hypot(c.camera.cx - t.camera.cx, c.camera.cy - t.camera.cy)),
             "clock_s": clock_error_s(c, t, (t_cam_by_camera or {}).get(name, [])),
+            # what calibrate said the clock error may be over the images (None: not estimated, or older files)
+            "clock_bound_s": (c.extra.get("clock") or {}).get("instant_uncertainty_max_s"),
         }
     bt, br = pose_error(calibration.T_marker_corner0, truth.T_marker_corner0)
     out = {"cameras": cams, "board": {"translation_mm": float(bt), "rotation_deg": float(br)}, "missing": missing}

@@ -110,7 +110,8 @@ def camera_clock(session, spec, camera, found, corners, traj, clock: str) -> dic
     """The clock of one camera as the report's ``clock`` entry: ``mode`` 'hardware' (every board image names
     its ``mocap_frame``: exact, nothing estimated), 'fixed' (the session's values) or 'estimated'
     (:func:`.clock.estimate_clock` on the PnP rotations of its board views) or 'given' (the board cannot
-    establish it but session.toml gives a clock: kept, with a ``message`` saying it was not verified), with
+    establish it but session.toml gives a clock: kept, with a ``message`` saying it was not verified; an
+    estimate that a given clock disagrees with carries a ``message`` too, :func:`given_clock_disagreement`), with
     ``offset_s``, ``drift_ppm``, ``ref_s`` (and sigmas and evidence). Raises ClockError when the board cannot
     establish it and session.toml gives none."""
     from .clock import ClockError, estimate_clock
@@ -143,7 +144,71 @@ def camera_clock(session, spec, camera, found, corners, traj, clock: str) -> dic
         return {"mode": "given", "offset_s": spec.clock_offset_s, "drift_ppm": spec.clock_drift_ppm,
                 "ref_s": spec.clock_ref_s, "evidence": "session.toml (not verifiable from the board)",
                 "message": msg}
-    return {"mode": "estimated", **est.to_dict()}
+    out = {"mode": "estimated", **est.to_dict()}
+    bound = clock_bound(session, spec, est)
+    if bound is not None:
+        out["instant_uncertainty_max_s"], why = bound
+        if why:
+            log.warning(why)
+            out["message"] = why
+    if spec.clock_given:
+        msg = given_clock_disagreement(spec, est, np.array(ts))
+        if msg:
+            log.warning(msg)
+            out["message"] = f"{out['message']}; {msg}" if out.get("message") else msg
+    return out
+
+
+CLOCK_GOAL_S = 0.002
+"""Issue 13's goal: every image's instant within 2 ms; a camera whose images' instants are uncertain by more
+(its drift not observable from the board) gets one line saying so."""
+
+
+def clock_bound(session, spec, est) -> tuple[float, str | None] | None:
+    """(the largest :func:`.clock.instant_uncertainty_s` over the camera's board and recording images, the line
+    saying it exceeds CLOCK_GOAL_S because the drift could not be observed, or None), or None without images
+    on the camera's clock."""
+    from .clock import DRIFT_BOUND_PPM, instant_uncertainty_s
+
+    t = np.array([r.t_cam_s for r in session.images(spec.name) if r.kind != "intrinsics"], np.float64)
+    t = t[np.isfinite(t)]
+    if t.size == 0:
+        return None
+    u = instant_uncertainty_s(est, t)
+    k = int(np.argmax(u))
+    if est.drift_solved or u[k] <= CLOCK_GOAL_S:
+        return float(u[k]), None
+    return float(u[k]), (
+        f"{spec.name}: clock drift not observable from the board (kept at 0): at up to +-{DRIFT_BOUND_PPM:.0f} ppm, "
+        f"its image {abs(t[k] - est.t_mean_s):.0f} s from the board views' mean instant may be {u[k] * 1e3:.1f} ms "
+        f"off (goal {CLOCK_GOAL_S * 1e3:.0f} ms); capture the board across the whole take, near the recording too")
+
+
+DISAGREE_SIGMA = 3.0
+"""A session.toml clock farther than this many of the estimate's 1-sigma from it is said to disagree."""
+
+
+def given_clock_disagreement(spec, est, t_cam_s: np.ndarray) -> str | None:
+    """One line when session.toml's clock (``spec``) puts the board views' instants (camera times
+    ``t_cam_s``) farther from the estimate's than DISAGREE_SIGMA x the estimate's 1-sigma at those times
+    (offset and, where solved, drift); None when they agree (or there are no views)."""
+    from ..mocap.sync import image_t_mocap_s
+
+    t = np.asarray(t_cam_s, np.float64)
+    if t.size == 0:
+        return None
+    d = image_t_mocap_s(t, spec.clock_offset_s, spec.clock_drift_ppm, spec.clock_ref_s) - \
+        image_t_mocap_s(t, est.offset_s, est.drift_ppm, est.ref_s)
+    k = int(np.argmax(np.abs(d)))
+    sig_drift = est.sigma_drift_ppm if est.drift_solved and np.isfinite(est.sigma_drift_ppm) else 0.0
+    sigma = float(np.hypot(est.sigma_offset_s, sig_drift * 1e-6 * (t[k] - est.ref_s)))
+    if not abs(d[k]) > DISAGREE_SIGMA * sigma:
+        return None
+    return (f"{spec.name}: session.toml's clock (clock_offset_s = {spec.clock_offset_s:+.6f} s, drift "
+            f"{spec.clock_drift_ppm:+.1f} ppm) puts the board views {d[k] * 1e3:+.1f} ms from the board's estimate "
+            f"({est.offset_s:+.6f} s, drift {est.drift_ppm:+.1f} ppm; 1-sigma {sigma * 1e3:.1f} ms): the estimate "
+            f"is used, as it is {abs(d[k]) / max(sigma, 1e-12):.0f} sigma away (calibrate --clock fixed keeps "
+            "session.toml's)")
 
 
 def _clock_fields(rep: dict) -> dict:

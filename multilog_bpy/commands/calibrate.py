@@ -72,8 +72,10 @@ def format_report(report: dict) -> str:
         if k:
             sig = (f" (+-{_f(k.get('sigma_offset_s'), '.4f')} s, +-{_f(k.get('sigma_drift_ppm'), '.1f')} ppm)"
                    if k["mode"] == "estimated" else "")
+            within = (f"; its images' instants within +-{k['instant_uncertainty_max_s'] * 1e3:.1f} ms"
+                      if k.get("instant_uncertainty_max_s") is not None else "")
             lines.append(f"{name:<12} {k['mode']:<9} {k['offset_s']:+.4f} s, {k['drift_ppm']:+.1f} ppm{sig}: "
-                         f"{k['evidence']}")
+                         f"{k['evidence']}{within}")
     b = report.get("board", {})
     if b.get("refined"):
         T = b["T_marker_corner0"]

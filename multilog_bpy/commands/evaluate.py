@@ -12,15 +12,18 @@ def register(sub) -> None:
 
 
 def format_evaluation(ev: dict) -> str:
-    lines = [f"{'camera':<12} {'centre mm':>10} {'rot deg':>9} {'f px':>8} {'c px':>8} {'clock s':>9}"]
+    lines = [f"{'camera':<12} {'centre mm':>10} {'rot deg':>9} {'f px':>8} {'c px':>8} {'clock s':>9} "
+             f"{'bound s':>9}"]
     for n, c in sorted(ev["cameras"].items()):
+        b = c.get("clock_bound_s")
         lines.append(f"{n:<12} {c['center_mm']:>10.3f} {c['rotation_deg']:>9.4f} {c['f_px']:>8.3f} "
-                     f"{c['c_px']:>8.3f} {c['clock_s']:>9.4f}")
+                     f"{c['c_px']:>8.3f} {c['clock_s']:>9.4f} {'-' if b is None else f'{b:.4f}':>9}")
     s = ev.get("summary")
     if s:
         lines.append(f"median centre {s['median_center_mm']:.3f} mm, rotation {s['median_rotation_deg']:.4f} deg; "
                      f"worst {s['max_center_mm']:.3f} mm, {s['max_rotation_deg']:.4f} deg")
-    lines.append("clock s: the largest |estimated - true| instant over the camera's images")
+    lines.append("clock s: the largest |estimated - true| instant over the camera's images; bound s: what calibrate "
+                 "said it may be (1-sigma, or the drift's bound where the board could not pin the drift)")
     b = ev["board"]
     lines.append(f"board offset error: {b['translation_mm']:.3f} mm, {b['rotation_deg']:.4f} deg")
     for n in ev.get("missing", []):

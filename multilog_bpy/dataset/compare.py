@@ -1,7 +1,10 @@
 """Compare two datasets made from the same photos (e.g. with an estimated and with the true calibration):
 mask IoU and pose differences per matched instance.
 
-Images are matched by provenance (``scene_source.json``: session, camera, source image), instances by
+Images are matched by provenance (``scene_source.json``: session, camera, source image) or, with
+``images_by="instant"``, by camera and mocap instant (the same photos under other names and times, e.g. a
+raw export's back through ``session init``: the nearest instant within :data:`INSTANT_TOL_S`). Instances are
+matched by object name where both images' ``scene_source.json`` lists them (``instances``), else by
 ``obj_id`` and, among several instances of one obj_id, by the nearest translation. Only instances present
 in both count toward the IoU (the ones present in one only are counted separately).
 """
@@ -18,9 +21,12 @@ from ..transforms import rotation_angle_deg
 from .bop import suffixed
 from .validate import find_scenes, scene_sensors
 
+INSTANT_TOL_S = 0.02
+"""``images_by="instant"``: images of one camera whose mocap instants differ by less than this are one."""
+
 
 def _index(root: Path) -> dict:
-    """(session, camera, source image) -> (scene folder, sensor, im_id, gt list)."""
+    """(session, camera, source image) -> (scene folder, sensor, im_id, gt list, source entry)."""
     out = {}
     for sd in find_scenes(root):
         for sensor in scene_sensors(sd):
@@ -32,7 +38,7 @@ def _index(root: Path) -> dict:
             for k, g in gt.items():
                 s = src.get(k, {})
                 key = (s.get("session", ""), s.get("camera", sensor or sd.name), s.get("image", k))
-                out[key] = (sd, sensor, int(k), g)
+                out[key] = (sd, sensor, int(k), g, s)
     return out
 
 
@@ -41,14 +47,34 @@ def _mask(sd: Path, sensor: str | None, im_id: int, gt_id: int, sub: str) -> np.
     return m > 0
 
 
-def compare_datasets(a: str | Path, b: str | Path, *, sub: str = "mask_visib") -> dict:
-    """Mask IoU (``sub``: 'mask_visib' or 'mask') and pose differences between datasets ``a`` and ``b``.
+def _by_instant(ia: dict, ib: dict) -> tuple[dict, dict]:
+    """Both indexes re-keyed by (camera, instant): b's images take the key of a's image of the same camera
+    at the nearest mocap instant (within INSTANT_TOL_S)."""
+    def t_of(v):
+        return float(v[4].get("t_mocap_s", float("nan")))
+
+    ka = {(k[1], t_of(v)): v for k, v in ia.items()}
+    kb = {}
+    for k, v in ib.items():
+        t = t_of(v)
+        near = [(abs(ta - t), (cam, ta)) for cam, ta in ka if cam == k[1] and abs(ta - t) < INSTANT_TOL_S]
+        kb[min(near)[1] if near else (k[1], t)] = v
+    return ka, kb
+
+
+def compare_datasets(a: str | Path, b: str | Path, *, sub: str = "mask_visib", images_by: str = "source") -> dict:
+    """Mask IoU (``sub``: 'mask_visib' or 'mask') and pose differences between datasets ``a`` and ``b``;
+    images matched by ``images_by`` ('source' or 'instant', module doc).
 
     Returns ``{"images": matched images, "instances": matched instances, "only_a", "only_b": unmatched
     instance counts, "mean_iou", "min_iou", "median_translation_mm", "max_translation_mm",
     "median_rotation_deg", "max_rotation_deg"}``.
     """
     ia, ib = _index(Path(a)), _index(Path(b))
+    if images_by == "instant":
+        ia, ib = _by_instant(ia, ib)
+    elif images_by != "source":
+        raise ValueError(f"images_by must be source or instant, got {images_by!r}")
     ious, dts, drs = [], [], []
     only_a = only_b = n_img = 0
     for key in sorted(set(ia) | set(ib)):
@@ -57,12 +83,14 @@ def compare_datasets(a: str | Path, b: str | Path, *, sub: str = "mask_visib") -
             only_b += len(ib[key][3]) if key in ib else 0
             continue
         n_img += 1
-        (sa, na, ka, ga), (sb, nb, kb, gb) = ia[key], ib[key]
+        (sa, na, ka, ga, src_a), (sb, nb, kb, gb, src_b) = ia[key], ib[key]
+        names_a, names_b = src_a.get("instances"), src_b.get("instances")
+        by_name = names_a is not None and names_b is not None
         used = set()
         for i, g in enumerate(ga):
             ta = np.asarray(g["cam_t_m2c"])
             cands = [(np.linalg.norm(np.asarray(h["cam_t_m2c"]) - ta), j) for j, h in enumerate(gb)
-                     if h["obj_id"] == g["obj_id"] and j not in used]
+                     if (names_b[j] == names_a[i] if by_name else h["obj_id"] == g["obj_id"]) and j not in used]
             if not cands:
                 only_a += 1
                 continue

@@ -4,13 +4,17 @@
 From a session folder (a studio's output) it writes, with no ``session.toml`` and no ``timestamps.csv``
 of ours:
 
-- ``mocap/``: the session's mocap export(s) as they are (Motive CSV);
+- ``mocap/``: the session's mocap export (Motive CSV, Y up, metres), each object body's pose written at its
+  model's origin (``T_mocap_marker @ T_marker_model``: the rigid body's pivot set on the CAD model's origin
+  in the acquisition software, as a user does so that no marker offset must be measured by hand); the board
+  body as it is (calibrate finds its offset). ``pivots_at_models=False``: the export copied as it is;
 - ``meshes/<model>.ply``: one mesh per model, named like its bodies (``pallet_1`` -> ``pallet.ply``), the
   first model (lowest obj_id) in metres as CAD tools write, the others in mm;
 - ``cameras/<name>/``: for a video camera, ``frames/<name>.mp4`` (H.264, presentation times on the camera
   clock less ``t0``, the camera's first frame time rounded down to the second) with its ``board/`` and
   ``intrinsics/`` photos as JPEGs listed with the same clock in ``board/times.csv`` (``filename,time``);
-  for the others, every image as a JPEG named with its epoch time (``<name>_<EPOCH + t_cam_s>.jpg``).
+  for the others, every image as a JPEG named with its epoch time (``<name>_<EPOCH + t_cam_s>.jpg``;
+  ``<name>_<t_cam_s>.jpg`` when the camera's clock already counts epoch seconds).
 
 :func:`raw_export` returns, per camera, the constant by which the export's times differ from the
 session's (``t_export = t_cam_s + shift``), what a test compares against.
@@ -24,6 +28,7 @@ import shutil
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from ..fileio import atomic_write_text
 from ..imageio import read_camera_image
@@ -33,18 +38,25 @@ from ..sessioninit.naming import model_key
 from ..videoio import write_video
 
 EPOCH_S = 1_700_000_000.0
+EPOCH_MIN_S = 1_000_000_000.0
+"""Camera times from here on are taken as epoch seconds already (no EPOCH_S added to them)."""
 JPEG_QUALITY = 95
 
 
-def raw_export(session_dir: str | Path, out_dir: str | Path, *, video_cameras: tuple[str, ...] = ()) -> dict:
+def raw_export(session_dir: str | Path, out_dir: str | Path, *, video_cameras: tuple[str, ...] = (),
+               pivots_at_models: bool = True) -> dict:
     """Write ``session_dir`` as a raw export into ``out_dir`` (new); see the module doc. Returns
-    ``{camera: shift_s}``."""
+    ``{camera: shift_s}``. ``pivots_at_models=False`` copies the mocap export as it is (object bodies at
+    their marker frames: session init's identity ``T_marker_model`` is then wrong by the session's)."""
     s = load_session(session_dir)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=False)
     (out / "mocap").mkdir()
-    for f in s.mocap.files:
-        shutil.copy2(f, out / "mocap" / f.name)
+    if pivots_at_models:
+        _mocap_at_model_pivots(s, out / "mocap")
+    else:
+        for f in s.mocap.files:
+            shutil.copy2(f, out / "mocap" / f.name)
     _meshes(s, out / "meshes")
     shifts = {}
     for cam in s.cameras:
@@ -65,10 +77,29 @@ def raw_export(session_dir: str | Path, out_dir: str | Path, *, video_cameras: t
                     atomic_write_text(cdir / kind / "times.csv", "\n".join(rows) + "\n")
             shifts[cam.name] = -float(t0)
         else:
+            # a clock that already counts epoch seconds (a studio's clock_origin_s) keeps its times
+            shift = 0.0 if min(r.t_cam_s for r in recs) >= EPOCH_MIN_S else EPOCH_S
             for r in recs:
-                _jpeg(s.root / r.path, cdir / r.kind / f"{cam.name}_{EPOCH_S + r.t_cam_s:.6f}.jpg")
-            shifts[cam.name] = EPOCH_S
+                _jpeg(s.root / r.path, cdir / r.kind / f"{cam.name}_{shift + r.t_cam_s:.6f}.jpg")
+            shifts[cam.name] = shift
     return shifts
+
+
+def _mocap_at_model_pivots(s, folder: Path) -> None:
+    """The session's mocap export (one take: every body on one time base) rewritten with each object body's
+    pose ``T_mocap_marker @ T_marker_model``, in Motive's default layout (Y up, metres); the board as it is."""
+    from ..errors import InputError
+    from ..mocap import Trajectory, load_session_trajectories, write_motive_csv
+
+    trajs = load_session_trajectories(s)
+    first = next(iter(trajs.values()))
+    if len(s.mocap.files) != 1 or any(not np.array_equal(t.t_mocap_s, first.t_mocap_s) for t in trajs.values()):
+        raise InputError("a raw export with model pivots needs one mocap take with one time base", s.root)
+    for o in s.objects:
+        tr = trajs[o.body]
+        trajs[o.body] = Trajectory(body=tr.body, t_mocap_s=tr.t_mocap_s, valid=tr.valid,
+                                   T_mocap_marker=tr.T_mocap_marker @ o.T_marker_model)
+    write_motive_csv(folder / s.mocap.files[0].name, trajs, up_axis="y", units="m")
 
 
 def _jpeg(src: Path, dst: Path) -> None:
