@@ -10,6 +10,7 @@ centre / rotation / clock errors of both against the truth and the differences (
 times (CPU beside wall: the machine may be shared).
 
     python benchmarks/clock_joint.py [--cameras cam01,cam03,cam05,cam08] [--seed 0] [--out /tmp/clock_joint]
+                                     [--reuse] [--heldout-folds 0]
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="/tmp/clock_joint")
     ap.add_argument("--reuse", action="store_true", help="keep an existing session in --out")
+    ap.add_argument("--heldout-folds", type=int, default=0,
+                    help="calibrate's held-out folds (0, the default here: every Zhang camera's K refined, untested)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from calib_synth_flat import FlatRenderer
@@ -60,10 +63,10 @@ def main() -> int:
     res = {}
     for label, s, clock in (("estimated", session, "estimate"), ("known", known, "fixed")):
         t, c = time.perf_counter(), time.process_time()
-        calib, report = calibrate_session(s, "joint", clock=clock, progress=False)
+        calib, report = calibrate_session(s, "joint", clock=clock, heldout_folds=args.heldout_folds, progress=False)
         res[label] = evaluate_calibration(calib, truth, times)
         print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
-              f"{time.process_time() - c:.1f} s CPU (the first run includes the board detection)")
+              f"{time.process_time() - c:.1f} s CPU")
         for n, r in sorted(report["cameras"].items()):
             ck = r.get("clock", {})
             if label == "estimated":

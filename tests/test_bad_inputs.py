@@ -74,8 +74,10 @@ def misspelt_key(s: Path) -> None:
 
 def swapped_frame_times(s: Path) -> None:
     p = s / "cameras/cam01/timestamps.csv"
-    _sub(p, "frames/frame_000001.jpg,29.206267", "frames/frame_000001.jpg,29.407665")
-    _sub(p, "frames/frame_000002.jpg,29.407665", "frames/frame_000002.jpg,29.206267")
+    t = dict(line.split(",", 1) for line in p.read_text().splitlines()[1:])
+    a, b = "frames/frame_000001.jpg", "frames/frame_000002.jpg"
+    _sub(p, f"{a},{t[a]}", f"{a},{t[b]}")
+    _sub(p, f"{b},{t[b]}", f"{b},{t[a]}")
 
 
 def ply_without_vertices(s: Path) -> None:

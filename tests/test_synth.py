@@ -251,7 +251,8 @@ def test_truth_contract_and_nominal_board_offset(flat_exact):
     # true corner0: the 5 x 8 pattern of 120 mm squares centred on the 841 x 1189 mm sheet
     np.testing.assert_allclose(calib.T_marker_corner0[:3, 3], [(841 - 720) / 2 + 120, (1189 - 1080) / 2 + 120, 0])
     poses = json.loads((flat_exact / "truth/board_poses.json").read_text())
-    assert len(poses) == 10 and all(set(p) == {"t_mocap_s", "T_mocap_marker"} for p in poses)
+    n_captures = load_studio(STUDIO).size("tiny").board_captures
+    assert len(poses) == n_captures and all(set(p) == {"t_mocap_s", "T_mocap_marker"} for p in poses)
     for line in _truth_lines(flat_exact):
         assert set(line) >= {"camera", "image", "t_mocap_s", "T_mocap_obj"}
         assert (flat_exact / line["image"]).is_file()
