@@ -245,3 +245,41 @@ def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_s
     assert np.mean([det[i]["flagged"] for i in hidden]) >= 0.6
     qa = json.loads((tmp_path / "detect/occluders.json").read_text())
     assert qa["examined"] == len(det)
+
+
+@pytest.mark.slow  # two annotate runs of the dataset kit's scenario
+def test_an_instance_the_occluder_hides_whole_is_dropped_by_min_px_visib(tmp_path):
+    """``min_px_visib`` applies after the occluders' pixels are removed: a rectangle painted over all of the
+    largest object in one photo drops that instance (with its reason), which ``ignore`` keeps."""
+    import json
+
+    from test_dataset_kit import make_scenario, paint_occluder
+
+    from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    scen = make_scenario(tmp_path / "s", n_frames=4)
+    paint_occluder(scen, "cam_a", 1, frac=1.0)
+    image = "cameras/cam_a/frames/000001.png"
+    inp = [SessionInput(scen.session, scen.calibration)]
+    for mode in ("detect", "ignore"):
+        annotate(inp, tmp_path / mode, scen.backend(), AnnotateOptions(progress=False, occluders=mode,
+                                                                        min_px_visib=10))
+    det, ign = _visib(tmp_path / "detect", image), _visib(tmp_path / "ignore", image)
+    gone = set(ign) - set(det)
+    assert len(gone) == 1 and set(det) < set(ign)
+    name = gone.pop()
+    assert ign[name][0].sum() >= 100                                 # well above the minimum as rendered
+    drops = [d for d in json.loads((tmp_path / "detect/report.json").read_text())["drops"]
+             if d["image"] == image and d["object"] == name]
+    assert len(drops) == 1 and drops[0]["reason"].endswith(" visible px < 10 after untracked occluders were removed")
+    assert int(drops[0]["reason"].split()[0]) < 10
+    qa = json.loads((tmp_path / "detect/occluders.json").read_text())
+    assert not [r for r in qa["instances"] if r["object"] == name and r["camera"] == "cam_a"
+                and r["im_id"] == drops[0]["im_id"]]
+    # every other drop is the same in both runs
+    key = lambda d: (d["image"], d["object"] or "", d["reason"])  # noqa: E731
+    rest = sorted(map(key, json.loads((tmp_path / "ignore/report.json").read_text())["drops"]))
+    assert sorted(map(key, json.loads((tmp_path / "detect/report.json").read_text())["drops"])) == \
+        sorted([*rest, key(drops[0])])
+    assert validate_dataset(tmp_path / "detect")["violations"] == []

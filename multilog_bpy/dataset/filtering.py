@@ -8,7 +8,8 @@ Drops are decided in :mod:`multilog_bpy.dataset.annotate`; each is a dict
   ``image file unreadable`` / ``image is WxH, the calibration says ...`` (image);
 * ``no mocap body ...``, ``no valid mocap pose: <why>`` (instance: lost tracking, gap, before start...);
 * ``projection outside the image`` (instance; the paper's filter, also ``(behind the camera)``);
-* ``N visible px < M`` (instance, below ``min_px_visib``);
+* ``N visible px < M`` (instance, below ``min_px_visib``; ``... after untracked occluders were removed`` when
+  the occluder detection took the rest);
 * ``no instance left`` (image, unless ``keep_empty``);
 * ``mocap glitch of body ...`` (instance: a jump or flip beyond the session's limits; ``mocap.glitches``);
 * ``qa <flags>: <why>`` (instance, with ``qa_drop``: flagged by the photo QA; ``dataset.qa``).

@@ -43,7 +43,8 @@ class AnnotateOptions:
         split: BOP split folder name.
         depth_scale: mm per depth unit (BOP ``depth_scale``); 1.0 stores up to 65.5 m.
         mock_depth_mm: the fixed distance of mock depth.
-        min_px_visib: instances with fewer visible pixels are dropped (after the outside-image filter).
+        min_px_visib: instances with fewer visible pixels are dropped (after the outside-image filter, and again
+            after the untracked occluders' pixels are removed).
         keep_empty: keep images left without any instance (else dropped, with their reason).
         rgb_format: 'auto' (JPEG sources stay JPEG, others PNG), 'png' or 'jpg'.
         jpeg_quality: quality of re-encoded JPEGs.

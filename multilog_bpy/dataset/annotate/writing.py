@@ -135,14 +135,20 @@ def _rendered_instances(task: ImageTask):
     return [warp_instance(i, cm) for i in insts], band
 
 
-def _filter_instances(task: ImageTask, insts: list, min_px_visib: int, drops: list) -> list[InstanceRender]:
+OCCLUDED_AFTER = " after untracked occluders were removed"
+
+
+def _filter_instances(task: ImageTask, insts: list, min_px_visib: int, drops: list,
+                      after: str = "") -> list[InstanceRender]:
+    """The instances whose projection enters the image and that keep ``min_px_visib`` visible pixels; the others go to
+    ``drops`` with their reason (``after`` appended to the visible-pixel one)."""
     kept = []
     for inst in insts:
         n_vis = inst.visib_crop.count()
         if not inst.mask_crop.any():
             why = "projection outside the image"
         elif n_vis < min_px_visib:
-            why = f"{n_vis} visible px < {min_px_visib}"
+            why = f"{n_vis} visible px < {min_px_visib}{after}"
         else:
             kept.append(inst)
             continue
@@ -232,6 +238,10 @@ def finish_image(task: ImageTask, ctx: WriteContext) -> dict:
     occluders = None
     if image_drop is None and task.job.occluded is not None and kept:  # issue 15: untracked occluders
         kept, occluders = remove_occluded(kept, task.job.occluded, task.camera.undistort_maps)
+        # the minimum applies to what the occluders leave, too (an instance they hide is dropped)
+        left = {id(i) for i in _filter_instances(task, kept, ctx.options.min_px_visib, drops, OCCLUDED_AFTER)}
+        occluders = [e for i, e in zip(kept, occluders, strict=True) if id(i) in left]
+        kept = [i for i in kept if id(i) in left]
     if image_drop is None and not kept and not ctx.options.keep_empty:
         image_drop = "no instance left"
     if image_drop is not None:
