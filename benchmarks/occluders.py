@@ -12,6 +12,10 @@ per instance the IoU of ``mask_visib`` with the true visible mask. Goals (demo s
 * instances with no untracked occluder: mean IoU no lower than without detection (-0.002 at most), <= 2 %
   flagged;
 * cost: annotate's time with detection <= 1.3 x without (CPU seconds of the process and wall seconds).
+
+Printed for all cameras, and apart for the held-out cameras (cam05-cam08: the detection's constants were
+tuned looking at cam01-cam04 only) and the others. An instance that the detection drops (too few visible
+pixels left, ``min_px_visib``) counts as an empty mask.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import numpy as np
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
 from multilog_bpy.dataset.annotate.occluding import QA_FILE
+from multilog_bpy.dataset.annotate.writing import OCCLUDED_AFTER
 from multilog_bpy.session import load_session
 
 
@@ -77,7 +82,9 @@ def _truth(session_dir: Path) -> dict:
 
 
 def score(session_dir: Path, dataset: Path) -> list[dict]:
-    """Per written instance: IoU of mask_visib with the true visible mask, the truth's categories, the flag."""
+    """Per instance, sorted by (camera, image, object): IoU of mask_visib with the true visible mask, the truth's
+    categories, the flag. An instance dropped because the occluders left too few visible pixels (``min_px_visib``
+    after the removal) is scored as an empty mask, flagged, ``dropped`` True."""
     names = [o.name for o in load_session(session_dir).objects]
     truth = _truth(session_dir)
     flagged = set()
@@ -86,25 +93,54 @@ def score(session_dir: Path, dataset: Path) -> list[dict]:
         for r in json.loads(qa.read_text())["instances"]:
             if r["flags"]:
                 flagged.add((r["scene_id"], r["im_id"], r["gt_id"]))
-    rows = []
+    todo = []  # (camera, image, object, mask_visib or None: dropped, flagged)
     for sdir in sorted((dataset / "train").iterdir()):
         src = json.loads((sdir / "scene_source.json").read_text())
         sid = int(sdir.name)
         for im, s in src.items():
-            t = truth.get((s["camera"], s["image"]))
-            if t is None:
-                continue
-            label = cv2.imread(str(session_dir / t["visib"]["mask"]), cv2.IMREAD_UNCHANGED)
             for gt_id, name in enumerate(s["instances"]):
-                m = cv2.imread(str(sdir / "mask_visib" / f"{int(im):06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
-                want = label == names.index(name) + 1
-                union = (m | want).sum()
-                st = t["visib"]["objects"].get(name)
-                lowered = (st["px_visib_tracked"] - st["px_visib"]) / st["px_amodal"] if st else 0.0
-                rows.append({"iou": float((m & want).sum() / union) if union else 1.0, "lowered": lowered,
-                             "untracked": bool(st and st["occluders"]),
-                             "flagged": (sid, int(im), gt_id) in flagged})
+                todo.append((s["camera"], s["image"], name, sdir / "mask_visib" / f"{int(im):06d}_{gt_id:06d}.png",
+                             (sid, int(im), gt_id) in flagged))
+    for d in json.loads((dataset / "report.json").read_text())["drops"]:
+        if d["object"] and d["reason"].endswith(OCCLUDED_AFTER):
+            todo.append((d["camera"], d["image"], d["object"], None, True))
+    rows = []
+    for camera, image, name, mask_path, flag in sorted(todo, key=lambda t: t[:3]):
+        t = truth.get((camera, image))
+        if t is None:
+            continue
+        label = cv2.imread(str(session_dir / t["visib"]["mask"]), cv2.IMREAD_UNCHANGED)
+        want = label == names.index(name) + 1
+        m = np.zeros_like(want) if mask_path is None else cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) > 0
+        union = (m | want).sum()
+        st = t["visib"]["objects"].get(name)
+        lowered = (st["px_visib_tracked"] - st["px_visib"]) / st["px_amodal"] if st else 0.0
+        rows.append({"camera": camera, "image": image, "object": name,
+                     "iou": float((m & want).sum() / union) if union else 1.0, "lowered": lowered,
+                     "untracked": bool(st and st["occluders"]), "flagged": flag, "dropped": mask_path is None})
     return rows
+
+
+HOLDOUT = ("cam05", "cam06", "cam07", "cam08")
+"""Cameras not looked at while the detection's constants were tuned (on cam01-cam04)."""
+
+
+def _report(title: str, rows_d: list, rows_i: list) -> None:
+    hit = [i for i, r in enumerate(rows_d) if r["lowered"] >= 0.1]
+    clean = [i for i, r in enumerate(rows_d) if not r["untracked"]]
+    some = [i for i, r in enumerate(rows_d) if r["untracked"] and r["lowered"] < 0.1]
+    print(f"{title}:")
+    for what, idx in (("lowered >= 0.1 by untracked occluders", hit), ("with no untracked occluder", clean),
+                      ("untracked occluder, lowered < 0.1", some)):
+        if not idx:
+            print(f"  {what}: none")
+            continue
+        iou_d = np.mean([rows_d[i]["iou"] for i in idx])
+        iou_i = np.mean([rows_i[i]["iou"] for i in idx])
+        fl = np.mean([rows_d[i]["flagged"] for i in idx])
+        dropped = sum(rows_d[i]["dropped"] for i in idx)
+        print(f"  {what}: {len(idx)} instances, mean IoU {iou_d:.4f} with detection, {iou_i:.4f} without "
+              f"({iou_d - iou_i:+.4f}); flagged {100 * fl:.1f} %" + (f" ({dropped} dropped)" if dropped else ""))
 
 
 def main(argv=None) -> int:
@@ -120,21 +156,13 @@ def main(argv=None) -> int:
             wall, cpu = run_annotate(args.session, base / mode, mode, args.renderer)
             res[mode] = (wall, cpu, score(args.session, base / mode))
     rows_d, rows_i = res["detect"][2], res["ignore"][2]
-    assert len(rows_d) == len(rows_i)
+    assert [r["object"] for r in rows_d] == [r["object"] for r in rows_i]
     print(f"session {args.session} ({len(rows_d)} instances), renderer {args.renderer}, truth calibration, raw images")
-    hit = [i for i, r in enumerate(rows_d) if r["lowered"] >= 0.1]
-    clean = [i for i, r in enumerate(rows_d) if not r["untracked"]]
-    some = [i for i, r in enumerate(rows_d) if r["untracked"] and r["lowered"] < 0.1]
-    for title, idx in (("lowered >= 0.1 by untracked occluders", hit), ("with no untracked occluder", clean),
-                       ("untracked occluder, lowered < 0.1", some)):
-        if not idx:
-            print(f"{title}: none")
-            continue
-        iou_d = np.mean([rows_d[i]["iou"] for i in idx])
-        iou_i = np.mean([rows_i[i]["iou"] for i in idx])
-        fl = np.mean([rows_d[i]["flagged"] for i in idx])
-        print(f"{title}: {len(idx)} instances, mean IoU {iou_d:.4f} with detection, {iou_i:.4f} without "
-              f"({iou_d - iou_i:+.4f}); flagged {100 * fl:.1f} %")
+    _report("all cameras", rows_d, rows_i)
+    for title, keep in ((f"held out ({', '.join(HOLDOUT)})", True), ("tuned on (the others)", False)):
+        idx = [i for i, r in enumerate(rows_d) if (r["camera"] in HOLDOUT) == keep]
+        if idx and len(idx) < len(rows_d):
+            _report(title, [rows_d[i] for i in idx], [rows_i[i] for i in idx])
     (wi, ci, _), (wd, cd, _) = res["ignore"], res["detect"]
     print(f"annotate: {wi:.1f} s wall / {ci:.1f} s CPU without detection, {wd:.1f} s / {cd:.1f} s with "
           f"(x {wd / wi:.2f} wall, x {cd / ci:.2f} CPU; CPU of this process, render workers not counted)")

@@ -244,7 +244,7 @@ def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_s
     assert np.mean([det[i]["iou"] for i in hidden]) >= np.mean([ign[i]["iou"] for i in hidden]) + 0.05
     assert np.mean([det[i]["flagged"] for i in hidden]) >= 0.6
     qa = json.loads((tmp_path / "detect/occluders.json").read_text())
-    assert qa["examined"] == len(det)
+    assert qa["examined"] == sum(not r["dropped"] for r in det)
 
 
 @pytest.mark.slow  # two annotate runs of the dataset kit's scenario
