@@ -8,6 +8,7 @@ visible masks are checked against an independent z-buffer of the meshes it wrote
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -70,7 +71,9 @@ def test_mover_path_paces_at_its_top_speed_and_faces_its_way():
 def test_movers_stay_clear_of_objects_and_walls(flat):
     studio = json.loads((flat / "truth/studio.json").read_text())
     movers = studio["movers"]
-    assert {m["kind"] for m in movers.values()} == {"person", "forklift"} and len(movers) == 6
+    spec = load_studio(STUDIO).movers
+    assert {m["kind"] for m in movers.values()} == {"person", "forklift"}
+    assert len(movers) == spec.people + spec.vehicles
     session = load_session(flat)
     radii = {o.name: 0.5 * np.hypot(*np.ptp(read_ply(o.mesh).vertices_mm[:, :2], axis=0)) for o in session.objects}
     meshes = {n: read_ply(flat / f"truth/movers/{n}.ply") for n in movers}
@@ -151,7 +154,7 @@ def test_hand_masks_leave_out_what_movers_hide(flat):
 
 def test_movers_spec_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text(STUDIO.read_text().replace("people = 5", "people = -1"))
+    bad.write_text(re.sub(r"(?m)^people = \d+", "people = -1", STUDIO.read_text()))
     with pytest.raises(InputError, match=r"bad\.toml: movers: people and vehicles must be >= 0"):
         load_studio(bad)
     bad.write_text(STUDIO.read_text().replace("vehicles = 1", "vehicles = 1\nbikes = 2"))
