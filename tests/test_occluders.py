@@ -104,6 +104,27 @@ def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
             assert got.sum() <= 4, (k, got.sum())
 
 
+def test_a_rectangle_standing_in_the_background_model_is_still_found_in_front_of_a_moving_box():
+    """A rectangle that stands still from frame 2 on ("a person who stops") is in the camera's background
+    model, where the moving box leaves its pixels free (frames 4-7); in frames 2 and 3, where the box passes
+    behind it, it is still found in front of the box (a background match counts only along the box's
+    outline; before, it hid the rectangle: nothing found). Frames 4-7: the box has moved on, nothing found.
+    (Frames 0 and 1 are not checked: the triangles the rectangle hides in frames 2 and 3 are seen in two
+    views of four, so their learned colour can be the rectangle's.)"""
+    rect = (95, 85, 125, 155)
+    frames, truth = _frames(True, dict.fromkeys(range(2, 8), rect))
+    found = detect_occluders(frames)
+    for k in range(2, 8):
+        vis, amodal = truth[k]
+        got = occluded_pixels(found[k], "box", 0, 0, (H, W), None) & amodal
+        want = amodal & ~vis
+        if k < 4:  # frame 3: a sliver of the box 5 px wide, found at half resolution: IoU 0.5, most of it found
+            assert want.sum() > 300 and (got & want).sum() >= 0.65 * want.sum(), (k, (got & want).sum(), want.sum())
+            assert k == 3 or (got & want).sum() / (got | want).sum() >= 0.7, (k, got.sum(), want.sum())
+        else:
+            assert not want.any() and got.sum() <= 4, (k, got.sum())
+
+
 def test_appearance_is_the_median_over_views_and_ignores_the_hidden_ones():
     look = Appearance(n_faces=3)
     face = np.array([[0, 0, 1, 1, 2, 2]] * 3, np.int32)

@@ -14,10 +14,13 @@ and remove the pixels that contradict the prediction:
   ``GAIN_RANGE`` (shading changes as moving objects turn; vignetting).
 
 A pixel of an object's rasterised visible region is **occluded** when it matches neither the background
-within ``BACKGROUND_TOL`` nor the object; the occluded pixels are cleaned (an opening removes specks along
-edges and compression noise, components under ``MIN_AREA_PX`` go, a closing fills the gaps of textured
-occluders). An instance is flagged (``untracked_occluder``) and loses those pixels when they are at least
-``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else it is left as rendered.
+within ``BACKGROUND_TOL`` nor the object (where the background is the room's, a match with it counts only
+within ``BG_EDGE_PX`` of the outline, where a pose error shows it: further in, a person who stood there in
+most of the free frames is in the background model, yet in front of the object); the occluded pixels are
+cleaned (an opening removes specks along edges and compression noise, components under ``MIN_AREA_PX`` go,
+a closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
+those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else
+it is left as rendered.
 
 Everything runs on the raw photos at the working resolution (:func:`working_scale`: half resolution for
 images 1000 px wide or more, else their own) with the core rasteriser
@@ -45,9 +48,13 @@ examined at their own resolution (:func:`working_scale`)."""
 WIDE_PX = 1000
 BACKGROUND_TOL = 14.0
 """A pixel matches the background when no channel differs by more (grey levels, after a 3 x 3 blur)."""
-OBJECT_TOL = 15.0
+OBJECT_TOL = 12.0
 """... and the object when no channel differs by more from its triangle's colour times the best gain."""
 GAIN_RANGE = (0.6, 1.6)
+BG_EDGE_PX = 1
+"""Where the camera's background is known (free of tracked objects in some frame), a pixel that matches it
+is taken for a pose error only within this many working pixels of the instance's outline; further in, a
+mover that stood there long enough to enter the background model is still an occluder."""
 COVER_MARGIN_PX = 4
 """Objects' silhouettes are grown by this (working pixels) for the background model (pose and clock error)."""
 MIN_AREA_PX = 6
@@ -156,11 +163,16 @@ class Appearance:
 
 
 def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarray, known: np.ndarray,
-                  region: np.ndarray) -> np.ndarray:
+                  region: np.ndarray, bg_known: np.ndarray | None = None) -> np.ndarray:
     """``(h, w) bool``: pixels of ``region`` where ``photo`` matches neither ``background`` nor the object's
     ``predicted`` colour (where ``known``), cleaned (see the module docstring). Images ``(h, w, 3)``
-    float32 BGR at the working resolution, blurred alike."""
+    float32 BGR at the working resolution, blurred alike. ``bg_known (h, w) bool``: where the background
+    is the room's (seen free of tracked objects; elsewhere it is the standing object's own look); there
+    a background match counts only within BG_EDGE_PX of the outline (None: everywhere)."""
     bg_like = np.abs(photo - background).max(axis=2) <= BACKGROUND_TOL
+    if bg_known is not None:  # the true background shows only where the pose is off: along the outline
+        inner = cv2.erode(region.astype(np.uint8), np.ones((2 * BG_EDGE_PX + 1,) * 2, np.uint8)) > 0
+        bg_like &= ~inner | ~bg_known
     num = (photo * predicted).sum(axis=2)
     den = np.maximum((predicted * predicted).sum(axis=2), 1e-6)
     gain = np.clip(num / den, *GAIN_RANGE)[..., None]
@@ -225,19 +237,23 @@ class FrameInput:
     scale: float = SCALE
 
 
-def _background(photos: list, rasters: list) -> np.ndarray:
-    """(h, w, 3) uint8: one camera's :func:`~multilog_bpy.evidence.build_background` image, computed only in
-    the box of the pixels that any frame's objects cover (the detection looks nowhere else; zero outside).
-    Cover masks: the objects' silhouettes grown by COVER_MARGIN_PX."""
+def _background(photos: list, rasters: list) -> tuple[np.ndarray, np.ndarray]:
+    """``(image (h, w, 3) uint8, known (h, w) bool)``: one camera's
+    :func:`~multilog_bpy.evidence.build_background` image and where it was seen free of tracked objects,
+    computed only in the box of the pixels that any frame's objects cover (the detection looks nowhere else;
+    zero and False outside). Cover masks: the objects' silhouettes grown by COVER_MARGIN_PX."""
     grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1,) * 2)
     covered = [cv2.dilate((r.index >= 0).astype(np.uint8), grow) > 0 for r in rasters]
     out = np.zeros_like(photos[0])
+    known = np.zeros(out.shape[:2], bool)
     ys, xs = np.nonzero(np.logical_or.reduce(covered))
     if not ys.size:
-        return out
+        return out, known
     sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
-    out[sl] = build_background([p[sl] for p in photos], [c[sl] for c in covered]).image
-    return out
+    model = build_background([p[sl] for p in photos], [c[sl] for c in covered])
+    out[sl] = model.image
+    known[sl] = model.valid(1)
+    return out, known
 
 
 def detect_occluders(frames: Sequence[FrameInput]) -> dict:
@@ -259,16 +275,16 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
             used.append(fr)
         if not photos:
             continue
-        bg = _background(photos, rasters)
+        bg, bg_known = _background(photos, rasters)
         for fr, img, r in zip(used, photos, rasters, strict=True):
             pf = img.astype(np.float32)
             for i, (name, mesh) in enumerate(zip(fr.names, fr.meshes, strict=True)):
                 look = looks.setdefault(name, Appearance(len(mesh.faces)))
                 look.add(pf, r.face, r.index == i)
-            kept.append((fr, img, r, bg))
+            kept.append((fr, img, r, bg, bg_known))
     colours = {name: look.colours() for name, look in looks.items()}
     out = {}
-    for fr, img, r, bg in kept:
+    for fr, img, r, bg, bg_known in kept:
         label = np.zeros(r.index.shape, np.uint8)
         for i, name in enumerate(fr.names):
             ys, xs = np.nonzero(r.index == i)
@@ -279,7 +295,7 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
             col, known = colours[name]
             fi = np.where(region, r.face[sl], 0)
             occ = occluded_mask(img[sl].astype(np.float32), bg[sl].astype(np.float32), col[fi],
-                                known[fi] & region, region)
+                                known[fi] & region, region, bg_known[sl])
             label[sl][occ] = i + 1
         out[fr.key] = OccludedMap(label, fr.names, fr.scale)
     return out
