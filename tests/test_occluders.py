@@ -104,6 +104,27 @@ def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
             assert got.sum() <= 4, (k, got.sum())
 
 
+def test_a_rectangle_standing_in_the_background_model_is_still_found_in_front_of_a_moving_box():
+    """A rectangle that stands still from frame 2 on ("a person who stops") is in the camera's background
+    model, where the moving box leaves its pixels free (frames 4-7); in frames 2 and 3, where the box passes
+    behind it, it is still found in front of the box (a background match counts only along the box's
+    outline; before, it hid the rectangle: nothing found). Frames 4-7: the box has moved on, nothing found.
+    (Frames 0 and 1 are not checked: the triangles the rectangle hides in frames 2 and 3 are seen in two
+    views of four, so their learned colour can be the rectangle's.)"""
+    rect = (95, 85, 125, 155)
+    frames, truth = _frames(True, dict.fromkeys(range(2, 8), rect))
+    found = detect_occluders(frames)
+    for k in range(2, 8):
+        vis, amodal = truth[k]
+        got = occluded_pixels(found[k], "box", 0, 0, (H, W), None) & amodal
+        want = amodal & ~vis
+        if k < 4:  # frame 3: a sliver of the box 5 px wide, found at half resolution: IoU 0.5, most of it found
+            assert want.sum() > 300 and (got & want).sum() >= 0.65 * want.sum(), (k, (got & want).sum(), want.sum())
+            assert k == 3 or (got & want).sum() / (got | want).sum() >= 0.7, (k, got.sum(), want.sum())
+        else:
+            assert not want.any() and got.sum() <= 4, (k, got.sum())
+
+
 def test_appearance_is_the_median_over_views_and_ignores_the_hidden_ones():
     look = Appearance(n_faces=3)
     face = np.array([[0, 0, 1, 1, 2, 2]] * 3, np.int32)
@@ -244,4 +265,42 @@ def test_tiny_studio_annotation_with_detection_validates_and_does_no_harm(tiny_s
     assert np.mean([det[i]["iou"] for i in hidden]) >= np.mean([ign[i]["iou"] for i in hidden]) + 0.05
     assert np.mean([det[i]["flagged"] for i in hidden]) >= 0.6
     qa = json.loads((tmp_path / "detect/occluders.json").read_text())
-    assert qa["examined"] == len(det)
+    assert qa["examined"] == sum(not r["dropped"] for r in det)
+
+
+@pytest.mark.slow  # two annotate runs of the dataset kit's scenario
+def test_an_instance_the_occluder_hides_whole_is_dropped_by_min_px_visib(tmp_path):
+    """``min_px_visib`` applies after the occluders' pixels are removed: a rectangle painted over all of the
+    largest object in one photo drops that instance (with its reason), which ``ignore`` keeps."""
+    import json
+
+    from test_dataset_kit import make_scenario, paint_occluder
+
+    from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput, annotate
+    from multilog_bpy.dataset.validate import validate_dataset
+
+    scen = make_scenario(tmp_path / "s", n_frames=4)
+    paint_occluder(scen, "cam_a", 1, frac=1.0)
+    image = "cameras/cam_a/frames/000001.png"
+    inp = [SessionInput(scen.session, scen.calibration)]
+    for mode in ("detect", "ignore"):
+        annotate(inp, tmp_path / mode, scen.backend(), AnnotateOptions(progress=False, occluders=mode,
+                                                                        min_px_visib=10))
+    det, ign = _visib(tmp_path / "detect", image), _visib(tmp_path / "ignore", image)
+    gone = set(ign) - set(det)
+    assert len(gone) == 1 and set(det) < set(ign)
+    name = gone.pop()
+    assert ign[name][0].sum() >= 100                                 # well above the minimum as rendered
+    drops = [d for d in json.loads((tmp_path / "detect/report.json").read_text())["drops"]
+             if d["image"] == image and d["object"] == name]
+    assert len(drops) == 1 and drops[0]["reason"].endswith(" visible px < 10 after untracked occluders were removed")
+    assert int(drops[0]["reason"].split()[0]) < 10
+    qa = json.loads((tmp_path / "detect/occluders.json").read_text())
+    assert not [r for r in qa["instances"] if r["object"] == name and r["camera"] == "cam_a"
+                and r["im_id"] == drops[0]["im_id"]]
+    # every other drop is the same in both runs
+    key = lambda d: (d["image"], d["object"] or "", d["reason"])  # noqa: E731
+    rest = sorted(map(key, json.loads((tmp_path / "ignore/report.json").read_text())["drops"]))
+    assert sorted(map(key, json.loads((tmp_path / "detect/report.json").read_text())["drops"])) == \
+        sorted([*rest, key(drops[0])])
+    assert validate_dataset(tmp_path / "detect")["violations"] == []
