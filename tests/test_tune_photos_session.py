@@ -102,3 +102,33 @@ def test_a_second_tune_of_a_tuned_camera_keeps_it(photo_session, tmp_path, capsy
     assert rep["holdout_px_after"] == rep["holdout_px_before"]
     np.testing.assert_array_equal(b.T_mocap_cam, a.T_mocap_cam)
     assert b.clock_offset_s == a.clock_offset_s and MIN_HOLDOUT_GAIN_PX > 0
+
+
+def test_gain_significance_by_hand():
+    """Per-image gains 0.02, 0.04, 0.06 px: mean 0.04, sd 0.02, standard error 0.02 / sqrt(3) = 0.011547;
+    NaN images are left out; one image has no standard error."""
+    from multilog_bpy.tuning.evidence_tune import MIN_GAIN_SIGMAS, gain_significance
+
+    mean, se, n = gain_significance(np.array([1.0, 1.0, 1.0, np.nan]), np.array([0.98, 0.96, 0.94, 0.5]))
+    assert n == 3 and mean == pytest.approx(0.04) and se == pytest.approx(0.02 / np.sqrt(3))
+    assert mean > MIN_GAIN_SIGMAS * se   # 3.46 sigma: kept
+    mean, se, n = gain_significance(np.array([1.0, 1.0, 1.0, 1.0]), np.array([0.97, 1.02, 0.98, 1.01]))
+    assert mean == pytest.approx(0.005) and not mean > MIN_GAIN_SIGMAS * se   # mixed: 0.22 sigma
+    assert gain_significance(np.array([1.0]), np.array([0.5]))[1:] == (float("inf"), 1)
+
+
+def test_a_correction_the_fit_images_disagree_on_is_refused(photo_session, tmp_path):
+    """The same tune with the significance rule demanding 1000 sigma: the correction that the default keeps
+    (the start is 6 px off) is refused with the reason, the camera kept exactly."""
+    from multilog_bpy.mocap import load_session_trajectories
+    from multilog_bpy.tuning import tune_session
+
+    root, _ = photo_session
+    session, start = load_session(root), read_calibration(root / "calibration.json")
+    trajectories = load_session_trajectories(session)
+    tuned, rep = tune_session(session, start, evidence="photos", progress=False, trajectories=trajectories)
+    assert rep.cameras[0].accepted
+    kept, rep2 = tune_session(session, start, evidence="photos", progress=False, trajectories=trajectories,
+                              min_gain_sigmas=1000.0)
+    assert not rep2.cameras[0].accepted and "below 1000 sigma: no significant gain" in rep2.cameras[0].note
+    np.testing.assert_array_equal(kept["cam0"].T_mocap_cam, start["cam0"].T_mocap_cam)

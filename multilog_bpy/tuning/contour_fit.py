@@ -395,6 +395,23 @@ class ContourObjective:
                             median_px=float(np.median(np.abs(r[ok]))) if ok.any() else float("inf"),
                             inlier_fraction=float(ok.mean()), n_residuals=int(len(r)))
 
+    def image_scores(self, T_mocap_cam: np.ndarray, clock_offset_s: float) -> np.ndarray:
+        """``(n_images,)`` each image's robust RMS (px, as :meth:`score`'s ``robust_rms_px``, points chosen at
+        this pose); NaN for an image with no scored point."""
+        sel = self.select(T_mocap_cam, clock_offset_s)
+        saved = self.image_weights
+        self.image_weights = np.ones(len(self.images))
+        try:
+            r, status, where = self.residuals(T_mocap_cam, clock_offset_s, sel, with_ok=True)
+        finally:
+            self.image_weights = saved
+        out = np.full(len(self.images), np.nan)
+        for i in range(len(self.images)):
+            ri = r[(where == i) & (status >= 0)]
+            if len(ri):
+                out[i] = np.sqrt(2 * cauchy_cost(ri, self.scale_px))
+        return out
+
 
 @dataclass(frozen=True, eq=False)
 class ContourFitResult:

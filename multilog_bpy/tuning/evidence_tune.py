@@ -36,6 +36,22 @@ EVIDENCE = ("auto", "masks", "photos", "both")
 MIN_HOLDOUT_GAIN_PX = 0.02
 """A correction is kept only when it lowers the held-out contour score (robust RMS, px) by at least this."""
 
+MIN_GAIN_SIGMAS = 2.0
+"""... and when the fit images' own per-image gains (score before - after) average more than this many
+standard errors of their mean: a correction that some images like and others dislike is shading and
+texture, not a camera error (the quick demo at half resolution: +0.007 +- 0.007 px over 8 images moved a
+camera 8 mm and 9 ms off the truth, with a held-out 'gain' of 0.024 px on 2 images)."""
+
+
+def gain_significance(before_px: np.ndarray, after_px: np.ndarray) -> tuple[float, float, int]:
+    """Per-image gains ``before - after`` (NaN images left out): ``(mean px, standard error px, n)``; the
+    standard error is inf for fewer than 2 images."""
+    g = np.asarray(before_px, dtype=np.float64) - np.asarray(after_px, dtype=np.float64)
+    g = g[np.isfinite(g)]
+    if len(g) < 2:
+        return (float(g.mean()) if len(g) else 0.0), float("inf"), len(g)
+    return float(g.mean()), float(g.std(ddof=1) / np.sqrt(len(g))), len(g)
+
 def has_masks(session: Session, camera: str) -> bool:
     """Whether ``masks/<camera>/`` holds any PNG file."""
     folder = session.masks_dir() / camera
@@ -109,6 +125,7 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
                         evidence: str, mask_objective: CameraObjective | None = None,
                         holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
                         holdout_tolerance_px: float = 0.0, min_holdout_gain_px: float = MIN_HOLDOUT_GAIN_PX,
+                        min_gain_sigmas: float = MIN_GAIN_SIGMAS,
                         tune_clock: bool = True, **fit_options):
     """Tune one camera with :func:`~.contour_fit.fit_contours` on ``objective`` (held-out images kept out
     of the fit, the guard of the module); returns ``(calibration, CameraTuningReport)`` as
@@ -126,6 +143,13 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
     T1, off1 = res.T_mocap_cam, res.clock_offset_s
     accepted, note = res.accepted, res.note
     hb = ha = None
+    if accepted and min_gain_sigmas > 0:
+        gain, se, n_img = gain_significance(fit.image_scores(cc.T_mocap_cam, cc.clock_offset_s),
+                                            fit.image_scores(T1, off1))
+        if not gain > min_gain_sigmas * se:
+            accepted = False
+            note = (f"the fit images' gain {gain:+.3f} +- {se:.3f} px (standard error over {n_img} images) is "
+                    f"below {min_gain_sigmas:g} sigma: no significant gain; initial pose kept")
     if len(hold):
         hold.offset_px = res.offset_px  # the offset of the masks' regions fitted on the fit images
         hb = hold.score(cc.T_mocap_cam, cc.clock_offset_s).robust_rms_px
