@@ -200,6 +200,17 @@ def test_studio_clock_options_stamp_images_by_the_clock_model(tmp_path, caplog):
     assert np.allclose(np.diff(cap_t), np.diff(cap_t)[0]) and np.diff(cap_t)[0] > 5.0 and cap_t[-1] > 75.0
     exact = records_t_mocap_s(recs, CameraSpec("cam03"), frames)
     np.testing.assert_allclose(exact, [true_t[("cam03", r.path)] for r in recs], atol=1e-9)
+    # the raw export of a hardware-triggered camera lists each folder's frame numbers in its times.csv, which
+    # session init's time reader gives back exactly (before, it wrote no times: session init refused it)
+    from multilog_bpy.sessioninit.times import folder_times
+    from multilog_bpy.synth.raw_export import raw_export
+
+    raw_export(out, tmp_path / "raw")
+    for kind in ("board", "frames"):
+        want = [r.mocap_frame for r in recs if r.kind == kind]
+        folder = tmp_path / "raw" / "cameras" / "cam03" / kind
+        got = folder_times(folder, sorted(folder.glob("*.jpg")), None)
+        assert want and list(got.mocap_frames) == want and "times.csv" in got.source
     # tune from the photos leaves the hardware-triggered camera's clock alone (its offset would move the objects
     # off their exact instants, and evaluate would report the tuned value as a clock error)
     import logging

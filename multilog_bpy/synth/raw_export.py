@@ -14,7 +14,9 @@ of ours:
   clock less ``t0``, the camera's first frame time rounded down to the second) with its ``board/`` and
   ``intrinsics/`` photos as JPEGs listed with the same clock in ``board/times.csv`` (``filename,time``);
   for the others, every image as a JPEG named with its epoch time (``<name>_<EPOCH + t_cam_s>.jpg``;
-  ``<name>_<t_cam_s>.jpg`` when the camera's clock already counts epoch seconds).
+  ``<name>_<t_cam_s>.jpg`` when the camera's clock already counts epoch seconds); for a hardware-triggered
+  camera (images with ``mocap_frame``) the JPEGs of each folder are listed in its ``times.csv``
+  (``filename,time,mocap_frame``: the frame number, and the epoch time where the image has one).
 
 :func:`raw_export` returns, per camera, the constant by which the export's times differ from the
 session's (``t_export = t_cam_s + shift``), what a test compares against.
@@ -76,13 +78,32 @@ def raw_export(session_dir: str | Path, out_dir: str | Path, *, video_cameras: t
                 if len(rows) > 1:
                     atomic_write_text(cdir / kind / "times.csv", "\n".join(rows) + "\n")
             shifts[cam.name] = -float(t0)
+        elif any(r.mocap_frame is not None for r in recs):
+            # hardware-triggered (issue 13): the acquisition software logs each image's mocap frame number
+            # (and a time where the camera stamped one), one times.csv per folder
+            shifts[cam.name] = shift = _epoch_shift([r.t_cam_s for r in recs])
+            for kind in ("board", "intrinsics", "frames"):
+                rows = ["filename,time,mocap_frame"]
+                for k, r in enumerate(x for x in recs if x.kind == kind):
+                    name = f"{kind}_{k:04d}.jpg"
+                    _jpeg(s.root / r.path, cdir / kind / name)
+                    t = f"{shift + r.t_cam_s:.6f}" if math.isfinite(r.t_cam_s) else ""
+                    rows.append(f"{name},{t},{'' if r.mocap_frame is None else r.mocap_frame}")
+                if len(rows) > 1:
+                    atomic_write_text(cdir / kind / "times.csv", "\n".join(rows) + "\n")
         else:
             # a clock that already counts epoch seconds (a studio's clock_origin_s) keeps its times
-            shift = 0.0 if min(r.t_cam_s for r in recs) >= EPOCH_MIN_S else EPOCH_S
+            shift = _epoch_shift([r.t_cam_s for r in recs])
             for r in recs:
                 _jpeg(s.root / r.path, cdir / r.kind / f"{cam.name}_{shift + r.t_cam_s:.6f}.jpg")
             shifts[cam.name] = shift
     return shifts
+
+
+def _epoch_shift(times_s) -> float:
+    """What a camera's times get added to become epoch seconds: 0 when they already count them."""
+    finite = [t for t in times_s if math.isfinite(t)]
+    return 0.0 if finite and min(finite) >= EPOCH_MIN_S else EPOCH_S
 
 
 def _mocap_at_model_pivots(s, folder: Path) -> None:
