@@ -223,7 +223,12 @@ def _map_here(fn, args_list) -> list:
 
 def process_map_cameras(workers: int):
     """A ``map_cameras`` for :func:`tune_session` that runs up to ``workers`` cameras at once in local
-    processes (``fork`` where the platform has it); results in order, errors re-raised as they are."""
+    processes; results in order, errors re-raised as they are.
+
+    The workers start from a fresh process (``forkserver`` where the platform has it, else ``spawn``), never
+    by forking this one: a fork copies library state without its threads, and a child of a process that had
+    decoded a video (PyAV's swscale slice threads: ``session init`` then ``tune`` in one process, as the demo
+    runs) waited for those threads forever. Each worker logs as this process does."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -231,11 +236,21 @@ def process_map_cameras(workers: int):
         if workers <= 1 or len(args_list) <= 1:
             return _map_here(fn, args_list)
         methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
-        with ProcessPoolExecutor(max_workers=min(workers, len(args_list)), mp_context=ctx) as pool:
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+        root = logging.getLogger()
+        fmt = next((h.formatter._fmt for h in root.handlers if h.formatter is not None), None)  # type: ignore[attr-defined]
+        with ProcessPoolExecutor(max_workers=min(workers, len(args_list)), mp_context=ctx,
+                                 initializer=_worker_logging, initargs=(root.level, fmt)) as pool:
             return list(pool.map(fn, *zip(*args_list, strict=True)))
 
     return map_cameras
+
+
+def _worker_logging(level: int, fmt: str | None) -> None:
+    """A tune worker's logging: the parent's root level and format, to stderr."""
+    import sys
+
+    logging.basicConfig(level=level, format=fmt or logging.BASIC_FORMAT, stream=sys.stderr)
 
 
 def tune_camera(objective: CameraObjective, calibration: Calibration, camera: str, *,
