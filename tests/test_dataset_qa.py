@@ -252,6 +252,64 @@ def test_only_contour_points_on_the_union_outline_are_kept():
     assert sil.sum() == 16 and sil[12:16, 40:44].all()
 
 
+def test_on_outline_is_the_fine_unions_distance_transform():
+    """``on_outline`` reads 13 fine pixels per point instead of a distance transform over the points' box:
+    against that definition (OpenCV's 5x5 distance transform of the pasted union, <= 2 fine px) on random
+    triangles, overlapping, leaving the image, with coordinates on pixel centres (ties), and points near the
+    border, the same answer for every point; with ``fill_holes`` too."""
+    import cv2
+
+    from multilog_bpy.evidence.contours import OUTLINE_SUPERSAMPLE as S, FineSilhouettes, on_outline
+    from multilog_bpy.tuning.silhouette import triangles_bbox
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for case in range(60):
+        h, w = (int(v) for v in rng.integers(20, 70, 2))
+        tris = {}
+        for k in range(int(rng.integers(1, 4))):
+            t = rng.uniform([0, 0], [w, h]) + rng.normal(0, rng.uniform(2, 15), (int(rng.integers(1, 12)), 3, 2))
+            tris[f"o{k}"] = np.round(t * 4) / 4 if case % 3 == 0 else t
+        boxes = {k: triangles_bbox(t) for k, t in tris.items()}
+        uv = rng.uniform(-0.49, [w - 0.51, h - 0.51], (150, 2))
+        for fill in (False, True):
+            fine = FineSilhouettes(tris, boxes, (h, w), fill_holes=fill)
+            got = on_outline(uv, fine)
+            x0 = max(int(np.floor(uv[:, 0].min())) - 2, 0)
+            y0 = max(int(np.floor(uv[:, 1].min())) - 2, 0)
+            x1 = min(int(np.ceil(uv[:, 0].max())) + 3, w)
+            y1 = min(int(np.ceil(uv[:, 1].max())) + 3, h)
+            union = fine.union((S * x0, S * y0, S * x1, S * y1))
+            d = cv2.distanceTransform(union.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+            q = np.floor((uv + 0.5) * S).astype(int) - [S * x0, S * y0]
+            q = np.clip(q, 0, [union.shape[1] - 1, union.shape[0] - 1])
+            want = d[q[:, 1], q[:, 0]] <= 0.5 * S
+            assert np.array_equal(got, want)
+            checked += int(want.sum()) + int((~want).sum() if fill else 0)
+    assert checked > 3000
+
+
+def test_qa_workers_give_the_scores_of_one_process(kit):
+    """The camera passes forked over 2 processes fill every job's QA exactly as one process does (the
+    faulty session: flagged instances too), and count the workers' CPU time."""
+    from multilog_bpy.dataset.annotate.planning import collect_models, plan_session
+    from multilog_bpy.dataset.annotate.qa_pass import qa_processes, run_qa
+
+    scen, faulty = kit
+    inp = SessionInput(load_session(faulty), scen.calibration)
+    meshes, _ = collect_models([inp])
+    got, cpu = [], []
+    for n in (1, 2):
+        opts = AnnotateOptions(**QUIET, qa_workers=n)
+        assert qa_processes(opts, 8) == n
+        jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
+        cpu.append(run_qa([inp], jobs, opts))
+        got.append([json.dumps(j.qa, sort_keys=True, default=str) for j in jobs])
+    assert len({j.record.camera for j in jobs}) >= 2
+    assert got[0] == got[1] and any('"misaligned"' in g for g in got[0])
+    assert cpu[1] > 0.3 * cpu[0]
+
+
 def test_a_side_without_edges_does_not_vouch_for_a_shift():
     """A contour whose far side has an edge 2 px inside (a rim's inner edge where its outer one has no
     contrast) and whose near side has none (a face against its own shadow): a 2 px shift puts the far side on

@@ -221,3 +221,60 @@ def test_open_mesh_border_is_contour():
 def test_robust_weights():
     w = robust_weights(np.array([0.0, 2.0, -2.0, 20.0]), 2.0)
     assert w.tolist() == pytest.approx([1.0, 0.5, 0.5, 1 / 101])
+
+
+def _textured(shape=(151, 203), seed=3):
+    """A photo-like BGR image: blurred colour noise (edges of every strength everywhere) and two boxes."""
+    rng = np.random.default_rng(seed)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, shape + (3,)).astype(np.float32), (0, 0), 2.0)
+    img = np.clip((img - img.mean()) * 4 + 128, 0, 255).astype(np.uint8)
+    img[30:80, 40:90] = (30, 200, 60)
+    img[90:140, 120:200] = (220, 40, 40)
+    return img
+
+
+def test_edges_in_regions_have_the_whole_images_gradients_inside_them():
+    """The QA finds edges only near its instances (``image_edges(regions=...)``): inside each box (and one
+    pixel around it, for the thinning) the gradients are the whole image's to the last bit, for a box away
+    from the borders at an odd column, one on the right and bottom borders and one on the left and top;
+    outside them 0."""
+    from multilog_bpy.evidence.edges import _gradients, _region_gradients, _sobel_gradients
+
+    img = _textured()
+    H, W = img.shape[:2]
+    boxes = [(37, 21, 121, 93), (151, 99, W + 5, H + 5), (-4, -3, 30, 25)]
+    fx, fy = _sobel_gradients(img, 1.0, False)
+    rx, ry = _region_gradients(img, 1.0, False, boxes)
+    near = np.zeros((H, W), bool)
+    for x0, y0, x1, y1 in boxes:
+        near[max(y0 - 1, 0):y1 + 1, max(x0 - 1, 0):x1 + 1] = True
+    assert np.array_equal(rx[near], fx[near]) and np.array_equal(ry[near], fy[near])
+    assert not rx[~near].any() and not ry[~near].any()
+    # the 1/8 scale of _gradients is exact (a power of two)
+    gx, _ = _gradients(img, 1.0, False)
+    assert np.array_equal(gx * 8, fx)
+
+
+def test_edges_in_regions_equal_the_whole_images_but_for_weak_edges_joined_outside():
+    """Strong edges inside a box are the whole image's (the same sub-pixel points, normals, strengths);
+    Canny's hysteresis is the one difference: a weak edge (here a 19-level step, ~6 levels/px after the
+    blur, between the thresholds 3 and 8) is kept over the whole image because it continues a strong one
+    (a step of 60 levels fading to it) above the box, and dropped inside the box, where it joins no strong
+    edge."""
+    img = np.full((80, 60, 3), 100, np.uint8)
+    img[8:60, 12:30] = 160                                     # strong square
+    step = np.interp(np.arange(80), [30, 50], [60, 19])        # a step strong above, fading to weak below
+    img[:, 40:] = (100 + np.round(step))[:, None, None].astype(np.uint8)
+    box = (5, 52, 58, 78)
+    full = image_edges(img)
+    part = image_edges(img, regions=[(0, 0, 36, 70), box])
+    x, y = full.points_px[:, 0], full.points_px[:, 1]
+    in_square = (x < 33) & (y < 66)
+    px, py = part.points_px[:, 0], part.points_px[:, 1]
+    p_square = (px < 33) & (py < 66)
+    assert in_square.sum() > 100
+    for f in ("points_px", "normals", "strength"):
+        assert np.array_equal(getattr(full, f)[in_square], getattr(part, f)[p_square])
+    weak_full = (np.abs(x - 39.5) < 1) & (y > 55) & (y < 75)
+    weak_part = (np.abs(px - 39.5) < 1) & (py > 55) & (py < 75)
+    assert weak_full.sum() == 19 and weak_part.sum() == 0       # every row 56..74, and none

@@ -51,6 +51,8 @@ def register(sub) -> None:
     q.add_argument("--qa-pose-jump-px", type=float, default=2.0,
                    help="flag 'pose_jump' when the pose differs by this much from the frames before and after, "
                         "which agree (2.0)")
+    q.add_argument("--qa-workers", type=int, default=0,
+                   help="processes for the QA's camera passes (default 0: one per CPU, at most 8; same scores)")
     add_engine_arguments(p)
     g = p.add_argument_group("ray engine (docs/scale-out.md)")
     g.add_argument("--shard-size", type=int, default=64, help="images per shard (default 64)")
@@ -99,7 +101,8 @@ def run(args) -> int:
                               min_px_visib=args.min_px_visib, keep_empty=args.keep_empty,
                               rgb_format=args.rgb_format, workers=args.workers, progress=not args.no_progress,
                               qa=not args.no_qa, qa_drop=args.qa_drop, qa_misaligned_px=args.qa_misaligned_px,
-                              qa_pose_jump_px=args.qa_pose_jump_px, **glitch_overrides(args))
+                              qa_pose_jump_px=args.qa_pose_jump_px, qa_workers=args.qa_workers,
+                              **glitch_overrides(args))
     if args.engine == "ray":
         from ..ray_support import import_ray
 

@@ -73,6 +73,9 @@ MIN_FG_KNOWN = 0.3
 """Below this share of known background under the silhouette, ``fg_precision`` is null."""
 MIN_POINTS = 12
 """Fewer visible contour points than this: the instance is not scored (too small or hidden)."""
+EDGE_BOX_PX = 48
+"""The photo's edges are found only within this many px beyond the reach of an instance's search (its
+contour's box grown by ``search_px + TRUNCATE_PX + 2``), not over the whole box of the image's instances."""
 
 
 @dataclass(frozen=True)
@@ -179,10 +182,10 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
             m = bins == b
             if not m.any():
                 continue
-            r, ok = oe.maps[b].residuals(uv[m] + d, max_px=TRUNCATE_PX)
+            r, ok, near = oe.maps[b].residuals_nearest(uv[m] + d, max_px=TRUNCATE_PX)
             if ok.any():
                 rows.append(r[ok])
-                J.append(oe.maps[b].normals[oe.maps[b].lookup(uv[m][ok] + d)])
+                J.append(oe.maps[b].normals[near[ok]])
         if not rows or sum(len(r) for r in rows) < 3:
             break
         r, n = np.concatenate(rows), np.concatenate(J)
@@ -199,20 +202,21 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
                     float(np.mean(at_d <= INLIER_PX)))
 
 
-def contour_points(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def contour_points(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float,
+                   edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The occluding contour of ``contour`` at ``T_cam_obj`` (model -> camera, mm) as pixels ``(M, 2)``
     about ``step_px`` apart (the raw camera's distortion included) and each point's unit image normal
-    ``(M, 2)`` (perpendicular to its projected contour edge; its sign is arbitrary)."""
-    _, uv, n = contour_points_3d(contour, projector, T_cam_obj, step_px)
+    ``(M, 2)`` (perpendicular to its projected contour edge; its sign is arbitrary). ``edges``: the
+    contour's edges at that pose when already known (``contour.contour_edges(T_cam_obj)``)."""
+    _, uv, n = contour_points_3d(contour, projector, T_cam_obj, step_px, edges)
     return uv, n
 
 
-def contour_points_3d(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def contour_points_3d(contour: ContourMesh, projector: Projector, T_cam_obj: np.ndarray, step_px: float,
+                      edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`contour_points` with the points in the camera frame first: ``(M, 3)`` mm, ``(M, 2)`` px,
     ``(M, 2)``."""
-    e = contour.contour_edges(T_cam_obj)
+    e = contour.contour_edges(T_cam_obj) if edges is None else edges
     if not len(e):
         return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))
     ends = projector.project(transform_points(T_cam_obj, np.concatenate(
@@ -292,6 +296,7 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
         return projector.project(X) - off
 
     uv_a = project(P)
+    uv_V = project(V)
     R, t = R0, t0
     for _ in range(POSE_ITERATIONS):
         Q = moved(R, t, P)
@@ -303,11 +308,11 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
             m = np.flatnonzero(bins == b)
             if not len(m):
                 continue
-            r, ok = oe.maps[b].residuals(uv[m], max_px=TRUNCATE_PX)
+            r, ok, near = oe.maps[b].residuals_nearest(uv[m], max_px=TRUNCATE_PX)
             if not ok.any():
                 continue
             k = m[ok]
-            n_e = oe.maps[b].normals[oe.maps[b].lookup(uv[k])]
+            n_e = oe.maps[b].normals[near[ok]]
             X, Y, Z = Q[k, 0], Q[k, 1], Q[k, 2]
             # n_e . du/dQ (pinhole): (fx/Z n0, fy/Z n1, -(fx X n0 + fy Y n1)/Z^2)
             G.append(np.stack([fx / Z * n_e[:, 0], fy / Z * n_e[:, 1],
@@ -336,7 +341,7 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
             return None
         uv = project(Q)
         sc = _scores(oe, uv, bins)
-        err = float(np.linalg.norm(project(moved(R, t, V)) - project(V), axis=1).mean())
+        err = float(np.linalg.norm(project(moved(R, t, V)) - uv_V, axis=1).mean())
         return PoseFit(T, err, uv - uv_a, float(sc.mean()), float(np.mean(sc <= INLIER_PX)))
 
     out = result(R, t)
@@ -426,7 +431,8 @@ def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, i
 
 
 def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndarray, background,
-                options: QAOptions, background_origin: tuple[int, int] = (0, 0)) -> dict:
+                options: QAOptions, background_origin: tuple[int, int] = (0, 0),
+                contour_edges: dict | None = None) -> dict:
     """name -> QA entry (without ``pose_jump``) of every instance of one photo.
 
     Args:
@@ -437,6 +443,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         background: the camera's :class:`~multilog_bpy.evidence.background.BackgroundModel`, of the image
             or of a box of it whose top-left pixel is ``background_origin`` (x, y); pixels outside it count as
             unknown background.
+        contour_edges: name -> the object's contour edges at its pose where already known
+            (``ContourMesh.contour_edges``).
     The edges and the foreground are computed over the box of all instances grown by the search range only.
     (Convex hulls of the contours instead of the rasterised silhouettes were 3x faster but separated faulty
     from clean instances worse on the demo: the hull's outline of a concave body keeps hidden contour parts.)
@@ -445,7 +453,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     from ..evidence.edges import image_edges
 
     H, W = image.shape[:2]
-    cont = {n: contour_points_3d(objects[n].contour, projector, poses[n], options.contour_step_px)
+    edges_given = contour_edges or {}
+    cont = {n: contour_points_3d(objects[n].contour, projector, poses[n], options.contour_step_px, edges_given.get(n))
             for n in sorted(poses)}
     pad = int(options.search_px) + int(TRUNCATE_PX) + 2
     roi = image_roi([c[1] for c in cont.values()], (H, W), pad + 4)
@@ -466,7 +475,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         bg_free[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = background.n_free[iy0 - by:iy1 - by, ix0 - bx:ix1 - bx]
     bg = BackgroundModel(bg_img, bg_free, background.n_frames)
     fg, fg_valid = foreground(crop, bg)
-    oe = OrientedEdges.of(image_edges(crop), pad)
+    boxes_px = [image_roi([uv - off], shape, pad + EDGE_BOX_PX) for _, uv, _ in cont.values()]
+    oe = OrientedEdges.of(image_edges(crop, regions=[b for b in boxes_px if b is not None]), pad)
     tris = {n: project_triangles(projector, objects[n].mesh, poses[n]) - off for n in cont}
     boxes = {n: triangles_bbox(t) for n, t in tris.items()}
     fine = FineSilhouettes(tris, boxes, shape)

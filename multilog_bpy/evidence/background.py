@@ -114,7 +114,11 @@ def difference(image: np.ndarray, background: BackgroundModel) -> np.ndarray:
     if img.shape[:2] != background.shape:
         raise InputError(f"foreground: image is {img.shape[1]}x{img.shape[0]}, background "
                          f"{background.shape[1]}x{background.shape[0]}")
-    return cv2.absdiff(img, background.image).max(axis=2).astype(np.float32)
+    d = cv2.split(cv2.absdiff(img, background.image))
+    out = d[0]
+    for c in d[1:]:
+        out = cv2.max(out, c)
+    return out.astype(np.float32)
 
 
 def foreground(image: np.ndarray, background: BackgroundModel, *, threshold: float = 25.0,

@@ -188,12 +188,42 @@ class FineSilhouettes:
                 out[iy0 - Y0:iy1 - Y0, ix0 - X0:ix1 - X0] |= r[iy0 - b0:iy1 - b0, ix0 - a0:ix1 - a0]
         return out
 
+    def inside(self, cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``(K,) bool``: whether each fine pixel ``(cols[k], rows[k])`` lies in the union of the image's
+        silhouettes (what :meth:`union` pastes), read from each object's fine silhouette at those pixels
+        only."""
+        X, Y = np.asarray(cols, np.int64), np.asarray(rows, np.int64)
+        out = np.zeros(len(X), bool)
+        if not len(X):
+            return out
+        S = OUTLINE_SUPERSAMPLE
+        lo_x, hi_x, lo_y, hi_y = int(X.min()), int(X.max()), int(Y.min()), int(Y.max())
+        for name, bb in self.boxes.items():
+            if bb is None or S * bb[0] > hi_x or S * bb[2] <= lo_x or S * bb[1] > hi_y or S * bb[3] <= lo_y:
+                continue
+            got = self._of(name)
+            if got is None:
+                continue
+            (a0, b0, a1, b1), r = got
+            m = (X >= a0) & (X < a1) & (Y >= b0) & (Y < b1)
+            out[m] |= r[Y[m] - b0, X[m] - a0]
+        return out
+
+
+NEAR_OUTLINE = np.array([(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1),
+                         (2, 0), (-2, 0), (0, 2), (0, -2)], np.int64)
+"""The fine pixels ``(dx, dy)`` within 2 = OUTLINE_TOL_PX * OUTLINE_SUPERSAMPLE of a pixel by OpenCV's 5x5
+chamfer distance (``DIST_MASK_5``: steps of 1, 1.4 and 2.1969): a pixel's distance transform inside the
+union is at most 2 exactly when one of them lies outside it (``on_outline``; pixels beyond the image count
+as inside, as OpenCV's border does)."""
+
 
 def on_outline(uv_px: np.ndarray, fine: FineSilhouettes) -> np.ndarray:
     """``(M,) bool``: which contour points ``uv_px (M, 2)`` (px, in the box of ``fine``) lie within
     OUTLINE_TOL_PX of the outline of the union of the image's silhouettes: that union, OUTLINE_SUPERSAMPLE
-    times finer, over the points' box, and each point's distance inside it read from its distance
-    transform (points outside it lie on the outline within the rasterisation)."""
+    times finer, over the points' box, and each point's 5x5 chamfer distance inside it (points outside it
+    lie on the outline within the rasterisation), read as whether one of its NEAR_OUTLINE fine pixels in
+    that box lies outside the union: the distance transform's answer without computing it over the box."""
     if not len(uv_px):
         return np.zeros(0, bool)
     S = OUTLINE_SUPERSAMPLE
@@ -203,9 +233,11 @@ def on_outline(uv_px: np.ndarray, fine: FineSilhouettes) -> np.ndarray:
     y0 = max(int(np.floor(uv_px[:, 1].min())) - g, 0)
     x1 = min(int(np.ceil(uv_px[:, 0].max())) + g + 1, w)
     y1 = min(int(np.ceil(uv_px[:, 1].max())) + g + 1, h)
-    union = fine.union((S * x0, S * y0, S * x1, S * y1))
-    d_in = cv2.distanceTransform(union.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
-    q = np.floor((uv_px + 0.5) * S - 0.5 + 0.5).astype(np.int64) - np.array([S * x0, S * y0])
-    q[:, 0] = np.clip(q[:, 0], 0, union.shape[1] - 1)
-    q[:, 1] = np.clip(q[:, 1], 0, union.shape[0] - 1)
-    return d_in[q[:, 1], q[:, 0]] <= OUTLINE_TOL_PX * S
+    q = np.floor((uv_px + 0.5) * S - 0.5 + 0.5).astype(np.int64)
+    q[:, 0] = np.clip(q[:, 0], S * x0, S * x1 - 1)
+    q[:, 1] = np.clip(q[:, 1], S * y0, S * y1 - 1)
+    p = q[:, None, :] + NEAR_OUTLINE[None, :, :]              # (M, 13, 2) fine pixels
+    valid = (p[..., 0] >= S * x0) & (p[..., 0] < S * x1) & (p[..., 1] >= S * y0) & (p[..., 1] < S * y1)
+    outside = np.zeros(valid.shape, bool)
+    outside[valid] = ~fine.inside(p[..., 0][valid], p[..., 1][valid])
+    return outside.any(1)

@@ -84,6 +84,13 @@ class EdgeMap:
         """Signed point-to-line distance of each query ``uv_px (M, 2)`` to its nearest edge point:
         ``normal . (uv - point)`` px, ``(M,) float64``, and ``ok (M,) bool`` (a nearest point exists and the
         query lies within ``max_px`` of it, Euclidean). Residuals where not ok are 0."""
+        r, ok, _ = self.residuals_nearest(uv_px, max_px)
+        return r, ok
+
+    def residuals_nearest(self, uv_px: np.ndarray, max_px: float = np.inf
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`residuals` and the index ``(M,) int64`` of each query's nearest edge point
+        (:meth:`lookup`; valid where ok)."""
         uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
         idx = self.lookup(uv)
         ok = idx >= 0
@@ -96,7 +103,7 @@ class EdgeMap:
             sub[ok] = far
             ok &= ~sub
             r[~ok] = 0.0
-        return r, ok
+        return r, ok, idx
 
     def distance(self, uv_px: np.ndarray) -> np.ndarray:
         """Euclidean distance ``(M,) float64`` px of each query to the edge point of :meth:`lookup` (whose
@@ -144,7 +151,13 @@ def edge_map(points_px: np.ndarray, normals: np.ndarray, shape: tuple[int, ...],
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``img (H, W)`` sampled at float pixel coordinates (clamped to the image), bilinear."""
-    H, W = img.shape
+    return _bilinear_of(lambda yy, xx: img[yy, xx], img.shape, x, y)
+
+
+def _bilinear_of(value, shape: tuple[int, ...], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`_bilinear` of the image whose pixels ``value(rows, cols)`` gives (computed at the four
+    pixels of each sample only), of ``shape (H, W)``."""
+    H, W = shape[:2]
     x = np.clip(x, 0, W - 1)
     y = np.clip(y, 0, H - 1)
     x0 = np.minimum(np.floor(x).astype(np.int64), W - 2) if W > 1 else np.zeros(len(x), np.int64)
@@ -153,8 +166,8 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     fy = y - y0
     x1 = np.minimum(x0 + 1, W - 1)
     y1 = np.minimum(y0 + 1, H - 1)
-    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
-            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+    return ((value(y0, x0) * (1 - fx) + value(y0, x1) * fx) * (1 - fy)
+            + (value(y1, x0) * (1 - fx) + value(y1, x1) * fx) * fy)
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -182,29 +195,71 @@ def _gradients(image: np.ndarray, sigma_px: float, linear: bool = True) -> tuple
     """``(gx, gy)``, each ``(H, W) float32`` grey levels per px: per pixel the gradient of the colour
     channel where it is strongest (a blue box on a grey floor has little grey-level contrast); with
     ``linear``, of the image in linear light (:func:`srgb_to_linear`)."""
+    gx, gy = _sobel_gradients(image, sigma_px, linear)
+    return gx / 8.0, gy / 8.0
+
+
+def _sobel_gradients(image: np.ndarray, sigma_px: float, linear: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_gradients` in Sobel's raw units (x8, exactly: the scale is a power of two)."""
     img = np.asarray(image)
     if img.ndim == 3:
         img = img[:, :, :3]
-    g = srgb_to_linear(img) if linear else img.astype(np.float32) / (257.0 if img.dtype == np.uint16 else 1.0)
+    if linear:
+        g = srgb_to_linear(img)
+    else:
+        g = img.astype(np.float32)
+        if img.dtype == np.uint16:
+            g /= 257.0
     blurred = cv2.GaussianBlur(g, (0, 0), sigma_px) if sigma_px > 0 else g
-    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    gx = cv2.Sobel(blurred, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(blurred, cv2.CV_32F, 0, 1, ksize=3)
     if gx.ndim == 2:
         return gx, gy
-    m2 = gx * gx + gy * gy
-    # per pixel the channel of the largest magnitude (the first of equal ones, as argmax), without an index
-    # array: each later channel replaces the pick where it is strictly larger
-    best, ox, oy = m2[:, :, 0], gx[:, :, 0], gy[:, :, 0]
-    for c in range(1, gx.shape[2]):
-        more = m2[:, :, c] > best
-        best = np.where(more, m2[:, :, c], best)
-        ox = np.where(more, gx[:, :, c], ox)
-        oy = np.where(more, gy[:, :, c], oy)
+    xs, ys = cv2.split(gx), cv2.split(gy)
+    # per pixel the channel of the largest magnitude (the first of equal ones, as argmax): each later
+    # channel replaces the pick where it is strictly larger
+    ox, oy = xs[0], ys[0]
+    best = cv2.add(cv2.multiply(ox, ox), cv2.multiply(oy, oy))
+    for c in range(1, len(xs)):
+        m2 = cv2.add(cv2.multiply(xs[c], xs[c]), cv2.multiply(ys[c], ys[c]))
+        more = cv2.compare(m2, best, cv2.CMP_GT)
+        best = cv2.max(best, m2)
+        ox = cv2.copyTo(xs[c], more, ox)
+        oy = cv2.copyTo(ys[c], more, oy)
     return ox, oy
 
 
+EDGE_CONTEXT_PX = 6
+"""With ``regions``, :func:`image_edges` takes the gradients over each region grown by this much (the blur's
+reach at sigma 1 px, 4 px, and Sobel's, 1 px, plus a pixel for the thinning's neighbours), so that inside
+the regions they are the whole image's to the last bit."""
+
+
+EDGE_ALIGN = 32
+
+
+def _region_gradients(image: np.ndarray, sigma_px: float, linear: bool, regions) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_sobel_gradients` inside ``regions`` (``(x0, y0, x1, y1)`` boxes, clipped to the image) and
+    their one-pixel rim, 0 elsewhere."""
+    H, W = np.asarray(image).shape[:2]
+    gx, gy = np.zeros((H, W), np.float32), np.zeros((H, W), np.float32)
+    m = EDGE_CONTEXT_PX + max(int(np.ceil(4 * sigma_px)), 0) - 4      # the blur's kernel reaches 4 sigma
+    for x0, y0, x1, y1 in regions:
+        x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), W), min(int(y1), H)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        # the box's left side on a multiple of EDGE_ALIGN columns: OpenCV's vectorised filters then handle
+        # the image's last columns in the same chunks as over the whole image (else, there, the last bit)
+        a0, b0, a1, b1 = max(x0 - m, 0) // EDGE_ALIGN * EDGE_ALIGN, max(y0 - m, 0), min(x1 + m, W), min(y1 + m, H)
+        rx, ry = _sobel_gradients(image[b0:b1, a0:a1], sigma_px, linear)
+        p0, q0, p1, q1 = max(x0 - 1, 0), max(y0 - 1, 0), min(x1 + 1, W), min(y1 + 1, H)
+        gx[q0:q1, p0:p1] = rx[q0 - b0:q1 - b0, p0 - a0:p1 - a0]
+        gy[q0:q1, p0:p1] = ry[q0 - b0:q1 - b0, p0 - a0:p1 - a0]
+    return gx, gy
+
+
 def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, high: float = 8.0,
-                linear: bool = False) -> EdgeMap:
+                linear: bool = False, regions=None) -> EdgeMap:
     """The edges of a photo (BGR ``(H, W, 3)`` uint8, or grey) as an :class:`EdgeMap` (see module).
 
     Gradients are taken per colour channel after a Gaussian blur, and each pixel keeps the strongest
@@ -219,28 +274,42 @@ def image_edges(image: np.ndarray, *, sigma_px: float = 1.0, low: float = 3.0, h
             is found up to a few tenths of a pixel towards the dark side without it (the tests show it).
             Off by default: on the synthetic studio's Cycles renders (pixel filter, denoiser, JPEG) tuning
             from the encoded values came out closer to the truth (benchmarks/tuning_photos.py).
+        regions: None (the whole image), or boxes ``(x0, y0, x1, y1)`` px: edges only there (the QA needs
+            them only near its instances). The gradients inside them are the whole image's exactly
+            (EDGE_CONTEXT_PX); the gradient is 0 outside them, so the only difference from the whole
+            image's edges is Canny's hysteresis: a weak edge inside a box is kept only when it connects to
+            a strong one through the boxes, not through pixels outside them (near a box's border).
     """
-    gx, gy = _gradients(image, sigma_px, linear)
+    if regions is None:
+        gx, gy = _sobel_gradients(image, sigma_px, linear)
+    else:
+        gx, gy = _region_gradients(image, sigma_px, linear, regions)
     shape = gx.shape
-    # Canny on the same gradients (in Sobel's raw units, x8)
-    edges = cv2.Canny(np.round(gx * 8).astype(np.int16), np.round(gy * 8).astype(np.int16), low * 8, high * 8,
+    # Canny on the gradients in Sobel's raw units
+    edges = cv2.Canny(np.round(gx).astype(np.int16), np.round(gy).astype(np.int16), low * 8, high * 8,
                       L2gradient=True)
     ys, xs = np.nonzero(edges)
     if not len(xs):
         return edge_map(np.zeros((0, 2)), np.zeros((0, 2)), shape)
-    mag = np.hypot(gx, gy)
-    g = np.stack([gx[ys, xs], gy[ys, xs]], 1).astype(np.float64)
+    g = (np.stack([gx[ys, xs], gy[ys, xs]], 1) / np.float32(8.0)).astype(np.float64)
     m0 = np.linalg.norm(g, axis=1)
     n = g / np.maximum(m0, 1e-12)[:, None]
     xf, yf = xs.astype(np.float64), ys.astype(np.float64)
-    mm = _bilinear(mag, xf - n[:, 0], yf - n[:, 1])
-    mp = _bilinear(mag, xf + n[:, 0], yf + n[:, 1])
+    mm = _bilinear_magnitude(gx, gy, xf - n[:, 0], yf - n[:, 1])
+    mp = _bilinear_magnitude(gx, gy, xf + n[:, 0], yf + n[:, 1])
     denom = mm - 2 * m0 + mp
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.where(denom < 0, 0.5 * (mm - mp) / denom, 0.0)
     delta = np.clip(np.nan_to_num(delta), -0.5, 0.5)
     pts = np.stack([xf + delta * n[:, 0], yf + delta * n[:, 1]], 1)
     return edge_map(pts, n, shape, strength=m0)
+
+
+def _bilinear_magnitude(gx8: np.ndarray, gy8: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`_bilinear` of the gradient magnitude ``hypot(gx8, gy8) / 8`` (float32, Sobel's raw units in),
+    the magnitude computed at the four pixels of each sample only."""
+    e8 = np.float32(8.0)
+    return _bilinear_of(lambda yy, xx: np.hypot(gx8[yy, xx] / e8, gy8[yy, xx] / e8), gx8.shape, x, y)
 
 
 def boundary_points(mask: np.ndarray, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

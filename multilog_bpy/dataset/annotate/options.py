@@ -23,8 +23,8 @@ GLITCH_KEYS = ("max_speed_mm_s", "max_angular_rate_deg_s", "max_accel_mm_s2", "m
 
 @dataclass(frozen=True)
 class AnnotateOptions:
-    """What ``annotate`` makes. Everything but ``workers``, ``max_pending`` and ``progress`` is part of
-    the dataset's fingerprint: a rerun with other values into the same folder is refused.
+    """What ``annotate`` makes. Everything but ``workers``, ``qa_workers``, ``max_pending`` and ``progress`` is
+    part of the dataset's fingerprint: a rerun with other values into the same folder is refused.
 
     Attributes:
         layout: 'snap' (one scene per snap, im_id = camera index in the rig), 'camera' (one scene per
@@ -60,6 +60,8 @@ class AnnotateOptions:
         occluders: 'detect' (pixels of a visible mask that the photo shows hidden by something untracked
             are removed, the instance flagged; :mod:`multilog_bpy.dataset.occluders`) or 'ignore'.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
+        qa_workers: processes the QA's camera passes run in (0: one per CPU of this process, at most 8; the
+            same scores for any number).
     """
 
     layout: str = LAYOUT.default
@@ -87,6 +89,7 @@ class AnnotateOptions:
     dataset_name: str = "multilog"
     occluders: str = OCCLUDERS.default
     workers: int = 2
+    qa_workers: int = 0
     max_pending: int = 6
     progress: bool = True
 
@@ -110,6 +113,8 @@ class AnnotateOptions:
             raise InputError("qa_drop needs qa (drop what the QA flags)")
         if self.workers < 1 or self.max_pending < 1:
             raise InputError("workers and max_pending must be >= 1")
+        if self.qa_workers < 0:
+            raise InputError("qa_workers must be >= 0 (0: one per CPU)")
         problem = split_problem(self.split)
         if problem:
             raise InputError(f"option split={self.split!r} {problem}")
@@ -120,7 +125,7 @@ class AnnotateOptions:
 
     def fingerprint_dict(self) -> dict:
         d = asdict(self)
-        for k in ("workers", "max_pending", "progress"):
+        for k in ("workers", "qa_workers", "max_pending", "progress"):
             d.pop(k)
         for k in GLITCH_KEYS:                      # inf (a test switched off) is no JSON number
             if d[k] is not None and not math.isfinite(d[k]):

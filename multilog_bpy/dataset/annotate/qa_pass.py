@@ -6,7 +6,11 @@ scores, whichever renderer draws the masks."""
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import os
+import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -92,8 +96,9 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
     shape = (cam.height, cam.width)
     # the background is only ever read inside the boxes the instances are scored in: build it there
     pad = int(qa.search_px) + int(TRUNCATE_PX) + 6 + COVER_MARGIN_PX
-    contours_of = {id(j): [contour_points(objects[n].contour, projector, T, 4.0)[0] for n, T in j.poses.items()]
-                   for j in readable}
+    edges_of = {id(j): {n: objects[n].contour.contour_edges(T) for n, T in j.poses.items()} for j in readable}
+    contours_of = {id(j): [contour_points(objects[n].contour, projector, T, 4.0, edges_of[id(j)][n])[0]
+                           for n, T in j.poses.items()] for j in readable}
     roi = image_roi([u for c in contours_of.values() for u in c], shape, pad)
     if roi is None:
         return
@@ -119,7 +124,8 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
         if img is None:
             img = _read(inp, job, cam)
         if img is not None:
-            job.qa = score_image(projector, objects, job.poses, img, bg, qa, background_origin=(x0, y0))
+            job.qa = score_image(projector, objects, job.poses, img, bg, qa, background_origin=(x0, y0),
+                                 contour_edges=edges_of[id(job)])
     corners = {o.name: box_corners(objects[o.name].contour.vertices_mm) for o in session.objects}
     for job, jumps in zip(readable, pose_jumps(cam, [j.poses for j in readable], corners, qa.pose_jump_px),
                           strict=True):
@@ -162,19 +168,84 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
                 e["why"].append(why)
 
 
+def qa_processes(options: AnnotateOptions, passes: int) -> int:
+    """How many processes the camera passes run in: ``options.qa_workers`` (0: one per CPU of this
+    process, at most MAX_QA_WORKERS), never more than there are passes; 1 where this process has bpy
+    loaded (a Blender binary: no fork) or cannot fork."""
+    n = options.qa_workers
+    if n == 0:
+        try:
+            n = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            n = os.cpu_count() or 1
+        n = min(n, MAX_QA_WORKERS)
+    if getattr(sys.modules.get("bpy"), "__file__", None) is not None or "fork" not in mp.get_all_start_methods():
+        n = 1
+    return max(1, min(n, passes))
+
+
+MAX_QA_WORKERS = 8
+
+_FORKED: tuple | None = None
+"""What a forked camera-pass worker reads: ``(inputs, by_cam, QAOptions)`` of the running :func:`run_qa`."""
+
+
+def _forked_pass(key: tuple[int, str]) -> list[dict]:
+    """One camera's pass in a forked worker: the ``qa`` of its jobs, in order."""
+    assert _FORKED is not None
+    inputs, by_cam, qa = _FORKED
+    cam_jobs = by_cam[key]
+    _camera_pass(inputs[key[0]], key[1], cam_jobs, qa, {})
+    return [j.qa for j in cam_jobs]
+
+
+def _meshes_of(inputs, meshes: dict) -> None:
+    """The (Mesh, ContourMesh) cache of ``_camera_pass`` for every object of ``inputs`` (what
+    ``_cross_camera`` reads when the passes ran in other processes)."""
+    for inp in inputs:
+        for o in inp.session.objects:
+            key = str(Path(o.mesh).resolve())
+            if key not in meshes:
+                mesh = read_ply(o.mesh)
+                meshes[key] = (mesh, ContourMesh.from_mesh(mesh))
+
+
 def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
     """Fill ``job.qa`` of every job; with
     ``options.qa_drop`` move each flagged instance from ``job.poses`` to ``job.drops`` (reason ``qa
-    <flags>: <why>``). Returns the CPU seconds it took."""
+    <flags>: <why>``). The camera passes run in :func:`qa_processes` forked processes (each pass reads
+    only its own camera's photos and poses: the same scores as in one). Returns the CPU seconds it took,
+    the workers' included."""
+    global _FORKED
     c0 = time.process_time()
     qa = qa_options(options)
     by_cam: dict[tuple[int, str], list[ImageJob]] = {}
     for job in jobs:
         by_cam.setdefault((job.session_idx, job.record.camera), []).append(job)
-    meshes: dict = {}
-    for (s_idx, camera), cam_jobs in sorted(by_cam.items()):
+    for cam_jobs in by_cam.values():
         cam_jobs.sort(key=lambda j: (j.t_mocap_s, j.record.path))  # t_cam_s is NaN for mocap_frame images
-        _camera_pass(inputs[s_idx], camera, cam_jobs, qa, meshes)
+    keys = sorted(by_cam)
+    meshes: dict = {}
+    n_proc = qa_processes(options, len(keys))
+    child_cpu = 0.0
+    if n_proc > 1:
+        import resource  # Unix only, as fork
+
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        _FORKED = (inputs, by_cam, qa)
+        try:
+            with ProcessPoolExecutor(n_proc, mp_context=mp.get_context("fork")) as pool:
+                for key, results in zip(keys, pool.map(_forked_pass, keys), strict=True):
+                    for job, result in zip(by_cam[key], results, strict=True):
+                        job.qa = result
+        finally:
+            _FORKED = None
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        child_cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+        _meshes_of(inputs, meshes)
+    else:
+        for key in keys:
+            _camera_pass(inputs[key[0]], key[1], by_cam[key], qa, meshes)
     _cross_camera(inputs, jobs, meshes)
     if options.qa_drop:
         for job in jobs:
@@ -186,8 +257,8 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
                                                 f"qa {'+'.join(entry['flags'])}: {'; '.join(entry['why'])}",
                                                 name, job.t_mocap_s, job.scene_id, job.im_id))
             job.qa = {n: e for n, e in job.qa.items() if n in job.poses}
-    cpu = time.process_time() - c0
+    cpu = time.process_time() - c0 + child_cpu
     n = sum(len(j.qa) for j in jobs)
-    log.info("QA: %d instances scored, %d flagged, %.1f s CPU", n,
-             sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu)
+    log.info("QA: %d instances scored, %d flagged, %.1f s CPU (%d processes)", n,
+             sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu, n_proc)
     return cpu
