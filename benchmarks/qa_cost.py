@@ -14,7 +14,8 @@ contention too): run it on an idle machine, or compare CPU. ``--repeat N`` runs 
 (alternating) and reports the medians.
 
 Usage: ``python benchmarks/qa_cost.py [--session /work/demo5/session] [--calibration
-/work/demo5/tuned.json] [--repeat 1] [--renderer blender|numpy] [--json]``. The last line is JSON.
+/work/demo5/tuned.json] [--repeat 1] [--renderer blender|numpy] [--json] [--no-record]``. The last line
+is JSON; the run is recorded in benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -94,4 +95,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import _results
+
+    sys.exit(_results.run(main))

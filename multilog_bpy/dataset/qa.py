@@ -17,9 +17,9 @@ camera's own recording frames):
 * ``pose_px``: how far the photo's edges put the object, as the mean distance (px) between where the
   annotation and where the best-fitting rigid motion put the mesh's vertices in the image (the measure of
   the benchmark's "true projected error"): the motion is a turn about the object's up axis plus a 3D
-  translation (:func:`fit_pose`, from ``shift_px``), taken when it fits at least ``POSE_GAIN_PX`` better
-  than the shift, else the shift itself (``pose_px = |shift_px|``); ``pose_fit_px`` and
-  ``pose_fit_inliers`` the scores of the motion taken;
+  translation (:func:`fit_pose`, from ``shift_px``; tried when ``fit_px > POSE_MIN_FIT_PX``), taken when it
+  fits at least ``POSE_GAIN_PX`` better than the shift, else the shift itself (``pose_px = |shift_px|``);
+  ``pose_fit_px`` and ``pose_fit_inliers`` the scores of the motion taken;
 * ``fg_precision``: the share of the instance's silhouette pixels the photo calls foreground (differs from
   the background by > 25 grey levels), counted where the background is known; ``fg_known`` the share of
   the silhouette where it is (a body that never moves covers its pixels in every frame: unknown, ``null``
@@ -168,7 +168,7 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
         """The candidate shift with the lowest truncated mean (ties: the smaller shift), all at once."""
         c = np.asarray(cands, np.int64)
         cost = sum(D[y[None, :] + c[:, 1:2], x[None, :] + c[:, 0:1]].sum(1) for D, x, y in groups) / len(uv)
-        k = min(range(len(c)), key=lambda i: (float(cost[i]), abs(int(c[i, 0])) + abs(int(c[i, 1]))))
+        k = int(np.lexsort((np.arange(len(c)), np.abs(c).sum(1), cost))[0])   # the first of the lowest
         return int(c[k, 0]), int(c[k, 1])
 
     best = best_of([(dx, dy) for dy in range(-R, R + 1, 2) for dx in range(-R, R + 1, 2)])
@@ -271,8 +271,6 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
     demo they followed shading and shadows), None: any turn. ``vertices_cam_mm (V, 3)``: the mesh at the
     annotated pose (for ``pose_px``). A fit that moves the vertices by more than ``max_px`` on average, or
     fits worse than its start, falls back to the start (the plain shift)."""
-    from scipy.spatial.transform import Rotation
-
     P = np.asarray(P_cam_mm, np.float64)
     V = np.asarray(vertices_cam_mm, np.float64)
     V = V[np.linspace(0, len(V) - 1, min(len(V), POSE_VERTICES)).round().astype(np.int64)]
@@ -322,12 +320,12 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
         if not res or sum(len(r) for r in res) < 6:
             break
         r, g, a = np.concatenate(res), np.concatenate(G), np.concatenate(A_pts)
-        J = np.concatenate([np.cross(a, g) @ axes, g], 1) / scale     # d r / d(scaled turn, translation)
+        J = np.concatenate([_cross(a, g) @ axes, g], 1) / scale     # d r / d(scaled turn, translation)
         w = 1.0 / (1.0 + (r / INLIER_PX) ** 2)
         H = (J * w[:, None]).T @ J + POSE_DAMPING * w.sum() * np.eye(len(scale))
         dx = np.clip(-np.linalg.solve(H, (J * (w * r)[:, None]).sum(0)), -1.0, 1.0)
         d = dx / scale
-        R = Rotation.from_rotvec(axes @ d[:-3]).as_matrix() @ R
+        R = _rotation(axes @ d[:-3]) @ R
         t = t + d[-3:]
         if np.abs(dx).max() < 1e-3:
             break
@@ -352,6 +350,27 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
     return out
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of ``(M, 3)`` rows, by the same products and differences (the same bits), without its
+    axis handling."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], 1)
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a rotation vector ``(3,)`` (rad): Rodrigues' formula, its series below 1e-6
+    rad (scipy's ``Rotation.from_rotvec`` to ~1e-16, without its overhead: the turn fit makes one per step)."""
+    w = np.asarray(rotvec, np.float64)
+    th2 = float(w @ w)
+    if th2 < 1e-12:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        th = np.sqrt(th2)
+        a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    return np.eye(3) + a * K + b * (K @ K)
+
+
 @dataclass(frozen=True, eq=False)
 class QAObject:
     """What the QA needs of an object: its silhouette mesh (prepared for the camera's distortion,
@@ -370,6 +389,14 @@ POSE_GAIN_PX = 0.25
 """The turn of :func:`fit_pose` replaces the contour's plain shift only when it fits the photo's edges at
 least this much better (px, truncated mean): on clean instances of the demo the extra freedom gained up to
 ~0.2 px by following shading and shadows, on a body turned by a late clock 0.3-0.9 px."""
+
+
+POSE_MIN_FIT_PX = 0.6
+"""The turn of :func:`fit_pose` is tried only when the shift leaves the contour at least this far (px,
+truncated mean) from the photo's edges: below it the turn would have to fit under ``POSE_MIN_FIT_PX -
+POSE_GAIN_PX`` to be taken. On the demo's two sessions, clean and with benchmarks/qa_faults.py's faults
+(5.6 thousand scored instances), no turn was taken where the shift fitted under 0.70 px; with the faults
+18-28 % of the instances fit under 0.6 px: a third of the turn fits, skipped without changing a score."""
 
 
 def _trailing_side_agrees(uv: np.ndarray, normals: np.ndarray, sil: np.ndarray, oe: OrientedEdges,
@@ -502,8 +529,9 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         f = fit_shift(uv, nrm, oe, options.search_px)
         V = transform_points(poses[name], objects[name].contour.vertices_mm)
         pf = None
-        # else nothing can flag it, and a turn that fits no better than POSE_GAIN_PX below the shift is not taken
-        if f.edge_px > FIT_IMPROVEMENT_PX and f.edge_inliers < 1.0 - INLIER_GAIN and f.fit_px > POSE_GAIN_PX:
+        # else nothing can flag it, and a turn that fits no better than POSE_GAIN_PX below the shift is not
+        # taken; below POSE_MIN_FIT_PX it is not tried
+        if f.edge_px > FIT_IMPROVEMENT_PX and f.edge_inliers < 1.0 - INLIER_GAIN and f.fit_px > POSE_MIN_FIT_PX:
             pf = fit_pose(P, nrm, oe, projector, off, V, f.shift_px, float(options.search_px), poses[name][:3, 2])
         turned = pf is not None and pf.fit_px <= f.fit_px - POSE_GAIN_PX
         if pf is None or not turned:   # the turn explains no more than the shift alone

@@ -35,10 +35,10 @@ def pixel_of(uv_px: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.
     (x, y are 0 where not ok)."""
     uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
     H, W = int(shape[0]), int(shape[1])
-    with np.errstate(invalid="ignore"):
-        xf = np.floor(uv[:, 0] + 0.5)
-        yf = np.floor(uv[:, 1] + 0.5)
-        ok = np.isfinite(xf) & np.isfinite(yf) & (xf >= 0) & (xf < W) & (yf >= 0) & (yf < H)
+    # (floor and comparisons raise no floating-point error on nan or inf, and none reaches the cast)
+    xf = np.floor(uv[:, 0] + 0.5)
+    yf = np.floor(uv[:, 1] + 0.5)
+    ok = np.isfinite(xf) & np.isfinite(yf) & (xf >= 0) & (xf < W) & (yf >= 0) & (yf < H)
     return np.where(ok, xf, 0).astype(np.int64), np.where(ok, yf, 0).astype(np.int64), ok
 
 
