@@ -195,8 +195,12 @@ def _forked_pass(key: tuple[int, str]) -> list[dict]:
     assert _FORKED is not None
     inputs, by_cam, qa = _FORKED
     cam_jobs = by_cam[key]
-    _camera_pass(inputs[key[0]], key[1], cam_jobs, qa, {})
+    _camera_pass(inputs[key[0]], key[1], cam_jobs, qa, _WORKER_MESHES)
     return [j.qa for j in cam_jobs]
+
+
+_WORKER_MESHES: dict = {}
+"""A forked worker's mesh cache of ``_camera_pass``, kept over the passes it runs (empty in the parent)."""
 
 
 def _meshes_of(inputs, meshes: dict) -> None:
