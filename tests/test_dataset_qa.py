@@ -310,6 +310,22 @@ def test_qa_workers_give_the_scores_of_one_process(kit):
     assert cpu[1] > 0.3 * cpu[0]
 
 
+def test_qa_does_not_fork_a_process_connected_to_ray(monkeypatch):
+    """Ray's gRPC threads do not survive a fork: with a connected Ray (a stand-in module) one process."""
+    import sys
+    import types
+
+    from multilog_bpy.dataset.annotate.qa_pass import qa_processes
+
+    opts = AnnotateOptions(**QUIET, qa_workers=4)
+    fake = types.ModuleType("ray")
+    fake.is_initialized = lambda: False
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    assert qa_processes(opts, 8) == 4 and qa_processes(opts, 3) == 3
+    fake.is_initialized = lambda: True
+    assert qa_processes(opts, 8) == 1
+
+
 def test_a_side_without_edges_does_not_vouch_for_a_shift():
     """A contour whose far side has an edge 2 px inside (a rim's inner edge where its outer one has no
     contrast) and whose near side has none (a face against its own shadow): a 2 px shift puts the far side on

@@ -171,7 +171,7 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
 def qa_processes(options: AnnotateOptions, passes: int) -> int:
     """How many processes the camera passes run in: ``options.qa_workers`` (0: one per CPU of this
     process, at most MAX_QA_WORKERS), never more than there are passes; 1 where this process has bpy
-    loaded (a Blender binary: no fork) or cannot fork."""
+    loaded (a Blender binary: no fork), is connected to Ray, or cannot fork."""
     n = options.qa_workers
     if n == 0:
         try:
@@ -179,12 +179,22 @@ def qa_processes(options: AnnotateOptions, passes: int) -> int:
         except (AttributeError, OSError):
             n = os.cpu_count() or 1
         n = min(n, MAX_QA_WORKERS)
-    if getattr(sys.modules.get("bpy"), "__file__", None) is not None or "fork" not in mp.get_all_start_methods():
+    if getattr(sys.modules.get("bpy"), "__file__", None) is not None or "fork" not in mp.get_all_start_methods() \
+            or _ray_connected():
         n = 1
     return max(1, min(n, passes))
 
 
 MAX_QA_WORKERS = 8
+
+
+def _ray_connected() -> bool:
+    """This process is connected to Ray (its gRPC threads do not survive a fork)."""
+    ray = sys.modules.get("ray")
+    try:
+        return bool(ray is not None and ray.is_initialized())
+    except Exception:                   # a half-imported or stand-in module: do not fork
+        return ray is not None
 
 _FORKED: tuple | None = None
 """What a forked camera-pass worker reads: ``(inputs, by_cam, QAOptions)`` of the running :func:`run_qa`."""
