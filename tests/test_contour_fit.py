@@ -104,9 +104,67 @@ def test_mask_evidence_is_guarded_by_the_held_out_iou_alone(problem):
     T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB)
     name = pb.camera.name
     cal = Calibration(cameras={name: CameraCalibration(camera=pb.camera, T_mocap_cam=T0, clock_offset_s=off0)})
-    strict = dict(min_gain_sigmas=1e9, min_holdout_gain_px=1e9)
+    strict = dict(min_gain_sigmas=1e9, min_holdout_sigmas=1e9)
     _, rep = tune_camera_contour(objective, cal, name, evidence="both", mask_objective=masks, **strict)
     assert not rep.accepted and "no significant gain" in rep.note
     tuned, rep = tune_camera_contour(objective, cal, name, evidence="masks", mask_objective=masks, **strict)
     assert rep.accepted and rep.holdout_iou_after >= rep.holdout_iou_before
     assert reprojection_error_px(pb, tuned[name].T_mocap_cam, tuned[name].clock_offset_s) < 0.5
+
+
+def _masks_objective(pb, objects):
+    masks = CameraObjective(pb.camera, pb.observations, pb.objects)
+    return ContourObjective(pb.camera, [ContourImage(im.image, im.t_cam_s, tuple(objects), im.terms, True, True)
+                                        for im in mask_images(masks)], objects)
+
+
+def test_paired_gains_by_hand(problem):
+    """Pose 0 looks away from the scene: every point finds no edge and loses the cap, 0.5 * 0.5^2 * ln(1 + (3 /
+    0.5)^2) = 0.125 ln 37 = 0.4514 px^2; at the truth the points sit on the masks' outlines (loss ~0), so each
+    (image, object) gains a little less than that. The same pose twice gains exactly 0; swapping the poses
+    negates every gain."""
+    pb, _, objects = problem
+    objective = _masks_objective(pb, objects)
+    T, off = pb.T_mocap_cam, pb.clock_offset_s
+    away = T @ np.diag([-1.0, 1.0, -1.0, 1.0])  # turned 180 deg about its y axis
+    cap = 0.125 * np.log(37.0)
+    g = objective.paired_gains(away, off, T, off)
+    n_pairs = len(objective.select(T, off).groups)
+    assert len(g) == n_pairs >= 6
+    # nothing is chosen at the pose that looks away: the gain of group k is the cap less the mean loss of
+    # its points at the truth (the masks are ragged by up to 2.5 px: ~0.4 px RMS)
+    sel = objective.select(T, off)
+    assert not objective.select(away, off).n_rows
+    r, status, _ = objective.residuals(T, off, sel, max_px=3.0, with_ok=True)
+    k = sel.group[sel.row_point]
+    expected = [cap - np.mean(0.125 * np.log1p((r[(k == j) & (status >= 0)] / 0.5) ** 2)) for j in range(n_pairs)]
+    np.testing.assert_allclose(g, expected, rtol=1e-12)
+    assert np.all(g <= cap) and np.all(g > 0.6 * cap)
+    np.testing.assert_array_equal(objective.paired_gains(T, off, T, off), np.zeros(n_pairs))
+    T1, off1 = apply_correction(T, off, PERTURB / 10)
+    np.testing.assert_allclose(np.sort(objective.paired_gains(T1, off1, T, off)),
+                               np.sort(-objective.paired_gains(T, off, T1, off1)), atol=1e-12)
+
+
+def test_the_held_out_guard_takes_a_small_real_correction_and_refuses_a_drift(problem):
+    """The photo guard on the synthetic photos: from 0.32 px off (the size of cam03's correction on the
+    baseline demo, which the held-out RMS rule of 0.02 px had refused there) the correction is taken; from
+    the truth the fit's drift is refused and the camera kept exactly, with the reason."""
+    from multilog_bpy.calibration import Calibration, CameraCalibration
+    from multilog_bpy.tuning.evidence_tune import tune_camera_contour
+
+    pb, photos, objects = problem
+    objective = photo_objective(pb, photos, objects)
+    name = pb.camera.name
+    for factor in (0.05, 0.0):
+        T0, off0 = apply_correction(pb.T_mocap_cam, pb.clock_offset_s, PERTURB * factor)
+        cal = Calibration(cameras={name: CameraCalibration(camera=pb.camera, T_mocap_cam=T0, clock_offset_s=off0)})
+        tuned, rep = tune_camera_contour(objective, cal, name, evidence="photos")
+        err0 = reprojection_error_px(pb, T0, off0)
+        err = reprojection_error_px(pb, tuned[name].T_mocap_cam, tuned[name].clock_offset_s)
+        print(f"{err0:.3f} -> {err:.3f} px: {rep.note}")
+        if factor:
+            assert 0.25 < err0 < 0.4 and rep.accepted and err < 0.1
+        else:
+            assert not rep.accepted and "initial pose kept" in rep.note
+            np.testing.assert_array_equal(tuned[name].T_mocap_cam, T0)

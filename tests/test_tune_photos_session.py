@@ -87,8 +87,9 @@ def test_photo_evidence_errors(photo_session, tmp_path, capsys):
 
 def test_a_second_tune_of_a_tuned_camera_keeps_it(photo_session, tmp_path, capsys):
     """A camera already within ~0.05 px of the truth: tuning it again finds no held-out gain of at least
-    ``MIN_HOLDOUT_GAIN_PX`` (or a loss), so it is kept exactly as it was (no drift from noise-level 'gains')."""
-    from multilog_bpy.tuning.evidence_tune import MIN_HOLDOUT_GAIN_PX
+    ``MIN_HOLDOUT_SIGMAS`` standard errors (or a loss), so it is kept exactly as it was (no drift from
+    noise-level 'gains')."""
+    from multilog_bpy.tuning.evidence_tune import MIN_HOLDOUT_SIGMAS
 
     root, pb = photo_session
     first, second, report = tmp_path / "t1.json", tmp_path / "t2.json", tmp_path / "r2.json"
@@ -101,7 +102,7 @@ def test_a_second_tune_of_a_tuned_camera_keeps_it(photo_session, tmp_path, capsy
     assert not rep["accepted"] and ("no significant gain" in rep["note"] or "rose" in rep["note"])
     assert rep["holdout_px_after"] == rep["holdout_px_before"]
     np.testing.assert_array_equal(b.T_mocap_cam, a.T_mocap_cam)
-    assert b.clock_offset_s == a.clock_offset_s and MIN_HOLDOUT_GAIN_PX > 0
+    assert b.clock_offset_s == a.clock_offset_s and MIN_HOLDOUT_SIGMAS > 0
 
 
 def test_gain_significance_by_hand():

@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -196,6 +197,16 @@ class ContourObjective:
         sub.image_weights = self.image_weights[list(indices)].copy()
         sub.offset_px = self.offset_px
         return sub
+
+    @contextmanager
+    def unweighted(self):
+        """Within it every image weighs 1 (scores are unweighted)."""
+        saved = self.image_weights
+        self.image_weights = np.ones(len(self.images))
+        try:
+            yield self
+        finally:
+            self.image_weights = saved
 
     # -- poses ----------------------------------------------------------------------------------------------
     def image_poses(self, clock_offset_s: float) -> list[dict]:
@@ -408,12 +419,8 @@ class ContourObjective:
               ) -> ContourScore:
         """:class:`ContourScore` at this pose (points chosen at it unless ``selection`` is given)."""
         sel = self.select(T_mocap_cam, clock_offset_s) if selection is None else selection
-        saved = self.image_weights
-        self.image_weights = np.ones(len(self.images))  # scores are unweighted
-        try:
+        with self.unweighted():  # scores are unweighted
             r, status, _ = self.residuals(T_mocap_cam, clock_offset_s, sel, with_ok=True)
-        finally:
-            self.image_weights = saved
         r, ok = r[status >= 0], status[status >= 0] == 1
         if not len(r):
             return ContourScore(float("inf"), float("inf"), 0.0, 0)
@@ -425,18 +432,47 @@ class ContourObjective:
         """``(n_images,)`` each image's robust RMS (px, as :meth:`score`'s ``robust_rms_px``, points chosen at
         this pose); NaN for an image with no scored point."""
         sel = self.select(T_mocap_cam, clock_offset_s)
-        saved = self.image_weights
-        self.image_weights = np.ones(len(self.images))
-        try:
+        with self.unweighted():
             r, status, where = self.residuals(T_mocap_cam, clock_offset_s, sel, with_ok=True)
-        finally:
-            self.image_weights = saved
         out = np.full(len(self.images), np.nan)
         for i in range(len(self.images)):
             ri = r[(where == i) & (status >= 0)]
             if len(ri):
                 out[i] = np.sqrt(2 * cauchy_cost(ri, self.scale_px))
         return out
+
+    def paired_gains(self, T0: np.ndarray, clock0_s: float, T1: np.ndarray, clock1_s: float, *,
+                     scale_px: float = 0.5, max_px: float = 3.0) -> np.ndarray:
+        """How much better pose 1 fits than pose 0, per (image, object): ``(G,)`` float64, the mean over the
+        object's contour points in the image of ``loss(r0) - loss(r1)`` (px^2; Cauchy loss of scale
+        ``scale_px``, a point with no edge point within ``max_px`` at ``max_px``), unweighted.
+
+        Paired: the same model points are scored at both poses (the points chosen at each pose, pooled),
+        so each difference is the pose's effect on one point, not a change of which points are scored;
+        and tight (the sub-pixel residuals decide, a far point weighs little at either pose). :meth:`score`'s
+        robust RMS chooses its points anew at each pose and is the root of a mean that the ~20 % of
+        points without an edge (texture, occluders, capture 8 px) dominate: on the baseline demo a real
+        0.3 px correction of cam03 moved it by 0.007 px, what noise moves it by. Per (image, object),
+        the gains' mean over their standard error is the guard's test (``evidence_tune``). Groups without
+        a point scored at both poses are left out."""
+        sums: dict = {}
+        for Ts, cs in ((T0, clock0_s), (T1, clock1_s)):
+            sel = self.select(Ts, cs)
+            if not sel.n_rows:
+                continue
+            with self.unweighted():
+                r0, s0, _ = self.residuals(T0, clock0_s, sel, max_px=max_px, with_ok=True)
+                r1, s1, _ = self.residuals(T1, clock1_s, sel, max_px=max_px, with_ok=True)
+            both = (s0 >= 0) & (s1 >= 0)
+            d = 0.5 * scale_px ** 2 * (np.log1p((r0[both] / scale_px) ** 2) - np.log1p((r1[both] / scale_px) ** 2))
+            g = sel.group[sel.row_point[both]]
+            for k, key in enumerate(sel.groups):
+                m = g == k
+                if m.any():
+                    acc = sums.setdefault(key, [0.0, 0])
+                    acc[0] += float(d[m].sum())
+                    acc[1] += int(m.sum())
+        return np.array([v[0] / v[1] for v in sums.values()], dtype=np.float64)
 
 
 @dataclass(frozen=True, eq=False)

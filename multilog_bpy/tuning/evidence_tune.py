@@ -8,9 +8,11 @@ has a ``masks/<camera>/`` folder with PNG files, ``photos`` otherwise).
 
 Guard: whole images are held out of the fit (:func:`~.objective.split_holdout`, every 4th by default);
 their contour score (robust RMS, px) is computed before and after, and a correction that raises it by more
-than ``holdout_tolerance_px`` is rejected. Where there are masks, the held-out masks' IoU must not fall by
-more than ``holdout_tolerance`` either (the IoU guard of the other methods). With ``masks`` evidence alone
-that IoU guard is the only one: the contour-score guards (this one, ``MIN_HOLDOUT_GAIN_PX`` and
+than ``holdout_tolerance_px`` is rejected. It must also be significantly better on the held-out images:
+their paired per-(image, object) gains (:meth:`~.contour_fit.ContourObjective.paired_gains`) must average
+more than ``MIN_HOLDOUT_SIGMAS`` standard errors of their mean. Where there are masks, the held-out masks'
+IoU must not fall by more than ``holdout_tolerance`` either (the IoU guard of the other methods). With
+``masks`` evidence alone that IoU guard is the only one: the contour-score guards (these and
 ``MIN_GAIN_SIGMAS``) answer the photos' shading and texture, and refused real corrections on hand masks.
 """
 
@@ -34,9 +36,14 @@ log = logging.getLogger(__name__)
 EVIDENCE = ("auto", "masks", "photos", "both")
 
 
-
-MIN_HOLDOUT_GAIN_PX = 0.02
-"""A correction is kept only when it lowers the held-out contour score (robust RMS, px) by at least this."""
+MIN_HOLDOUT_SIGMAS = 3.0
+"""A correction is kept only when the held-out images' paired per-(image, object) gains
+(:meth:`~.contour_fit.ContourObjective.paired_gains`) average more than this many standard errors of their
+mean. It replaces a fixed 0.02 px on the held-out robust RMS, which a real correction could not show: on the
+baseline demo from the paper calibration cam03 went from 0.635 to 0.315 px vertex error for a held-out RMS
+gain of 0.007 px (refused), the paired gain is 3.3 sigma over 45 (image, object) pairs; fits started from
+the joint calibration or the truth, which only move a camera worse, give at most 3.0 sigma there
+(``benchmarks/tuning_photos.py``, docs/tuning.md)."""
 
 MIN_GAIN_SIGMAS = 2.0
 """... and when the fit images' own per-image gains (score before - after) average more than this many
@@ -48,7 +55,13 @@ camera 8 mm and 9 ms off the truth, with a held-out 'gain' of 0.024 px on 2 imag
 def gain_significance(before_px: np.ndarray, after_px: np.ndarray) -> tuple[float, float, int]:
     """Per-image gains ``before - after`` (NaN images left out): ``(mean px, standard error px, n)``; the
     standard error is inf for fewer than 2 images."""
-    g = np.asarray(before_px, dtype=np.float64) - np.asarray(after_px, dtype=np.float64)
+    return mean_and_error(np.asarray(before_px, dtype=np.float64) - np.asarray(after_px, dtype=np.float64))
+
+
+def mean_and_error(gains: np.ndarray) -> tuple[float, float, int]:
+    """``(mean, standard error of the mean, n)`` of the finite ``gains``; the standard error is inf for
+    fewer than 2 of them."""
+    g = np.asarray(gains, dtype=np.float64)
     g = g[np.isfinite(g)]
     if len(g) < 2:
         return (float(g.mean()) if len(g) else 0.0), float("inf"), len(g)
@@ -129,7 +142,7 @@ def build_contour_objective(session: Session, calibration: Calibration, camera: 
 def tune_camera_contour(objective: ContourObjective, calibration: Calibration, camera: str, *,
                         evidence: str, mask_objective: CameraObjective | None = None,
                         holdout_fraction: float = 0.25, holdout_tolerance: float = 0.0,
-                        holdout_tolerance_px: float = 0.0, min_holdout_gain_px: float = MIN_HOLDOUT_GAIN_PX,
+                        holdout_tolerance_px: float = 0.0, min_holdout_sigmas: float = MIN_HOLDOUT_SIGMAS,
                         min_gain_sigmas: float = MIN_GAIN_SIGMAS,
                         tune_clock: bool = True, **fit_options):
     """Tune one camera with :func:`~.contour_fit.fit_contours` on ``objective`` (held-out images kept out
@@ -146,7 +159,7 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
         # guards are for the photos' shading and texture. On masks traced within ~1 px they refused real
         # corrections (baseline demo from the paper calibration: 5 of 8 cameras kept, 0.47 px mean; with
         # the IoU guard alone all 8 tuned, 0.24 px mean)
-        min_gain_sigmas, min_holdout_gain_px, holdout_tolerance_px = 0.0, -np.inf, np.inf
+        min_gain_sigmas, min_holdout_sigmas, holdout_tolerance_px = 0.0, 0.0, np.inf
     fit_idx, hold_idx = split_holdout(objective.images, holdout_fraction)
     fit, hold = objective.subset(fit_idx), objective.subset(hold_idx)
     held_names = {objective.images[i].image for i in hold_idx}
@@ -168,12 +181,15 @@ def tune_camera_contour(objective: ContourObjective, calibration: Calibration, c
         if accepted and ha > hb + holdout_tolerance_px:
             accepted = False
             note = f"held-out contour score rose from {hb:.3f} to {ha:.3f} px (over-fit?); initial pose kept"
-        elif accepted and hb - ha < min_holdout_gain_px:
-            # a gain below what shading and texture edges move the score by is no evidence that the camera
-            # was wrong (on the demo such 'gains' of 0.002-0.016 px moved good cameras 4-14 mm off the truth)
-            accepted = False
-            note = (f"held-out contour score improved by {hb - ha:.3f} px only (< {min_holdout_gain_px:g} px): "
-                    "no significant gain; initial pose kept")
+        elif accepted and min_holdout_sigmas > 0:
+            # the paired gains: a camera error moves every held-out contour the same way, shading and
+            # texture edges move some points closer and others away
+            gain, se, n_pairs = mean_and_error(hold.paired_gains(cc.T_mocap_cam, cc.clock_offset_s, T1, off1))
+            if not gain > min_holdout_sigmas * se:
+                accepted = False
+                note = (f"held-out paired gain {gain:+.4f} +- {se:.4f} px^2 (standard error over {n_pairs} "
+                        f"image-object pairs) is below {min_holdout_sigmas:g} sigma: no significant gain; "
+                        "initial pose kept")
     ious = [None, None, None, None]
     if mask_objective is not None and len(mask_objective):
         m_fit = [i for i, o in enumerate(mask_objective.observations) if o.image not in held_names]
