@@ -4,12 +4,19 @@
                      [--evidence photos,masks] [--workers 2] [--work DIR]
 
 For each evidence it runs ``multilog tune`` (``--method contour``) from the given calibration, as a child
-process timed by wall clock and CPU (children's user + system time: the cameras' worker processes
-included); for ``photos`` on a copy of the session with ``masks/`` removed (hard links, the original is
-not touched). Then, per camera, the mean reprojection error of the objects' vertices against the true
-camera (``benchmarks/tuning_accuracy.py``'s measure) and the goals: every camera <= 0.5 px, and not more
-than 0.1 px above the mask-tuned result (``--mask-tuned``: a calibration tuned with masks, e.g. by the IoU
-search ``--method optimize``); the whole tune <= 60 s on 2 cores.
+process timed by wall clock (``--workers N``), then once more with ``--workers 1`` for its CPU time (the
+child's user + system time: with workers, the cameras run in processes of a ``forkserver`` that is no
+child of ours, and their CPU time would be lost; the same result is checked); for ``photos`` on a copy of
+the session with ``masks/`` removed (hard links, the original is not touched). On 2 idle cores the
+8 cameras take about CPU / 2 with ``--workers 2``. Then, per camera, the mean reprojection error of the
+objects' vertices against the true camera (``benchmarks/tuning_accuracy.py``'s measure) and the goals: every camera <= 0.5 px, and not more
+than 0.1 px above the mask-tuned result (``--mask-tuned``: a calibration tuned with masks from the same
+start, e.g. by the IoU search ``--method optimize``); the whole tune <= 60 s on 2 cores.
+
+The reference for the baseline demo is ``tune --method optimize --evidence masks`` from
+``calibration_paper.json`` (25 min), kept at ``/work/notes/s7qa-baseline-optimize-masks-from-paper.json``;
+``/work/baseline/demo/tuned.json`` was tuned from the joint calibration, not the paper one, and is no
+reference for this goal.
 """
 
 from __future__ import annotations
@@ -55,7 +62,8 @@ def run_tune(session: Path, calibration: Path, out: Path, evidence: str, workers
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode:
         raise SystemExit(f"tune failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-    print(proc.stdout.strip())
+    if workers > 1:
+        print(proc.stdout.strip())
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
@@ -91,6 +99,12 @@ def main() -> int:
               f"--workers {args.workers}, {os.cpu_count()} cores here")
         wall, cpu = run_tune(sess, args.calibration, out, ev, args.workers)
         got = errors(args.session, out)
+        if args.workers > 1:  # the CPU time of the same tune in one process
+            one = args.work / f"tuned_{ev}_workers1.json"
+            _, cpu = run_tune(sess, args.calibration, one, ev, 1)
+            same = errors(args.session, one)
+            if any(abs(same[n]["reproj_px"] - got[n]["reproj_px"]) > 1e-9 for n in got):
+                raise SystemExit(f"--workers 1 and --workers {args.workers} tuned differently ({ev})")
         print(f"{'camera':<8} {'start px':>9} {'tuned px':>9}" + (f" {'mask-tuned':>10} {'excess':>7}" if ref else "")
               + "  goal")
         for name in sorted(got):
@@ -104,8 +118,9 @@ def main() -> int:
             print(line + ("  ok" if ok else "  MISSED"))
             failed |= not ok
         mean = float(np.mean([g["reproj_px"] for g in got.values()]))
-        print(f"mean tuned reprojection error {mean:.3f} px; tune wall {wall:.1f} s, CPU {cpu:.1f} s "
-              f"(goal <= 60 s on 2 cores: {'ok' if wall <= 60 else 'MISSED'} by wall here; the machine may be shared)")
+        print(f"mean tuned reprojection error {mean:.3f} px; tune wall {wall:.1f} s with --workers {args.workers}, "
+              f"CPU {cpu:.1f} s (--workers 1) (goal <= 60 s on 2 cores: {'ok' if wall <= 60 else 'MISSED'} by wall "
+              f"here, the machine may be shared; {'ok' if cpu / 2 <= 60 else 'MISSED'} by CPU / 2)")
     print("goals: " + ("all met" if not failed else "some MISSED (see above)"))
     return 0
 
