@@ -5,12 +5,12 @@
 
 For each evidence it runs ``multilog tune`` (``--method contour``) from the given calibration, as a child
 process timed by wall clock (``--workers N``), then once more with ``--workers 1`` for its CPU time (the
-child's user + system time: with workers, the cameras run in processes of a ``forkserver`` that is no
-child of ours, and their CPU time would be lost; the same result is checked); for ``photos`` on a copy of
-the session with ``masks/`` removed (hard links, the original is not touched). On 2 idle cores the
-8 cameras take about CPU / 2 with ``--workers 2``. Then, per camera, the mean reprojection error of the
-objects' vertices against the true camera (``benchmarks/tuning_accuracy.py``'s measure) and the goals: every camera <= 0.5 px, and not more
-than 0.1 px above the mask-tuned result (``--mask-tuned``: a calibration tuned with masks from the same
+child's user + system time: with workers, the cameras run in processes of a ``forkserver`` that is no child of
+ours, and their CPU time would be lost; the same result is checked); for ``photos`` on a copy of the session
+with ``masks/`` removed (hard links, the original is not touched). On 2 idle cores the 8 cameras take about
+CPU / 2 with ``--workers 2``. Then, per camera, the mean reprojection error of the objects' vertices against
+the true camera (``benchmarks/tuning_accuracy.py``'s measure) and the goals: every camera <= 0.5 px, and not
+more than 0.1 px above the mask-tuned result (``--mask-tuned``: a calibration tuned with masks from the same
 start, e.g. by the IoU search ``--method optimize``); the whole tune <= 60 s on 2 cores.
 
 The reference for the baseline demo is ``tune --method optimize --evidence masks`` from
