@@ -41,9 +41,9 @@ MIN_HOLDOUT_SIGMAS = 3.0
 (:meth:`~.contour_fit.ContourObjective.paired_gains`) average more than this many standard errors of their
 mean. It replaces a fixed 0.02 px on the held-out robust RMS, which a real correction could not show: on the
 baseline demo from the paper calibration cam03 went from 0.635 to 0.315 px vertex error for a held-out RMS
-gain of 0.007 px (refused), the paired gain is 3.3 sigma over 45 (image, object) pairs; fits started from
-the joint calibration or the truth, which only move a camera worse, give at most 3.0 sigma there
-(``benchmarks/tuning_photos.py``, docs/tuning.md)."""
+gain of 0.007 px (refused), the paired gain is 3.3 sigma over 45 (image, object) pairs; the 8 fits started
+from the joint calibration, which only move cameras worse (to 0.13-0.31 px), give at most 2.8 sigma there,
+but for two (3.6 and 3.2 sigma) that the other guards refuse (docs/tuning.md)."""
 
 MIN_GAIN_SIGMAS = 2.0
 """... and when the fit images' own per-image gains (score before - after) average more than this many
