@@ -31,6 +31,7 @@ result onto an output-image mask (nearest neighbour through the camera model's u
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -68,6 +69,22 @@ FLAG_MIN_PX = 24
 """An instance is flagged when its occluded pixels reach FLAG_FRACTION of its visible pixels and FLAG_MIN_PX
 (output pixels)."""
 FLAG = "untracked_occluder"
+STANDING_TOL = 12.0
+"""Issue 15, session 8: a pixel covered by tracked objects in every frame shows "something standing" when its
+background (the median of all frames) is further than this (largest channel, after the best gain in
+GAIN_RANGE) from the median over the frames of the objects' look there as the OTHER cameras see it ...
+(on the held-out cam05-08 of the occluders studio: 10 0.7252, 12 0.7235, 15 0.7204; cam01-04 have no
+standing occluder and no clean instance flagged at any of them)."""
+STANDING_SPREAD = 2.0
+"""... and further than this many times the triangle's spread between those cameras (the median distance of
+their colours from their median: a triangle whose look varies from view to view, as a crate's inside
+does with its shadows, proves nothing)."""
+MIN_OTHER_CAMERAS = 2
+"""A triangle's look elsewhere needs this many other cameras (one other camera may itself be hidden)."""
+STANDING_TOUCH_PX = 2
+"""Such pixels count only in components that reach within this many working pixels of the instance's
+outline: what stands in front of an object crosses its outline, a shadow inside a crate does not (without
+it, 3.7 % of the clean instances of cam01-04 were flagged)."""
 
 
 def working_scale(width: int) -> float:
@@ -167,20 +184,30 @@ class Appearance:
 
 
 def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarray, known: np.ndarray,
-                  region: np.ndarray, bg_known: np.ndarray | None = None) -> np.ndarray:
+                  region: np.ndarray, bg_known: np.ndarray | None = None,
+                  standing: np.ndarray | None = None, elsewhere: tuple | None = None) -> np.ndarray:
     """``(h, w) bool``: pixels of ``region`` where ``photo`` matches neither ``background`` nor the object's
     ``predicted`` colour (where ``known``), cleaned (see the module docstring). Images ``(h, w, 3)``
     float32 BGR at the working resolution, blurred alike. ``bg_known (h, w) bool``: where the background
     is the room's (seen free of tracked objects; elsewhere it is the standing object's own look); there
-    a background match counts only within BG_EDGE_PX of the outline (None: everywhere)."""
+    a background match counts only within BG_EDGE_PX of the outline (None: everywhere). ``standing (h, w)
+    bool`` (:func:`standing_map`): where the background shows something standing in front of the objects;
+    in its components that reach the outline (:func:`standing_in_front`) a background match counts for
+    nothing and the object's colour is ``elsewhere = (colour (h, w, 3), known (h, w))``, its look from the
+    other cameras (None: the background is trusted everywhere)."""
     bg_like = np.abs(photo - background).max(axis=2) <= BACKGROUND_TOL
     if bg_known is not None:  # the true background shows only where the pose is off: along the outline
         inner = cv2.erode(region.astype(np.uint8), np.ones((2 * BG_EDGE_PX + 1,) * 2, np.uint8)) > 0
         bg_like &= ~inner | ~bg_known
-    num = (photo * predicted).sum(axis=2)
-    den = np.maximum((predicted * predicted).sum(axis=2), 1e-6)
-    gain = np.clip(num / den, *GAIN_RANGE)[..., None]
-    obj_like = (np.abs(photo - gain * predicted).max(axis=2) <= OBJECT_TOL) | ~known
+    untrusted = None
+    if standing is not None:
+        untrusted = standing_in_front(standing, region)
+        bg_like &= ~untrusted
+    obj_like = (_gain_residual(photo, predicted) <= OBJECT_TOL) | ~known
+    if untrusted is not None and elsewhere is not None and untrusted.any():
+        # this camera's own look of the object is the occluder's there: the object is what the others see
+        pe, ke = elsewhere
+        obj_like = np.where(untrusted, (_gain_residual(photo, pe) <= OBJECT_TOL) | ~ke, obj_like)
     occ = (region & ~bg_like & ~obj_like).astype(np.uint8)
     if not occ.any():
         return occ.astype(bool)
@@ -190,6 +217,97 @@ def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarr
     occ[np.isin(lab, small[small > 0])] = 0
     occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     return (occ > 0) & region
+
+
+def standing_in_front(standing: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """``(h, w) bool``: the components of ``standing & region`` that reach within STANDING_TOUCH_PX of the
+    region's outline."""
+    comp = (standing & region).astype(np.uint8)
+    if not comp.any():
+        return comp.astype(bool)
+    inner = cv2.erode(region.astype(np.uint8), np.ones((2 * STANDING_TOUCH_PX + 1,) * 2, np.uint8),
+                      borderValue=0) > 0
+    n, lab = cv2.connectedComponents(comp, connectivity=8)
+    hit = np.unique(lab[region & ~inner])
+    return np.isin(lab, hit[hit > 0])
+
+
+def looks_elsewhere(per_camera: dict) -> dict:
+    """``camera -> (colour (F, 3) float32, known (F,) bool, spread (F,) float32)`` for one object: per triangle
+    the median of the OTHER cameras' colours (each camera's median over its own views), known where at least
+    MIN_OTHER_CAMERAS others saw it, and the median distance (largest channel) of their colours from it."""
+    cams = sorted(per_camera)
+    cols = [per_camera[c].colours() for c in cams]
+    stack = np.stack([np.where(k[:, None], c, np.nan) for c, k in cols])  # (C, F, 3)
+    out = {}
+    for j, cam in enumerate(cams):
+        others = np.delete(stack, j, axis=0)
+        n = np.isfinite(others[..., 0]).sum(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(others, 0) if len(others) else np.full(stack.shape[1:], np.nan)
+            spread = np.nanmedian(np.abs(others - med[None]).max(2), 0) if len(others) else med[:, 0]
+        known = n >= MIN_OTHER_CAMERAS
+        out[cam] = (np.nan_to_num(med).astype(np.float32), known, np.nan_to_num(spread).astype(np.float32))
+    return out
+
+
+def _gain_residual(x: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """Largest channel of ``|x - g pred|`` at the best gain ``g`` in GAIN_RANGE (least squares, clipped)."""
+    num = (x * pred).sum(axis=-1)
+    den = np.maximum((pred * pred).sum(axis=-1), 1e-6)
+    gain = np.clip(num / den, *GAIN_RANGE)[..., None]
+    return np.abs(x - gain * pred).max(axis=-1)
+
+
+def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, elsewhere: dict) -> np.ndarray:
+    """``(h, w) bool``: pixels covered by tracked objects in every frame (``~bg_known``) where the camera's
+    background (the median of all frames) disagrees with the median over the frames of what the objects there
+    look like from the other cameras (``elsewhere``: name -> (colour, known, spread))."""
+    anyobj = np.logical_or.reduce([r.index >= 0 for r in rasters])
+    idx = np.flatnonzero(~bg_known.ravel() & anyobj.ravel())
+    out = np.zeros(bg_known.shape, bool)
+    if not idx.size:
+        return out
+    preds = np.full((len(rasters), idx.size, 3), np.nan, np.float32)
+    spreads = np.full((len(rasters), idx.size), np.nan, np.float32)
+    for t, r in enumerate(rasters):
+        oi, fi = r.index.ravel()[idx], r.face.ravel()[idx]
+        for i, name in enumerate(r.names):
+            if name not in elsewhere:
+                continue
+            col, known, spread = elsewhere[name]
+            sel = np.nonzero(oi == i)[0]
+            sel = sel[known[fi[sel]]]
+            preds[t, sel] = col[fi[sel]]
+            spreads[t, sel] = spread[fi[sel]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        pb = np.nanmedian(preds, 0)
+        sp = np.nanmedian(spreads, 0)
+    ok = np.isfinite(pb[:, 0])
+    b = background.reshape(-1, 3)[idx].astype(np.float32)
+    d = _gain_residual(b[ok], pb[ok])
+    flat = out.ravel()
+    flat[idx[ok]] = d > np.maximum(STANDING_TOL, STANDING_SPREAD * sp[ok])
+    out = cv2.morphologyEx(flat.reshape(out.shape).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+    return out
+
+
+def without_slivers(visible: np.ndarray, scale: float) -> np.ndarray:
+    """``visible (h, w) bool`` (output pixels) without its components that an erosion by one working pixel
+    (a square of ``2 round(1 / scale) + 1`` output pixels) takes whole: what the removal leaves of a flagged
+    instance along its outline and the occluder's edge, where neither the pose nor the detection is sure of
+    a pixel. Issue 15, session 8: an instance hidden whole kept 5-80 such pixels of 400-900 (IoU 0 with its
+    empty true mask); on the occluders studio hidden instances went 0.747 -> 0.782 (cam01-04 0.784 -> 0.836,
+    held out 0.724 -> 0.749, those under 20 true pixels 0.03 -> 0.26)."""
+    if not visible.any():
+        return visible
+    k = 2 * max(1, int(round(1.0 / scale))) + 1
+    core = cv2.erode(visible.astype(np.uint8), np.ones((k, k), np.uint8), borderValue=0) > 0
+    _, lab = cv2.connectedComponents(visible.astype(np.uint8), connectivity=8)
+    keep = np.unique(lab[core])
+    return np.isin(lab, keep[keep > 0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,7 +385,9 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
     for fr in frames:
         by_cam.setdefault(fr.camera, []).append(fr)
     looks: dict[str, Appearance] = {}
+    per_cam: dict[str, dict[str, Appearance]] = {}
     kept: list[tuple[FrameInput, np.ndarray, FrameObjects, np.ndarray]] = []
+    cam_data = {}
     for cam in sorted(by_cam):
         photos, rasters, used = [], [], []
         for fr in by_cam[cam]:
@@ -283,12 +403,25 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
         for fr, img, r in zip(used, photos, rasters, strict=True):
             pf = img.astype(np.float32)
             for i, (name, mesh) in enumerate(zip(fr.names, fr.meshes, strict=True)):
-                look = looks.setdefault(name, Appearance(len(mesh.faces)))
+                look = per_cam.setdefault(name, {}).setdefault(cam, Appearance(len(mesh.faces)))
                 look.add(pf, r.face, r.index == i)
-            kept.append((fr, img, r, bg, bg_known))
+        cam_data[cam] = (bg, bg_known, rasters)
+        kept.extend((fr, img, r, cam) for fr, img, r in zip(used, photos, rasters, strict=True))
+    for name, pc in per_cam.items():
+        allv = Appearance(next(iter(pc.values())).n_faces)
+        for a in pc.values():
+            allv.faces += a.faces
+            allv.values += a.values
+        looks[name] = allv
     colours = {name: look.colours() for name, look in looks.items()}
+    elsewhere = {name: looks_elsewhere(pc) for name, pc in per_cam.items()}
+    standing = {}
+    for cam, (bg, bg_known, rasters) in cam_data.items():
+        standing[cam] = standing_map(bg, bg_known, rasters, {n: e[cam] for n, e in elsewhere.items() if cam in e})
     out = {}
-    for fr, img, r, bg, bg_known in kept:
+    for fr, img, r, cam in kept:
+        bg, bg_known, _ = cam_data[cam]
+        st = standing[cam]
         label = np.zeros(r.index.shape, np.uint8)
         for i, name in enumerate(fr.names):
             ys, xs = np.nonzero(r.index == i)
@@ -297,9 +430,11 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
             sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
             region = r.index[sl] == i
             col, known = colours[name]
+            ecol, eknown, _ = elsewhere[name][cam]
             fi = np.where(region, r.face[sl], 0)
             occ = occluded_mask(img[sl].astype(np.float32), bg[sl].astype(np.float32), col[fi],
-                                known[fi] & region, region, bg_known[sl])
+                                known[fi] & region, region, bg_known[sl], st[sl],
+                                (ecol[fi], eknown[fi] & region))
             label[sl][occ] = i + 1
         out[fr.key] = OccludedMap(label, fr.names, fr.scale)
     return out

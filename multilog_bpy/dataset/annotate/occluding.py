@@ -27,6 +27,7 @@ from ..occluders import (
     detect_occluders,
     occluded_pixels,
     scaled_camera,
+    without_slivers,
     working_scale,
 )
 from ..types import InstanceRender, MaskCrop
@@ -85,9 +86,10 @@ def find_occluders(jobs: Sequence, inputs: Sequence, cam_models: dict, meshes: d
 
 
 def remove_occluded(insts: list[InstanceRender], occ, raw_xy) -> tuple[list[InstanceRender], list[dict]]:
-    """Each instance with its detected occluded pixels removed from ``mask_visib`` where they flag it, and one
-    QA entry per instance (in order): ``px_count_visib_modelled``, ``px_occluded`` (found), ``flags`` and,
-    when flagged, ``occluded_rle`` (COCO RLE of the removed pixels, full image)."""
+    """Each instance with its detected occluded pixels removed from ``mask_visib`` where they flag it (and the
+    slivers they leave, :func:`~multilog_bpy.dataset.occluders.without_slivers`), and one QA entry per
+    instance (in order): ``px_count_visib_modelled``, ``px_occluded`` (found; when flagged, removed),
+    ``flags`` and, when flagged, ``occluded_rle`` (COCO RLE of the removed pixels, full image)."""
     out, entries = [], []
     for inst in insts:
         v = inst.visib_crop
@@ -95,11 +97,13 @@ def remove_occluded(insts: list[InstanceRender], occ, raw_xy) -> tuple[list[Inst
         n_vis, n_occ = int(v.count()), int(found.sum())
         entry: dict = {"object": inst.obj_name, "px_count_visib_modelled": n_vis, "px_occluded": n_occ, "flags": []}
         if n_occ >= max(FLAG_MIN_PX, FLAG_FRACTION * n_vis):
+            left = without_slivers(v.data & ~found, occ.scale)
+            removed = v.data & ~left
             entry["flags"] = [FLAG]
-            entry["occluded_rle"] = coco.rle_encode(MaskCrop(v.x, v.y, found, v.height, v.width))
+            entry["px_occluded"] = int(removed.sum())
+            entry["occluded_rle"] = coco.rle_encode(MaskCrop(v.x, v.y, removed, v.height, v.width))
             inst = InstanceRender(obj_name=inst.obj_name, obj_id=inst.obj_id, T_cam_obj=inst.T_cam_obj,
-                                  mask=inst.mask_crop, mask_visib=MaskCrop(v.x, v.y, v.data & ~found, v.height,
-                                                                           v.width),
+                                  mask=inst.mask_crop, mask_visib=MaskCrop(v.x, v.y, left, v.height, v.width),
                                   px_count_all=inst.px_count_all, bbox_obj=inst.bbox_obj)
         out.append(inst)
         entries.append(entry)
