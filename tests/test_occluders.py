@@ -23,6 +23,7 @@ from multilog_bpy.dataset.occluders import (
     occluded_mask,
     occluded_pixels,
     scaled_camera,
+    without_slivers,
 )
 from multilog_bpy.raster import depth_image, face_image
 from multilog_bpy.synth.meshes import _Builder
@@ -326,3 +327,106 @@ def test_a_darker_shade_of_the_object_is_an_occluder_while_shading_within_the_ga
     region = np.ones((h, w), bool)
     occ = occluded_mask(photo, background, pred, region, region)
     assert occ[:, :15].all() and not occ[:, 15:].any()
+
+
+# --- issue 15, session 8: something standing in front of a standing object; the slivers a removal leaves ---
+
+_VIEWS = {"a": (25.0, 0.0), "b": (40.0, 60.0), "c": (10.0, -60.0)}   # per camera: turn (deg), shift (mm)
+
+
+def _standing_frames(paint_a):
+    """Three cameras looking at the same box, which never moves (so in each camera its pixels are covered in
+    every frame and the background model there is the median of all frames, i.e. whatever stands there).
+    ``paint_a(img, face) -> (img, hidden)`` alters camera a's photos the same way in every frame (hidden:
+    the box pixels truly hidden there). Returns (frames, {camera: (visible, amodal)} at full resolution)."""
+    rng = np.random.default_rng(11)
+    work = scaled_camera(CAM, SCALE)
+    frames, truth = [], {}
+    for cam, (ang, dx) in _VIEWS.items():
+        room = _room(rng)
+        T = make_T(cv2.Rodrigues(np.array([0.5, np.radians(ang), 0.2]))[0], [dx, 0.0, 1800.0])
+        _, face = face_image(CAM, BOX, T)
+        base = room.copy()
+        on = face >= 0
+        base[on] = FACE_RGB[face[on]]
+        hidden = np.zeros(on.shape, bool)
+        if cam == "a":
+            base, hidden = paint_a(base, face)
+        truth[cam] = (on & ~hidden, on)
+        for k in range(8):
+            img = np.clip(base + rng.normal(0, 2.0, base.shape), 0, 255).astype(np.uint8)
+            small = cv2.resize(img, (work.width, work.height), interpolation=cv2.INTER_AREA)
+            frames.append(FrameInput((cam, k), cam, work, (lambda s=small: s), ("box",), (BOX,), (T,)))
+    return frames, truth
+
+
+def _found(found, cam, k):
+    return occluded_pixels(found[(cam, k)], "box", 0, 0, (H, W), None)
+
+
+def test_a_rectangle_standing_in_front_of_a_standing_box_in_one_camera_is_found_from_the_other_two():
+    """A grey rectangle stands in front of the box in camera a in every frame, across the box's outline (the
+    forklift parked in front of box_2 in the occluders studio's cam07). Camera a alone cannot tell: its
+    background model there is the rectangle. Cameras b and c see the box's triangles in their own colours:
+    camera a's background disagrees with that look where the rectangle is, so there the background match
+    explains nothing and the photo, which is not the box as b and c see it, is an occluder. (Before session 8
+    nothing was found in any frame: the background explained the rectangle.) Nothing is found in b and c,
+    nor in camera a outside the rectangle."""
+    x0, y0, x1, y1 = 120, 60, 175, 240                                  # crosses the box from top to bottom
+
+    def paint(img, face):
+        hidden = np.zeros(face.shape, bool)
+        hidden[y0:y1, x0:x1] = face[y0:y1, x0:x1] >= 0
+        img[y0:y1, x0:x1] = (96, 96, 96)
+        return img, hidden
+
+    frames, truth = _standing_frames(paint)
+    found = detect_occluders(frames)
+    vis, amodal = truth["a"]
+    want = amodal & ~vis
+    assert want.sum() > 2000 and (want & ~cv2.erode(amodal.astype(np.uint8), np.ones((3, 3))).astype(bool)).any()
+    for k in range(8):
+        got = _found(found, "a", k) & amodal
+        assert (got & want).sum() / (got | want).sum() >= 0.8, (k, (got & want).sum(), got.sum(), want.sum())
+        for cam in ("b", "c"):
+            assert _found(found, cam, k).sum() <= 4
+
+
+def test_a_patch_inside_a_standing_box_that_one_camera_sees_differently_is_not_an_occluder():
+    """Camera a sees a darker patch inside one side of the box in every frame, away from its outline (a
+    shadow inside a crate, or a sticker only it sees): its background there disagrees with the look from b
+    and c just as a standing occluder's does, but nothing in front of an object stays inside its outline, so
+    the background still explains it: nothing is found."""
+    def paint(img, face):
+        on = face >= 0
+        inner = cv2.erode(on.astype(np.uint8), np.ones((31, 31), np.uint8)) > 0
+        ys, xs = np.nonzero(inner)
+        cy, cx = int(np.median(ys)), int(np.median(xs))
+        patch = np.zeros(on.shape, bool)
+        patch[cy - 12:cy + 12, cx - 12:cx + 12] = True
+        patch &= inner
+        assert patch.sum() > 300
+        img[patch] = (img[patch] * 0.6).astype(np.uint8)
+        return img, np.zeros(on.shape, bool)
+
+    frames, _ = _standing_frames(paint)
+    found = detect_occluders(frames)
+    for k in range(8):
+        for cam in _VIEWS:
+            assert _found(found, cam, k).sum() <= 4, (cam, k)
+
+
+def test_what_a_removal_leaves_along_the_outline_goes_with_it():
+    """without_slivers keeps whole the components that survive an erosion by one working pixel (3 x 3 output
+    px at scale 1, 5 x 5 at scale 0.5), and drops those it takes whole."""
+    m = np.zeros((40, 60), bool)
+    m[5:20, 5:25] = True                        # a visible part: kept whole, corners too
+    m[30, 5:55] = True                          # a 1 px sliver along an outline
+    m[34:37, 5:55] = True                       # 3 px: more than a working pixel at scale 1, less at 0.5
+    out = without_slivers(m, 1.0)
+    assert (out == (m & (np.arange(40) != 30)[:, None])).all()
+    out = without_slivers(m, 0.5)
+    want = np.zeros_like(m)
+    want[5:20, 5:25] = True
+    assert (out == want).all()
+    assert not without_slivers(np.zeros((4, 4), bool), 0.5).any()
