@@ -8,7 +8,9 @@ images, so that the masks lie on the truth's pixels), ``--occluders detect`` and
 per instance the IoU of ``mask_visib`` with the true visible mask. Goals (demo studio):
 
 * instances whose true visib_fract the untracked occluders lower by >= 0.1: mean IoU >= 0.90 (the value
-  without detection beside it), >= 90 % flagged ``untracked_occluder``;
+  without detection beside it), >= 90 % flagged ``untracked_occluder``; printed also apart for those with
+  at least / fewer than MIN_TRUE_PX true visible pixels, beside the perfect removal's IoU (the truly
+  hidden pixels taken exactly out of the rendered mask: the ceiling that pose and render errors leave);
 * instances with no untracked occluder: mean IoU no lower than without detection (-0.002 at most), <= 2 %
   flagged;
 * cost: annotate's time with detection <= 1.3 x without (CPU seconds of the process and wall seconds).
@@ -82,9 +84,12 @@ def _truth(session_dir: Path) -> dict:
 
 
 def score(session_dir: Path, dataset: Path) -> list[dict]:
-    """Per instance, sorted by (camera, image, object): IoU of mask_visib with the true visible mask, the truth's
-    categories, the flag. An instance dropped because the occluders left too few visible pixels (``min_px_visib``
-    after the removal) is scored as an empty mask, flagged, ``dropped`` True."""
+    """Per instance, sorted by (camera, image, object): IoU of mask_visib with the true visible mask (1 when both
+    are empty), the truth's categories, the flag, ``px_true`` (true visible pixels) and ``ceiling``: the IoU
+    that removing exactly the truly hidden pixels from this mask would reach (``|mask & true| / |true|``, 1
+    when the true mask is empty; on the ``ignore`` run: the perfect removal's). An instance dropped because
+    the occluders left too few visible pixels (``min_px_visib`` after the removal) is scored as an empty
+    mask, flagged, ``dropped`` True."""
     names = [o.name for o in load_session(session_dir).objects]
     truth = _truth(session_dir)
     flagged = set()
@@ -115,12 +120,17 @@ def score(session_dir: Path, dataset: Path) -> list[dict]:
         union = (m | want).sum()
         st = t["visib"]["objects"].get(name)
         lowered = (st["px_visib_tracked"] - st["px_visib"]) / st["px_amodal"] if st else 0.0
+        n_true = int(want.sum())
         rows.append({"camera": camera, "image": image, "object": name,
                      "iou": float((m & want).sum() / union) if union else 1.0, "lowered": lowered,
+                     "px_true": n_true, "ceiling": float((m & want).sum() / n_true) if n_true else 1.0,
                      "untracked": bool(st and st["occluders"]), "flagged": flag, "dropped": mask_path is None})
     return rows
 
 
+MIN_TRUE_PX = 20
+"""Hidden instances are also reported apart by their true visible pixels: under this, any mask but an exact
+match scores about 0 (an empty true mask scores 1 only against an empty one)."""
 HOLDOUT = ("cam05", "cam06", "cam07", "cam08")
 """Cameras not looked at while the detection's constants were tuned (on cam01-cam04)."""
 
@@ -141,6 +151,14 @@ def _report(title: str, rows_d: list, rows_i: list) -> None:
         dropped = sum(rows_d[i]["dropped"] for i in idx)
         print(f"  {what}: {len(idx)} instances, mean IoU {iou_d:.4f} with detection, {iou_i:.4f} without "
               f"({iou_d - iou_i:+.4f}); flagged {100 * fl:.1f} %" + (f" ({dropped} dropped)" if dropped else ""))
+        if idx is hit:
+            for sub, keep in ((f">= {MIN_TRUE_PX} true visible px", True), (f"< {MIN_TRUE_PX}", False)):
+                js = [i for i in idx if (rows_d[i]["px_true"] >= MIN_TRUE_PX) == keep]
+                if js:
+                    print(f"    {sub}: {len(js)}, mean IoU {np.mean([rows_d[i]['iou'] for i in js]):.4f} "
+                          f"({np.mean([rows_i[i]['iou'] for i in js]):.4f} without); perfect removal "
+                          f"{np.mean([rows_i[i]['ceiling'] for i in js]):.4f}")
+            print(f"    perfect removal, all of them: {np.mean([rows_i[i]['ceiling'] for i in idx]):.4f}")
 
 
 def main(argv=None) -> int:

@@ -16,11 +16,14 @@ and remove the pixels that contradict the prediction:
 A pixel of an object's rasterised visible region is **occluded** when it matches neither the background
 within ``BACKGROUND_TOL`` nor the object (where the background is the room's, a match with it counts only
 within ``BG_EDGE_PX`` of the outline, where a pose error shows it: further in, a person who stood there in
-most of the free frames is in the background model, yet in front of the object); the occluded pixels are
+most of the free frames is in the background model, yet in front of the object; where an object covers
+the pixel in every frame and the background disagrees with the object's look from the other cameras,
+:func:`standing_map`, something stands in front of it and the match counts for nothing there,
+:func:`standing_in_front`); the occluded pixels are
 cleaned (an opening removes specks along edges and compression noise, components under ``MIN_AREA_PX`` go,
 a closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
 those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else
-it is left as rendered.
+it is left as rendered. What the removal leaves in slivers goes too (:func:`without_slivers`).
 
 Everything runs on the raw photos at the working resolution (:func:`working_scale`: half resolution for
 images 1000 px wide or more, else their own) with the core rasteriser
