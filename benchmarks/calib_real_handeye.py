@@ -264,7 +264,8 @@ def ours_leave_one_out(camera: Camera, views: list[BoardView], cam, calib, grid:
     measured pose, and the fold solutions for the jackknife."""
     prior = {"cam0": np.where(np.asarray(std) > 0, std, 1e-9).tolist()}
     kw = dict(refine_intrinsics={"cam0"} if refined else set(), board_prior=None, pose_noise=pose_sigma,
-              corner_sigma_px=corner_sigma_px, max_rounds=1, intrinsics_prior=prior, intrinsics_sigma=prior)
+              corner_sigma_px=corner_sigma_px, max_rounds=1, intrinsics_prior=prior, intrinsics_sigma=prior,
+              jackknife=False)
     held, folds = [], []
     for i in range(len(views)):
         j = solve_joint({"cam0": camera}, {"cam0": views[:i] + views[i + 1:]}, {"cam0": cam.T_mocap_cam},
@@ -370,6 +371,11 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
          "sigma_center_mm": rep["sigma_center_mm"], "sigma_rotation_deg": rep["sigma_rotation_deg"],
          "sigma_board_mm": report["board"]["sigma_translation_mm"],
          "sigma_board_deg": report["board"]["sigma_rotation_deg"],
+         "sigma_model": [rep["sigma_center_model_mm"], rep["sigma_rotation_model_deg"],
+                         report["board"]["sigma_translation_model_mm"], report["board"]["sigma_rotation_model_deg"]],
+         "sigma_jack": [_num(rep["sigma_center_jackknife_mm"]), _num(rep["sigma_rotation_jackknife_deg"]),
+                        _num(report["board"]["sigma_translation_jackknife_mm"]),
+                        _num(report["board"]["sigma_rotation_jackknife_deg"])],
          "held_out_rms_px": rep.get("held_out_rms_px"), "held_out_views": rep.get("held_out_views"),
          "held_out_folds": folds, "held_out_flagged": rep.get("held_out_flagged"),
          "board_start": {k: v for k, v in report.get("board_start", {}).items() if not k.startswith("closed_form_T")},
@@ -382,23 +388,48 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
                               r["corner_sigma_px"] if np.isfinite(r["corner_sigma_px"]) else 1.0)
     r["lovo_wall_s"] = time.perf_counter() - t0
     r["lovo_rms_px"] = lovo["held_out_rms_px"]
+    r["lovo_folds"] = len(lovo["folds"])
     r["camera_jack"] = jackknife_sigma(np.array([_deviation(f[0], cam.T_mocap_cam) for f in lovo["folds"]]))
     r["board_jack"] = jackknife_sigma(np.array([_deviation(f[1], calib.T_marker_corner0) for f in lovo["folds"]]))
     r["reference"] = _versus(r, opencv_reference(kept, grid, size), cam, calib, lovo["folds"])
-    r["reference_same_model"] = _versus(r, opencv_reference(kept, grid, size, flags=DIST_MODELS[model]), cam, calib,
-                                        lovo["folds"])
+    same = opencv_reference(kept, grid, size, flags=DIST_MODELS[model])
+    r["reference_same_model"] = _versus(r, same, cam, calib, lovo["folds"])
+    # the plain-RMS minimum at our own K and distortion, started from our solution: where it lands says whether
+    # our RMS at the measured poses is above the reference's by our estimator (it lands on the reference) or by
+    # a different K, model or an early stop (it does not)
+    Z = invert_T(cam.T_mocap_cam)
+    p, fun = _fit_reference(kept, grid, cam.camera.K, cam.camera.dist,
+                            np.r_[Rotation.from_matrix(Z[:3, :3]).as_rotvec(), Z[:3, 3],
+                                  Rotation.from_matrix(calib.T_marker_corner0[:3, :3]).as_rotvec(),
+                                  calib.T_marker_corner0[:3, 3]])
+    r["plain_min_px"] = _rms(fun)
+    r["plain_min_to_same_model_ref"] = list(pose_error(invert_T(_unpack(p)[0]), same["T_mocap_cam"]))
     return r
 
 
 def goals(r: dict, which: str = "reference") -> dict:
-    """The three goals of issue #20 on one result of :func:`run` against ``r[which]``: name -> (met, text)."""
+    """The three goals of issue #20 on one result of :func:`run` against ``r[which]``: name -> (met, text).
+
+    "fit" (the issue's "fit no worse than plain OpenCV", <= 1.02 x): the figure each estimator minimises. With
+    the poses taken as exact ours and the reference minimise the same corner residuals at the measured poses
+    (ours with a robust loss): their RMS ratio. With the pose-noise model ours minimises the corner residuals
+    *with* per-capture pose corrections plus the corrections' prior, i.e. it fits the board poses within the
+    estimated pose noise, not the pixels at the measured poses; its plain RMS at the measured poses is then
+    above the reference's by construction (the reference is that figure's minimum at the same K and model:
+    kuka_1 1.054 x, RESULTS.md), so the like-for-like figure is the prediction of left-out views from their
+    measured poses: the leave-one-view-out RMS ratio. The reference lines print the plain RMS ratio either way."""
     ref = r[which]
     refined = bool(r["intrinsics_refined"])
     worst = float(np.max(np.abs(r["K_change_sigma"])))
     k_ok = refined or worst <= 3.0
+    exact = r.get("pose_model") == "exact"
+    fit = ref["rms_ratio"] if exact else ref["held_out_ratio"]
     return {
-        "rms": (ref["rms_ratio"] <= 1.02,
-                f"RMS at the measured poses / reference = {ref['rms_ratio']:.4f} (<= 1.02)"),
+        "fit": (fit <= 1.02, (f"RMS at the measured poses / reference = {fit:.4f} (<= 1.02; poses exact: the "
+                              "same objective)") if exact else
+                (f"leave-one-view-out RMS / reference's = {fit:.4f} (<= 1.02; the pose-noise model does not "
+                 f"minimise the RMS at the measured poses, {ref['rms_ratio']:.4f} x: each view predicted from "
+                 "its measured pose is the like-for-like figure)")),
         "K": (k_ok, ("K refined: the held-out test kept the change" if refined else "K kept at Zhang's")
               + f" (largest change {worst:.2f} Zhang sigma)"),
         "distance": (max(ref["camera_sigmas"] + ref["board_sigmas"]) <= 3.0,
@@ -441,8 +472,12 @@ def report_text(r: dict) -> str:
         f"(dropped: {r['views_dropped'] or 'none'}); the references use the same {r['reference_views']}",
         f"calibrate (joint, intrinsics auto, held-out {r['held_out_folds']} folds): {r['calibrate_wall_s']:.1f} s "
         f"wall, {r['calibrate_cpu_s']:.1f} s CPU",
-        f"ours: distortion model {r['dist_model']}; estimated noise: corners {r['corner_sigma_px']:.3f} px, tracked "
-        f"poses {r['pose_sigma_mm']:.3f} mm / {r['pose_sigma_deg']:.4f} deg per axis and capture",
+        f"ours: distortion model {r['dist_model']}; " + (
+            f"tracked poses taken as exact ({(r['pose_model_choice'] or {}).get('reason', 'as asked')})"
+            if r["pose_model"] == "exact" else
+            f"estimated noise: corners {r['corner_sigma_px']:.3f} px, tracked poses {r['pose_sigma_mm']:.3f} mm / "
+            f"{r['pose_sigma_deg']:.4f} deg per axis and capture"
+            + (f" ({r['pose_model_choice']['reason']})" if r["pose_model_choice"] else "")),
         f"ours: RMS per corner {r['rms_measured_poses_px']:.4f} px at the measured poses ({r['rms_fit_px']:.4f} px "
         f"with the pose corrections); held-out {r['held_out_rms_px']:.4f} px over {r['held_out_views']} views "
         f"(flagged: {r['held_out_flagged']})",
@@ -451,10 +486,22 @@ def report_text(r: dict) -> str:
         + (f" (held-out K fixed {d['held_out_fixed_px']:.4f} px, refined {d['held_out_refined_px']:.4f} px, gain "
            f"{d['gain_px']:+.4f} +- {d['gain_se_px']:.4f} px)" if d else ""),
         f"ours: reported 1-sigma camera {r['sigma_center_mm']:.3f} mm / {r['sigma_rotation_deg']:.4f} deg, board "
-        f"offset {r['sigma_board_mm']:.3f} mm / {r['sigma_board_deg']:.4f} deg; jackknife (leave one view out) "
-        f"camera {_f4(r['camera_jack'])}, board offset {_f4(r['board_jack'])} (mm / deg)",
+        f"offset {r['sigma_board_mm']:.3f} mm / {r['sigma_board_deg']:.4f} deg (the larger of the model's, camera "
+        f"{_f4(r['sigma_model'][:2])}, board {_f4(r['sigma_model'][2:])}, and calibrate's leave-one-capture-out "
+        f"jackknife, camera {_f4(r['sigma_jack'][:2])}, board {_f4(r['sigma_jack'][2:])}); the benchmark's "
+        f"jackknife of {r['lovo_folds']} views solved one by one: camera {_f4(r['camera_jack'])}, board offset "
+        f"{_f4(r['board_jack'])} (mm / deg)",
         f"ours: leave-one-view-out RMS {r['lovo_rms_px']:.4f} px beside the fit {r['rms_measured_poses_px']:.4f} px at "
         f"the measured poses ({r['lovo_wall_s']:.0f} s wall)",
+        f"ours: the plain RMS at the measured poses minimised from our solution with our K and distortion: "
+        f"{r['plain_min_px']:.4f} px, camera {r['plain_min_to_same_model_ref'][0]:.3f} mm / "
+        f"{r['plain_min_to_same_model_ref'][1]:.4f} deg from the reference on our model" + (
+            " (on it: the same K and model and no early stop; our RMS at the measured poses differs by the "
+            "estimator: " + ("the robust loss)" if r["pose_model"] == "exact" else
+                             "the pose-noise model and the robust loss)")
+            if r["plain_min_to_same_model_ref"][0] < 0.1 and
+            abs(r["plain_min_px"] / r["reference_same_model"]["rms_px"] - 1) < 1e-3 else
+            " (NOT on it: K, the distortion or the start differ)"),
     ]
     lines += _reference_text("K-fixed OpenCV reference (5 coefficients)", r["reference"])
     lines += _reference_text(f"K-fixed OpenCV reference ({r['dist_model']}, our model)", r["reference_same_model"])

@@ -88,10 +88,13 @@ def test_exact_pose_model_meets_the_goals_against_the_reference(exact):
     assert all(ok for ok, _ in bench.goals(exact).values()), bench.report_text(exact)
     assert abs(exact["reference"]["held_out_ratio"] - 1) < 0.02
     # the exact-pose model's own sigmas are far below the scatter over left-out views (s7real saw 3.3x and
-    # 2.1x): the reported sigma is now the larger of it and the jackknife of calibrate's held-out folds (six
-    # folds of one capture here: the benchmark's leave-one-view-out jackknife, computed independently)
-    assert exact["sigma_center_mm"] == pytest.approx(exact["camera_jack"][0], rel=1e-3)
-    assert exact["sigma_rotation_deg"] == pytest.approx(exact["camera_jack"][1], rel=1e-3)
+    # 2.1x): the reported sigma is the larger of it and calibrate's leave-one-capture-out jackknife (one
+    # Gauss-Newton step per capture), which matches the benchmark's jackknife of the six views solved one by
+    # one, computed independently (seen 2.080 against 1.995 mm: each of six views moves the solution far
+    # enough for the one step to differ by 4 %; within 1 % on 24 views, tests/test_calib_pose_model.py)
+    assert exact["sigma_center_mm"] == pytest.approx(exact["camera_jack"][0], rel=0.08)
+    assert exact["sigma_rotation_deg"] == pytest.approx(exact["camera_jack"][1], rel=0.08)
+    assert exact["sigma_center_mm"] == exact["sigma_jack"][0] > 2 * exact["sigma_model"][0]
 
 
 def test_default_pose_model_on_six_real_views(estimated):
@@ -107,7 +110,9 @@ def test_default_pose_model_on_six_real_views(estimated):
     assert ch["held_out_exact_px"] < ch["held_out_estimated_px"] and -ch["gain_px"] < 2 * ch["gain_se_px"]
     g = bench.goals(estimated)
     assert g["K"][0] and g["distance"][0], bench.report_text(estimated)
-    assert not g["rms"][0]
+    # the like-for-like fit figure of the pose-noise model is the prediction of left-out views: 1.46 x here
+    assert not g["fit"][0] and "leave-one-view-out" in g["fit"][1]
+    assert estimated["reference"]["held_out_ratio"] > 1.3
     assert estimated["held_out_flagged"]
     assert estimated["sigma_center_mm"] >= 0.99 * estimated["camera_jack"][0]
     assert estimated["sigma_rotation_deg"] >= 0.99 * estimated["camera_jack"][1]

@@ -109,6 +109,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     fold_of = np.random.default_rng(seed).permutation(n_caps) % k
     kw = dict(solve_kwargs)
     kw["max_rounds"] = 1
+    kw["jackknife"] = False  # the full solve's jackknife is the reported one; the folds need none
     if kw.get("pose_noise", "estimate") == "estimate" and np.isfinite(result.pose_sigma_mm):
         kw["pose_noise"] = (result.pose_sigma_mm, result.pose_sigma_deg)
     if np.isfinite(result.corner_sigma_px):

@@ -63,6 +63,8 @@ class JointCameraResult:
         sigma_clock_offset_s, sigma_clock_drift_ppm: their 1-sigma (NaN where not solved).
         clock_corr: the correlation of the offset's and the drift's errors (NaN where the drift is not solved).
         clock_ref_s: the clock unknowns' reference instant (NaN where the clock was not an unknown).
+        jack_center_mm, jack_rotation_deg: leave-one-capture-out jackknife 1-sigma of the camera centre and
+            rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures).
     """
 
     camera: Camera
@@ -81,6 +83,8 @@ class JointCameraResult:
     sigma_clock_drift_ppm: float = float("nan")
     clock_corr: float = float("nan")
     clock_ref_s: float = float("nan")
+    jack_center_mm: float = float("nan")
+    jack_rotation_deg: float = float("nan")
 
     def at_solved_clock(self, views) -> list:
         """``views`` of this camera (with ``t_cam_s`` and ``twist``) at the instants of the solved clock (first
@@ -123,6 +127,8 @@ class JointResult:
         pose_sigma_mm, pose_sigma_deg: tracked-pose noise per capture (estimated or given; NaN: poses exact).
         corner_sigma_px: estimated corner noise (NaN when no variance components were estimated).
         n_captures: distinct board captures (pose errors modelled) in the solve.
+        jack_board_mm, jack_board_deg: leave-one-capture-out jackknife 1-sigma of the board offset (NaN when
+            not refined or not computed); jack_captures: the captures it left out in turn (0: not computed).
     """
 
     cameras: dict
@@ -137,6 +143,9 @@ class JointResult:
     pose_sigma_deg: float = float("nan")
     corner_sigma_px: float = float("nan")
     n_captures: int = 0
+    jack_board_mm: float = float("nan")
+    jack_board_deg: float = float("nan")
+    jack_captures: int = 0
 
 
 def rotation_spread_deg(T_mocap_marker: np.ndarray) -> float:
@@ -704,7 +713,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                 free_views: dict[str, list[np.ndarray]] | None = None,
                 board_prior: tuple | None = BOARD_PRIOR, pose_noise="estimate",
                 intrinsics_prior: dict | None = None, corner_sigma_px: float = 1.0,
-                intrinsics_sigma: dict | None = None, clocks: dict | None = None) -> JointResult:
+                intrinsics_sigma: dict | None = None, clocks: dict | None = None,
+                jackknife: bool = True) -> JointResult:
     """Solve all cameras' poses and the board offset together.
 
     Args:
@@ -739,6 +749,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         clocks: name -> :class:`ClockUnknown`: those cameras' clock offset (and drift) join the unknowns
             (their views need ``t_cam_s`` and ``twist``); a hardware-triggered camera, or one whose clock is
             given, is left out (its instants are what they are).
+        jackknife: also the leave-one-capture-out jackknife sigmas (:func:`capture_jackknife`; the ``jack_*``
+            fields), a scatter over the captures that does not assume the noise model.
     Raises:
         CalibrationError when no camera has ``min_views`` views.
     """
@@ -783,6 +795,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
+    jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px) if jackknife else (None, 0)
+    jack_cam = {n: _pose_sigmas(prob, x, n, jack) for n in names} if jack is not None else {}
     consider = {n: intrinsics_sigma[n] for n in (intrinsics_sigma or {}) if n in names and n not in refine_intrinsics}
     if consider:
         prob, x, cov = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
@@ -793,22 +807,19 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     out = {}
     for n in names:
         e_meas = np.linalg.norm(prob.residuals_camera(x_meas, n).reshape(-1, 2), axis=1)
-        sl = prob.cam_slice[n]
-        C6 = cov[sl, sl]
         T_cam_mocap = prob.cam_T(x, n)
-        JC = np.hstack([-T_cam_mocap[:3, :3].T @ _skew(T_cam_mocap[:3, 3]), -T_cam_mocap[:3, :3].T])
-        cov_c = JC @ C6 @ JC.T
+        sig_c, sig_r = _pose_sigmas(prob, x, n, cov)
         r = fun[prob.res_slice[n]].reshape(-1, 2)
         e = np.linalg.norm(r, axis=1).reshape(prob.n_views[n], -1)
         out[n] = JointCameraResult(
             **_clock_result(prob, x, cov, n),
             camera=prob.camera(x, n), T_mocap_cam=invert_T(T_cam_mocap), rms_px=float(np.sqrt(np.mean(e ** 2))),
             views=tuple(views[n]), per_view_rms_px=np.sqrt(np.mean(e ** 2, axis=1)), dropped=tuple(drops[n]),
-            sigma_center_mm=float(np.sqrt(max(np.trace(cov_c), 0.0))),
+            sigma_center_mm=sig_c, sigma_rotation_deg=sig_r,
             rms_measured_poses_px=float(np.sqrt(np.mean(e_meas ** 2))),
-            sigma_rotation_deg=float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))),
             sigma_intrinsics=np.sqrt(np.maximum(np.diag(cov[prob.intr_slice[n], prob.intr_slice[n]]), 0.0))
-            if n in prob.refine_intrinsics else None)
+            if n in prob.refine_intrinsics else None,
+            **dict(zip(("jack_center_mm", "jack_rotation_deg"), jack_cam.get(n, ()), strict=False)))
     if refine_board:
         sb_t = float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0)))
         sb_r = float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))
@@ -822,4 +833,108 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                        pose_sigma_mm=float(prob.pose_sigma[0]) if prob.n_captures else float("nan"),
                        pose_sigma_deg=float(np.degrees(prob.pose_sigma[1])) if prob.n_captures else float("nan"),
                        corner_sigma_px=prob.corner_sigma_px if (prob.n_captures or prob.intr_prior) else float("nan"),
-                       n_captures=prob.n_captures)
+                       n_captures=prob.n_captures, jack_captures=n_jack if jack is not None else 0,
+                       **(_board_sigmas(jack) if jack is not None and refine_board else {}))
+
+
+JACK_MIN_CAPTURES = 3
+"""Fewest captures for the leave-one-capture-out jackknife."""
+
+
+def _solve_scaled(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``H^-1 g`` with Jacobi scaling (Cholesky; the pseudo-inverse where a direction is unobservable)."""
+    d = np.sqrt(np.maximum(np.diag(H), 1e-300))
+    Hs = H / np.outer(d, d)
+    try:
+        y = cho_solve(cho_factor(Hs), g / d)
+        if np.all(np.isfinite(y)):
+            return y / d
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.pinv(Hs, rcond=1e-10, hermitian=True) @ (g / d) / d
+
+
+def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarray, loss: str = "soft_l1",
+                      f_scale: float = 1.0) -> tuple[np.ndarray | None, int]:
+    """Leave-one-capture-out jackknife covariance of the shared unknowns (all but the tracked-pose
+    corrections) at a solution of ``prob`` (its Jacobian ``J``, IRLS weights ``w``, residuals ``r``, robust
+    ``loss`` and ``f_scale``): per capture (:func:`group_captures`: one board pose, all
+    cameras' views of it, with its pose correction and prior) the solve without it by one Gauss-Newton step
+    from the solution (the rest of the model kept: corner and pose noise, free views, priors),
+    ``d_c = -(S - S_c)^-1 (g - g_c)`` on the normal equations reduced to the shared unknowns (the corrections
+    eliminated, a Schur complement: capture c contributes ``S_c = A_c - B_c P_c^-1 B_c^T``), and
+    ``cov = (k - 1) / k * sum_c (d_c - mean d)(d_c - mean d)^T`` over the k captures. A scatter over the
+    captures that does not assume the noise model (issue 20: on kuka_1 the 10 held-out folds' jackknife was
+    1.59 mm against 2.40 mm over its 29 views solved one by one). Returns (cov (p, p), 0 outside the shared
+    unknowns, k), or (None, k) below JACK_MIN_CAPTURES captures."""
+    caps = prob.captures if prob.captures is not None else group_captures({n: views[n] for n in prob.names})
+    k = int(max((int(c.max()) for c in caps.values() if len(c)), default=-1)) + 1
+    if k < JACK_MIN_CAPTURES:
+        return None, k
+    n2 = 2 * len(prob.grid)
+    rows: list[list[np.ndarray]] = [[] for _ in range(k)]
+    for n in prob.names:
+        for i, c in enumerate(caps[n]):
+            s0 = prob.res_slice[n].start + n2 * i
+            rows[c].append(np.arange(s0, s0 + n2))
+    if prob.n_captures:
+        for c in range(k):
+            rows[c].append(np.arange(prob.pose_res.start + 6 * c, prob.pose_res.start + 6 * c + 6))
+    # the M-estimator's sensitivity: the curvature rho' + 2 z rho'' of the robust loss in the normal
+    # matrix (the IRLS weight rho' alone overstates how firmly a large residual holds; seen: 6 % too small a
+    # jackknife against solving each fold with the poses exact), rho' in the gradient
+    J = J.tocsr()
+    Jh = J.multiply(np.sqrt(_curvature(prob, r, loss, f_scale))[:, None]).tocsr()
+    wr = w * r
+    G = prob.pose_start  # the shared unknowns are the columns before the pose corrections
+    JG = Jh[:, :G]
+    S = (JG.T @ JG).toarray()
+    gS = J[:, :G].T @ wr
+    parts = []
+    for c in range(k):
+        rc = np.concatenate(rows[c])
+        Jg = JG[rc].toarray()
+        Sc, gc = Jg.T @ Jg, J[rc][:, :G].T @ wr[rc]
+        if prob.n_captures:  # eliminate the capture's own correction (it couples only with its own rows)
+            Jp = Jh[rc][:, G + 6 * c:G + 6 * c + 6].toarray()
+            B, Pi = Jg.T @ Jp, np.linalg.pinv(Jp.T @ Jp, hermitian=True)
+            gp = J[rc][:, G + 6 * c:G + 6 * c + 6].T @ wr[rc]
+            S -= B @ Pi @ B.T
+            gS -= B @ (Pi @ gp)
+            Sc, gc = Sc - B @ Pi @ B.T, gc - B @ (Pi @ gp)
+        parts.append((Sc, gc))
+    d = np.zeros((k, prob.n_params))
+    for c, (Sc, gc) in enumerate(parts):
+        d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
+    d -= d.mean(axis=0)
+    return (k - 1) / k * (d.T @ d), k
+
+
+def _curvature(prob: _Problem, r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
+    """Per residual ``rho'(z) + 2 z rho''(z)`` (z = (r / f)^2) of the robust loss on the corner residuals,
+    1 on the priors' (plain squares)."""
+    z = (r[:prob.n_robust] / f_scale) ** 2
+    if loss == "soft_l1":
+        c = (1.0 + z) ** -1.5
+    elif loss == "huber":
+        c = (z <= 1.0).astype(np.float64)
+    else:
+        c = np.ones_like(z)
+    return np.concatenate([c, np.ones(r.size - prob.n_robust)])
+
+
+def _pose_sigmas(prob: _Problem, x: np.ndarray, n: str, cov: np.ndarray) -> tuple[float, float]:
+    """Camera ``n``'s centre (mm) and rotation (deg) 1-sigma (root of the covariance trace) from a
+    covariance ``cov`` of ``prob``'s parameters."""
+    sl = prob.cam_slice[n]
+    C6 = cov[sl, sl]
+    T = prob.cam_T(x, n)
+    JC = np.hstack([-T[:3, :3].T @ _skew(T[:3, 3]), -T[:3, :3].T])
+    return (float(np.sqrt(max(np.trace(JC @ C6 @ JC.T), 0.0))),
+            float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))))
+
+
+def _board_sigmas(cov: np.ndarray) -> dict:
+    """The board offset's jackknife fields of :class:`JointResult` from a parameter covariance."""
+    return {"jack_board_mm": float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))),
+            "jack_board_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))}

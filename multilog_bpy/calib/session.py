@@ -629,7 +629,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                        f"({check['fit_rms_measured_poses_px']:.2f} px): check its views and intrinsics")
                 log.warning(msg)
                 report["messages"].append(msg)
-            sig = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, held.get(n), "center")
+            sig = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
+                                "center")
             out[n] = CameraCalibration(
                 camera=c.camera, T_mocap_cam=c.T_mocap_cam, **_clock_fields(report["cameras"][n]),
                 rms_px=c.rms_px, n_views=len(c.views),
@@ -640,11 +641,11 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                                          "intrinsics_refined": n in refine, **check, **sig,
                                          "dropped": [list(d) for d in drops]})
         dt, dr = pose_error(T_marker_corner0, T_marker_corner0_nominal)
-        h_board = max(held.values(), key=lambda h: h.jack_folds, default=None)
         report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_marker_corner0),
                            "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
-                           **_honest_sigma(j.sigma_board_translation_mm, j.sigma_board_rotation_deg, h_board,
-                                           "translation", board=True),
+                           **_honest_sigma(j.sigma_board_translation_mm, j.sigma_board_rotation_deg,
+                                           j.jack_board_mm, j.jack_board_deg, "translation"),
+                           "jackknife_captures": j.jack_captures,
                            "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
     if not out:
         raise CalibrationError("no camera could be calibrated: " + "; ".join(errors[n] for n in sorted(errors)))
@@ -670,14 +671,14 @@ def _joint_models(cams, views, init, T_start, grid, candidates, intrinsics, held
     return j, held, {}, None
 
 
-def _honest_sigma(model_t, model_r, held, name: str, *, board: bool = False) -> dict:
-    """Reported 1-sigma = the larger of the model's (normal equations) and the delete-a-group jackknife of
-    the held-out folds (``held``, a :class:`.heldout.HeldOut`; its board figures when ``board``): the model's
-    sigma assumes its noise model, the fold scatter does not (issue 20: with the tracked poses exact the model's
-    sigma is 3-20x too small on real data). Keys ``sigma_{name}_mm``, ``sigma_rotation_deg``, and both parts
-    (``..._model``, ``..._jackknife``)."""
-    jt, jr = (float("nan"), float("nan")) if held is None else \
-        ((held.jack_board_mm, held.jack_board_deg) if board else (held.jack_center_mm, held.jack_rotation_deg))
+def _honest_sigma(model_t, model_r, jack_t, jack_r, name: str) -> dict:
+    """Reported 1-sigma = the larger of the model's (normal equations) and the leave-one-capture-out jackknife
+    (``jack_t`` mm, ``jack_r`` deg; :func:`.joint.capture_jackknife`): the model's sigma assumes its noise
+    model, the scatter over the captures does not (issue 20: with the tracked poses exact the model's sigma is
+    3-20x too small on real data; a jackknife over 10 held-out folds was itself a third too small on kuka_1's
+    29 views). Keys ``sigma_{name}_mm``, ``sigma_rotation_deg``, and both parts (``..._model``,
+    ``..._jackknife``)."""
+    jt, jr = jack_t, jack_r
 
     def big(a, b):
         return float(np.nanmax([a, b])) if np.isfinite(a) or np.isfinite(b) else float("nan")
