@@ -75,6 +75,42 @@ def test_jackknife_makes_the_exact_model_honest():
         assert h.jack_folds == 10 and h.jack_center_mm > 2 * c.sigma_center_mm
         assert dt < 3 * h.jack_center_mm and dr < 3 * h.jack_rotation_deg
         assert np.isfinite(h.jack_board_mm) and np.isfinite(h.jack_board_deg)
+        # the solve's own leave-one-capture-out jackknife (the reported one) is as honest, without the folds
+        assert j.jack_captures == 24 and c.jack_center_mm > 2 * c.sigma_center_mm
+        assert dt < 3 * c.jack_center_mm and dr < 3 * c.jack_rotation_deg
+        bt, br = pose_error(j.T_marker_corner0, rig.T_marker_corner0_true)
+        assert bt < 3 * j.jack_board_mm and br < 3 * j.jack_board_deg
+
+
+@pytest.mark.parametrize("pose_noise,n_views", [(None, 24), ("estimate", 12)])
+def test_capture_jackknife_matches_solving_each_capture(pose_noise, n_views):
+    """The leave-one-capture-out jackknife of ``solve_joint`` (one Gauss-Newton step per capture) against the
+    same jackknife with every capture left out and the rest solved again (an independent computation: the full
+    nonlinear solve per fold, the estimated noise kept, no drops). Seen on 24 views, poses exact: 1.556 /
+    1.553 mm, 0.02453 / 0.02450 deg (with the IRLS weight alone in the normal matrix, without the loss's
+    curvature: 1.466 mm, 6 % low); pose noise estimated: within 0.5 %."""
+    rig = simulate_rig(n_cameras=1, n_views=n_views, noise_px=0.2, pose_noise_mm=0.5 if pose_noise is None else 1.0,
+                       pose_noise_deg=0.05 if pose_noise is None else 0.1, seed=3)
+    views = orient_views(rig.cameras["cam0"], rig.views["cam0"], rig.T_marker_corner0_nominal, rig.grid_corner0_mm,
+                         rig.cols, rig.rows)[0]
+    kw = dict(board_prior=None)
+    j = solve_joint(rig.cameras, {"cam0": views}, rig.T_mocap_cam, rig.T_marker_corner0_nominal,
+                    rig.grid_corner0_mm, pose_noise=pose_noise, **kw)
+    c = j.cameras["cam0"]
+    vs = list(c.views)
+    assert j.jack_captures == len(vs) == n_views
+    fixed = None if pose_noise is None else (j.pose_sigma_mm, j.pose_sigma_deg)
+    Ts, Bs = [], []
+    for i in range(len(vs)):
+        f = solve_joint(rig.cameras, {"cam0": vs[:i] + vs[i + 1:]}, {"cam0": c.T_mocap_cam}, j.T_marker_corner0,
+                        rig.grid_corner0_mm, pose_noise=fixed, max_rounds=0, jackknife=False,
+                        corner_sigma_px=j.corner_sigma_px if np.isfinite(j.corner_sigma_px) else 1.0, **kw)
+        assert np.isnan(f.jack_board_mm) and f.jack_captures == 0
+        Ts.append(f.cameras["cam0"].T_mocap_cam)
+        Bs.append(f.T_marker_corner0)
+    (ct, cr), (bt, br) = jackknife_sigma(Ts, c.T_mocap_cam), jackknife_sigma(Bs, j.T_marker_corner0)
+    assert c.jack_center_mm == pytest.approx(ct, rel=0.03) and c.jack_rotation_deg == pytest.approx(cr, rel=0.03)
+    assert j.jack_board_mm == pytest.approx(bt, rel=0.03) and j.jack_board_deg == pytest.approx(br, rel=0.03)
 
 
 def test_minimum_relative_gain_by_hand():

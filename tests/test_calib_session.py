@@ -213,7 +213,15 @@ def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "cam3" in text and "failed" in text and "board offset" in text
     assert "held px" in text and "tracked-pose model by held-out error" in text and "model is kept" in text
+    # the pose-noise model kept: the table says its meas px is not its objective (issue 20, kuka_1)
+    assert "meas px is not what the pose-noise model minimises" in text and "compare the two by held px" in text
     assert "session.toml (--clock fixed)" in text
+    rep = json.loads((tmp_path / "report.json").read_text())
+    for c in (rep["cameras"]["cam1"], rep["board"]):  # reported sigma = max(model, capture jackknife)
+        t = "center" if "views_used" in c else "translation"
+        assert c[f"sigma_{t}_mm"] == max(c[f"sigma_{t}_model_mm"], c[f"sigma_{t}_jackknife_mm"]) > 0
+        assert c["sigma_rotation_deg"] == max(c["sigma_rotation_model_deg"], c["sigma_rotation_jackknife_deg"])
+    assert rep["board"]["jackknife_captures"] >= 12
     assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-noise", "0.3"]) == 2
     assert "--pose-noise must be" in capsys.readouterr().err
     calib = read_calibration(out)
