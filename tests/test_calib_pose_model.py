@@ -122,3 +122,22 @@ def test_minimum_relative_gain_by_hand():
     assert not significant(0.0099, 0.001, 1.0) and significant(0.0101, 0.001, 1.0)
     assert not significant(0.05, 0.03, 1.0)  # 1.7 SE
     assert not significant(0.0, 0.0, 1.0) and not significant(-0.1, 0.01, 1.0)
+
+
+def test_jackknife_replaces_the_model_sigma_only_where_significantly_larger():
+    """The chi-square quantiles by hand (tables): chi2(28) 95 % = 41.337 -> sqrt(41.337 / 28) = 1.2150 for 29
+    captures (kuka_1); chi2(4) 95 % = 9.488 -> 1.5401 for a camera with 5 views (the studio's fewest). A
+    jackknife 1.3x the model's over 29 groups replaces it; 1.1x does not, nor 1.5x over 5 views."""
+    from multilog_bpy.calib.session import _honest_sigma, jackknife_threshold
+
+    assert jackknife_threshold(29) == pytest.approx(np.sqrt(41.337 / 28), abs=1e-4)
+    assert jackknife_threshold(5) == pytest.approx(np.sqrt(9.488 / 4), abs=1e-4)
+    assert jackknife_threshold(1) == np.inf
+    s = _honest_sigma(1.0, 0.1, 1.3, 0.11, 29, "center")
+    assert s["sigma_center_mm"] == 1.3 and s["sigma_rotation_deg"] == 0.1
+    assert s["sigma_center_model_mm"] == 1.0 and s["sigma_rotation_jackknife_deg"] == 0.11
+    s = _honest_sigma(1.0, 0.1, 1.5, 0.2, 5, "translation")
+    assert s["sigma_translation_mm"] == 1.0 and s["sigma_rotation_deg"] == 0.2
+    nan = float("nan")
+    s = _honest_sigma(1.0, 0.1, nan, nan, 2, "center")  # no jackknife (below 3 captures): the model's
+    assert s["sigma_center_mm"] == 1.0 and s["sigma_rotation_deg"] == 0.1

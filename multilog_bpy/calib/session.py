@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from tqdm import tqdm
 
 from ..calibration import Calibration, CameraCalibration
@@ -630,7 +631,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 log.warning(msg)
                 report["messages"].append(msg)
             sig = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
-                                "center")
+                                len(c.views), "center")
             out[n] = CameraCalibration(
                 camera=c.camera, T_mocap_cam=c.T_mocap_cam, **_clock_fields(report["cameras"][n]),
                 rms_px=c.rms_px, n_views=len(c.views),
@@ -644,7 +645,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_marker_corner0),
                            "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
                            **_honest_sigma(j.sigma_board_translation_mm, j.sigma_board_rotation_deg,
-                                           j.jack_board_mm, j.jack_board_deg, "translation"),
+                                           j.jack_board_mm, j.jack_board_deg, j.jack_captures, "translation"),
                            "jackknife_captures": j.jack_captures,
                            "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
     if not out:
@@ -671,21 +672,39 @@ def _joint_models(cams, views, init, T_start, grid, candidates, intrinsics, held
     return j, held, {}, None
 
 
-def _honest_sigma(model_t, model_r, jack_t, jack_r, name: str) -> dict:
-    """Reported 1-sigma = the larger of the model's (normal equations) and the leave-one-capture-out jackknife
-    (``jack_t`` mm, ``jack_r`` deg; :func:`.joint.capture_jackknife`): the model's sigma assumes its noise
-    model, the scatter over the captures does not (issue 20: with the tracked poses exact the model's sigma is
-    3-20x too small on real data; a jackknife over 10 held-out folds was itself a third too small on kuka_1's
-    29 views). Keys ``sigma_{name}_mm``, ``sigma_rotation_deg``, and both parts (``..._model``,
-    ``..._jackknife``)."""
-    jt, jr = jack_t, jack_r
+JACK_LEVEL = 0.95
+"""The jackknife replaces the model's sigma where it is larger at this one-sided level."""
 
-    def big(a, b):
-        return float(np.nanmax([a, b])) if np.isfinite(a) or np.isfinite(b) else float("nan")
 
-    return {f"sigma_{name}_mm": big(model_t, jt), "sigma_rotation_deg": big(model_r, jr),
+def jackknife_threshold(groups: int) -> float:
+    """How far a jackknife sigma over ``groups`` groups must exceed the model's to say the model is too small
+    (a one-sided test at JACK_LEVEL): the jackknife variance has about ``groups - 1`` degrees of freedom, so
+    under the model ``jack^2 / model^2 ~ chi2(groups - 1) / (groups - 1)``: the root of that quantile (29
+    groups: 1.22; 9 views: 1.41; 5 views: 1.54). inf below 2 groups."""
+    nu = int(groups) - 1
+    return float(np.sqrt(chi2.ppf(JACK_LEVEL, nu) / nu)) if nu >= 1 else float("inf")
+
+
+def _honest_sigma(model_t, model_r, jack_t, jack_r, groups: int, name: str) -> dict:
+    """Reported 1-sigma: the model's (normal equations), or the leave-one-capture-out jackknife (``jack_t``
+    mm, ``jack_r`` deg; :func:`.joint.capture_jackknife`, over ``groups`` views or captures) where it exceeds
+    the model's by more than its own scatter allows (:func:`jackknife_threshold`), each of the two on its own.
+    The model's sigma assumes its noise model, the scatter over the captures does not (issue 20: with the
+    tracked poses exact the model's sigma is 3-20x too small on real data); where they agree within the
+    jackknife's noise the model's stands (a camera of the studio sees 5-12 captures: the larger of the two
+    would inflate sigmas whose coverage is right). Keys ``sigma_{name}_mm``, ``sigma_rotation_deg``, both parts
+    (``..._model``, ``..._jackknife``) and the test's factor ``jackknife_threshold``."""
+    k = jackknife_threshold(groups)
+
+    def pick(m, jk):
+        if not np.isfinite(jk):
+            return float(m)
+        return float(jk) if not np.isfinite(m) or jk > k * m else float(m)
+
+    return {f"sigma_{name}_mm": pick(model_t, jack_t), "sigma_rotation_deg": pick(model_r, jack_r),
             f"sigma_{name}_model_mm": model_t, "sigma_rotation_model_deg": model_r,
-            f"sigma_{name}_jackknife_mm": jt, "sigma_rotation_jackknife_deg": jr}
+            f"sigma_{name}_jackknife_mm": jack_t, "sigma_rotation_jackknife_deg": jack_r,
+            "jackknife_threshold": k}
 
 
 def _pose_noise_report(pose_noise, choice, j) -> dict:
