@@ -486,9 +486,10 @@ def report_text(r: dict) -> str:
         + (f" (held-out K fixed {d['held_out_fixed_px']:.4f} px, refined {d['held_out_refined_px']:.4f} px, gain "
            f"{d['gain_px']:+.4f} +- {d['gain_se_px']:.4f} px)" if d else ""),
         f"ours: reported 1-sigma camera {r['sigma_center_mm']:.3f} mm / {r['sigma_rotation_deg']:.4f} deg, board "
-        f"offset {r['sigma_board_mm']:.3f} mm / {r['sigma_board_deg']:.4f} deg (the larger of the model's, camera "
-        f"{_f4(r['sigma_model'][:2])}, board {_f4(r['sigma_model'][2:])}, and calibrate's leave-one-capture-out "
-        f"jackknife, camera {_f4(r['sigma_jack'][:2])}, board {_f4(r['sigma_jack'][2:])}); the benchmark's "
+        f"offset {r['sigma_board_mm']:.3f} mm / {r['sigma_board_deg']:.4f} deg (the model's, camera "
+        f"{_f4(r['sigma_model'][:2])}, board {_f4(r['sigma_model'][2:])}, or calibrate's leave-one-capture-out "
+        f"jackknife where significantly larger, camera {_f4(r['sigma_jack'][:2])}, board "
+        f"{_f4(r['sigma_jack'][2:])}); the benchmark's "
         f"jackknife of {r['lovo_folds']} views solved one by one: camera {_f4(r['camera_jack'])}, board offset "
         f"{_f4(r['board_jack'])} (mm / deg)",
         f"ours: leave-one-view-out RMS {r['lovo_rms_px']:.4f} px beside the fit {r['rms_measured_poses_px']:.4f} px at "

@@ -219,10 +219,10 @@ def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
     rep = json.loads((tmp_path / "report.json").read_text())
     for c in (rep["cameras"]["cam1"], rep["board"]):  # reported sigma: the model's, or the capture jackknife
         t = "center" if "views_used" in c else "translation"  # where significantly larger
-        for m, jk, out in ((f"sigma_{t}_model_mm", f"sigma_{t}_jackknife_mm", f"sigma_{t}_mm"),
+        for m, jk, key in ((f"sigma_{t}_model_mm", f"sigma_{t}_jackknife_mm", f"sigma_{t}_mm"),
                            ("sigma_rotation_model_deg", "sigma_rotation_jackknife_deg", "sigma_rotation_deg")):
             assert c[m] > 0 and c[jk] > 0 and c["jackknife_threshold"] > 1
-            assert c[out] == (c[jk] if c[jk] > c["jackknife_threshold"] * c[m] else c[m])
+            assert c[key] == (c[jk] if c[jk] > c["jackknife_threshold"] * c[m] else c[m])
     assert rep["board"]["jackknife_captures"] >= 12
     assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-noise", "0.3"]) == 2
     assert "--pose-noise must be" in capsys.readouterr().err
