@@ -184,7 +184,7 @@ def test_zhang_converges_on_a_strongly_distorted_lens():
     spec = load_studio(Path(__file__).resolve().parents[1] / "scenes" / "demo_warehouse.toml")
     d = SizeSpec()
     demo = dataclasses.replace(spec.size("demo"), intrinsics_views=12, intrinsics_distance_mm=d.intrinsics_distance_mm,
-                               intrinsics_tilt_deg=d.intrinsics_tilt_deg)
+                               intrinsics_tilt_deg=d.intrinsics_tilt_deg, intrinsics_tracked=False)
     st = simulate_studio(dataclasses.replace(spec, sizes=dict(spec.sizes, demo=demo)), "demo", 0)
     true = st.rig.cameras["cam02"]
     views = st.free_views["cam02"]

@@ -220,3 +220,34 @@ def test_board_prior_matters_only_where_the_views_are_few(rig, oriented):
     moved_b = pose_error(b.T_marker_corner0, weak.T_marker_corner0_nominal)[0]
     assert moved_b < moved_a and b.sigma_board_translation_mm < a.sigma_board_translation_mm
     assert a.sigma_board_translation_mm > 5.0  # and the uncertainty says so
+
+
+def test_studio_close_ups_taken_while_the_mocap_records_are_tracked_views():
+    """Issue 20: with the size's ``intrinsics_tracked`` (on at demo size) the simulated studio's close-ups
+    (``simulate.simulate_studio``) are board captures with a tracked pose, taken first: no untracked close-up
+    is left, and each camera has its own close-ups (the same board poses as the untracked ones) as views whose
+    corners are the projections of their tracked pose within the corner noise (0.07 px; exact mocap here)."""
+    import dataclasses
+    from pathlib import Path
+
+    from multilog_bpy.calib.simulate import simulate_studio
+    from multilog_bpy.synth.spec import load_studio
+
+    spec = load_studio(Path(__file__).resolve().parents[1] / "scenes" / "demo_warehouse.toml")
+    tiny = spec.size("tiny")
+    assert not tiny.intrinsics_tracked and spec.size("demo").intrinsics_tracked
+    tracked = dataclasses.replace(spec, sizes=dict(spec.sizes, tiny=dataclasses.replace(tiny, intrinsics_tracked=True)))
+    a = simulate_studio(spec, "tiny", 2, mocap_errors=False)
+    b = simulate_studio(tracked, "tiny", 2, mocap_errors=False)
+    m = tiny.intrinsics_views
+    assert all(len(f) == m for f in a.free_views.values()) and not any(b.free_views.values())
+    assert b.n_captures == a.n_captures + m * len(a.free_views)
+    for i, (n, cam) in enumerate(b.rig.cameras.items()):
+        views = {v.name: v for v in b.rig.views[n]}
+        for j in range(m):
+            v = views[f"{n}/board/{i * m + j:04d}.png"]
+            uv, _ = cam.project_world(invert_T(b.rig.T_mocap_cam[n]), board_points_mocap(
+                v.T_mocap_marker, b.rig.T_marker_corner0_true, b.rig.grid_corner0_mm))
+            assert np.abs(uv - v.corners_px).max() < 5 * 0.07, (n, j)
+            assert np.abs(a.free_views[n][j] - v.corners_px).max() < 10 * 0.07, (n, j)
+        assert len(views) >= len(a.rig.views[n]) + m

@@ -513,3 +513,35 @@ def test_demo_close_ups_are_near_tilted_and_cover_the_image(tmp_path, monkeypatc
             uv, _ = cam.camera.project_world(np.eye(4), centre[None])
             cells.add((int(3 * uv[0, 0] / cam.camera.width), int(3 * uv[0, 1] / cam.camera.height)))
         assert len(cells) == 9, (cam.name, sorted(cells))
+
+
+def test_demo_close_ups_are_tracked_board_captures_before_the_walk(tmp_path, monkeypatch):
+    """Issue 20: at demo size the close-ups are taken while the mocap records (``intrinsics_tracked``): no
+    ``intrinsics/`` images; each close-up is a board capture of its own camera, in a slot of its own (a hold and
+    a move) before the walk's first capture and within the take, the board held there at the close-up's pose."""
+    got = {}
+
+    def spy(plan, cams, intr_poses, poses, board, motion, tl, *args, **kw):
+        got.update(cams=cams, intr=intr_poses, poses=poses, motion=motion)
+        got["caps"] = plan(cams, intr_poses, poses, board, motion, tl, *args, **kw)
+        return got["caps"]
+
+    _plan_demo(tmp_path, monkeypatch, "_captures", spy)
+    spec = load_studio(STUDIO)
+    sz, b = spec.size("demo"), spec.board
+    assert sz.intrinsics_tracked and all(not p for p in got["intr"].values())
+    n_close = len(got["cams"]) * sz.intrinsics_views  # every close-up placed (the test above)
+    assert len(got["poses"]) == n_close + sz.board_captures
+    t = got["motion"].capture_t_s
+    assert t[0] > 0.0 and np.allclose(np.diff(t[:n_close]), b.hold_s + b.move_s)
+    assert t[n_close] - t[n_close - 1] >= b.hold_s + b.move_s - 1e-9
+    for k in range(n_close):
+        owner, T = got["poses"][k]
+        cam = got["cams"][k // sz.intrinsics_views]
+        assert owner == cam.name
+        caps = [c for c in got["caps"][cam.name] if c.kind == "board" and c.index == k]
+        assert len(caps) == 1 and caps[0].rel == f"board/board_{k:04d}.png", (cam.name, k)
+        assert abs(caps[0].t_mocap_s - t[k]) < b.hold_s / 2
+        held = got["motion"].T_at(np.array([t[k]]))[0][0]  # held still there, waved by the hand's wobble
+        assert np.allclose(held[:3, 3], T[:3, 3]) and pose_error(held, T)[1] <= 3 ** 0.5 * sz.board_wobble_deg, k
+    assert not any(c.kind == "intrinsics" for cs in got["caps"].values() for c in cs)

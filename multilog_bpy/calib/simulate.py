@@ -172,7 +172,6 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
     from ..synth.board import make_board_print
     from ..synth.board_path import board_path_poses
     from ..synth.mocap_errors import capture_errors
-    from ..synth.motion import board_pose_facing
     from ..synth.rig import make_rig
     from ..synth.studio import DETECT_MIN_PX, _board_poses, _rng, board_detectable
 
@@ -191,6 +190,11 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
     else:
         poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, [], half, rng, boxes=[],
                              min_px=DETECT_MIN_PX * sz.scale)
+    grid = board_grid_mm(spec.board.cols, spec.board.rows, spec.board.square_mm)
+    T_marker_corner0 = board.T_marker_corner0
+    closeups = _closeup_poses(cams, sz, sheet, T_marker_corner0, grid, _rng(seed, "intrinsics_poses"))
+    if sz.intrinsics_tracked:  # issue 20: taken while the mocap records, before the walk: board captures
+        poses = [(c.name, T) for c in cams for T in closeups[c.name]] + [(None, T) for _, T in poses]
     m = spec.mocap
     erng = _rng(seed, "mocap_errors")
     K = len(poses)
@@ -205,20 +209,39 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
         E = E @ capture_errors(K, erng, bias_mm=m.noise_mm / 5.0, bias_deg=m.noise_deg / 5.0)  # 25-sample mean
     else:
         E = np.tile(np.eye(4), (K, 1, 1))
-    grid = board_grid_mm(spec.board.cols, spec.board.rows, spec.board.square_mm)
-    T_marker_corner0 = board.T_marker_corner0
     nrng = _rng(seed, "corner_noise")
     views = {c.name: [] for c in cams}
-    for k, (_, T) in enumerate(poses):
+    for k, (owner, T) in enumerate(poses):
         for c in cams:
-            if det(c, T):
-                uv, _ = c.camera.project_world(invert_T(c.T_mocap_cam), board_points_mocap(T, T_marker_corner0, grid))
+            if c.name == owner or det(c, T):  # a close-up is placed for its camera (grid in view, facing it)
+                uv = _project(c, T, T_marker_corner0, grid)
                 views[c.name].append(BoardView(name=f"{c.name}/board/{k:04d}.png", T_mocap_marker=T @ E[k],
                                                corners_px=uv + nrng.normal(0.0, corner_noise_px, uv.shape)))
-    free = {}
-    irng = _rng(seed, "intrinsics_poses")
+    free = {c.name: [] if sz.intrinsics_tracked else
+            [_project(c, T, T_marker_corner0, grid) + nrng.normal(0.0, corner_noise_px, (len(grid), 2))
+             for T in closeups[c.name]] for c in cams}
+    R_nom = Rotation.from_rotvec(_unit(erng) * np.radians(spec.board.nominal_error_deg)).as_matrix()
+    T_nom = T_marker_corner0 @ make_T(R_nom,
+                          _unit(erng) * spec.board.nominal_error_mm)
+    rig = SimRig(cameras={c.name: c.camera for c in cams}, T_mocap_cam={c.name: c.T_mocap_cam for c in cams},
+                 T_marker_corner0_true=T_marker_corner0, T_marker_corner0_nominal=T_nom, grid_corner0_mm=grid,
+                 cols=spec.board.cols, rows=spec.board.rows, square_mm=spec.board.square_mm, views=views)
+    return SimStudio(rig=rig, free_views=free, n_captures=K, capture_errors=E)
+
+
+def _project(c, T_mocap_marker, T_marker_corner0, grid) -> np.ndarray:
+    return c.camera.project_world(invert_T(c.T_mocap_cam), board_points_mocap(T_mocap_marker, T_marker_corner0,
+                                                                                grid))[0]
+
+
+def _closeup_poses(cams, sz, sheet, T_marker_corner0, grid, irng) -> dict:
+    """camera -> the size's ``intrinsics_views`` close-up board poses (T_mocap_marker), two per cell of a 3 x 3
+    image grid, the whole grid in view with a 5 px margin (a cell where 200 tries fail gets none)."""
+    from ..synth.motion import board_pose_facing
+
+    out = {}
     for c in cams:
-        free[c.name] = []
+        out[c.name] = []
         for i in range(sz.intrinsics_views):
             gx, gy = i % 3, (i // 3) % 3
             for _ in range(200):
@@ -231,15 +254,9 @@ def simulate_studio(spec, size: str = "demo", seed: int = 0, *, corner_noise_px:
                                                    board_points_mocap(T, T_marker_corner0, grid))
                 if front.all() and uv.min() > 5 and uv[:, 0].max() < c.camera.width - 6 and \
                         uv[:, 1].max() < c.camera.height - 6:
-                    free[c.name].append(uv + nrng.normal(0.0, corner_noise_px, uv.shape))
+                    out[c.name].append(T)
                     break
-    R_nom = Rotation.from_rotvec(_unit(erng) * np.radians(spec.board.nominal_error_deg)).as_matrix()
-    T_nom = T_marker_corner0 @ make_T(R_nom,
-                          _unit(erng) * spec.board.nominal_error_mm)
-    rig = SimRig(cameras={c.name: c.camera for c in cams}, T_mocap_cam={c.name: c.T_mocap_cam for c in cams},
-                 T_marker_corner0_true=T_marker_corner0, T_marker_corner0_nominal=T_nom, grid_corner0_mm=grid,
-                 cols=spec.board.cols, rows=spec.board.rows, square_mm=spec.board.square_mm, views=views)
-    return SimStudio(rig=rig, free_views=free, n_captures=K, capture_errors=E)
+    return out
 
 
 def _unit(rng) -> np.ndarray:

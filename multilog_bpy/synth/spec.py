@@ -170,6 +170,10 @@ class SizeSpec:
     intrinsics_views: int = 10
     intrinsics_distance_mm: tuple[float, float] = (1700.0, 3200.0)
     intrinsics_tilt_deg: tuple[float, float] = (0.0, 45.0)
+    intrinsics_tracked: bool = False
+    """Issue 20: the close-ups are taken while the mocap records (a person holds the tracked board near each
+    camera in turn before the walk): they are board captures with a tracked pose (``board/``, the mocap's
+    errors as any capture's) that join the joint solve, instead of untracked ``intrinsics/`` images."""
     snaps: int = 20
     masked_frames: int = 3
     samples: int = 8

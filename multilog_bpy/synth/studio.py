@@ -7,7 +7,8 @@
     OUT/mocap/take.csv                    Motive CSV export (noisy, with dropouts; Y-up by default)
     OUT/cameras/<cam>/timestamps.csv      image,t_cam_s (camera clock)
     OUT/cameras/<cam>/intrinsics/*.png    close-up board views before the take (no mocap)
-    OUT/cameras/<cam>/board/*.png         tracked board captures
+    OUT/cameras/<cam>/board/*.png         tracked board captures (with the size's ``intrinsics_tracked``,
+                                          the close-ups too, taken first, and no intrinsics/)
     OUT/cameras/<cam>/frames/*.jpg        recording frames (Cycles renders)
     OUT/masks/<cam>/<stem>__<obj>.png     hand-drawn masks for a few frames
     OUT/truth/calibration.json            true intrinsics, T_mocap_cam, clock offsets, T_marker_corner0
@@ -407,7 +408,7 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
         if o.obj_id not in models:
             models[o.obj_id] = make_model(o.model)
     board = make_board_print(spec.board, _rng(seed, "board_print"))
-    tl = _timeline(spec, sz)
+    tl = _timeline(spec, sz, len(names) * sz.intrinsics_views if sz.intrinsics_tracked else 0)
     objects = _place_objects(spec, models, tl, half_room, seed, result)
     items = room_items(spec.room, _rng(seed, "room"))
     props = [it for it in items if it.name.startswith("prop_")]
@@ -421,11 +422,16 @@ def generate(spec: StudioSpec, out_dir: str | Path, *, size: str = "tiny", seed:
     else:
         poses = _board_poses(cams, board, sz.board_captures, sz.board_distance_mm, objects, half_room, brng,
                              boxes=boxes, min_px=DETECT_MIN_PX * sz.scale)
+    intr_rng = _rng(seed, "intrinsics_poses")
+    intr_poses = {c.name: _intrinsics_views(c, sz, board, boxes, intr_rng, result) for c in cams}
+    if sz.intrinsics_tracked:  # issue 20: the close-ups while the mocap records, before the walk: board captures
+        close = [(c.name, T) for c in cams for T in intr_poses[c.name]]
+        poses = close + list(poses)
+        tl = replace(tl, capture_t=np.r_[tl.closeup_t[:len(close)], tl.capture_t])
+        intr_poses = {c.name: [] for c in cams}
     board_motion = BoardMotion(capture_t_s=tl.capture_t, T_mocap_marker=np.stack([T for _, T in poses]),
                                hold_s=spec.board.hold_s, move_s=spec.board.move_s,
                                wobble_deg=sz.board_wobble_deg, wobble_seed=int(seed))
-    intr_rng = _rng(seed, "intrinsics_poses")
-    intr_poses = {c.name: _intrinsics_views(c, sz, board, boxes, intr_rng, result) for c in cams}
     caps = _captures(cams, intr_poses, poses, board, board_motion, tl, 0.0 if no_noise else spec.cameras.jitter_s,
                      _rng(seed, "jitter"), spec.mocap.rate_hz)
 
@@ -470,25 +476,30 @@ def _clear_output(out: Path, overwrite: bool) -> None:
 @dataclass(frozen=True)
 class _Timeline:
     """The take's instants (mocap clock, s): board captures, end of the board part, start of the recording,
-    the snaps and the end of the take."""
+    the snaps and the end of the take; ``closeup_t``: the slots of tracked close-ups before the walk (empty
+    unless the size's ``intrinsics_tracked``)."""
 
     capture_t: np.ndarray
     board_end: float
     t_rec0: float
     snap_t: np.ndarray
     t_end: float
+    closeup_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def _timeline(spec: StudioSpec, sz: SizeSpec) -> _Timeline:
+def _timeline(spec: StudioSpec, sz: SizeSpec, n_closeups: int = 0) -> _Timeline:
+    """The walk's captures spread over the size's ``take_s`` (at least a hold and a move apart), after
+    ``n_closeups`` close-up slots a hold and a move apart (the take that much longer)."""
     b = spec.board
     t_first = 1.0 + b.move_s
+    closeup_t = t_first + np.arange(n_closeups) * (b.hold_s + b.move_s) + b.hold_s / 2
     tail = 2.5 + RAMP_S + sz.snaps / spec.cameras.fps  # from the last capture to the take's end (below)
     step = max(b.hold_s + b.move_s, (sz.take_s - t_first - tail) / max(1, sz.board_captures - 1))  # issue 13
-    capture_t = t_first + np.arange(sz.board_captures) * step + b.hold_s / 2
+    capture_t = t_first + n_closeups * (b.hold_s + b.move_s) + np.arange(sz.board_captures) * step + b.hold_s / 2
     board_end = float(capture_t[-1] + b.hold_s / 2 + 0.5)
     t_rec0 = board_end + 1.0
     snap_t = t_rec0 + RAMP_S + 0.5 + np.arange(sz.snaps) / spec.cameras.fps
-    return _Timeline(capture_t, board_end, t_rec0, snap_t, float(snap_t[-1] + 1.0))
+    return _Timeline(capture_t, board_end, t_rec0, snap_t, float(snap_t[-1] + 1.0), closeup_t)
 
 
 def _place_objects(spec: StudioSpec, models: dict, tl: _Timeline, half_room, seed: int,
