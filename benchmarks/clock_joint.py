@@ -3,48 +3,64 @@
 
 The demo studio (``--size demo``: epoch clocks, offsets over +-10 s, drifts over +-50 ppm, a 620 s take, the
 board waved, cam08 hardware-triggered), rendered by ``calib_synth_flat.FlatRenderer`` (the studio's boards,
-lens, noise, mocap errors and clocks, a grey room instead of Cycles), ``--cameras`` of its cameras. Then
-``calibrate_session(method="joint")`` three times on the same detections: ``clock="estimate"`` (no clock in
-session.toml, as the demo) with the clocks unknowns of the joint solve (``joint_clock``, the default) and
-without (the clocks as the board rotations estimate them, ``--no-before`` skips it), and ``clock="fixed"``
-with every camera given its true clock. Prints per camera the
-centre / rotation / clock errors of both against the truth and the differences (estimated - known), and the
-times (CPU beside wall: the machine may be shared).
+lens, noise, mocap errors and clocks, a grey room instead of Cycles), all its cameras or ``--cameras``. Then
+``calibrate_session(method="joint")`` up to four times on the same detections, ``clock="estimate"`` (no clock
+in session.toml, as the demo) first:
 
-    python benchmarks/clock_joint.py [--cameras cam01,cam03,cam05,cam08] [--seed 0] [--out /tmp/clock_joint]
-                                     [--reuse] [--heldout-folds 0]
+- ``one-pass``: the clocks unknowns of one joint solve (``session.JOINT_CLOCK_PASSES = 1``; ``--no-one-pass``
+  skips it);
+- ``joint``: calibrate as it is (the second pass, linearised anew at the first one's clocks);
+- ``rotations``: the clocks as the board rotations estimate them (``joint_clock=False``; ``--no-before``
+  skips it);
+- ``known``: ``clock="fixed"``, every camera given its true clock.
+
+Prints per camera the centre / rotation / clock errors against the truth and the differences (estimated -
+known), the clock error against the reported 1-sigma bound, both readings of the goal (the worst per-camera
+difference; the difference of the summary figures, median and worst over cameras) and the clock search's cost
+(CPU of ``joint`` minus ``known``; the first run also pays Zhang's intrinsics, which the others reuse).
+``--json`` keeps the figures for a table over seeds.
+
+    python benchmarks/clock_joint.py [--size demo] [--cameras all] [--seed 0] [--out /tmp/clock_joint]
+                                     [--reuse] [--heldout-folds 0] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import time
 from pathlib import Path
 
 GOAL_MM, GOAL_DEG = 0.2, 0.005
+CLOCK_GOAL_S = 0.002
 
 
 def main() -> int:
     from calib_synth_flat import flat_session, session_arguments
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cameras", default="cam01,cam03,cam05,cam08", help="comma-separated cameras of the rig")
+    ap.add_argument("--cameras", default="all", help="comma-separated cameras of the rig, or all (the size's)")
     session_arguments(ap, "/tmp/clock_joint")
     ap.add_argument("--heldout-folds", type=int, default=0,
                     help="calibrate's held-out folds (0, the default here: every Zhang camera's K refined, untested)")
     ap.add_argument("--no-before", action="store_true",
                     help="skip the run with the clocks as the board rotations estimate them (calibrate's "
                          "joint_clock=False)")
+    ap.add_argument("--no-one-pass", action="store_true",
+                    help="skip the run with the joint solve's first pass only (session.JOINT_CLOCK_PASSES = 1)")
+    ap.add_argument("--json", help="also write the per-camera figures of every run to this JSON file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    from multilog_bpy.calib import session as calib_session
     from multilog_bpy.calib.evaluate import evaluate_calibration
     from multilog_bpy.calib.session import calibrate_session
     from multilog_bpy.calibration import read_calibration
     from multilog_bpy.session import load_session
 
-    out = flat_session(args.out, args.size, args.seed, args.cameras.split(","), args.reuse)
+    out = flat_session(args.out, args.size, args.seed, None if args.cameras == "all" else args.cameras.split(","),
+                       args.reuse)
     session = load_session(out)
     truth = read_calibration(out / "truth" / "calibration.json")
     known = dataclasses.replace(session, cameras=tuple(dataclasses.replace(
@@ -53,21 +69,23 @@ def main() -> int:
     times = {c.name: [r.t_cam_s for r in session.images(c.name) if r.kind != "intrinsics"]  # NaN: mocap_frame
              for c in session.cameras}
     board_times = {c.name: [r.t_cam_s for r in session.images(c.name, "board")] for c in session.cameras}
-    res, bound = {}, {}
-    runs = (("joint", session, "estimate", True), ("rotations", session, "estimate", False),
-            ("known", known, "fixed", True))
-    for label, s, clock, joint_clock in runs:
-        if label == "rotations" and args.no_before:
-            continue
+    res, bound, cpu = {}, {}, {}
+    runs = (("one-pass", session, "estimate", True, 1), ("joint", session, "estimate", True, 2),
+            ("rotations", session, "estimate", False, 1), ("known", known, "fixed", True, 2))
+    runs = tuple(r for r in runs if not (r[0] == "rotations" and args.no_before)
+                 and not (r[0] == "one-pass" and args.no_one_pass))
+    for label, s, clock, joint_clock, passes in runs:
+        calib_session.JOINT_CLOCK_PASSES = passes
         t, c = time.perf_counter(), time.process_time()
         calib, report = calibrate_session(s, "joint", clock=clock, heldout_folds=args.heldout_folds, progress=False,
                                           joint_clock=joint_clock)
+        cpu[label] = time.process_time() - c
         res[label] = evaluate_calibration(calib, truth, times)
         res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
         bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
         print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
-              f"{time.process_time() - c:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
-                                                          if label == runs[0][0] else ""))
+              f"{cpu[label]:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
+                                           if label == runs[0][0] else ""))
         for n, r in sorted(report["cameras"].items()):
             ck = r.get("clock", {})
             if label != "known":
@@ -91,6 +109,13 @@ def main() -> int:
                   f"{e[n]['clock_s'] * 1e3:>8.3f} {eb[n]['clock_s'] * 1e3:>7.3f} "
                   f"{'-' if b is None else f'{b * 1e3:.3f}':>7}")
         worst[label] = (wm, wd)
+    for label in [r[0] for r in runs if r[0] != "known"]:
+        n_ok = sum(e["clock_s"] <= CLOCK_GOAL_S for n, e in res[label]["cameras"].items() if bound[label].get(n))
+        n_est = sum(1 for n in res[label]["cameras"] if bound[label].get(n))
+        within = [res[label]["cameras"][n]["clock_s"] / b for n, b in bound[label].items() if b]
+        print(f"{label:>9}: clock error <= {CLOCK_GOAL_S * 1e3:.0f} ms over the recording: {n_ok} of {n_est} "
+              f"estimated cameras; error / 1-sigma bound {', '.join(f'{w:.2f}' for w in within) or '-'}")
+    ks = res["known"]["summary"]
     for label in res:
         if "/" in label:
             continue
@@ -98,10 +123,25 @@ def main() -> int:
         print(f"{label:>9}: median centre {sm['median_center_mm']:.3f} mm, rotation {sm['median_rotation_deg']:.4f} "
               f"deg; worst {sm['max_center_mm']:.3f} mm, {sm['max_rotation_deg']:.4f} deg; board "
               f"{b['translation_mm']:.3f} mm, {b['rotation_deg']:.4f} deg; missing {res[label]['missing'] or 'none'}")
+        if label != "known":
+            d = {k: sm[k] - ks[k] for k in ("median_center_mm", "median_rotation_deg", "max_center_mm",
+                                             "max_rotation_deg")}
+            ok = max(d["median_center_mm"], d["max_center_mm"]) <= GOAL_MM and \
+                max(d["median_rotation_deg"], d["max_rotation_deg"]) <= GOAL_DEG
+            print(f"{'':>11}summary - known: median {d['median_center_mm']:+.3f} mm, {d['median_rotation_deg']:+.4f} "
+                  f"deg; worst {d['max_center_mm']:+.3f} mm, {d['max_rotation_deg']:+.4f} deg: "
+                  f"{'met' if ok else 'NOT met'}")
     for label, (wm, wd) in worst.items():
         ok = wm <= GOAL_MM and wd <= GOAL_DEG
-        print(f"worst ({label} - known): centre {wm:+.3f} mm, rotation {wd:+.4f} deg (goal <= +{GOAL_MM} mm, "
+        print(f"worst camera ({label} - known): centre {wm:+.3f} mm, rotation {wd:+.4f} deg (goal <= +{GOAL_MM} mm, "
               f"+{GOAL_DEG} deg): {'met' if ok else 'NOT met'}")
+    if "joint" in cpu and "known" in cpu:
+        print(f"clock search cost (calibrate CPU, clocks estimated - known, Zhang cached in both): "
+              f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
+                                                          " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"seed": args.seed, "size": args.size, "cpu_s": cpu, "bound_s": bound,
+                                               "results": res}, indent=1, default=float))
     return 0
 
 

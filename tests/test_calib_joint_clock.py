@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from multilog_bpy.calib.joint import ClockUnknown, solve_joint
 from multilog_bpy.calib.localize import BoardView
+from multilog_bpy.calib.session import board_twists
 from multilog_bpy.calib.simulate import simulate_rig
 from multilog_bpy.transforms import T_from_euler, pose_error
 
@@ -117,3 +118,85 @@ def test_calibrate_solves_the_clocks_jointly_and_reports_what_it_changed(tiny_se
         bound = instant_uncertainty_s(_clock_estimate(ck), t)
         assert bound.max() == pytest.approx(ck["instant_uncertainty_max_s"])
         assert (err <= 3 * bound).all() and err.max() < 5e-3, (spec.name, err.max(), bound.max())
+
+
+def _waved_rig(seed=5):
+    """A rig whose board is waved hard around each view (1.4 rad/s, 25 rad/s^2; 300 mm/s, 4 m/s^2), its
+    mocap a 240 Hz trajectory of that motion; cam1, cam2 start from clocks 25 / -20 ms off (cam2 also 20 ppm),
+    so the first-order move along a view's twist misses the curve by ~0.5 deg and ~1 mm; cam0 exact."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.mocap.trajectory import Trajectory
+
+    rig = simulate_rig(n_cameras=3, n_views=14, noise_px=0.15, scramble_order=False, seed=seed)
+    rng = np.random.default_rng(seed)
+    start = {"cam1": (0.025, 0.0), "cam2": (-0.020, 20.0)}  # the start clock's error: offset (s), drift (ppm)
+    ts, Ts, at = [], [], {}
+    t0 = 0.0
+    for vs in rig.views.values():
+        for k, v in enumerate(vs):
+            t_true = t0 + 45.0 * k  # the view's true mocap instant
+            w, al = rng.normal(size=3), rng.normal(size=3)
+            w, al = 1.4 * w / np.linalg.norm(w), 25.0 * al / np.linalg.norm(al)
+            vel, acc = rng.normal(size=3), rng.normal(size=3)
+            vel, acc = 300.0 * vel / np.linalg.norm(vel), 4000.0 * acc / np.linalg.norm(acc)
+            s = np.arange(-0.5, 0.5 + 1e-9, 1 / 240.0)
+            for si in s:
+                T = np.eye(4)
+                T[:3, :3] = Rotation.from_rotvec(w * si + 0.5 * al * si ** 2).as_matrix() @ v.T_mocap_marker[:3, :3]
+                T[:3, 3] = v.T_mocap_marker[:3, 3] + vel * si + 0.5 * acc * si ** 2
+                ts.append(t_true + si)
+                Ts.append(T)
+            at[v.name] = t_true
+        t0 += 1.0 + 45.0 * len(vs)
+    traj = Trajectory("board", np.array(ts), np.stack(Ts), np.ones(len(ts), bool))
+    session = SimpleNamespace(mocap=SimpleNamespace(max_gap_s=0.05), board=SimpleNamespace(body="board"))
+    report, views, known = {"cameras": {}}, {}, {}
+    for n, vs in rig.views.items():
+        t_true = np.array([at[v.name] for v in vs])
+        ref = float(t_true[0])
+        off, ppm = start.get(n, (0.0, 0.0))
+        t_start = t_true + off + ppm * 1e-6 * (t_true - ref)  # the instants of the start clock
+        t_cam = t_true - 1000.0  # the camera clock: the true offset +1000 s, drift 0
+        report["cameras"][n] = {"clock": {"mode": "estimated" if n in start else "hardware",
+                                          "offset_s": 1000.0 + off, "drift_ppm": ppm, "ref_s": ref - 1000.0}}
+        for key, tt in (("start", t_start), ("known", t_true)):
+            smp = traj.sample(tt, max_gap_s=0.05)
+            assert smp.valid.all()
+            tw = board_twists(traj, tt, 0.05)
+            (views if key == "start" else known)[n] = [
+                BoardView(v.name, smp.T_mocap_marker[i], v.corners_px, t_cam_s=float(t_cam[i]), twist=tw[i])
+                for i, v in enumerate(vs)]
+    return rig, session, traj, report, views, known
+
+
+def test_the_second_pass_relinearises_the_clocks_at_the_first_ones_and_reaches_the_known_clock_poses():
+    """One joint solve moves each view's mocap pose along its twist, to first order: with the start 20-25 ms off
+    and the board turning fast that misses the curve, and the clocks and poses come out biased. The second
+    pass re-samples the mocap at the first pass's clocks and solves again: its clocks are within 3 sigma of the
+    truth and its poses within 0.05 mm / 0.002 deg of the solve with the true instants."""
+    from multilog_bpy.calib.session import _clock_second_pass, _clock_unknowns
+
+    rig, session, traj, report, views, known = _waved_rig()
+    init = {n: rig.T_mocap_cam[n] @ T_from_euler("xyz", [0.2, -0.1, 0.15], [4.0, -3.0, 5.0]) for n in rig.cameras}
+    kw = {"clocks": _clock_unknowns(report, views)}
+    assert kw["clocks"]["cam2"].drift and set(kw["clocks"]) == {"cam1", "cam2"}
+    args = (rig.cameras, views, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm)
+    j1 = solve_joint(*args, refine_intrinsics=set(), **kw)
+    j2 = _clock_second_pass(session, traj, report, *args, set(), kw, None, j1, 0.2)
+    jk = solve_joint(rig.cameras, known, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm)
+    truth = {"cam1": (-0.025, 0.0), "cam2": (0.020, -20.0)}  # the change that takes the start to the truth
+    for n, (da, dd) in truth.items():
+        c1, c2 = j1.cameras[n], j2.cameras[n]
+        e1, e2 = abs(c1.clock_offset_change_s - da), abs(c2.clock_offset_change_s - da)
+        assert e2 < 3 * c2.sigma_clock_offset_s and e2 < 2e-4, (n, e2, c2.sigma_clock_offset_s)
+        if n == "cam1":  # the first pass alone: its clock 1.3 ms off (2 of its sigmas, inflated by the misfit)
+            assert e1 > 5 * e2 and e1 > 1e-3, (n, e1, e2)
+        if n == "cam2":
+            assert abs(c2.clock_drift_change_ppm - dd) < 3 * c2.sigma_clock_drift_ppm
+    for n in rig.cameras:
+        d1 = pose_error(j1.cameras[n].T_mocap_cam, jk.cameras[n].T_mocap_cam)
+        d2 = pose_error(j2.cameras[n].T_mocap_cam, jk.cameras[n].T_mocap_cam)
+        assert d2[0] < 0.05 and d2[1] < 0.002, (n, d1, d2)
+        if n != "cam0":  # the first pass alone: 0.5-1.1 mm off the known-clock poses
+            assert d1[0] > 10 * d2[0] and d1[0] > 0.3, (n, d1, d2)

@@ -266,6 +266,56 @@ def _clock_unknowns(report: dict, views: dict) -> dict:
     return out
 
 
+JOINT_CLOCK_PASSES = 2
+"""Joint solves with the clocks unknowns: the second is linearised anew at the first one's clocks (the mocap
+re-sampled there), :func:`_clock_second_pass`; 1: the first solve's only."""
+
+
+def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, refine, kw, pose_choice, j,
+                       average_s):
+    """The joint solve again, its clocks' start the first solve ``j``'s (each view's marker pose and twist
+    re-sampled from the mocap at the instant of ``j``'s clock, instead of moved to first order along the start's
+    twist) and its clocks unknowns again: the clock a camera moves by a few ms makes the first order move of its
+    noisy twist part of the pose, the re-sampled poses do not. The tracked-pose model and the refined intrinsics
+    are the first solve's choice (its held-out test stands). Returns the :class:`.joint.JointResult` with the
+    clock changes counted from the rotations' estimate (the report's ``clock``, as :func:`_joint_clock_update`
+    takes them)."""
+    from ..mocap.sync import image_t_mocap_s
+
+    moved, first = dict(views), {}
+    for n, c in j.cameras.items():
+        if not np.isfinite(c.clock_ref_s) or n not in views:
+            continue
+        ck = report["cameras"][n]["clock"]
+        d1 = c.clock_drift_change_ppm if np.isfinite(c.sigma_clock_drift_ppm) else 0.0
+        first[n] = (c.clock_offset_change_s, d1)
+        t_cam = np.array([v.t_cam_s for v in views[n]], np.float64)
+        t = image_t_mocap_s(t_cam, float(ck["offset_s"]) + first[n][0], float(ck["drift_ppm"]) + d1,
+                            float(ck["ref_s"]))
+        moved[n] = [v.shifted(c.clock_offset_change_s + d1 * 1e-6 * (v.t_cam_s - c.clock_ref_s)) if why else
+                    replace(v, T_mocap_marker=T, twist=tw)
+                    for v, (T, tw, _, why) in zip(views[n], _marker_poses_at(session, traj, t, average_s),
+                                                  strict=True)]
+    if not first:
+        return j
+    rep = {"cameras": {n: {"clock": {**report["cameras"][n]["clock"]}} for n in first}}
+    for n, (a, d) in first.items():
+        ck = rep["cameras"][n]["clock"]
+        ck["offset_s"], ck["drift_ppm"] = float(ck["offset_s"]) + a, float(ck["drift_ppm"]) + d
+    kw2 = {**kw, "clocks": _clock_unknowns(rep, {n: moved[n] for n in first})}
+    if pose_choice is not None:
+        kw2["pose_noise"] = None if pose_choice.chosen == "exact" else "estimate"
+    j2 = solve_joint(cams, moved, {n: c.T_mocap_cam for n, c in j.cameras.items()} | {
+        n: T for n, T in init.items() if n not in j.cameras}, T_start, grid, refine_intrinsics=refine, **kw2)
+    out = {}
+    for n, c in j2.cameras.items():
+        if n in first and np.isfinite(c.clock_ref_s):
+            c = replace(c, clock_offset_change_s=first[n][0] + c.clock_offset_change_s,
+                        clock_drift_change_ppm=first[n][1] + c.clock_drift_change_ppm)
+        out[n] = c
+    return replace(j2, cameras=out)
+
+
 def _joint_clock_update(session, report: dict, j) -> None:
     """Each camera's report ``clock`` after the joint solve ``j`` changed it: offset, drift, their 1-sigma and
     the instant bound from the solve; the estimate from the rotations kept as ``board_rotations``; the
@@ -328,6 +378,25 @@ def _clock_fields(rep: dict) -> dict:
             "clock_ref_s": float(c["ref_s"])}
 
 
+def _marker_poses_at(session, traj, t, average_s=AVERAGE_S) -> list:
+    """Per mocap instant of ``t`` (s): (the board's marker pose (4, 4) there, :func:`board_pose_at`; its twist,
+    :func:`board_twists`; whether it was averaged; None, or the reason why there is no valid pose)."""
+    t = np.asarray(t, np.float64)
+    if not t.size:
+        return []
+    samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s)
+    twists = board_twists(traj, t, session.mocap.max_gap_s)
+    out = []
+    for i in range(t.size):
+        if not samples.valid[i]:
+            out.append((None, None, False, f"no valid mocap pose of {session.board.body!r} at t_mocap {t[i]:.3f} s "
+                                           f"({samples.reasons[i]})"))
+            continue
+        T, averaged = board_pose_at(traj, t[i], samples.T_mocap_marker[i], session.mocap.max_gap_s, average_s)
+        out.append((T, twists[i], averaged, None))
+    return out
+
+
 def _camera_views(session, spec, traj, detector, progress, report, average_s=AVERAGE_S, dist_model="auto",
                   clock="estimate", cache=None):
     """Intrinsics, board views (corners as detected), drops and the ``intrinsics/`` detections (for the
@@ -368,19 +437,15 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
     report["clock"] = camera_clock(session, spec, camera, found, corners, traj, clock)
     t = records_t_mocap_s(found, replace(spec, **_clock_fields(report)), export_frame_times_s([traj]),
                           session.camera_dir(name) / "timestamps.csv")
-    samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s) if len(found) else None
-    twists = board_twists(traj, t, session.mocap.max_gap_s) if len(found) else None
     views, n_avg = [], 0
-    for i, r in enumerate(found):
-        if not samples.valid[i]:
-            why = f"no valid mocap pose of {session.board.body!r} at t_mocap {t[i]:.3f} s ({samples.reasons[i]})"
+    for r, (T, tw, averaged, why) in zip(found, _marker_poses_at(session, traj, t, average_s), strict=True):
+        if why:
             log.info("camera %s: dropping %s: %s", name, r.path, why)
             dropped.append((r.path, why))
             continue
-        T, averaged = board_pose_at(traj, t[i], samples.T_mocap_marker[i], session.mocap.max_gap_s, average_s)
         n_avg += averaged
         views.append(BoardView(name=r.path, T_mocap_marker=T, corners_px=corners[r.path], t_cam_s=r.t_cam_s,
-                               twist=twists[i]))
+                               twist=tw))
     report["board_images"] = len(board_recs)
     report["board_poses_averaged"] = n_avg
     free = [corners[r.path] for r in intr_recs if corners.get(r.path) is not None]
@@ -610,6 +675,9 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         j, held, decisions, pose_choice = _joint_models(cams, oriented, init, T_start, grid, candidates, intrinsics,
                                                         heldout_folds, kw)
         refine = {n for n in candidates if n not in decisions or decisions[n].refined}
+        if kw["clocks"] and JOINT_CLOCK_PASSES > 1:
+            j = _clock_second_pass(session, traj, report, cams, oriented, init, T_start, grid, refine, kw,
+                                   pose_choice, j, average_s)
         report["messages"] += list(j.messages)
         _joint_clock_update(session, report, j)
         report["pose_noise"] = _pose_noise_report(pose_noise, pose_choice, j)
