@@ -69,7 +69,7 @@ def main() -> int:
     times = {c.name: [r.t_cam_s for r in session.images(c.name) if r.kind != "intrinsics"]  # NaN: mocap_frame
              for c in session.cameras}
     board_times = {c.name: [r.t_cam_s for r in session.images(c.name, "board")] for c in session.cameras}
-    res, bound, cpu = {}, {}, {}
+    res, bound, cpu, sigma = {}, {}, {}, {}
     runs = (("one-pass", session, "estimate", True, 1), ("joint", session, "estimate", True, 2),
             ("rotations", session, "estimate", False, 1), ("known", known, "fixed", True, 2))
     runs = tuple(r for r in runs if not (r[0] == "rotations" and args.no_before)
@@ -83,6 +83,8 @@ def main() -> int:
         res[label] = evaluate_calibration(calib, truth, times)
         res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
         bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
+        sigma[label] = {n: (r.get("sigma_center_model_mm"), r.get("sigma_rotation_model_deg"))
+                        for n, r in report["cameras"].items()}
         print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
               f"{cpu[label]:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
                                            if label == runs[0][0] else ""))
@@ -96,16 +98,20 @@ def main() -> int:
         e, eb = res[label]["cameras"], res[label + "/board"]["cameras"]
         print(f"\nclocks {label} (estimated - known; clock error over the recording / over the board views; "
               f"the 1-sigma bound over the recording)")
-        print(f"{'camera':<8} {'centre mm':>9} {'known':>7} {'diff':>7}  {'rot deg':>8} {'known':>7} {'diff':>8}  "
-              f"{'clock ms':>8} {'board':>7} {'bound':>7}")
+        print("(spread: the 1-sigma of the difference the clock's uncertainty alone gives, sqrt(sigma^2 - "
+              "sigma_known^2) of the solve's centre / rotation)")
+        print(f"{'camera':<8} {'centre mm':>9} {'known':>7} {'diff':>7} {'spread':>6}  {'rot deg':>8} {'known':>7} "
+              f"{'diff':>8} {'spread':>6}  {'clock ms':>8} {'board':>7} {'bound':>7}")
         wm = wd = -float("inf")
         for n in sorted(set(e) & set(k)):
             dmm = e[n]["center_mm"] - k[n]["center_mm"]
             ddeg = e[n]["rotation_deg"] - k[n]["rotation_deg"]
             wm, wd = max(wm, dmm), max(wd, ddeg)
             b = bound[label].get(n)
-            print(f"{n:<8} {e[n]['center_mm']:>9.3f} {k[n]['center_mm']:>7.3f} {dmm:>+7.3f}  "
-                  f"{e[n]['rotation_deg']:>8.4f} {k[n]['rotation_deg']:>7.4f} {ddeg:>+8.4f}  "
+            sp = [_spread(sigma[label].get(n, (None, None))[i], sigma["known"].get(n, (None, None))[i])
+                  for i in (0, 1)]
+            print(f"{n:<8} {e[n]['center_mm']:>9.3f} {k[n]['center_mm']:>7.3f} {dmm:>+7.3f} {sp[0]:>6.3f}  "
+                  f"{e[n]['rotation_deg']:>8.4f} {k[n]['rotation_deg']:>7.4f} {ddeg:>+8.4f} {sp[1]:>6.4f}  "
                   f"{e[n]['clock_s'] * 1e3:>8.3f} {eb[n]['clock_s'] * 1e3:>7.3f} "
                   f"{'-' if b is None else f'{b * 1e3:.3f}':>7}")
         worst[label] = (wm, wd)
@@ -141,8 +147,15 @@ def main() -> int:
                                                           " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
     if args.json:
         Path(args.json).write_text(json.dumps({"seed": args.seed, "size": args.size, "cpu_s": cpu, "bound_s": bound,
-                                               "results": res}, indent=1, default=float))
+                                               "sigma_model": sigma, "results": res}, indent=1, default=float))
     return 0
+
+
+def _spread(s, s_known) -> float:
+    """sqrt(s^2 - s_known^2) (NaN where either is missing; 0 where s is the smaller)."""
+    if s is None or s_known is None:
+        return float("nan")
+    return max(s * s - s_known * s_known, 0.0) ** 0.5
 
 
 if __name__ == "__main__":

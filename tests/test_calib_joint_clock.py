@@ -120,7 +120,7 @@ def test_calibrate_solves_the_clocks_jointly_and_reports_what_it_changed(tiny_se
         assert (err <= 3 * bound).all() and err.max() < 5e-3, (spec.name, err.max(), bound.max())
 
 
-def _waved_rig(seed=5):
+def _waved_rig(seed=5, start=None):
     """A rig whose board is waved hard around each view (1.4 rad/s, 25 rad/s^2; 300 mm/s, 4 m/s^2), its
     mocap a 240 Hz trajectory of that motion; cam1, cam2 start from clocks 25 / -20 ms off (cam2 also 20 ppm),
     so the first-order move along a view's twist misses the curve by ~0.5 deg and ~1 mm; cam0 exact."""
@@ -130,7 +130,8 @@ def _waved_rig(seed=5):
 
     rig = simulate_rig(n_cameras=3, n_views=14, noise_px=0.15, scramble_order=False, seed=seed)
     rng = np.random.default_rng(seed)
-    start = {"cam1": (0.025, 0.0), "cam2": (-0.020, 20.0)}  # the start clock's error: offset (s), drift (ppm)
+    # the start clock's error: offset (s), drift (ppm)
+    start = {"cam1": (0.025, 0.0), "cam2": (-0.020, 20.0)} if start is None else start
     ts, Ts, at = [], [], {}
     t0 = 0.0
     for vs in rig.views.values():
@@ -185,6 +186,8 @@ def test_the_second_pass_relinearises_the_clocks_at_the_first_ones_and_reaches_t
     j1 = solve_joint(*args, refine_intrinsics=set(), **kw)
     j2 = _clock_second_pass(session, traj, report, *args, set(), kw, None, j1, 0.2)
     jk = solve_joint(rig.cameras, known, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm)
+    sp = report["clock_second_pass"]
+    assert sp["ran"] and sp["max_miss_deg"] > 0.1 and j2 is not j1, sp
     truth = {"cam1": (-0.025, 0.0), "cam2": (0.020, -20.0)}  # the change that takes the start to the truth
     for n, (da, dd) in truth.items():
         c1, c2 = j1.cameras[n], j2.cameras[n]
@@ -200,3 +203,19 @@ def test_the_second_pass_relinearises_the_clocks_at_the_first_ones_and_reaches_t
         assert d2[0] < 0.05 and d2[1] < 0.002, (n, d1, d2)
         if n != "cam0":  # the first pass alone: 0.5-1.1 mm off the known-clock poses
             assert d1[0] > 10 * d2[0] and d1[0] > 0.3, (n, d1, d2)
+
+
+def test_the_second_pass_is_skipped_where_the_first_order_move_is_close_enough():
+    """Clocks started 0.3 ms off: the first-order move misses the re-sampled poses by far less than
+    SECOND_PASS_MIN_MISS, and the first solve stands (no second solve: its cost)."""
+    from multilog_bpy.calib.session import SECOND_PASS_MIN_MISS, _clock_second_pass, _clock_unknowns
+
+    rig, session, traj, report, views, _ = _waved_rig(start={"cam1": (0.0003, 0.0), "cam2": (-0.0003, 0.5)})
+    init = {n: rig.T_mocap_cam[n] @ T_from_euler("xyz", [0.2, -0.1, 0.15], [4.0, -3.0, 5.0]) for n in rig.cameras}
+    kw = {"clocks": _clock_unknowns(report, views)}
+    args = (rig.cameras, views, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm)
+    j1 = solve_joint(*args, refine_intrinsics=set(), **kw)
+    assert _clock_second_pass(session, traj, report, *args, set(), kw, None, j1, 0.2) is j1
+    sp = report["clock_second_pass"]
+    assert not sp["ran"] and 0 < sp["max_miss_mm"] < SECOND_PASS_MIN_MISS[0] / 3, sp
+    assert sp["max_miss_deg"] < SECOND_PASS_MIN_MISS[1] / 3, sp

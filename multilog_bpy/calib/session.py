@@ -269,20 +269,24 @@ def _clock_unknowns(report: dict, views: dict) -> dict:
 JOINT_CLOCK_PASSES = 2
 """Joint solves with the clocks unknowns: the second is linearised anew at the first one's clocks (the mocap
 re-sampled there), :func:`_clock_second_pass`; 1: the first solve's only."""
+SECOND_PASS_MIN_MISS = (0.03, 0.003)
+"""(mm, deg): the second pass runs only where a view's first-order move misses its re-sampled pose by more
+(a tenth of the mocap's per-capture error); below, the first solve stands (linearised well enough)."""
 
 
 def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, refine, kw, pose_choice, j,
                        average_s):
     """The joint solve again, its clocks' start the first solve ``j``'s (each view's marker pose and twist
     re-sampled from the mocap at the instant of ``j``'s clock, instead of moved to first order along the start's
-    twist) and its clocks unknowns again: the clock a camera moves by a few ms makes the first order move of its
-    noisy twist part of the pose, the re-sampled poses do not. The tracked-pose model and the refined intrinsics
-    are the first solve's choice (its held-out test stands). Returns the :class:`.joint.JointResult` with the
-    clock changes counted from the rotations' estimate (the report's ``clock``, as :func:`_joint_clock_update`
-    takes them)."""
+    twist) and its clocks unknowns again: where the board turns fast and the start is ms off, the first-order
+    move misses the curve and the miss goes into the poses; the re-sampled poses do not. Run only where some
+    view's miss exceeds SECOND_PASS_MIN_MISS (``report['clock_second_pass']``: the largest miss and whether it
+    ran). The tracked-pose model and the refined intrinsics are the first solve's choice (its held-out test
+    stands). Returns the :class:`.joint.JointResult` (``j`` itself where it did not run) with the clock changes
+    counted from the rotations' estimate (the report's ``clock``, as :func:`_joint_clock_update` takes them)."""
     from ..mocap.sync import image_t_mocap_s
 
-    moved, first = dict(views), {}
+    moved, first, miss = dict(views), {}, [0.0, 0.0]
     for n, c in j.cameras.items():
         if not np.isfinite(c.clock_ref_s) or n not in views:
             continue
@@ -292,11 +296,18 @@ def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, 
         t_cam = np.array([v.t_cam_s for v in views[n]], np.float64)
         t = image_t_mocap_s(t_cam, float(ck["offset_s"]) + first[n][0], float(ck["drift_ppm"]) + d1,
                             float(ck["ref_s"]))
-        moved[n] = [v.shifted(c.clock_offset_change_s + d1 * 1e-6 * (v.t_cam_s - c.clock_ref_s)) if why else
-                    replace(v, T_mocap_marker=T, twist=tw)
-                    for v, (T, tw, _, why) in zip(views[n], _marker_poses_at(session, traj, t, average_s),
-                                                  strict=True)]
-    if not first:
+        moved[n] = []
+        for v, (T, tw, _, why) in zip(views[n], _marker_poses_at(session, traj, t, average_s), strict=True):
+            lin = v.shifted(c.clock_offset_change_s + d1 * 1e-6 * (v.t_cam_s - c.clock_ref_s))
+            if why:  # no valid pose there: the first-order move stays
+                moved[n].append(lin)
+                continue
+            miss = [max(a, b) for a, b in zip(miss, pose_error(lin.T_mocap_marker, T), strict=True)]
+            moved[n].append(replace(v, T_mocap_marker=T, twist=tw))
+    report["clock_second_pass"] = {"max_miss_mm": float(miss[0]), "max_miss_deg": float(miss[1]),
+                                   "ran": bool(first) and (miss[0] > SECOND_PASS_MIN_MISS[0]
+                                                           or miss[1] > SECOND_PASS_MIN_MISS[1])}
+    if not report["clock_second_pass"]["ran"]:
         return j
     rep = {"cameras": {n: {"clock": {**report["cameras"][n]["clock"]}} for n in first}}
     for n, (a, d) in first.items():
