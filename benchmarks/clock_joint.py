@@ -88,6 +88,10 @@ def main() -> int:
         print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
               f"{cpu[label]:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
                                            if label == runs[0][0] else ""))
+        if "clock_second_pass" in report and passes > 1:
+            sp = report["clock_second_pass"]
+            print(f"  second pass {'ran' if sp['ran'] else 'skipped'}: the first-order moves missed the re-sampled "
+                  f"poses by up to {sp['max_miss_mm']:.4f} mm, {sp['max_miss_deg']:.5f} deg")
         for n, r in sorted(report["cameras"].items()):
             ck = r.get("clock", {})
             if label != "known":

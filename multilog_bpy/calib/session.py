@@ -270,8 +270,9 @@ JOINT_CLOCK_PASSES = 2
 """Joint solves with the clocks unknowns: the second is linearised anew at the first one's clocks (the mocap
 re-sampled there), :func:`_clock_second_pass`; 1: the first solve's only."""
 SECOND_PASS_MIN_MISS = (0.03, 0.003)
-"""(mm, deg): the second pass runs only where a view's first-order move misses its re-sampled pose by more
-(a tenth of the mocap's per-capture error); below, the first solve stands (linearised well enough)."""
+"""(mm, deg): the second pass runs only where a view's first-order move misses the curve by more (its
+second-order term, half the twist's change over the move times the move; a tenth of the mocap's per-capture
+error); below, the first solve stands (linearised well enough)."""
 
 
 def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, refine, kw, pose_choice, j,
@@ -280,10 +281,11 @@ def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, 
     re-sampled from the mocap at the instant of ``j``'s clock, instead of moved to first order along the start's
     twist) and its clocks unknowns again: where the board turns fast and the start is ms off, the first-order
     move misses the curve and the miss goes into the poses; the re-sampled poses do not. Run only where some
-    view's miss exceeds SECOND_PASS_MIN_MISS (``report['clock_second_pass']``: the largest miss and whether it
-    ran). The tracked-pose model and the refined intrinsics are the first solve's choice (its held-out test
-    stands). Returns the :class:`.joint.JointResult` (``j`` itself where it did not run) with the clock changes
-    counted from the rotations' estimate (the report's ``clock``, as :func:`_joint_clock_update` takes them)."""
+    view's miss (the move's second-order term) exceeds SECOND_PASS_MIN_MISS (``report['clock_second_pass']``:
+    the largest miss and whether it ran). The tracked-pose model and the refined intrinsics are the first
+    solve's choice (its held-out test stands). Returns the :class:`.joint.JointResult` (``j`` itself where it
+    did not run) with the clock changes counted from the rotations' estimate (the report's ``clock``, as
+    :func:`_joint_clock_update` takes them)."""
     from ..mocap.sync import image_t_mocap_s
 
     moved, first, miss = dict(views), {}, [0.0, 0.0]
@@ -298,11 +300,15 @@ def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, 
                             float(ck["ref_s"]))
         moved[n] = []
         for v, (T, tw, _, why) in zip(views[n], _marker_poses_at(session, traj, t, average_s), strict=True):
-            lin = v.shifted(c.clock_offset_change_s + d1 * 1e-6 * (v.t_cam_s - c.clock_ref_s))
+            dt = c.clock_offset_change_s + d1 * 1e-6 * (v.t_cam_s - c.clock_ref_s)
             if why:  # no valid pose there: the first-order move stays
-                moved[n].append(lin)
+                moved[n].append(v.shifted(dt))
                 continue
-            miss = [max(a, b) for a, b in zip(miss, pose_error(lin.T_mocap_marker, T), strict=True)]
+            # the move's second-order term (the twist's change over it, half of it times the move), not the
+            # mocap noise that re-sampling at another instant also changes
+            d = 0.5 * abs(dt) * (np.asarray(tw) - np.asarray(v.twist))
+            miss = [max(miss[0], float(np.linalg.norm(d[0:3]))),
+                    max(miss[1], float(np.degrees(np.linalg.norm(d[3:6]))))]
             moved[n].append(replace(v, T_mocap_marker=T, twist=tw))
     report["clock_second_pass"] = {"max_miss_mm": float(miss[0]), "max_miss_deg": float(miss[1]),
                                    "ran": bool(first) and (miss[0] > SECOND_PASS_MIN_MISS[0]
