@@ -62,6 +62,9 @@ def main() -> int:
     out = flat_session(args.out, args.size, args.seed, None if args.cameras == "all" else args.cameras.split(","),
                        args.reuse)
     session = load_session(out)
+    if args.cameras != "all":  # a reused session may have more cameras
+        session = dataclasses.replace(session, cameras=tuple(c for c in session.cameras
+                                                             if c.name in args.cameras.split(",")))
     truth = read_calibration(out / "truth" / "calibration.json")
     known = dataclasses.replace(session, cameras=tuple(dataclasses.replace(
         c, clock_offset_s=truth[c.name].clock_offset_s, clock_drift_ppm=truth[c.name].clock_drift_ppm,
