@@ -148,14 +148,21 @@ def main() -> int:
         ok = wm <= GOAL_MM and wd <= GOAL_DEG
         print(f"worst camera ({label} - known): centre {wm:+.3f} mm, rotation {wd:+.4f} deg (goal <= +{GOAL_MM} mm, "
               f"+{GOAL_DEG} deg): {'met' if ok else 'NOT met'}")
-    if "joint" in cpu and "known" in cpu:
-        print(f"clock search cost (calibrate CPU, clocks estimated - known, Zhang cached in both): "
-              f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
-                                                          " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
+    _print_cost(runs, cpu)
     if args.json:
         Path(args.json).write_text(json.dumps({"seed": args.seed, "size": args.size, "cpu_s": cpu, "bound_s": bound,
                                                "sigma_model": sigma, "results": res}, indent=1, default=float))
     return 0
+
+
+def _print_cost(runs, cpu) -> None:
+    """The clock search's cost: calibrate CPU of ``joint`` minus ``known`` (both with Zhang cached)."""
+    if runs[0][0] == "joint":
+        print("clock search cost: not measured (the joint run paid Zhang's intrinsics; keep the one-pass run)")
+    elif "joint" in cpu and "known" in cpu:
+        print(f"clock search cost (calibrate CPU, clocks estimated - known, Zhang cached in both): "
+              f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
+                                                          " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
 
 
 def _spread(s, s_known) -> float:
