@@ -270,10 +270,13 @@ def _clock_unknowns(report: dict, views: dict) -> dict:
 JOINT_CLOCK_PASSES = 2
 """Joint solves with the clocks unknowns: the second is linearised anew at the first one's clocks (the mocap
 re-sampled there), :func:`_clock_second_pass`; 1: the first solve's only."""
-SECOND_PASS_MIN_MISS = (0.03, 0.003)
+SECOND_PASS_MIN_MISS = (0.2, 0.02)
 """(mm, deg): the second pass runs only where a view's first-order move misses the curve by more (its
-second-order term, half the twist's change over the move times the move; a tenth of the mocap's per-capture
-error); below, the first solve stands (linearised well enough)."""
+second-order term, half the twist's change over the move times the move): about half the mocap's per-capture
+error, and the spread the clock's own uncertainty gives a camera's pose at demo size (0.17-0.20 mm). Below it
+the re-sampled poses change the result by no more than noise: on the studios (misses 0.05 mm / 0.008 deg) a
+second pass moved cameras by up to 1 mm and clocks by up to 2 ms in both directions, for +13 s CPU on the quick
+demo (docs/calibration.md, section 3b); the first solve stands."""
 
 
 def _clock_second_pass(session, traj, report, cams, views, init, T_start, grid, refine, kw, pose_choice, j,
