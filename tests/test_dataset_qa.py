@@ -289,25 +289,48 @@ def test_on_outline_is_the_fine_unions_distance_transform():
     assert checked > 3000
 
 
+_QA_WORKERS_SCRIPT = """
+import json, os, sys
+from multilog_bpy.calibration import read_calibration
+from multilog_bpy.dataset.annotate import AnnotateOptions, SessionInput
+from multilog_bpy.dataset.annotate.planning import collect_models, plan_session
+from multilog_bpy.dataset.annotate.qa_pass import qa_processes, run_qa
+from multilog_bpy.session import load_session
+inp = SessionInput(load_session(sys.argv[1]), read_calibration(sys.argv[2]))
+meshes, _ = collect_models([inp])
+out = {}
+for n in (1, 2):
+    opts = AnnotateOptions(progress=False, qa_workers=n)
+    jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
+    out[n] = {"processes": qa_processes(opts, 8), "cpu": run_qa([inp], jobs, opts),
+              "qa": [json.dumps(j.qa, sort_keys=True, default=str) for j in jobs],
+              "cameras": len({j.record.camera for j in jobs})}
+print(json.dumps(out))
+"""
+
+
 def test_qa_workers_give_the_scores_of_one_process(kit):
     """The camera passes forked over 2 processes fill every job's QA exactly as one process does (the
-    faulty session: flagged instances too), and count the workers' CPU time."""
-    from multilog_bpy.dataset.annotate.planning import collect_models, plan_session
-    from multilog_bpy.dataset.annotate.qa_pass import qa_processes, run_qa
+    faulty session: flagged instances too) and count the workers' CPU time. In a fresh process: pytest's
+    has loaded Blender (hidden behind the suite's bpy tripwire), whose threads a fork does not survive."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from multilog_bpy.dataset.annotate.qa_pass import qa_processes
 
     scen, faulty = kit
-    inp = SessionInput(load_session(faulty), scen.calibration)
-    meshes, _ = collect_models([inp])
-    got, cpu = [], []
-    for n in (1, 2):
-        opts = AnnotateOptions(**QUIET, qa_workers=n)
-        assert qa_processes(opts, 8) == n
-        jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
-        cpu.append(run_qa([inp], jobs, opts))
-        got.append([json.dumps(j.qa, sort_keys=True, default=str) for j in jobs])
-    assert len({j.record.camera for j in jobs}) >= 2
-    assert got[0] == got[1] and any('"misaligned"' in g for g in got[0])
-    assert cpu[1] > 0.3 * cpu[0]
+    assert qa_processes(AnnotateOptions(**QUIET), 8) == 1                   # the default: one process
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    proc = subprocess.run([sys.executable, "-c", _QA_WORKERS_SCRIPT, str(faulty), str(scen.calibration_path)],
+                          capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["1"]["processes"] == 1 and got["2"]["processes"] == 2 and got["1"]["cameras"] >= 2
+    assert got["1"]["qa"] == got["2"]["qa"] and any('"misaligned"' in g for g in got["1"]["qa"])
+    assert got["2"]["cpu"] > 0.3 * got["1"]["cpu"]
 
 
 def test_qa_does_not_fork_a_process_connected_to_ray(monkeypatch):

@@ -61,7 +61,8 @@ class AnnotateOptions:
             are removed, the instance flagged; :mod:`multilog_bpy.dataset.occluders`) or 'ignore'.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
         qa_workers: processes the QA's camera passes run in (0: one per CPU of this process, at most 8; the
-            same scores for any number).
+            same scores for any number); more than one only in a process without bpy loaded and not
+            connected to Ray (``qa_pass.qa_processes``: not in ``annotate``'s command, which loads Blender).
     """
 
     layout: str = LAYOUT.default
@@ -89,7 +90,7 @@ class AnnotateOptions:
     dataset_name: str = "multilog"
     occluders: str = OCCLUDERS.default
     workers: int = 2
-    qa_workers: int = 0
+    qa_workers: int = 1
     max_pending: int = 6
     progress: bool = True
 

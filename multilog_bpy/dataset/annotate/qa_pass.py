@@ -170,8 +170,10 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
 
 def qa_processes(options: AnnotateOptions, passes: int) -> int:
     """How many processes the camera passes run in: ``options.qa_workers`` (0: one per CPU of this
-    process, at most MAX_QA_WORKERS), never more than there are passes; 1 where this process has bpy
-    loaded (a Blender binary: no fork), is connected to Ray, or cannot fork."""
+    process, at most MAX_QA_WORKERS), never more than there are passes; 1 where bpy is loaded (Blender's
+    thread pool does not survive a fork: a forked pass could wait for ever; ``annotate``'s command loads
+    it), the process is connected to Ray (its gRPC threads), or cannot fork. OpenCV's thread pool is shut
+    for the fork (:func:`run_qa`)."""
     n = options.qa_workers
     if n == 0:
         try:
@@ -247,6 +249,8 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
 
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         _FORKED = (inputs, by_cam, qa)
+        cv_threads = cv2.getNumThreads()
+        cv2.setNumThreads(0)            # OpenCV's pool stopped: a forked child would wait on its copy
         try:
             with ProcessPoolExecutor(n_proc, mp_context=mp.get_context("fork")) as pool:
                 for key, results in zip(keys, pool.map(_forked_pass, keys), strict=True):
@@ -254,6 +258,7 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
                         job.qa = result
         finally:
             _FORKED = None
+            cv2.setNumThreads(cv_threads)
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         child_cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         _meshes_of(inputs, meshes)
