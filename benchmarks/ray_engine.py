@@ -79,7 +79,8 @@ def overhead(args) -> dict:
         res = annotate(inp, tmp / "local", backend, opts)
         local_s = time.perf_counter() - t
         backend.close()
-        ray.init(num_cpus=n_proc, include_dashboard=False, logging_level="WARNING", log_to_driver=False)
+        ray.init(address="local", num_cpus=n_proc, include_dashboard=False, logging_level="WARNING",
+                 log_to_driver=False)
         try:
             spec = backend_spec(args.renderer, objects, True)
             t = time.perf_counter()

@@ -21,7 +21,8 @@ def test_tune_on_ray_equals_local(session_dir, tmp_path, capsys):  # noqa: F811
     common = ["tune", str(root), "--calibration", str(root / "calibration.json"), "--method", "grid",
               "--grid-rotation-deg", "0", "--grid-translation-mm", "20", "--grid-rounds", "1", "--threshold", "0.5"]
     assert main(common + ["--out", str(tmp_path / "local.json"), "--report", str(tmp_path / "local_r.json")]) == 0
-    ray.init(num_cpus=1, include_dashboard=False, logging_level="WARNING", log_to_driver=False)
+    # address="local": always a new cluster of its own, never one that another process on this host started
+    ray.init(address="local", num_cpus=1, include_dashboard=False, logging_level="WARNING", log_to_driver=False)
     try:
         assert main(common + ["--out", str(tmp_path / "ray.json"), "--report", str(tmp_path / "ray_r.json"),
                               "--engine", "ray"]) == 0
