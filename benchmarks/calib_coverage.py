@@ -14,7 +14,8 @@ close-ups as free views) and tracked-pose errors estimated.
 With ``--calibrate``, what ``calibrate`` (joint, its defaults) reports instead: Zhang with the distortion model
 chosen by leave-one-view-out error, the tracked-pose model and each camera's K refinement chosen by held-out
 error over ``--folds`` folds (the session's ``_joint_models``: ``heldout.choose_pose_model``), and the reported
-sigma the larger of the model's and the folds' jackknife (``session._honest_sigma``); the clocks are exact here.
+sigma the model's, or the leave-one-capture-out jackknife where it is significantly larger
+(``session._honest_sigma``); the clocks are exact here. Without it the sigma is the model's.
 
 Prints per seed the median / worst camera centre and rotation errors and the coverage (true error within the
 reported 2-sigma), and over all seeds the issue's goals.
@@ -90,7 +91,10 @@ def run_seed(spec, size, seed, mocap_errors=True, *, calibrate=False, folds=FOLD
         rows = []
         for n, c in j.cameras.items():
             dt, dr = pose_error(c.T_mocap_cam, st.rig.T_mocap_cam[n])
-            sig = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, held.get(n), "center")
+            sig = ({"sigma_center_mm": c.sigma_center_mm, "sigma_rotation_deg": c.sigma_rotation_deg}
+                   if mode == "solve_joint" else
+                   _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
+                                 len(c.views), "center"))
             rows.append((n, float(dt), float(dr), sig["sigma_center_mm"], sig["sigma_rotation_deg"], len(c.views)))
         bt, br = pose_error(j.T_marker_corner0, st.rig.T_marker_corner0_true)
         out[mode] = (rows, (float(bt), float(br)), j, note)
