@@ -208,9 +208,11 @@ def clock_bound(session, spec, est) -> tuple[float, str | None] | None:
     if est.drift_solved or u[k] <= CLOCK_GOAL_S:
         return float(u[k]), None
     return float(u[k]), (
-        f"{spec.name}: clock drift not observable from the board (kept at 0): at up to +-{DRIFT_BOUND_PPM:.0f} ppm, "
-        f"its image {abs(t[k] - est.t_mean_s):.0f} s from the board views' mean instant may be {u[k] * 1e3:.1f} ms "
-        f"off (goal {CLOCK_GOAL_S * 1e3:.0f} ms); capture the board across the whole take, near the recording too")
+        f"{spec.name}: clock drift not observable from the board's rotations (kept at 0; the joint solve may still "
+        f"pin it: see its clock line): at up to +-{DRIFT_BOUND_PPM:.0f} ppm, its image "
+        f"{abs(t[k] - est.t_mean_s):.0f} s from the board views' mean instant may be {u[k] * 1e3:.1f} ms off "
+        f"(goal {CLOCK_GOAL_S * 1e3:.0f} ms); "
+        "capture the board across the whole take, near the recording too")
 
 
 DISAGREE_SIGMA = 3.0

@@ -96,8 +96,8 @@ def format_report(report: dict) -> str:
     if pn and pn.get("choice"):
         lines.append(pn["choice"]["reason"])
     lines.append("RMS px: fit with the tracked-pose corrections; meas px: at the poses as measured; held px: each "
-                 "view predicted by a solve without it; sigma: the larger of the model's and the jackknife over the "
-                 "board captures (each left out in turn)")
+                 "view predicted by a solve without it; sigma: the model's, or the jackknife over the board "
+                 "captures (each left out in turn) where that is significantly larger")
     if pn and pn.get("mode") in ("estimated", "given") and pn.get("captures"):
         lines.append("meas px is not what the pose-noise model minimises (it fits the board poses within their "
                      "noise, not the pixels at the measured poses): a K-fixed solve with the poses exact has the "
