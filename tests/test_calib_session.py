@@ -327,3 +327,21 @@ def test_a_second_calibration_reads_every_detection_from_the_cache(session_dir, 
     for name, c in first.cameras.items():
         assert np.array_equal(c.T_mocap_cam, second.cameras[name].T_mocap_cam)
         assert np.array_equal(c.camera.K, second.cameras[name].camera.K)
+
+
+def test_the_clock_line_says_when_the_drift_was_not_estimated():
+    """A camera whose drift the board could not pin has no drift sigma (None in the report): the table says so
+    instead of printing '+--'; an estimated drift prints its sigma."""
+    from multilog_bpy.commands.calibrate import format_report
+
+    def clock(sigma_drift):
+        return {"mode": "estimated", "offset_s": 12.5, "drift_ppm": 0.0 if sigma_drift is None else 20.0,
+                "sigma_offset_s": 0.002, "sigma_drift_ppm": sigma_drift, "evidence": "e",
+                "instant_uncertainty_max_s": 0.0438}
+
+    text = format_report({"method": "paper", "cameras": {
+        "cam01": {"status": "failed", "error": "x", "clock": clock(4.1)},
+        "cam03": {"status": "failed", "error": "x", "clock": clock(None)}}})
+    lines = {ln.split()[0]: ln for ln in text.splitlines() if " estimated " in ln}
+    assert "(+-0.0020 s, +-4.1 ppm): e; its images' instants within +-43.8 ms" in lines["cam01"]
+    assert "+0.0 ppm (+-0.0020 s, drift not estimated): e" in lines["cam03"] and "+--" not in text

@@ -73,8 +73,9 @@ def format_report(report: dict) -> str:
     for name, c in sorted(report["cameras"].items()):
         k = c.get("clock")
         if k:
-            sig = (f" (+-{_f(k.get('sigma_offset_s'), '.4f')} s, +-{_f(k.get('sigma_drift_ppm'), '.1f')} ppm)"
-                   if k["mode"] == "estimated" else "")
+            drift_sig = (f"+-{k['sigma_drift_ppm']:.1f} ppm" if k.get("sigma_drift_ppm") is not None
+                         else "drift not estimated")
+            sig = (f" (+-{_f(k.get('sigma_offset_s'), '.4f')} s, {drift_sig})" if k["mode"] == "estimated" else "")
             within = (f"; its images' instants within +-{k['instant_uncertainty_max_s'] * 1e3:.1f} ms"
                       if k.get("instant_uncertainty_max_s") is not None else "")
             lines.append(f"{name:<12} {k['mode']:<9} {k['offset_s']:+.4f} s, {k['drift_ppm']:+.1f} ppm{sig}: "
