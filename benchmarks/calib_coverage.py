@@ -55,7 +55,7 @@ def _zhang(st, dist_model):
 
 
 def _solve(st, dist_model, calibrate: bool, folds: int):
-    """The session pipeline on ``st`` with Zhang's ``dist_model``: (JointResult, {camera: HeldOut}, note)."""
+    """The session pipeline on ``st`` with Zhang's ``dist_model``: (JointResult, note)."""
     rig = st.rig
     g = rig.grid_corner0_mm
     cams, zstd = _zhang(st, dist_model)
@@ -70,14 +70,14 @@ def _solve(st, dist_model, calibrate: bool, folds: int):
     cams = {n: cams[n] for n in init}
     if not calibrate:
         return solve_joint(cams, oriented, init, T_start, g, refine_intrinsics=True, free_views=st.free_views,
-                           board_prior=prior), {}, ""
+                           board_prior=prior), ""
     # as calibrate_session's joint branch, every camera a Zhang candidate
     kw = dict(refine_board=True, free_views=st.free_views, board_prior=prior, pose_noise="estimate",
               intrinsics_prior={n: _k_prior(zstd[n], bool(st.free_views[n])) for n in cams},
               intrinsics_sigma={n: _k_prior(zstd[n], False) for n in cams}, clocks=None)
-    j, held, decisions, choice = _joint_models(cams, oriented, init, T_start, g, set(cams), "auto", folds, kw)
+    j, _, decisions, choice = _joint_models(cams, oriented, init, T_start, g, set(cams), "auto", folds, kw)
     refined = sum(bool(n in decisions and decisions[n].refined) for n in cams)
-    return j, held, f"pose model {choice.chosen}, K refined {refined}/{len(cams)}"
+    return j, f"pose model {choice.chosen}, K refined {refined}/{len(cams)}"
 
 
 def run_seed(spec, size, seed, mocap_errors=True, *, calibrate=False, folds=FOLDS):
@@ -87,7 +87,7 @@ def run_seed(spec, size, seed, mocap_errors=True, *, calibrate=False, folds=FOLD
     st = simulate_studio(spec, size, seed, mocap_errors=mocap_errors)
     out = {}
     for mode, dist_model in (("solve_joint", None), ("calibrate", "auto"))[:2 if calibrate else 1]:
-        j, held, note = _solve(st, dist_model, mode == "calibrate", folds)
+        j, note = _solve(st, dist_model, mode == "calibrate", folds)
         rows = []
         for n, c in j.cameras.items():
             dt, dr = pose_error(c.T_mocap_cam, st.rig.T_mocap_cam[n])
