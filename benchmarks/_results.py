@@ -78,13 +78,14 @@ def _today() -> str:
     return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
-def record(name: str, argv: list[str], printed: str, load: float | None = None) -> None:
+def record(name: str, argv: list[str], printed: str, load: float | None = None, section: str | None = None
+           ) -> None:
     """Write the section of benchmark ``name`` run as ``argv`` that printed ``printed`` (``load``: the
-    1-minute load average when it started)."""
+    1-minute load average when it started; ``section``: the section's name, default ``name``)."""
     command = shlex.join(["python", f"benchmarks/{name}.py", *argv])
     fence = "~~~~" if "```" in printed else "```"
     load_line = "" if load is None else f"- load average at the start: {load:.1f}\n"
-    write_section(name, f"- command: `{command}`\n- date: {_today()}\n- machine: {machine()}\n{load_line}\n"
+    write_section(section or name, f"- command: `{command}`\n- date: {_today()}\n- machine: {machine()}\n{load_line}\n"
                         f"{fence}\n{printed.rstrip()}\n{fence}\n")
 
 
@@ -101,8 +102,10 @@ class _Tee(io.TextIOBase):
         self.out.flush()
 
 
-def run(main: Callable[[], int | None]) -> int:
-    """Run a benchmark's ``main`` (it reads ``sys.argv``), record what it printed; its exit status."""
+def run(main: Callable[[], int | None], section: Callable[[list[str]], str] | None = None) -> int:
+    """Run a benchmark's ``main`` (it reads ``sys.argv``), record what it printed; its exit status.
+    ``section``: the section's name from the arguments (one section per input, e.g. per session; one
+    word: letters, digits, ``_ - .``), default the script's name."""
     name = Path(sys.argv[0]).stem
     no_record = "--no-record" in sys.argv
     if no_record:
@@ -113,7 +116,10 @@ def run(main: Callable[[], int | None]) -> int:
     with contextlib.redirect_stdout(tee):
         status = main()
     if status in (None, 0) and not no_record:
-        record(name, argv, tee.buf.getvalue(), load)
+        sec = section(argv) if section is not None else name
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", sec):
+            raise SystemExit(f"benchmarks/_results.py: section name {sec!r} is not one word")
+        record(name, argv, tee.buf.getvalue(), load, section=sec)
         print(f"(recorded in {RESULTS})", file=sys.stderr)
     return int(status or 0)
 

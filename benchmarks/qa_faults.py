@@ -24,13 +24,16 @@ Caught: dropped as a mocap glitch or flagged by the QA (``dataset/qa.py``: ``mis
 ``pose_jump``; the same planning and QA pass as ``annotate``, no rendering).
 
 Usage: ``python benchmarks/qa_faults.py [--session /work/baseline/demo/session]
-[--calibration /work/baseline/demo/tuned.json] [--json]``. The last line is JSON.
+[--calibration /work/baseline/demo/tuned.json] [--json]``. The last line is JSON. Recorded in
+benchmarks/RESULTS.md, one section per session (:func:`results_section`: ``qa_faults`` for the baseline,
+``qa_faults-demo5`` for ``/work/demo5/session``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import tempfile
 import time
@@ -107,9 +110,25 @@ def _cause(body: str, camera: str, t: float) -> str:
     return ""
 
 
+DEFAULT_SESSION = "/work/baseline/demo/session"
+
+
+def results_section(argv: list[str]) -> str:
+    """The RESULTS.md section of a run: ``qa_faults`` on the default session, else ``qa_faults-<name of the
+    session folder's parent>`` (``/work/demo5/session``: ``qa_faults-demo5``), so that the held-out
+    session's run keeps its own section beside the baseline's."""
+    ap = argparse.ArgumentParser(add_help=False)
+    ap.add_argument("--session", default=DEFAULT_SESSION)
+    session = Path(ap.parse_known_args(argv)[0].session).resolve()
+    if session == Path(DEFAULT_SESSION).resolve():
+        return "qa_faults"
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", session.parent.name if session.name == "session" else session.name)
+    return f"qa_faults-{name}"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--session", default="/work/baseline/demo/session")
+    ap.add_argument("--session", default=DEFAULT_SESSION)
     ap.add_argument("--calibration", default="/work/baseline/demo/tuned.json")
     ap.add_argument("--json", action="store_true", help="(the last line is JSON anyway)")
     ap.add_argument("--misaligned-px", type=float, default=2.0, help="the QA's misaligned limit (px)")
@@ -200,4 +219,4 @@ def main() -> int:
 if __name__ == "__main__":
     import _results
 
-    sys.exit(_results.run(main))
+    sys.exit(_results.run(main, section=results_section))

@@ -50,3 +50,32 @@ def test_run_records_command_machine_and_output(tmp_path):
                             env=env_path, cwd=REPO)
     assert failed.returncode == 1
     assert _results.read_sections(tmp_path / "RESULTS.md")["fake_bench"] == section  # a failed run writes nothing
+
+
+def test_a_benchmark_names_its_section_by_its_input(tmp_path):
+    """``run(main, section=...)``: each input keeps its own section (qa_faults: one per session)."""
+    script = tmp_path / "benchmarks" / "per_input.py"
+    script.parent.mkdir()
+    script.write_text("import sys\n"
+                      f"sys.path.insert(0, {str(REPO / 'benchmarks')!r})\n"
+                      "import _results\n"
+                      f"_results.RESULTS = __import__('pathlib').Path({str(tmp_path / 'RESULTS.md')!r})\n"
+                      "def main():\n"
+                      "    print('caught', sys.argv[1])\n"
+                      "sys.exit(_results.run(main, section=lambda argv: 'per_input-' + argv[0]))\n")
+    for arg in ("a", "b", "a b"):
+        subprocess.run([sys.executable, str(script), arg], capture_output=True, text=True,
+                       env={"PYTHONPATH": str(REPO)}, cwd=REPO)
+    sections = _results.read_sections(tmp_path / "RESULTS.md")
+    assert sorted(sections) == ["per_input-a", "per_input-b"]          # 'a b' is no section name: refused
+    assert "caught a\n" in sections["per_input-a"] and "caught b\n" in sections["per_input-b"]
+    assert "- command: `python benchmarks/per_input.py b`" in sections["per_input-b"]
+
+
+def test_qa_faults_keeps_one_section_per_session():
+    import qa_faults
+
+    assert qa_faults.results_section([]) == "qa_faults"
+    assert qa_faults.results_section(["--session", "/work/baseline/demo/session", "--rows", "x"]) == "qa_faults"
+    assert qa_faults.results_section(["--session", "/work/demo5/session", "--calibration", "c"]) == "qa_faults-demo5"
+    assert qa_faults.results_section(["--session=/data/take 2"]) == "qa_faults-take_2"
