@@ -26,17 +26,23 @@ def test_sections_are_replaced_one_at_a_time(tmp_path):
                         "png_encode": "## png_encode\n\nnew numbers 0.5\n"}
 
 
-def test_run_records_command_machine_and_output(tmp_path):
-    script = tmp_path / "benchmarks" / "fake_bench.py"
+def _bench(tmp_path, name: str, body: str, run_args: str):
+    """A benchmark script ``benchmarks/<name>.py`` recording into tmp_path/RESULTS.md: ``main`` is ``body``,
+    ``run_args`` what follows ``main`` in its ``_results.run(main...)`` call."""
+    script = tmp_path / "benchmarks" / f"{name}.py"
     script.parent.mkdir()
     script.write_text("import sys\n"
                       f"sys.path.insert(0, {str(REPO / 'benchmarks')!r})\n"
                       "import _results\n"
                       f"_results.RESULTS = __import__('pathlib').Path({str(tmp_path / 'RESULTS.md')!r})\n"
-                      "def main():\n"
-                      "    print('speed 12.5 images/s', sys.argv[1:])\n"
-                      "    return int(sys.argv[1] == 'fail')\n"
-                      "sys.exit(_results.run(main))\n")
+                      f"def main():\n{body}"
+                      f"sys.exit(_results.run(main{run_args}))\n")
+    return script
+
+
+def test_run_records_command_machine_and_output(tmp_path):
+    script = _bench(tmp_path, "fake_bench", "    print('speed 12.5 images/s', sys.argv[1:])\n"
+                                            "    return int(sys.argv[1] == 'fail')\n", "")
     env_path = {"PYTHONPATH": str(REPO)}
     ok = subprocess.run([sys.executable, str(script), "--n", "3"], capture_output=True, text=True,
                         env=env_path, cwd=REPO)
@@ -54,15 +60,8 @@ def test_run_records_command_machine_and_output(tmp_path):
 
 def test_a_benchmark_names_its_section_by_its_input(tmp_path):
     """``run(main, section=...)``: each input keeps its own section (qa_faults: one per session)."""
-    script = tmp_path / "benchmarks" / "per_input.py"
-    script.parent.mkdir()
-    script.write_text("import sys\n"
-                      f"sys.path.insert(0, {str(REPO / 'benchmarks')!r})\n"
-                      "import _results\n"
-                      f"_results.RESULTS = __import__('pathlib').Path({str(tmp_path / 'RESULTS.md')!r})\n"
-                      "def main():\n"
-                      "    print('caught', sys.argv[1])\n"
-                      "sys.exit(_results.run(main, section=lambda argv: 'per_input-' + argv[0]))\n")
+    script = _bench(tmp_path, "per_input", "    print('caught', sys.argv[1])\n",
+                    ", section=lambda argv: 'per_input-' + argv[0]")
     for arg in ("a", "b", "a b"):
         subprocess.run([sys.executable, str(script), arg], capture_output=True, text=True,
                        env={"PYTHONPATH": str(REPO)}, cwd=REPO)
