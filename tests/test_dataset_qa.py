@@ -253,13 +253,14 @@ def test_only_contour_points_on_the_union_outline_are_kept():
 
 
 def test_on_outline_is_the_fine_unions_distance_transform():
-    """``on_outline`` reads 13 fine pixels per point instead of a distance transform over the points' box:
-    against that definition (OpenCV's 5x5 distance transform of the pasted union, <= 2 fine px) on random
+    """``on_outline`` reads 13 fine pixels per point (5 at 2x) instead of a distance transform over the
+    points' box: against that definition (OpenCV's 5x5 distance transform of the pasted union, <= 0.5 px:
+    2 fine px at 4x, 1 at 2x) on random
     triangles, overlapping, leaving the image, with coordinates on pixel centres (ties), and points near the
     border, the same answer for every point; with ``fill_holes`` too."""
     import cv2
 
-    from multilog_bpy.evidence.contours import OUTLINE_SUPERSAMPLE as S, FineSilhouettes, on_outline
+    from multilog_bpy.evidence.contours import FineSilhouettes, on_outline
     from multilog_bpy.tuning.silhouette import triangles_bbox
 
     rng = np.random.default_rng(7)
@@ -272,8 +273,8 @@ def test_on_outline_is_the_fine_unions_distance_transform():
             tris[f"o{k}"] = np.round(t * 4) / 4 if case % 3 == 0 else t
         boxes = {k: triangles_bbox(t) for k, t in tris.items()}
         uv = rng.uniform(-0.49, [w - 0.51, h - 0.51], (150, 2))
-        for fill in (False, True):
-            fine = FineSilhouettes(tris, boxes, (h, w), fill_holes=fill)
+        for fill, S in ((False, 4), (True, 4), (False, 2), (True, 2)):
+            fine = FineSilhouettes(tris, boxes, (h, w), fill_holes=fill, supersample=S)
             got = on_outline(uv, fine)
             x0 = max(int(np.floor(uv[:, 0].min())) - 2, 0)
             y0 = max(int(np.floor(uv[:, 1].min())) - 2, 0)
@@ -286,7 +287,7 @@ def test_on_outline_is_the_fine_unions_distance_transform():
             want = d[q[:, 1], q[:, 0]] <= 0.5 * S
             assert np.array_equal(got, want)
             checked += int(want.sum()) + int((~want).sum() if fill else 0)
-    assert checked > 3000
+    assert checked > 6000
 
 
 _QA_WORKERS_SCRIPT = """
@@ -318,10 +319,9 @@ def test_qa_workers_give_the_scores_of_one_process(kit):
     import sys
     from pathlib import Path
 
-    from multilog_bpy.dataset.annotate.qa_pass import qa_processes
 
     scen, faulty = kit
-    assert qa_processes(AnnotateOptions(**QUIET), 8) == 1                   # the default: one process
+    assert AnnotateOptions().qa_workers == 0                                # the default: one per CPU
     repo = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(repo))
     proc = subprocess.run([sys.executable, "-c", _QA_WORKERS_SCRIPT, str(faulty), str(scen.calibration_path)],
@@ -338,8 +338,11 @@ def test_qa_does_not_fork_a_process_connected_to_ray(monkeypatch):
     import sys
     import types
 
+    from multilog_bpy.dataset.annotate import qa_pass
     from multilog_bpy.dataset.annotate.qa_pass import qa_processes
 
+    monkeypatch.setattr(qa_pass, "_bpy_loaded", lambda: False)    # (the suite's process may have loaded it)
+    monkeypatch.setattr(qa_pass.threading, "active_count", lambda: 1)
     opts = AnnotateOptions(**QUIET, qa_workers=4)
     fake = types.ModuleType("ray")
     fake.is_initialized = lambda: False
@@ -347,6 +350,102 @@ def test_qa_does_not_fork_a_process_connected_to_ray(monkeypatch):
     assert qa_processes(opts, 8) == 4 and qa_processes(opts, 3) == 3
     fake.is_initialized = lambda: True
     assert qa_processes(opts, 8) == 1
+
+
+def test_the_background_modelled_only_under_the_covers_gives_the_same_scores(kit, monkeypatch):
+    """The camera pass models the background only inside the union of its images' cover masks (where the
+    silhouettes and the foreground's opening read it): the faulty kit session's QA (flags included) is the
+    same as with the model over the whole box."""
+    from multilog_bpy.dataset.annotate import qa_pass
+    from multilog_bpy.dataset.annotate.planning import collect_models, plan_session
+    from multilog_bpy.session import load_session
+
+    scen, faulty = kit
+    inp = SessionInput(load_session(faulty), scen.calibration)
+    meshes, _ = collect_models([inp])
+    opts = AnnotateOptions(**QUIET, qa_workers=1)
+
+    def qa_of():
+        jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
+        qa_pass.run_qa([inp], jobs, opts)
+        return [json.dumps(j.qa, sort_keys=True, default=str) for j in jobs]
+
+    calls = []
+    real = qa_pass.build_background
+
+    def spy(frames, covered, where=None):
+        calls.append(float(where.mean()))
+        return real(frames, covered, where=where)
+
+    monkeypatch.setattr(qa_pass, "build_background", spy)
+    got = qa_of()
+    assert calls and max(calls) < 1.0                          # it did leave pixels out
+    monkeypatch.setattr(qa_pass, "build_background", lambda frames, covered, where=None: real(frames, covered))
+    assert got == qa_of() and any('"misaligned"' in g for g in got)
+
+
+def test_hulls_drawn_into_one_canvas_are_their_union():
+    """``hull_mask(..., out=)`` fills into a shared canvas: the union of the separate hull masks."""
+    from multilog_bpy.dataset.qa import hull_mask
+
+    rng = np.random.default_rng(3)
+    pts = [rng.uniform([5, 5], [70, 50], (int(rng.integers(1, 9)), 2)) for _ in range(6)]
+    canvas = np.zeros((60, 80), np.uint8)
+    for p in pts:
+        assert hull_mask(p, (60, 80), out=canvas) is canvas
+    union = np.zeros((60, 80), bool)
+    for p in pts:
+        union |= hull_mask(p, (60, 80))
+    assert canvas.dtype == np.uint8 and set(np.unique(canvas)) <= {0, 1} and np.array_equal(canvas.astype(bool), union)
+    assert union.any() and not hull_mask(pts[0][:2], (60, 80)).any()     # two points: no area
+
+
+def test_qa_does_not_fork_beside_other_threads(monkeypatch):
+    """A Python thread running beside the QA (a lock it may hold would stay held in the child): one
+    process; without it, as many as asked."""
+    import threading
+
+    from multilog_bpy.dataset.annotate import qa_pass
+
+    monkeypatch.setattr(qa_pass, "_bpy_loaded", lambda: False)
+    monkeypatch.delitem(__import__("sys").modules, "ray", raising=False)
+    opts = AnnotateOptions(**QUIET, qa_workers=3)
+    if threading.active_count() == 1:
+        assert qa_pass.qa_processes(opts, 8) == 3
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert qa_pass.qa_processes(opts, 8) == 1
+    finally:
+        stop.set()
+        t.join()
+
+
+_BPY_HIDDEN_SCRIPT = """
+import sys, types
+from multilog_bpy.dataset.annotate.qa_pass import _bpy_loaded
+before = _bpy_loaded()
+import bpy
+sys.modules["bpy"] = types.ModuleType("bpy")     # what the suite's tripwire does between bpy tests
+print(before, _bpy_loaded())
+"""
+
+
+@pytest.mark.bpy
+def test_qa_sees_blender_loaded_behind_a_stand_in_module():
+    """Blender's library stays mapped when ``sys.modules['bpy']`` is replaced (the suite's tripwire):
+    ``_bpy_loaded`` still says so, so the QA does not fork there (a forked pass hung on Blender's pool)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.run([sys.executable, "-c", _BPY_HIDDEN_SCRIPT], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["False", "True"]
 
 
 def test_a_side_without_edges_does_not_vouch_for_a_shift():

@@ -170,6 +170,35 @@ def test_background_from_moving_object_frames():
         build_background([room], [covered[0], covered[1]])
 
 
+def test_background_only_where_asked_is_the_whole_models_there():
+    """``where``: the same medians and free counts there as the whole image's model, by hand at one pixel
+    (odd and even free counts, a pixel never free), unknown (``n_free`` 0, image 0) elsewhere; chunks of any
+    size give the same model."""
+    rng = np.random.default_rng(4)
+    frames = [rng.integers(0, 256, (23, 31, 3), dtype=np.uint8) for _ in range(7)]
+    covered = [rng.random((23, 31)) < 0.4 for _ in range(7)]
+    covered[0][5, 6] = covered[1][5, 6] = covered[2][5, 6] = False
+    for c in covered[3:]:
+        c[5, 6] = True                                        # free in frames 0-2: the middle of three
+    for c in covered:
+        c[7, 8] = True                                        # never free: the median of all seven
+    where = rng.random((23, 31)) < 0.5
+    where[5, 6] = where[7, 8] = True
+    full = build_background(frames, covered)
+    part = build_background(frames, covered, where=where, rows_per_chunk=3)
+    assert np.array_equal(part.image[where], full.image[where]) and np.array_equal(part.n_free[where],
+                                                                                   full.n_free[where])
+    assert not part.n_free[~where].any() and not part.image[~where].any() and not part.valid()[~where].any()
+    assert np.array_equal(full.image[5, 6], np.sort([f[5, 6] for f in frames[:3]], axis=0)[1])
+    assert full.n_free[5, 6] == 3 and full.n_free[7, 8] == 0
+    assert np.array_equal(full.image[7, 8], np.sort([f[7, 8] for f in frames], axis=0)[3])
+    for chunk in (1, 5, 100):
+        other = build_background(frames, covered, rows_per_chunk=chunk)
+        assert np.array_equal(other.image, full.image) and np.array_equal(other.n_free, full.n_free)
+    with pytest.raises(InputError, match="where to model"):
+        build_background(frames, covered, where=where[:5])
+
+
 def test_background_median_of_even_count():
     a = np.zeros((2, 2, 3), np.uint8)
     b = np.full((2, 2, 3), 11, np.uint8)

@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Iterable, Iterator, Sequence
 
 from ..dataset.types import ImageRender, RenderBackend, RenderJob, RenderObject
-from .render import Renderer
 from .workers import BACKEND_NAME
 
 
@@ -21,6 +20,8 @@ class CyclesBackend:
     accepts_distorted = True  # the Renderer renders raw (distorted) cameras itself
 
     def __init__(self, objects: Sequence[RenderObject], *, depth: bool = True, **renderer_kwargs):
+        from .render import Renderer  # here, not at import: with render workers this process needs no bpy
+
         self.renderer = Renderer(objects, depth=depth, **renderer_kwargs)
 
     def render_many(self, jobs: Iterable[RenderJob]) -> Iterator[tuple[object, ImageRender]]:

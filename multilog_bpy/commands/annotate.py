@@ -51,9 +51,9 @@ def register(sub) -> None:
     q.add_argument("--qa-pose-jump-px", type=float, default=2.0,
                    help="flag 'pose_jump' when the pose differs by this much from the frames before and after, "
                         "which agree (2.0)")
-    q.add_argument("--qa-workers", type=int, default=1,
+    q.add_argument("--qa-workers", type=int, default=0,
                    help="processes for the QA's camera passes (0: one per CPU, at most 8; same scores; default "
-                        "1; more only where this process runs no other thread)")
+                        "0; one where this process has loaded Blender: --render-workers 1)")
     add_engine_arguments(p)
     g = p.add_argument_group("ray engine (docs/scale-out.md)")
     g.add_argument("--shard-size", type=int, default=64, help="images per shard (default 64)")

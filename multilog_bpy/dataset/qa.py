@@ -6,7 +6,7 @@ camera's own recording frames):
 
 * the **occluding contour** of the mesh projected into the photo, sampled every ``contour_step_px``, keeping
   the points within ``OUTLINE_TOL_PX`` of the outline of the union of every planned instance of the image
-  (rasterised ``OUTLINE_SUPERSAMPLE`` times finer: a part hidden behind another tracked object, or a part of
+  (rasterised ``QA_SUPERSAMPLE`` times finer: a part hidden behind another tracked object, or a part of
   the same mesh that another part overhangs by a pixel, is not scored);
 * ``edge_px``: the mean distance of those points to the photo's nearest edge, each distance truncated at
   ``TRUNCATE_PX`` (0: every point on an edge; ``TRUNCATE_PX``: no edge anywhere near), ``edge_inliers`` the
@@ -73,9 +73,18 @@ MIN_FG_KNOWN = 0.3
 """Below this share of known background under the silhouette, ``fg_precision`` is null."""
 MIN_POINTS = 12
 """Fewer visible contour points than this: the instance is not scored (too small or hidden)."""
-EDGE_BOX_PX = 48
+EDGE_BOX_PX = 8
 """The photo's edges are found only within this many px beyond the reach of an instance's search (its
-contour's box grown by ``search_px + TRUNCATE_PX + 2``), not over the whole box of the image's instances."""
+contour's box grown by ``search_px + TRUNCATE_PX + 2``), not over the whole box of the image's instances.
+Canny's hysteresis then misses a weak edge whose strong continuation lies further out (docs/dataset-format.md
+gives the entries it moved on the demo; no flag changed); 48 px moved none, at about a third more cost of
+the edges."""
+QA_SUPERSAMPLE = 4
+"""The image's silhouettes are rasterised this much finer to tell which contour points lie on the outline of
+their union (:class:`~multilog_bpy.evidence.contours.FineSilhouettes`): a point counts within OUTLINE_TOL_PX =
+0.5 px inside it, 2 fine pixels. 2 would halve the QA's rasterising, but on benchmarks/qa_faults.py's
+baseline session it caught 93.7 % of the >= 2 px instances instead of 95.1 % and flagged 0.58 % of the
+clean ones instead of 0.25 %."""
 
 
 @dataclass(frozen=True)
@@ -130,8 +139,10 @@ class OrientedEdges:
             m = edges if keep.all() else edge_map(edges.points_px[keep], edges.normals[keep], edges.shape,
                                                   edges.strength[keep])
             maps.append(m)
-            D = np.minimum(np.nan_to_num(m.dist_px, posinf=TRUNCATE_PX), TRUNCATE_PX).astype(np.float32)
-            trunc.append(np.pad(D, pad, constant_values=np.float32(TRUNCATE_PX)))
+            H, W = m.dist_px.shape     # the distances truncated (inf: no edge), padded with TRUNCATE_PX
+            D = np.full((H + 2 * pad, W + 2 * pad), np.float32(TRUNCATE_PX), np.float32)
+            np.minimum(m.dist_px, np.float32(TRUNCATE_PX), out=D[pad:pad + H, pad:pad + W])
+            trunc.append(D)
         return cls(tuple(maps), tuple(trunc), int(pad))
 
 
@@ -141,8 +152,35 @@ def orientation_bin(normals: np.ndarray) -> np.ndarray:
     return np.floor(ang / (180.0 / ORIENTATIONS) + 0.5).astype(np.int64) % ORIENTATIONS
 
 
+def _bin_groups(bins: np.ndarray) -> list:
+    """``[(b, sel)]``: each orientation bin holding points and its points' selection (indices; with one bin
+    all the points, as a slice: a view, no copy)."""
+    if ORIENTATIONS == 1:
+        return [(0, slice(None))] if len(bins) else []
+    return [(b, np.flatnonzero(bins == b)) for b in range(ORIENTATIONS) if (bins == b).any()]
+
+
+def _residuals(edges: EdgeMap, uv: np.ndarray, max_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``EdgeMap.residuals_nearest(uv, max_px)`` where it is ok, in fewer steps: ``(r, near, sel)``, the
+    signed residuals, their nearest edge points and the queries' indices into ``uv (M, 2)``, the same
+    numbers."""
+    H, W = edges.shape
+    xf = np.floor(uv[:, 0] + 0.5)
+    yf = np.floor(uv[:, 1] + 0.5)
+    sel = np.flatnonzero((xf >= 0) & (xf < W) & (yf >= 0) & (yf < H))     # (nan and inf fail these)
+    idx = edges.nearest[yf[sel].astype(np.int64), xf[sel].astype(np.int64)].astype(np.int64)
+    has = idx >= 0
+    sel, idx = sel[has], idx[has]
+    d = uv[sel] - edges.points_px[idx]
+    r = np.einsum("ij,ij->i", d, edges.normals[idx])
+    near = ~(np.hypot(d[:, 0], d[:, 1]) > max_px)
+    return r[near], idx[near], sel[near]
+
+
 def _scores(oe: OrientedEdges, uv: np.ndarray, bins: np.ndarray) -> np.ndarray:
     """Truncated oriented distances ``(M,)`` px of points ``uv (M, 2)`` with orientation bins ``bins``."""
+    if ORIENTATIONS == 1:
+        return np.minimum(oe.maps[0].distance(uv), TRUNCATE_PX)
     out = np.full(len(uv), TRUNCATE_PX)
     for b in range(ORIENTATIONS):
         m = bins == b
@@ -176,16 +214,14 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
                     if abs(best[0] + a) <= R and abs(best[1] + b) <= R])
     d0 = np.array(best, np.float64)
     d = d0.copy()
+    sels = _bin_groups(bins)
     for _ in range(10):
         rows, J = [], []
-        for b in range(ORIENTATIONS):
-            m = bins == b
-            if not m.any():
-                continue
-            r, ok, near = oe.maps[b].residuals_nearest(uv[m] + d, max_px=TRUNCATE_PX)
-            if ok.any():
-                rows.append(r[ok])
-                J.append(oe.maps[b].normals[near[ok]])
+        for b, sel in sels:
+            r, near, _ = _residuals(oe.maps[b], uv[sel] + d, TRUNCATE_PX)
+            if len(r):
+                rows.append(r)
+                J.append(oe.maps[b].normals[near])
         if not rows or sum(len(r) for r in rows) < 3:
             break
         r, n = np.concatenate(rows), np.concatenate(J)
@@ -231,6 +267,8 @@ def contour_points_3d(contour: ContourMesh, projector: Projector, T_cam_obj: np.
 
 
 POSE_ITERATIONS = 6
+"""Levenberg-Marquardt steps of :func:`fit_pose` (3 lost 5 of the 27 clock-fault instances the QA catches on
+the baseline session of benchmarks/qa_faults.py)."""
 POSE_VERTICES = 400
 """``pose_px`` is the mean over at most this many of the mesh's vertices (evenly taken from its list)."""
 POSE_DAMPING = 0.01
@@ -296,26 +334,25 @@ def fit_pose(P_cam_mm: np.ndarray, normals: np.ndarray, oe: OrientedEdges, proje
     uv_a = project(P)
     uv_V = project(V)
     R, t = R0, t0
+    sels = _bin_groups(bins)
     for _ in range(POSE_ITERATIONS):
         Q = moved(R, t, P)
         if (Q[:, 2] <= 1.0).any():
             break
         uv = project(Q)
         res, G, A_pts = [], [], []
-        for b in range(ORIENTATIONS):
-            m = np.flatnonzero(bins == b)
-            if not len(m):
+        for b, sel in sels:
+            r, near, k = _residuals(oe.maps[b], uv[sel], TRUNCATE_PX)
+            if not len(r):
                 continue
-            r, ok, near = oe.maps[b].residuals_nearest(uv[m], max_px=TRUNCATE_PX)
-            if not ok.any():
-                continue
-            k = m[ok]
-            n_e = oe.maps[b].normals[near[ok]]
+            if not isinstance(sel, slice):
+                k = sel[k]
+            n_e = oe.maps[b].normals[near]
             X, Y, Z = Q[k, 0], Q[k, 1], Q[k, 2]
             # n_e . du/dQ (pinhole): (fx/Z n0, fy/Z n1, -(fx X n0 + fy Y n1)/Z^2)
             G.append(np.stack([fx / Z * n_e[:, 0], fy / Z * n_e[:, 1],
                                -(fx * X * n_e[:, 0] + fy * Y * n_e[:, 1]) / Z ** 2], 1))
-            res.append(r[ok])
+            res.append(r)
             A_pts.append(Q[k] - c - t)
         if not res or sum(len(r) for r in res) < 6:
             break
@@ -432,13 +469,14 @@ def _trailing_side_agrees(uv: np.ndarray, normals: np.ndarray, sil: np.ndarray, 
     return True
 
 
-def hull_mask(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """``(H, W) bool``: the convex hull of points ``uv (M, 2)`` (px) filled (pixel centres inside)."""
-    out = np.zeros(shape, np.uint8)
+def hull_mask(uv: np.ndarray, shape: tuple[int, int], out: np.ndarray | None = None) -> np.ndarray:
+    """``(H, W) bool``: the convex hull of points ``uv (M, 2)`` (px) filled (pixel centres inside); with
+    ``out`` (``(H, W) uint8``), filled with 1 into it instead (a union of hulls), which is returned."""
+    canvas = np.zeros(shape, np.uint8) if out is None else out
     if len(uv) >= 3:
         hull = cv2.convexHull(np.round(uv * 16).astype(np.int32).reshape(-1, 1, 2))
-        cv2.fillConvexPoly(out, hull, (1,), lineType=cv2.LINE_8, shift=4)
-    return out.astype(bool)
+        cv2.fillConvexPoly(canvas, hull, (1,), lineType=cv2.LINE_8, shift=4)
+    return canvas.astype(bool) if out is None else canvas
 
 
 def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, int, int, int] | None:
@@ -506,7 +544,7 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     oe = OrientedEdges.of(image_edges(crop, regions=[b for b in boxes_px if b is not None]), pad)
     tris = {n: project_triangles(projector, objects[n].mesh, poses[n]) - off for n in cont}
     boxes = {n: triangles_bbox(t) for n, t in tris.items()}
-    fine = FineSilhouettes(tris, boxes, shape)
+    fine = FineSilhouettes(tris, boxes, shape, supersample=QA_SUPERSAMPLE)
     for name, (P, uv, nrm) in cont.items():
         uv = uv - off
         keep = np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 1] > -0.5) & (uv[:, 0] < shape[1] - 0.5) \

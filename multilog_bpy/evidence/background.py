@@ -62,11 +62,12 @@ def _as_bgr(img: np.ndarray, i: int) -> np.ndarray:
 
 
 def build_background(frames: Sequence[np.ndarray], covered: Sequence[np.ndarray] | None = None, *,
-                     rows_per_chunk: int = 128) -> BackgroundModel:
+                     rows_per_chunk: int = 128, where: np.ndarray | None = None) -> BackgroundModel:
     """The :class:`BackgroundModel` of ``frames`` (each ``(H, W, 3) uint8`` BGR or ``(H, W)`` grey, all one
     size) with ``covered[i] (H, W) bool`` where tracked objects may be in frame i (None: nothing covered).
 
     The median of an even number of free values is the mean of the two middle ones (rounded half up).
+    ``where (H, W) bool``: the model only there (elsewhere unknown: ``n_free`` 0, image 0), None: everywhere.
     Memory: the frames plus ``2 * F * rows_per_chunk * W * 3`` bytes.
     """
     if not len(frames):
@@ -85,23 +86,31 @@ def build_background(frames: Sequence[np.ndarray], covered: Sequence[np.ndarray]
         for i, c in enumerate(cov):
             if c.shape != (H, W):
                 raise InputError(f"background: cover mask {i} is {c.shape[1]}x{c.shape[0]}, frames are {W}x{H}")
+    if where is not None and np.shape(where) != (H, W):
+        raise InputError(f"background: the mask of where to model is {np.shape(where)}, frames are {H}x{W}")
     F = len(imgs)
-    out = np.zeros((H, W, 3), np.uint8)
-    n_free = np.zeros((H, W), np.int32)
-    for y0 in range(0, H, rows_per_chunk):
-        y1 = min(y0 + rows_per_chunk, H)
-        stack = np.stack([im[y0:y1] for im in imgs]).astype(np.uint16)  # (F, h, W, 3)
-        c = np.stack([cv[y0:y1] for cv in cov])  # (F, h, W)
+    out = np.zeros((H * W, 3), np.uint8)
+    n_free = np.zeros(H * W, np.int32)
+    flat = [im.reshape(H * W, 3) for im in imgs]
+    flat_cov = [c.reshape(H * W) for c in cov]
+    pix = np.arange(H * W) if where is None else np.flatnonzero(np.asarray(where, dtype=bool).reshape(-1))
+    chunk = max(int(rows_per_chunk), 1) * W
+    for s0 in range(0, len(pix), chunk):
+        p = pix[s0:s0 + chunk]
+        stack = np.stack([f[p] for f in flat]).astype(np.uint16)  # (F, n, 3)
+        c = np.stack([cv[p] for cv in flat_cov])  # (F, n)
         nf = F - c.sum(0)
         none = nf == 0
         cc = c & ~none[None]  # where nothing is free, every frame counts
         stack[cc] = COVER_SENTINEL
         stack.sort(axis=0)
-        n_use = np.where(none, F, nf)[None, :, :, None]
+        n_use = np.where(none, F, nf)[None, :, None]
         lo = np.take_along_axis(stack, (n_use - 1) // 2, axis=0)[0].astype(np.uint32)
         hi = np.take_along_axis(stack, n_use // 2, axis=0)[0].astype(np.uint32)
-        out[y0:y1] = ((lo + hi + 1) // 2).astype(np.uint8)
-        n_free[y0:y1] = nf
+        out[p] = ((lo + hi + 1) // 2).astype(np.uint8)
+        n_free[p] = nf
+    out = out.reshape(H, W, 3)
+    n_free = n_free.reshape(H, W)
     out.setflags(write=False)
     n_free.setflags(write=False)
     return BackgroundModel(out, n_free, F)

@@ -132,21 +132,26 @@ are not outline: within the 1 px band of a pixel-resolution silhouette they were
 
 
 class FineSilhouettes:
-    """The image's silhouettes rasterised OUTLINE_SUPERSAMPLE times finer, each object once over its own
-    box (clipped to the box of ``shape (h, w)``), on first use; :meth:`union` pastes them into a region.
+    """The image's silhouettes rasterised ``supersample`` (default OUTLINE_SUPERSAMPLE) times finer, each
+    object once over its own box (clipped to the box of ``shape (h, w)``), on first use; :meth:`union`
+    pastes them into a region.
 
     ``tris``: name -> projected triangles ``(M, 3, 2)`` px; ``boxes``: name -> their
     :func:`~multilog_bpy.tuning.silhouette.triangles_bbox` (None: not in view); ``fill_holes``: each
     silhouette with its enclosed holes filled (hand masks: an annotator outlines, the holes are no outline)."""
 
-    def __init__(self, tris: dict, boxes: dict, shape: tuple[int, int], fill_holes: bool = False):
+    def __init__(self, tris: dict, boxes: dict, shape: tuple[int, int], fill_holes: bool = False,
+                 supersample: int = OUTLINE_SUPERSAMPLE):
         self.tris, self.boxes, self.shape = tris, boxes, shape
         self.fill_holes = bool(fill_holes)
+        self.supersample = int(supersample)
+        if self.supersample not in _NEAR_OUTLINE:
+            raise ValueError(f"FineSilhouettes: supersample {supersample} (one of {sorted(_NEAR_OUTLINE)})")
         self._fine: dict = {}
 
     def _of(self, name: str):
         if name not in self._fine:
-            S, bb = OUTLINE_SUPERSAMPLE, self.boxes[name]
+            S, bb = self.supersample, self.boxes[name]
             r = None
             if bb is not None:
                 x0, y0 = max(bb[0] - 1, 0), max(bb[1] - 1, 0)
@@ -162,8 +167,8 @@ class FineSilhouettes:
 
     def coarse(self, name: str) -> np.ndarray:
         """``(h, w) bool``: the object's silhouette at image resolution, one fine sample per pixel (the
-        fine pixel whose centre lies 1/(2 OUTLINE_SUPERSAMPLE) px before the pixel's centre)."""
-        S = OUTLINE_SUPERSAMPLE
+        fine pixel whose centre lies 1/(2 supersample) px before the pixel's centre)."""
+        S = self.supersample
         out = np.zeros(self.shape, bool)
         got = self._of(name)
         if got is not None:
@@ -175,7 +180,7 @@ class FineSilhouettes:
         """``(y1 - y0, x1 - x0) bool`` of the fine ``region (x0, y0, x1, y1)`` (fine pixels)."""
         X0, Y0, X1, Y1 = region
         out = np.zeros((Y1 - Y0, X1 - X0), bool)
-        S = OUTLINE_SUPERSAMPLE
+        S = self.supersample
         for name, bb in self.boxes.items():
             if bb is None or S * bb[0] >= X1 or S * bb[2] <= X0 or S * bb[1] >= Y1 or S * bb[3] <= Y0:
                 continue
@@ -196,7 +201,7 @@ class FineSilhouettes:
         out = np.zeros(len(X), bool)
         if not len(X):
             return out
-        S = OUTLINE_SUPERSAMPLE
+        S = self.supersample
         lo_x, hi_x, lo_y, hi_y = int(X.min()), int(X.max()), int(Y.min()), int(Y.max())
         for name, bb in self.boxes.items():
             if bb is None or S * bb[0] > hi_x or S * bb[2] <= lo_x or S * bb[1] > hi_y or S * bb[3] <= lo_y:
@@ -210,23 +215,35 @@ class FineSilhouettes:
         return out
 
 
-NEAR_OUTLINE = np.array([(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1),
-                         (2, 0), (-2, 0), (0, 2), (0, -2)], np.int64)
-"""The fine pixels ``(dx, dy)`` within 2 = OUTLINE_TOL_PX * OUTLINE_SUPERSAMPLE of a pixel by OpenCV's 5x5
-chamfer distance (``DIST_MASK_5``: steps of 1, 1.4 and 2.1969): a pixel's distance transform inside the
-union is at most 2 exactly when one of them lies outside it (``on_outline``; pixels beyond the image count
-as inside, as OpenCV's border does)."""
+def _near_outline(supersample: int) -> np.ndarray:
+    """The fine pixels ``(dx, dy)`` within OUTLINE_TOL_PX * ``supersample`` of a pixel by OpenCV's 5x5
+    chamfer distance (``DIST_MASK_5``: steps of 1, 1.4 and 2.1969): a pixel's distance transform inside the
+    union is at most that exactly when one of them lies outside it (``on_outline``; pixels beyond the image
+    count as inside, as OpenCV's border does). At 4 times finer 13 pixels (the 3x3 block and 2 steps along
+    the axes), at 2 times 5 (itself and its 4 neighbours)."""
+    r = int(np.ceil(OUTLINE_TOL_PX * supersample)) + 1
+    img = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    img[r, r] = 0
+    d = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_5)
+    dy, dx = np.nonzero(d <= OUTLINE_TOL_PX * supersample)
+    order = np.lexsort((dx, dy, d[dy, dx]))
+    return np.stack([dx[order] - r, dy[order] - r], 1).astype(np.int64)
+
+
+_NEAR_OUTLINE = {s: _near_outline(s) for s in (1, 2, 4)}
+NEAR_OUTLINE = _NEAR_OUTLINE[OUTLINE_SUPERSAMPLE]
+"""The fine pixels ``on_outline`` reads per point at OUTLINE_SUPERSAMPLE (:func:`_near_outline`)."""
 
 
 def on_outline(uv_px: np.ndarray, fine: FineSilhouettes) -> np.ndarray:
     """``(M,) bool``: which contour points ``uv_px (M, 2)`` (px, in the box of ``fine``) lie within
-    OUTLINE_TOL_PX of the outline of the union of the image's silhouettes: that union, OUTLINE_SUPERSAMPLE
+    OUTLINE_TOL_PX of the outline of the union of the image's silhouettes: that union, ``fine.supersample``
     times finer, over the points' box, and each point's 5x5 chamfer distance inside it (points outside it
     lie on the outline within the rasterisation), read as whether one of its NEAR_OUTLINE fine pixels in
     that box lies outside the union: the distance transform's answer without computing it over the box."""
     if not len(uv_px):
         return np.zeros(0, bool)
-    S = OUTLINE_SUPERSAMPLE
+    S = fine.supersample
     g = 2
     h, w = fine.shape
     x0 = max(int(np.floor(uv_px[:, 0].min())) - g, 0)
@@ -236,7 +253,7 @@ def on_outline(uv_px: np.ndarray, fine: FineSilhouettes) -> np.ndarray:
     q = np.floor((uv_px + 0.5) * S - 0.5 + 0.5).astype(np.int64)
     q[:, 0] = np.clip(q[:, 0], S * x0, S * x1 - 1)
     q[:, 1] = np.clip(q[:, 1], S * y0, S * y1 - 1)
-    p = q[:, None, :] + NEAR_OUTLINE[None, :, :]              # (M, 13, 2) fine pixels
+    p = q[:, None, :] + _NEAR_OUTLINE[S][None, :, :]          # (M, 13, 2) fine pixels at 4x
     valid = (p[..., 0] >= S * x0) & (p[..., 0] < S * x1) & (p[..., 1] >= S * y0) & (p[..., 1] < S * y1)
     outside = np.zeros(valid.shape, bool)
     outside[valid] = ~fine.inside(p[..., 0][valid], p[..., 1][valid])

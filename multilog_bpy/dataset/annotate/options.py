@@ -60,9 +60,11 @@ class AnnotateOptions:
         occluders: 'detect' (pixels of a visible mask that the photo shows hidden by something untracked
             are removed, the instance flagged; :mod:`multilog_bpy.dataset.occluders`) or 'ignore'.
         workers: writer threads. max_pending: images in flight (bounded queue). progress: tqdm bar.
-        qa_workers: processes the QA's camera passes run in (0: one per CPU of this process, at most 8; the
-            same scores for any number); more than one only in a process without bpy loaded and not
-            connected to Ray (``qa_pass.qa_processes``: not in ``annotate``'s command, which loads Blender).
+        qa_workers: processes the QA's camera passes run in (0, the default: one per CPU of this process, at
+            most 8; the same scores for any number); more than one only in a process without bpy loaded,
+            not connected to Ray and running no other Python thread (``qa_pass.qa_processes``; in
+            ``annotate``'s command with render workers, not with ``--render-workers 1``, which renders with
+            Blender in that process).
     """
 
     layout: str = LAYOUT.default
@@ -90,7 +92,7 @@ class AnnotateOptions:
     dataset_name: str = "multilog"
     occluders: str = OCCLUDERS.default
     workers: int = 2
-    qa_workers: int = 1
+    qa_workers: int = 0
     max_pending: int = 6
     progress: bool = True
 

@@ -8,7 +8,9 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import re
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -65,11 +67,11 @@ def _read(inp: SessionInput, job: ImageJob, camera) -> np.ndarray | None:
 def _cover(contours: list, shape: tuple[int, int], origin: tuple[int, int]) -> np.ndarray:
     """Where the planned instances may be, in the box of ``shape`` whose top-left pixel is ``origin``: the
     convex hulls of their projected contours (``contours``: (M, 2) px each), dilated by COVER_MARGIN_PX."""
-    out = np.zeros(shape, bool)
+    out = np.zeros(shape, np.uint8)
     for uv in contours:
-        out |= hull_mask(uv - np.asarray(origin, np.float64), shape)
+        hull_mask(uv - np.asarray(origin, np.float64), shape, out=out)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * COVER_MARGIN_PX + 1, 2 * COVER_MARGIN_PX + 1))
-    return cv2.dilate(out.astype(np.uint8), k).astype(bool)
+    return cv2.dilate(out, k).astype(bool)
 
 
 def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOptions, meshes: dict) -> None:
@@ -115,7 +117,10 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
             covers.append(_cover(contours_of[id(job)], (y1 - y0, x1 - x0), (x0, y0)))
     if not bg_imgs:
         return
-    bg = build_background(bg_imgs, covers)
+    # the background is read only under the instances' silhouettes and within the foreground's opening
+    # (2 px) of them: inside the covers of every image of the camera, scored or in the model
+    where = _cover([u for j in readable for u in contours_of[id(j)]], (y1 - y0, x1 - x0), (x0, y0))
+    bg = build_background(bg_imgs, covers, where=where)
     del bg_imgs, covers
     for job in readable:
         if not job.poses:
@@ -172,8 +177,9 @@ def qa_processes(options: AnnotateOptions, passes: int) -> int:
     """How many processes the camera passes run in: ``options.qa_workers`` (0: one per CPU of this
     process, at most MAX_QA_WORKERS), never more than there are passes; 1 where bpy is loaded (Blender's
     thread pool does not survive a fork: a forked pass could wait for ever; ``annotate``'s command loads
-    it), the process is connected to Ray (its gRPC threads), or cannot fork. OpenCV's thread pool is shut
-    for the fork (:func:`run_qa`)."""
+    it only to render in this process, ``--render-workers 1``), the process is connected to Ray (its gRPC
+    threads), runs other Python threads, or cannot fork. OpenCV's thread pool is shut for the fork
+    (:func:`run_qa`)."""
     n = options.qa_workers
     if n == 0:
         try:
@@ -181,10 +187,22 @@ def qa_processes(options: AnnotateOptions, passes: int) -> int:
         except (AttributeError, OSError):
             n = os.cpu_count() or 1
         n = min(n, MAX_QA_WORKERS)
-    if getattr(sys.modules.get("bpy"), "__file__", None) is not None or "fork" not in mp.get_all_start_methods() \
-            or _ray_connected():
+    if n > 1 and (_bpy_loaded() or "fork" not in mp.get_all_start_methods() or _ray_connected()
+                  or threading.active_count() > 1):
         n = 1
     return max(1, min(n, passes))
+
+
+def _bpy_loaded() -> bool:
+    """This process has loaded Blender: a real ``bpy`` module, or Blender's library mapped (also when the
+    module itself is hidden, as the test suite's tripwire hides it between bpy tests)."""
+    if getattr(sys.modules.get("bpy"), "__file__", None) is not None:
+        return True
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+    return any(re.search(r"/bpy/[^/\s]*\.so", line) for line in maps.splitlines())
 
 
 MAX_QA_WORKERS = 8
