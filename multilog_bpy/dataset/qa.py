@@ -200,12 +200,14 @@ def fit_shift(uv_px: np.ndarray, normals: np.ndarray, oe: OrientedEdges, search_
     R = min(int(search_px), oe.pad)
     xi = np.clip(np.floor(uv[:, 0] + 0.5).astype(np.int64), 0, W - 1) + oe.pad
     yi = np.clip(np.floor(uv[:, 1] + 0.5).astype(np.int64), 0, H - 1) + oe.pad
-    groups = [(oe.trunc[b], xi[bins == b], yi[bins == b]) for b in range(ORIENTATIONS) if (bins == b).any()]
+    # per bin its padded distance transform, flat, and its points' flat indices there
+    groups = [(oe.trunc[b].ravel(), yi[bins == b] * oe.trunc[b].shape[1] + xi[bins == b], oe.trunc[b].shape[1])
+              for b in range(ORIENTATIONS) if (bins == b).any()]
 
     def best_of(cands: list) -> tuple[int, int]:
         """The candidate shift with the lowest truncated mean (ties: the smaller shift), all at once."""
         c = np.asarray(cands, np.int64)
-        cost = sum(D[y[None, :] + c[:, 1:2], x[None, :] + c[:, 0:1]].sum(1) for D, x, y in groups) / len(uv)
+        cost = sum(D[p[None, :] + (c[:, 1] * w + c[:, 0])[:, None]].sum(1) for D, p, w in groups) / len(uv)
         k = int(np.lexsort((np.arange(len(c)), np.abs(c).sum(1), cost))[0])   # the first of the lowest
         return int(c[k, 0]), int(c[k, 1])
 

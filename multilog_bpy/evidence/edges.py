@@ -145,7 +145,7 @@ def edge_map(points_px: np.ndarray, normals: np.ndarray, shape: tuple[int, ...],
                                                    labelType=cv2.DIST_LABEL_PIXEL)
     # labels number the zero pixels 1.. in row-major scan order, the order of sorted ``flat``
     order = np.argsort(flat, kind="stable")
-    nearest = order[labels.astype(np.int64) - 1].astype(np.int32)
+    nearest = order.astype(np.int32)[labels - 1]
     return EdgeMap(p, n, s, nearest, dist.astype(np.float32))
 
 
