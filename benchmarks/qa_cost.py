@@ -7,7 +7,8 @@ the wall time and the CPU time (user + system of the annotate process and every 
 ``getrusage(RUSAGE_CHILDREN)``), and for the QA run the QA pass's own CPU time as annotate logs it (``QA:
 ... s CPU``, its worker processes included). Printed: both runs, what the QA adds in wall and in CPU time
 (the difference between the runs, as a share of the run without QA), and the QA pass's CPU time as a
-share of the run without QA.
+share of the run without QA. The QA's camera passes run in as many processes as annotate chooses (its
+default ``--qa-workers``: one per CPU where Blender is not loaded in annotate's process), printed too.
 
 On a shared machine wall times read high and vary with the load; the CPU times vary less (but rise with
 contention too): run it on an idle machine, or compare CPU. ``--repeat N`` runs the pair N times
@@ -33,7 +34,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-QA_LINE = re.compile(r"QA: \d+ instances scored, \d+ flagged, ([0-9.]+) s CPU")
+QA_LINE = re.compile(r"QA: \d+ instances scored, \d+ flagged, ([0-9.]+) s CPU \((\d+) processes\)")
 
 
 def run_annotate(session: str, calibration: str, out: Path, qa: bool, renderer: str) -> dict:
@@ -52,7 +53,7 @@ def run_annotate(session: str, calibration: str, out: Path, qa: bool, renderer: 
     if qa and m is None:
         sys.exit("annotate printed no 'QA: ... s CPU' line (logging level?)")
     return {"wall_s": wall, "cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime),
-            "qa_cpu_s": float(m.group(1)) if qa and m else None}
+            "qa_cpu_s": float(m.group(1)) if qa and m else None, "qa_processes": int(m.group(2)) if qa and m else None}
 
 
 def main() -> None:
@@ -73,7 +74,8 @@ def main() -> None:
                 if not args.json:
                     r = runs[name][-1]
                     print(f"annotate {'with' if name == 'qa' else 'without'} QA, run {k + 1}: {r['wall_s']:.1f} s "
-                          f"wall, {r['cpu_s']:.1f} s CPU" + (f" (QA pass {r['qa_cpu_s']:.1f} s CPU)"
+                          f"wall, {r['cpu_s']:.1f} s CPU" + (f" (QA pass {r['qa_cpu_s']:.1f} s CPU in "
+                                                             f"{r['qa_processes']} processes)"
                                                              if r["qa_cpu_s"] is not None else ""))
 
     def med(name, key):

@@ -165,6 +165,23 @@ def test_worker_errors_reach_the_caller_and_early_stop_cleans_up(monkeypatch):
     assert len(made) == 4 and not any(os.path.exists(d) for d in made)
 
 
+def test_choosing_the_render_workers_does_not_load_blender():
+    """``multilog annotate`` picks its render workers before its QA, which forks only where Blender is not
+    loaded: telling pip bpy from the ``blender`` binary must not import bpy (in a fresh process)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = ("import sys\nfrom multilog_bpy.blender import workers\nn = workers.default_render_workers()\n"
+              "from multilog_bpy.dataset.annotate.qa_pass import _bpy_loaded\n"
+              "print(n, 'bpy' in sys.modules, _bpy_loaded())\n")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    n, imported, loaded = out.stdout.split()
+    assert int(n) >= 1 and imported == "False" and loaded == "False"
+
+
 def test_default_render_workers_is_one_per_cpu(monkeypatch):
     import os
 

@@ -136,9 +136,10 @@ def _child_sys_path():
 
 
 def _inside_blender_binary() -> bool:
-    import bpy
-
-    return not getattr(bpy.app, "module", False)
+    """Whether this is the ``blender`` binary's Python, without importing bpy (pip bpy stays unloaded,
+    so that the QA before rendering may fork): the binary has bpy loaded before any script runs."""
+    bpy = sys.modules.get("bpy")
+    return bpy is not None and not getattr(bpy.app, "module", False)
 
 
 READ_AHEAD = 4
