@@ -216,26 +216,24 @@ def _ray_connected() -> bool:
     except Exception:                   # a half-imported or stand-in module: do not fork
         return ray is not None
 
+
 _FORKED: tuple | None = None
-"""What a forked camera-pass worker reads: ``(inputs, by_cam, QAOptions)`` of the running :func:`run_qa`."""
+"""What a forked camera-pass worker reads: ``(inputs, by_cam, QAOptions, meshes)`` of the running
+:func:`run_qa` (the mesh cache filled before the fork: the workers inherit it)."""
 
 
 def _forked_pass(key: tuple[int, str]) -> list[dict]:
     """One camera's pass in a forked worker: the ``qa`` of its jobs, in order."""
     assert _FORKED is not None
-    inputs, by_cam, qa = _FORKED
+    inputs, by_cam, qa, meshes = _FORKED
     cam_jobs = by_cam[key]
-    _camera_pass(inputs[key[0]], key[1], cam_jobs, qa, _WORKER_MESHES)
+    _camera_pass(inputs[key[0]], key[1], cam_jobs, qa, meshes)
     return [j.qa for j in cam_jobs]
 
 
-_WORKER_MESHES: dict = {}
-"""A forked worker's mesh cache of ``_camera_pass``, kept over the passes it runs (empty in the parent)."""
-
-
 def _meshes_of(inputs, meshes: dict) -> None:
-    """The (Mesh, ContourMesh) cache of ``_camera_pass`` for every object of ``inputs`` (what
-    ``_cross_camera`` reads when the passes ran in other processes)."""
+    """The (Mesh, ContourMesh) cache of ``_camera_pass`` for every object of ``inputs``, filled before the
+    passes fork (the workers inherit it; ``_cross_camera`` reads it after)."""
     for inp in inputs:
         for o in inp.session.objects:
             key = str(Path(o.mesh).resolve())
@@ -266,7 +264,8 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
         import resource  # Unix only, as fork
 
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        _FORKED = (inputs, by_cam, qa)
+        _meshes_of(inputs, meshes)
+        _FORKED = (inputs, by_cam, qa, meshes)
         cv_threads = cv2.getNumThreads()
         cv2.setNumThreads(0)            # OpenCV's pool stopped: a forked child would wait on its copy
         try:
@@ -279,7 +278,6 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
             cv2.setNumThreads(cv_threads)
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         child_cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-        _meshes_of(inputs, meshes)
     else:
         for key in keys:
             _camera_pass(inputs[key[0]], key[1], by_cam[key], qa, meshes)
