@@ -17,7 +17,8 @@ in session.toml, as the demo) first:
 Prints per camera the centre / rotation / clock errors against the truth and the differences (estimated -
 known), the clock error against the reported 1-sigma bound, both readings of the goal (the worst per-camera
 difference; the difference of the summary figures, median and worst over cameras) and the clock search's cost
-(CPU of ``joint`` minus ``known``; the first run also pays Zhang's intrinsics, which the others reuse).
+(CPU of ``joint`` minus ``known``; a warm-up, calibrate's paper method, first pays the board detections and
+Zhang's intrinsics, which every timed run then reuses).
 ``--json`` keeps the figures for a table over seeds.
 
     python benchmarks/clock_joint.py [--size demo] [--cameras all] [--seed 0] [--out /tmp/clock_joint]
@@ -72,6 +73,12 @@ def main() -> int:
     times = {c.name: [r.t_cam_s for r in session.images(c.name) if r.kind != "intrinsics"]  # NaN: mocap_frame
              for c in session.cameras}
     board_times = {c.name: [r.t_cam_s for r in session.images(c.name, "board")] for c in session.cameras}
+    # warm the board detection cache and Zhang's intrinsics (kept per process, session._zhang_once) so that no
+    # timed run below pays them: the paper method does both and no joint solve
+    t, c = time.perf_counter(), time.process_time()
+    calibrate_session(known, "paper", clock="fixed", progress=False)
+    print(f"warm-up (detections, Zhang's intrinsics; calibrate paper): {time.perf_counter() - t:.1f} s wall, "
+          f"{time.process_time() - c:.1f} s CPU")
     res, bound, cpu, sigma = {}, {}, {}, {}
     runs = (("one-pass", session, "estimate", True, 1), ("joint", session, "estimate", True, 2),
             ("rotations", session, "estimate", False, 1), ("known", known, "fixed", True, 2))
@@ -88,9 +95,7 @@ def main() -> int:
         bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
         sigma[label] = {n: (r.get("sigma_center_model_mm"), r.get("sigma_rotation_model_deg"))
                         for n, r in report["cameras"].items()}
-        print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
-              f"{cpu[label]:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
-                                           if label == runs[0][0] else ""))
+        print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, {cpu[label]:.1f} s CPU")
         if "clock_second_pass" in report and passes > 1:
             sp = report["clock_second_pass"]
             print(f"  second pass {'ran' if sp['ran'] else 'skipped'}: the first-order moves missed the re-sampled "
@@ -156,13 +161,12 @@ def main() -> int:
 
 
 def _print_cost(runs, cpu) -> None:
-    """The clock search's cost: calibrate CPU of ``joint`` minus ``known`` (both with Zhang cached)."""
-    if runs[0][0] == "joint":
-        print("clock search cost: not measured (the joint run paid Zhang's intrinsics; keep the one-pass run)")
-    elif "joint" in cpu and "known" in cpu:
-        print(f"clock search cost (calibrate CPU, clocks estimated - known, Zhang cached in both): "
+    """The clock search's cost: calibrate CPU of ``joint`` (and ``one-pass``) minus ``known``, all after the
+    warm-up (detections and Zhang cached in every timed run)."""
+    if "joint" in cpu and "known" in cpu:
+        print(f"clock search cost (calibrate CPU, clocks estimated - known, after the warm-up): "
               f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
-                                                          " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
+                                                          " s" if "one-pass" in cpu else ""))
 
 
 def _spread(s, s_known) -> float:
