@@ -22,7 +22,7 @@ Zhang's intrinsics, which every timed run then reuses).
 ``--json`` keeps the figures for a table over seeds.
 
     python benchmarks/clock_joint.py [--size demo] [--cameras all] [--seed 0] [--out /tmp/clock_joint]
-                                     [--reuse] [--heldout-folds 0] [--json FILE]
+                                     [--reuse] [--heldout-folds 0] [--dist-model auto] [--json FILE]
 """
 
 from __future__ import annotations
@@ -51,6 +51,10 @@ def main() -> int:
                          "joint_clock=False)")
     ap.add_argument("--no-one-pass", action="store_true",
                     help="skip the run with the joint solve's first pass only (session.JOINT_CLOCK_PASSES = 1)")
+    ap.add_argument("--dist-model", default="auto",
+                    help="calibrate's distortion model of the Zhang cameras (auto, calibrate's default: chosen by "
+                         "leave-one-view-out error, most of the warm-up's CPU; or one of intrinsics.DIST_MODELS, "
+                         "e.g. k1k2p1p2, the studio's lens: the same in every run, so the differences still hold)")
     ap.add_argument("--json", help="also write the per-camera figures of every run to this JSON file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -76,9 +80,11 @@ def main() -> int:
     # warm the board detection cache and Zhang's intrinsics (kept per process, session._zhang_once) so that no
     # timed run below pays them: the paper method does both and no joint solve
     t, c = time.perf_counter(), time.process_time()
-    calibrate_session(known, "paper", clock="fixed", progress=False)
+    _, warm = calibrate_session(known, "paper", clock="fixed", dist_model=args.dist_model, progress=False)
+    models = {n: r.get("intrinsics", {}).get("dist_model") for n, r in sorted(warm["cameras"].items())}
     print(f"warm-up (detections, Zhang's intrinsics; calibrate paper): {time.perf_counter() - t:.1f} s wall, "
-          f"{time.process_time() - c:.1f} s CPU")
+          f"{time.process_time() - c:.1f} s CPU; distortion models ({args.dist_model}): "
+          + ", ".join(f"{n} {m}" for n, m in models.items() if m))
     res, bound, cpu, sigma = {}, {}, {}, {}
     runs = (("one-pass", session, "estimate", True, 1), ("joint", session, "estimate", True, 2),
             ("rotations", session, "estimate", False, 1), ("known", known, "fixed", True, 2))
@@ -88,7 +94,7 @@ def main() -> int:
         calib_session.JOINT_CLOCK_PASSES = passes
         t, c = time.perf_counter(), time.process_time()
         calib, report = calibrate_session(s, "joint", clock=clock, heldout_folds=args.heldout_folds, progress=False,
-                                          joint_clock=joint_clock)
+                                          joint_clock=joint_clock, dist_model=args.dist_model)
         cpu[label] = time.process_time() - c
         res[label] = evaluate_calibration(calib, truth, times)
         res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
