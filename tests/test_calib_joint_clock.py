@@ -219,3 +219,77 @@ def test_the_second_pass_is_skipped_where_the_first_order_move_is_close_enough()
     sp = report["clock_second_pass"]
     assert not sp["ran"] and 0 < sp["max_miss_mm"] < SECOND_PASS_MIN_MISS[0] / 3, sp
     assert sp["max_miss_deg"] < SECOND_PASS_MIN_MISS[1] / 3, sp
+
+
+def _noisy_waved_trajectory(noise: bool, seed=1):
+    """A board waved for 20 s (8 deg at 0.3-0.45 Hz, ~0.4 m/s), its 120 Hz mocap with the demo studio's white
+    noise (0.3 mm, 0.05 deg per axis) or none; returns (Trajectory, true pose function)."""
+    from multilog_bpy.mocap.trajectory import Trajectory
+    from multilog_bpy.transforms import make_T
+
+    R0 = Rotation.from_euler("xyz", [20.0, -30.0, 10.0], degrees=True).as_matrix()
+
+    def true_T(t):
+        t = np.atleast_1d(t)
+        rv = np.radians(8.0) * np.sin(2 * np.pi * np.array([0.3, 0.45, 0.4]) * t[:, None] + [0.1, 1.0, 2.0])
+        p = np.c_[300.0 * np.sin(0.7 * t), 200.0 * np.cos(0.5 * t), 100.0 * t] + [1000.0, 2000.0, 1500.0]
+        return np.stack([make_T(Rotation.from_rotvec(r).as_matrix() @ R0, q) for r, q in zip(rv, p, strict=True)])
+
+    t = np.arange(0.0, 20.0, 1 / 120)
+    T = true_T(t)
+    if noise:
+        rng = np.random.default_rng(seed)
+        T[:, :3, :3] = Rotation.from_rotvec(np.radians(0.05) * rng.normal(size=(t.size, 3))).as_matrix() @ T[:, :3, :3]
+        T[:, :3, 3] += rng.normal(scale=0.3, size=(t.size, 3))
+    return Trajectory("board", t, T, np.ones(t.size, bool)), true_T
+
+
+def test_a_moving_boards_pose_is_a_local_fit_of_the_mocap_the_same_at_any_nearby_instant():
+    """Issue 13: the pose and twist of a moving board at an image instant are a local quadratic fit of the mocap
+    samples (session.moving_pose_at), not the interpolation between the two neighbours and a central difference.
+    The interpolation carries their white noise with weights that change with the instant: sampled 2 ms later
+    and moved back along the twist, the poses differ by 0.16 mm / 0.027 deg RMS (on the demo studio that moved
+    cameras by up to 1 mm at the same clock: the difference of calibrate's clocks estimated and known that the
+    clock's uncertainty did not explain). The fit is nearer the truth (0.22 mm / 0.037 deg against 0.43 / 0.070),
+    differs by 0.04 mm / 0.008 deg between the two instants, its twist is 2.7x nearer the true one, and noise-free
+    it is exact to 1e-3 mm / deg."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.calib.session import _marker_poses_at
+
+    session = SimpleNamespace(mocap=SimpleNamespace(max_gap_s=0.05), board=SimpleNamespace(body="board"))
+    t = np.random.default_rng(7).uniform(1.0, 19.0, 150)
+    dt = 0.002
+
+    def poses(traj, tt, fit: bool):
+        if fit:
+            return [(T, tw) for T, tw, _, _ in _marker_poses_at(session, traj, tt, average_s=0.0)]
+        smp, tws = traj.sample(tt, max_gap_s=0.05), board_twists(traj, tt, 0.05)
+        return list(zip(smp.T_mocap_marker, tws, strict=True))
+
+    def rms(pairs):
+        e = np.array([pose_error(a, b) for a, b in pairs])
+        return np.sqrt(np.mean(e ** 2, axis=0))
+
+    traj, true_T = _noisy_waved_trajectory(noise=True)
+    truth = true_T(t)
+    h = 1e-4  # the true twist by a central difference of the true motion
+    Ta, Tb = true_T(t - h), true_T(t + h)
+    true_tw = np.c_[(Tb[:, :3, 3] - Ta[:, :3, 3]) / (2 * h), Rotation.from_matrix(
+        Tb[:, :3, :3] @ np.swapaxes(Ta[:, :3, :3], -1, -2)).as_rotvec() / (2 * h)]
+    err, moved, tw_err = {}, {}, {}
+    for fit in (True, False):
+        at = poses(traj, t, fit)
+        later = [BoardView("v", T, None, twist=tw).shifted(-dt).T_mocap_marker for T, tw in poses(traj, t + dt, fit)]
+        err[fit] = rms(zip((T for T, _ in at), truth, strict=True))
+        moved[fit] = rms(zip((T for T, _ in at), later, strict=True))
+        d = np.array([tw for _, tw in at]) - true_tw
+        tw_err[fit] = np.sqrt(np.mean(np.sum(d[:, :3] ** 2, 1))), np.sqrt(np.mean(np.sum(d[:, 3:] ** 2, 1)))
+    assert tw_err[True][0] < 0.5 * tw_err[False][0] and tw_err[True][1] < 0.5 * tw_err[False][1], tw_err
+    assert err[False][0] > 0.3 and err[False][1] > 0.05, err  # the interpolation: one sample's noise, roughly
+    assert np.all(err[True] < 0.6 * err[False]), err
+    assert moved[False][0] > 0.06 and moved[False][1] > 0.01, moved  # re-sampled 2 ms off: different noise
+    assert np.all(moved[True] < 0.35 * moved[False]) and moved[True][0] < 0.06, moved
+    clean, true_T = _noisy_waved_trajectory(noise=False)
+    e0 = rms(zip((T for T, _ in poses(clean, t, True)), true_T(t), strict=True))
+    assert e0[0] < 1e-3 and e0[1] < 1e-3, e0  # the fit follows the hand's motion: no bias

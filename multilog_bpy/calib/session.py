@@ -114,6 +114,40 @@ def board_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, max_gap_s: float, av
     return make_T(mean_rot.as_matrix(), p.mean(0)), True
 
 
+POSE_FIT_HALF_S = 0.05
+"""Half the window (s) of the local fit that gives a moving board's pose at an image instant
+(:func:`moving_pose_at`)."""
+POSE_FIT_MIN_SAMPLES = 5
+"""Fewest valid mocap samples in that window (some on each side of the instant) for the fit; else the pose
+interpolated between the two neighbours is kept."""
+
+
+def moving_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, half_s: float = POSE_FIT_HALF_S
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The board's pose and velocity at an instant while it moves: a local quadratic fit in time of the mocap
+    samples within ``t +- half_s`` (translation, and the rotation as rotation vectors about the interpolated
+    one ``T_at``), and its slope, taken at ``t``. Issue 13: the pose interpolated between the two neighbouring
+    samples carries their white noise with weights that change with the instant (the mocap sampled 2 ms later
+    moved a demo camera by up to 1 mm at the same clock); the fit averages ~12 samples at 120 Hz (noise ~0.5 of
+    one sample's, about the same at any instant, the slope ~4x less noisy than a central difference over
+    TWIST_HALF_S) and follows a hand's motion (its curvature). Returns (T_mocap_marker (4, 4), twist ``[v mm/s,
+    w rad/s]`` in the mocap frame as :func:`board_twists`), or (``T_at``, None) where the window holds fewer
+    than POSE_FIT_MIN_SAMPLES valid samples or none on one side of ``t``."""
+    tv = np.asarray(traj.t_mocap_s, np.float64)
+    lo, hi = np.searchsorted(tv, [t_mocap_s - half_s, t_mocap_s + half_s + 1e-9])
+    sel = np.arange(lo, hi)
+    sel = sel[np.asarray(traj.valid, bool)[sel]]
+    tau = tv[sel] - t_mocap_s
+    if sel.size < POSE_FIT_MIN_SAMPLES or not (tau.min() < 0 < tau.max()):
+        return T_at, None
+    T = np.asarray(traj.T_mocap_marker, np.float64)[sel]
+    R_c = Rotation.from_matrix(T_at[:3, :3])
+    r = (Rotation.from_matrix(T[:, :3, :3]) * R_c.inv()).as_rotvec()  # world-frame turn from T_at's rotation
+    A = np.stack([np.ones_like(tau), tau, tau * tau], axis=1)
+    coef, *_ = np.linalg.lstsq(A, np.concatenate([T[:, :3, 3], r], axis=1), rcond=None)
+    return make_T((Rotation.from_rotvec(coef[0, 3:6]) * R_c).as_matrix(), coef[0, 0:3]), coef[1].copy()
+
+
 TWIST_HALF_S = 0.02
 """Half the window (s) over which a board view's velocity is taken (central difference of the mocap poses)."""
 
@@ -402,8 +436,9 @@ def _clock_fields(rep: dict) -> dict:
 
 
 def _marker_poses_at(session, traj, t, average_s=AVERAGE_S) -> list:
-    """Per mocap instant of ``t`` (s): (the board's marker pose (4, 4) there, :func:`board_pose_at`; its twist,
-    :func:`board_twists`; whether it was averaged; None, or the reason why there is no valid pose)."""
+    """Per mocap instant of ``t`` (s): (the board's marker pose (4, 4) there, :func:`board_pose_at` where it is
+    still, else :func:`moving_pose_at`; its twist, that fit's slope or else :func:`board_twists`; whether it was
+    averaged; None, or the reason why there is no valid pose)."""
     t = np.asarray(t, np.float64)
     if not t.size:
         return []
@@ -416,7 +451,10 @@ def _marker_poses_at(session, traj, t, average_s=AVERAGE_S) -> list:
                                            f"({samples.reasons[i]})"))
             continue
         T, averaged = board_pose_at(traj, t[i], samples.T_mocap_marker[i], session.mocap.max_gap_s, average_s)
-        out.append((T, twists[i], averaged, None))
+        tw = None
+        if not averaged:
+            T, tw = moving_pose_at(traj, t[i], T)
+        out.append((T, twists[i] if tw is None else tw, averaged, None))
     return out
 
 
