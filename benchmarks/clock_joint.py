@@ -1,9 +1,10 @@
 """Issue 13 goal: the joint calibration with estimated clocks is no worse than with the true clocks (centre
 +0.2 mm, rotation +0.005 deg at most per camera).
 
-The demo studio (``--size demo``: epoch clocks, offsets over +-10 s, drifts over +-50 ppm, a 620 s take, the
-board waved, cam08 hardware-triggered), rendered by ``calib_synth_flat.FlatRenderer`` (the studio's boards,
-lens, noise, mocap errors and clocks, a grey room instead of Cycles), all its cameras or ``--cameras``. Then
+The demo studio (``--size demo``: epoch clocks, offsets over +-10 s, drifts over +-50 ppm, the tracked
+close-ups then a 620 s walk, the board waved, cam08 hardware-triggered), rendered by
+``calib_synth_flat.FlatRenderer`` (the studio's boards, lens, noise, mocap errors and clocks, a grey room
+instead of Cycles), all its cameras or ``--cameras``. Then
 ``calibrate_session(method="joint")`` up to four times on the same detections, ``clock="estimate"`` (no clock
 in session.toml, as the demo) first:
 

@@ -120,7 +120,7 @@ def test_calibrate_solves_the_clocks_jointly_and_reports_what_it_changed(tiny_se
         assert (err <= 3 * bound).all() and err.max() < 5e-3, (spec.name, err.max(), bound.max())
 
 
-def _waved_rig(seed=5, start=None):
+def _waved_rig(seed=5, start=None, noise=False):
     """A rig whose board is waved hard around each view (1.4 rad/s, 25 rad/s^2; 300 mm/s, 4 m/s^2), its
     mocap a 240 Hz trajectory of that motion; cam1, cam2 start from clocks 25 / -20 ms off (cam2 also 20 ppm),
     so the first-order move along a view's twist misses the curve by ~0.5 deg and ~1 mm; cam0 exact."""
@@ -150,7 +150,12 @@ def _waved_rig(seed=5, start=None):
                 Ts.append(T)
             at[v.name] = t_true
         t0 += 1.0 + 45.0 * len(vs)
-    traj = Trajectory("board", np.array(ts), np.stack(Ts), np.ones(len(ts), bool))
+    Ts = np.stack(Ts)
+    if noise:  # the demo studio's white mocap noise, 0.3 mm / 0.05 deg per axis and sample
+        dR = Rotation.from_rotvec(np.radians(0.05) * rng.normal(size=(len(Ts), 3))).as_matrix()
+        Ts[:, :3, :3] = dR @ Ts[:, :3, :3]
+        Ts[:, :3, 3] += rng.normal(scale=0.3, size=(len(Ts), 3))
+    traj = Trajectory("board", np.array(ts), Ts, np.ones(len(ts), bool))
     session = SimpleNamespace(mocap=SimpleNamespace(max_gap_s=0.05), board=SimpleNamespace(body="board"))
     report, views, known = {"cameras": {}}, {}, {}
     for n, vs in rig.views.items():
@@ -293,3 +298,30 @@ def test_a_moving_boards_pose_is_a_local_fit_of_the_mocap_the_same_at_any_nearby
     clean, true_T = _noisy_waved_trajectory(noise=False)
     e0 = rms(zip((T for T, _ in poses(clean, t, True)), true_T(t), strict=True))
     assert e0[0] < 1e-3 and e0[1] < 1e-3, e0  # the fit follows the hand's motion: no bias
+
+
+def test_the_joint_solve_hardly_depends_on_where_near_its_instant_the_mocap_is_sampled():
+    """Issue 13: the cameras of the joint solve from views whose mocap poses are taken at the true instants, and
+    from the same views taken 2 ms later and moved back along their twists (what a clock estimate a few ms off
+    gives before the clock unknowns move it): with the local fit (session.moving_pose_at) they agree to
+    0.035-0.045 mm / 0.001 deg; with the interpolation between neighbours (its noise drawn anew at the other
+    instant) they differ by 0.31-0.46 mm / 0.009-0.017 deg: the share of the clocks-estimated minus
+    known-clocks difference that no clock error causes."""
+    from multilog_bpy.calib.session import _marker_poses_at
+
+    rig, session, traj, _, _, known = _waved_rig(noise=True)
+    init = {n: rig.T_mocap_cam[n] @ T_from_euler("xyz", [0.2, -0.1, 0.15], [4.0, -3.0, 5.0]) for n in rig.cameras}
+    dt = 0.002
+
+    def views(shift):
+        out = {}
+        for n, vs in known.items():
+            t = np.array([v.t_cam_s for v in vs]) + 1000.0 + shift  # the camera clock is the true one - 1000 s
+            out[n] = [BoardView(v.name, T, v.corners_px, t_cam_s=v.t_cam_s, twist=tw).shifted(-shift)
+                      for v, (T, tw, _, why) in zip(vs, _marker_poses_at(session, traj, t, 0.0), strict=True)]
+        return out
+
+    sols = [solve_joint(rig.cameras, views(d), init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm)
+            for d in (0.0, dt)]
+    d = [pose_error(sols[0].cameras[n].T_mocap_cam, sols[1].cameras[n].T_mocap_cam) for n in rig.cameras]
+    assert max(x[0] for x in d) < 0.1 and max(x[1] for x in d) < 0.003, d

@@ -155,7 +155,7 @@ TWIST_HALF_S = 0.02
 def board_twists(traj, t_mocap_s, max_gap_s: float, half_s: float = TWIST_HALF_S) -> np.ndarray:
     """(N, 6) the board marker's velocity ``[v mm/s, w rad/s]`` (both in the mocap frame) at ``t_mocap_s``:
     central differences of the poses ``half_s`` before and after (0 where either is invalid), as
-    :attr:`.localize.BoardView.twist` takes it."""
+    :attr:`.localize.BoardView.twist` takes it where :func:`moving_pose_at` gives no slope."""
     t = np.asarray(t_mocap_s, np.float64)
     a = traj.sample(t - half_s, max_gap_s=max_gap_s)
     b = traj.sample(t + half_s, max_gap_s=max_gap_s)
