@@ -343,3 +343,30 @@ def test_an_unobservable_drift_is_reported_with_a_bound_that_holds():
     recs = [ImageRecord("cam03", f"b{i}", "board", float(t)) for i, t in enumerate(v.t_cam_s)]
     bound, line = clock_bound(SimpleNamespace(images=lambda name: recs), CameraSpec("cam03"), est)
     assert est.drift_solved and line is None and bound < 2e-3
+
+
+def test_coarse_offsets_scores_are_the_pair_angle_costs_computed_one_by_one():
+    """The coarse score of every candidate offset, against a direct loop over candidates and pairs (nearest
+    mocap sample, angle of R_i^T R_j by matrices, the closest symmetric reading, truncated squared sigma
+    units); the quaternion and per-lag arithmetic of ``coarse_offsets`` must give the same numbers."""
+    from scipy.spatial.transform import Rotation
+
+    from multilog_bpy.calib.clock import COARSE_CAP, COARSE_SIGMA_DEG, coarse_offsets, symmetry_rotations
+
+    rng = np.random.default_rng(4)
+    tm = np.arange(0.0, 12.0, 1 / 50)
+    Rm = Rotation.from_rotvec(np.cumsum(rng.normal(size=(tm.size, 3)) * 0.05, axis=0)).as_matrix()
+    t = 1.7e9 + np.sort(rng.uniform(0.0, 6.0, 7))
+    Rc = Rotation.random(7, random_state=3).as_matrix()
+    sym = symmetry_rotations(2)
+    off, sc = coarse_offsets(t, Rc, tm, Rm, sym, max_lag=3)
+    assert off.size == sc.size > 100
+    for k in range(0, off.size, 17):
+        want = 0.0
+        for i in range(t.size):
+            for j in range(i + 1, min(i + 3, t.size - 1) + 1):
+                Ri, Rj = (Rm[np.argmin(np.abs(tm - (t[v] + off[k])))] for v in (i, j))
+                a_moc = np.degrees(Rotation.from_matrix(Ri.T @ Rj).magnitude())
+                a_cam = [np.degrees(Rotation.from_matrix(Rc[i].T @ Rc[j] @ g).magnitude()) for g in sym]
+                want += min(min(abs(a - a_moc) for a in a_cam) ** 2 / COARSE_SIGMA_DEG ** 2, COARSE_CAP)
+        assert sc[k] == pytest.approx(want, abs=1e-6), k

@@ -163,8 +163,12 @@ def camera_pair_angles(R_cam_board: np.ndarray, i: np.ndarray, j: np.ndarray, sy
 
 def _pair_cost(a_cam: np.ndarray, a_moc: np.ndarray, sigma_deg: float) -> np.ndarray:
     """Per pair, the squared difference to the closest symmetric reading, in sigma units (truncated)."""
-    d = np.min(np.abs(a_cam[..., :] - a_moc[..., None]), axis=-1) / sigma_deg
-    return np.minimum(d * d, COARSE_CAP)
+    d = np.abs(a_cam[..., 0] - a_moc)
+    for g in range(1, a_cam.shape[-1]):  # (a loop over the few readings: a reduce over a short last axis is slow)
+        np.minimum(d, np.abs(a_cam[..., g] - a_moc), out=d)
+    d /= sigma_deg
+    d *= d
+    return np.minimum(d, COARSE_CAP, out=d)
 
 
 def coarse_offsets(t_cam_s: np.ndarray, R_cam_board: np.ndarray, t_mocap_s: np.ndarray, R_mocap: np.ndarray,
@@ -189,16 +193,23 @@ def coarse_offsets(t_cam_s: np.ndarray, R_cam_board: np.ndarray, t_mocap_s: np.n
     a_cam = camera_pair_angles(R_cam_board, i, j, sym)
     tau = t - t[0]
     scores = np.zeros(rel.size)
-    chunk = max(1, int(1e6 // max(1, rel.size)))
-    idx = np.empty((t.size, rel.size), np.int64)
-    for v in range(t.size):
-        q = rel + tau[v]
-        k = np.clip(np.searchsorted(tm, q), 1, tm.size - 1)
-        idx[v] = np.where(np.abs(tm[k - 1] - q) <= np.abs(tm[k] - q), k - 1, k)
-    for s in range(0, i.size, chunk):
-        ii, jj = i[s:s + chunk], j[s:s + chunk]
-        tr = np.einsum("pkab,pkab->pk", R_mocap[idx[ii]], R_mocap[idx[jj]])  # trace(Ri^T Rj)
-        scores += _pair_cost(a_cam[s:s + chunk][:, None, :], _angle_deg(tr), COARSE_SIGMA_DEG).sum(0)
+    # the pairs' mocap angles from the samples' quaternions: trace(Ri^T Rj) = 4 (qi . qj)^2 - 1; per lag (the
+    # pairs of pair_indices, lag by lag) two slices of the views' samples, per block of candidate offsets
+    q_m = Rotation.from_matrix(np.asarray(R_mocap, np.float64)).as_quat()
+    lag_start = np.concatenate([[0], np.cumsum([t.size - lag for lag in range(1, min(t.size - 1, max_lag) + 1)])])
+    block = max(1, int(2e6 // max(1, t.size)))
+    for b0 in range(0, rel.size, block):
+        r = rel[b0:b0 + block]
+        Q = np.empty((t.size, r.size, 4))
+        for v in range(t.size):
+            q = r + tau[v]
+            k = np.clip(np.searchsorted(tm, q), 1, tm.size - 1)
+            Q[v] = q_m[np.where(np.abs(tm[k - 1] - q) <= np.abs(tm[k] - q), k - 1, k)]
+        for lag in range(1, lag_start.size):
+            d = np.einsum("vkc,vkc->vk", Q[:-lag], Q[lag:])
+            a = a_cam[lag_start[lag - 1]:lag_start[lag]]
+            a_moc = _angle_deg(4.0 * d * d - 1.0)
+            scores[b0:b0 + block] += _pair_cost(a[:, None, :], a_moc, COARSE_SIGMA_DEG).sum(0)
     return rel - t[0], scores
 
 
