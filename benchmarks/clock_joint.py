@@ -1,9 +1,10 @@
 """Issue 13 goal: the joint calibration with estimated clocks is no worse than with the true clocks (centre
 +0.2 mm, rotation +0.005 deg at most per camera).
 
-The demo studio (``--size demo``: epoch clocks, offsets over +-10 s, drifts over +-50 ppm, a 620 s take, the
-board waved, cam08 hardware-triggered), rendered by ``calib_synth_flat.FlatRenderer`` (the studio's boards,
-lens, noise, mocap errors and clocks, a grey room instead of Cycles), all its cameras or ``--cameras``. Then
+The demo studio (``--size demo``: epoch clocks, offsets over +-10 s, drifts over +-50 ppm, the tracked
+close-ups then a 620 s walk, the board waved, cam08 hardware-triggered), rendered by
+``calib_synth_flat.FlatRenderer`` (the studio's boards, lens, noise, mocap errors and clocks, a grey room
+instead of Cycles), all its cameras or ``--cameras``. Then
 ``calibrate_session(method="joint")`` up to four times on the same detections, ``clock="estimate"`` (no clock
 in session.toml, as the demo) first:
 
@@ -17,11 +18,12 @@ in session.toml, as the demo) first:
 Prints per camera the centre / rotation / clock errors against the truth and the differences (estimated -
 known), the clock error against the reported 1-sigma bound, both readings of the goal (the worst per-camera
 difference; the difference of the summary figures, median and worst over cameras) and the clock search's cost
-(CPU of ``joint`` minus ``known``; the first run also pays Zhang's intrinsics, which the others reuse).
+(CPU of ``joint`` minus ``known``; a warm-up, calibrate's paper method, first pays the board detections and
+Zhang's intrinsics, which every timed run then reuses).
 ``--json`` keeps the figures for a table over seeds.
 
     python benchmarks/clock_joint.py [--size demo] [--cameras all] [--seed 0] [--out /tmp/clock_joint]
-                                     [--reuse] [--heldout-folds 0] [--json FILE]
+                                     [--reuse] [--heldout-folds 0] [--dist-model auto] [--json FILE]
 """
 
 from __future__ import annotations
@@ -50,6 +52,10 @@ def main() -> int:
                          "joint_clock=False)")
     ap.add_argument("--no-one-pass", action="store_true",
                     help="skip the run with the joint solve's first pass only (session.JOINT_CLOCK_PASSES = 1)")
+    ap.add_argument("--dist-model", default="auto",
+                    help="calibrate's distortion model of the Zhang cameras (auto, calibrate's default: chosen by "
+                         "leave-one-view-out error, most of the warm-up's CPU; or one of intrinsics.DIST_MODELS, "
+                         "e.g. k1k2p1p2, the studio's lens: the same in every run, so the differences still hold)")
     ap.add_argument("--json", help="also write the per-camera figures of every run to this JSON file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -72,6 +78,14 @@ def main() -> int:
     times = {c.name: [r.t_cam_s for r in session.images(c.name) if r.kind != "intrinsics"]  # NaN: mocap_frame
              for c in session.cameras}
     board_times = {c.name: [r.t_cam_s for r in session.images(c.name, "board")] for c in session.cameras}
+    # warm the board detection cache and Zhang's intrinsics (kept per process, session._zhang_once) so that no
+    # timed run below pays them: the paper method does both and no joint solve
+    t, c = time.perf_counter(), time.process_time()
+    _, warm = calibrate_session(known, "paper", clock="fixed", dist_model=args.dist_model, progress=False)
+    models = {n: r.get("intrinsics", {}).get("dist_model") for n, r in sorted(warm["cameras"].items())}
+    print(f"warm-up (detections, Zhang's intrinsics; calibrate paper): {time.perf_counter() - t:.1f} s wall, "
+          f"{time.process_time() - c:.1f} s CPU; distortion models ({args.dist_model}): "
+          + ", ".join(f"{n} {m}" for n, m in models.items() if m))
     res, bound, cpu, sigma = {}, {}, {}, {}
     runs = (("one-pass", session, "estimate", True, 1), ("joint", session, "estimate", True, 2),
             ("rotations", session, "estimate", False, 1), ("known", known, "fixed", True, 2))
@@ -81,16 +95,14 @@ def main() -> int:
         calib_session.JOINT_CLOCK_PASSES = passes
         t, c = time.perf_counter(), time.process_time()
         calib, report = calibrate_session(s, "joint", clock=clock, heldout_folds=args.heldout_folds, progress=False,
-                                          joint_clock=joint_clock)
+                                          joint_clock=joint_clock, dist_model=args.dist_model)
         cpu[label] = time.process_time() - c
         res[label] = evaluate_calibration(calib, truth, times)
         res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
         bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
         sigma[label] = {n: (r.get("sigma_center_model_mm"), r.get("sigma_rotation_model_deg"))
                         for n, r in report["cameras"].items()}
-        print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, "
-              f"{cpu[label]:.1f} s CPU" + (" (with Zhang's intrinsics, which the next runs reuse)"
-                                           if label == runs[0][0] else ""))
+        print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, {cpu[label]:.1f} s CPU")
         if "clock_second_pass" in report and passes > 1:
             sp = report["clock_second_pass"]
             print(f"  second pass {'ran' if sp['ran'] else 'skipped'}: the first-order moves missed the re-sampled "
@@ -156,13 +168,12 @@ def main() -> int:
 
 
 def _print_cost(runs, cpu) -> None:
-    """The clock search's cost: calibrate CPU of ``joint`` minus ``known`` (both with Zhang cached)."""
-    if runs[0][0] == "joint":
-        print("clock search cost: not measured (the joint run paid Zhang's intrinsics; keep the one-pass run)")
-    elif "joint" in cpu and "known" in cpu:
-        print(f"clock search cost (calibrate CPU, clocks estimated - known, Zhang cached in both): "
+    """The clock search's cost: calibrate CPU of ``joint`` (and ``one-pass``) minus ``known``, all after the
+    warm-up (detections and Zhang cached in every timed run)."""
+    if "joint" in cpu and "known" in cpu:
+        print(f"clock search cost (calibrate CPU, clocks estimated - known, after the warm-up): "
               f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
-                                                          " s (its run also paid Zhang)" if "one-pass" in cpu else ""))
+                                                          " s" if "one-pass" in cpu else ""))
 
 
 def _spread(s, s_known) -> float:
