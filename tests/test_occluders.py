@@ -430,3 +430,54 @@ def test_what_a_removal_leaves_along_the_outline_goes_with_it():
     want[5:20, 5:25] = True
     assert (out == want).all()
     assert not without_slivers(np.zeros((4, 4), bool), 0.5).any()
+
+
+# --- issue 15, session 9: the standing map in chunks; the chroma test; an occluder's neighbouring frames ---
+
+def _standing_case(n_frames: int, h: int = 48, w: int = 64):
+    """A camera whose every pixel two standing objects cover in every frame (p left, q right, each showing
+    one of 6 triangles per 8 x 8 block, a different one each frame); the background is the triangles' look
+    elsewhere, except in a rectangle where something stands (30 grey levels brighter in one channel).
+    Returns (background, bg_known, rasters, elsewhere, the rectangle's mask)."""
+    from multilog_bpy.dataset.occluders import FrameObjects
+
+    rng = np.random.default_rng(3)
+    look = {n: rng.uniform(60, 180, (6, 3)).astype(np.float32) for n in "pq"}
+    rasters, plain = [], []
+    index = np.where(np.arange(w)[None, :] < w // 2, 0, 1).astype(np.int16).repeat(h, 0)
+    for _ in range(n_frames):
+        face = cv2.resize(rng.integers(0, 6, (h // 8, w // 8)).astype(np.uint8), (w, h),
+                          interpolation=cv2.INTER_NEAREST).astype(np.int32)
+        rasters.append(FrameObjects(index, face, ("p", "q")))
+        plain.append(np.where((index == 0)[..., None], look["p"][face], look["q"][face]))
+    background = np.median(np.stack(plain), 0).astype(np.float32)
+    rect = np.zeros((h, w), bool)
+    rect[10:30, 20:44] = True
+    background[rect, 2] += 30
+    elsewhere = {n: (look[n], np.ones(6, bool), np.full(6, 1.0, np.float32)) for n in "pq"}
+    return background, np.zeros((h, w), bool), rasters, elsewhere, rect
+
+
+def test_the_standing_map_in_chunks_is_the_map_in_one_piece_and_its_memory_does_not_grow_with_the_frames():
+    """standing_map takes its medians over the frames a chunk of pixels at a time: the same map at any chunk
+    size (24 pairs: two pixels at a time; 1000; all at once), the standing rectangle exactly; and its peak memory
+    with a chunk of 4096 pairs stays under a fifth of the one-piece peak of 120 frames x 3072 pixels
+    (16 bytes a pair: 5.9 MB, what session 8's code stacked)."""
+    import tracemalloc
+
+    from multilog_bpy.dataset.occluders import standing_map
+
+    bg, known, rasters, elsewhere, rect = _standing_case(12)
+    whole = standing_map(bg, known, rasters, elsewhere, chunk=10 ** 9)
+    np.testing.assert_array_equal(whole, rect)
+    for chunk in (24, 1000, None):
+        np.testing.assert_array_equal(standing_map(bg, known, rasters, elsewhere, chunk=chunk), whole)
+    bg, known, rasters, elsewhere, rect = _standing_case(120)
+    peaks = {}
+    for chunk in (10 ** 9, 4096):
+        tracemalloc.start()
+        got = standing_map(bg, known, rasters, elsewhere, chunk=chunk)
+        peaks[chunk] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        np.testing.assert_array_equal(got, rect)
+    assert peaks[10 ** 9] > 120 * 48 * 64 * 16 and peaks[4096] < peaks[10 ** 9] / 5, peaks

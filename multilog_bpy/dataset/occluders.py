@@ -88,6 +88,9 @@ STANDING_TOUCH_PX = 2
 """Such pixels count only in components that reach within this many working pixels of the instance's
 outline: what stands in front of an object crosses its outline, a shadow inside a crate does not (without
 it, 3.7 % of the clean instances of cam01-04 were flagged)."""
+STANDING_CHUNK = 1 << 21
+""":func:`standing_map` takes its medians over the frames on at most this many (frame, pixel) pairs at a time
+(16 bytes each: 32 MiB), whatever the number of frames and standing pixels."""
 
 
 def working_scale(width: int) -> float:
@@ -263,15 +266,34 @@ def _gain_residual(x: np.ndarray, pred: np.ndarray) -> np.ndarray:
     return np.abs(x - gain * pred).max(axis=-1)
 
 
-def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, elsewhere: dict) -> np.ndarray:
+def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, elsewhere: dict,
+                 chunk: int | None = None) -> np.ndarray:
     """``(h, w) bool``: pixels covered by tracked objects in every frame (``~bg_known``) where the camera's
     background (the median of all frames) disagrees with the median over the frames of what the objects there
-    look like from the other cameras (``elsewhere``: name -> (colour, known, spread))."""
+    look like from the other cameras (``elsewhere``: name -> (colour, known, spread)). The medians are taken
+    over at most ``chunk`` (frame, pixel) pairs at a time (default STANDING_CHUNK): the result does not
+    depend on it, the memory does not grow with frames x pixels."""
     anyobj = np.logical_or.reduce([r.index >= 0 for r in rasters])
     idx = np.flatnonzero(~bg_known.ravel() & anyobj.ravel())
     out = np.zeros(bg_known.shape, bool)
     if not idx.size:
         return out
+    step = max(1, (STANDING_CHUNK if chunk is None else chunk) // len(rasters))
+    flat = out.ravel()
+    bg = background.reshape(-1, 3)
+    for s in range(0, idx.size, step):
+        part = idx[s:s + step]
+        pb, sp = _looks_over_frames(rasters, elsewhere, part)
+        ok = np.isfinite(pb[:, 0])
+        d = _gain_residual(bg[part[ok]].astype(np.float32), pb[ok])
+        flat[part[ok]] = d > np.maximum(STANDING_TOL, STANDING_SPREAD * sp[ok])
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+
+
+def _looks_over_frames(rasters: list, elsewhere: dict, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(colour (n, 3), spread (n,))`` at the flat pixel indices ``idx``: the median over the frames of the
+    look elsewhere (and its spread) of the triangle that each frame's front-most object shows there (NaN
+    where no frame's triangle is known)."""
     preds = np.full((len(rasters), idx.size, 3), np.nan, np.float32)
     spreads = np.full((len(rasters), idx.size), np.nan, np.float32)
     for t, r in enumerate(rasters):
@@ -286,15 +308,7 @@ def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, el
             spreads[t, sel] = spread[fi[sel]]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        pb = np.nanmedian(preds, 0)
-        sp = np.nanmedian(spreads, 0)
-    ok = np.isfinite(pb[:, 0])
-    b = background.reshape(-1, 3)[idx].astype(np.float32)
-    d = _gain_residual(b[ok], pb[ok])
-    flat = out.ravel()
-    flat[idx[ok]] = d > np.maximum(STANDING_TOL, STANDING_SPREAD * sp[ok])
-    out = cv2.morphologyEx(flat.reshape(out.shape).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
-    return out
+        return np.nanmedian(preds, 0), np.nanmedian(spreads, 0)
 
 
 def without_slivers(visible: np.ndarray, scale: float) -> np.ndarray:
