@@ -334,11 +334,12 @@ def test_a_darker_shade_of_the_object_is_an_occluder_while_shading_within_the_ga
 _VIEWS = {"a": (25.0, 0.0), "b": (40.0, 60.0), "c": (10.0, -60.0)}   # per camera: turn (deg), shift (mm)
 
 
-def _standing_frames(paint_a):
+def _standing_frames(paint_a, painted=range(8), face_rgb=FACE_RGB):
     """Three cameras looking at the same box, which never moves (so in each camera its pixels are covered in
     every frame and the background model there is the median of all frames, i.e. whatever stands there).
-    ``paint_a(img, face) -> (img, hidden)`` alters camera a's photos the same way in every frame (hidden:
-    the box pixels truly hidden there). Returns (frames, {camera: (visible, amodal)} at full resolution)."""
+    ``paint_a(img, face) -> (img, hidden)`` alters camera a's photos the same way in the frames ``painted``
+    (hidden: the box pixels truly hidden there); ``face_rgb``: the colour of each triangle. Returns (frames,
+    {camera: (visible, amodal)} at full resolution, in camera a that of the painted frames)."""
     rng = np.random.default_rng(11)
     work = scaled_camera(CAM, SCALE)
     frames, truth = [], {}
@@ -346,15 +347,16 @@ def _standing_frames(paint_a):
         room = _room(rng)
         T = make_T(cv2.Rodrigues(np.array([0.5, np.radians(ang), 0.2]))[0], [dx, 0.0, 1800.0])
         _, face = face_image(CAM, BOX, T)
-        base = room.copy()
+        plain = room.copy()
         on = face >= 0
-        base[on] = FACE_RGB[face[on]]
-        hidden = np.zeros(on.shape, bool)
+        plain[on] = face_rgb[face[on]]
+        base, hidden = plain, np.zeros(on.shape, bool)
         if cam == "a":
-            base, hidden = paint_a(base, face)
+            base, hidden = paint_a(plain.copy(), face)
         truth[cam] = (on & ~hidden, on)
         for k in range(8):
-            img = np.clip(base + rng.normal(0, 2.0, base.shape), 0, 255).astype(np.uint8)
+            img = base if cam == "a" and k in painted else plain
+            img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
             small = cv2.resize(img, (work.width, work.height), interpolation=cv2.INTER_AREA)
             frames.append(FrameInput((cam, k), cam, work, (lambda s=small: s), ("box",), (BOX,), (T,)))
     return frames, truth
@@ -481,3 +483,54 @@ def test_the_standing_map_in_chunks_is_the_map_in_one_piece_and_its_memory_does_
         tracemalloc.stop()
         np.testing.assert_array_equal(got, rect)
     assert peaks[10 ** 9] > 120 * 48 * 64 * 16 and peaks[4096] < peaks[10 ** 9] / 5, peaks
+
+
+_TAN = np.array([[90, 100, 108]], np.float64) * np.array([0.94, 0.97, 1.0, 1.03, 1.06, 1.09])[:, None]
+TAN_RGB = _TAN.astype(np.uint8)[_SIDE]     # a tan box (BGR), each side a little brighter than the last
+GREY_RECT = (120, 60, 175, 240)            # grey (100, 100, 100): 9.9 off tan after the gain, but of another hue
+
+
+def _grey_rect(img, face):
+    x0, y0, x1, y1 = GREY_RECT
+    hidden = np.zeros(face.shape, bool)
+    hidden[y0:y1, x0:x1] = face[y0:y1, x0:x1] >= 0
+    img[y0:y1, x0:x1] = (100, 100, 100)
+    return img, hidden
+
+
+def test_a_grey_thing_parked_before_a_tan_box_is_standing_by_its_hue_where_the_box_was_seen_without_it(
+        monkeypatch):
+    """A grey rectangle stands in front of a tan box in camera a in frames 0-5 of 8 (so the background
+    there, the median of all frames, is the rectangle); cameras b and c see the box. Grey (100, 100, 100)
+    against tan (90, 100, 108) x the side's brightness is 9.9 off after the best gain, under STANDING_TOL
+    (12): by grey levels it is the box in a shadow, and the standing map had nothing there (checked below
+    with STANDING_CHROMA 0). The residual's spread over the channels is 18: the map finds the rectangle's
+    part over the box, since frames 6 and 7 show the box as b and c see it. Nothing in b and c."""
+    import multilog_bpy.dataset.occluders as occ_mod
+    from multilog_bpy.dataset.occluders import standing_maps
+
+    frames, truth = _standing_frames(_grey_rect, painted=range(6), face_rgb=TAN_RGB)
+    vis, amodal = truth["a"]
+    work = scaled_camera(CAM, SCALE)
+    small = lambda m: cv2.resize(m.astype(np.uint8), (work.width, work.height),  # noqa: E731
+                                 interpolation=cv2.INTER_NEAREST) > 0
+    want = small(cv2.erode((amodal & ~vis).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    near = small(cv2.dilate((amodal & ~vis).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    assert want.sum() > 400
+    maps = standing_maps(frames)
+    assert (maps["a"] & want).sum() >= 0.9 * want.sum(), ((maps["a"] & want).sum(), want.sum())
+    assert (maps["a"] & ~near).sum() <= 4
+    assert maps["b"].sum() <= 4 and maps["c"].sum() <= 4
+    monkeypatch.setattr(occ_mod, "STANDING_CHROMA", 0.0)
+    assert (standing_maps(frames)["a"] & want).sum() <= 0.05 * want.sum()
+
+
+def test_a_box_side_that_one_camera_sees_greyer_in_every_frame_is_not_standing_by_its_hue():
+    """The same grey over the tan box in camera a, but in all 8 frames: no frame shows the box there as b and
+    c see it, so a difference of hue alone is how camera a sees that side (the studio's klt_3 in cam04, paler
+    and greyer there than elsewhere: its 20 views were flagged without this proviso), not a thing standing."""
+    from multilog_bpy.dataset.occluders import standing_maps
+
+    frames, _ = _standing_frames(_grey_rect, painted=range(8), face_rgb=TAN_RGB)
+    maps = standing_maps(frames)
+    assert all(m.sum() <= 4 for m in maps.values()), {c: int(m.sum()) for c, m in maps.items()}

@@ -88,9 +88,22 @@ STANDING_TOUCH_PX = 2
 """Such pixels count only in components that reach within this many working pixels of the instance's
 outline: what stands in front of an object crosses its outline, a shadow inside a crate does not (without
 it, 3.7 % of the clean instances of cam01-04 were flagged)."""
+STANDING_CHROMA = 1.0
+"""Issue 15, session 9: a pixel shows something standing also when its background is further than
+STANDING_TOL from the look elsewhere by this many times the residual's spread over the channels (max - min
+after the best gain: grey against tan differs in hue more than in brightness; where the forklift is parked
+before box_2 in cam07 of the occluders studio, a background of (89, 95, 95) BGR against box_2's look
+elsewhere (86, 104, 115) is 11.1 off, its residual's spread 19.9), provided that some frame's photo there
+shows the objects as the other cameras see them (within OBJECT_TOL, the spread counted alike). Without that
+proviso the hue test flagged all 20 views of klt_3 in cam04 (3.7 % of cam01-04's clean instances): cam04
+sees a side of it paler and greyer than the others do in every frame; what stands in front of an object
+came or goes while the camera looked. On the occluders studio's held-out cam05-08 (cam01-04 have no
+standing occluder, so they only say that it is harmless: 0.0 % flagged at 0.8 and 1.0), mean IoU of the
+hidden instances: 0 0.7490, 0.8 0.7635, 1.0 0.7642 (a fast loop that reproduces benchmarks/occluders.py's
+figures)."""
 STANDING_CHUNK = 1 << 21
 """:func:`standing_map` takes its medians over the frames on at most this many (frame, pixel) pairs at a time
-(16 bytes each: 32 MiB), whatever the number of frames and standing pixels."""
+(16 bytes each, 28 with the photos: 56 MiB), whatever the number of frames and standing pixels."""
 
 
 def working_scale(width: int) -> float:
@@ -258,19 +271,30 @@ def looks_elsewhere(per_camera: dict) -> dict:
     return out
 
 
-def _gain_residual(x: np.ndarray, pred: np.ndarray) -> np.ndarray:
-    """Largest channel of ``|x - g pred|`` at the best gain ``g`` in GAIN_RANGE (least squares, clipped)."""
+def _gain_residual(x: np.ndarray, pred: np.ndarray, chroma: float = 0.0) -> np.ndarray:
+    """Largest channel of ``r = |x - g pred|`` at the best gain ``g`` in GAIN_RANGE (least squares, clipped);
+    with ``chroma`` > 0 at least ``chroma`` x the spread of ``r`` over the channels (max - min: a difference of
+    hue that a brightness offset does not explain)."""
     num = (x * pred).sum(axis=-1)
     den = np.maximum((pred * pred).sum(axis=-1), 1e-6)
     gain = np.clip(num / den, *GAIN_RANGE)[..., None]
-    return np.abs(x - gain * pred).max(axis=-1)
+    r = x - gain * pred
+    out = np.abs(r).max(axis=-1)
+    if chroma > 0:
+        out = np.maximum(out, chroma * (r.max(axis=-1) - r.min(axis=-1)))
+    return out
 
 
 def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, elsewhere: dict,
-                 chunk: int | None = None) -> np.ndarray:
+                 chunk: int | None = None, photos: list | None = None) -> np.ndarray:
     """``(h, w) bool``: pixels covered by tracked objects in every frame (``~bg_known``) where the camera's
     background (the median of all frames) disagrees with the median over the frames of what the objects there
-    look like from the other cameras (``elsewhere``: name -> (colour, known, spread)). The medians are taken
+    look like from the other cameras (``elsewhere``: name -> (colour, known, spread), as :func:`looks_elsewhere`
+    gives them): further than STANDING_TOL after the best gain; or, given the camera's ``photos`` (the frames
+    of ``rasters``, blurred), further than that by STANDING_CHROMA x the residual's spread over the channels (a
+    grey occluder before a tan box differs in hue more than in brightness) where some frame's photo shows the
+    objects there as the other cameras see them (within OBJECT_TOL, hue counted alike): the thing in front
+    came or went, it is not the way this camera sees the object. The medians are taken
     over at most ``chunk`` (frame, pixel) pairs at a time (default STANDING_CHUNK): the result does not
     depend on it, the memory does not grow with frames x pixels."""
     anyobj = np.logical_or.reduce([r.index >= 0 for r in rasters])
@@ -283,17 +307,27 @@ def standing_map(background: np.ndarray, bg_known: np.ndarray, rasters: list, el
     bg = background.reshape(-1, 3)
     for s in range(0, idx.size, step):
         part = idx[s:s + step]
-        pb, sp = _looks_over_frames(rasters, elsewhere, part)
+        preds, spreads = _looks_over_frames(rasters, elsewhere, part)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            pb, sp = np.nanmedian(preds, 0), np.nanmedian(spreads, 0)
         ok = np.isfinite(pb[:, 0])
-        d = _gain_residual(bg[part[ok]].astype(np.float32), pb[ok])
-        flat[part[ok]] = d > np.maximum(STANDING_TOL, STANDING_SPREAD * sp[ok])
+        b = bg[part[ok]].astype(np.float32)
+        tol = np.maximum(STANDING_TOL, STANDING_SPREAD * sp[ok])
+        st = _gain_residual(b, pb[ok]) > tol
+        if photos is not None and STANDING_CHROMA > 0:
+            seen = np.stack([p.reshape(-1, 3)[part[ok]] for p in photos]).astype(np.float32)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                seen = np.nanmin(_gain_residual(seen, preds[:, ok], STANDING_CHROMA), 0) <= OBJECT_TOL
+            st |= (_gain_residual(b, pb[ok], STANDING_CHROMA) > tol) & seen
+        flat[part[ok]] = st
     return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
 
 
 def _looks_over_frames(rasters: list, elsewhere: dict, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(colour (n, 3), spread (n,))`` at the flat pixel indices ``idx``: the median over the frames of the
-    look elsewhere (and its spread) of the triangle that each frame's front-most object shows there (NaN
-    where no frame's triangle is known)."""
+    """``(colour (T, n, 3), spread (T, n))`` at the flat pixel indices ``idx``: in each frame the look elsewhere
+    (and its spread) of the triangle that the frame's front-most object shows there (NaN where not known)."""
     preds = np.full((len(rasters), idx.size, 3), np.nan, np.float32)
     spreads = np.full((len(rasters), idx.size), np.nan, np.float32)
     for t, r in enumerate(rasters):
@@ -306,9 +340,7 @@ def _looks_over_frames(rasters: list, elsewhere: dict, idx: np.ndarray) -> tuple
             sel = sel[known[fi[sel]]]
             preds[t, sel] = col[fi[sel]]
             spreads[t, sel] = spread[fi[sel]]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(preds, 0), np.nanmedian(spreads, 0)
+    return preds, spreads
 
 
 def without_slivers(visible: np.ndarray, scale: float) -> np.ndarray:
@@ -395,16 +427,30 @@ def _background(photos: list, rasters: list) -> tuple[np.ndarray, np.ndarray]:
     return out, known
 
 
-def detect_occluders(frames: Sequence[FrameInput]) -> dict:
-    """``key -> OccludedMap`` (frames whose photo could not be read are left out): background per camera,
-    appearance per instance over all frames, then each frame's occluded pixels (module docstring)."""
+@dataclass
+class _Observed:
+    """What :func:`detect_occluders` learns from the photos before it looks at any frame: per camera
+    ``(background, bg_known, rasters, photos)``, per object and camera its :class:`Appearance`, and the
+    frames read ``(frame, blurred photo, raster, camera)``."""
+
+    cams: dict
+    per_cam: dict
+    kept: list
+
+    def standing(self, elsewhere: dict) -> dict:
+        """``camera -> standing_map`` (``elsewhere``: name -> :func:`looks_elsewhere`)."""
+        return {cam: standing_map(bg, bg_known, rasters, {n: e[cam] for n, e in elsewhere.items() if cam in e},
+                                  photos=photos)
+                for cam, (bg, bg_known, rasters, photos) in self.cams.items()}
+
+
+def _observe(frames: Sequence[FrameInput]) -> _Observed:
     by_cam: dict[str, list[FrameInput]] = {}
     for fr in frames:
         by_cam.setdefault(fr.camera, []).append(fr)
-    looks: dict[str, Appearance] = {}
     per_cam: dict[str, dict[str, Appearance]] = {}
-    kept: list[tuple[FrameInput, np.ndarray, FrameObjects, np.ndarray]] = []
-    cam_data = {}
+    kept: list[tuple[FrameInput, np.ndarray, FrameObjects, str]] = []
+    cams = {}
     for cam in sorted(by_cam):
         photos, rasters, used = [], [], []
         for fr in by_cam[cam]:
@@ -422,22 +468,33 @@ def detect_occluders(frames: Sequence[FrameInput]) -> dict:
             for i, (name, mesh) in enumerate(zip(fr.names, fr.meshes, strict=True)):
                 look = per_cam.setdefault(name, {}).setdefault(cam, Appearance(len(mesh.faces)))
                 look.add(pf, r.face, r.index == i)
-        cam_data[cam] = (bg, bg_known, rasters)
+        cams[cam] = (bg, bg_known, rasters, photos)
         kept.extend((fr, img, r, cam) for fr, img, r in zip(used, photos, rasters, strict=True))
-    for name, pc in per_cam.items():
+    return _Observed(cams, per_cam, kept)
+
+
+def standing_maps(frames: Sequence[FrameInput]) -> dict:
+    """``camera -> (h, w) bool``: each camera's :func:`standing_map` as :func:`detect_occluders` computes it."""
+    obs = _observe(frames)
+    return obs.standing({name: looks_elsewhere(pc) for name, pc in obs.per_cam.items()})
+
+
+def detect_occluders(frames: Sequence[FrameInput]) -> dict:
+    """``key -> OccludedMap`` (frames whose photo could not be read are left out): background per camera,
+    appearance per instance over all frames, then each frame's occluded pixels (module docstring)."""
+    obs = _observe(frames)
+    colours = {}
+    for name, pc in obs.per_cam.items():
         allv = Appearance(next(iter(pc.values())).n_faces)
         for a in pc.values():
             allv.faces += a.faces
             allv.values += a.values
-        looks[name] = allv
-    colours = {name: look.colours() for name, look in looks.items()}
-    elsewhere = {name: looks_elsewhere(pc) for name, pc in per_cam.items()}
-    standing = {}
-    for cam, (bg, bg_known, rasters) in cam_data.items():
-        standing[cam] = standing_map(bg, bg_known, rasters, {n: e[cam] for n, e in elsewhere.items() if cam in e})
+        colours[name] = allv.colours()
+    elsewhere = {name: looks_elsewhere(pc) for name, pc in obs.per_cam.items()}
+    standing = obs.standing(elsewhere)
     out = {}
-    for fr, img, r, cam in kept:
-        bg, bg_known, _ = cam_data[cam]
+    for fr, img, r, cam in obs.kept:
+        bg, bg_known = obs.cams[cam][:2]
         st = standing[cam]
         label = np.zeros(r.index.shape, np.uint8)
         for i, name in enumerate(fr.names):
