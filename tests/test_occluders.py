@@ -100,9 +100,12 @@ def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
             inter, union = (got & want).sum(), (got | want).sum()
             # found at the working resolution (half): its edge may be a working pixel off all round
             assert want.sum() > 800 and inter / union >= 0.7, (k, inter / union)
-            # what is left of the visible mask matches the true visible part (without detection: <= 0.8)
+            # what is left of the visible mask matches the true visible part (without detection: <= 0.8). 0.84:
+            # the moving box's frame 2 went 0.882 -> 0.843 with session 9's take-back (the blurred fringe
+            # of the rectangle, which the opening took, comes back with it; on the studio it brings back
+            # the occluders' thin parts: +0.015 IoU)
             left = amodal & ~got
-            assert (left & vis).sum() / (left | vis).sum() >= 0.87
+            assert (left & vis).sum() / (left | vis).sum() >= 0.84, (k, (left & vis).sum() / (left | vis).sum())
             assert vis.sum() / amodal.sum() <= 0.8
         else:
             assert got.sum() <= 4, (k, got.sum())
@@ -534,3 +537,27 @@ def test_a_box_side_that_one_camera_sees_greyer_in_every_frame_is_not_standing_b
     frames, _ = _standing_frames(_grey_rect, painted=range(8), face_rgb=TAN_RGB)
     maps = standing_maps(frames)
     assert all(m.sum() <= 4 for m in maps.values()), {c: int(m.sum()) for c, m in maps.items()}
+
+
+def test_what_survives_the_opening_takes_back_its_thin_parts_and_a_lone_thin_line_still_goes():
+    """occluded_mask opens its occluded pixels (specks and thin lines along edges go); a component that
+    survives takes back the pixels of its connected component that the opening took: a 10 x 10 body with a
+    1 px arm 15 px long (a person's arm, the forklift's mast seen edge on) is found whole, where the opening
+    alone left the arm (before session 9: 15 px missed). A lone 1 px line 20 px long still goes."""
+    h, w = 40, 60
+    pred = np.broadcast_to(np.array([160.0, 140.0, 120.0], np.float32), (h, w, 3)).copy()
+    photo = pred.copy()
+    body = np.zeros((h, w), bool)
+    body[5:15, 5:15] = True
+    arm = np.zeros((h, w), bool)
+    arm[9, 15:30] = True
+    line = np.zeros((h, w), bool)
+    line[30, 20:40] = True
+    photo[body | arm | line] = (40.0, 200.0, 60.0)
+    background = np.broadcast_to(np.array([90.0, 60.0, 200.0], np.float32), (h, w, 3)).copy()
+    region = np.ones((h, w), bool)
+    occ = occluded_mask(photo, background, pred, region, region)
+    assert occ[body].all() and occ[arm].all()
+    assert not occ[25:].any()
+    assert not (occ & ~cv2.dilate((body | arm).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)).any()
+

@@ -21,7 +21,8 @@ the pixel in every frame and the background disagrees with the object's look fro
 :func:`standing_map`, something stands in front of it and the match counts for nothing there,
 :func:`standing_in_front`); the occluded pixels are
 cleaned (an opening removes specks along edges and compression noise, components under ``MIN_AREA_PX`` go,
-a closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
+what survives takes back its whole connected component of occluded pixels, thin parts included, and a
+closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
 those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else
 it is left as rendered. What the removal leaves in slivers goes too (:func:`without_slivers`).
 
@@ -230,12 +231,28 @@ def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarr
     occ = (region & ~bg_like & ~obj_like).astype(np.uint8)
     if not occ.any():
         return occ.astype(bool)
+    raw = occ
     occ = cv2.morphologyEx(occ, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(occ, connectivity=8)
     small = np.nonzero(stats[:, cv2.CC_STAT_AREA] < MIN_AREA_PX)[0]
     occ[np.isin(lab, small[small > 0])] = 0
+    if occ.any():
+        occ = _take_back(occ, raw)
     occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     return (occ > 0) & region
+
+
+def _take_back(kept: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    """``kept`` (uint8: what survived the opening) grown to the whole connected components of ``raw`` (the
+    occluded pixels before it) that it touches: the thin parts of the thing in front (an arm, a mast seen
+    edge on, the strip where it crosses the object's outline) that the opening took from a body it kept.
+    Issue 15, session 9, on the occluders studio (fast loop): hidden instances 0.7913 -> 0.8063 (cam01-04
+    0.8354 -> 0.8424, held out 0.7642 -> 0.7841; missed pixels 28.9k -> 23.6k, wrongly removed 8.9k ->
+    10.5k), clean instances flagged 0.1 % -> 0.8 % (cam01-04 0.0 -> 1.1 %), their IoU -0.0003. Variants that
+    took back only 1-2 px of the outline's ring, or grew by 1-2 px: 0.795-0.803."""
+    _, lab = cv2.connectedComponents(raw, connectivity=8, ltype=cv2.CV_32S)
+    keep = np.unique(lab[kept > 0])
+    return np.isin(lab, keep[keep > 0]).astype(np.uint8)
 
 
 def standing_in_front(standing: np.ndarray, region: np.ndarray) -> np.ndarray:
