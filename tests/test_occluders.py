@@ -100,9 +100,12 @@ def test_a_known_rectangle_in_front_of_a_known_box_is_found(moving):
             inter, union = (got & want).sum(), (got | want).sum()
             # found at the working resolution (half): its edge may be a working pixel off all round
             assert want.sum() > 800 and inter / union >= 0.7, (k, inter / union)
-            # what is left of the visible mask matches the true visible part (without detection: <= 0.8)
+            # what is left of the visible mask matches the true visible part (without detection: <= 0.8). 0.84:
+            # the moving box's frame 2 went 0.882 -> 0.843 with session 9's take-back (the blurred fringe
+            # of the rectangle, which the opening took, comes back with it; on the studio it brings back
+            # the occluders' thin parts: +0.015 IoU)
             left = amodal & ~got
-            assert (left & vis).sum() / (left | vis).sum() >= 0.87
+            assert (left & vis).sum() / (left | vis).sum() >= 0.84, (k, (left & vis).sum() / (left | vis).sum())
             assert vis.sum() / amodal.sum() <= 0.8
         else:
             assert got.sum() <= 4, (k, got.sum())
@@ -334,11 +337,12 @@ def test_a_darker_shade_of_the_object_is_an_occluder_while_shading_within_the_ga
 _VIEWS = {"a": (25.0, 0.0), "b": (40.0, 60.0), "c": (10.0, -60.0)}   # per camera: turn (deg), shift (mm)
 
 
-def _standing_frames(paint_a):
+def _standing_frames(paint_a, painted=range(8), face_rgb=FACE_RGB):
     """Three cameras looking at the same box, which never moves (so in each camera its pixels are covered in
     every frame and the background model there is the median of all frames, i.e. whatever stands there).
-    ``paint_a(img, face) -> (img, hidden)`` alters camera a's photos the same way in every frame (hidden:
-    the box pixels truly hidden there). Returns (frames, {camera: (visible, amodal)} at full resolution)."""
+    ``paint_a(img, face) -> (img, hidden)`` alters camera a's photos the same way in the frames ``painted``
+    (hidden: the box pixels truly hidden there); ``face_rgb``: the colour of each triangle. Returns (frames,
+    {camera: (visible, amodal)} at full resolution, in camera a that of the painted frames)."""
     rng = np.random.default_rng(11)
     work = scaled_camera(CAM, SCALE)
     frames, truth = [], {}
@@ -346,15 +350,16 @@ def _standing_frames(paint_a):
         room = _room(rng)
         T = make_T(cv2.Rodrigues(np.array([0.5, np.radians(ang), 0.2]))[0], [dx, 0.0, 1800.0])
         _, face = face_image(CAM, BOX, T)
-        base = room.copy()
+        plain = room.copy()
         on = face >= 0
-        base[on] = FACE_RGB[face[on]]
-        hidden = np.zeros(on.shape, bool)
+        plain[on] = face_rgb[face[on]]
+        base, hidden = plain, np.zeros(on.shape, bool)
         if cam == "a":
-            base, hidden = paint_a(base, face)
+            base, hidden = paint_a(plain.copy(), face)
         truth[cam] = (on & ~hidden, on)
         for k in range(8):
-            img = np.clip(base + rng.normal(0, 2.0, base.shape), 0, 255).astype(np.uint8)
+            img = base if cam == "a" and k in painted else plain
+            img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
             small = cv2.resize(img, (work.width, work.height), interpolation=cv2.INTER_AREA)
             frames.append(FrameInput((cam, k), cam, work, (lambda s=small: s), ("box",), (BOX,), (T,)))
     return frames, truth
@@ -430,3 +435,129 @@ def test_what_a_removal_leaves_along_the_outline_goes_with_it():
     want[5:20, 5:25] = True
     assert (out == want).all()
     assert not without_slivers(np.zeros((4, 4), bool), 0.5).any()
+
+
+# --- issue 15, session 9: the standing map in chunks; the chroma test; an occluder's neighbouring frames ---
+
+def _standing_case(n_frames: int, h: int = 48, w: int = 64):
+    """A camera whose every pixel two standing objects cover in every frame (p left, q right, each showing
+    one of 6 triangles per 8 x 8 block, a different one each frame); the background is the triangles' look
+    elsewhere, except in a rectangle where something stands (30 grey levels brighter in one channel).
+    Returns (background, bg_known, rasters, elsewhere, the rectangle's mask)."""
+    from multilog_bpy.dataset.occluders import FrameObjects
+
+    rng = np.random.default_rng(3)
+    look = {n: rng.uniform(60, 180, (6, 3)).astype(np.float32) for n in "pq"}
+    rasters, plain = [], []
+    index = np.where(np.arange(w)[None, :] < w // 2, 0, 1).astype(np.int16).repeat(h, 0)
+    for _ in range(n_frames):
+        face = cv2.resize(rng.integers(0, 6, (h // 8, w // 8)).astype(np.uint8), (w, h),
+                          interpolation=cv2.INTER_NEAREST).astype(np.int32)
+        rasters.append(FrameObjects(index, face, ("p", "q")))
+        plain.append(np.where((index == 0)[..., None], look["p"][face], look["q"][face]))
+    background = np.median(np.stack(plain), 0).astype(np.float32)
+    rect = np.zeros((h, w), bool)
+    rect[10:30, 20:44] = True
+    background[rect, 2] += 30
+    elsewhere = {n: (look[n], np.ones(6, bool), np.full(6, 1.0, np.float32)) for n in "pq"}
+    return background, np.zeros((h, w), bool), rasters, elsewhere, rect
+
+
+def test_the_standing_map_in_chunks_is_the_map_in_one_piece_and_its_memory_does_not_grow_with_the_frames():
+    """standing_map takes its medians over the frames a chunk of pixels at a time: the same map at any chunk
+    size (24 pairs: two pixels at a time; 1000; all at once), the standing rectangle exactly; and its peak memory
+    with a chunk of 4096 pairs stays under a fifth of the one-piece peak of 120 frames x 3072 pixels
+    (16 bytes a pair: 5.9 MB, what session 8's code stacked)."""
+    import tracemalloc
+
+    from multilog_bpy.dataset.occluders import standing_map
+
+    bg, known, rasters, elsewhere, rect = _standing_case(12)
+    whole = standing_map(bg, known, rasters, elsewhere, chunk=10 ** 9)
+    np.testing.assert_array_equal(whole, rect)
+    for chunk in (24, 1000, None):
+        np.testing.assert_array_equal(standing_map(bg, known, rasters, elsewhere, chunk=chunk), whole)
+    bg, known, rasters, elsewhere, rect = _standing_case(120)
+    peaks = {}
+    for chunk in (10 ** 9, 4096):
+        tracemalloc.start()
+        got = standing_map(bg, known, rasters, elsewhere, chunk=chunk)
+        peaks[chunk] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        np.testing.assert_array_equal(got, rect)
+    assert peaks[10 ** 9] > 120 * 48 * 64 * 16 and peaks[4096] < peaks[10 ** 9] / 5, peaks
+
+
+_TAN = np.array([[90, 100, 108]], np.float64) * np.array([0.94, 0.97, 1.0, 1.03, 1.06, 1.09])[:, None]
+TAN_RGB = _TAN.astype(np.uint8)[_SIDE]     # a tan box (BGR), each side a little brighter than the last
+GREY_RECT = (120, 60, 175, 240)            # grey (100, 100, 100): 9.9 off tan after the gain, but of another hue
+
+
+def _grey_rect(img, face):
+    x0, y0, x1, y1 = GREY_RECT
+    hidden = np.zeros(face.shape, bool)
+    hidden[y0:y1, x0:x1] = face[y0:y1, x0:x1] >= 0
+    img[y0:y1, x0:x1] = (100, 100, 100)
+    return img, hidden
+
+
+def test_a_grey_thing_parked_before_a_tan_box_is_standing_by_its_hue_where_the_box_was_seen_without_it(
+        monkeypatch):
+    """A grey rectangle stands in front of a tan box in camera a in frames 0-5 of 8 (so the background
+    there, the median of all frames, is the rectangle); cameras b and c see the box. Grey (100, 100, 100)
+    against tan (90, 100, 108) x the side's brightness is 9.9 off after the best gain, under STANDING_TOL
+    (12): by grey levels it is the box in a shadow, and the standing map had nothing there (checked below
+    with STANDING_CHROMA 0). The residual's spread over the channels is 18: the map finds the rectangle's
+    part over the box, since frames 6 and 7 show the box as b and c see it. Nothing in b and c."""
+    import multilog_bpy.dataset.occluders as occ_mod
+    from multilog_bpy.dataset.occluders import standing_maps
+
+    frames, truth = _standing_frames(_grey_rect, painted=range(6), face_rgb=TAN_RGB)
+    vis, amodal = truth["a"]
+    work = scaled_camera(CAM, SCALE)
+    small = lambda m: cv2.resize(m.astype(np.uint8), (work.width, work.height),  # noqa: E731
+                                 interpolation=cv2.INTER_NEAREST) > 0
+    want = small(cv2.erode((amodal & ~vis).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    near = small(cv2.dilate((amodal & ~vis).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    assert want.sum() > 400
+    maps = standing_maps(frames)
+    assert (maps["a"] & want).sum() >= 0.9 * want.sum(), ((maps["a"] & want).sum(), want.sum())
+    assert (maps["a"] & ~near).sum() <= 4
+    assert maps["b"].sum() <= 4 and maps["c"].sum() <= 4
+    monkeypatch.setattr(occ_mod, "STANDING_CHROMA", 0.0)
+    assert (standing_maps(frames)["a"] & want).sum() <= 0.05 * want.sum()
+
+
+def test_a_box_side_that_one_camera_sees_greyer_in_every_frame_is_not_standing_by_its_hue():
+    """The same grey over the tan box in camera a, but in all 8 frames: no frame shows the box there as b and
+    c see it, so a difference of hue alone is how camera a sees that side (the studio's klt_3 in cam04, paler
+    and greyer there than elsewhere: its 20 views were flagged without this proviso), not a thing standing."""
+    from multilog_bpy.dataset.occluders import standing_maps
+
+    frames, _ = _standing_frames(_grey_rect, painted=range(8), face_rgb=TAN_RGB)
+    maps = standing_maps(frames)
+    assert all(m.sum() <= 4 for m in maps.values()), {c: int(m.sum()) for c, m in maps.items()}
+
+
+def test_what_survives_the_opening_takes_back_its_thin_parts_and_a_lone_thin_line_still_goes():
+    """occluded_mask opens its occluded pixels (specks and thin lines along edges go); a component that
+    survives takes back the pixels of its connected component that the opening took: a 10 x 10 body with a
+    1 px arm 15 px long (a person's arm, the forklift's mast seen edge on) is found whole, where the opening
+    alone left the arm (before session 9: 15 px missed). A lone 1 px line 20 px long still goes."""
+    h, w = 40, 60
+    pred = np.broadcast_to(np.array([160.0, 140.0, 120.0], np.float32), (h, w, 3)).copy()
+    photo = pred.copy()
+    body = np.zeros((h, w), bool)
+    body[5:15, 5:15] = True
+    arm = np.zeros((h, w), bool)
+    arm[9, 15:30] = True
+    line = np.zeros((h, w), bool)
+    line[30, 20:40] = True
+    photo[body | arm | line] = (40.0, 200.0, 60.0)
+    background = np.broadcast_to(np.array([90.0, 60.0, 200.0], np.float32), (h, w, 3)).copy()
+    region = np.ones((h, w), bool)
+    occ = occluded_mask(photo, background, pred, region, region)
+    assert occ[body].all() and occ[arm].all()
+    assert not occ[25:].any()
+    assert not (occ & ~cv2.dilate((body | arm).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)).any()
+
