@@ -74,10 +74,12 @@ def _solve(st, dist_model, calibrate: bool, folds: int):
     # as calibrate_session's joint branch, every camera a Zhang candidate
     kw = dict(refine_board=True, free_views=st.free_views, board_prior=prior, pose_noise="estimate",
               intrinsics_prior={n: _k_prior(zstd[n], bool(st.free_views[n])) for n in cams},
-              intrinsics_sigma={n: _k_prior(zstd[n], False) for n in cams}, clocks=None)
+              intrinsics_sigma={n: _k_prior(zstd[n], False) for n in cams}, clocks=None, pose_side="auto")
     j, _, decisions, choice = _joint_models(cams, oriented, init, T_start, g, set(cams), "auto", folds, kw)
     refined = sum(bool(n in decisions and decisions[n].refined) for n in cams)
-    return j, f"pose model {choice.chosen}, K refined {refined}/{len(cams)}"
+    side = (f"{choice.side} side, score gain of the mocap side {choice.side_gain:+.2f} +- {choice.side_gain_se:.2f} "
+            "nats per view")
+    return j, f"pose model {choice.chosen} ({side}), K refined {refined}/{len(cams)}"
 
 
 def run_seed(spec, size, seed, mocap_errors=True, *, calibrate=False, folds=FOLDS):

@@ -257,7 +257,7 @@ def opencv_reference(views: list[BoardView], grid: np.ndarray, size: tuple, *, f
 
 
 def ours_leave_one_out(camera: Camera, views: list[BoardView], cam, calib, grid: np.ndarray, refined: bool,
-                       std, pose_sigma: tuple, corner_sigma_px: float) -> dict:
+                       std, pose_sigma: tuple, corner_sigma_px: float, pose_side: str = "marker") -> dict:
     """Our joint model without each view in turn, as ``calib.heldout.held_out`` solves a fold (the estimated
     pose and corner noise kept, one round, started from the full solution; K refined with Zhang's prior where
     calibrate refined it, else fixed with its uncertainty considered): the left-out view predicted from its
@@ -265,7 +265,7 @@ def ours_leave_one_out(camera: Camera, views: list[BoardView], cam, calib, grid:
     prior = {"cam0": np.where(np.asarray(std) > 0, std, 1e-9).tolist()}
     kw = dict(refine_intrinsics={"cam0"} if refined else set(), board_prior=None, pose_noise=pose_sigma,
               corner_sigma_px=corner_sigma_px, max_rounds=1, intrinsics_prior=prior, intrinsics_sigma=prior,
-              jackknife=False)
+              jackknife=False, pose_side=pose_side)
     held, folds = [], []
     for i in range(len(views)):
         j = solve_joint({"cam0": camera}, {"cam0": views[:i] + views[i + 1:]}, {"cam0": cam.T_mocap_cam},
@@ -321,7 +321,7 @@ def _versus(r: dict, ref: dict, cam, calib, ours_folds: list) -> dict:
 
 
 def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int | None = None,
-        folds: int = FOLDS, pose_noise="estimate") -> dict:
+        folds: int = FOLDS, pose_noise="estimate", pose_side: str = "auto") -> dict:
     """Write the session, calibrate it, build the references; return the figures (printed by main)."""
     images, poses, square_mm, board = load_dataset(folder)
     if cols is None or rows is None:
@@ -334,7 +334,7 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
     n_views = len(images)
     t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF).ru_utime
     calib, report = calibrate_session(session, "joint", heldout_folds=folds, pose_noise=pose_noise, progress=False,
-                                      cache=cache)
+                                      cache=cache, pose_side=pose_side)
     t_cal = time.perf_counter() - t0
     cpu_cal = resource.getrusage(resource.RUSAGE_SELF).ru_utime - c0
     cam = calib.cameras["cam0"]
@@ -362,6 +362,7 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
          "calibrate_wall_s": t_cal, "calibrate_cpu_s": cpu_cal,
          "rms_fit_px": rep["rms_px"], "rms_measured_poses_px": rep["fit_rms_measured_poses_px"],
          "pose_model": report["pose_noise"]["mode"], "pose_model_choice": report["pose_noise"].get("choice"),
+         "pose_side": report["pose_noise"].get("side") or "marker",
          "pose_sigma_mm": _num(report["pose_noise"]["sigma_mm"]),
          "pose_sigma_deg": _num(report["pose_noise"]["sigma_deg"]),
          "corner_sigma_px": _num(report["pose_noise"]["corner_sigma_px"]), "dist_model": model,
@@ -385,7 +386,7 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
                               rep["intrinsics"]["std_intrinsics"],
                               None if pose_noise is None or report["pose_noise"]["mode"] == "exact" else
                               (r["pose_sigma_mm"], r["pose_sigma_deg"]),
-                              r["corner_sigma_px"] if np.isfinite(r["corner_sigma_px"]) else 1.0)
+                              r["corner_sigma_px"] if np.isfinite(r["corner_sigma_px"]) else 1.0, r["pose_side"])
     r["lovo_wall_s"] = time.perf_counter() - t0
     r["lovo_rms_px"] = lovo["held_out_rms_px"]
     r["lovo_folds"] = len(lovo["folds"])
@@ -476,7 +477,7 @@ def report_text(r: dict) -> str:
             f"tracked poses taken as exact ({(r['pose_model_choice'] or {}).get('reason', 'as asked')})"
             if r["pose_model"] == "exact" else
             f"estimated noise: corners {r['corner_sigma_px']:.3f} px, tracked poses {r['pose_sigma_mm']:.3f} mm / "
-            f"{r['pose_sigma_deg']:.4f} deg per axis and capture"
+            f"{r['pose_sigma_deg']:.4f} deg per axis and capture in the {r['pose_side']} frame"
             + (f" ({r['pose_model_choice']['reason']})" if r["pose_model_choice"] else "")),
         f"ours: RMS per corner {r['rms_measured_poses_px']:.4f} px at the measured poses ({r['rms_fit_px']:.4f} px "
         f"with the pose corrections); held-out {r['held_out_rms_px']:.4f} px over {r['held_out_views']} views "
@@ -523,6 +524,9 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-noise", choices=("estimate", "exact"), nargs="+", default=["estimate"],
                     help="calibrate's tracked-pose error model(s), each run in turn (default estimate, as "
                     "multilog calibrate; exact: the poses as measured, the reference's model)")
+    ap.add_argument("--pose-side", choices=("auto", "marker", "mocap"), default="auto",
+                    help="the frame of the tracked-pose errors (default auto: chosen by held-out error, as multilog "
+                    "calibrate; mocap: the flange on these sets)")
     ap.add_argument("--session-out", type=Path, help="keep the written session(s) here (default: a temp folder)")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     a = ap.parse_args(argv)
@@ -532,7 +536,7 @@ def main(argv=None) -> int:
             for mode in a.pose_noise:
                 out = (a.session_out or Path(tmp)) / f"{folder.name}-{mode}"
                 r = run(folder, out, cols=a.cols, rows=a.rows, folds=a.folds,
-                        pose_noise=None if mode == "exact" else "estimate")
+                        pose_noise=None if mode == "exact" else "estimate", pose_side=a.pose_side)
                 r["pose_noise"] = mode
                 print(f"== {folder.name}, tracked poses: {mode}")
                 print(report_text(r), flush=True)

@@ -47,6 +47,9 @@ class MocapSource:
             ``multilog_bpy.mocap.markers``; issue 16: exports without rigid-body columns).
         max_speed_mm_s, max_angular_rate_deg_s, max_accel_mm_s2, max_glitch_s: what a tracked object's
             body can do; beyond it a step is a mocap glitch (``multilog_bpy.mocap.glitches``; issue 14).
+        pose_error_side: the frame of the tracked poses' per-capture error in the joint calibration
+            (issue 20): 'marker' (the tracked body's: a mocap rigid body), 'mocap' (the tracking system's: a
+            robot flange playing the mocap frame) or 'auto' (chosen by held-out error, POSE_ERROR_SIDES).
     """
 
     files: tuple[Path, ...]
@@ -60,6 +63,11 @@ class MocapSource:
     max_angular_rate_deg_s: float = DEFAULT_MAX_ANGULAR_RATE_DEG_S
     max_accel_mm_s2: float = DEFAULT_MAX_ACCEL_MM_S2
     max_glitch_s: float = DEFAULT_MAX_GLITCH_S
+    pose_error_side: str = "auto"
+
+
+POSE_ERROR_SIDES = ("auto", "marker", "mocap")
+"""``[mocap] pose_error_side`` values (``calibrate --pose-side``; ``multilog_bpy.calib.joint.POSE_SIDES``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,7 +220,8 @@ SESSION_KEYS = {
     "session": ("format", "name", "mocap", "board", "cameras", "objects"),
     "mocap": ("files", "file", "format", "up_axis", "units", "max_gap_s", "bodies",
               "marker_bodies",  # issue 16
-              "max_speed_mm_s", "max_angular_rate_deg_s", "max_accel_mm_s2", "max_glitch_s"),  # issue 14
+              "max_speed_mm_s", "max_angular_rate_deg_s", "max_accel_mm_s2", "max_glitch_s",  # issue 14
+              "pose_error_side"),  # issue 20
     "board": ("body", "cols", "rows", "square_mm", "T_marker_corner0"),
     "cameras": ("name", "intrinsics", "clock_offset_s", "clock_drift_ppm", "clock_ref_s",  # clock: issue 13
                 "clock_offset_tolerance_s",
@@ -298,8 +307,9 @@ def _mocap_source(m: dict, toml_path: Path, root: Path) -> MocapSource:
     mfmt = _get(m, "format", str, toml_path, "mocap", "auto")
     up = _get(m, "up_axis", str, toml_path, "mocap", "auto").lower()
     units = _get(m, "units", str, toml_path, "mocap", "auto")
+    side = _get(m, "pose_error_side", str, toml_path, "mocap", "auto")
     for key, val, allowed in (("format", mfmt, MOCAP_FORMATS), ("up_axis", up, UP_AXES),
-                              ("units", units, LENGTH_UNITS)):
+                              ("units", units, LENGTH_UNITS), ("pose_error_side", side, POSE_ERROR_SIDES)):
         if val not in allowed:
             raise _err(toml_path, f"mocap.{key}: {val!r} is not one of {', '.join(allowed)}")
     tum_bodies = tuple(_get(m, "bodies", list, toml_path, "mocap", []))
@@ -312,7 +322,8 @@ def _mocap_source(m: dict, toml_path: Path, root: Path) -> MocapSource:
             raise _err(toml_path, f"mocap.{key}: must be > 0, got {limits[key]!r}")
     return MocapSource(files=tuple(root / x for x in files), format=mfmt, up_axis=up, units=units,
                        max_gap_s=_get(m, "max_gap_s", float, toml_path, "mocap", 0.05),
-                       tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path), **limits)
+                       tum_bodies=tum_bodies, marker_bodies=_marker_bodies(m, toml_path), pose_error_side=side,
+                       **limits)
 
 
 def load_session(root: str | Path) -> Session:

@@ -17,20 +17,23 @@ cameras' views, K fixed). On real robot data the pose corrections can absorb the
 predict worse (issue 20: kuka_2 1.27 px exact against 2.10 px estimated); on the studio, whose mocap has
 known capture errors, neither is significantly better (0.206 against 0.216 px) and the estimated model is
 the closer to the truth (the quick demo's hardware-triggered camera 2.7 mm off against 8.4 mm with the
-poses exact, the clocks within their bounds).
+poses exact, the clocks within their bounds). Before that test it chooses the side of the pose noise
+(:data:`.joint.POSE_SIDES`): the tracked body's frame ('marker', a mocap rigid body: the default) or the
+tracking system's ('mocap': on a robot hand-eye set the flange, where the robot's errors arise); the 'mocap'
+side is taken only where it lowers the held-out error significantly by the same rule.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import CalibrationError
 from ..transforms import invert_T
-from .joint import JointResult, group_captures, solve_joint
+from .joint import POSE_SIDES, JointResult, group_captures, solve_joint, view_log_score
 from .localize import MIN_VIEWS, reprojection_errors
 
 log = logging.getLogger(__name__)
@@ -62,6 +65,8 @@ class HeldOut:
         jack_board_mm, jack_board_deg: the same for the board offset ``T_marker_corner0`` (NaN when it is
             not refined), from the folds that solved this camera.
         jack_folds: the number of fold solutions behind them.
+        per_view_score: view name -> its negative log predictive density (nats) under the fold's pose-noise
+            model (:func:`.joint.view_log_score`); empty where the poses were taken as exact.
     """
 
     rms_px: float
@@ -73,6 +78,7 @@ class HeldOut:
     jack_board_mm: float = float("nan")
     jack_board_deg: float = float("nan")
     jack_folds: int = 0
+    per_view_score: dict = field(default_factory=dict)
 
 
 JACK_MIN_FOLDS = 3
@@ -116,6 +122,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
         kw["corner_sigma_px"] = result.corner_sigma_px
     init = {n: c.T_mocap_cam for n, c in result.cameras.items()}
     err = {n: {} for n in views}
+    score: dict = {n: {} for n in views}
     fold_T = {n: [] for n in views}  # per camera: (T_mocap_cam, T_marker_corner0) of the folds that solved it
     for f in range(k):
         train = {n: [v for v, c in zip(views[n], caps[n], strict=False) if fold_of[c] != f] for n in views}
@@ -137,6 +144,10 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
             for v, e in zip(tv, reprojection_errors(c.camera, invert_T(c.T_mocap_cam), tv,
                                                     j.T_marker_corner0, grid_corner0_mm), strict=False):
                 err[n][v.name] = e
+                if j.n_captures and np.isfinite(j.pose_sigma_mm):
+                    score[n][v.name] = view_log_score(c.camera, invert_T(c.T_mocap_cam), v, j.T_marker_corner0,
+                                                      grid_corner0_mm, j.corner_sigma_px,
+                                                      (j.pose_sigma_mm, np.radians(j.pose_sigma_deg)), j.pose_side)
     out = {}
     for n, c in result.cameras.items():
         if not err[n]:
@@ -151,17 +162,18 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
                          per_view_rms_px={v: float(np.sqrt(np.mean(np.square(e)))) for v, e in err[n].items()},
                          fit_rms_px=float(fit), flagged=bool(rms > FLAG_RATIO * fit and rms - fit > FLAG_MIN_PX),
                          jack_center_mm=jc, jack_rotation_deg=jr, jack_board_mm=jb[0], jack_board_deg=jb[1],
-                         jack_folds=len(fold_T[n]))
+                         jack_folds=len(fold_T[n]), per_view_score=score[n])
     return out
 
 
-def paired_gain(h_a: dict, h_b: dict, names) -> tuple[float, float, int]:
+def paired_gain(h_a: dict, h_b: dict, names, key: str = "per_view_rms_px") -> tuple[float, float, int]:
     """Mean per-view held-out gain of ``h_b`` over ``h_a`` ({camera: HeldOut}; positive: ``h_b`` predicts
     better), paired over the views both predict of the cameras ``names``, with its standard error and the
-    number of views (se inf below 2 views)."""
-    d = np.array([h_a[n].per_view_rms_px[v] - h_b[n].per_view_rms_px[v] for n in sorted(names)
+    number of views (se inf below 2 views). ``key``: the HeldOut figure per view (the RMS, px, or
+    ``per_view_score``, nats)."""
+    d = np.array([getattr(h_a[n], key)[v] - getattr(h_b[n], key)[v] for n in sorted(names)
                   if n in h_a and n in h_b
-                  for v in sorted(set(h_a[n].per_view_rms_px) & set(h_b[n].per_view_rms_px))])
+                  for v in sorted(set(getattr(h_a[n], key)) & set(getattr(h_b[n], key)))])
     gain = float(d.mean()) if d.size else 0.0
     se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("inf")
     return gain, se, int(d.size)
@@ -176,8 +188,13 @@ def significant(gain: float, se: float, base_px: float) -> bool:
 @dataclass(frozen=True, eq=False)
 class PoseModelDecision:
     """The pose-model test: pooled held-out RMS (px, all cameras, K fixed) with the tracked poses exact and
-    with their noise estimated, the paired gain of the estimated model (px, mean over views) with its standard
-    error and view count, the estimated model's pose sigmas, and the model chosen ('estimated' or 'exact')."""
+    with their noise estimated (on the chosen side), the paired gain of the estimated model (px, mean over
+    views) with its standard error and view count, the estimated model's pose sigmas, and the model chosen
+    ('estimated' or 'exact'). The side test before it: ``side`` (POSE_SIDES: the one whose estimated model
+    is compared with the exact one), ``side_px`` and ``side_score`` (side -> pooled held-out RMS, px, and
+    mean held-out score per view, nats (:func:`.joint.view_log_score`), of the sides tried; one entry where
+    the side was given), and the paired score gain of the 'mocap' side over the 'marker' side (nats per
+    view) with its standard error (NaN where only one side was tried)."""
 
     exact_px: float
     estimated_px: float
@@ -187,22 +204,41 @@ class PoseModelDecision:
     estimated_sigma_mm: float
     estimated_sigma_deg: float
     chosen: str
+    side: str = "marker"
+    side_px: dict = field(default_factory=dict)
+    side_score: dict = field(default_factory=dict)
+    side_gain: float = float("nan")
+    side_gain_se: float = float("nan")
+
+    @property
+    def side_reason(self) -> str:
+        """The side test as text."""
+        if len(self.side_px) < 2:
+            return f"pose noise in the {self.side} frame (given)"
+        verdict = ("the tracking system's frame predicts significantly better" if self.side == "mocap" else
+                   "the tracking system's frame does not predict significantly better: the marker frame is kept")
+        return (f"pose noise side by held-out score: marker frame {self.side_score['marker']:.2f} nats per view "
+                f"({self.side_px['marker']:.3f} px), the tracking system's (mocap / flange) frame "
+                f"{self.side_score['mocap']:.2f} nats ({self.side_px['mocap']:.3f} px); gain {self.side_gain:+.2f} "
+                f"+- {self.side_gain_se:.2f} nats per view, {verdict}")
 
     @property
     def reason(self) -> str:
         verdict = ("the poses taken as exact do not predict significantly better: the pose-noise model is kept"
                    if self.chosen == "estimated" else
                    "the poses taken as exact predict significantly better: they are taken as exact")
-        return (f"tracked-pose model by held-out error: {self.exact_px:.3f} px with the poses exact, "
-                f"{self.estimated_px:.3f} px with their noise estimated ({self.estimated_sigma_mm:.3f} mm, "
-                f"{self.estimated_sigma_deg:.4f} deg); gain {self.gain_px:+.4f} +- {self.gain_se_px:.4f} px over "
-                f"{self.n_views} views, {verdict}")
+        return (f"{self.side_reason}; tracked-pose model by held-out error: {self.exact_px:.3f} px with the poses "
+                f"exact, {self.estimated_px:.3f} px with their noise estimated ({self.side} frame, "
+                f"{self.estimated_sigma_mm:.3f} mm, {self.estimated_sigma_deg:.4f} deg); gain {self.gain_px:+.4f} "
+                f"+- {self.gain_se_px:.4f} px over {self.n_views} views, {verdict}")
 
     def as_dict(self) -> dict:
         return {"held_out_exact_px": self.exact_px, "held_out_estimated_px": self.estimated_px,
                 "gain_px": self.gain_px, "gain_se_px": self.gain_se_px, "views": self.n_views,
                 "estimated_sigma_mm": self.estimated_sigma_mm, "estimated_sigma_deg": self.estimated_sigma_deg,
-                "chosen": self.chosen, "reason": self.reason}
+                "chosen": self.chosen, "side": self.side,
+                "held_out_side_px": dict(self.side_px), "held_out_side_score": dict(self.side_score),
+                "side_gain": self.side_gain, "side_gain_se": self.side_gain_se, "reason": self.reason}
 
 
 def _pooled_rms(h: dict) -> float:
@@ -210,31 +246,53 @@ def _pooled_rms(h: dict) -> float:
     return float(np.sqrt(np.mean(np.square(e)))) if e else float("nan")
 
 
+def _mean_score(h: dict) -> float:
+    e = [r for x in h.values() for r in x.per_view_score.values()]
+    return float(np.mean(e)) if e else float("nan")
+
+
 def choose_pose_model(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, candidates, *,
-                      folds: int = FOLDS, **solve_kwargs) -> tuple[JointResult, dict, dict, PoseModelDecision]:
-    """Choose the tracked-pose model by held-out error (module docstring), then the intrinsics under it
+                      folds: int = FOLDS, sides=POSE_SIDES, **solve_kwargs
+                      ) -> tuple[JointResult, dict, dict, PoseModelDecision]:
+    """Choose the tracked-pose model by held-out error (module docstring): the side of the pose noise among
+    ``sides`` (both: 'mocap' only where it scores the left-out views significantly better than 'marker',
+    paired over the views, gain > SIGNIFICANCE standard errors; one: given), then the
+    estimated noise on that side against the poses exact; then the intrinsics under it
     (:func:`choose_intrinsics`, reusing the K-fixed solve of the chosen model). ``solve_kwargs`` must not
-    set ``pose_noise`` (the two models are 'estimate' and None).
+    set ``pose_noise`` or ``pose_side``.
 
     Returns (final JointResult, {camera: HeldOut}, {camera: IntrinsicsDecision}, PoseModelDecision).
     """
+    sides = tuple(s for s in POSE_SIDES if s in sides)
+    if not sides:
+        raise CalibrationError(f"choose_pose_model: sides must be among {', '.join(POSE_SIDES)}")
     base = dict(solve_kwargs, refine_intrinsics=set())
     fixed = {}
-    for mode, pn in (("estimated", "estimate"), ("exact", None)):
-        kw = dict(base, pose_noise=pn)
+    for mode, pn, side in [("estimated", "estimate", s) for s in sides] + [("exact", None, "marker")]:
+        kw = dict(base, pose_noise=pn, pose_side=side)
         j = solve_joint(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **kw)
-        fixed[mode] = (j, held_out(j, cameras, grid_corner0_mm, folds=folds, **kw))
+        fixed[(mode, side) if pn else mode] = (j, held_out(j, cameras, grid_corner0_mm, folds=folds, **kw))
+    side, side_gain, side_se = sides[0], float("nan"), float("nan")
+    if len(sides) == 2:
+        h_mk, h_mc = fixed[("estimated", "marker")][1], fixed[("estimated", "mocap")][1]
+        side_gain, side_se, _ = paired_gain(h_mk, h_mc, set(h_mk) | set(h_mc), key="per_view_score")
+        side = "mocap" if significant(side_gain, side_se, 0.0) else "marker"
+    fixed["estimated"] = fixed[("estimated", side)]
     (j_est, h_est), (_, h_ex) = fixed["estimated"], fixed["exact"]
     gain, se, nv = paired_gain(h_ex, h_est, set(h_ex) | set(h_est))
     exact_px = _pooled_rms(h_ex)
     chosen = "exact" if significant(-gain, se, _pooled_rms(h_est)) else "estimated"
     dec = PoseModelDecision(exact_px=exact_px, estimated_px=_pooled_rms(h_est), gain_px=gain,
                             gain_se_px=se, n_views=nv, estimated_sigma_mm=float(j_est.pose_sigma_mm),
-                            estimated_sigma_deg=float(j_est.pose_sigma_deg), chosen=chosen)
+                            estimated_sigma_deg=float(j_est.pose_sigma_deg), chosen=chosen, side=side,
+                            side_px={s: _pooled_rms(fixed[("estimated", s)][1]) for s in sides},
+                            side_score={s: _mean_score(fixed[("estimated", s)][1]) for s in sides},
+                            side_gain=side_gain, side_gain_se=side_se)
     log.info(dec.reason)
     j, h, decisions = choose_intrinsics(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm,
                                         candidates, folds=folds, fixed=fixed[chosen],
-                                        **dict(solve_kwargs, pose_noise="estimate" if chosen == "estimated" else None))
+                                        **dict(solve_kwargs, pose_noise="estimate" if chosen == "estimated" else None,
+                                               pose_side=side))
     return j, h, decisions, dec
 
 

@@ -41,6 +41,13 @@ PRIOR_NOISE_PX = 0.3
 """Corner noise (px) assumed when weighing the board-offset prior against the reprojection residuals."""
 BOARD_PRIOR = (15.0, 1.5)
 """Default 1-sigma (mm, deg) of the session's nominal board offset: how far the user's number may be off."""
+POSE_SIDES = ("marker", "mocap")
+"""Where a capture's tracked-pose error sits (``solve_joint``'s ``pose_side``): 'marker', in the tracked body's
+frame, ``T_mocap_marker(true) = T_mocap_marker(measured) @ E`` (a mocap rigid body: its rotation error turns
+about the body); 'mocap', in the tracking system's frame, ``T_mocap_marker(true) = E @ T_mocap_marker(measured)``
+(a robot hand-eye set with the roles swapped, the flange playing the mocap frame: the robot's error arises at
+the flange, ``T_base_flange(true) = T_base_flange(measured) @ E_f``, i.e. ``E = inv(E_f)`` on the left of
+``T_flange_base``). The same isotropic prior on E's 6 components is a different noise model on each side."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,6 +132,7 @@ class JointResult:
         rotation_spread_deg: the board's rotation spread that decided observability.
         messages: warnings raised while solving.
         pose_sigma_mm, pose_sigma_deg: tracked-pose noise per capture (estimated or given; NaN: poses exact).
+        pose_side: the frame of that noise (POSE_SIDES; '' when the poses are exact).
         corner_sigma_px: estimated corner noise (NaN when no variance components were estimated).
         n_captures: distinct board captures (pose errors modelled) in the solve.
         jack_board_mm, jack_board_deg: leave-one-capture-out jackknife 1-sigma of the board offset (NaN when
@@ -146,6 +154,47 @@ class JointResult:
     jack_board_mm: float = float("nan")
     jack_board_deg: float = float("nan")
     jack_captures: int = 0
+    pose_side: str = ""
+
+
+def apply_pose_error(T_mocap_marker: np.ndarray, d: np.ndarray, side: str) -> np.ndarray:
+    """Tracked poses ``T_mocap_marker (V, 4, 4)`` corrected by ``d (V, 6)`` = [v mm, w rad] each:
+    ``T @ [Rot(w) | v]`` on the 'marker' side, ``[Rot(w) | v] @ T`` on the 'mocap' side (POSE_SIDES)."""
+    d = np.asarray(d, np.float64).reshape(-1, 6)
+    E = np.tile(np.eye(4), (len(d), 1, 1))
+    E[:, :3, :3] = Rotation.from_rotvec(d[:, 3:6]).as_matrix()
+    E[:, :3, 3] = d[:, 0:3]
+    return T_mocap_marker @ E if side == "marker" else E @ T_mocap_marker
+
+
+def view_log_score(camera: Camera, T_cam_mocap: np.ndarray, view: BoardView, T_marker_corner0: np.ndarray,
+                   grid_corner0_mm: np.ndarray, corner_sigma_px: float, pose_sigma: tuple, side: str,
+                   step: float = 1e-6) -> float:
+    """Negative log predictive density (nats) of ``view``'s corners at its measured pose under the pose-noise
+    model: the residuals ``r (2N,)`` at the measured pose, marginal over the capture's unknown pose error,
+    are ``N(0, C)``, ``C = s^2 I + J P J^T`` (``s`` = ``corner_sigma_px``, ``P`` = diag of ``pose_sigma``
+    (mm, rad) squared over [v, w], ``J (2N, 6)`` the residuals' forward-difference derivative in the
+    correction on ``side``, linearised at the measured pose); returns ``0.5 (r^T C^-1 r + log det C +
+    2N log 2 pi)`` by the Woodbury identity and the determinant lemma (6 x 6). The held-out test of the pose
+    noise's side scores each left-out view by it (:func:`.heldout.choose_pose_model`): the RMS weighs
+    every pixel alike and cannot tell which 6-dof error shape the data have."""
+    M = np.asarray(view.T_mocap_marker, np.float64)[None]
+    grid = np.asarray(grid_corner0_mm, np.float64)
+
+    def res(d):
+        T = np.asarray(T_cam_mocap) @ apply_pose_error(M, d, side)[0] @ T_marker_corner0
+        return _Problem._project_cam(camera, grid @ T[:3, :3].T + T[:3, 3], view.corners_px)
+
+    r = res(np.zeros(6))
+    J = np.stack([(res(step * np.eye(6)[k]) - r) / step for k in range(6)], axis=1)
+    s2 = float(corner_sigma_px) ** 2
+    p = np.array([pose_sigma[0]] * 3 + [pose_sigma[1]] * 3, np.float64) ** 2
+    # C^-1 = (I - J (s2 P^-1 + J^T J)^-1 J^T) / s2;  det C = s2^n det(I + P J^T J / s2)
+    A = J.T @ J
+    u = J.T @ r
+    quad = (r @ r - u @ np.linalg.solve(s2 * np.diag(1.0 / p) + A, u)) / s2
+    logdet = r.size * np.log(s2) + np.linalg.slogdet(np.eye(6) + (p[:, None] * A) / s2)[1]
+    return float(0.5 * (quad + logdet + r.size * np.log(2 * np.pi)))
 
 
 def rotation_spread_deg(T_mocap_marker: np.ndarray) -> float:
@@ -179,7 +228,7 @@ class _Problem:
 
     def __init__(self, cameras, views, T_cam_mocap0, T_marker_corner0_start, grid, refine_board, refine_intrinsics,
                  free_views=None, free_T0=None, board_prior=None, captures=None, pose_sigma=None,
-                 corner_sigma_px=1.0, intrinsics_prior=None, clocks=None):
+                 corner_sigma_px=1.0, intrinsics_prior=None, clocks=None, pose_side="marker"):
         self.names = list(cameras)
         self.cameras = cameras
         self.grid = np.asarray(grid, np.float64)
@@ -210,7 +259,11 @@ class _Problem:
                     self.free.append((n, np.asarray(uv, np.float64), np.asarray(T0, np.float64), slice(k, k + 6)))
                     k += 6
         # tracked-pose errors: one 6-vector per capture (a board pose seen by one or more cameras),
-        # T_mocap_marker(true) = T_mocap_marker(measured) @ [Rot(w) | v]
+        # T_mocap_marker(true) = T_mocap_marker(measured) @ [Rot(w) | v] ('marker' side) or
+        # [Rot(w) | v] @ T_mocap_marker(measured) ('mocap' side)
+        if pose_side not in POSE_SIDES:
+            raise CalibrationError(f"pose_side must be one of {', '.join(POSE_SIDES)}, got {pose_side!r}")
+        self.pose_side = pose_side
         self.captures = None if captures is None or pose_sigma is None else \
             {n: np.asarray(captures[n], int) for n in self.names}
         self.n_captures = 0 if self.captures is None else int(max(c.max() for c in self.captures.values())) + 1
@@ -289,11 +342,7 @@ class _Problem:
             M[:, :3, 3] += tw[:, 0:3] * dt[:, None]
         if self.captures is None:
             return M
-        d = self.pose_delta(x)[self.captures[n]]
-        E = np.tile(np.eye(4), (len(d), 1, 1))
-        E[:, :3, :3] = Rotation.from_rotvec(d[:, 3:6]).as_matrix()
-        E[:, :3, 3] = d[:, 0:3]
-        return M @ E
+        return apply_pose_error(M, self.pose_delta(x)[self.captures[n]], self.pose_side)
 
     def clock_shift_s(self, x, n) -> tuple[float, float]:
         """Camera ``n``'s clock unknowns ``(a s, b s)`` at ``x`` (0 where not unknowns)."""
@@ -512,7 +561,7 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     p2 = _Problem(prob.cameras, views, prob.T0, prob.T_marker_corner0_start, prob.grid, prob.refine_board, refine,
                   fv, free_T0,
                   board_prior, prob.captures, prob.pose_sigma, prob.corner_sigma_px,
-                  {**(intrinsics_prior or {}), **consider}, clocks)
+                  {**(intrinsics_prior or {}), **consider}, clocks, prob.pose_side)
     x2 = np.zeros(p2.n_params)
     if prob.refine_board:
         x2[0:6] = x[0:6]
@@ -714,7 +763,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                 board_prior: tuple | None = BOARD_PRIOR, pose_noise="estimate",
                 intrinsics_prior: dict | None = None, corner_sigma_px: float = 1.0,
                 intrinsics_sigma: dict | None = None, clocks: dict | None = None,
-                jackknife: bool = True) -> JointResult:
+                jackknife: bool = True, pose_side: str = "marker") -> JointResult:
     """Solve all cameras' poses and the board offset together.
 
     Args:
@@ -740,6 +789,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             capture, i.e. per group of views with the same measured pose (:func:`group_captures`), with an
             isotropic Gaussian prior whose sigmas are estimated from the residuals by variance components),
             (sigma_mm, sigma_deg) given for the mocap system, or None (poses exact, as the paper).
+        pose_side: the frame of that per-capture error (POSE_SIDES): 'marker' (default, the tracked body's
+            frame: a mocap) or 'mocap' (the tracking system's frame: a robot's flange on a hand-eye set).
         intrinsics_prior: name -> 1-sigma of (fx, fy, cx, cy, dist...) (Zhang's ``std_intrinsics``): a
             Gaussian prior of a refined camera's K and dist at their start values.
         corner_sigma_px: start of the corner-noise estimate (weighs the priors; re-estimated).
@@ -775,7 +826,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         prob = _Problem({n: cameras[n] for n in names}, views, T_cam_mocap0,
                         T_marker_corner0_init, grid_corner0_mm, refine_board, refine_intrinsics,
                         free_views, free_T0, board_prior, group_captures(views), pose_sigma, corner_sigma,
-                        intrinsics_prior, clocks)
+                        intrinsics_prior, clocks, pose_side)
         x0 = np.zeros(prob.n_params) if x is None or len(x) != prob.n_params else x
         x, fun, J, w, cost = _solve_vce(prob, x0, loss, f_scale_px, estimate_pose)
         pose_sigma, corner_sigma = prob.pose_sigma, prob.corner_sigma_px
@@ -834,6 +885,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                        pose_sigma_deg=float(np.degrees(prob.pose_sigma[1])) if prob.n_captures else float("nan"),
                        corner_sigma_px=prob.corner_sigma_px if (prob.n_captures or prob.intr_prior) else float("nan"),
                        n_captures=prob.n_captures, jack_captures=n_jack if jack is not None else 0,
+                       pose_side=prob.pose_side if prob.n_captures else "",
                        **(_board_sigmas(jack) if jack is not None and refine_board else {}))
 
 

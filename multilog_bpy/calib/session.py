@@ -21,12 +21,13 @@ from tqdm import tqdm
 from ..calibration import Calibration, CameraCalibration
 from ..errors import CalibrationError, InputError, MultilogError
 from ..plausibility import board_motion_problem
+from ..session import POSE_ERROR_SIDES
 from ..transforms import T_to_list, make_T, pose_error
 from .detection_cache import default_cache
 from .handeye import board_offset_start
 from .heldout import FOLDS, choose_intrinsics, choose_pose_model, held_out
 from .intrinsics import calibrate_intrinsics, read_intrinsics_json
-from .joint import BOARD_PRIOR, solve_joint
+from .joint import BOARD_PRIOR, POSE_SIDES, solve_joint
 from .localize import BoardView, orient_views, solve_paper
 
 log = logging.getLogger(__name__)
@@ -612,7 +613,8 @@ def _paper_calibrations(session, cams: dict, paper: dict, report: dict) -> dict[
 def calibrate_session(session, method: str = "joint", *, detector: str = "auto", refine_board: bool = True,
                       intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
                       heldout_folds: int = FOLDS, dist_model: str = "auto", clock: str = "estimate",
-                      progress: bool = True, cache=None, joint_clock: bool = True) -> tuple[Calibration, dict]:
+                      progress: bool = True, cache=None, joint_clock: bool = True,
+                      pose_side: str | None = None) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
     Args:
@@ -626,6 +628,9 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             intrinsics file are kept). A refined camera's ``intrinsics/`` images join the solve as views with
             free board poses; without them its K has a prior from Zhang's covariance.
         pose_noise: joint only: the tracked-pose error model (``solve_joint``): 'estimate', (mm, deg) or None.
+        pose_side: joint only: the frame of that error, 'marker', 'mocap' or 'auto' (with ``pose_noise``
+            'estimate' and held-out folds: chosen by held-out error, ``heldout.choose_pose_model``; else
+            'marker'); None: the session's ``[mocap] pose_error_side`` (default 'auto').
         dist_model: distortion model of the cameras calibrated here by Zhang ('auto': by leave-one-view-out
             error; or one of ``intrinsics.DIST_MODELS``).
         heldout_folds: joint only: folds of the held-out error (0: no held-out error, 'auto' refines all
@@ -651,6 +656,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         raise CalibrationError(f"clock must be estimate or fixed, got {clock!r}")
     if intrinsics not in INTRINSICS_MODES:
         raise CalibrationError(f"intrinsics must be one of {', '.join(INTRINSICS_MODES)}, got {intrinsics!r}")
+    pose_side = _pose_side(session, pose_side)
     traj = _board_trajectory(session)
     grid = session.board.corners_corner0_mm()
     T_marker_corner0_nominal = session.board.T_marker_corner0
@@ -693,10 +699,11 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
         kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
                   intrinsics_prior=priors, intrinsics_sigma={n: _k_prior(s, False) for n, s in zsig.items()},
-                  clocks=_clock_unknowns(report, oriented) if joint_clock else None)
+                  clocks=_clock_unknowns(report, oriented) if joint_clock else None, pose_side=pose_side)
         init = {n: r.T_mocap_cam for n, r in paper.items()}
         j, held, decisions, pose_choice = _joint_models(cams, oriented, init, T_start, grid, candidates, intrinsics,
                                                         heldout_folds, kw)
+        kw["pose_side"] = j.pose_side or "marker"  # the side chosen (the clocks' second pass solves on it)
         refine = {n for n in candidates if n not in decisions or decisions[n].refined}
         if kw["clocks"] and JOINT_CLOCK_PASSES > 1:
             j = _clock_second_pass(session, traj, report, cams, oriented, init, T_start, grid, refine, kw,
@@ -746,14 +753,27 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     return calib, _json_clean(report)
 
 
+def _pose_side(session, pose_side: str | None) -> str:
+    """The pose-noise side asked for (``calibrate_session``'s ``pose_side``, None: the session's ``[mocap]
+    pose_error_side``), checked."""
+    side = session.mocap.pose_error_side if pose_side is None else pose_side
+    if side not in POSE_ERROR_SIDES:
+        raise CalibrationError(f"pose_side must be one of {', '.join(POSE_ERROR_SIDES)}, got {side!r}")
+    return side
+
+
 def _joint_models(cams, views, init, T_start, grid, candidates, intrinsics, heldout_folds, kw):
     """The joint solve with its held-out test: with ``intrinsics`` 'auto' and held-out folds, the tracked-pose
     model ('estimate' in ``kw``: chosen by held-out error, ``choose_pose_model``) and the intrinsics
     (``choose_intrinsics``); else one solve with ``candidates`` refined. Returns (JointResult, {camera:
-    HeldOut}, {camera: IntrinsicsDecision}, PoseModelDecision or None)."""
+    HeldOut}, {camera: IntrinsicsDecision}, PoseModelDecision or None). ``kw['pose_side']`` 'auto' is the held-out
+    test's choice there, else 'marker'."""
+    side = kw.get("pose_side", "auto")
     if intrinsics == "auto" and heldout_folds > 0 and kw["pose_noise"] == "estimate":
-        kw = {k: v for k, v in kw.items() if k != "pose_noise"}
-        return choose_pose_model(cams, views, init, T_start, grid, candidates, folds=heldout_folds, **kw)
+        kw = {k: v for k, v in kw.items() if k not in ("pose_noise", "pose_side")}
+        return choose_pose_model(cams, views, init, T_start, grid, candidates, folds=heldout_folds,
+                                 sides=POSE_SIDES if side == "auto" else (side,), **kw)
+    kw = dict(kw, pose_side="marker" if side == "auto" else side)
     if intrinsics == "auto" and heldout_folds > 0:
         return (*choose_intrinsics(cams, views, init, T_start, grid, candidates, folds=heldout_folds, **kw), None)
     j = solve_joint(cams, views, init, T_start, grid, refine_intrinsics=candidates, **kw)
@@ -805,7 +825,7 @@ def _pose_noise_report(pose_noise, choice, j) -> dict:
         mode = choice.chosen
     else:
         mode = "estimated" if pose_noise == "estimate" else ("exact" if pose_noise is None else "given")
-    out = {"mode": mode, "sigma_mm": j.pose_sigma_mm, "sigma_deg": j.pose_sigma_deg,
+    out = {"mode": mode, "side": j.pose_side or None, "sigma_mm": j.pose_sigma_mm, "sigma_deg": j.pose_sigma_deg,
            "corner_sigma_px": j.corner_sigma_px, "captures": j.n_captures}
     if choice is not None:
         out["choice"] = choice.as_dict()

@@ -48,14 +48,16 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
                  offset_error_mm: float = 10.0, offset_error_deg: float = 1.0, scramble_order: bool = True,
                  width: int = 1280, height: int = 800, f_px: float = 1000.0, dist=(-0.1, 0.02, 0.0, 0.0, 0.0),
                  distance_mm: tuple = (1500.0, 3500.0), pose_noise_mm: float = 0.0, pose_noise_deg: float = 0.0,
-                 seed: int = 0) -> SimRig:
+                 pose_noise_side: str = "marker", seed: int = 0) -> SimRig:
     """Simulate ``n_cameras`` on a ring looking at the room centre and ``n_views`` board views each.
 
     The board (marker frame ~ at its centre, 30 mm behind the pattern) is held 1.5 .. 3.5 m from each
     camera (``distance_mm``), facing it within +-35 deg of tilt and +-25 deg of in-plane roll. The nominal
     board offset is the true one times an error of ``offset_error_mm`` and ``offset_error_deg``. The views'
-    ``T_mocap_marker`` are the true poses times a Gaussian error of ``pose_noise_mm`` per axis (marker frame)
-    and ``pose_noise_deg`` per axis (a rotation vector), the tracked-pose error of each capture.
+    ``T_mocap_marker`` are the true poses times a Gaussian error of ``pose_noise_mm`` per axis and
+    ``pose_noise_deg`` per axis (a rotation vector), the tracked-pose error of each capture, in the marker frame
+    (``pose_noise_side`` 'marker': ``T_true @ E``) or the mocap frame ('mocap': ``E @ T_true``; see
+    ``joint.POSE_SIDES``).
     """
     rng = np.random.default_rng(seed)
     grid = board_grid_mm(cols, rows, square_mm)
@@ -103,9 +105,7 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
                 continue
             uv = uv + rng.normal(scale=noise_px, size=uv.shape)
             if pose_noise_mm or pose_noise_deg:
-                T_mocap_marker = T_mocap_marker @ make_T(
-                    Rotation.from_rotvec(rng.normal(scale=np.radians(pose_noise_deg), size=3)).as_matrix(),
-                    rng.normal(scale=pose_noise_mm, size=3))
+                T_mocap_marker = _pose_error(rng, T_mocap_marker, pose_noise_mm, pose_noise_deg, pose_noise_side)
             if scramble_order:
                 _, perm = orders[rng.integers(len(orders))]
                 inv = np.empty_like(perm)
@@ -117,6 +117,61 @@ def simulate_rig(*, n_cameras: int = 4, n_views: int = 12, radius_mm: float = 50
     return SimRig(cameras=cameras, T_mocap_cam=poses, T_marker_corner0_true=T_marker_corner0_true,
                   T_marker_corner0_nominal=T_marker_corner0_nominal, grid_corner0_mm=grid, cols=cols, rows=rows,
                   square_mm=square_mm, views=views)
+
+
+def _pose_error(rng, T_true: np.ndarray, sigma_mm: float, sigma_deg: float, side: str) -> np.ndarray:
+    """``T_true`` with a Gaussian error ``E`` (``sigma_mm``, ``sigma_deg`` per axis) in the marker frame
+    (``side`` 'marker': ``T_true @ E``) or the mocap frame ('mocap': ``E @ T_true``)."""
+    E = make_T(Rotation.from_rotvec(rng.normal(scale=np.radians(sigma_deg), size=3)).as_matrix(),
+               rng.normal(scale=sigma_mm, size=3))
+    if side not in ("marker", "mocap"):
+        raise ValueError(f"pose noise side must be marker or mocap, got {side!r}")
+    return T_true @ E if side == "marker" else E @ T_true
+
+
+def simulate_handeye(*, n_views: int = 24, cols: int = 10, rows: int = 7, square_mm: float = 25.0,
+                     noise_px: float = 0.2, pose_noise_mm: float = 0.0, pose_noise_deg: float = 0.0,
+                     pose_noise_side: str = "mocap", width: int = 1280, height: int = 960, f_px: float = 1400.0,
+                     dist=(-0.08, 0.05, 0.0, 0.0, 0.0), distance_mm: tuple = (450.0, 900.0),
+                     seed: int = 0) -> SimRig:
+    """A robot-world hand-eye set in the roles of a session (issue 20; ``benchmarks/calib_real_handeye.py``):
+    one camera ``cam0`` on a robot flange photographing a board fixed in the robot base. The flange plays the
+    mocap frame, the base the board's marker frame: ``T_mocap_cam`` is the hand-eye transform (camera ~90 mm
+    off the flange), ``T_marker_corner0`` the board in the base (on the table, 700 mm in front of the base),
+    each view's ``T_mocap_marker = inv(T_base_flange)``. The camera looks at the board from ``distance_mm``
+    within 40 deg of its normal, rolled by up to +-180 deg. The robot's pose error of each view (``pose_noise_mm``,
+    ``pose_noise_deg`` per axis) is in the flange frame (``pose_noise_side`` 'mocap': ``E @ T_flange_base``)
+    or in the base frame ('marker'). ``T_marker_corner0_nominal`` is the true offset (the hand-eye start does
+    not need one). Corners in corner0 order (no scrambling)."""
+    rng = np.random.default_rng(seed)
+    grid = board_grid_mm(cols, rows, square_mm)
+    centre = np.array([700.0, 0.0, 0.0])
+    T_base_corner0 = make_T(np.diag([1.0, -1.0, -1.0]), centre - np.diag([1.0, -1.0, -1.0]) @ grid.mean(0))
+    T_flange_cam = T_from_euler("xyz", [4.0, -3.0, 90.0], [60.0, -70.0, 35.0])
+    K = np.array([[f_px, 0, (width - 1) / 2 + 9.0], [0, f_px, (height - 1) / 2 - 6.0], [0, 0, 1]])
+    cam = Camera("cam0", width, height, K, np.asarray(dist, float))
+    vs, tries = [], 0
+    while len(vs) < n_views:
+        tries += 1
+        if tries > 1000 * n_views:
+            raise RuntimeError("could not place the camera")
+        tilt, az = np.radians(rng.uniform(0, 40)), rng.uniform(-np.pi, np.pi)
+        eye = centre + rng.uniform(*distance_mm) * np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az),
+                                                             np.cos(tilt)])
+        target = centre + np.r_[rng.normal(scale=30.0, size=2), 0.0]
+        T_base_cam = look_at(eye, target, up=(1.0, 0.0, 0.0), roll_deg=rng.uniform(-180, 180))
+        T_cam_corner0 = invert_T(T_base_cam) @ T_base_corner0
+        uv, front = cam.project_world(T_cam_corner0, grid)
+        if not front.all() or uv.min() < 5 or uv[:, 0].max() > width - 6 or uv[:, 1].max() > height - 6:
+            continue
+        T_flange_base = T_flange_cam @ invert_T(T_base_cam)
+        if pose_noise_mm or pose_noise_deg:
+            T_flange_base = _pose_error(rng, T_flange_base, pose_noise_mm, pose_noise_deg, pose_noise_side)
+        vs.append(BoardView(name=f"cam0/board/{len(vs):04d}.png", T_mocap_marker=T_flange_base,
+                            corners_px=uv + rng.normal(scale=noise_px, size=uv.shape)))
+    return SimRig(cameras={"cam0": cam}, T_mocap_cam={"cam0": T_flange_cam}, T_marker_corner0_true=T_base_corner0,
+                  T_marker_corner0_nominal=T_base_corner0, grid_corner0_mm=grid, cols=cols, rows=rows,
+                  square_mm=square_mm, views={"cam0": vs})
 
 
 def render_board_image(camera: Camera, T_cam_corner0: np.ndarray, cols: int, rows: int, square_mm: float, *,

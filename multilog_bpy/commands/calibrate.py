@@ -21,6 +21,11 @@ def register(sub) -> None:
     p.add_argument("--pose-noise", default="estimate", metavar="estimate|exact|MM,DEG",
                    help="joint: tracked-pose errors per capture, their noise estimated from the residuals "
                         "(estimate, default), given per axis for the mocap system (e.g. 0.3,0.05), or none (exact)")
+    p.add_argument("--pose-side", choices=("auto", "marker", "mocap"), default=None,
+                   help="joint: the frame of the tracked-pose errors: the tracked body's (marker: a mocap rigid "
+                        "body), the tracking system's (mocap: a robot flange playing the mocap frame on a hand-eye "
+                        "set) or chosen by held-out error (auto); default: session.toml's [mocap] pose_error_side "
+                        "(default auto)")
     p.add_argument("--heldout-folds", type=int, default=10, metavar="N",
                    help="joint: folds of the held-out (views left out) error; 0: none, and --intrinsics auto then "
                         "refines the Zhang cameras untested (default 10)")
@@ -91,7 +96,8 @@ def format_report(report: dict) -> str:
         lines.append("board offset: kept as given in the session")
     pn = report.get("pose_noise")
     if pn and pn.get("captures"):
-        lines.append(f"tracked-pose noise ({pn['mode']}, {pn['captures']} captures): "
+        lines.append(f"tracked-pose noise ({pn['mode']}, {pn.get('side') or 'marker'} frame, {pn['captures']} "
+                     f"captures): "
                      f"{_f(pn.get('sigma_mm'), '.3f')} mm, {_f(pn.get('sigma_deg'), '.4f')} deg per axis; "
                      f"corner noise {_f(pn.get('corner_sigma_px'), '.3f')} px")
     if pn and pn.get("choice"):
@@ -138,7 +144,8 @@ def run(args) -> int:
                                       refine_board=not args.fixed_board, intrinsics=args.intrinsics,
                                       pose_noise=parse_pose_noise(args.pose_noise),
                                       heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model,
-                                      clock=args.clock, cache=(cache := cache_from_arguments(args)))
+                                      clock=args.clock, cache=(cache := cache_from_arguments(args)),
+                                      pose_side=args.pose_side)
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)
