@@ -48,6 +48,34 @@ def test_session_plays_the_inverse_robot_poses_at_the_image_frames(tmp_path):
     assert session.board.cols == 11 and session.board.rows == 8 and session.board.square_mm == 20.0
 
 
+def test_pose_side_given_by_session_toml_and_the_cli(tmp_path, capsys):
+    """``[mocap] pose_error_side = "mocap"`` makes calibrate's held-out test try that side only (the flange
+    frame on a hand-eye set); ``calibrate --pose-side marker`` overrides the file; a bad value is one error."""
+    from multilog_bpy.calib.session import calibrate_session
+    from multilog_bpy.cli import main
+
+    images, poses, square_mm, (cols, rows) = bench.load_dataset(DATA)
+    root = bench.write_session(tmp_path / "s", images, poses, cols, rows, square_mm)
+    toml = root / "session.toml"
+    toml.write_text(toml.read_text().replace('units = "mm"\n', 'units = "mm"\npose_error_side = "mocap"\n'))
+    session = load_session(root)
+    assert session.mocap.pose_error_side == "mocap"
+    _, report = calibrate_session(session, "joint", progress=False, heldout_folds=6)
+    pn = report["pose_noise"]
+    assert pn["side"] == "mocap" and list(pn["choice"]["held_out_side_score"]) == ["mocap"]
+    assert "pose noise in the mocap frame (given)" in pn["choice"]["reason"]
+    out = tmp_path / "c.json"
+    assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-side", "marker", "--heldout-folds", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "tracked-pose noise (estimated, marker frame, 6 captures)" in text
+    assert json.loads(out.read_text())["pose_noise"]["side"] == "marker"
+    with pytest.raises(Exception, match="pose_side must be one of auto, marker, mocap"):
+        calibrate_session(session, "joint", progress=False, pose_side="flange")
+    toml.write_text(toml.read_text().replace('pose_error_side = "mocap"', 'pose_error_side = "flange"'))
+    with pytest.raises(InputError, match="mocap.pose_error_side: 'flange' is not one of auto, marker, mocap"):
+        load_session(root)
+
+
 def test_bad_dataset_folders_name_the_file(tmp_path):
     with pytest.raises(InputError, match="not a hand-eye dataset folder"):
         bench.load_dataset(tmp_path)
@@ -107,6 +135,11 @@ def test_default_pose_model_on_six_real_views(estimated):
     assert estimated["pose_model"] == "estimated", estimated["pose_model_choice"]
     ch = estimated["pose_model_choice"]
     assert ch["chosen"] == "estimated" and ch["views"] == 6
+    # the side of the pose noise: the flange frame scores the left-out views worse here (seen -5.26 +- 2.80
+    # nats per view, 1.584 against 1.219 px held-out), so the marker frame stays (kuka_2: the flange, RESULTS.md)
+    assert ch["side"] == "marker" == estimated["pose_side"] and ch["side_gain"] < 2 * ch["side_gain_se"]
+    assert set(ch["held_out_side_score"]) == {"marker", "mocap"}
+    assert ch["held_out_side_px"]["mocap"] > ch["held_out_side_px"]["marker"]
     assert ch["held_out_exact_px"] < ch["held_out_estimated_px"] and -ch["gain_px"] < 2 * ch["gain_se_px"]
     g = bench.goals(estimated)
     assert g["K"][0] and g["distance"][0], bench.report_text(estimated)

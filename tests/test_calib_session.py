@@ -156,6 +156,9 @@ def test_joint_session_calibration_meets_the_numbers(session_dir, joint):
     pn = report["pose_noise"]
     assert pn["mode"] == "estimated" and pn["choice"]["chosen"] == "estimated" and pn["choice"]["views"] > 0
     assert pn["choice"]["estimated_sigma_mm"] < 0.3 and "the pose-noise model is kept" in pn["choice"]["reason"]
+    # the side of that noise: poses exact, neither side scores significantly better; the marker frame stays
+    assert pn["side"] == "marker" and pn["choice"]["side"] == "marker"
+    assert set(pn["choice"]["held_out_side_score"]) == {"marker", "mocap"}
     assert calib.extra["pose_noise"] == pn
 
 

@@ -27,6 +27,7 @@ def test_load_minimal_session(session_dir):
     toml.write_text(toml.read_text().replace("clock_offset_s = 0.01", "clock_offset_s = 0.01\n"
                                                                       "clock_offset_tolerance_s = 0.25"))
     assert load_session(session_dir).cameras[0].clock_offset_tolerance_s == 0.25
+    assert s.mocap.pose_error_side == "auto"  # the default: chosen by calibrate's held-out test
     assert s.board.cols == 9 and s.board.rows == 6 and s.board.T_marker_corner0[0, 3] == 100
     corners = s.board.corners_corner0_mm()
     assert corners.shape == (54, 3) and corners[1].tolist() == [100, 0, 0] and corners[9].tolist() == [0, 100, 0]
@@ -75,6 +76,8 @@ def test_check_lists_every_problem(session_dir, capsys):
     (lambda t: t.replace("cols = 9", 'cols = "nine"'), "board.cols: expected int"),
     (lambda t: t.replace("[0, 0, 1, 0], [0, 0, 0, 1]]", "[0, 0, -1, 0], [0, 0, 0, 1]]"), "det"),
     (lambda t: t.replace('format = "motive"', 'format = "c3d"'), "mocap.format"),
+    (lambda t: t.replace('format = "motive"', 'format = "motive"\npose_error_side = "flange"'),
+     "mocap.pose_error_side: 'flange' is not one of auto, marker, mocap"),
     (lambda t: t + '\n[[cameras]]\nname = "cam0"\n', "duplicate camera name(s): cam0"),
     (lambda t: t.replace("[mocap]", "[mocap"), "invalid TOML"),
     (lambda t: t.replace("clock_offset_s = 0.01", "clock_offset_s = 0.01\nclock_offset_tolerance_s = -0.5"),
