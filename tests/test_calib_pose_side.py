@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from multilog_bpy.calib.heldout import choose_pose_model
+from multilog_bpy.calib.heldout import HeldOut, choose_pose_model, choose_side
 from multilog_bpy.calib.joint import _Problem, apply_pose_error, group_captures, solve_joint, view_log_score
 from multilog_bpy.calib.localize import BoardView
 from multilog_bpy.calib.simulate import simulate_handeye, simulate_rig
@@ -111,10 +111,30 @@ def test_pose_side_chosen_by_held_out_score(side):
     assert pm.side_gain == pytest.approx(gain)
     assert abs(pm.side_gain) > 2 * pm.side_gain_se and (pm.side_gain > 0) == (side == "mocap")
     assert j.pose_sigma_mm == pytest.approx(0.5, rel=0.25) and j.pose_sigma_deg == pytest.approx(0.05, rel=0.25)
-    assert ("predicts significantly better" in pm.reason) == (side == "mocap")
+    assert ("scores significantly better and its RMS is no higher: taken" in pm.reason) == (side == "mocap")
+    assert (pm.side_px["mocap"] <= pm.side_px["marker"]) == (side == "mocap")
     assert h["cam0"].per_view_score and len(h["cam0"].per_view_score) == 20
     d = pm.as_dict()
     assert d["side"] == side and d["held_out_side_score"] == pm.side_score
+
+
+def _held(rms, score):
+    return {"c": HeldOut(rms_px=0.0, per_view_rms_px=dict(zip("abcd", rms, strict=True)), fit_rms_px=0.0,
+                         flagged=False, per_view_score=dict(zip("abcd", score, strict=True)))}
+
+
+def test_side_rule_by_hand():
+    """Four views, scores (nats) marker 10, 11, 12, 13 and mocap 9, 9.5, 10, 12: gains 1, 1.5, 2, 1, mean 1.375,
+    sd sqrt(((-.375)^2 * 2 + .125^2 + .625^2) / 3) = 0.4787, se 0.2394: 5.7 se. With the mocap side's pixels
+    no worse (RMS 1.0 each against 1.1) it is taken; with them worse (1.2 each) the marker side stays, as on
+    kuka_1 (+1.06 +- 0.50 nats per view, 2.661 against 2.609 px); a gain of 1.67 se is not enough."""
+    mk, mc = _held([1.1] * 4, [10, 11, 12, 13]), _held([1.0] * 4, [9, 9.5, 10, 12])
+    side, gain, se = choose_side(mk, mc)
+    assert side == "mocap" and gain == pytest.approx(1.375) and se == pytest.approx(0.478714 / 2, rel=1e-5)
+    assert choose_side(mk, _held([1.2] * 4, [9, 9.5, 10, 12]))[0] == "marker"
+    # gains 2, 2, 2, -1: mean 1.25, sd 1.5, se 0.75: 1.67 se
+    side, gain, se = choose_side(mk, _held([1.0] * 4, [8, 9, 10, 14]))
+    assert side == "marker" and gain == pytest.approx(1.25) and se == pytest.approx(0.75)
 
 
 def test_pose_side_given_and_its_errors():

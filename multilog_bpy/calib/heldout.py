@@ -20,7 +20,10 @@ the closer to the truth (the quick demo's hardware-triggered camera 2.7 mm off a
 poses exact, the clocks within their bounds). Before that test it chooses the side of the pose noise
 (:data:`.joint.POSE_SIDES`): the tracked body's frame ('marker', a mocap rigid body: the default) or the
 tracking system's ('mocap': on a robot hand-eye set the flange, where the robot's errors arise); the 'mocap'
-side is taken only where it lowers the held-out error significantly by the same rule.
+side is taken only where it scores the left-out views significantly better (their log predictive density,
+paired over the views, gain > SIGNIFICANCE standard errors) and predicts their pixels no worse (pooled
+held-out RMS no higher): where the two disagree (kuka_1: +1.06 +- 0.50 nats per view but 2.661 against
+2.609 px) the default stays.
 """
 
 from __future__ import annotations
@@ -215,8 +218,12 @@ class PoseModelDecision:
         """The side test as text."""
         if len(self.side_px) < 2:
             return f"pose noise in the {self.side} frame (given)"
-        verdict = ("the tracking system's frame predicts significantly better" if self.side == "mocap" else
-                   "the tracking system's frame does not predict significantly better: the marker frame is kept")
+        if self.side == "mocap":
+            verdict = "the tracking system's frame scores significantly better and its RMS is no higher: taken"
+        elif self.side_px["mocap"] > self.side_px["marker"] and self.side_gain > SIGNIFICANCE * self.side_gain_se:
+            verdict = "the tracking system's frame scores better but its RMS is higher: the marker frame is kept"
+        else:
+            verdict = "the tracking system's frame does not score significantly better: the marker frame is kept"
         return (f"pose noise side by held-out score: marker frame {self.side_score['marker']:.2f} nats per view "
                 f"({self.side_px['marker']:.3f} px), the tracking system's (mocap / flange) frame "
                 f"{self.side_score['mocap']:.2f} nats ({self.side_px['mocap']:.3f} px); gain {self.side_gain:+.2f} "
@@ -246,6 +253,16 @@ def _pooled_rms(h: dict) -> float:
     return float(np.sqrt(np.mean(np.square(e)))) if e else float("nan")
 
 
+def choose_side(h_marker: dict, h_mocap: dict) -> tuple[str, float, float]:
+    """The side of the pose noise from the held-out figures ({camera: HeldOut}) of the estimated model on each
+    side: 'mocap' where its score gain over 'marker' (nats per view, paired over the views) exceeds
+    SIGNIFICANCE standard errors and its pooled held-out RMS is no higher, else 'marker'. Returns (side, gain,
+    its standard error)."""
+    gain, se, _ = paired_gain(h_marker, h_mocap, set(h_marker) | set(h_mocap), key="per_view_score")
+    ok = significant(gain, se, 0.0) and _pooled_rms(h_mocap) <= _pooled_rms(h_marker)
+    return ("mocap" if ok else "marker"), gain, se
+
+
 def _mean_score(h: dict) -> float:
     e = [r for x in h.values() for r in x.per_view_score.values()]
     return float(np.mean(e)) if e else float("nan")
@@ -256,7 +273,8 @@ def choose_pose_model(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
                       ) -> tuple[JointResult, dict, dict, PoseModelDecision]:
     """Choose the tracked-pose model by held-out error (module docstring): the side of the pose noise among
     ``sides`` (both: 'mocap' only where it scores the left-out views significantly better than 'marker',
-    paired over the views, gain > SIGNIFICANCE standard errors; one: given), then the
+    paired over the views, gain > SIGNIFICANCE standard errors, and its pooled held-out RMS is no higher; one:
+    given), then the
     estimated noise on that side against the poses exact; then the intrinsics under it
     (:func:`choose_intrinsics`, reusing the K-fixed solve of the chosen model). ``solve_kwargs`` must not
     set ``pose_noise`` or ``pose_side``.
@@ -274,9 +292,7 @@ def choose_pose_model(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
         fixed[(mode, side) if pn else mode] = (j, held_out(j, cameras, grid_corner0_mm, folds=folds, **kw))
     side, side_gain, side_se = sides[0], float("nan"), float("nan")
     if len(sides) == 2:
-        h_mk, h_mc = fixed[("estimated", "marker")][1], fixed[("estimated", "mocap")][1]
-        side_gain, side_se, _ = paired_gain(h_mk, h_mc, set(h_mk) | set(h_mc), key="per_view_score")
-        side = "mocap" if significant(side_gain, side_se, 0.0) else "marker"
+        side, side_gain, side_se = choose_side(fixed[("estimated", "marker")][1], fixed[("estimated", "mocap")][1])
     fixed["estimated"] = fixed[("estimated", side)]
     (j_est, h_est), (_, h_ex) = fixed["estimated"], fixed["exact"]
     gain, se, nv = paired_gain(h_ex, h_est, set(h_ex) | set(h_est))
