@@ -224,10 +224,11 @@ class PoseModelDecision:
             verdict = "the tracking system's frame scores better but its RMS is higher: the marker frame is kept"
         else:
             verdict = "the tracking system's frame does not score significantly better: the marker frame is kept"
-        return (f"pose noise side by held-out score: marker frame {self.side_score['marker']:.2f} nats per view "
+        return (f"pose noise side by held-out score (negative log predictive density of each left-out view, "
+                f"lower is better): marker frame {self.side_score['marker']:.2f} nats per view "
                 f"({self.side_px['marker']:.3f} px), the tracking system's (mocap / flange) frame "
-                f"{self.side_score['mocap']:.2f} nats ({self.side_px['mocap']:.3f} px); gain {self.side_gain:+.2f} "
-                f"+- {self.side_gain_se:.2f} nats per view, {verdict}")
+                f"{self.side_score['mocap']:.2f} nats ({self.side_px['mocap']:.3f} px); the tracking system's "
+                f"frame's gain {self.side_gain:+.2f} +- {self.side_gain_se:.2f} nats per view, {verdict}")
 
     @property
     def reason(self) -> str:
