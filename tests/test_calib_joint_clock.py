@@ -325,3 +325,28 @@ def test_the_joint_solve_hardly_depends_on_where_near_its_instant_the_mocap_is_s
             for d in (0.0, dt)]
     d = [pose_error(sols[0].cameras[n].T_mocap_cam, sols[1].cameras[n].T_mocap_cam) for n in rig.cameras]
     assert max(x[0] for x in d) < 0.1 and max(x[1] for x in d) < 0.003, d
+
+
+def test_the_board_pose_fits_window_is_chosen_from_the_trajectory_itself_on_real_and_noisy_mocap(shared_data):
+    """session.pose_fit_half_s: on a real hand-held Vicon stream (100 Hz, ../shared/data/vicon-ros-poses,
+    nobody here made it) the +-50 ms fit predicts a left-out sample worse than +-30 ms (the quadratic bends the
+    real motion; this Vicon's noise is small), so +-30 ms is chosen; on the same motion with the studio's
+    white noise added (0.3 mm / 0.05 deg per sample) the longer window averages more and wins."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.calib.session import pose_fit_half_s
+
+    a = np.loadtxt(shared_data / "vicon-ros-poses/prime_sense_1/2017-04-09-18-13-10_vicon_prime_sense.csv",
+                   delimiter=",")[:3000]
+    T = np.tile(np.eye(4), (len(a), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(a[:, 4:8]).as_matrix()
+    T[:, :3, 3] = a[:, 1:4] * 1000.0
+    real = SimpleNamespace(t_mocap_s=a[:, 0] - a[0, 0], valid=np.ones(len(a), bool), T_mocap_marker=T)
+    assert pose_fit_half_s(real) == pytest.approx(0.03)
+    rng = np.random.default_rng(1)
+    Tn = T.copy()
+    Tn[:, :3, 3] += rng.normal(0, 0.3, (len(a), 3))
+    Tn[:, :3, :3] = (Rotation.from_rotvec(rng.normal(0, np.radians(0.05), (len(a), 3)))
+                     * Rotation.from_matrix(T[:, :3, :3])).as_matrix()
+    noisy = SimpleNamespace(t_mocap_s=real.t_mocap_s, valid=real.valid, T_mocap_marker=Tn)
+    assert pose_fit_half_s(noisy) == pytest.approx(0.05)

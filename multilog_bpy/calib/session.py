@@ -11,7 +11,9 @@ when none can be, one CalibrationError lists every camera's problem.
 from __future__ import annotations
 
 import logging
+import weakref
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -147,6 +149,54 @@ def moving_pose_at(traj, t_mocap_s: float, T_at: np.ndarray, half_s: float = POS
     A = np.stack([np.ones_like(tau), tau, tau * tau], axis=1)
     coef, *_ = np.linalg.lstsq(A, np.concatenate([T[:, :3, 3], r], axis=1), rcond=None)
     return make_T((Rotation.from_rotvec(coef[0, 3:6]) * R_c).as_matrix(), coef[0, 0:3]), coef[1].copy()
+
+
+POSE_FIT_CHOICES = (0.03, POSE_FIT_HALF_S)
+"""Half windows (s) :func:`pose_fit_half_s` chooses among, beside the interpolation between the neighbours."""
+_FIT_CHOICE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def pose_fit_half_s(traj, n: int = 300, lever_mm: float = 1000.0, seed: int = 0) -> float | None:
+    """The window of :func:`moving_pose_at` for this trajectory, chosen from the data: each of ``n`` moving
+    samples (over 50 mm/s) left out in turn is predicted from the others by the interpolation between its
+    neighbours and by the fit at each of POSE_FIT_CHOICES; the one with the smallest RMS error (translation and
+    ``lever_mm`` x rotation) wins; None: the interpolation. The fit averages the mocap's noise but bends a real
+    motion: on the studio's mocap (0.3 mm / 0.05 deg white) +-50 ms wins, on a real hand-held Vicon stream at
+    100 Hz (`../shared/data/vicon-ros-poses`) +-30 ms, where +-50 ms predicted the rotations 16 % worse than
+    the interpolation. Cached per trajectory."""
+    try:
+        return _FIT_CHOICE[traj]
+    except (KeyError, TypeError):
+        pass
+    tv = np.asarray(traj.t_mocap_s, np.float64)
+    T = np.asarray(traj.T_mocap_marker, np.float64)
+    ok = np.asarray(traj.valid, bool)
+    best = POSE_FIT_HALF_S
+    if tv.size >= 3:
+        idx = np.flatnonzero(ok[1:-1] & ok[:-2] & ok[2:]) + 1
+        speed = np.linalg.norm(T[idx + 1, :3, 3] - T[idx - 1, :3, 3], axis=1) / (tv[idx + 1] - tv[idx - 1])
+        idx = idx[speed > 50.0]
+        if idx.size:
+            ks = np.random.default_rng(seed).choice(idx, min(n, idx.size), replace=False)
+            err: dict = {h: 0.0 for h in (None,) + POSE_FIT_CHOICES}
+            for k in ks:
+                keep = np.r_[0:k, k + 1:tv.size]
+                tr = SimpleNamespace(t_mocap_s=tv[keep], valid=ok[keep], T_mocap_marker=T[keep])
+                w = (tv[k] - tv[k - 1]) / (tv[k + 1] - tv[k - 1])
+                R0, R1 = Rotation.from_matrix(T[k - 1, :3, :3]), Rotation.from_matrix(T[k + 1, :3, :3])
+                Ti = make_T((R0 * Rotation.from_rotvec(w * (R0.inv() * R1).as_rotvec())).as_matrix(),
+                            (1 - w) * T[k - 1, :3, 3] + w * T[k + 1, :3, 3])
+                Rk = Rotation.from_matrix(T[k, :3, :3]).inv()
+                for h in err:
+                    P = Ti if h is None else moving_pose_at(tr, tv[k], Ti, h)[0]
+                    dr = np.linalg.norm((Rotation.from_matrix(P[:3, :3]) * Rk).as_rotvec())
+                    err[h] += float(np.sum((P[:3, 3] - T[k, :3, 3]) ** 2) + (lever_mm * dr) ** 2)
+            best = min(err, key=lambda h: err[h])
+    try:
+        _FIT_CHOICE[traj] = best
+    except TypeError:
+        pass
+    return best
 
 
 TWIST_HALF_S = 0.02
@@ -438,13 +488,15 @@ def _clock_fields(rep: dict) -> dict:
 
 def _marker_poses_at(session, traj, t, average_s=AVERAGE_S) -> list:
     """Per mocap instant of ``t`` (s): (the board's marker pose (4, 4) there, :func:`board_pose_at` where it is
-    still, else :func:`moving_pose_at`; its twist, that fit's slope or else :func:`board_twists`; whether it was
+    still, else :func:`moving_pose_at` (its window from :func:`pose_fit_half_s`, or the interpolation where that
+    chooses it); its twist, that fit's slope or else :func:`board_twists`; whether it was
     averaged; None, or the reason why there is no valid pose)."""
     t = np.asarray(t, np.float64)
     if not t.size:
         return []
     samples = traj.sample(t, max_gap_s=session.mocap.max_gap_s)
     twists = board_twists(traj, t, session.mocap.max_gap_s)
+    half = pose_fit_half_s(traj)
     out = []
     for i in range(t.size):
         if not samples.valid[i]:
@@ -453,8 +505,8 @@ def _marker_poses_at(session, traj, t, average_s=AVERAGE_S) -> list:
             continue
         T, averaged = board_pose_at(traj, t[i], samples.T_mocap_marker[i], session.mocap.max_gap_s, average_s)
         tw = None
-        if not averaged:
-            T, tw = moving_pose_at(traj, t[i], T)
+        if not averaged and half is not None:
+            T, tw = moving_pose_at(traj, t[i], T, half)
         out.append((T, twists[i] if tw is None else tw, averaged, None))
     return out
 
