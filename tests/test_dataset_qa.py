@@ -250,6 +250,14 @@ def test_only_contour_points_on_the_union_outline_are_kept():
     # the coarse silhouette: one sample per pixel, the pixels whose centres the square covers
     sil = fine.coarse("small")
     assert sil.sum() == 16 and sil[12:16, 40:44].all()
+    # ... and in its box (what score_image counts in): the same pixels, nothing outside the box
+    for name in tris:
+        (x0, y0, x1, y1), part = fine.coarse_box(name)
+        full = fine.coarse(name)
+        assert np.array_equal(full[y0:y1, x0:x1], part) and full.sum() == part.sum() > 0
+    assert fine.coarse_box("small")[0] == (39, 11, 45, 17)      # the triangles' box grown by a pixel
+    away = FineSilhouettes({"x": square(80, 80, 3)}, {"x": None}, (60, 60))
+    assert away.coarse_box("x") is None and not away.coarse("x").any()
 
 
 def test_on_outline_is_the_fine_unions_distance_transform():

@@ -76,6 +76,47 @@ def test_matches_point_in_triangle_at_pixel_centres():
     assert not (ours & ~ref.astype(bool)).any()
 
 
+def test_row_running_sums_are_numpys_cumsum_both_ways():
+    """The rasteriser's row sums (OpenCV's integral over the flat array, float32) equal numpy's cumsum per
+    row, also where hundreds of spans overlap, and the fallback for more spans than float32 counts exactly
+    gives the same."""
+    from multilog_bpy.tuning.silhouette import _row_prefix_positive
+
+    rng = np.random.default_rng(4)
+    h, w = 37, 53
+    stride = w + 1
+    rows = rng.integers(0, h, 5000)
+    c0 = rng.integers(0, w, 5000)
+    c1 = np.minimum(c0 + rng.integers(0, 20, 5000), w - 1)
+    rows = np.r_[rows, np.full(300, 5)]             # 300 spans over one stretch of row 5
+    c0, c1 = np.r_[c0, np.full(300, 10)], np.r_[c1, np.full(300, 12)]
+    diff = np.bincount(rows * stride + c0, minlength=h * stride) - np.bincount(rows * stride + c1 + 1,
+                                                                               minlength=h * stride)
+    truth = np.cumsum(diff.reshape(h, stride), axis=1) > 0
+    assert truth.any() and not truth.all()
+    assert np.array_equal(_row_prefix_positive(diff, h, stride, len(rows)), truth)
+    assert np.array_equal(_row_prefix_positive(diff, h, stride, 1 << 24), truth)     # numpy's path
+
+
+def test_flat_edges_on_rows_and_stacked_triangles_match_point_in_triangle():
+    """Triangles with a horizontal top or bottom edge exactly on a pixel row, and one triangle repeated 400
+    times (counts beyond a byte), give exactly the pixel centres inside or on them."""
+    rng = np.random.default_rng(5)
+    tri = rng.uniform(-5, 70, (80, 3, 2))
+    tri[:40, 1, 1] = tri[:40, 0, 1] = np.round(tri[:40, 0, 1])        # flat edges on rows
+    tri[40:, 2, 1] = tri[40:, 1, 1] = np.round(tri[40:, 1, 1])
+    tri = np.concatenate([tri, np.repeat(tri[:1], 400, axis=0)])
+    ours = rasterize_triangles(tri, (0, 0, 64, 48))
+    u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
+    truth = np.zeros((48, 64), bool)
+    for t in tri[:81]:
+        e = [(t[(k + 1) % 3, 0] - t[k, 0]) * (v - t[k, 1]) - (t[(k + 1) % 3, 1] - t[k, 1]) * (u - t[k, 0])
+             for k in range(3)]
+        truth |= ((e[0] >= 0) & (e[1] >= 0) & (e[2] >= 0)) | ((e[0] <= 0) & (e[1] <= 0) & (e[2] <= 0))
+    assert truth.sum() > 1000
+    assert (ours != truth).sum() <= 2  # only float ties on a slanted edge may differ
+
+
 def test_projection_matches_opencv_and_never_folds_back():
     cam = Camera("c", 640, 480, K, [-0.3, 0.0, 0.0, 0.0, 0.0])
     proj = Projector.for_camera(cam)

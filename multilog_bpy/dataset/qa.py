@@ -553,11 +553,16 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
             & (uv[:, 1] < shape[0] - 0.5)
         keep[keep] = on_outline(uv[keep], fine)
         P, uv, nrm = P[keep], uv[keep], nrm[keep]
-        sil = fine.coarse(name)
-        n_sil = int(sil.sum())
-        known = int((sil & fg_valid).sum())
+        n_sil = known = n_fg = 0      # the silhouette's pixels, where its background is known, foreground
+        sil_box = fine.coarse_box(name)
+        if sil_box is not None:       # counted in the box it can be set in
+            (sx0, sy0, sx1, sy1), sil = sil_box
+            n_sil = int(np.count_nonzero(sil))
+            known_sil = sil & fg_valid[sy0:sy1, sx0:sx1]
+            known = int(np.count_nonzero(known_sil))
+            n_fg = int(np.count_nonzero(known_sil & fg[sy0:sy1, sx0:sx1]))   # fg is False where not valid
         fg_known = known / n_sil if n_sil else 0.0
-        prec = float((sil & fg).sum() / known) if known and fg_known >= MIN_FG_KNOWN else None
+        prec = float(n_fg / known) if known and fg_known >= MIN_FG_KNOWN else None
         entry: dict = {"n_points": int(len(uv)), "fg_known": round(fg_known, 4),
                        "fg_precision": None if prec is None else round(prec, 4)}
         if len(uv) < MIN_POINTS:
@@ -580,7 +585,7 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
         flags, why = [], []
         if pf.pose_px > options.misaligned_px and pf.fit_px <= FIT_GAIN * f.edge_px \
                 and f.edge_px - pf.fit_px > FIT_IMPROVEMENT_PX and pf.fit_inliers - f.edge_inliers > INLIER_GAIN \
-                and _trailing_side_agrees(uv, nrm, sil, oe, pf.moved_px):
+                and _trailing_side_agrees(uv, nrm, fine.coarse(name), oe, pf.moved_px):
             flags.append("misaligned")
             why.append(f"misaligned: the photo's edges put the object {pf.pose_px:.1f} px away (mean over its "
                        f"vertices; shift alone ({f.shift_px[0]:+.1f}, {f.shift_px[1]:+.1f})) > "

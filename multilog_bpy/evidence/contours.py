@@ -168,13 +168,22 @@ class FineSilhouettes:
     def coarse(self, name: str) -> np.ndarray:
         """``(h, w) bool``: the object's silhouette at image resolution, one fine sample per pixel (the
         fine pixel whose centre lies 1/(2 supersample) px before the pixel's centre)."""
-        S = self.supersample
         out = np.zeros(self.shape, bool)
-        got = self._of(name)
+        got = self.coarse_box(name)
         if got is not None:
-            (a0, b0, a1, b1), r = got
-            out[b0 // S:b1 // S, a0 // S:a1 // S] = r[S // 2 - 1::S, S // 2 - 1::S]
+            (x0, y0, x1, y1), r = got
+            out[y0:y1, x0:x1] = r
         return out
+
+    def coarse_box(self, name: str) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        """:meth:`coarse` inside the box it can be set in: ``((x0, y0, x1, y1), (y1 - y0, x1 - x0) bool)``
+        (image pixels; None: the object is not in view); :meth:`coarse` is 0 outside that box."""
+        S = self.supersample
+        got = self._of(name)
+        if got is None:
+            return None
+        (a0, b0, a1, b1), r = got
+        return (a0 // S, b0 // S, a1 // S, b1 // S), r[S // 2 - 1::S, S // 2 - 1::S]
 
     def union(self, region: tuple[int, int, int, int]) -> np.ndarray:
         """``(y1 - y0, x1 - x0) bool`` of the fine ``region (x0, y0, x1, y1)`` (fine pixels)."""

@@ -290,9 +290,8 @@ def rasterize_triangles(tri_px: np.ndarray, region: Rect) -> np.ndarray:
         return np.zeros((h, w), dtype=bool)
     keep = n > 0
     xs, ys, r0, n = xs[keep], ys[keep], r0[keep], n[keep]
-    ti = np.repeat(np.arange(len(n)), n)
     start = np.cumsum(n) - n
-    y = (r0[ti] + np.arange(total) - start[ti]).astype(np.float64)
+    y = (np.repeat(r0 - start, n) + np.arange(total)).astype(np.float64)
     xa, xb, xc = xs[:, 0], xs[:, 1], xs[:, 2]
     ya, yb, yc = ys[:, 0], ys[:, 1], ys[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -300,31 +299,46 @@ def rasterize_triangles(tri_px: np.ndarray, region: Rect) -> np.ndarray:
         s_ac = np.where(yc > ya, (xc - xa) / (yc - ya), 0.0)
         s_ab = np.where(yb > ya, (xb - xa) / (yb - ya), 0.0)
         s_bc = np.where(yc > yb, (xc - xb) / (yc - yb), 0.0)
-    xa_t, ya_t, yb_t = xa[ti], ya[ti], yb[ti]
-    x_long = xa_t + (y - ya_t) * s_ac[ti]
-    x_short = np.where(y < yb_t, xa_t + (y - ya_t) * s_ab[ti], xb[ti] + (y - yb_t) * s_bc[ti])
+    # the triangles' numbers repeated once per row, in one pass (the same values as gathering each)
+    xa_t, ya_t, yb_t, xb_t, s_ac_t, s_ab_t, s_bc_t = np.repeat(
+        np.stack([xa, ya, yb, xb, s_ac, s_ab, s_bc]), n, axis=1)
+    x_long = xa_t + (y - ya_t) * s_ac_t
+    below = y < yb_t
+    x_short = np.where(below, xa_t + (y - ya_t) * s_ab_t, xb_t + (y - yb_t) * s_bc_t)
     xl = np.minimum(x_long, x_short)
     xr = np.maximum(x_long, x_short)
     # a horizontal top (a-b) or bottom (b-c) edge lying on a row contributes both of its ends
     has_flat = (ya == yb) | (yb == yc)
     if has_flat.any():
+        xc_t, yc_t = np.repeat(np.stack([xc, yc]), n, axis=1)
         flat_top = (ya_t == yb_t) & (y == ya_t)
-        flat_bottom = (yb_t == yc[ti]) & (y == yb_t)
+        flat_bottom = (yb_t == yc_t) & (y == yb_t)
         flat = flat_top | flat_bottom
-        e_lo = np.where(flat_top, np.minimum(xa_t, xb[ti]), np.minimum(xb[ti], xc[ti]))
-        e_hi = np.where(flat_top, np.maximum(xa_t, xb[ti]), np.maximum(xb[ti], xc[ti]))
+        e_lo = np.where(flat_top, np.minimum(xa_t, xb_t), np.minimum(xb_t, xc_t))
+        e_hi = np.where(flat_top, np.maximum(xa_t, xb_t), np.maximum(xb_t, xc_t))
         xl = np.where(flat, np.minimum(xl, e_lo), xl)
         xr = np.where(flat, np.maximum(xr, e_hi), xr)
     c0 = np.maximum(np.ceil(xl), x0)
     c1 = np.minimum(np.floor(xr), x1 - 1)
     good = c0 <= c1
-    rows = y[good].astype(np.int64) - y0
-    c0 = c0[good].astype(np.int64) - x0
-    c1 = c1[good].astype(np.int64) - x0
     stride = w + 1
+    at = (y[good] - y0) * stride - x0        # exact: integers far below 2**53
     size = h * stride
-    diff = np.bincount(rows * stride + c0, minlength=size) - np.bincount(rows * stride + c1 + 1, minlength=size)
-    return np.cumsum(diff.reshape(h, stride)[:, :w], axis=1) > 0
+    diff = np.bincount((at + c0[good]).astype(np.int64), minlength=size) \
+        - np.bincount((at + c1[good] + 1).astype(np.int64), minlength=size)
+    return _row_prefix_positive(diff, h, stride, int(good.sum()))[:, :w]
+
+
+def _row_prefix_positive(diff: np.ndarray, h: int, stride: int, spans: int) -> np.ndarray:
+    """``(h, stride) bool``: where the running sum of each row of ``diff (h * stride,) int`` is positive
+    (``spans`` spans, each +1 at its start and -1 after its end, in its own row: every row sums to 0). So it
+    is the running sum over the whole flat array: OpenCV's integral of it as one row, in float32 (several
+    times faster than numpy's cumsum, which loops), exact while the sums stay below 2**24 (they count spans;
+    with more, numpy's cumsum)."""
+    if spans >= 1 << 24:
+        return np.cumsum(diff.reshape(h, stride), axis=1) > 0
+    run = cv2.integral(diff.astype(np.float32).reshape(1, -1), sdepth=cv2.CV_32F)[1, 1:]
+    return (run > 0.5).reshape(h, stride)
 
 
 def project_triangles(projector: Projector, mesh: SilhouetteMesh, T_cam_obj: np.ndarray,
