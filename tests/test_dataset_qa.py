@@ -314,13 +314,29 @@ for n in (1, 2):
     out[n] = {"processes": qa_processes(opts, 8), "cpu": run_qa([inp], jobs, opts),
               "qa": [json.dumps(j.qa, sort_keys=True, default=str) for j in jobs],
               "cameras": len({j.record.camera for j in jobs})}
+# started, other work in this process meanwhile (annotate finds the occluders), then finished
+import multiprocessing
+from multilog_bpy.dataset.annotate.qa_pass import start_qa
+opts = AnnotateOptions(progress=False, qa_workers=2)
+jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
+pending = start_qa([inp], jobs, opts)
+out["started"] = {"empty_before": all(not j.qa for j in jobs), "workers": len(multiprocessing.active_children())}
+sum(i * i for i in range(10 ** 6))
+out["started"]["cpu"] = pending.finish()
+out["started"]["qa"] = [json.dumps(j.qa, sort_keys=True, default=str) for j in jobs]
+jobs = plan_session(0, inp, 1, opts, meshes, direct_raw=False).jobs
+pending = start_qa([inp], jobs, opts)
+pending.cancel()
+out["cancelled"] = {"empty": all(not j.qa for j in jobs), "workers": len(multiprocessing.active_children())}
 print(json.dumps(out))
 """
 
 
 def test_qa_workers_give_the_scores_of_one_process(kit):
     """The camera passes forked over 2 processes fill every job's QA exactly as one process does (the
-    faulty session: flagged instances too) and count the workers' CPU time. In a fresh process: pytest's
+    faulty session: flagged instances too) and count the workers' CPU time; also when started, left to run
+    while the process does other work, and finished (``start_qa``: annotate finds the occluders meanwhile);
+    cancelled, they leave nothing filled and no worker. In a fresh process: pytest's
     has loaded Blender (hidden behind the suite's bpy tripwire), whose threads a fork does not survive."""
     import os
     import subprocess
@@ -339,6 +355,11 @@ def test_qa_workers_give_the_scores_of_one_process(kit):
     assert got["1"]["processes"] == 1 and got["2"]["processes"] == 2 and got["1"]["cameras"] >= 2
     assert got["1"]["qa"] == got["2"]["qa"] and any('"misaligned"' in g for g in got["1"]["qa"])
     assert got["2"]["cpu"] > 0.3 * got["1"]["cpu"]
+    # started (the workers running, nothing filled yet), finished after other work: the same scores
+    started = got["started"]
+    assert started["empty_before"] and started["workers"] == 2
+    assert started["qa"] == got["1"]["qa"] and started["cpu"] > 0.3 * got["1"]["cpu"]
+    assert got["cancelled"] == {"empty": True, "workers": 0}         # cancelled: nothing filled, no worker left
 
 
 def test_qa_does_not_fork_a_process_connected_to_ray(monkeypatch):

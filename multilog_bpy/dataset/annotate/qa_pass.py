@@ -247,7 +247,65 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
     ``options.qa_drop`` move each flagged instance from ``job.poses`` to ``job.drops`` (reason ``qa
     <flags>: <why>``). The camera passes run in :func:`qa_processes` forked processes (each pass reads
     only its own camera's photos and poses: the same scores as in one). Returns the CPU seconds it took,
-    the workers' included."""
+    the workers' included. (:func:`start_qa` and :meth:`PendingQA.finish` in two steps.)"""
+    return start_qa(inputs, jobs, options).finish()
+
+
+class PendingQA:
+    """The QA of :func:`start_qa`: its camera passes running in forked workers (or already done in this
+    process); :meth:`finish` waits for them and does the rest."""
+
+    def __init__(self, inputs, jobs: list[ImageJob], options: AnnotateOptions, by_cam: dict, meshes: dict,
+                 n_proc: int, cpu_s: float, pool=None, results=None, r0=None):
+        self.inputs, self.jobs, self.options, self.by_cam, self.meshes = inputs, jobs, options, by_cam, meshes
+        self.n_proc, self.cpu_s, self._pool, self._results, self._r0 = n_proc, cpu_s, pool, results, r0
+
+    def cancel(self) -> None:
+        """Stop the workers without their results (the run failed elsewhere)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def finish(self) -> float:
+        """Wait for the camera passes, then the cross-camera check and ``qa_drop``; logs and returns the QA's
+        CPU seconds (this process's share of it and the workers')."""
+        import resource  # Unix only, as fork
+
+        c0 = time.process_time()
+        if self._pool is not None:
+            try:
+                for key, results in zip(sorted(self.by_cam), self._results, strict=True):
+                    for job, result in zip(self.by_cam[key], results, strict=True):
+                        job.qa = result
+            finally:
+                self._pool.shutdown(wait=True)
+                self._pool = None
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            self.cpu_s += (r1.ru_utime - self._r0.ru_utime) + (r1.ru_stime - self._r0.ru_stime)
+        inputs, jobs = self.inputs, self.jobs
+        _cross_camera(inputs, jobs, self.meshes)
+        if self.options.qa_drop:
+            for job in jobs:
+                for name in sorted(job.qa):
+                    entry = job.qa[name]
+                    if entry["flags"]:
+                        del job.poses[name]
+                        job.drops.append(drop_entry(inputs[job.session_idx].session.name, job.record,
+                                                    f"qa {'+'.join(entry['flags'])}: {'; '.join(entry['why'])}",
+                                                    name, job.t_mocap_s, job.scene_id, job.im_id))
+                job.qa = {n: e for n, e in job.qa.items() if n in job.poses}
+        cpu = self.cpu_s + time.process_time() - c0
+        n = sum(len(j.qa) for j in jobs)
+        log.info("QA: %d instances scored, %d flagged, %.1f s CPU (%d processes)", n,
+                 sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu, self.n_proc)
+        return cpu
+
+
+def start_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> PendingQA:
+    """:func:`run_qa` started: where the camera passes fork (:func:`qa_processes` > 1) this returns as soon
+    as the workers run, and this process may do other work meanwhile (``annotate`` finds the occluders)
+    while they score; :meth:`PendingQA.finish` collects them. Else the passes are done when it returns.
+    Nothing but :meth:`~PendingQA.finish` may read ``job.qa`` or change the jobs in between."""
     global _FORKED
     c0 = time.process_time()
     qa = qa_options(options)
@@ -259,41 +317,26 @@ def run_qa(inputs, jobs: list[ImageJob], options: AnnotateOptions) -> float:
     keys = sorted(by_cam)
     meshes: dict = {}
     n_proc = qa_processes(options, len(keys))
-    child_cpu = 0.0
-    if n_proc > 1:
-        import resource  # Unix only, as fork
-
-        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        _meshes_of(inputs, meshes)
-        _FORKED = (inputs, by_cam, qa, meshes)
-        cv_threads = cv2.getNumThreads()
-        cv2.setNumThreads(0)            # OpenCV's pool stopped: a forked child would wait on its copy
-        try:
-            with ProcessPoolExecutor(n_proc, mp_context=mp.get_context("fork")) as pool:
-                for key, results in zip(keys, pool.map(_forked_pass, keys), strict=True):
-                    for job, result in zip(by_cam[key], results, strict=True):
-                        job.qa = result
-        finally:
-            _FORKED = None
-            cv2.setNumThreads(cv_threads)
-        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        child_cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    else:
+    if n_proc <= 1:
         for key in keys:
             _camera_pass(inputs[key[0]], key[1], by_cam[key], qa, meshes)
-    _cross_camera(inputs, jobs, meshes)
-    if options.qa_drop:
-        for job in jobs:
-            for name in sorted(job.qa):
-                entry = job.qa[name]
-                if entry["flags"]:
-                    del job.poses[name]
-                    job.drops.append(drop_entry(inputs[job.session_idx].session.name, job.record,
-                                                f"qa {'+'.join(entry['flags'])}: {'; '.join(entry['why'])}",
-                                                name, job.t_mocap_s, job.scene_id, job.im_id))
-            job.qa = {n: e for n, e in job.qa.items() if n in job.poses}
-    cpu = time.process_time() - c0 + child_cpu
-    n = sum(len(j.qa) for j in jobs)
-    log.info("QA: %d instances scored, %d flagged, %.1f s CPU (%d processes)", n,
-             sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu, n_proc)
-    return cpu
+        return PendingQA(inputs, jobs, options, by_cam, meshes, n_proc, time.process_time() - c0)
+    import resource  # Unix only, as fork
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    _meshes_of(inputs, meshes)
+    _FORKED = (inputs, by_cam, qa, meshes)
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(0)            # OpenCV's pool stopped: a forked child would wait on its copy
+    try:
+        pool = ProcessPoolExecutor(n_proc, mp_context=mp.get_context("fork"))
+        try:
+            # with fork every worker starts at the first submission (map submits them all): no fork after this
+            results = pool.map(_forked_pass, keys)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+    finally:
+        _FORKED = None
+        cv2.setNumThreads(cv_threads)
+    return PendingQA(inputs, jobs, options, by_cam, meshes, n_proc, time.process_time() - c0, pool, results, r0)

@@ -197,12 +197,24 @@ def prepare_run(inputs: Sequence[SessionInput], out_dir: str | Path, renderer_na
     claim_folder(out_dir, dataset_fingerprint(inputs, options, renderer_name, meshes), options, overwrite)
     bop.write_models(out_dir, meshes, tmp_dir=out_dir / ".multilog")
     jobs, cam_models, pre_drops = _plan(inputs, options, meshes, accepts_distorted)
+    qa = None
     if options.qa:                      # photos against poses, before rendering: the same for every engine
-        from .qa_pass import run_qa
+        from .qa_pass import start_qa
 
-        run_qa(inputs, jobs, options)
-    write_cameras(out_dir, cam_models, inputs, options)
-    paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
-    if options.occluders == "detect" and not all(record_complete(paths[id(j)], out_dir, options.split) for j in jobs):
-        find_occluders(jobs, inputs, cam_models, meshes)  # issue 15: from every image, also when resuming
+        qa = start_qa(inputs, jobs, options)
+        if options.qa_drop:             # its drops change the poses the occluders are found with
+            qa.finish()
+            qa = None
+    try:                                # else its forked camera passes run while the occluders are found
+        write_cameras(out_dir, cam_models, inputs, options)
+        paths = {id(job): record_path(out_dir, job.scene_id, job.im_id, job.sensor) for job in jobs}
+        if options.occluders == "detect" and not all(record_complete(paths[id(j)], out_dir, options.split)
+                                                     for j in jobs):
+            find_occluders(jobs, inputs, cam_models, meshes)  # issue 15: from every image, also when resuming
+    except BaseException:
+        if qa is not None:
+            qa.cancel()
+        raise
+    if qa is not None:
+        qa.finish()
     return RunPlan(out_dir, jobs, cam_models, pre_drops, obj_classes, paths)
