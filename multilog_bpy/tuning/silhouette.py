@@ -15,7 +15,8 @@ How it works (all numpy, no per-triangle Python loop):
    Long edges would be bent by the distortion: :func:`subdivide` splits triangles beforehand so that their
    straight image edges follow the curve (:func:`prepare_mesh` chooses the split from the pixel scale).
 3. Each triangle is cut into one span per pixel row of the region it covers; spans are written into a
-   difference array with ``np.bincount`` and integrated along the rows (``cumsum``): a pixel is set when
+   difference array with ``np.bincount`` and integrated along the rows (OpenCV's ``integral`` of the flat
+   array: each row sums to 0): a pixel is set when
    its count is positive. Triangles straddling the region border are clipped to it span by span, so
    only the requested region (e.g. a mask's bounding box) is ever touched.
 """
