@@ -271,7 +271,8 @@ class PendingQA:
         CPU seconds (this process's share of it and the workers')."""
         import resource  # Unix only, as fork
 
-        c0 = time.process_time()
+        c0, w0 = time.process_time(), time.perf_counter()
+        waited = ""
         if self._pool is not None:
             try:
                 for key, results in zip(sorted(self.by_cam), self._results, strict=True):
@@ -282,6 +283,7 @@ class PendingQA:
                 self._pool = None
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             self.cpu_s += (r1.ru_utime - self._r0.ru_utime) + (r1.ru_stime - self._r0.ru_stime)
+            waited = f"; {time.perf_counter() - w0:.1f} s waited for them at the end"
         inputs, jobs = self.inputs, self.jobs
         _cross_camera(inputs, jobs, self.meshes)
         if self.options.qa_drop:
@@ -296,8 +298,8 @@ class PendingQA:
                 job.qa = {n: e for n, e in job.qa.items() if n in job.poses}
         cpu = self.cpu_s + time.process_time() - c0
         n = sum(len(j.qa) for j in jobs)
-        log.info("QA: %d instances scored, %d flagged, %.1f s CPU (%d processes)", n,
-                 sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu, self.n_proc)
+        log.info("QA: %d instances scored, %d flagged, %.1f s CPU (%d processes)%s", n,
+                 sum(1 for j in jobs for e in j.qa.values() if e["flags"]), cpu, self.n_proc, waited)
         return cpu
 
 
