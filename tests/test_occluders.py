@@ -72,7 +72,8 @@ def _photo(room: np.ndarray, T: np.ndarray, rect: tuple | None, rng) -> tuple[np
     return np.clip(img + noise, 0, 255).astype(np.uint8), vis
 
 
-def _frames(moving: bool, rects: dict):
+def _frames(moving: bool, rects: dict, photos: dict | None = None):
+    """The 8 frames and their truth; ``photos``, where given, receives each frame's full-resolution photo."""
     rng = np.random.default_rng(7)
     room = _room(rng)
     work = scaled_camera(CAM, SCALE)
@@ -81,6 +82,8 @@ def _frames(moving: bool, rects: dict):
         T = _pose(k, moving)
         img, vis = _photo(room, T, rects.get(k), rng)
         small = cv2.resize(img, (work.width, work.height), interpolation=cv2.INTER_AREA)
+        if photos is not None:
+            photos[k] = img
         frames.append(FrameInput(k, "c", work, (lambda s=small: s), ("box",), (BOX,), (T,)))
         truth[k] = (vis, np.isfinite(depth_image(CAM, BOX, T)))
     return frames, truth
@@ -561,3 +564,46 @@ def test_what_survives_the_opening_takes_back_its_thin_parts_and_a_lone_thin_lin
     assert not occ[25:].any()
     assert not (occ & ~cv2.dilate((body | arm).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)).any()
 
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_the_edge_band_of_a_half_resolution_detection_is_decided_again_on_the_sharp_full_resolution_photo(moving):
+    """The detection runs at half resolution, so the rectangle's sharp full-resolution edge (x = 135: in the
+    middle of working pixel 67) and its blurred fringe put a working pixel of error all round it. The
+    band one working pixel each side of the found edge is decided again on the full-resolution photo
+    (refine_band: nearer to the surely occluded or to the surely visible pixels around it): IoU of the
+    found pixels with the truly hidden ones 0.869 -> 0.964 (static box) and 0.845 -> 0.928 (moving box),
+    wrongly removed 359 -> 64 and 513 -> 205 px of 2615 and 2902 hidden (measured). remove_occluded does
+    it when the writer hands it the photo; a photo it cannot read so (16-bit) leaves the detection as it was."""
+    from multilog_bpy.dataset.annotate.occluding import remove_occluded
+    from multilog_bpy.dataset.occluders import refine_band
+    from multilog_bpy.dataset.types import InstanceRender, MaskCrop
+
+    photos: dict = {}
+    frames, truth = _frames(moving, {2: (135, 70, 170, 200)}, photos)
+    occ = detect_occluders(frames)[2]
+    vis, amodal = truth[2]
+    want = amodal & ~vis
+
+    def iou(a):
+        return (a & want).sum() / (a | want).sum()
+
+    before = occluded_pixels(occ, "box", 0, 0, (H, W), None) & amodal
+    after = refine_band(before, amodal, photos[2], SCALE) & amodal
+    assert iou(before) <= 0.87 and iou(after) >= 0.92, (iou(before), iou(after))
+    assert (after & ~want).sum() <= 0.45 * (before & ~want).sum()
+    assert not (after ^ before)[~(cv2.dilate(before.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)].any()
+    # the writer's path: the instance's crop, with and without the photo
+    ys, xs = np.nonzero(amodal)
+    x0, y0 = xs.min(), ys.min()
+    crop = MaskCrop(x0, y0, amodal[y0:ys.max() + 1, x0:xs.max() + 1], H, W)
+    inst = InstanceRender(obj_name="box", obj_id=1, T_cam_obj=frames[2].T_cam_objs[0], mask=crop, mask_visib=crop,
+                          px_count_all=int(amodal.sum()), bbox_obj=(0, 0, 1, 1))
+
+    def left(photo):
+        (out,), (entry,) = remove_occluded([inst], occ, None, photo)
+        m = out.visib_crop.full()
+        assert entry["flags"] == ["untracked_occluder"] and entry["px_occluded"] == (amodal & ~m).sum()
+        return (m & vis).sum() / (m | vis).sum()
+
+    assert left(photos[2]) >= left(None) + 0.02
+    assert left(photos[2].astype(np.uint16) * 257) == left(None)

@@ -73,6 +73,12 @@ FLAG_MIN_PX = 24
 """An instance is flagged when its occluded pixels reach FLAG_FRACTION of its visible pixels and FLAG_MIN_PX
 (output pixels)."""
 FLAG = "untracked_occluder"
+BAND_WORKING_PX = 1.0
+"""Issue 15, session 10: the edge band of an instance's detected occluded pixels, this many working pixels wide
+each side of the edge, is decided again at full resolution (:func:`refine_band`) ..."""
+BAND_REF_PX = 3
+"""... around each pixel of the edge band (output pixels beyond the band), the surely occluded and surely
+visible pixels whose mean colours decide it (:func:`refine_band`)."""
 STANDING_TOL = 12.0
 """Issue 15, session 8: a pixel covered by tracked objects in every frame shows "something standing" when its
 background (the median of all frames) is further than this (largest channel, after the best gain in
@@ -374,6 +380,48 @@ def without_slivers(visible: np.ndarray, scale: float) -> np.ndarray:
     _, lab = cv2.connectedComponents(visible.astype(np.uint8), connectivity=8)
     keep = np.unique(lab[core])
     return np.isin(lab, keep[keep > 0])
+
+
+def refine_band(found: np.ndarray, visible: np.ndarray, photo: np.ndarray, scale: float) -> np.ndarray:
+    """``found (h, w) bool`` (an instance's detected occluded pixels on the output image, carried from the
+    working resolution) with the pixels of its edge band decided again at full resolution: within
+    ``round(1 / scale)`` output pixels of the edge between found and not found (one working pixel), inside
+    ``visible``, a pixel is occluded when its colour in ``photo (h, w, 3)`` (the full-resolution photo on the
+    same pixels, sharp) is nearer (largest channel) to the mean colour of the surely occluded pixels around
+    it (found, further than the band from the edge, within BAND_REF_PX) than to that of the surely visible
+    ones; a band pixel with no such pixels of both kinds around it keeps its decision. The cost grows with
+    the band, not the image: only the band's bounding box is filtered."""
+    b = max(1, int(round(BAND_WORKING_PX / scale)))
+    ring = np.ones((2 * b + 1,) * 2, np.uint8)
+    f8 = found.astype(np.uint8)
+    grown = cv2.dilate(f8, ring) > 0
+    band = visible & grown & ~(cv2.erode(f8, ring, borderValue=1) > 0)
+    if not band.any():
+        return found
+    sure_occ = found & ~band
+    sure_vis = visible & ~grown
+    ys, xs = np.nonzero(band)
+    r = BAND_REF_PX + b
+    y0, x0 = max(ys.min() - r, 0), max(xs.min() - r, 0)
+    y1, x1 = min(ys.max() + r + 1, found.shape[0]), min(xs.max() + r + 1, found.shape[1])
+    sl = (slice(y0, y1), slice(x0, x1))
+    p = photo[sl].astype(np.float32)
+    k = (2 * r + 1,) * 2
+
+    def local_mean(sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w = cv2.boxFilter(sel.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        s = cv2.boxFilter(p * sel[..., None], -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        return s / np.maximum(w, 1e-6)[..., None], w > 0.5
+
+    m_occ, n_occ = local_mean(sure_occ[sl])
+    m_vis, n_vis = local_mean(sure_vis[sl])
+    d_occ = np.abs(p - m_occ).max(-1)
+    d_vis = np.abs(p - m_vis).max(-1)
+    bw = band[sl]
+    decide = bw & n_occ & n_vis
+    out = found.copy()
+    out[sl][decide] = (d_occ < d_vis)[decide]
+    return out
 
 
 @dataclass(frozen=True, eq=False)

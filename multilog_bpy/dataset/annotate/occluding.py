@@ -26,6 +26,7 @@ from ..occluders import (
     FrameInput,
     detect_occluders,
     occluded_pixels,
+    refine_band,
     scaled_camera,
     without_slivers,
     working_scale,
@@ -85,9 +86,24 @@ def find_occluders(jobs: Sequence, inputs: Sequence, cam_models: dict, meshes: d
     return len(found)
 
 
-def remove_occluded(insts: list[InstanceRender], occ, raw_xy) -> tuple[list[InstanceRender], list[dict]]:
-    """Each instance with its detected occluded pixels removed from ``mask_visib`` where they flag it (and the
-    slivers they leave, :func:`~multilog_bpy.dataset.occluders.without_slivers`), and one QA entry per
+def _photo_window(photo: np.ndarray | None, v: MaskCrop, raw_xy) -> np.ndarray | None:
+    """The raw ``photo`` on the output-image window of ``v`` (nearest raw pixel through ``raw_xy``, None: the
+    output image is the raw one); None without a photo or when it is not 8-bit colour."""
+    if photo is None or photo.dtype != np.uint8 or photo.ndim != 3 or photo.shape[2] != 3:
+        return None
+    h, w = v.data.shape
+    if raw_xy is None:
+        return photo[v.y:v.y + h, v.x:v.x + w]
+    mx, my = (m[v.y:v.y + h, v.x:v.x + w] for m in raw_xy)
+    return cv2.remap(photo, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+
+
+def remove_occluded(insts: list[InstanceRender], occ, raw_xy, photo: np.ndarray | None = None
+                    ) -> tuple[list[InstanceRender], list[dict]]:
+    """Each instance with its detected occluded pixels removed from ``mask_visib`` where they flag it (their
+    edge band decided again on the full-resolution raw ``photo`` where given,
+    :func:`~multilog_bpy.dataset.occluders.refine_band`; and the slivers they leave,
+    :func:`~multilog_bpy.dataset.occluders.without_slivers`), and one QA entry per
     instance (in order): ``px_count_visib_modelled``, ``px_occluded`` (found; when flagged, removed),
     ``flags`` and, when flagged, ``occluded_rle`` (COCO RLE of the removed pixels, full image)."""
     out, entries = [], []
@@ -97,6 +113,9 @@ def remove_occluded(insts: list[InstanceRender], occ, raw_xy) -> tuple[list[Inst
         n_vis, n_occ = int(v.count()), int(found.sum())
         entry: dict = {"object": inst.obj_name, "px_count_visib_modelled": n_vis, "px_occluded": n_occ, "flags": []}
         if n_occ >= max(FLAG_MIN_PX, FLAG_FRACTION * n_vis):
+            window = _photo_window(photo, v, raw_xy)
+            if window is not None:
+                found = refine_band(found, v.data, window, occ.scale) & v.data
             left = without_slivers(v.data & ~found, occ.scale)
             removed = v.data & ~left
             entry["flags"] = [FLAG]

@@ -237,7 +237,7 @@ def finish_image(task: ImageTask, ctx: WriteContext) -> dict:
         kept = _filter_instances(task, insts, ctx.options.min_px_visib, drops)
     occluders = None
     if image_drop is None and task.job.occluded is not None and kept:  # issue 15: untracked occluders
-        kept, occluders = remove_occluded(kept, task.job.occluded, task.camera.undistort_maps)
+        kept, occluders = remove_occluded(kept, task.job.occluded, task.camera.undistort_maps, src)
         # the minimum applies to what the occluders leave, too (an instance they hide is dropped)
         left = {id(i) for i in _filter_instances(task, kept, ctx.options.min_px_visib, drops, OCCLUDED_AFTER)}
         occluders = [e for i, e in zip(kept, occluders, strict=True) if id(i) in left]
