@@ -23,8 +23,9 @@ the pixel in every frame and the background disagrees with the object's look fro
 cleaned (an opening removes specks along edges and compression noise, components under ``MIN_AREA_PX`` go,
 what survives takes back its whole connected component of occluded pixels, thin parts included, and a
 closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
-those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels; else
-it is left as rendered. What the removal leaves in slivers goes too (:func:`without_slivers`).
+those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels (their
+edge band decided again on the full-resolution photo, :func:`refine_band`); else it is left as rendered.
+What the removal leaves in slivers goes too (:func:`without_slivers`).
 
 Everything runs on the raw photos at the working resolution (:func:`working_scale`: half resolution for
 images 1000 px wide or more, else their own) with the core rasteriser
@@ -75,10 +76,17 @@ FLAG_MIN_PX = 24
 FLAG = "untracked_occluder"
 BAND_WORKING_PX = 1.0
 """Issue 15, session 10: the edge band of an instance's detected occluded pixels, this many working pixels wide
-each side of the edge, is decided again at full resolution (:func:`refine_band`) ..."""
+each side of the edge, is decided again at full resolution (:func:`refine_band`). On the occluders studio
+(fast loop; its photos are 648 px wide, so the detection already runs at their own resolution and the band
+is the sharp, unblurred photo against the 3 x 3 blurred decision): hidden instances 0.8063 -> 0.8301
+(cam01-04 0.8424 -> 0.8802, held out 0.7841 -> 0.7993), wrongly removed pixels 10.5k -> 7.9k; clean
+instances unchanged (the band is decided only on flagged ones). A band of 2 working px: 0.8199 (with the ring
+extension named below); two passes: 0.8272. On demo5 (1296 px wide: half resolution; numpy masks): see
+benchmarks/RESULTS.md and the session-10 report ..."""
 BAND_REF_PX = 3
 """... around each pixel of the edge band (output pixels beyond the band), the surely occluded and surely
-visible pixels whose mean colours decide it (:func:`refine_band`)."""
+visible pixels whose mean colours decide it (measured with a one-pixel extension past the raster that was
+not kept, worth +0.0002 here: 2 0.8304, 3 0.8303, 5 0.8291; cam01-04 0.8772, 0.8794, 0.8790)."""
 STANDING_TOL = 12.0
 """Issue 15, session 8: a pixel covered by tracked objects in every frame shows "something standing" when its
 background (the median of all frames) is further than this (largest channel, after the best gain in
