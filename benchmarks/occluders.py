@@ -41,8 +41,10 @@ from multilog_bpy.session import load_session
 
 
 def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    """CPU seconds of this process and of its ended children (annotate forks its QA passes where no other
+    thread runs: with this process alone, the run that could fork looked half as costly)."""
+    return sum(r.ru_utime + r.ru_stime for r in map(resource.getrusage, (resource.RUSAGE_SELF,
+                                                                             resource.RUSAGE_CHILDREN)))
 
 
 def _renderer(kind: str, inputs: list):
@@ -183,7 +185,7 @@ def main(argv=None) -> int:
             _report(title, [rows_d[i] for i in idx], [rows_i[i] for i in idx])
     (wi, ci, _), (wd, cd, _) = res["ignore"], res["detect"]
     print(f"annotate: {wi:.1f} s wall / {ci:.1f} s CPU without detection, {wd:.1f} s / {cd:.1f} s with "
-          f"(x {wd / wi:.2f} wall, x {cd / ci:.2f} CPU; CPU of this process, render workers not counted)")
+          f"(x {wd / wi:.2f} wall, x {cd / ci:.2f} CPU; CPU of this process and its ended children)")
     return 0
 
 
