@@ -81,8 +81,9 @@ each side of the edge, is decided again at full resolution (:func:`refine_band`)
 is the sharp, unblurred photo against the 3 x 3 blurred decision): hidden instances 0.8063 -> 0.8301
 (cam01-04 0.8424 -> 0.8802, held out 0.7841 -> 0.7993), wrongly removed pixels 10.5k -> 7.9k; clean
 instances unchanged (the band is decided only on flagged ones). A band of 2 working px: 0.8199 (with the ring
-extension named below); two passes: 0.8272. On demo5 (1296 px wide: half resolution; numpy masks): see
-benchmarks/RESULTS.md and the session-10 report ..."""
+extension named below); two passes: 0.8272. On demo5 (1296 px wide: half resolution; numpy masks; not tuned
+on): 0.8359 -> 0.8639 (cam01-04 0.8813 -> 0.9104, held out 0.8077 -> 0.8351), clean -0.0002, 0.5 % flagged
+(unchanged) ..."""
 BAND_REF_PX = 3
 """... around each pixel of the edge band (output pixels beyond the band), the surely occluded and surely
 visible pixels whose mean colours decide it (measured with a one-pixel extension past the raster that was
