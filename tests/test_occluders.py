@@ -599,11 +599,14 @@ def test_the_edge_band_of_a_half_resolution_detection_is_decided_again_on_the_sh
     inst = InstanceRender(obj_name="box", obj_id=1, T_cam_obj=frames[2].T_cam_objs[0], mask=crop, mask_visib=crop,
                           px_count_all=int(amodal.sum()), bbox_obj=(0, 0, 1, 1))
 
-    def left(photo):
-        (out,), (entry,) = remove_occluded([inst], occ, None, photo)
+    def left(photo, raw_xy=None):
+        (out,), (entry,) = remove_occluded([inst], occ, raw_xy, photo)
         m = out.visib_crop.full()
         assert entry["flags"] == ["untracked_occluder"] and entry["px_occluded"] == (amodal & ~m).sum()
         return (m & vis).sum() / (m | vis).sum()
 
     assert left(photos[2]) >= left(None) + 0.02
+    # an output image resampled from the raw one (here by the identity maps): the photo follows the maps
+    identity = tuple(a.astype(np.float32) for a in np.meshgrid(np.arange(W), np.arange(H)))
+    assert left(photos[2], identity) == left(photos[2])
     assert left(photos[2].astype(np.uint16) * 257) == left(None)
