@@ -12,11 +12,10 @@ object poses of ``--frames`` recording frames:
   normal in the image). A side that lies off by a pixel while the others do not is what the image shows
   there (a shadow beside a dark object, a rim's inner edge), not a misplaced model.
 * **fits** (unless ``--no-fits``): the photo fit (``build_contour_objective(..., 'photos')`` and
-  ``tune_camera_contour`` with the guards off) started from the truth, on the photos' edges and on the
-  *ideal* edges: the boundaries of the PLYs rasterised at the true poses (what a perfect photo's edges
-  would be, to the pixel). The mean vertex reprojection error against the true camera where each ends.
-  The ideal edges keep the truth: the objective, its point selection and the camera model are unbiased;
-  the photos' edges move it: the floor is the photos' content.
+  ``tune_camera_contour``, guards off) started from the truth (or ``--start CALIBRATION``), on the photos'
+  edges and on *ideal* edges: the boundaries of the PLYs rasterised at the true poses (what a perfect
+  photo's edges would be, to the pixel), with the photos' coarse outline band and with the hand masks' fine
+  (4x) outline. The mean vertex reprojection error against the true camera where each ends.
 
 The studio's rendering itself is checked in tests/test_render_outline.py (Cycles' Object Index equals our
 rasteriser's pixel for pixel; its RGB edges lie on the projected outline within 0.03 px).
@@ -35,7 +34,7 @@ import cv2
 import numpy as np
 
 from multilog_bpy.calibration import read_calibration
-from multilog_bpy.evidence.edges import boundary_points, edge_map, image_edges
+from multilog_bpy.evidence.edges import edge_map, image_edges, smooth_boundary_points
 from multilog_bpy.mesh import read_ply
 from multilog_bpy.mocap import load_session_trajectories
 from multilog_bpy.mocap.glitches import GlitchLimits, without_glitches
@@ -101,11 +100,13 @@ def side_line(off: np.ndarray, outward: np.ndarray) -> str:
 
 def ideal_objective(obj: ContourObjective, truth, cam: str, by_image: dict, meshes: dict,
                     max_gap_s: float) -> ContourObjective:
-    """``obj`` with each photo's edges replaced by the boundaries of the true raster's objects."""
+    """``obj`` with each photo's edges replaced by the boundaries of the true raster's objects (normals
+    from the blurred masks, as for hand masks: the staircase's axis-aligned normals fail the orientation test
+    along slanted outlines, and a fit on them does not move at all)."""
     images = []
     for im in obj.images:
         _, _, rr = frame_raster(truth, cam, by_image[im.image], meshes)
-        pts, nrm = zip(*[boundary_points(rr.ids == k) for k in np.unique(rr.ids) if k >= 0], strict=True)
+        pts, nrm = zip(*[smooth_boundary_points(rr.ids == k) for k in np.unique(rr.ids) if k >= 0], strict=True)
         em = edge_map(np.concatenate(pts), np.concatenate(nrm), rr.ids.shape)
         images.append(replace(im, terms=(replace(im.terms[0], edges=em),)))
     return ContourObjective(obj.camera, images, obj.objects, max_gap_s=max_gap_s)
@@ -117,6 +118,7 @@ def main() -> int:
     ap.add_argument("--cameras", default="", help="comma-separated (default: all)")
     ap.add_argument("--frames", type=int, default=4, help="recording frames per camera for the edge offsets")
     ap.add_argument("--no-fits", action="store_true", help="only the edge offsets")
+    ap.add_argument("--start", type=Path, help="start the fits from this calibration (default: the truth)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     sd = args.session
@@ -146,21 +148,27 @@ def main() -> int:
             continue
         if traj is None:
             traj, _ = without_glitches(session, load_session_trajectories(session), GlitchLimits.of_session(session))
-        obj = build_contour_objective(session, truth, cam, traj, "photos")
+        start = read_calibration(args.start) if args.start else truth
+        obj = build_contour_objective(session, start, cam, traj, "photos")
         tc = not (session.images(cam, "frames") and all(r.mocap_frame is not None
                                                          for r in session.images(cam, "frames")))
         row = [cam]
-        for o in (obj, ideal_objective(obj, truth, cam, by_image, meshes, session.mocap.max_gap_s)):
-            tuned, _ = tune_camera_contour(o, truth, cam, evidence="photos", tune_clock=tc, min_gain_sigmas=0.0,
+        ideal = ideal_objective(obj, truth, cam, by_image, meshes, session.mocap.max_gap_s)
+        fine = ContourObjective(ideal.camera, [replace(im, fine_outline=True) for im in ideal.images], ideal.objects,
+                                max_gap_s=session.mocap.max_gap_s)
+        for o in (obj, ideal, fine):
+            tuned, _ = tune_camera_contour(o, start, cam, evidence="photos", tune_clock=tc, min_gain_sigmas=0.0,
                                              min_holdout_sigmas=0.0, holdout_tolerance_px=1e9)
             row.append(camera_errors(session, truth, tuned, cam, frames)["reproj_px"])
         fits.append(row)
     if fits:
-        print("=== fits from the TRUE camera, guards off: vertex reprojection error px where each ends")
-        print(f"{'camera':<8} {'photo edges':>12} {'ideal edges':>12}")
-        for cam, a, b in fits:
-            print(f"{cam:<8} {a:12.3f} {b:12.3f}")
-        print(f"{'mean':<8} {np.mean([r[1] for r in fits]):12.3f} {np.mean([r[2] for r in fits]):12.3f}")
+        print(f"=== fits from {args.start or 'the TRUE camera'}, guards off: vertex reprojection error px where "
+              "each ends")
+        print(f"{'camera':<8} {'photo edges':>12} {'ideal edges':>12} {'ideal, fine outline':>20}")
+        for cam, a, b, c in fits:
+            print(f"{cam:<8} {a:12.3f} {b:12.3f} {c:20.3f}")
+        means = [np.mean([r[k] for r in fits]) for k in (1, 2, 3)]
+        print(f"{'mean':<8} {means[0]:12.3f} {means[1]:12.3f} {means[2]:20.3f}")
     return 0
 
 
