@@ -350,3 +350,39 @@ def test_the_board_pose_fits_window_is_chosen_from_the_trajectory_itself_on_real
                      * Rotation.from_matrix(T[:, :3, :3])).as_matrix()
     noisy = SimpleNamespace(t_mocap_s=real.t_mocap_s, valid=real.valid, T_mocap_marker=Tn)
     assert pose_fit_half_s(noisy) == pytest.approx(0.05)
+
+
+def test_the_held_out_folds_solve_with_the_clocks_fixed_at_the_full_solves_and_predict_as_with_known_clocks(
+        monkeypatch):
+    """heldout.held_out of a solve whose clocks were unknowns: the fold solves carry no clock unknowns (each
+    view moved to the full solve's clock instead: issue 13, they were most of a fold's cost), and the held-out
+    errors are those of the same folds with the true clocks given (per view within 0.02 px; the full solve's
+    clocks are within their sigmas of the truth)."""
+    from multilog_bpy.calib import heldout
+
+    rig, views = _rig()
+    clocks = {"cam1": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=False),
+              "cam2": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=True)}
+    j = _solve(rig, views, clocks)
+    known = {n: [v.shifted(TRUE.get(n, (0, 0))[0] + TRUE.get(n, (0, 0))[1] * 1e-6 * v.t_cam_s) for v in vs]
+             for n, vs in views.items()}
+    j_known = _solve(rig, known, None)
+    seen = []
+    real = heldout.solve_joint
+
+    def spy(*a, **kw):
+        seen.append(kw.get("clocks"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(heldout, "solve_joint", spy)
+    h = heldout.held_out(j, rig.cameras, rig.grid_corner0_mm, folds=5, clocks=clocks)
+    assert len(seen) == 5 and all(c is None for c in seen), seen
+    h_known = heldout.held_out(j_known, rig.cameras, rig.grid_corner0_mm, folds=5)
+    for n in rig.cameras:
+        assert set(h[n].per_view_rms_px) == set(h_known[n].per_view_rms_px) and len(h[n].per_view_rms_px) == 14
+        d = [h[n].per_view_rms_px[v] - h_known[n].per_view_rms_px[v] for v in h[n].per_view_rms_px]
+        assert max(np.abs(d)) < 0.02, (n, d)
+        assert abs(h[n].rms_px - h_known[n].rms_px) < 0.01 and 0.1 < h[n].rms_px < 0.4, (n, h[n].rms_px)
+    # with the clocks left at the start (wrong by 8 ms, 6 ms + 30 ppm) the same folds predict far worse
+    h_wrong = heldout.held_out(_solve(rig, views, None), rig.cameras, rig.grid_corner0_mm, folds=5)
+    assert h_wrong["cam1"].rms_px > 2 * h["cam1"].rms_px and h_wrong["cam2"].rms_px > 2 * h["cam2"].rms_px

@@ -110,8 +110,12 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     ``cameras`` are the start intrinsics given to that solve, ``solve_kwargs`` its other options (the same
     model is re-solved per fold, started from ``result``, with its estimated pose noise, one round).
     Cameras left with fewer than MIN_VIEWS views in a fold predict nothing for that fold.
+    Clocks that were unknowns of that solve (``solve_kwargs['clocks']``) are fixed in the folds at its solved
+    values (every view moved to the solved clock, :meth:`.joint.JointCameraResult.at_solved_clock`): the test
+    is about the intrinsics and the tracked-pose model, and the clock unknowns were most of a fold's cost
+    (issue 13).
     """
-    views = {n: list(c.views) for n, c in result.cameras.items()}
+    views = {n: c.at_solved_clock(c.views) for n, c in result.cameras.items()}
     caps = group_captures(views)
     n_caps = int(max((c.max() for c in caps.values() if len(c)), default=-1)) + 1
     k = max(1, min(folds, n_caps))
@@ -119,6 +123,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     kw = dict(solve_kwargs)
     kw["max_rounds"] = 1
     kw["jackknife"] = False  # the full solve's jackknife is the reported one; the folds need none
+    kw["clocks"] = None  # fixed at the full solve's (the views are at its clocks)
     if kw.get("pose_noise", "estimate") == "estimate" and np.isfinite(result.pose_sigma_mm):
         kw["pose_noise"] = (result.pose_sigma_mm, result.pose_sigma_deg)
     if np.isfinite(result.corner_sigma_px):
@@ -143,7 +148,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
             fold_T[n].append((j.cameras[n].T_mocap_cam, j.T_marker_corner0))
         for n in solvable & set(j.cameras):
             c = j.cameras[n]
-            tv = c.at_solved_clock(test[n])  # the fold's clock (where it is an unknown of the solve)
+            tv = test[n]  # already at the full solve's clock
             for v, e in zip(tv, reprojection_errors(c.camera, invert_T(c.T_mocap_cam), tv,
                                                     j.T_marker_corner0, grid_corner0_mm), strict=False):
                 err[n][v.name] = e
