@@ -66,7 +66,8 @@ class HeldOut:
             rotation (root of the covariance trace) from the fold solutions (:func:`jackknife_sigma`; NaN
             below 3 folds).
         jack_board_mm, jack_board_deg: the same for the board offset ``T_marker_corner0`` (NaN when it is
-            not refined), from the folds that solved this camera.
+            not refined), from the folds that solved this camera (their clocks fixed at the full solve's: the
+            clocks' uncertainty is not in these).
         jack_folds: the number of fold solutions behind them.
         per_view_score: view name -> its negative log predictive density (nats) under the fold's pose-noise
             model (:func:`.joint.view_log_score`); empty where the poses were taken as exact.
