@@ -27,6 +27,9 @@ def main() -> int:
     ap.add_argument("--cameras", default=None, help="comma-separated (default: every camera with frames)")
     ap.add_argument("--range-ms", type=float, default=20.0)
     ap.add_argument("--step-ms", type=float, default=2.0)
+    ap.add_argument("--moving-mm-s", type=float, default=0.0,
+                    help="score only the objects moving faster than this at each frame (mm/s, from the mocap: "
+                         "a still object's outline says nothing about the clock and dilutes the score; 0: all)")
     args = ap.parse_args()
     from multilog_bpy.calibration import read_calibration
     from multilog_bpy.mocap import load_session_trajectories
@@ -44,6 +47,8 @@ def main() -> int:
         t0, c0 = time.perf_counter(), time.process_time()
         obj = build_contour_objective(s, truth, n, trajs, "photos")
         ct = truth[n]
+        if args.moving_mm_s > 0:
+            obj = _moving_only(obj, s, trajs, ct.clock_offset_s, args.moving_mm_s)
         t_cam = [r.t_cam_s for r in s.images(n, "frames")]
         tt = ct.t_mocap_s(t_cam)
         line = f"{n}: {len(obj)} frames over {tt.max() - tt.min():.1f} s"
@@ -64,6 +69,29 @@ def main() -> int:
                   + " ".join(f"{v:.3f}" for v in sc))
         print(f"  ({time.perf_counter() - t0:.0f} s wall, {time.process_time() - c0:.0f} s CPU)")
     return 0
+
+
+def _moving_only(obj, session, trajs, offset_s: float, min_mm_s: float):
+    """``obj`` with each image's objects cut to those whose mocap speed at its instant (``t_cam_s +
+    offset_s``; central difference over +-50 ms) exceeds ``min_mm_s``; images left with none are dropped."""
+    import dataclasses
+
+    from multilog_bpy.tuning.contour_fit import ContourObjective
+
+    body = {o.name: o.body for o in session.objects}
+    images = []
+    for im in obj.images:
+        t = im.t_exact_s if np.isfinite(im.t_exact_s) else im.t_cam_s + offset_s
+        keep = []
+        for o in im.objects:
+            smp = trajs[body[o]].sample(np.array([t - 0.05, t + 0.05]), max_gap_s=0.2)
+            if smp.valid.all() and np.linalg.norm(np.diff(smp.T_mocap_marker[:, :3, 3], axis=0)) / 0.1 > min_mm_s:
+                keep.append(o)
+        if keep:
+            images.append(dataclasses.replace(im, objects=tuple(keep)))
+    print(f"  moving objects (> {min_mm_s:.0f} mm/s): "
+          + ", ".join(sorted({o for im in images for o in im.objects})) + f" in {len(images)} frames")
+    return ContourObjective(obj.camera, images, obj.objects, max_gap_s=obj.max_gap_s)
 
 
 if __name__ == "__main__":
