@@ -113,8 +113,8 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     Cameras left with fewer than MIN_VIEWS views in a fold predict nothing for that fold.
     Clocks that were unknowns of that solve (``solve_kwargs['clocks']``) are fixed in the folds at its solved
     values (every view moved to the solved clock, :meth:`.joint.JointCameraResult.at_solved_clock`): the test
-    is about the intrinsics and the tracked-pose model, and the clock unknowns were most of a fold's cost
-    (issue 13).
+    is about the intrinsics and the tracked-pose model, and the folds' clock unknowns were most of the clock
+    search's cost at 10 folds (issue 13).
     """
     views = {n: c.at_solved_clock(c.views) for n, c in result.cameras.items()}
     caps = group_captures(views)
