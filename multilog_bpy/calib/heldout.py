@@ -66,7 +66,8 @@ class HeldOut:
             rotation (root of the covariance trace) from the fold solutions (:func:`jackknife_sigma`; NaN
             below 3 folds).
         jack_board_mm, jack_board_deg: the same for the board offset ``T_marker_corner0`` (NaN when it is
-            not refined), from the folds that solved this camera.
+            not refined), from the folds that solved this camera (their clocks fixed at the full solve's: the
+            clocks' uncertainty is not in these).
         jack_folds: the number of fold solutions behind them.
         per_view_score: view name -> its negative log predictive density (nats) under the fold's pose-noise
             model (:func:`.joint.view_log_score`); empty where the poses were taken as exact.
@@ -110,8 +111,12 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     ``cameras`` are the start intrinsics given to that solve, ``solve_kwargs`` its other options (the same
     model is re-solved per fold, started from ``result``, with its estimated pose noise, one round).
     Cameras left with fewer than MIN_VIEWS views in a fold predict nothing for that fold.
+    Clocks that were unknowns of that solve (``solve_kwargs['clocks']``) are fixed in the folds at its solved
+    values (every view moved to the solved clock, :meth:`.joint.JointCameraResult.at_solved_clock`): the test
+    is about the intrinsics and the tracked-pose model, and the folds' clock unknowns were most of the clock
+    search's cost at 10 folds (issue 13).
     """
-    views = {n: list(c.views) for n, c in result.cameras.items()}
+    views = {n: c.at_solved_clock(c.views) for n, c in result.cameras.items()}
     caps = group_captures(views)
     n_caps = int(max((c.max() for c in caps.values() if len(c)), default=-1)) + 1
     k = max(1, min(folds, n_caps))
@@ -119,6 +124,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
     kw = dict(solve_kwargs)
     kw["max_rounds"] = 1
     kw["jackknife"] = False  # the full solve's jackknife is the reported one; the folds need none
+    kw["clocks"] = None  # fixed at the full solve's (the views are at its clocks)
     if kw.get("pose_noise", "estimate") == "estimate" and np.isfinite(result.pose_sigma_mm):
         kw["pose_noise"] = (result.pose_sigma_mm, result.pose_sigma_deg)
     if np.isfinite(result.corner_sigma_px):
@@ -143,7 +149,7 @@ def held_out(result: JointResult, cameras: dict, grid_corner0_mm, *, folds: int 
             fold_T[n].append((j.cameras[n].T_mocap_cam, j.T_marker_corner0))
         for n in solvable & set(j.cameras):
             c = j.cameras[n]
-            tv = c.at_solved_clock(test[n])  # the fold's clock (where it is an unknown of the solve)
+            tv = test[n]  # already at the full solve's clock
             for v, e in zip(tv, reprojection_errors(c.camera, invert_T(c.T_mocap_cam), tv,
                                                     j.T_marker_corner0, grid_corner0_mm), strict=False):
                 err[n][v.name] = e
