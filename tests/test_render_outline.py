@@ -14,7 +14,8 @@ from multilog_bpy.camera import Camera
 from multilog_bpy.evidence.edges import image_edges
 from multilog_bpy.mesh import box_mesh
 from multilog_bpy.synth.meshes import make_model
-from multilog_bpy.synth.raster import outline_offsets, rasterize_depth, supersampled_camera
+from multilog_bpy.synth.raster import outline_offsets, rasterize_depth
+from multilog_bpy.synth.rig import scaled_camera
 from multilog_bpy.transforms import invert_T, look_at
 
 SIDES = {"right": -45.0, "down": 45.0, "left": 135.0, "up": -135.0}
@@ -31,12 +32,12 @@ def side_medians(off) -> dict:
     return out
 
 
-def test_supersampled_camera_keeps_the_rays():
+def test_a_camera_scaled_by_an_integer_keeps_the_rays():
     cam = Camera("c", 64, 48, np.array([[50.0, 0.3, 31.2], [0, 52.0, 23.9], [0, 0, 1]]),
                  np.array([-0.2, 0.05, 0.001, 0.002, 0.0]))
     p = np.array([[0.1, -0.2, 1.0], [-0.3, 0.25, 2.0]])
     u1, _ = cam.project(p)
-    u4, _ = supersampled_camera(cam, 4).project(p)
+    u4, _ = scaled_camera(cam, 4).project(p)
     assert np.allclose(u4, 4 * (u1 + 0.5) - 0.5, atol=1e-9)
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from ..camera import Camera
 from ..mesh import Mesh
 from ..raster import NEAR_MM, depth_image
+from .rig import scaled_camera
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,18 +58,6 @@ def rasterize_scene(camera: Camera, meshes: list[Mesh], T_cam_objs: list[np.ndar
     return RasterResult(ids=ids, depth_mm=zbuf.astype(np.float32), masks=tuple(masks))
 
 
-def supersampled_camera(camera: Camera, factor: int) -> Camera:
-    """``camera`` with ``factor`` times more pixels each way over the same field of view: OpenCV pixel
-    centres map as ``u' = factor (u + 0.5) - 0.5`` (the distortion, in normalised coordinates, is kept)."""
-    S = int(factor)
-    K = camera.K.astype(np.float64).copy()
-    K[0, :2] *= S
-    K[1, 1] *= S
-    K[0, 2] = S * (camera.K[0, 2] + 0.5) - 0.5
-    K[1, 2] = S * (camera.K[1, 2] + 0.5) - 0.5
-    return camera.with_(K=K, width=camera.width * S, height=camera.height * S)
-
-
 @dataclass(frozen=True, eq=False)
 class OutlineOffsets:
     """Where image points lie against an object's exact silhouette (:func:`outline_offsets`).
@@ -101,7 +90,7 @@ def outline_offsets(camera: Camera, mesh: Mesh, T_cam_obj: np.ndarray, points_px
         box = (max(xs.min() - 8, 0), max(ys.min() - 8, 0), min(xs.max() + 9, camera.width),
                min(ys.max() + 9, camera.height))
     x0, y0, x1, y1 = (int(v) for v in box)
-    K = supersampled_camera(camera, S).K.copy()
+    K = scaled_camera(camera, S).K.copy()
     K[0, 2] -= S * x0
     K[1, 2] -= S * y0
     sub = camera.with_(K=K, width=S * (x1 - x0), height=S * (y1 - y0))
