@@ -568,3 +568,114 @@ def test_cross_camera_check_clears_only_a_still_body_aligned_elsewhere():
     assert cross_camera_clear(one)[0] is None
     assert cross_camera_clear(case(others=(2, 3)))[0] is None                  # camera-wide
     assert cross_camera_clear(case(others=(1, 3)))[0] is not None              # one other flag is not
+
+
+def _look_at(position_mm, fx=1000.0):
+    """A camera (OpenCV frame) at ``position_mm`` looking at the mocap origin: ``(R_cam_mocap, T_cam_mocap)``."""
+    p = np.asarray(position_mm, float)
+    z = -p / np.linalg.norm(p)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, -R @ p
+    return R, T
+
+
+def _views_of_a_translated_body(delta_mm, cameras, t=0.0, fx=1000.0):
+    """One instance per camera of a body at the mocap origin whose annotation is off by ``delta_mm`` (mocap
+    frame): each camera's photo measures the exact pinhole displacement of its centre (``shift_px``), and
+    the one-view rule flagged those over 2 px."""
+    out = []
+    for name, pos in cameras.items():
+        R, T = _look_at(pos, fx)
+        c = T[:3, 3]                                      # the body's centre in the camera frame
+        q = c + R @ np.asarray(delta_mm, float)
+        d = fx * (q[:2] / q[2] - c[:2] / c[2])
+        out.append({"t": t, "camera": name, "c_cam": c, "R_cam_mocap": R, "fx": fx, "fy": fx,
+                    "entry": {"flags": ["misaligned"] if np.hypot(*d) > 2.0 else [], "why": [],
+                              "pose_px": float(np.hypot(*d)), "shift_px": [float(d[0]), float(d[1])],
+                              "pose_fit_T": None, "edge_px": 1.0, "pose_fit_px": 0.5}})
+    return out
+
+
+def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
+    """A body 9 mm off along the mocap x, seen by six cameras 3 m away: the camera looking along y (c0) sees
+    it fx * 9 / 3000 = 3.0 px to the right (its x axis is the mocap x). Its own photo (weak edges) read
+    2.6 px the wrong way and fitted only a little better, so no one-view rule flagged it: the five other
+    cameras' measured shifts give back the 9 mm and flag it. Not when the others see no error, when the
+    translation is under 2 px in c0 (4 mm: 1.3 px), with only two other views, with the others 0.2 s away,
+    when c0's own photo says under 2 px or fits no better moved, when it is flagged already. Views that
+    disagree (a late clock) are left out while more than three remain; of three, one that disagrees stops
+    it. A view measured by the turn fit counts as its shift does."""
+    from multilog_bpy.dataset.qa import cross_camera_confirm
+
+    cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 500.0), "c2": (-2000.0, -2000.0, 1500.0),
+            "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0), "c5": (2000.0, -2200.0, 1000.0)}
+
+    def case(delta=(9.0, 0.0, 0.0), own=(2.6, 1.4), n_others=5, dt=0.0):
+        inst = _views_of_a_translated_body(delta, dict(list(cams.items())[:1 + n_others]))
+        e = inst[0]["entry"]                                # c0: its own weak reading
+        e.update(pose_px=own[0], shift_px=[0.0, own[0]], edge_px=1.7, pose_fit_px=own[1], flags=[])
+        for x in inst[1:]:
+            x["t"] += dt
+        return inst
+
+    why = cross_camera_confirm(case(), 2.0)
+    assert why[1:] == [None] * 5                            # the others: flagged already or < 2 px
+    assert why[0] is not None and "c1, c2, c3, c4, c5 together move it (+3.0, +0.0) px" in why[0]
+    assert "a translation of 9 mm" in why[0]
+    assert cross_camera_confirm(case(delta=(0.0, 0.0, 0.0)), 2.0)[0] is None     # the others see it in place
+    assert cross_camera_confirm(case(delta=(4.0, 0.0, 0.0)), 2.0)[0] is None     # 1.3 px here: no error
+    assert cross_camera_confirm(case(n_others=2), 2.0)[0] is None                # too few views
+    assert cross_camera_confirm(case(dt=0.2), 2.0)[0] is None                    # another instant
+    assert cross_camera_confirm(case(own=(1.8, 1.0)), 2.0)[0] is None            # its photo: < 2 px
+    assert cross_camera_confirm(case(own=(2.6, 1.7)), 2.0)[0] is None            # fits no better moved
+    flagged = case()
+    flagged[0]["entry"]["flags"] = ["misaligned"]
+    assert cross_camera_confirm(flagged, 2.0)[0] is None                         # flagged already
+    late = case()
+    late[3]["entry"]["shift_px"] = [6.0, -1.0]                                   # c3 disagrees (its clock)
+    why = cross_camera_confirm(late, 2.0)[0]
+    assert why is not None and "c1, c2, c4, c5 together" in why
+    late[4]["entry"]["shift_px"] = [-5.0, 4.0]                                   # two disagree: 3 agree
+    assert "c1, c2, c5 together" in cross_camera_confirm(late, 2.0)[0]
+    three = case(n_others=3)
+    three[3]["entry"]["shift_px"] = [6.0, -1.0]                                  # 3 views, one disagrees
+    assert cross_camera_confirm(three, 2.0)[0] is None
+    assert cross_camera_confirm(case(n_others=3), 2.0)[0] is not None
+    turned = case()                                         # c2 measured by the turn fit: a pure translation
+    R, T = _look_at(cams["c2"])
+    Td = np.eye(4)
+    Td[:3, 3] = R @ [9.0, 0.0, 0.0]
+    turned[2]["entry"].update(pose_fit_T=Td.tolist(), shift_px=[0.0, 0.0])
+    assert cross_camera_confirm(turned, 2.0)[0] == cross_camera_confirm(case(), 2.0)[0]
+
+
+def test_the_qa_pass_flags_what_the_other_cameras_confirm(tmp_path):
+    """``annotate``'s cross-camera step gives each body's instances (centre, camera rotation, focal length
+    from the planned pose and the calibration) to ``cross_camera_confirm`` and adds its flag and reason."""
+    from types import SimpleNamespace
+
+    from multilog_bpy.dataset.annotate.qa_pass import _cross_camera
+    from multilog_bpy.transforms import invert_T
+
+    cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 500.0), "c2": (-2000.0, -2000.0, 1500.0),
+            "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0)}
+    views = _views_of_a_translated_body((9.0, 0.0, 0.0), cams)
+    views[0]["entry"].update(pose_px=2.6, shift_px=[0.0, 2.6], edge_px=1.7, pose_fit_px=1.4, flags=[])
+    mesh = tmp_path / "box.ply"
+    box = np.array([[x, y, z] for x in (-300, 300) for y in (-200, 200) for z in (-150, 150)], float)
+    obj = SimpleNamespace(mesh=str(mesh))
+    calibration, jobs = {}, []
+    for v in views:
+        _, T_cam_mocap = _look_at(cams[v["camera"]])
+        calibration[v["camera"]] = SimpleNamespace(T_mocap_cam=invert_T(T_cam_mocap),
+                                                   camera=SimpleNamespace(fx=1000.0, fy=1000.0))
+        jobs.append(SimpleNamespace(qa={"crate": v["entry"]}, session_idx=0, record=SimpleNamespace(camera=v["camera"]),
+                                    poses={"crate": T_cam_mocap}, t_mocap_s=0.0))
+    inp = SimpleNamespace(calibration=calibration, session=SimpleNamespace(object=lambda name: obj))
+    _cross_camera([inp], jobs, {str(mesh.resolve()): (None, SimpleNamespace(vertices_mm=box))}, 2.0)
+    e = jobs[0].qa["crate"]
+    assert e["flags"] == ["misaligned"] and "c1, c2, c3, c4 together move it (+3.0, +0.0) px" in e["why"][0]
+    assert all(j.qa["crate"]["why"] == [] for j in jobs[1:])

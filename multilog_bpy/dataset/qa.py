@@ -39,6 +39,10 @@ Flags, each with its reason (``QAOptions`` sets the numbers):
   shows nothing there;
 * ``pose_jump``: the same body's pose in the camera's image before and after agree with each other within
   ``pose_jump_px`` (mean box-corner displacement) but this one differs from both by more;
+* across cameras, after every camera's pass (``annotate/qa_pass.py``): :func:`cross_camera_clear` clears a
+  ``misaligned`` flag that the other cameras contradict, and :func:`cross_camera_confirm` flags
+  ``misaligned`` an instance whose own photo says it is off but holds back (weak edges) when the other
+  cameras together measure a translation of the body that is ``misaligned_px`` or more in its view;
 * ``untracked_occluder`` (set by the writer, not here: ``annotate/occluding.py``, issue 15): something the
   mocap does not track hides part of the instance; its ``mask_visib`` lost those pixels, ``occluders.json``
   has the detail.
@@ -83,8 +87,8 @@ QA_SUPERSAMPLE = 4
 """The image's silhouettes are rasterised this much finer to tell which contour points lie on the outline of
 their union (:class:`~multilog_bpy.evidence.contours.FineSilhouettes`): a point counts within OUTLINE_TOL_PX =
 0.5 px inside it, 2 fine pixels. 2 would halve the QA's rasterising, but on benchmarks/qa_faults.py's
-baseline session it caught 93.7 % of the >= 2 px instances instead of 95.1 % and flagged 0.58 % of the
-clean ones instead of 0.25 %."""
+baseline session it caught 93.7 % of the >= 2 px instances instead of 95.1 % (session 9, before
+:func:`cross_camera_confirm`) and flagged 0.58 % of the clean ones instead of 0.25 %."""
 
 
 @dataclass(frozen=True)
@@ -701,4 +705,103 @@ def cross_camera_clear(instances: list[dict]) -> list[str | None]:
         if len(aligned) >= CROSS_MIN_CAMERAS:
             out[i] = (f"misaligned cleared by the other cameras: the body is still (within {CROSS_STILL_MM:g} mm over "
                       f"+-{CROSS_WINDOW_S:g} s) and aligned in {', '.join(aligned)} (pose_px < {CROSS_ALIGNED_PX:g})")
+    return out
+
+
+
+CONFIRM_WINDOW_S = 0.05
+"""The views of a body that :func:`cross_camera_confirm` takes together lie within this many seconds of each
+other: one instant of the mocap (the demo's cameras expose within ~12 ms of each other, 0.2 s apart)."""
+CONFIRM_MIN_VIEWS = 3
+"""At least this many other cameras must measure the body at that instant and agree on its translation
+(6 equations or more for its 3 unknowns: one view that reads a wrong edge can be told from the rest)."""
+CONFIRM_RESIDUAL_PX = 1.0
+"""The other cameras agree when one translation of the body explains each one's measured displacement
+within this many px (clean views read 0.2-0.4 px on the demo); the worst is left out, one by one, while more
+than CONFIRM_MIN_VIEWS remain (a camera with a late clock, a view whose shift found a shadow)."""
+
+
+def _measured_px(entry: dict, c_cam: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """``(2,)`` px the image displacement of the object's centre ``c_cam (3,)`` mm (camera frame) that the
+    photo measured: the turn fit's motion where one was taken (``pose_fit_T``), else ``shift_px``."""
+    T = entry.get("pose_fit_T")
+    if T is None:
+        return np.asarray(entry["shift_px"], np.float64)
+    T = np.asarray(T, np.float64)
+    q = T[:3, :3] @ c_cam + T[:3, 3]
+    return np.array([fx * (q[0] / q[2] - c_cam[0] / c_cam[2]), fy * (q[1] / q[2] - c_cam[1] / c_cam[2])])
+
+
+def _translation_jacobian(c_cam: np.ndarray, R_cam_mocap: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """``(2, 3)`` px per mm: the image motion of the point ``c_cam (3,)`` (camera frame, mm) per translation
+    of the body in the mocap frame (pinhole)."""
+    X, Y, Z = (float(v) for v in c_cam)
+    return np.array([[fx / Z, 0.0, -fx * X / Z ** 2], [0.0, fy / Z, -fy * Y / Z ** 2]]) @ R_cam_mocap
+
+
+def cross_camera_confirm(instances: list[dict], misaligned_px: float) -> list[str | None]:
+    """Flag ``misaligned`` the instances whose own photo says they are off and the other cameras confirm it
+    (issue 14).
+
+    A pose error (a marker frame re-defined, a body re-fitted) is one 3D motion of the body that every camera
+    sees: each camera's photo measures its image part at the body's centre (the contour's best shift, or the
+    turn fit's motion), and the other cameras at the same instant together fix the translation that one
+    view cannot, the less so when its edges are weak or cluttered (an untracked person in front, a shadow
+    across), which is where the one-view rule of :func:`score_image` holds back. ``instances``: one dict per
+    scored instance of one body in one session, with ``t`` (its mocap instant, s), ``camera``, ``entry`` (its
+    QA entry), ``c_cam (3,)`` (the body's centre in the camera frame at the planned pose, mm),
+    ``R_cam_mocap (3, 3)`` and ``fx``, ``fy`` (the camera's focal lengths, px). An instance that no rule
+    flagged is flagged ``misaligned`` when
+
+    * its own photo puts it more than ``misaligned_px`` away (``pose_px``) and fits better there than where
+      the annotation is (``pose_fit_px < edge_px``);
+    * at least CONFIRM_MIN_VIEWS other cameras measure the body within CONFIRM_WINDOW_S of it (scored, not
+      ``no_evidence``) and one translation of the body explains each of their measured displacements within
+      CONFIRM_RESIDUAL_PX (least squares on the pinhole Jacobians at the centre; the worst view left out while
+      more remain);
+    * and that translation moves the body by at least ``misaligned_px`` in this camera. (The direction of its
+      own shift is not compared: a view that holds back because its edges are weak often found a wrong edge
+      too.) A clean body's other views read no translation, and a camera with a wrong clock is the one that
+      disagrees, so neither is confirmed.
+
+    Returns, per instance, the reason it was flagged (None: unchanged)."""
+    out: list[str | None] = [None] * len(instances)
+    if not instances:
+        return out
+    t = np.array([float(x["t"]) for x in instances])
+    m, J, usable = [], [], []
+    for x in instances:
+        e = x["entry"]
+        c = np.asarray(x["c_cam"], np.float64)
+        ok = e.get("pose_px") is not None and "no_evidence" not in e["flags"] and c[2] > 1.0
+        usable.append(ok)
+        m.append(_measured_px(e, c, x["fx"], x["fy"]) if ok else None)
+        J.append(_translation_jacobian(c, np.asarray(x["R_cam_mocap"], np.float64), x["fx"], x["fy"]) if ok else None)
+    for i, x in enumerate(instances):
+        e = x["entry"]
+        if not usable[i] or e["flags"] or not e["pose_px"] > misaligned_px or not e["pose_fit_px"] < e["edge_px"]:
+            continue
+        views: dict[str, int] = {}     # camera -> its instance nearest in time
+        for j in np.flatnonzero(np.abs(t - t[i]) <= CONFIRM_WINDOW_S):
+            cam = instances[j]["camera"]
+            if usable[j] and cam != x["camera"] and (cam not in views or abs(t[j] - t[i]) < abs(t[views[cam]] - t[i])):
+                views[cam] = int(j)
+        js = sorted(views.values())
+        if len(js) < CONFIRM_MIN_VIEWS:
+            continue
+        while True:                    # the worst-fitting view left out until the rest agree
+            A = np.concatenate([J[j] for j in js])
+            b = np.concatenate([m[j] for j in js])
+            delta = np.linalg.lstsq(A, b, rcond=None)[0]
+            resid = np.linalg.norm((A @ delta - b).reshape(-1, 2), axis=1)
+            if resid.max() <= CONFIRM_RESIDUAL_PX or len(js) <= CONFIRM_MIN_VIEWS:
+                break
+            js.pop(int(np.argmax(resid)))
+        pred = J[i] @ delta
+        if resid.max() > CONFIRM_RESIDUAL_PX or float(np.hypot(*pred)) < misaligned_px:
+            continue
+        cams = ", ".join(sorted(instances[j]["camera"] for j in js))
+        out[i] = (f"misaligned: the photo's edges put the object {e['pose_px']:.1f} px away and {cams} together "
+                  f"move it ({pred[0]:+.1f}, {pred[1]:+.1f}) px here (a translation of "
+                  f"{float(np.linalg.norm(delta)):.0f} mm) > {misaligned_px:g} px")
     return out

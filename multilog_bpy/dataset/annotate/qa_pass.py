@@ -32,6 +32,7 @@ from ..qa import (
     box_corners,
     contour_points,
     cross_camera_clear,
+    cross_camera_confirm,
     hull_mask,
     image_roi,
     pose_jumps,
@@ -140,16 +141,19 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
                 job.qa[name]["why"].append(why)
 
 
-def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
+def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict, misaligned_px: float) -> None:
     """:func:`~multilog_bpy.dataset.qa.cross_camera_clear` per body of each session: a cleared
-    ``misaligned`` flag is removed and its reason kept in ``why``."""
+    ``misaligned`` flag is removed and its reason kept in ``why``; then
+    :func:`~multilog_bpy.dataset.qa.cross_camera_confirm`: an instance the other cameras confirm is flagged
+    ``misaligned`` with its reason."""
     by_body: dict[tuple[int, str], list[dict]] = {}
     corners: dict = {}
     for job in jobs:
         if not job.qa:
             continue
         inp = inputs[job.session_idx]
-        T_mocap_cam = inp.calibration[job.record.camera].T_mocap_cam
+        cal = inp.calibration[job.record.camera]
+        T_mocap_cam = cal.T_mocap_cam
         n_flagged = sum(1 for e in job.qa.values() if "misaligned" in e["flags"])
         n_scored = sum(1 for e in job.qa.values() if e.get("pose_px") is not None)
         for name, e in job.qa.items():
@@ -159,10 +163,13 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
             key = str(Path(obj.mesh).resolve())
             if key not in corners:   # the meshes the camera passes read (``_camera_pass``)
                 corners[key] = box_corners(meshes[key][1].vertices_mm)
+            T = job.poses[name]
             by_body.setdefault((job.session_idx, name), []).append({
                 "t": job.t_mocap_s, "camera": job.record.camera, "entry": e,
-                "corners_mm": transform_points(T_mocap_cam @ job.poses[name], corners[key]),
-                "others_flagged": n_flagged - (1 if "misaligned" in e["flags"] else 0), "others_scored": n_scored - 1})
+                "corners_mm": transform_points(T_mocap_cam @ T, corners[key]),
+                "others_flagged": n_flagged - (1 if "misaligned" in e["flags"] else 0), "others_scored": n_scored - 1,
+                "c_cam": transform_points(T, corners[key].mean(0, keepdims=True))[0],
+                "R_cam_mocap": T_mocap_cam[:3, :3].T, "fx": float(cal.camera.fx), "fy": float(cal.camera.fy)})
     for group in by_body.values():
         for x, why in zip(group, cross_camera_clear(group), strict=True):
             if why is not None:
@@ -171,6 +178,10 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict) -> None:
                 del e["flags"][k]
                 del e["why"][k]
                 e["why"].append(why)
+        for x, why in zip(group, cross_camera_confirm(group, misaligned_px), strict=True):
+            if why is not None:
+                x["entry"]["flags"].append("misaligned")
+                x["entry"]["why"].append(why)
 
 
 def qa_processes(options: AnnotateOptions, passes: int) -> int:
@@ -285,7 +296,7 @@ class PendingQA:
             self.cpu_s += (r1.ru_utime - self._r0.ru_utime) + (r1.ru_stime - self._r0.ru_stime)
             waited = f"; {time.perf_counter() - w0:.1f} s waited for them at the end"
         inputs, jobs = self.inputs, self.jobs
-        _cross_camera(inputs, jobs, self.meshes)
+        _cross_camera(inputs, jobs, self.meshes, self.options.qa_misaligned_px)
         if self.options.qa_drop:
             for job in jobs:
                 for name in sorted(job.qa):
