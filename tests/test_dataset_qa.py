@@ -604,9 +604,9 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     it fx * 9 / 3000 = 3.0 px to the right (its x axis is the mocap x). Its own photo (weak edges) read
     2.6 px the wrong way and fitted only a little better, so no one-view rule flagged it: the five other
     cameras' measured shifts give back the 9 mm and flag it. Not when the others see no error, when the
-    translation is under 2 px in c0 (4 mm: 1.3 px), with only two other views, with the others 0.2 s away,
-    when c0's own photo says under 2 px or fits no better moved, when it is flagged already. Views that
-    disagree (a late clock) are left out while more than three remain; of three, one that disagrees stops
+    translation is under 2 px in c0 (4 mm: 1.3 px), with only three other views, with the others 0.2 s
+    away, when c0's own photo says under 2 px or fits no better moved, when it is flagged already. A view
+    that disagrees (a late clock) is left out while more than four remain; of five, two that disagree stop
     it. A view measured by the turn fit counts as its shift does."""
     from multilog_bpy.dataset.qa import cross_camera_confirm
 
@@ -627,7 +627,6 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     assert "a translation of 9 mm" in why[0]
     assert cross_camera_confirm(case(delta=(0.0, 0.0, 0.0)), 2.0)[0] is None     # the others see it in place
     assert cross_camera_confirm(case(delta=(4.0, 0.0, 0.0)), 2.0)[0] is None     # 1.3 px here: no error
-    assert cross_camera_confirm(case(n_others=2), 2.0)[0] is None                # too few views
     assert cross_camera_confirm(case(dt=0.2), 2.0)[0] is None                    # another instant
     assert cross_camera_confirm(case(own=(1.8, 1.0)), 2.0)[0] is None            # its photo: < 2 px
     assert cross_camera_confirm(case(own=(2.6, 1.7)), 2.0)[0] is None            # fits no better moved
@@ -639,11 +638,9 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     why = cross_camera_confirm(late, 2.0)[0]
     assert why is not None and "c1, c2, c4, c5 together" in why
     late[4]["entry"]["shift_px"] = [-5.0, 4.0]                                   # two disagree: 3 agree
-    assert "c1, c2, c5 together" in cross_camera_confirm(late, 2.0)[0]
-    three = case(n_others=3)
-    three[3]["entry"]["shift_px"] = [6.0, -1.0]                                  # 3 views, one disagrees
-    assert cross_camera_confirm(three, 2.0)[0] is None
-    assert cross_camera_confirm(case(n_others=3), 2.0)[0] is not None
+    assert cross_camera_confirm(late, 2.0)[0] is None
+    assert cross_camera_confirm(case(n_others=4), 2.0)[0] is not None
+    assert cross_camera_confirm(case(n_others=3), 2.0)[0] is None                # too few views
     turned = case()                                         # c2 measured by the turn fit: a pure translation
     R, T = _look_at(cams["c2"])
     Td = np.eye(4)

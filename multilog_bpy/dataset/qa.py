@@ -712,9 +712,11 @@ def cross_camera_clear(instances: list[dict]) -> list[str | None]:
 CONFIRM_WINDOW_S = 0.05
 """The views of a body that :func:`cross_camera_confirm` takes together lie within this many seconds of each
 other: one instant of the mocap (the demo's cameras expose within ~12 ms of each other, 0.2 s apart)."""
-CONFIRM_MIN_VIEWS = 3
+CONFIRM_MIN_VIEWS = 4
 """At least this many other cameras must measure the body at that instant and agree on its translation
-(6 equations or more for its 3 unknowns: one view that reads a wrong edge can be told from the rest)."""
+(8 equations or more for its 3 unknowns, so that one view that reads a wrong edge can be told from the
+rest. With 3 a wrong translation was confirmed once: on the baseline session with cam03's clock 30 ms
+late, klt_1's 15 mm / 1 deg offset read 37 mm by three views that happened to agree; with 4, none)."""
 CONFIRM_RESIDUAL_PX = 1.0
 """The other cameras agree when one translation of the body explains each one's measured displacement
 within this many px (clean views read 0.2-0.4 px on the demo); the worst is left out, one by one, while more
