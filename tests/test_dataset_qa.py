@@ -584,8 +584,8 @@ def _look_at(position_mm, fx=1000.0):
 
 def _views_of_a_translated_body(delta_mm, cameras, t=0.0, fx=1000.0):
     """One instance per camera of a body at the mocap origin whose annotation is off by ``delta_mm`` (mocap
-    frame): each camera's photo measures the exact pinhole displacement of its centre (``shift_px``), and
-    the one-view rule flagged those over 2 px."""
+    frame; a still 600 x 400 x 300 mm box): each camera's photo measures the exact pinhole displacement of its
+    centre (``shift_px``), and the one-view rule flagged those over 2 px."""
     out = []
     for name, pos in cameras.items():
         R, T = _look_at(pos, fx)
@@ -593,6 +593,8 @@ def _views_of_a_translated_body(delta_mm, cameras, t=0.0, fx=1000.0):
         q = c + R @ np.asarray(delta_mm, float)
         d = fx * (q[:2] / q[2] - c[:2] / c[2])
         out.append({"t": t, "camera": name, "c_cam": c, "R_cam_mocap": R, "fx": fx, "fy": fx,
+                    "corners_mm": np.array([[x, y, z] for x in (-300, 300) for y in (-200, 200) for z in (-150, 150)],
+                                           float),
                     "entry": {"flags": ["misaligned"] if np.hypot(*d) > 2.0 else [], "why": [],
                               "pose_px": float(np.hypot(*d)), "shift_px": [float(d[0]), float(d[1])],
                               "pose_fit_T": None, "edge_px": 1.0, "pose_fit_px": 0.5}})
@@ -605,20 +607,23 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     2.6 px the wrong way and fitted only a little better, so no one-view rule flagged it: the five other
     cameras' measured shifts give back the 9 mm and flag it. Not when the others see no error, when the
     translation is under 2 px in c0 (4 mm: 1.3 px), with only three other views, with the others 0.2 s
-    away, when c0's own photo says under 2 px or fits no better moved, when it is flagged already. A view
-    that disagrees (a late clock) is left out while more than four remain; of five, two that disagree stop
-    it. A view measured by the turn fit counts as its shift does."""
+    away while the body moves (still, 0.2 s away is the same pose), when c0's own photo says under 2 px or
+    fits no better moved, when it is flagged already. A view that disagrees (a late clock) is left out while
+    more than four remain; of five, two that disagree stop it. A view measured by the turn fit counts as its
+    shift does."""
     from multilog_bpy.dataset.qa import cross_camera_confirm
 
     cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 500.0), "c2": (-2000.0, -2000.0, 1500.0),
             "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0), "c5": (2000.0, -2200.0, 1000.0)}
 
-    def case(delta=(9.0, 0.0, 0.0), own=(2.6, 1.4), n_others=5, dt=0.0):
+    def case(delta=(9.0, 0.0, 0.0), own=(2.6, 1.4), n_others=5, dt=0.0, speed_mm_s=0.0):
         inst = _views_of_a_translated_body(delta, dict(list(cams.items())[:1 + n_others]))
         e = inst[0]["entry"]                                # c0: its own weak reading
         e.update(pose_px=own[0], shift_px=[0.0, own[0]], edge_px=1.7, pose_fit_px=own[1], flags=[])
         for x in inst[1:]:
             x["t"] += dt
+        for x in inst:                                      # the body's box, moving along y
+            x["corners_mm"] = x["corners_mm"] + [0.0, speed_mm_s * x["t"], 0.0]
         return inst
 
     why = cross_camera_confirm(case(), 2.0)
@@ -627,7 +632,9 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     assert "a translation of 9 mm" in why[0]
     assert cross_camera_confirm(case(delta=(0.0, 0.0, 0.0)), 2.0)[0] is None     # the others see it in place
     assert cross_camera_confirm(case(delta=(4.0, 0.0, 0.0)), 2.0)[0] is None     # 1.3 px here: no error
-    assert cross_camera_confirm(case(dt=0.2), 2.0)[0] is None                    # another instant
+    assert cross_camera_confirm(case(dt=0.2), 2.0)[0] is not None                # still: 0.2 s is the same pose
+    assert cross_camera_confirm(case(dt=0.2, speed_mm_s=100.0), 2.0)[0] is None  # moving: another instant
+    assert cross_camera_confirm(case(dt=0.04, speed_mm_s=100.0), 2.0)[0] is not None
     assert cross_camera_confirm(case(own=(1.8, 1.0)), 2.0)[0] is None            # its photo: < 2 px
     assert cross_camera_confirm(case(own=(2.6, 1.7)), 2.0)[0] is None            # fits no better moved
     flagged = case()

@@ -710,8 +710,11 @@ def cross_camera_clear(instances: list[dict]) -> list[str | None]:
 
 
 CONFIRM_WINDOW_S = 0.05
-"""The views of a body that :func:`cross_camera_confirm` takes together lie within this many seconds of each
-other: one instant of the mocap (the demo's cameras expose within ~12 ms of each other, 0.2 s apart)."""
+"""The views of a moving body that :func:`cross_camera_confirm` takes together lie within this many seconds
+of each other: one instant of the mocap (the demo's cameras expose within ~12 ms of each other, 0.2 s
+apart). A still body's (as :func:`cross_camera_clear` tells it: its box corners move less than CROSS_STILL_MM
+over +-CROSS_WINDOW_S) are taken within CROSS_WINDOW_S: its pose is the same then, whatever a camera's
+clock says (a camera 80 ms late has no other camera within 0.05 s)."""
 CONFIRM_MIN_VIEWS = 4
 """At least this many other cameras must measure the body at that instant and agree on its translation
 (8 equations or more for its 3 unknowns, so that one view that reads a wrong edge can be told from the
@@ -751,26 +754,29 @@ def cross_camera_confirm(instances: list[dict], misaligned_px: float) -> list[st
     view cannot, the less so when its edges are weak or cluttered (an untracked person in front, a shadow
     across), which is where the one-view rule of :func:`score_image` holds back. ``instances``: one dict per
     scored instance of one body in one session, with ``t`` (its mocap instant, s), ``camera``, ``entry`` (its
-    QA entry), ``c_cam (3,)`` (the body's centre in the camera frame at the planned pose, mm),
-    ``R_cam_mocap (3, 3)`` and ``fx``, ``fy`` (the camera's focal lengths, px). An instance that no rule
+    QA entry), ``corners_mm (8, 3)`` (its mesh's box corners in the mocap frame at the planned pose),
+    ``c_cam (3,)`` (the body's centre in the camera frame at the planned pose, mm), ``R_cam_mocap (3, 3)``
+    and ``fx``, ``fy`` (the camera's focal lengths, px). An instance that no rule
     flagged is flagged ``misaligned`` when
 
     * its own photo puts it more than ``misaligned_px`` away (``pose_px``) and fits better there than where
       the annotation is (``pose_fit_px < edge_px``);
-    * at least CONFIRM_MIN_VIEWS other cameras measure the body within CONFIRM_WINDOW_S of it (scored, not
+    * at least CONFIRM_MIN_VIEWS other cameras measure the body within CONFIRM_WINDOW_S of it (CROSS_WINDOW_S
+      when the body is still; the instance of each camera nearest in time; scored, not
       ``no_evidence``) and one translation of the body explains each of their measured displacements within
       CONFIRM_RESIDUAL_PX (least squares on the pinhole Jacobians at the centre; the worst view left out while
-      more remain);
+      more than CONFIRM_MIN_VIEWS remain);
     * and that translation moves the body by at least ``misaligned_px`` in this camera. (The direction of its
       own shift is not compared: a view that holds back because its edges are weak often found a wrong edge
       too.) A clean body's other views read no translation, and a camera with a wrong clock is the one that
-      disagrees, so neither is confirmed.
+      disagrees about a moving body (and sees a still one where the others do), so neither is confirmed.
 
     Returns, per instance, the reason it was flagged (None: unchanged)."""
     out: list[str | None] = [None] * len(instances)
     if not instances:
         return out
     t = np.array([float(x["t"]) for x in instances])
+    C = np.stack([np.asarray(x["corners_mm"], np.float64) for x in instances])
     m, J, usable = [], [], []
     for x in instances:
         e = x["entry"]
@@ -784,7 +790,10 @@ def cross_camera_confirm(instances: list[dict], misaligned_px: float) -> list[st
         if not usable[i] or e["flags"] or not e["pose_px"] > misaligned_px or not e["pose_fit_px"] < e["edge_px"]:
             continue
         views: dict[str, int] = {}     # camera -> its instance nearest in time
-        for j in np.flatnonzero(np.abs(t - t[i]) <= CONFIRM_WINDOW_S):
+        near = np.flatnonzero(np.abs(t - t[i]) <= CROSS_WINDOW_S)
+        still = float(np.linalg.norm(C[near] - C[i], axis=2).max()) <= CROSS_STILL_MM
+        window = CROSS_WINDOW_S if still else CONFIRM_WINDOW_S
+        for j in np.flatnonzero(np.abs(t - t[i]) <= window):
             cam = instances[j]["camera"]
             if usable[j] and cam != x["camera"] and (cam not in views or abs(t[j] - t[i]) < abs(t[views[cam]] - t[i])):
                 views[cam] = int(j)
