@@ -96,7 +96,7 @@ def run_seed(spec, size, seed, mocap_errors=True, *, calibrate=False, folds=FOLD
             sig = ({"sigma_center_mm": c.sigma_center_mm, "sigma_rotation_deg": c.sigma_rotation_deg}
                    if mode == "solve_joint" else
                    _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
-                                 len(c.views), "center"))
+                                 len(c.views), "center", c.consider_center_mm, c.consider_rotation_deg))
             rows.append((n, float(dt), float(dr), sig["sigma_center_mm"], sig["sigma_rotation_deg"], len(c.views)))
         bt, br = pose_error(j.T_marker_corner0, st.rig.T_marker_corner0_true)
         out[mode] = (rows, (float(bt), float(br)), j, note)

@@ -277,6 +277,44 @@ def ours_leave_one_out(camera: Camera, views: list[BoardView], cam, calib, grid:
     return {"held_out_rms_px": float(np.sqrt(np.mean(np.square(np.concatenate(held))))), "folds": folds}
 
 
+def k_share_by_resolves(camera: Camera, views: list[BoardView], cam, calib, grid: np.ndarray, std,
+                        pose_sigma: tuple, corner_sigma_px: float, pose_side: str = "marker") -> dict:
+    """The share of a fixed K's uncertainty in the camera's and the board offset's sigma, computed apart from
+    calibrate's consider covariance: the joint model (as the folds of :func:`ours_leave_one_out`, all views, no
+    drop round) solved again with each of K's coefficients (fx, fy, cx, cy, dist...) moved by its Zhang 1-sigma
+    ``std`` in turn (K fixed there), the variances of the solution's changes summed over the coefficients
+    (independent coefficients, as ``intrinsics_sigma``). The leave-one-view-out folds hold K, so their
+    jackknife lacks this share, as calibrate's capture jackknife does: both add it in quadrature. Returns
+    {"camera": (mm, deg), "board": (mm, deg)}."""
+    kw = dict(refine_intrinsics=set(), board_prior=None, pose_noise=pose_sigma, corner_sigma_px=corner_sigma_px,
+              max_rounds=0, jackknife=False, pose_side=pose_side)
+
+    def solve(c: Camera) -> tuple:
+        j = solve_joint({"cam0": c}, {"cam0": views}, {"cam0": cam.T_mocap_cam}, calib.T_marker_corner0, grid, **kw)
+        return j.cameras["cam0"].T_mocap_cam, j.T_marker_corner0
+
+    T0, B0 = solve(camera)
+    d = []
+    for i, s in enumerate(np.asarray(std, np.float64)[:4 + len(camera.dist)]):
+        if s <= 0:  # a coefficient the distortion model fixes
+            continue
+        K, dist = camera.K.copy(), camera.dist.copy()
+        if i < 4:
+            K[(0, 1, 0, 1)[i], (0, 1, 2, 2)[i]] += s
+        else:
+            dist[i - 4] += s
+        T, B = solve(camera.with_(K=K, dist=dist))
+        d.append(np.r_[_deviation(T, T0), _deviation(B, B0)])
+    v = np.sum(np.square(d), axis=0) if d else np.zeros(12)
+    return {"camera": (float(np.sqrt(v[3:6].sum())), float(np.sqrt(v[0:3].sum()))),
+            "board": (float(np.sqrt(v[9:12].sum())), float(np.sqrt(v[6:9].sum())))}
+
+
+def _with_share(sig: tuple, share: tuple) -> tuple[float, float]:
+    """A (mm, deg) 1-sigma with a share added in quadrature to each."""
+    return float(np.hypot(sig[0], share[0])), float(np.hypot(sig[1], share[1]))
+
+
 def _deviation(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
     """(rotation vector deg, translation mm) of ``T`` relative to ``T0``: (6,)."""
     return np.r_[np.degrees(Rotation.from_matrix(T[:3, :3] @ T0[:3, :3].T).as_rotvec()), T[:3, 3] - T0[:3, 3]]
@@ -382,16 +420,27 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
          "board_start": {k: v for k, v in report.get("board_start", {}).items() if not k.startswith("closed_form_T")},
          "messages": report["messages"]}
     t0 = time.perf_counter()
+    noise = (None if pose_noise is None or report["pose_noise"]["mode"] == "exact" else
+             (r["pose_sigma_mm"], r["pose_sigma_deg"]),
+             r["corner_sigma_px"] if np.isfinite(r["corner_sigma_px"]) else 1.0, r["pose_side"])
     lovo = ours_leave_one_out(zres.camera, kept, cam, calib, grid, rep["intrinsics_refined"],
-                              rep["intrinsics"]["std_intrinsics"],
-                              None if pose_noise is None or report["pose_noise"]["mode"] == "exact" else
-                              (r["pose_sigma_mm"], r["pose_sigma_deg"]),
-                              r["corner_sigma_px"] if np.isfinite(r["corner_sigma_px"]) else 1.0, r["pose_side"])
+                              rep["intrinsics"]["std_intrinsics"], *noise)
     r["lovo_wall_s"] = time.perf_counter() - t0
     r["lovo_rms_px"] = lovo["held_out_rms_px"]
     r["lovo_folds"] = len(lovo["folds"])
-    r["camera_jack"] = jackknife_sigma(np.array([_deviation(f[0], cam.T_mocap_cam) for f in lovo["folds"]]))
-    r["board_jack"] = jackknife_sigma(np.array([_deviation(f[1], calib.T_marker_corner0) for f in lovo["folds"]]))
+    # the folds hold a kept K: its share (by re-solves with K moved, apart from calibrate's consider covariance)
+    # is added to their jackknife, as calibrate adds its own to the capture jackknife
+    share = {"camera": (0.0, 0.0), "board": (0.0, 0.0)} if rep["intrinsics_refined"] else k_share_by_resolves(
+        zres.camera, kept, cam, calib, grid, rep["intrinsics"]["std_intrinsics"], *noise)
+    r["k_share"] = [*share["camera"], *share["board"]]
+    r["k_share_calibrate"] = [_num(rep.get("sigma_center_intrinsics_mm")),
+                              _num(rep.get("sigma_rotation_intrinsics_deg")),
+                              _num(report["board"].get("sigma_translation_intrinsics_mm")),
+                              _num(report["board"].get("sigma_rotation_intrinsics_deg"))]
+    r["camera_jack"] = _with_share(jackknife_sigma(np.array([_deviation(f[0], cam.T_mocap_cam)
+                                                             for f in lovo["folds"]])), share["camera"])
+    r["board_jack"] = _with_share(jackknife_sigma(np.array([_deviation(f[1], calib.T_marker_corner0)
+                                                            for f in lovo["folds"]])), share["board"])
     r["reference"] = _versus(r, opencv_reference(kept, grid, size), cam, calib, lovo["folds"])
     same = opencv_reference(kept, grid, size, flags=DIST_MODELS[model])
     r["reference_same_model"] = _versus(r, same, cam, calib, lovo["folds"])
@@ -490,9 +539,11 @@ def report_text(r: dict) -> str:
         f"offset {r['sigma_board_mm']:.3f} mm / {r['sigma_board_deg']:.4f} deg (the model's, camera "
         f"{_f4(r['sigma_model'][:2])}, board {_f4(r['sigma_model'][2:])}, or calibrate's leave-one-capture-out "
         f"jackknife where significantly larger, camera {_f4(r['sigma_jack'][:2])}, board "
-        f"{_f4(r['sigma_jack'][2:])}); the benchmark's "
+        f"{_f4(r['sigma_jack'][2:])}; both with the fixed K's share, camera {_f4(r['k_share_calibrate'][:2])}, "
+        f"board {_f4(r['k_share_calibrate'][2:])}); the benchmark's "
         f"jackknife of {r['lovo_folds']} views solved one by one: camera {_f4(r['camera_jack'])}, board offset "
-        f"{_f4(r['board_jack'])} (mm / deg)",
+        f"{_f4(r['board_jack'])} (mm / deg; with the fixed K's share by re-solves with K moved, camera "
+        f"{_f4(r['k_share'][:2])}, board {_f4(r['k_share'][2:])})",
         f"ours: leave-one-view-out RMS {r['lovo_rms_px']:.4f} px beside the fit {r['rms_measured_poses_px']:.4f} px at "
         f"the measured poses ({r['lovo_wall_s']:.0f} s wall)",
         f"ours: the plain RMS at the measured poses minimised from our solution with our K and distortion: "

@@ -141,3 +141,17 @@ def test_jackknife_replaces_the_model_sigma_only_where_significantly_larger():
     nan = float("nan")
     s = _honest_sigma(1.0, 0.1, nan, nan, 2, "center")  # no jackknife (below 3 captures): the model's
     assert s["sigma_center_mm"] == 1.0 and s["sigma_rotation_deg"] == 0.1
+
+
+def test_jackknife_test_compares_the_parts_without_the_fixed_K_share():
+    """A fixed K's share (0.8 mm) is in both sigmas (added in quadrature); the test compares the data's parts:
+    model sqrt(1.0^2 - 0.8^2) = 0.6, jackknife sqrt(1.15^2 - 0.8^2) = 0.8261, 1.377 x > 1.215 over 29 groups,
+    so the jackknife (1.15, with the share) is reported, where the totals alone (1.15 x) would keep the
+    model's. A share larger than the jackknife (a numerical corner) leaves the model's."""
+    from multilog_bpy.calib.session import _honest_sigma
+
+    s = _honest_sigma(1.0, 0.1, 1.15, 0.11, 29, "center", 0.8, 0.0)
+    assert s["sigma_center_mm"] == 1.15 and s["sigma_rotation_deg"] == 0.1
+    assert s["sigma_center_intrinsics_mm"] == 0.8 and s["sigma_rotation_intrinsics_deg"] == 0.0
+    assert _honest_sigma(1.0, 0.1, 1.15, 0.11, 29, "center")["sigma_center_mm"] == 1.0
+    assert _honest_sigma(1.0, 0.1, 1.1, 0.11, 29, "center", 1.2, 0.0)["sigma_center_mm"] == 1.0

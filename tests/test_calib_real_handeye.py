@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from multilog_bpy.calib.session import jackknife_threshold
 from multilog_bpy.errors import InputError
 from multilog_bpy.mocap import load_session_trajectories
 from multilog_bpy.session import load_session
@@ -118,8 +119,14 @@ def test_exact_pose_model_meets_the_goals_against_the_reference(exact):
     # the exact-pose model's own sigmas are far below the scatter over left-out views (s7real saw 3.3x and
     # 2.1x): the reported sigma is the larger of it and calibrate's leave-one-capture-out jackknife (one
     # Gauss-Newton step per capture), which matches the benchmark's jackknife of the six views solved one by
-    # one, computed independently (seen 2.080 against 1.995 mm: each of six views moves the solution far
-    # enough for the one step to differ by 4 %; within 1 % on 24 views, tests/test_calib_pose_model.py)
+    # one, computed independently (seen 2.162 against 2.081 mm: each of six views moves the solution far
+    # enough for the one step to differ by 4 %; within 1 % on 24 views, tests/test_calib_pose_model.py). Both
+    # jackknifes hold the kept K, so both add its share in quadrature: calibrate's from its consider
+    # covariance, the benchmark's by re-solving with each K coefficient moved by its Zhang sigma; the two
+    # agree (seen 0.5903 / 0.5922 mm, 0.1183 / 0.1185 deg, board 0.2990 / 0.3031 mm, 0.0936 / 0.0920 deg)
+    assert not exact["intrinsics_refined"]
+    assert exact["k_share_calibrate"] == pytest.approx(exact["k_share"], rel=0.05)
+    assert exact["k_share"][0] > 0.2 * exact["sigma_center_mm"]  # the share matters here: 0.59 of 2.16 mm
     assert exact["sigma_center_mm"] == pytest.approx(exact["camera_jack"][0], rel=0.08)
     assert exact["sigma_rotation_deg"] == pytest.approx(exact["camera_jack"][1], rel=0.08)
     assert exact["sigma_center_mm"] == exact["sigma_jack"][0] > 2 * exact["sigma_model"][0]
@@ -129,7 +136,8 @@ def test_default_pose_model_on_six_real_views(estimated):
     """``multilog calibrate``'s default on six views: the poses taken as exact predict the left-out views better
     (0.840 against 1.219 px) but not significantly with six views (-0.298 +- 0.255 px), so the pose-noise model,
     the default, stays (kuka_2's 28 views take the poses as exact: RESULTS.md). K within Zhang's 3-sigma,
-    within 3 reported sigma of the reference, the reported sigma at least the folds' jackknife. Not met here:
+    within 3 reported sigma of the reference, the reported sigma the model's (the jackknife not significantly
+    larger over six views). Not met here:
     its RMS at the measured poses is 1.87 x the reference's (the estimated per-capture pose noise absorbs the
     residuals of six captures); calibrate flags the camera (held-out 1.22 px against a fit of 0.74 px)."""
     assert estimated["pose_model"] == "estimated", estimated["pose_model_choice"]
@@ -147,7 +155,16 @@ def test_default_pose_model_on_six_real_views(estimated):
     assert not g["fit"][0] and "leave-one-view-out" in g["fit"][1]
     assert estimated["reference"]["held_out_ratio"] > 1.3
     assert estimated["held_out_flagged"]
-    assert estimated["sigma_center_mm"] >= 0.99 * estimated["camera_jack"][0]
-    assert estimated["sigma_rotation_deg"] >= 0.99 * estimated["camera_jack"][1]
-    assert estimated["sigma_board_mm"] >= 0.99 * estimated["board_jack"][0]
-    assert estimated["sigma_board_deg"] >= 0.99 * estimated["board_jack"][1]
+    # calibrate's capture jackknife against the benchmark's six views solved one by one, each with the kept
+    # K's share added (seen 1.935 / 1.902 mm, 0.2849 / 0.2752 deg; board 1.794 / 1.765 mm, 0.3089 / 0.2995 deg)
+    assert estimated["k_share_calibrate"] == pytest.approx(estimated["k_share"], rel=0.05)
+    assert estimated["sigma_jack"] == pytest.approx([*estimated["camera_jack"], *estimated["board_jack"]], rel=0.08)
+    # over six views the jackknife's data part (without the K share) is not significantly above the model's
+    # (camera rotation sqrt(0.2849^2 - 0.1738^2) = 0.226 against 0.160 deg: 1.41 x, the threshold for 6 groups
+    # 1.49 x), so the model's sigma is reported; the jackknifes are within that threshold of it
+    assert estimated["sigma_center_mm"] == estimated["sigma_model"][0]
+    assert estimated["sigma_rotation_deg"] == estimated["sigma_model"][1]
+    thr = jackknife_threshold(6)
+    reported = [estimated[k] for k in ("sigma_center_mm", "sigma_rotation_deg", "sigma_board_mm", "sigma_board_deg")]
+    assert all(thr * s >= jk for s, jk in zip(reported, [*estimated["camera_jack"], *estimated["board_jack"]],
+                                              strict=True))

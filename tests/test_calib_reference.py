@@ -99,7 +99,8 @@ def test_held_out_error_prefers_the_pose_model_and_keeps_K(case):
 
 def test_fixed_K_uncertainty_enters_the_reported_sigma(case):
     """K kept fixed at Zhang's estimate (2.5 sigma off here): with ``intrinsics_sigma`` its uncertainty is in
-    the camera's sigma (larger than without, the solution unchanged) and the truth falls within 3 sigma."""
+    the camera's sigma (larger than without, the solution unchanged), in its capture jackknife too (by the same
+    variance: ``consider_*``), and the truth falls within 3 sigma."""
     rig, cam, n = case["rig"], case["cam"], "cam0"
     args = ({n: cam}, {n: case["views"]}, {n: case["T_mocap_cam_ref"]}, rig.T_marker_corner0_nominal,
             rig.grid_corner0_mm)
@@ -107,5 +108,12 @@ def test_fixed_K_uncertainty_enters_the_reported_sigma(case):
     cons = solve_joint(*args, board_prior=None, intrinsics_sigma={n: case["std"]}).cameras[n]
     assert np.allclose(cons.T_mocap_cam, plain.T_mocap_cam) and np.allclose(cons.camera.K, cam.K)
     assert cons.sigma_center_mm > 1.2 * plain.sigma_center_mm and cons.sigma_rotation_deg > plain.sigma_rotation_deg
+    # the capture jackknife (K held in it) carries the same K share: variances add (issue 20, session 11)
+    assert plain.consider_center_mm == 0.0 == plain.consider_rotation_deg
+    for a in ("center_mm", "rotation_deg"):
+        share = getattr(cons, f"sigma_{a}") ** 2 - getattr(plain, f"sigma_{a}") ** 2
+        assert getattr(cons, f"consider_{a}") ** 2 == pytest.approx(share, rel=1e-6)
+        assert getattr(cons, f"jack_{a}") ** 2 == pytest.approx(getattr(plain, f"jack_{a}") ** 2 + share, rel=1e-6)
+        assert getattr(cons, f"jack_{a}") > getattr(plain, f"jack_{a}")
     dt, dr = pose_error(cons.T_mocap_cam, rig.T_mocap_cam[n])
     assert dt < 3 * cons.sigma_center_mm and dr < 3 * cons.sigma_rotation_deg

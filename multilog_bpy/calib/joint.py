@@ -71,7 +71,11 @@ class JointCameraResult:
         clock_corr: the correlation of the offset's and the drift's errors (NaN where the drift is not solved).
         clock_ref_s: the clock unknowns' reference instant (NaN where the clock was not an unknown).
         jack_center_mm, jack_rotation_deg: leave-one-capture-out jackknife 1-sigma of the camera centre and
-            rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures).
+            rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures),
+            with the fixed K's share (``consider_*``) added in quadrature: the jackknife holds K fixed.
+        consider_center_mm, consider_rotation_deg: the share of the fixed K's uncertainty (``intrinsics_sigma``)
+            in ``sigma_*`` and ``jack_*``: the root of the variance it adds (0 where K is refined or no
+            ``intrinsics_sigma`` was given).
     """
 
     camera: Camera
@@ -92,6 +96,8 @@ class JointCameraResult:
     clock_ref_s: float = float("nan")
     jack_center_mm: float = float("nan")
     jack_rotation_deg: float = float("nan")
+    consider_center_mm: float = 0.0
+    consider_rotation_deg: float = 0.0
 
     def at_solved_clock(self, views) -> list:
         """``views`` of this camera (with ``t_cam_s`` and ``twist``) at the instants of the solved clock (first
@@ -136,7 +142,10 @@ class JointResult:
         corner_sigma_px: estimated corner noise (NaN when no variance components were estimated).
         n_captures: distinct board captures (pose errors modelled) in the solve.
         jack_board_mm, jack_board_deg: leave-one-capture-out jackknife 1-sigma of the board offset (NaN when
-            not refined or not computed); jack_captures: the captures it left out in turn (0: not computed).
+            not refined or not computed; with the fixed Ks' share added, as the cameras'); jack_captures: the
+            captures it left out in turn (0: not computed).
+        consider_board_mm, consider_board_deg: the fixed Ks' share in the board offset's sigmas (as the
+            cameras' ``consider_*``; 0 where none).
     """
 
     cameras: dict
@@ -155,6 +164,8 @@ class JointResult:
     jack_board_deg: float = float("nan")
     jack_captures: int = 0
     pose_side: str = ""
+    consider_board_mm: float = 0.0
+    consider_board_deg: float = 0.0
 
 
 def apply_pose_error(T_mocap_marker: np.ndarray, d: np.ndarray, side: str) -> np.ndarray:
@@ -592,6 +603,20 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     return p2, x2, cov
 
 
+def _consider_share(prob0: _Problem, cov0: np.ndarray, prob: _Problem, cov: np.ndarray) -> np.ndarray:
+    """The fixed K's share of the consider covariance ``cov`` (``prob``'s layout, :func:`_consider_intrinsics`)
+    in the layout of ``prob0`` (K fixed, model covariance ``cov0``): each camera's and the board's 6 x 6 block
+    of ``cov - cov0``, zero elsewhere. The capture jackknife scatters the captures with K held, so it cannot
+    see this share: it is added to it (issue 20)."""
+    out = np.zeros_like(cov0)
+    blocks = [(prob0.cam_slice[n], prob.cam_slice[n]) for n in prob0.names]
+    if prob0.refine_board:
+        blocks.append((slice(0, 6), slice(0, 6)))
+    for s0, s1 in blocks:
+        out[s0, s0] = cov[s1, s1] - cov0[s0, s0]
+    return out
+
+
 def group_captures(views: dict, tol_mm: float = 1.0, tol_deg: float = 0.2) -> dict:
     """Capture index per view: {camera: (V,) int}; views of any cameras whose measured board poses are
     within ``tol_mm`` and ``tol_deg`` of a capture's first view share it (one physical board pose, one
@@ -847,11 +872,16 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
     jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px) if jackknife else (None, 0)
-    jack_cam = {n: _pose_sigmas(prob, x, n, jack) for n in names} if jack is not None else {}
+    prob0, x0, share = prob, x, np.zeros_like(cov)
     consider = {n: intrinsics_sigma[n] for n in (intrinsics_sigma or {}) if n in names and n not in refine_intrinsics}
     if consider:
-        prob, x, cov = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
-                                            consider, loss, f_scale_px, s2, clocks)
+        prob, x, cov2 = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
+                                             consider, loss, f_scale_px, s2, clocks)
+        share, cov = _consider_share(prob0, cov, prob, cov2), cov2
+    if jack is not None:
+        jack = jack + share
+    jack_cam = {n: _pose_sigmas(prob0, x0, n, jack) for n in names} if jack is not None else {}
+    share_cam = {n: _pose_sigmas(prob0, x0, n, share) for n in names}
     T_marker_corner0 = prob.board_T(x)
     x_meas = x.copy()  # the tracked poses as measured (no capture corrections)
     x_meas[prob.pose_start:prob.pose_start + 6 * prob.n_captures] = 0.0
@@ -870,6 +900,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             rms_measured_poses_px=float(np.sqrt(np.mean(e_meas ** 2))),
             sigma_intrinsics=np.sqrt(np.maximum(np.diag(cov[prob.intr_slice[n], prob.intr_slice[n]]), 0.0))
             if n in prob.refine_intrinsics else None,
+            consider_center_mm=share_cam[n][0], consider_rotation_deg=share_cam[n][1],
             **dict(zip(("jack_center_mm", "jack_rotation_deg"), jack_cam.get(n, ()), strict=False)))
     if refine_board:
         sb_t = float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0)))
@@ -886,7 +917,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                        corner_sigma_px=prob.corner_sigma_px if (prob.n_captures or prob.intr_prior) else float("nan"),
                        n_captures=prob.n_captures, jack_captures=n_jack if jack is not None else 0,
                        pose_side=prob.pose_side if prob.n_captures else "",
-                       **(_board_sigmas(jack) if jack is not None and refine_board else {}))
+                       **(_board_sigmas(jack) if jack is not None and refine_board else {}),
+                       **(_board_sigmas(share, "consider_board") if refine_board else {}))
 
 
 JACK_MIN_CAPTURES = 3
@@ -986,7 +1018,8 @@ def _pose_sigmas(prob: _Problem, x: np.ndarray, n: str, cov: np.ndarray) -> tupl
             float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))))
 
 
-def _board_sigmas(cov: np.ndarray) -> dict:
-    """The board offset's jackknife fields of :class:`JointResult` from a parameter covariance."""
-    return {"jack_board_mm": float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))),
-            "jack_board_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))}
+def _board_sigmas(cov: np.ndarray, prefix: str = "jack_board") -> dict:
+    """The board offset's ``{prefix}_mm``, ``{prefix}_deg`` fields of :class:`JointResult` (the jackknife's, the
+    fixed Ks' share) from a parameter covariance."""
+    return {f"{prefix}_mm": float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))),
+            f"{prefix}_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))}

@@ -818,7 +818,7 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                 log.warning(msg)
                 report["messages"].append(msg)
             sig = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
-                                len(c.views), "center")
+                                len(c.views), "center", c.consider_center_mm, c.consider_rotation_deg)
             out[n] = CameraCalibration(
                 camera=c.camera, T_mocap_cam=c.T_mocap_cam, **_clock_fields(report["cameras"][n]),
                 rms_px=c.rms_px, n_views=len(c.views),
@@ -832,7 +832,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         report["board"] = {"refined": j.board_refined, "T_marker_corner0": T_to_list(T_marker_corner0),
                            "change_from_nominal_mm": float(dt), "change_from_nominal_deg": float(dr),
                            **_honest_sigma(j.sigma_board_translation_mm, j.sigma_board_rotation_deg,
-                                           j.jack_board_mm, j.jack_board_deg, j.jack_captures, "translation"),
+                                           j.jack_board_mm, j.jack_board_deg, j.jack_captures, "translation",
+                                           j.consider_board_mm, j.consider_board_deg),
                            "jackknife_captures": j.jack_captures,
                            "rotation_spread_deg": j.rotation_spread_deg, "rms_px": j.rms_px}
     if not out:
@@ -885,25 +886,32 @@ def jackknife_threshold(groups: int) -> float:
     return float(np.sqrt(chi2.ppf(JACK_LEVEL, nu) / nu)) if nu >= 1 else float("inf")
 
 
-def _honest_sigma(model_t, model_r, jack_t, jack_r, groups: int, name: str) -> dict:
+def _honest_sigma(model_t, model_r, jack_t, jack_r, groups: int, name: str, share_t: float = 0.0,
+                  share_r: float = 0.0) -> dict:
     """Reported 1-sigma: the model's (normal equations), or the leave-one-capture-out jackknife (``jack_t``
     mm, ``jack_r`` deg; :func:`.joint.capture_jackknife`, over ``groups`` views or captures) where it exceeds
     the model's by more than its own scatter allows (:func:`jackknife_threshold`), each of the two on its own.
     The model's sigma assumes its noise model, the scatter over the captures does not (issue 20: with the
     tracked poses exact the model's sigma is 3-20x too small on real data); where they agree within the
     jackknife's noise the model's stands (a camera of the studio sees 5-12 captures: the larger of the two
-    would inflate sigmas whose coverage is right). Keys ``sigma_{name}_mm``, ``sigma_rotation_deg``, both parts
-    (``..._model``, ``..._jackknife``) and the test's factor ``jackknife_threshold``."""
+    would inflate sigmas whose coverage is right). ``share_t``, ``share_r``: a fixed K's share in both
+    (``consider_*`` of :class:`.joint.JointCameraResult`, added in quadrature to each): the test compares the
+    parts without it (the data's), which the jackknife's scatter is about. Keys ``sigma_{name}_mm``,
+    ``sigma_rotation_deg``, the parts (``..._model``, ``..._jackknife``, ``..._intrinsics``: the K share) and
+    the test's factor ``jackknife_threshold``."""
     k = jackknife_threshold(groups)
 
-    def pick(m, jk):
+    def pick(m, jk, s):
         if not np.isfinite(jk):
             return float(m)
-        return float(jk) if not np.isfinite(m) or jk > k * m else float(m)
+        if not np.isfinite(m):
+            return float(jk)
+        return float(jk) if jk ** 2 - s ** 2 > k ** 2 * max(m ** 2 - s ** 2, 0.0) else float(m)
 
-    return {f"sigma_{name}_mm": pick(model_t, jack_t), "sigma_rotation_deg": pick(model_r, jack_r),
+    return {f"sigma_{name}_mm": pick(model_t, jack_t, share_t), "sigma_rotation_deg": pick(model_r, jack_r, share_r),
             f"sigma_{name}_model_mm": model_t, "sigma_rotation_model_deg": model_r,
             f"sigma_{name}_jackknife_mm": jack_t, "sigma_rotation_jackknife_deg": jack_r,
+            f"sigma_{name}_intrinsics_mm": share_t, "sigma_rotation_intrinsics_deg": share_r,
             "jackknife_threshold": k}
 
 
