@@ -155,3 +155,36 @@ def test_jackknife_test_compares_the_parts_without_the_fixed_K_share():
     assert s["sigma_center_intrinsics_mm"] == 0.8 and s["sigma_rotation_intrinsics_deg"] == 0.0
     assert _honest_sigma(1.0, 0.1, 1.15, 0.11, 29, "center")["sigma_center_mm"] == 1.0
     assert _honest_sigma(1.0, 0.1, 1.1, 0.11, 29, "center", 1.2, 0.0)["sigma_center_mm"] == 1.0
+
+
+def test_capture_jackknife_with_the_fixed_K_share_covers_the_truth():
+    """K fixed at a K drawn from its stated 1-sigma (0.3 px on fx, fy, cx, cy; 5e-4, 2e-4 on k1, k2) and the
+    tracked poses taken as exact on poses 0.5 mm / 0.05 deg off (so the capture jackknife is reported), 24
+    seeds: the error / reported sigma RMS of the camera rotation is 1.06 with the K share in the jackknife,
+    1.43 without (the jackknife holds K; cx, cy turn the camera); the centre 0.90 against 1.00. The z-RMS is
+    the honest figure: the error's norm against the root of the covariance trace."""
+    from multilog_bpy.calib.session import _honest_sigma
+
+    sig_k = np.array([0.3, 0.3, 0.3, 0.3, 5e-4, 2e-4, 0.0, 0.0, 0.0])
+    z = []
+    for seed in range(24):
+        rig = simulate_rig(n_cameras=1, n_views=24, noise_px=0.2, pose_noise_mm=0.5, pose_noise_deg=0.05, seed=seed)
+        cam = rig.cameras["cam0"]
+        views = orient_views(cam, rig.views["cam0"], rig.T_marker_corner0_nominal, rig.grid_corner0_mm, rig.cols,
+                             rig.rows)[0]
+        e = np.random.default_rng(100 + seed).normal(size=9) * sig_k
+        K = cam.K + np.array([[e[0], 0, e[2]], [0, e[1], e[3]], [0, 0, 0]])
+        j = solve_joint({"cam0": cam.with_(K=K, dist=cam.dist + e[4:])}, {"cam0": views}, rig.T_mocap_cam,
+                        rig.T_marker_corner0_nominal, rig.grid_corner0_mm, pose_noise=None, board_prior=None,
+                        intrinsics_sigma={"cam0": sig_k.tolist()})
+        c = j.cameras["cam0"]
+        dt, dr = pose_error(c.T_mocap_cam, rig.T_mocap_cam["cam0"])
+        with_k = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
+                               len(c.views), "center", c.consider_center_mm, c.consider_rotation_deg)
+        assert with_k["sigma_center_mm"] == c.jack_center_mm and with_k["sigma_rotation_deg"] == c.jack_rotation_deg
+        held_k = [np.sqrt(c.jack_center_mm ** 2 - c.consider_center_mm ** 2),
+                  np.sqrt(c.jack_rotation_deg ** 2 - c.consider_rotation_deg ** 2)]
+        z.append([dt / c.jack_center_mm, dr / c.jack_rotation_deg, dt / held_k[0], dr / held_k[1]])
+    zr = np.sqrt(np.mean(np.square(z), axis=0))
+    assert 0.75 < zr[0] < 1.25 and 0.8 < zr[1] < 1.25
+    assert zr[3] > 1.3 and zr[3] > 1.25 * zr[1]
