@@ -4,6 +4,8 @@ relative gain of the held-out test (``heldout.significant``)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -188,3 +190,38 @@ def test_capture_jackknife_with_the_fixed_K_share_covers_the_truth():
     zr = np.sqrt(np.mean(np.square(z), axis=0))
     assert 0.75 < zr[0] < 1.25 and 0.8 < zr[1] < 1.25
     assert zr[3] > 1.3 and zr[3] > 1.25 * zr[1]
+
+
+def test_capture_jackknife_takes_the_folds_drop_round():
+    """One capture's tracked pose 7.8 mm off (pose noise given, 1 mm / 0.1 deg per axis): the full solve keeps
+    it (just under POSE_OUTLIER_Z), but without some other captures its correction crosses 5 sigma and the
+    fold's drop round drops it. The one-step jackknife with the drop round taken to first order
+    (``capture_jackknife``'s ``drop``) against every capture left out and the rest solved again with one drop
+    round, as the real-data benchmark does (seen 5.0731 / 5.0714 mm, 0.07496 / 0.07494 deg, 4 folds drop; the
+    one-step without the drop round 3.111 mm, as the re-solves without it, 3.112 mm)."""
+    from multilog_bpy.transforms import make_T
+
+    rig = simulate_rig(n_cameras=1, n_views=16, noise_px=0.2, pose_noise_mm=1.0, pose_noise_deg=0.1, seed=3)
+    g = rig.grid_corner0_mm
+    views = orient_views(rig.cameras["cam0"], rig.views["cam0"], rig.T_marker_corner0_nominal, g, rig.cols,
+                         rig.rows)[0]
+    views[0] = dataclasses.replace(views[0], T_mocap_marker=views[0].T_mocap_marker @ make_T(np.eye(3), [7.8, 0, 0]))
+    kw = dict(board_prior=None, pose_noise=(1.0, 0.1))
+    j = solve_joint(rig.cameras, {"cam0": views}, rig.T_mocap_cam, rig.T_marker_corner0_nominal, g, **kw)
+    c = j.cameras["cam0"]
+    assert c.dropped == () and len(c.views) == 16
+    one_step = solve_joint(rig.cameras, {"cam0": views}, rig.T_mocap_cam, rig.T_marker_corner0_nominal, g,
+                           max_rounds=0, **kw)  # no drop rounds: the one step without them
+    assert np.allclose(one_step.cameras["cam0"].T_mocap_cam, c.T_mocap_cam, atol=1e-6)
+    Ts, Bs, dropped = [], [], 0
+    for i in range(16):
+        f = solve_joint(rig.cameras, {"cam0": views[:i] + views[i + 1:]}, {"cam0": c.T_mocap_cam}, j.T_marker_corner0,
+                        g, max_rounds=1, jackknife=False, corner_sigma_px=j.corner_sigma_px, **kw)
+        dropped += len(f.cameras["cam0"].dropped)
+        Ts.append(f.cameras["cam0"].T_mocap_cam)
+        Bs.append(f.T_marker_corner0)
+    (ct, cr), (bt, br) = jackknife_sigma(Ts, c.T_mocap_cam), jackknife_sigma(Bs, j.T_marker_corner0)
+    assert dropped >= 2
+    assert c.jack_center_mm == pytest.approx(ct, rel=0.02) and c.jack_rotation_deg == pytest.approx(cr, rel=0.02)
+    assert j.jack_board_mm == pytest.approx(bt, rel=0.02) and j.jack_board_deg == pytest.approx(br, rel=0.02)
+    assert c.jack_center_mm > 1.4 * one_step.cameras["cam0"].jack_center_mm

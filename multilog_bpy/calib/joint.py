@@ -871,7 +871,9 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
-    jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px) if jackknife else (None, 0)
+    jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px,
+                                     (x, outlier_factor, outlier_min_px, min_views) if max_rounds > 0 else None) \
+        if jackknife else (None, 0)
     prob0, x0, share = prob, x, np.zeros_like(cov)
     consider = {n: intrinsics_sigma[n] for n in (intrinsics_sigma or {}) if n in names and n not in refine_intrinsics}
     if consider:
@@ -939,7 +941,7 @@ def _solve_scaled(H: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 
 def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarray, loss: str = "soft_l1",
-                      f_scale: float = 1.0) -> tuple[np.ndarray | None, int]:
+                      f_scale: float = 1.0, drop: tuple | None = None) -> tuple[np.ndarray | None, int]:
     """Leave-one-capture-out jackknife covariance of the shared unknowns (all but the tracked-pose
     corrections) at a solution of ``prob`` (its Jacobian ``J``, IRLS weights ``w``, residuals ``r``, robust
     ``loss`` and ``f_scale``): per capture (:func:`group_captures`: one board pose, all
@@ -949,21 +951,30 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
     eliminated, a Schur complement: capture c contributes ``S_c = A_c - B_c P_c^-1 B_c^T``), and
     ``cov = (k - 1) / k * sum_c (d_c - mean d)(d_c - mean d)^T`` over the k captures. A scatter over the
     captures that does not assume the noise model (issue 20: on kuka_1 the 10 held-out folds' jackknife was
-    1.59 mm against 2.40 mm over its 29 views solved one by one). Returns (cov (p, p), 0 outside the shared
-    unknowns, k), or (None, k) below JACK_MIN_CAPTURES captures."""
+    1.59 mm against 2.40 mm over its 29 views solved one by one).
+
+    ``drop``: ``(x, outlier_factor, outlier_min_px, min_views)`` of the solve (its solution and
+    :func:`solve_joint`'s drop rules): each fold also takes the solve's outlier-drop round, to first order: the
+    other captures' pose corrections (``-P^-1 (g_p + B^T d_c)``) and view residuals (``r + J d``) predicted at
+    ``d_c``, the views the rules would drop there (a pose correction beyond POSE_OUTLIER_Z, a view RMS above
+    ``outlier_factor`` x its camera's median and ``outlier_min_px``) left out too and the step taken again
+    (issue 20: on kuka_1 one fold drops a second capture, which lifts the board rotation's jackknife from
+    0.0505 to 0.0557 deg, as solving each fold again with its drop round does). Returns (cov (p, p), 0
+    outside the shared unknowns, k), or (None, k) below JACK_MIN_CAPTURES captures."""
     caps = prob.captures if prob.captures is not None else group_captures({n: views[n] for n in prob.names})
     k = int(max((int(c.max()) for c in caps.values() if len(c)), default=-1)) + 1
     if k < JACK_MIN_CAPTURES:
         return None, k
     n2 = 2 * len(prob.grid)
-    rows: list[list[np.ndarray]] = [[] for _ in range(k)]
+    # each capture's views: (camera, view index, corner rows)
+    cviews: list[list[tuple[str, int, np.ndarray]]] = [[] for _ in range(k)]
+    where: dict[str, list[tuple[int, int]]] = {}
     for n in prob.names:
+        where[n] = []
         for i, c in enumerate(caps[n]):
             s0 = prob.res_slice[n].start + n2 * i
-            rows[c].append(np.arange(s0, s0 + n2))
-    if prob.n_captures:
-        for c in range(k):
-            rows[c].append(np.arange(prob.pose_res.start + 6 * c, prob.pose_res.start + 6 * c + 6))
+            where[n].append((int(c), len(cviews[c])))
+            cviews[c].append((n, i, np.arange(s0, s0 + n2)))
     # the M-estimator's sensitivity: the curvature rho' + 2 z rho'' of the robust loss in the normal
     # matrix (the IRLS weight rho' alone overstates how firmly a large residual holds; seen: 6 % too small a
     # jackknife against solving each fold with the poses exact), rho' in the gradient
@@ -972,26 +983,76 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
     wr = w * r
     G = prob.pose_start  # the shared unknowns are the columns before the pose corrections
     JG = Jh[:, :G]
-    S = (JG.T @ JG).toarray()
-    gS = J[:, :G].T @ wr
-    parts = []
-    for c in range(k):
-        rc = np.concatenate(rows[c])
+
+    def term(c: int, keep=None) -> tuple:
+        """Capture c's (S_c, g_c) with only the views ``keep`` (indices into cviews[c]; None: all), and its
+        pose correction's elimination (P^-1, B, g_p; None without pose corrections)."""
+        vs = cviews[c] if keep is None else [cviews[c][i] for i in keep]
+        rc = np.concatenate([v[2] for v in vs] + ([np.arange(prob.pose_res.start + 6 * c, prob.pose_res.start
+                                                             + 6 * c + 6)] if prob.n_captures else []))
         Jg = JG[rc].toarray()
         Sc, gc = Jg.T @ Jg, J[rc][:, :G].T @ wr[rc]
-        if prob.n_captures:  # eliminate the capture's own correction (it couples only with its own rows)
-            Jp = Jh[rc][:, G + 6 * c:G + 6 * c + 6].toarray()
-            B, Pi = Jg.T @ Jp, np.linalg.pinv(Jp.T @ Jp, hermitian=True)
-            gp = J[rc][:, G + 6 * c:G + 6 * c + 6].T @ wr[rc]
-            S -= B @ Pi @ B.T
-            gS -= B @ (Pi @ gp)
-            Sc, gc = Sc - B @ Pi @ B.T, gc - B @ (Pi @ gp)
-        parts.append((Sc, gc))
+        if not prob.n_captures:
+            return Sc, gc, None
+        # eliminate the capture's own correction (it couples only with its own rows)
+        Jp = Jh[rc][:, G + 6 * c:G + 6 * c + 6].toarray()
+        B, Pi = Jg.T @ Jp, np.linalg.pinv(Jp.T @ Jp, hermitian=True)
+        gp = J[rc][:, G + 6 * c:G + 6 * c + 6].T @ wr[rc]
+        return Sc - B @ Pi @ B.T, gc - B @ (Pi @ gp), (Pi, B, gp)
+
+    parts = [term(c) for c in range(k)]
+    S = (JG.T @ JG).toarray()
+    gS = J[:, :G].T @ wr
+    for _, _, el in parts:
+        if el is not None:
+            S -= el[1] @ el[0] @ el[1].T
+            gS -= el[1] @ (el[0] @ el[2])
     d = np.zeros((k, prob.n_params))
-    for c, (Sc, gc) in enumerate(parts):
+    for c, (Sc, gc, _) in enumerate(parts):
         d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
+        if drop is not None:
+            extra = _fold_drops(prob, cviews, where, parts, J, r, d[c, :G], c, *drop)
+            if extra:
+                for c2, keep in extra.items():
+                    Sk, gk = term(c2, keep)[:2] if keep else (0.0, 0.0)
+                    Sc, gc = Sc + parts[c2][0] - Sk, gc + parts[c2][1] - gk
+                d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
     d -= d.mean(axis=0)
     return (k - 1) / k * (d.T @ d), k
+
+
+def _fold_drops(prob: _Problem, cviews: list, where: dict, parts: list, J, r: np.ndarray, d: np.ndarray, c: int,
+                x: np.ndarray, outlier_factor: float, outlier_min_px: float, min_views: int) -> dict[int, list[int]]:
+    """The drop round of :func:`solve_joint` in the fold without capture ``c`` (:func:`capture_jackknife`),
+    to first order at its step ``d`` of the shared unknowns (``where``: camera -> (capture, index into its
+    views) per view): {other capture: the indices into its views kept} for the captures that lose a view."""
+    G = prob.pose_start
+    r1 = r + J[:, :G] @ d
+    bad_caps: set[int] = set()
+    if prob.n_captures:  # the other captures' corrections follow d (eliminated: dp = -P^-1 (g_p + B^T d))
+        pd = prob.pose_delta(x).copy()
+        dp = np.zeros_like(pd)
+        for c2, (_, _, (Pi, B, gp)) in enumerate(parts):
+            if c2 != c:
+                dp[c2] = -Pi @ (gp + B.T @ d)
+        r1 = r1 + J[:, G:G + 6 * prob.n_captures] @ dp.ravel()
+        pd += dp
+        z2 = np.sum((pd[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + \
+            np.sum((pd[:, 3:6] / prob.pose_sigma[1]) ** 2, axis=1)
+        bad_caps = {int(c2) for c2 in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2) if c2 != c}
+    out: dict[int, list[int]] = {}
+    for n in prob.names:
+        e = np.linalg.norm(r1[prob.res_slice[n]].reshape(-1, 2), axis=1).reshape(prob.n_views[n], -1)
+        rms = np.sqrt(np.mean(e ** 2, axis=1))
+        keep = [i for i in range(prob.n_views[n]) if where[n][i][0] != c]
+        if not keep:
+            continue
+        limit = max(outlier_factor * float(np.median(rms[keep])), outlier_min_px)
+        bad = [i for i in sorted(keep, key=lambda i: -rms[i]) if rms[i] > limit or where[n][i][0] in bad_caps]
+        for i in bad[:max(0, len(keep) - min_views)]:
+            c2, j = where[n][i]
+            out.setdefault(c2, list(range(len(cviews[c2])))).remove(j)
+    return out
 
 
 def _curvature(prob: _Problem, r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
