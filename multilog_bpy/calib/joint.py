@@ -1007,11 +1007,13 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
         if el is not None:
             S -= el[1] @ el[0] @ el[1].T
             gS -= el[1] @ (el[0] @ el[2])
+    elim = tuple(np.stack([p[2][i] for p in parts]) for i in range(3)) if prob.n_captures and drop else None
+    cols = (J[:, :G], J[:, G:G + 6 * prob.n_captures]) if drop else None
     d = np.zeros((k, prob.n_params))
     for c, (Sc, gc, _) in enumerate(parts):
         d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
         if drop is not None:
-            extra = _fold_drops(prob, cviews, where, parts, J, r, d[c, :G], c, *drop)
+            extra = _fold_drops(prob, cviews, where, elim, cols, r, d[c, :G], c, *drop)
             if extra:
                 for c2, keep in extra.items():
                     Sk, gk = term(c2, keep)[:2] if keep else (0.0, 0.0)
@@ -1021,22 +1023,21 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
     return (k - 1) / k * (d.T @ d), k
 
 
-def _fold_drops(prob: _Problem, cviews: list, where: dict, parts: list, J, r: np.ndarray, d: np.ndarray, c: int,
+def _fold_drops(prob: _Problem, cviews: list, where: dict, elim, J, r: np.ndarray, d: np.ndarray, c: int,
                 x: np.ndarray, outlier_factor: float, outlier_min_px: float, min_views: int) -> dict[int, list[int]]:
     """The drop round of :func:`solve_joint` in the fold without capture ``c`` (:func:`capture_jackknife`),
-    to first order at its step ``d`` of the shared unknowns (``where``: camera -> (capture, index into its
-    views) per view): {other capture: the indices into its views kept} for the captures that lose a view."""
-    G = prob.pose_start
-    r1 = r + J[:, :G] @ d
+    to first order at its step ``d`` of the shared unknowns (``J``: the Jacobian's columns of the shared unknowns
+    and of the corrections; ``where``: camera -> (capture, index into its views) per view; ``elim``: the
+    captures' stacked corrections' elimination (P^-1, B, g_p), None without corrections): {other capture: the
+    indices into its views kept} for the captures that lose a view."""
+    r1 = r + J[0] @ d
     bad_caps: set[int] = set()
     if prob.n_captures:  # the other captures' corrections follow d (eliminated: dp = -P^-1 (g_p + B^T d))
-        pd = prob.pose_delta(x).copy()
-        dp = np.zeros_like(pd)
-        for c2, (_, _, (Pi, B, gp)) in enumerate(parts):
-            if c2 != c:
-                dp[c2] = -Pi @ (gp + B.T @ d)
-        r1 = r1 + J[:, G:G + 6 * prob.n_captures] @ dp.ravel()
-        pd += dp
+        Pi, B, gp = elim
+        dp = -np.einsum("kij,kj->ki", Pi, gp + np.einsum("kgi,g->ki", B, d))
+        dp[c] = 0.0
+        r1 = r1 + J[1] @ dp.ravel()
+        pd = prob.pose_delta(x) + dp
         z2 = np.sum((pd[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + \
             np.sum((pd[:, 3:6] / prob.pose_sigma[1]) ** 2, axis=1)
         bad_caps = {int(c2) for c2 in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2) if c2 != c}
