@@ -39,7 +39,10 @@ kuka_2: 24 x 17; kuka_3 is a ChArUco board, which the detector does not read) or
 ``--folds`` is calibrate's held-out folds (its default 10); the benchmark's own leave-one-view-out runs
 besides, for our model and the reference: its error, and the jackknife 1-sigma of both solutions and of their
 difference (``var = (n - 1) / n * sum (d_i - mean)^2`` over the n fold solutions), a scatter over views
-that needs no truth, against which the reported sigmas and the distance to the reference are read.
+that needs no truth, against which the reported sigmas and the distance to the reference are read. Where
+calibrate kept K, the folds hold it, so the jackknife of our model gets the kept K's share added in
+quadrature (:func:`k_share_by_resolves`: re-solves with each coefficient moved by its Zhang sigma), as
+calibrate adds its consider covariance's share to its capture jackknife: both then measure the same thing.
 ``tests/data/handeye-toolkit`` (6 views, MIT) is a dataset folder too.
 """
 
