@@ -4,6 +4,8 @@ relative gain of the held-out test (``heldout.significant``)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -141,3 +143,85 @@ def test_jackknife_replaces_the_model_sigma_only_where_significantly_larger():
     nan = float("nan")
     s = _honest_sigma(1.0, 0.1, nan, nan, 2, "center")  # no jackknife (below 3 captures): the model's
     assert s["sigma_center_mm"] == 1.0 and s["sigma_rotation_deg"] == 0.1
+
+
+def test_jackknife_test_compares_the_parts_without_the_fixed_K_share():
+    """A fixed K's share (0.8 mm) is in both sigmas (added in quadrature); the test compares the data's parts:
+    model sqrt(1.0^2 - 0.8^2) = 0.6, jackknife sqrt(1.15^2 - 0.8^2) = 0.8261, 1.377 x > 1.215 over 29 groups,
+    so the jackknife (1.15, with the share) is reported, where the totals alone (1.15 x) would keep the
+    model's. A share larger than the jackknife (a numerical corner) leaves the model's."""
+    from multilog_bpy.calib.session import _honest_sigma
+
+    s = _honest_sigma(1.0, 0.1, 1.15, 0.11, 29, "center", 0.8, 0.0)
+    assert s["sigma_center_mm"] == 1.15 and s["sigma_rotation_deg"] == 0.1
+    assert s["sigma_center_intrinsics_mm"] == 0.8 and s["sigma_rotation_intrinsics_deg"] == 0.0
+    assert _honest_sigma(1.0, 0.1, 1.15, 0.11, 29, "center")["sigma_center_mm"] == 1.0
+    assert _honest_sigma(1.0, 0.1, 1.1, 0.11, 29, "center", 1.2, 0.0)["sigma_center_mm"] == 1.0
+
+
+def test_capture_jackknife_with_the_fixed_K_share_covers_the_truth():
+    """K fixed at a K drawn from its stated 1-sigma (0.3 px on fx, fy, cx, cy; 5e-4, 2e-4 on k1, k2) and the
+    tracked poses taken as exact on poses 0.5 mm / 0.05 deg off (so the capture jackknife is reported), 24
+    seeds: the error / reported sigma RMS of the camera rotation is 1.06 with the K share in the jackknife,
+    1.43 without (the jackknife holds K; cx, cy turn the camera); the centre 0.90 against 1.00. The z-RMS is
+    the honest figure: the error's norm against the root of the covariance trace."""
+    from multilog_bpy.calib.session import _honest_sigma
+
+    sig_k = np.array([0.3, 0.3, 0.3, 0.3, 5e-4, 2e-4, 0.0, 0.0, 0.0])
+    z = []
+    for seed in range(24):
+        rig = simulate_rig(n_cameras=1, n_views=24, noise_px=0.2, pose_noise_mm=0.5, pose_noise_deg=0.05, seed=seed)
+        cam = rig.cameras["cam0"]
+        views = orient_views(cam, rig.views["cam0"], rig.T_marker_corner0_nominal, rig.grid_corner0_mm, rig.cols,
+                             rig.rows)[0]
+        e = np.random.default_rng(100 + seed).normal(size=9) * sig_k
+        K = cam.K + np.array([[e[0], 0, e[2]], [0, e[1], e[3]], [0, 0, 0]])
+        j = solve_joint({"cam0": cam.with_(K=K, dist=cam.dist + e[4:])}, {"cam0": views}, rig.T_mocap_cam,
+                        rig.T_marker_corner0_nominal, rig.grid_corner0_mm, pose_noise=None, board_prior=None,
+                        intrinsics_sigma={"cam0": sig_k.tolist()})
+        c = j.cameras["cam0"]
+        dt, dr = pose_error(c.T_mocap_cam, rig.T_mocap_cam["cam0"])
+        with_k = _honest_sigma(c.sigma_center_mm, c.sigma_rotation_deg, c.jack_center_mm, c.jack_rotation_deg,
+                               len(c.views), "center", c.consider_center_mm, c.consider_rotation_deg)
+        assert with_k["sigma_center_mm"] == c.jack_center_mm and with_k["sigma_rotation_deg"] == c.jack_rotation_deg
+        held_k = [np.sqrt(c.jack_center_mm ** 2 - c.consider_center_mm ** 2),
+                  np.sqrt(c.jack_rotation_deg ** 2 - c.consider_rotation_deg ** 2)]
+        z.append([dt / c.jack_center_mm, dr / c.jack_rotation_deg, dt / held_k[0], dr / held_k[1]])
+    zr = np.sqrt(np.mean(np.square(z), axis=0))
+    assert 0.75 < zr[0] < 1.25 and 0.8 < zr[1] < 1.25
+    assert zr[3] > 1.3 and zr[3] > 1.25 * zr[1]
+
+
+def test_capture_jackknife_takes_the_folds_drop_round():
+    """One capture's tracked pose 7.8 mm off (pose noise given, 1 mm / 0.1 deg per axis): the full solve keeps
+    it (just under POSE_OUTLIER_Z), but without some other captures its correction crosses 5 sigma and the
+    fold's drop round drops it. The one-step jackknife with the drop round taken to first order
+    (``capture_jackknife``'s ``drop``) against every capture left out and the rest solved again with one drop
+    round, as the real-data benchmark does (seen 5.0731 / 5.0714 mm, 0.07496 / 0.07494 deg, 4 folds drop; the
+    one-step without the drop round 3.111 mm, as the re-solves without it, 3.112 mm)."""
+    from multilog_bpy.transforms import make_T
+
+    rig = simulate_rig(n_cameras=1, n_views=16, noise_px=0.2, pose_noise_mm=1.0, pose_noise_deg=0.1, seed=3)
+    g = rig.grid_corner0_mm
+    views = orient_views(rig.cameras["cam0"], rig.views["cam0"], rig.T_marker_corner0_nominal, g, rig.cols,
+                         rig.rows)[0]
+    views[0] = dataclasses.replace(views[0], T_mocap_marker=views[0].T_mocap_marker @ make_T(np.eye(3), [7.8, 0, 0]))
+    kw = dict(board_prior=None, pose_noise=(1.0, 0.1))
+    j = solve_joint(rig.cameras, {"cam0": views}, rig.T_mocap_cam, rig.T_marker_corner0_nominal, g, **kw)
+    c = j.cameras["cam0"]
+    assert c.dropped == () and len(c.views) == 16
+    one_step = solve_joint(rig.cameras, {"cam0": views}, rig.T_mocap_cam, rig.T_marker_corner0_nominal, g,
+                           max_rounds=0, **kw)  # no drop rounds: the one step without them
+    assert np.allclose(one_step.cameras["cam0"].T_mocap_cam, c.T_mocap_cam, atol=1e-6)
+    Ts, Bs, dropped = [], [], 0
+    for i in range(16):
+        f = solve_joint(rig.cameras, {"cam0": views[:i] + views[i + 1:]}, {"cam0": c.T_mocap_cam}, j.T_marker_corner0,
+                        g, max_rounds=1, jackknife=False, corner_sigma_px=j.corner_sigma_px, **kw)
+        dropped += len(f.cameras["cam0"].dropped)
+        Ts.append(f.cameras["cam0"].T_mocap_cam)
+        Bs.append(f.T_marker_corner0)
+    (ct, cr), (bt, br) = jackknife_sigma(Ts, c.T_mocap_cam), jackknife_sigma(Bs, j.T_marker_corner0)
+    assert dropped >= 2
+    assert c.jack_center_mm == pytest.approx(ct, rel=0.02) and c.jack_rotation_deg == pytest.approx(cr, rel=0.02)
+    assert j.jack_board_mm == pytest.approx(bt, rel=0.02) and j.jack_board_deg == pytest.approx(br, rel=0.02)
+    assert c.jack_center_mm > 1.4 * one_step.cameras["cam0"].jack_center_mm

@@ -71,7 +71,11 @@ class JointCameraResult:
         clock_corr: the correlation of the offset's and the drift's errors (NaN where the drift is not solved).
         clock_ref_s: the clock unknowns' reference instant (NaN where the clock was not an unknown).
         jack_center_mm, jack_rotation_deg: leave-one-capture-out jackknife 1-sigma of the camera centre and
-            rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures).
+            rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures),
+            with the fixed K's share (``consider_*``) added in quadrature: the jackknife holds K fixed.
+        consider_center_mm, consider_rotation_deg: the share of the fixed K's uncertainty (``intrinsics_sigma``)
+            in ``sigma_*`` and ``jack_*``: the root of the variance it adds (0 where K is refined or no
+            ``intrinsics_sigma`` was given).
     """
 
     camera: Camera
@@ -92,6 +96,8 @@ class JointCameraResult:
     clock_ref_s: float = float("nan")
     jack_center_mm: float = float("nan")
     jack_rotation_deg: float = float("nan")
+    consider_center_mm: float = 0.0
+    consider_rotation_deg: float = 0.0
 
     def at_solved_clock(self, views) -> list:
         """``views`` of this camera (with ``t_cam_s`` and ``twist``) at the instants of the solved clock (first
@@ -136,7 +142,10 @@ class JointResult:
         corner_sigma_px: estimated corner noise (NaN when no variance components were estimated).
         n_captures: distinct board captures (pose errors modelled) in the solve.
         jack_board_mm, jack_board_deg: leave-one-capture-out jackknife 1-sigma of the board offset (NaN when
-            not refined or not computed); jack_captures: the captures it left out in turn (0: not computed).
+            not refined or not computed; with the fixed Ks' share added, as the cameras'); jack_captures: the
+            captures it left out in turn (0: not computed).
+        consider_board_mm, consider_board_deg: the fixed Ks' share in the board offset's sigmas (as the
+            cameras' ``consider_*``; 0 where none).
     """
 
     cameras: dict
@@ -155,6 +164,8 @@ class JointResult:
     jack_board_deg: float = float("nan")
     jack_captures: int = 0
     pose_side: str = ""
+    consider_board_mm: float = 0.0
+    consider_board_deg: float = 0.0
 
 
 def apply_pose_error(T_mocap_marker: np.ndarray, d: np.ndarray, side: str) -> np.ndarray:
@@ -592,6 +603,20 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     return p2, x2, cov
 
 
+def _consider_share(prob0: _Problem, cov0: np.ndarray, prob: _Problem, cov: np.ndarray) -> np.ndarray:
+    """The fixed K's share of the consider covariance ``cov`` (``prob``'s layout, :func:`_consider_intrinsics`)
+    in the layout of ``prob0`` (K fixed, model covariance ``cov0``): each camera's and the board's 6 x 6 block
+    of ``cov - cov0``, zero elsewhere. The capture jackknife scatters the captures with K held, so it cannot
+    see this share: it is added to it (issue 20)."""
+    out = np.zeros_like(cov0)
+    blocks = [(prob0.cam_slice[n], prob.cam_slice[n]) for n in prob0.names]
+    if prob0.refine_board:
+        blocks.append((slice(0, 6), slice(0, 6)))
+    for s0, s1 in blocks:
+        out[s0, s0] = cov[s1, s1] - cov0[s0, s0]
+    return out
+
+
 def group_captures(views: dict, tol_mm: float = 1.0, tol_deg: float = 0.2) -> dict:
     """Capture index per view: {camera: (V,) int}; views of any cameras whose measured board poses are
     within ``tol_mm`` and ``tol_deg`` of a capture's first view share it (one physical board pose, one
@@ -846,12 +871,19 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
     s2 = prob.corner_sigma_px ** 2 if (prob.n_captures or prob.intr_prior) else 2.0 * cost / max(m - p, 1)
     H = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
     cov = s2 * _cov_scaled(H)
-    jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px) if jackknife else (None, 0)
-    jack_cam = {n: _pose_sigmas(prob, x, n, jack) for n in names} if jack is not None else {}
+    jack, n_jack = capture_jackknife(prob, views, J, w, fun, loss, f_scale_px,
+                                     (x, outlier_factor, outlier_min_px, min_views) if max_rounds > 0 else None) \
+        if jackknife else (None, 0)
+    prob0, x0, share = prob, x, np.zeros_like(cov)
     consider = {n: intrinsics_sigma[n] for n in (intrinsics_sigma or {}) if n in names and n not in refine_intrinsics}
     if consider:
-        prob, x, cov = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
-                                            consider, loss, f_scale_px, s2, clocks)
+        prob, x, cov2 = _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intrinsics_prior,
+                                             consider, loss, f_scale_px, s2, clocks)
+        share, cov = _consider_share(prob0, cov, prob, cov2), cov2
+    if jack is not None:
+        jack = jack + share
+    jack_cam = {n: _pose_sigmas(prob0, x0, n, jack) for n in names} if jack is not None else {}
+    share_cam = {n: _pose_sigmas(prob0, x0, n, share) for n in names}
     T_marker_corner0 = prob.board_T(x)
     x_meas = x.copy()  # the tracked poses as measured (no capture corrections)
     x_meas[prob.pose_start:prob.pose_start + 6 * prob.n_captures] = 0.0
@@ -870,6 +902,7 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
             rms_measured_poses_px=float(np.sqrt(np.mean(e_meas ** 2))),
             sigma_intrinsics=np.sqrt(np.maximum(np.diag(cov[prob.intr_slice[n], prob.intr_slice[n]]), 0.0))
             if n in prob.refine_intrinsics else None,
+            consider_center_mm=share_cam[n][0], consider_rotation_deg=share_cam[n][1],
             **dict(zip(("jack_center_mm", "jack_rotation_deg"), jack_cam.get(n, ()), strict=False)))
     if refine_board:
         sb_t = float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0)))
@@ -886,7 +919,8 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
                        corner_sigma_px=prob.corner_sigma_px if (prob.n_captures or prob.intr_prior) else float("nan"),
                        n_captures=prob.n_captures, jack_captures=n_jack if jack is not None else 0,
                        pose_side=prob.pose_side if prob.n_captures else "",
-                       **(_board_sigmas(jack) if jack is not None and refine_board else {}))
+                       **(_board_sigmas(jack) if jack is not None and refine_board else {}),
+                       **(_board_sigmas(share, "consider_board") if refine_board else {}))
 
 
 JACK_MIN_CAPTURES = 3
@@ -907,7 +941,7 @@ def _solve_scaled(H: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 
 def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarray, loss: str = "soft_l1",
-                      f_scale: float = 1.0) -> tuple[np.ndarray | None, int]:
+                      f_scale: float = 1.0, drop: tuple | None = None) -> tuple[np.ndarray | None, int]:
     """Leave-one-capture-out jackknife covariance of the shared unknowns (all but the tracked-pose
     corrections) at a solution of ``prob`` (its Jacobian ``J``, IRLS weights ``w``, residuals ``r``, robust
     ``loss`` and ``f_scale``): per capture (:func:`group_captures`: one board pose, all
@@ -917,21 +951,30 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
     eliminated, a Schur complement: capture c contributes ``S_c = A_c - B_c P_c^-1 B_c^T``), and
     ``cov = (k - 1) / k * sum_c (d_c - mean d)(d_c - mean d)^T`` over the k captures. A scatter over the
     captures that does not assume the noise model (issue 20: on kuka_1 the 10 held-out folds' jackknife was
-    1.59 mm against 2.40 mm over its 29 views solved one by one). Returns (cov (p, p), 0 outside the shared
-    unknowns, k), or (None, k) below JACK_MIN_CAPTURES captures."""
+    1.59 mm against 2.40 mm over its 29 views solved one by one).
+
+    ``drop``: ``(x, outlier_factor, outlier_min_px, min_views)`` of the solve (its solution and
+    :func:`solve_joint`'s drop rules): each fold also takes the solve's outlier-drop round, to first order: the
+    other captures' pose corrections (``-P^-1 (g_p + B^T d_c)``) and view residuals (``r + J d``) predicted at
+    ``d_c``, the views the rules would drop there (a pose correction beyond POSE_OUTLIER_Z, a view RMS above
+    ``outlier_factor`` x its camera's median and ``outlier_min_px``) left out too and the step taken again
+    (issue 20: on kuka_1 one fold drops a second capture, which lifts the board rotation's jackknife from
+    0.0505 to 0.0557 deg, as solving each fold again with its drop round does). Returns (cov (p, p), 0
+    outside the shared unknowns, k), or (None, k) below JACK_MIN_CAPTURES captures."""
     caps = prob.captures if prob.captures is not None else group_captures({n: views[n] for n in prob.names})
     k = int(max((int(c.max()) for c in caps.values() if len(c)), default=-1)) + 1
     if k < JACK_MIN_CAPTURES:
         return None, k
     n2 = 2 * len(prob.grid)
-    rows: list[list[np.ndarray]] = [[] for _ in range(k)]
+    # each capture's views: (camera, view index, corner rows)
+    cviews: list[list[tuple[str, int, np.ndarray]]] = [[] for _ in range(k)]
+    where: dict[str, list[tuple[int, int]]] = {}
     for n in prob.names:
+        where[n] = []
         for i, c in enumerate(caps[n]):
             s0 = prob.res_slice[n].start + n2 * i
-            rows[c].append(np.arange(s0, s0 + n2))
-    if prob.n_captures:
-        for c in range(k):
-            rows[c].append(np.arange(prob.pose_res.start + 6 * c, prob.pose_res.start + 6 * c + 6))
+            where[n].append((int(c), len(cviews[c])))
+            cviews[c].append((n, i, np.arange(s0, s0 + n2)))
     # the M-estimator's sensitivity: the curvature rho' + 2 z rho'' of the robust loss in the normal
     # matrix (the IRLS weight rho' alone overstates how firmly a large residual holds; seen: 6 % too small a
     # jackknife against solving each fold with the poses exact), rho' in the gradient
@@ -940,26 +983,77 @@ def capture_jackknife(prob: _Problem, views: dict, J, w: np.ndarray, r: np.ndarr
     wr = w * r
     G = prob.pose_start  # the shared unknowns are the columns before the pose corrections
     JG = Jh[:, :G]
-    S = (JG.T @ JG).toarray()
-    gS = J[:, :G].T @ wr
-    parts = []
-    for c in range(k):
-        rc = np.concatenate(rows[c])
+
+    def term(c: int, keep=None) -> tuple:
+        """Capture c's (S_c, g_c) with only the views ``keep`` (indices into cviews[c]; None: all), and its
+        pose correction's elimination (P^-1, B, g_p; None without pose corrections)."""
+        vs = cviews[c] if keep is None else [cviews[c][i] for i in keep]
+        rc = np.concatenate([v[2] for v in vs] + ([np.arange(prob.pose_res.start + 6 * c, prob.pose_res.start
+                                                             + 6 * c + 6)] if prob.n_captures else []))
         Jg = JG[rc].toarray()
         Sc, gc = Jg.T @ Jg, J[rc][:, :G].T @ wr[rc]
-        if prob.n_captures:  # eliminate the capture's own correction (it couples only with its own rows)
-            Jp = Jh[rc][:, G + 6 * c:G + 6 * c + 6].toarray()
-            B, Pi = Jg.T @ Jp, np.linalg.pinv(Jp.T @ Jp, hermitian=True)
-            gp = J[rc][:, G + 6 * c:G + 6 * c + 6].T @ wr[rc]
-            S -= B @ Pi @ B.T
-            gS -= B @ (Pi @ gp)
-            Sc, gc = Sc - B @ Pi @ B.T, gc - B @ (Pi @ gp)
-        parts.append((Sc, gc))
+        if not prob.n_captures:
+            return Sc, gc, None
+        # eliminate the capture's own correction (it couples only with its own rows)
+        Jp = Jh[rc][:, G + 6 * c:G + 6 * c + 6].toarray()
+        B, Pi = Jg.T @ Jp, np.linalg.pinv(Jp.T @ Jp, hermitian=True)
+        gp = J[rc][:, G + 6 * c:G + 6 * c + 6].T @ wr[rc]
+        return Sc - B @ Pi @ B.T, gc - B @ (Pi @ gp), (Pi, B, gp)
+
+    parts = [term(c) for c in range(k)]
+    S = (JG.T @ JG).toarray()
+    gS = J[:, :G].T @ wr
+    for _, _, el in parts:
+        if el is not None:
+            S -= el[1] @ el[0] @ el[1].T
+            gS -= el[1] @ (el[0] @ el[2])
+    elim = tuple(np.stack([p[2][i] for p in parts]) for i in range(3)) if prob.n_captures and drop else None
+    cols = (J[:, :G], J[:, G:G + 6 * prob.n_captures]) if drop else None
     d = np.zeros((k, prob.n_params))
-    for c, (Sc, gc) in enumerate(parts):
+    for c, (Sc, gc, _) in enumerate(parts):
         d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
+        if drop is not None:
+            extra = _fold_drops(prob, cviews, where, elim, cols, r, d[c, :G], c, *drop)
+            if extra:
+                for c2, keep in extra.items():
+                    Sk, gk = term(c2, keep)[:2] if keep else (0.0, 0.0)
+                    Sc, gc = Sc + parts[c2][0] - Sk, gc + parts[c2][1] - gk
+                d[c, :G] = -_solve_scaled(S - Sc, gS - gc)
     d -= d.mean(axis=0)
     return (k - 1) / k * (d.T @ d), k
+
+
+def _fold_drops(prob: _Problem, cviews: list, where: dict, elim, J, r: np.ndarray, d: np.ndarray, c: int,
+                x: np.ndarray, outlier_factor: float, outlier_min_px: float, min_views: int) -> dict[int, list[int]]:
+    """The drop round of :func:`solve_joint` in the fold without capture ``c`` (:func:`capture_jackknife`),
+    to first order at its step ``d`` of the shared unknowns (``J``: the Jacobian's columns of the shared unknowns
+    and of the corrections; ``where``: camera -> (capture, index into its views) per view; ``elim``: the
+    captures' stacked corrections' elimination (P^-1, B, g_p), None without corrections): {other capture: the
+    indices into its views kept} for the captures that lose a view."""
+    r1 = r + J[0] @ d
+    bad_caps: set[int] = set()
+    if prob.n_captures:  # the other captures' corrections follow d (eliminated: dp = -P^-1 (g_p + B^T d))
+        Pi, B, gp = elim
+        dp = -np.einsum("kij,kj->ki", Pi, gp + np.einsum("kgi,g->ki", B, d))
+        dp[c] = 0.0
+        r1 = r1 + J[1] @ dp.ravel()
+        pd = prob.pose_delta(x) + dp
+        z2 = np.sum((pd[:, 0:3] / prob.pose_sigma[0]) ** 2, axis=1) + \
+            np.sum((pd[:, 3:6] / prob.pose_sigma[1]) ** 2, axis=1)
+        bad_caps = {int(c2) for c2 in np.flatnonzero(z2 > POSE_OUTLIER_Z ** 2) if c2 != c}
+    out: dict[int, list[int]] = {}
+    for n in prob.names:
+        e = np.linalg.norm(r1[prob.res_slice[n]].reshape(-1, 2), axis=1).reshape(prob.n_views[n], -1)
+        rms = np.sqrt(np.mean(e ** 2, axis=1))
+        keep = [i for i in range(prob.n_views[n]) if where[n][i][0] != c]
+        if not keep:
+            continue
+        limit = max(outlier_factor * float(np.median(rms[keep])), outlier_min_px)
+        bad = [i for i in sorted(keep, key=lambda i: -rms[i]) if rms[i] > limit or where[n][i][0] in bad_caps]
+        for i in bad[:max(0, len(keep) - min_views)]:
+            c2, j = where[n][i]
+            out.setdefault(c2, list(range(len(cviews[c2])))).remove(j)
+    return out
 
 
 def _curvature(prob: _Problem, r: np.ndarray, loss: str, f_scale: float) -> np.ndarray:
@@ -986,7 +1080,8 @@ def _pose_sigmas(prob: _Problem, x: np.ndarray, n: str, cov: np.ndarray) -> tupl
             float(np.degrees(np.sqrt(max(np.trace(C6[:3, :3]), 0.0)))))
 
 
-def _board_sigmas(cov: np.ndarray) -> dict:
-    """The board offset's jackknife fields of :class:`JointResult` from a parameter covariance."""
-    return {"jack_board_mm": float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))),
-            "jack_board_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))}
+def _board_sigmas(cov: np.ndarray, prefix: str = "jack_board") -> dict:
+    """The board offset's ``{prefix}_mm``, ``{prefix}_deg`` fields of :class:`JointResult` (the jackknife's, the
+    fixed Ks' share) from a parameter covariance."""
+    return {f"{prefix}_mm": float(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))),
+            f"{prefix}_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0))))}
