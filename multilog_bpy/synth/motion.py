@@ -268,10 +268,11 @@ def board_pose_facing(camera: Camera, T_mocap_cam: np.ndarray, uv_px, distance_m
     if face_from_mm is not None:
         z = R_wc.T @ (centre - np.asarray(face_from_mm, dtype=np.float64))
         z /= np.linalg.norm(z)
-    y_hint = np.array([0.0, 1.0, 0.0])                      # image down
-    x = np.cross(y_hint, z)
+    # x = (0, 1, 0) x z (the image's down cross z), y = z x x: written out, the same operations as np.cross
+    # (a1*b2 - a2*b1, ...), bit for bit, without its overhead (this runs ~40000 times in a tiny synth)
+    x = np.array([1.0 * z[2] - 0.0 * z[1], 0.0 * z[0] - 0.0 * z[2], 0.0 * z[1] - 1.0 * z[0]])
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     R_cam_board = np.stack([x, y, z], 1)
     roll = np.radians(rng.uniform(-roll_max_deg, roll_max_deg))
     if rng.uniform() < landscape_p:
@@ -283,7 +284,10 @@ def board_pose_facing(camera: Camera, T_mocap_cam: np.ndarray, uv_px, distance_m
     R_cam_board = R_cam_board @ Rotation.from_rotvec(axis * tilt).as_matrix()
     R = R_wc @ R_cam_board
     half = np.array([sheet_mm[0] / 2, sheet_mm[1] / 2, 0.0])
-    return make_T(R, centre - R @ half)
+    T = np.eye(4)         # make_T without its orthonormality check: R is a product of rotations by construction
+    T[:3, :3] = R
+    T[:3, 3] = centre - R @ half
+    return T
 
 
 def sheet_corners_marker(sheet_mm: tuple) -> np.ndarray:
