@@ -17,6 +17,16 @@ from pathlib import Path
 
 import pytest
 
+# One BLAS thread, as the `multilog` command runs (multilog_bpy/cli.py, docs/calibration.md), set here before
+# anything loads numpy: the tests import the CLI after numpy, too late for its setting, and so ran every joint
+# solve with OpenBLAS's spinning threads (test_calib_localize's last-round test: 19.3 -> 8.6 s CPU, 54 -> 22 s
+# wall on 2 loaded cores). The environment may say otherwise; subprocesses inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+if "numpy" in sys.modules and os.environ["OPENBLAS_NUM_THREADS"] == "1":  # a plugin imported it
+    import warnings
+
+    warnings.warn("numpy was loaded before tests/conftest.py: OPENBLAS_NUM_THREADS=1 comes too late", stacklevel=1)
+
 pytest_plugins = ["pytester"]
 
 REPO = Path(__file__).resolve().parents[1]

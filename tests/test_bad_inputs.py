@@ -234,7 +234,8 @@ CASES = [
     Case("truncated-jpeg-annotate", "the same, in `annotate`", "session", truncate_jpeg_frame, annotate, "drop",
          r"image file unreadable: truncated JPEG", FRAME),
     Case("truncated-jpeg-calibrate", "the same, in `calibrate` (it reads the board images, not the frames)",
-         "session", truncate_jpeg_frame, calibrate, "ok", r"", "cal.json"),
+         "session", truncate_jpeg_frame, lambda s: calibrate(s) + ["--heldout-folds", "0"], "ok", r"", "cal.json"),
+    # (without the held-out folds: they solve again from the same board views, the frames are not read either)
     Case("corrupt-png-board", "a board PNG with one byte flipped", "session", corrupt_png_board, check, "error",
          r"corrupt PNG \(CRC mismatch in chunk 'IDAT'", "board_0000.png"),
     Case("corrupt-png-board-calibrate", "the same, in `calibrate`", "session", corrupt_png_board, calibrate,

@@ -5,6 +5,8 @@ an instant without tracking, a camera with 2 views."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import cv2
@@ -114,8 +116,25 @@ def session_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def joint(session_dir):
-    return calibrate_session(load_session(session_dir[0]), "joint", clock="fixed", progress=False)
+def cli_calibrated(session_dir, tmp_path_factory):
+    """``multilog -q calibrate SESSION --clock fixed --report ...``, run once for the module: (exit status, its
+    stdout, the folder of its ``calibration.json`` and ``report.json``; read-only). The CLI's defaults are
+    ``calibrate_session``'s, so this is the solve ``calibrate_session(session, "joint", clock="fixed")``: the
+    ``joint`` tests read its files, ``test_cli_calibrate_and_evaluate`` its text (one solve, not two)."""
+    root, _ = session_dir
+    out = tmp_path_factory.mktemp("cli_calibrate")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["-q", "calibrate", str(root), "--out", str(out / "calibration.json"), "--report",
+                   str(out / "report.json"), "--clock", "fixed"])
+    return rc, buf.getvalue(), out
+
+
+@pytest.fixture(scope="module")
+def joint(cli_calibrated):
+    """(Calibration, report) of the default joint solve with the session's clocks, as the CLI wrote them."""
+    out = cli_calibrated[2]
+    return read_calibration(out / "calibration.json"), json.loads((out / "report.json").read_text())
 
 
 def test_joint_session_calibration_meets_the_numbers(session_dir, joint):
@@ -207,19 +226,17 @@ def test_paper_method_is_worse_than_joint(session_dir, joint):
     assert ev_p["board"]["translation_mm"] > 9.0
 
 
-def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
+def test_cli_calibrate_and_evaluate(session_dir, cli_calibrated, tmp_path, capsys):
     root, _ = session_dir
-    out = tmp_path / "calibration.json"
-    rc = main(["-q", "calibrate", str(root), "--out", str(out), "--report", str(tmp_path / "report.json"),
-               "--clock", "fixed"])
+    rc, text, folder = cli_calibrated  # `multilog -q calibrate ... --report ... --clock fixed`
+    out = folder / "calibration.json"
     assert rc == 1  # cam3 could not be calibrated; the others are written
-    text = capsys.readouterr().out
     assert "cam3" in text and "failed" in text and "board offset" in text
     assert "held px" in text and "tracked-pose model by held-out error" in text and "model is kept" in text
     # the pose-noise model kept: the table says its meas px is not its objective (issue 20, kuka_1)
     assert "meas px is not what the pose-noise model minimises" in text and "compare the two by held px" in text
     assert "session.toml (--clock fixed)" in text
-    rep = json.loads((tmp_path / "report.json").read_text())
+    rep = json.loads((folder / "report.json").read_text())
     for c in (rep["cameras"]["cam1"], rep["board"]):  # reported sigma: the model's, or the capture jackknife
         t = "center" if "views_used" in c else "translation"  # where significantly larger
         for m, jk, key in ((f"sigma_{t}_model_mm", f"sigma_{t}_jackknife_mm", f"sigma_{t}_mm"),
@@ -227,7 +244,7 @@ def test_cli_calibrate_and_evaluate(session_dir, tmp_path, capsys):
             assert c[m] > 0 and c[jk] > 0 and c["jackknife_threshold"] > 1
             assert c[key] == (c[jk] if c[jk] > c["jackknife_threshold"] * c[m] else c[m])
     assert rep["board"]["jackknife_captures"] >= 12
-    assert main(["-q", "calibrate", str(root), "--out", str(out), "--pose-noise", "0.3"]) == 2
+    assert main(["-q", "calibrate", str(root), "--out", str(tmp_path / "c.json"), "--pose-noise", "0.3"]) == 2
     assert "--pose-noise must be" in capsys.readouterr().err
     calib = read_calibration(out)
     assert set(calib.cameras) == {"cam0", "cam1", "cam2"} and calib.extra["method"] == "joint"
