@@ -44,6 +44,7 @@ from ..tuning.silhouette import (
 from .background import BackgroundModel, build_background, foreground
 from .contours import ContourMesh
 from .edges import EdgeMap, image_edges, mask_edges
+from .object_edges import ObjectEdgeOptions, object_edges
 
 log = logging.getLogger(__name__)
 
@@ -221,6 +222,26 @@ def cover_mask(camera_calibration, objects: dict, t_mocap_s: float, max_gap_s: f
     return cv2.resize(small, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
+def frame_silhouettes(camera, T_mocap_cam: np.ndarray, objects: dict, t_mocap_s: float, max_gap_s: float,
+                      projector: Projector | None = None) -> tuple[list, list]:
+    """Each object's ``(H, W) bool`` silhouette at ``t_mocap_s`` through ``camera`` at ``T_mocap_cam`` and
+    its distance (mm) from the camera (its origin's z), for the objects with a valid pose in view:
+    ``(silhouettes, depths_mm)``."""
+    projector = projector or Projector.for_camera(camera)
+    T_cam_mocap = invert_T(T_mocap_cam)
+    sils, depths = [], []
+    for o in objects.values():
+        T, ok = o.poses(np.array([t_mocap_s]), max_gap_s)
+        if not ok[0]:
+            continue
+        T_cam_obj = T_cam_mocap @ T[0]
+        canvas = np.zeros((camera.height, camera.width), bool)
+        if paste_silhouette(canvas, projector, o.mesh, T_cam_obj) is not None:
+            sils.append(canvas)
+            depths.append(float(T_cam_obj[2, 3]))
+    return sils, depths
+
+
 def _without_glitch_frames(session: Session, recs: list, t_mocap_s: np.ndarray, objects: dict,
                            dropped: list) -> list:
     """``recs`` less the frames at a mocap glitch of an object's body (its track a
@@ -241,7 +262,8 @@ def _without_glitch_frames(session: Session, recs: list, t_mocap_s: np.ndarray, 
 def build_camera_evidence(session: Session, calibration: Calibration, camera: str, trajectories: dict, *,
                           records: list | None = None, meshes: dict | None = None, margin_px: int = 12,
                           fg_threshold: float = 25.0, keep_images: bool = False,
-                          objects: dict | None = None, edge_options: dict | None = None) -> CameraEvidence:
+                          objects: dict | None = None, edge_options: dict | None = None,
+                          object_edge_options: ObjectEdgeOptions | None = None) -> CameraEvidence:
     """The :class:`CameraEvidence` of ``camera`` (see module).
 
     Args:
@@ -251,6 +273,9 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
         keep_images: keep each frame's image in its FrameEvidence.
         objects: name -> SceneObject (default: :func:`scene_objects`).
         edge_options: keyword arguments of :func:`~.edges.image_edges` (thresholds, blur, linear).
+        object_edge_options: given, each frame's ``edges`` are its object edges
+            (:func:`~.object_edges.object_edges`, near the objects' silhouettes at the calibration's pose;
+            the plain edges elsewhere) instead of its plain edges.
     Unreadable frames are dropped with their reason (``dropped``); no readable frame raises InputError.
     """
     cc = calibration[camera]
@@ -289,7 +314,11 @@ def build_camera_evidence(session: Session, calibration: Calibration, camera: st
     exact = exact_instants_s(used, t_mocap)
     for rec, img, t, te in zip(used, images, t_mocap, exact, strict=True):
         fg, valid = foreground(img, bg, threshold=fg_threshold)
-        frames.append(FrameEvidence(rec, image_edges(img, **(edge_options or {})), fg, valid,
+        edges = image_edges(img, **(edge_options or {}))
+        if object_edge_options is not None:
+            sils, depths = frame_silhouettes(cc.camera, cc.T_mocap_cam, objects, float(t), max_gap, projector)
+            edges = object_edges(img, sils, depths, fallback=edges, options=object_edge_options)
+        frames.append(FrameEvidence(rec, edges, fg, valid,
                                     img if keep_images else None, float(t) - cc.clock_offset_s, float(te)))
     for line in dropped:
         log.info("camera %s: %s", camera, line)

@@ -25,6 +25,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..evidence.edges import edge_map, smooth_boundary_points
+from ..evidence.object_edges import ObjectEdgeOptions
 from ..evidence.session import build_camera_evidence, scene_objects
 from ..session import Session
 from .contour_fit import ContourImage, ContourObjective, EdgeTerm, fit_contours
@@ -114,10 +115,13 @@ def mask_images(mask_objective: CameraObjective) -> list[ContourImage]:
 def build_contour_objective(session: Session, calibration: Calibration, camera: str, trajectories: dict,
                             evidence: str, *, mask_objective: CameraObjective | None = None,
                             meshes: dict | None = None, dropped: list | None = None,
-                            fg_weight: float = 0.0) -> ContourObjective:
+                            fg_weight: float = 0.0, object_edges: bool = True) -> ContourObjective:
     """The :class:`ContourObjective` of ``camera`` for ``evidence`` (``masks``, ``photos`` or ``both``;
     see module). ``mask_objective``: the camera's mask objective (needed for masks and both).
-    ``fg_weight``: weight of the photos' foreground-boundary term (0: not used)."""
+    ``fg_weight``: weight of the photos' foreground-boundary term (0: not used). ``object_edges``: the
+    photos' edges are their object edges (:mod:`~multilog_bpy.evidence.object_edges`), scored on the fine
+    outline as hand masks are; False: their plain edges on the coarse outline band (before issue 14's
+    photo floor was fixed; benchmarks/photo_floor.py compares them)."""
     dropped = [] if dropped is None else dropped
     objects = scene_objects(session, calibration, camera, trajectories, meshes=meshes, dropped=dropped)
     images: list[ContourImage] = []
@@ -128,14 +132,15 @@ def build_contour_objective(session: Session, calibration: Calibration, camera: 
                                 im.t_exact_s)
                    for im in mask_images(mask_objective)]
     if evidence in ("photos", "both"):
-        ev = build_camera_evidence(session, calibration, camera, trajectories, objects=objects)
+        ev = build_camera_evidence(session, calibration, camera, trajectories, objects=objects,
+                                   object_edge_options=ObjectEdgeOptions() if object_edges else None)
         dropped.extend(ev.dropped)
         for f in ev.frames:
             terms = [EdgeTerm(f.edges, 1.0)]
             if fg_weight > 0:
                 terms.append(EdgeTerm(f.fg_edges, fg_weight, f.fg_valid, outward=True))
             images.append(ContourImage(f.record.path, f.t_cam_s, tuple(objects), tuple(terms),
-                                       t_exact_s=f.t_exact_s))
+                                       fine_outline=object_edges, t_exact_s=f.t_exact_s))
     return ContourObjective(calibration[camera].camera, images, objects, max_gap_s=session.mocap.max_gap_s)
 
 

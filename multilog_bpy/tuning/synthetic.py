@@ -184,11 +184,15 @@ def floor_image(camera: Camera, seed: int = 0) -> np.ndarray:
 
 
 def render_photo(problem: SyntheticProblem, t_cam_s: float, room: np.ndarray, *, noise_sd: float = 2.0,
-                 seed: int = 0, occluder: tuple | None = None) -> np.ndarray:
+                 seed: int = 0, occluder: tuple | None = None, colours: dict | None = None,
+                 shadow_px: tuple | None = None, shadow_darkening: float = 0.55) -> np.ndarray:
     """A photo ``(H, W, 3) uint8`` BGR of the problem's objects at ``t_cam_s`` through the true camera over
     ``room``: each object a flat colour (:data:`OBJECT_COLOURS_BGR`) with its top a little brighter,
     area-sampled edges (:func:`reference_coverage`), far objects first, then Gaussian noise of
-    ``noise_sd`` grey levels. ``occluder``: an untracked ``(x0, y0, x1, y1)`` grey block drawn over all."""
+    ``noise_sd`` grey levels. ``occluder``: an untracked ``(x0, y0, x1, y1)`` grey block drawn over all.
+    ``colours``: name -> BGR instead of those. ``shadow_px``: each object casts a shadow, its silhouette
+    shifted by ``(dx, dy)`` px and blurred by 1 px, that darkens the room by ``shadow_darkening`` (a sun's
+    shadow: a dark sliver beside one side of every object; colours unchanged)."""
     T_cam_mocap = invert_T(problem.T_mocap_cam)
     img = room.astype(np.float64)
     items = []
@@ -198,9 +202,18 @@ def render_photo(problem: SyntheticProblem, t_cam_s: float, room: np.ndarray, *,
             continue
         T_cam_obj = T_cam_mocap @ s.T_mocap_marker[0] @ obj.T_marker_model
         items.append((float(T_cam_obj[2, 3]), name, T_cam_obj))
-    for _, name, T_cam_obj in sorted(items, key=lambda it: -it[0]):
-        cover = reference_coverage(problem.camera, problem.meshes[name], T_cam_obj)[:, :, None]
-        img = img * (1 - cover) + np.asarray(OBJECT_COLOURS_BGR.get(name, (128, 60, 160)), float) * cover
+    covers = {name: reference_coverage(problem.camera, problem.meshes[name], T_cam_obj)[:, :, None]
+              for _, name, T_cam_obj in items}
+    if shadow_px is not None:
+        shade = np.zeros(img.shape[:2], np.float32)
+        shift = np.array([[1.0, 0.0, shadow_px[0]], [0.0, 1.0, shadow_px[1]]], np.float32)
+        for c in covers.values():
+            shade = np.maximum(shade, cv2.warpAffine(c[:, :, 0].astype(np.float32), shift, shade.shape[::-1]))
+        img *= 1.0 - shadow_darkening * cv2.GaussianBlur(shade, (0, 0), 1.0)[:, :, None]
+    palette = OBJECT_COLOURS_BGR if colours is None else {**OBJECT_COLOURS_BGR, **colours}
+    for _, name, _ in sorted(items, key=lambda it: -it[0]):
+        cover = covers[name]
+        img = img * (1 - cover) + np.asarray(palette.get(name, (128, 60, 160)), float) * cover
     if occluder is not None:
         x0, y0, x1, y1 = occluder
         img[y0:y1, x0:x1] = (110, 110, 110)
