@@ -5,17 +5,21 @@
 For a synthetic session with ``truth/`` (the demo studio). Per camera, at the TRUE camera and the true
 object poses of ``--frames`` recording frames:
 
-* **edges**: the photo's sub-pixel edges (``image_edges``, as tune reads them, and in linear light) within
-  2 px of each object's outline where that object is the front-most surface and no other tracked object is
-  within 3 px; their signed distance to the outline of the PLY's exact silhouette (8x supersampled,
-  ``synth.raster.outline_offsets``: + outside, - inside), median per side of the outline (by its outward
-  normal in the image). A side that lies off by a pixel while the others do not is what the image shows
-  there (a shadow beside a dark object, a rim's inner edge), not a misplaced model.
+* **edges**: the photo's plain sub-pixel edges (``image_edges``, sRGB and linear light) and its object
+  edges (``evidence.object_edges``, as tune reads them; looked for near the silhouettes through the camera
+  of ``--start``, else the true one) within 2 px of each object's outline where that object is the
+  front-most surface and no other tracked object is within 3 px; their signed distance to the outline of
+  the PLY's exact silhouette (8x supersampled, ``synth.raster.outline_offsets``: + outside, - inside),
+  median per side of the outline (by its outward normal in the image). A side that lies off by a pixel
+  while the others do not is what the image shows there (a shadow beside a dark object, a rim's inner
+  edge), not a misplaced model.
 * **fits** (unless ``--no-fits``): the photo fit (``build_contour_objective(..., 'photos')`` and
   ``tune_camera_contour``, guards off) started from the truth (or ``--start CALIBRATION``), on the photos'
-  edges and on *ideal* edges: the boundaries of the PLYs rasterised at the true poses (what a perfect
-  photo's edges would be, to the pixel), with the photos' coarse outline band and with the hand masks' fine
-  (4x) outline. The mean vertex reprojection error against the true camera where each ends.
+  plain edges with the coarse outline band (``object_edges=False``, the tune before the fix), on their
+  object edges with the fine outline (tune's default), and on *ideal* edges: the boundaries of the PLYs
+  rasterised at the true poses (what a perfect photo's edges would be, to the pixel), with the coarse
+  outline band and with the hand masks' fine (4x) outline. The mean vertex reprojection error against the
+  true camera where each ends.
 
 The studio's rendering itself is checked in tests/test_render_outline.py (Cycles' Object Index equals our
 rasteriser's pixel for pixel; its RGB edges lie on the projected outline within 0.03 px).
@@ -35,6 +39,7 @@ import numpy as np
 
 from multilog_bpy.calibration import read_calibration
 from multilog_bpy.evidence.edges import edge_map, image_edges, smooth_boundary_points
+from multilog_bpy.evidence.object_edges import object_edges
 from multilog_bpy.mesh import read_ply
 from multilog_bpy.mocap import load_session_trajectories
 from multilog_bpy.mocap.glitches import GlitchLimits, without_glitches
@@ -58,14 +63,20 @@ def frame_raster(truth, cam: str, line: dict, meshes: dict):
     return names, Ts, rasterize_scene(truth[cam].camera, [meshes[n] for n in names], Ts)
 
 
-def edge_offsets(session_dir: Path, truth, cam: str, lines: list, meshes: dict) -> dict:
-    """``{object: {encoding: (N,) offsets, encoding + '_out': (N, 2) outward normals}}`` over ``lines``."""
+def edge_offsets(session_dir: Path, truth, cam: str, lines: list, meshes: dict, start=None) -> dict:
+    """``{object: {encoding: (N,) offsets, encoding + '_out': (N, 2) outward normals}}`` over ``lines``;
+    encodings ``srgb`` and ``linear`` (the plain edges) and ``object`` (the object edges, looked for near the
+    silhouettes through ``start``'s camera, default the truth's)."""
     out: dict = {}
     camera = truth[cam].camera
+    start = truth if start is None else start
     for line in lines:
         photo = cv2.imread(str(session_dir / line["image"]))
         names, Ts, rr = frame_raster(truth, cam, line, meshes)
-        edges = {"srgb": image_edges(photo), "linear": image_edges(photo, linear=True)}
+        _, Ts0, rr0 = frame_raster(start, cam, line, meshes)
+        plain = image_edges(photo)
+        edges = {"srgb": plain, "linear": image_edges(photo, linear=True),
+                 "object": object_edges(photo, rr0.masks, [T[2, 3] for T in Ts0], fallback=plain)}
         for i, n in enumerate(names):
             front = rr.ids == i
             if front.sum() < 100:
@@ -134,11 +145,12 @@ def main() -> int:
     for cam in cams:
         frames = [x for x in lines if x["camera"] == cam and "/frames/" in "/" + x["image"]]
         pick = [frames[int(i)] for i in np.unique(np.linspace(0, len(frames) - 1, args.frames).round())]
-        offs = edge_offsets(sd, truth, cam, pick, meshes)
+        start = read_calibration(args.start) if args.start else truth
+        offs = edge_offsets(sd, truth, cam, pick, meshes, start)
         print(f"=== {cam}: photo edges against the PLY's exact outline at the truth, median px per side "
               f"(+ outside), {len(pick)} frames")
         for n in sorted(offs):
-            for enc in ("srgb", "linear"):
+            for enc in ("srgb", "linear", "object"):
                 o = offs[n][enc]
                 if len(o) < 20:
                     continue
@@ -148,15 +160,15 @@ def main() -> int:
             continue
         if traj is None:
             traj, _ = without_glitches(session, load_session_trajectories(session), GlitchLimits.of_session(session))
-        start = read_calibration(args.start) if args.start else truth
+        plain = build_contour_objective(session, start, cam, traj, "photos", object_edges=False)
         obj = build_contour_objective(session, start, cam, traj, "photos")
         tc = not (session.images(cam, "frames") and all(r.mocap_frame is not None
                                                          for r in session.images(cam, "frames")))
         row = [cam]
-        ideal = ideal_objective(obj, truth, cam, by_image, meshes, session.mocap.max_gap_s)
+        ideal = ideal_objective(plain, truth, cam, by_image, meshes, session.mocap.max_gap_s)
         fine = ContourObjective(ideal.camera, [replace(im, fine_outline=True) for im in ideal.images], ideal.objects,
                                 max_gap_s=session.mocap.max_gap_s)
-        for o in (obj, ideal, fine):
+        for o in (plain, obj, ideal, fine):
             tuned, _ = tune_camera_contour(o, start, cam, evidence="photos", tune_clock=tc, min_gain_sigmas=0.0,
                                              min_holdout_sigmas=0.0, holdout_tolerance_px=1e9)
             row.append(camera_errors(session, truth, tuned, cam, frames)["reproj_px"])
@@ -164,11 +176,12 @@ def main() -> int:
     if fits:
         print(f"=== fits from {args.start or 'the TRUE camera'}, guards off: vertex reprojection error px where "
               "each ends")
-        print(f"{'camera':<8} {'photo edges':>12} {'ideal edges':>12} {'ideal, fine outline':>20}")
-        for cam, a, b, c in fits:
-            print(f"{cam:<8} {a:12.3f} {b:12.3f} {c:20.3f}")
-        means = [np.mean([r[k] for r in fits]) for k in (1, 2, 3)]
-        print(f"{'mean':<8} {means[0]:12.3f} {means[1]:12.3f} {means[2]:20.3f}")
+        print(f"{'camera':<8} {'plain edges':>12} {'object edges':>13} {'ideal edges':>12} "
+              f"{'ideal, fine outline':>20}")
+        for cam, a, b, c, d in fits:
+            print(f"{cam:<8} {a:12.3f} {b:13.3f} {c:12.3f} {d:20.3f}")
+        means = [np.mean([r[k] for r in fits]) for k in (1, 2, 3, 4)]
+        print(f"{'mean':<8} {means[0]:12.3f} {means[1]:13.3f} {means[2]:12.3f} {means[3]:20.3f}")
     return 0
 
 

@@ -6,7 +6,8 @@ to compare with, a weight, optionally where in the image it applies (``valid``) 
 
 * **masks**: one term per hand mask: the mask's boundary (holes filled, as annotators draw), scoring only
   its object;
-* **photos**: the photo's sub-pixel edges (every object), and the boundary of its foreground against the
+* **photos**: the photo's sub-pixel edges (every object; its object edges by default,
+  :mod:`~multilog_bpy.evidence.object_edges`), and the boundary of its foreground against the
   background model, where that is known (weight 0.5).
 
 The residuals, for a camera at ``T_mocap_cam`` and a clock offset: the objects are posed at ``t_cam_s +
@@ -47,8 +48,9 @@ from .silhouette import Projector, project_triangles, triangles_bbox
 log = logging.getLogger(__name__)
 
 BAND_SCALE = 0.5
-"""Without ``fine_outline``, visibility is decided on the union silhouette rasterised at this scale: a
-contour point counts as on the outline within one coarse pixel (2 px), at a quarter of the cost."""
+"""Without ``fine_outline`` (the photos' plain edges), visibility is decided on the union silhouette
+rasterised at this scale: a contour point counts as on the outline within one coarse pixel (2 px), at a
+quarter of the cost."""
 @dataclass(frozen=True, eq=False)
 class EdgeTerm:
     """One evidence term of an image.
@@ -271,9 +273,11 @@ class ContourObjective:
         masks) within ``OUTLINE_TOL_PX`` of it, the union rasterised ``OUTLINE_SUPERSAMPLE`` times finer
         (:func:`~multilog_bpy.evidence.contours.on_outline`): contours a pixel inside it (a crate's walls
         under its rim, ribs) have no mask edge and pulled the fit (baseline demo, masks, from the paper
-        calibration: 0.35 -> 0.24 px mean). Else within one pixel of the union rasterised at
-        :data:`BAND_SCALE` (2 px): on the photos those contours lie on the rim's inner edge, and the fine
-        outline came out no better there (0.27 -> 0.33 px mean on the same demo)."""
+        calibration: 0.35 -> 0.24 px mean); the photos' object edges
+        (:mod:`~multilog_bpy.evidence.object_edges`) take it too. Else within one pixel of the union
+        rasterised at :data:`BAND_SCALE` (2 px): the photos' plain edges (``object_edges=False``), whose
+        inward bias beside the dark crates that band's own bias partly cancels (the fine outline on them:
+        0.226 -> 0.327 px mean on the same demo; docs/tuning.md)."""
         T_cam_mocap = invert_T(T_mocap_cam)
         shape = (self.camera.height, self.camera.width)
         groups, pts_all, grp_all, tan_all = [], [], [], []
