@@ -18,8 +18,8 @@ image, at the pose the tuning starts from (the outline need only be known to a f
 An object whose discriminant separates its two samples by less than ``min_separation`` (a grey robot on a
 grey floor: its colour is the floor's, only darker) keeps the photo's plain edges, as does everything
 away from the separable objects' outlines. Measured on the demo studio's photos at the true camera (median
-offset to the PLY's exact outline per side; benchmarks/photo_floor.py, ``--edges object``): the crates'
-shadow sides go from +0.6..+1.8 px to -0.3..+0.2 px.
+offset to the PLY's exact outline per side; benchmarks/photo_floor.py, its ``object`` rows): the crates'
+shadow sides go from +0.7..+1.8 px to -0.33..+0.20 px (docs/tuning.md).
 """
 
 from __future__ import annotations
