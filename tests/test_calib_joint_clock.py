@@ -386,3 +386,56 @@ def test_the_held_out_folds_solve_with_the_clocks_fixed_at_the_full_solves_and_p
     # with the clocks left at the start (wrong by 8 ms, 6 ms + 30 ppm) the same folds predict far worse
     h_wrong = heldout.held_out(_solve(rig, views, None), rig.cameras, rig.grid_corner0_mm, folds=5)
     assert h_wrong["cam1"].rms_px > 2 * h["cam1"].rms_px and h_wrong["cam2"].rms_px > 2 * h["cam2"].rms_px
+
+
+def test_only_the_kept_model_choice_solve_carries_the_clock_unknowns_and_its_clocks_meet_the_truth(monkeypatch):
+    """heldout.choose_pose_model with clock unknowns (issue 13's cost): the first full solve (the pose noise
+    estimated, marker side, K fixed) carries them; the candidates it is compared with (the other side, the poses
+    exact) are scored at its clocks, without them; the K-refined candidate, which may be kept, carries them. The
+    K-fixed estimated solve is kept here (exact K: refining does not pay), so the final clocks are that solve's,
+    within 3 sigma of the truth. A K-fixed solve scored without them and kept is solved again with them."""
+    from multilog_bpy.calib import heldout
+
+    rig, views = _rig()
+    clocks = {"cam1": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=False),
+              "cam2": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=True)}
+    init = {n: rig.T_mocap_cam[n] @ T_from_euler("xyz", [0.2, -0.1, 0.15], [4.0, -3.0, 5.0]) for n in rig.cameras}
+    seen, depth = [], [0]
+    real_solve, real_held = heldout.solve_joint, heldout.held_out
+
+    def spy(*a, **kw):
+        if not depth[0]:
+            seen.append((kw.get("pose_noise"), kw.get("pose_side"), bool(kw.get("refine_intrinsics")),
+                         bool(kw.get("clocks"))))
+        return real_solve(*a, **kw)
+
+    def held(*a, **kw):
+        depth[0] += 1
+        try:
+            return real_held(*a, **kw)
+        finally:
+            depth[0] -= 1
+
+    monkeypatch.setattr(heldout, "solve_joint", spy)
+    monkeypatch.setattr(heldout, "held_out", held)
+    j, h, dec, pose = heldout.choose_pose_model(rig.cameras, views, init, rig.T_marker_corner0_nominal,
+                                                rig.grid_corner0_mm, {"cam1", "cam2"}, folds=4, clocks=clocks)
+    assert pose.chosen == "estimated" and pose.side == "marker" and not any(d.refined for d in dec.values()), dec
+    assert seen == [("estimate", "marker", False, True), ("estimate", "mocap", False, False),
+                    (None, "marker", False, False), ("estimate", "marker", True, True)], seen
+    c1, c2 = j.cameras["cam1"], j.cameras["cam2"]
+    assert abs(c1.clock_offset_change_s - 0.008) < 3 * c1.sigma_clock_offset_s
+    assert abs(c2.clock_offset_change_s + 0.006) < 3 * c2.sigma_clock_offset_s
+    assert abs(c2.clock_drift_change_ppm - 30.0) < 3 * c2.sigma_clock_drift_ppm
+    # the candidates scored at the first solve's clocks saw the views there: their clocks are not unknowns
+    j_exact = real_solve(rig.cameras, heldout._at_solved_clocks(j, views), init, rig.T_marker_corner0_nominal,
+                         rig.grid_corner0_mm, pose_noise=None, jackknife=False)
+    assert not heldout._has_clock_unknowns(j_exact, clocks)
+    # kept as it is, such a solve is solved again with the clock unknowns (from the views as measured)
+    seen.clear()
+    j2, _, _ = heldout.choose_intrinsics(rig.cameras, views, init, rig.T_marker_corner0_nominal, rig.grid_corner0_mm,
+                                         set(), folds=3, fixed=(j_exact, {}), pose_noise=None, clocks=clocks)
+    assert seen == [(None, None, False, True)], seen
+    c2 = j2.cameras["cam2"]
+    assert abs(c2.clock_drift_change_ppm - 30.0) < 3 * c2.sigma_clock_drift_ppm
+    assert abs(c2.clock_offset_change_s + 0.006) < 3 * c2.sigma_clock_offset_s

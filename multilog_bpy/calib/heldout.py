@@ -284,7 +284,11 @@ def choose_pose_model(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
     given), then the
     estimated noise on that side against the poses exact; then the intrinsics under it
     (:func:`choose_intrinsics`, reusing the K-fixed solve of the chosen model). ``solve_kwargs`` must not
-    set ``pose_noise`` or ``pose_side``.
+    set ``pose_noise`` or ``pose_side``. Clock unknowns (``solve_kwargs['clocks']``) are unknowns of the first
+    solve (the first side, K fixed) only; the other pose models are solved and scored with every view at its
+    clocks (as the folds are, :func:`held_out`); the K-refined solve carries them again (it may be kept), and
+    a kept K-fixed solve that was scored without them is solved again with them (issue 13: the model choice's
+    clock cost is then about one solve's, not four).
 
     Returns (final JointResult, {camera: HeldOut}, {camera: IntrinsicsDecision}, PoseModelDecision).
     """
@@ -292,10 +296,14 @@ def choose_pose_model(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
     if not sides:
         raise CalibrationError(f"choose_pose_model: sides must be among {', '.join(POSE_SIDES)}")
     base = dict(solve_kwargs, refine_intrinsics=set())
-    fixed = {}
-    for mode, pn, side in [("estimated", "estimate", s) for s in sides] + [("exact", None, "marker")]:
+    fixed, at_clock = {}, views
+    for i, (mode, pn, side) in enumerate([("estimated", "estimate", s) for s in sides] + [("exact", None, "marker")]):
         kw = dict(base, pose_noise=pn, pose_side=side)
-        j = solve_joint(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **kw)
+        if i:  # scored at the first solve's clocks (issue 13): only a kept solve carries the clock unknowns
+            kw["clocks"] = None
+        j = solve_joint(cameras, at_clock, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **kw)
+        if not i:
+            at_clock = _at_solved_clocks(j, views)
         fixed[(mode, side) if pn else mode] = (j, held_out(j, cameras, grid_corner0_mm, folds=folds, **kw))
     side, side_gain, side_se = sides[0], float("nan"), float("nan")
     if len(sides) == 2:
@@ -348,7 +356,8 @@ def choose_intrinsics(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
         j_fix, h_fix = fixed
     candidates = set(candidates) & set(j_fix.cameras)
     if not candidates:
-        return j_fix, h_fix, {}
+        return (*_kept_with_clocks(j_fix, h_fix, cameras, views, T_mocap_cam_init, T_marker_corner0_init,
+                                   grid_corner0_mm, folds, base), {})
     ref_kw = dict(kw, refine_intrinsics=candidates)
     j_ref = solve_joint(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **ref_kw)
     h_ref = held_out(j_ref, cameras, grid_corner0_mm, folds=folds, **ref_kw)
@@ -367,7 +376,28 @@ def choose_intrinsics(cameras, views, T_mocap_cam_init, T_marker_corner0_init, g
     if keep == candidates:
         return j_ref, h_ref, decisions
     if not keep:
-        return j_fix, h_fix, decisions
+        return (*_kept_with_clocks(j_fix, h_fix, cameras, views, T_mocap_cam_init, T_marker_corner0_init,
+                                   grid_corner0_mm, folds, base), decisions)
     fin_kw = dict(kw, refine_intrinsics=keep)
     j = solve_joint(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **fin_kw)
     return j, held_out(j, cameras, grid_corner0_mm, folds=folds, **fin_kw), decisions
+
+
+def _at_solved_clocks(j: JointResult, views: dict) -> dict:
+    """``views`` ({camera: [BoardView]}) moved to the solved clocks of ``j`` (first order,
+    :meth:`.joint.JointCameraResult.at_solved_clock`; unchanged where ``j`` had no clock unknown for a camera)."""
+    return {n: j.cameras[n].at_solved_clock(v) if n in j.cameras else list(v) for n, v in views.items()}
+
+
+def _has_clock_unknowns(j: JointResult, clocks) -> bool:
+    return any(n in j.cameras and np.isfinite(j.cameras[n].clock_ref_s) for n in (clocks or {}))
+
+
+def _kept_with_clocks(j, h, cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, folds, kw):
+    """The kept K-fixed solve ``j`` (with its held-out figures ``h``) as the final one: itself where it carries the
+    clock unknowns of ``kw['clocks']`` (or there are none), else solved again with them (it was scored at the first
+    solve's clocks, :func:`choose_pose_model`) with its held-out figures anew."""
+    if not kw.get("clocks") or _has_clock_unknowns(j, kw["clocks"]):
+        return j, h
+    j = solve_joint(cameras, views, T_mocap_cam_init, T_marker_corner0_init, grid_corner0_mm, **kw)
+    return j, held_out(j, cameras, grid_corner0_mm, folds=folds, **kw)
