@@ -439,3 +439,45 @@ def test_only_the_kept_model_choice_solve_carries_the_clock_unknowns_and_its_clo
     c2 = j2.cameras["cam2"]
     assert abs(c2.clock_drift_change_ppm - 30.0) < 3 * c2.sigma_clock_drift_ppm
     assert abs(c2.clock_offset_change_s + 0.006) < 3 * c2.sigma_clock_offset_s
+
+
+def test_the_jacobian_evaluates_only_the_blocks_each_column_group_reaches_and_equals_the_full_evaluation():
+    """_Problem.jacobian evaluates, per group of columns, only the residual blocks its columns reach (a clock
+    column its camera's corners; a free view's pose its own corners): the same Jacobian, to the bit, as
+    evaluating every residual per group (the finite differences written out here), on a problem with every kind
+    of unknown (board, cameras, K with a prior and free views, offset and drift with its prior, capture poses)."""
+    from scipy.sparse import csr_matrix
+
+    from multilog_bpy.calib.joint import _free_view_starts, _Problem, group_captures
+
+    rig, views = _rig()
+    names = sorted(rig.cameras)
+    clocks = {"cam1": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=False),
+              "cam2": ClockUnknown(ref_s=0.0, span_s=SPAN_S, drift=True, drift_prior_ppm=50.0)}
+    free, free_T0 = _free_view_starts(rig.cameras, names, {n: [v.corners_px for v in views[n][:3]] for n in names},
+                                      rig.grid_corner0_mm)
+    T0 = {n: np.linalg.inv(rig.T_mocap_cam[n]) for n in names}
+    prob = _Problem(rig.cameras, views, T0, rig.T_marker_corner0_nominal, rig.grid_corner0_mm, True, {"cam0", "cam2"},
+                    free, free_T0, (5.0, 1.0), group_captures(views), (0.5, 0.01), 0.2,
+                    {n: [2.0, 2.0, 1.0, 1.0, 0.01, 0.01, 0.001, 0.001, 0.01] for n in names}, clocks)
+    assert prob.free and prob.clock_prior and prob.n_captures and prob.intr_prior
+    x = np.random.default_rng(0).normal(size=prob.n_params) * 1e-3
+    f0 = prob(x)
+    ri, ci, vals = [], [], []
+    for g in prob.column_groups():
+        x1 = x.copy()
+        for c, _ in g:
+            x1[c] += 1e-6
+        f1 = prob(x1)
+        for c, rows in g:
+            ri.append(rows)
+            ci.append(np.full(rows.size, c))
+            vals.append((f1[rows] - f0[rows]) / 1e-6)
+    want = csr_matrix((np.concatenate(vals), (np.concatenate(ri), np.concatenate(ci))),
+                      shape=(prob.n_res, prob.n_params)).toarray()
+    got = prob.jacobian(x, f0).toarray()
+    assert np.count_nonzero(want) > 1000 and np.array_equal(got, want)
+    assert np.array_equal(prob.jacobian(x, f0).toarray(), want)  # the cached groups again
+    # a clock column's group evaluates the corners of the clock cameras only
+    blocks = [b for g, b in prob._groups if any(c == prob.clock_slice["cam2"].start + 1 for c, _ in g)]
+    assert blocks == [[("cam", "cam2"), ("tail", None)]], blocks

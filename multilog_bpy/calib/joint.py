@@ -304,6 +304,8 @@ class _Problem:
         self.pose_res = slice(r, r + 6 * self.n_captures)
         r += 6 * self.n_captures
         self.n_res = r
+        self._groups: list | None = None  # the Jacobian's column groups with their residual blocks (built once)
+        self._free_stack: dict = {}  # per camera its free views' starts, stacked (residuals_free)
 
     def _clock_params(self, clocks, views, k: int) -> int:
         """Lay out the clock unknowns from parameter ``k`` on: per camera [a (s), b (s at the end of its span)]
@@ -393,15 +395,31 @@ class _Problem:
 
     def residuals_free(self, x, n):
         """Residuals of camera ``n``'s free views (stacked in order)."""
-        items = [f for f in self.free if f[0] == n]
-        T = np.stack([make_T(_rot(x[sl][0:3]) @ T0[:3, :3], T0[:3, 3] + x[sl][3:6]) for _, _, T0, sl in items])
-        pts = (np.einsum("vij,nj->vni", T[:, :3, :3], self.grid) + T[:, None, :3, 3]).reshape(-1, 3)
-        return self._project_cam(self.camera(x, n), pts, np.concatenate([uv for _, uv, _, _ in items]))
+        if n not in self._free_stack:  # (first parameter, R0 (F, 3, 3), t0 (F, 3), corners): consecutive poses
+            items = [f for f in self.free if f[0] == n]
+            self._free_stack[n] = (items[0][3].start, np.stack([T0[:3, :3] for _, _, T0, _ in items]),
+                                   np.stack([T0[:3, 3] for _, _, T0, _ in items]),
+                                   np.concatenate([uv for _, uv, _, _ in items]))
+        k, R0, t0, obs = self._free_stack[n]
+        p = x[k:k + 6 * len(R0)].reshape(-1, 6)
+        R = Rotation.from_rotvec(p[:, 0:3]).as_matrix() @ R0
+        pts = (np.einsum("vij,nj->vni", R, self.grid) + (t0 + p[:, 3:6])[:, None, :]).reshape(-1, 3)
+        return self._project_cam(self.camera(x, n), pts, obs)
 
     def __call__(self, x):
         T_marker_corner0 = self.board_T(x)
         parts = [self.residuals_camera(x, n, T_marker_corner0) for n in self.names]
         parts += [self.residuals_free(x, n) for n in self.names if any(f[0] == n for f in self.free)]
+        return np.concatenate(parts + self._tail(x))
+
+    def _free_rows(self, n) -> slice:
+        """The residual rows of camera ``n``'s free views (contiguous; empty where it has none)."""
+        rs = [r for f, r in zip(self.free, self.free_res, strict=True) if f[0] == n]
+        return slice(rs[0].start, rs[-1].stop) if rs else slice(0, 0)
+
+    def _tail(self, x) -> list:
+        """The prior residuals (board, intrinsics, drift, tracked poses), after the corners' in ``__call__``."""
+        parts = []
         if self.prior is not None:
             parts.append(x[0:6] * self.prior[1])
         for n, (_, std) in self.intr_prior.items():
@@ -412,7 +430,34 @@ class _Problem:
             parts.append(np.array([self.corner_sigma_px * drift / c.drift_prior_ppm]))
         if self.n_captures:
             parts.append((self.pose_delta(x) * self.pose_prior_scale()).ravel())
-        return np.concatenate(parts)
+        return parts
+
+    def residuals_rows(self, x, f0, blocks):
+        """The residuals at ``x`` where only the ``blocks`` (:meth:`_row_blocks`) can differ from ``f0``: those
+        evaluated anew, the rest copied (the same values as ``self(x)`` on every row the blocks cover)."""
+        f = f0.copy()
+        T_marker_corner0 = self.board_T(x) if any(k == "cam" for k, _ in blocks) else None
+        for kind, n in blocks:
+            if kind == "cam":
+                f[self.res_slice[n]] = self.residuals_camera(x, n, T_marker_corner0)
+            elif kind == "free":
+                f[self._free_rows(n)] = self.residuals_free(x, n)
+            else:
+                tail = self._tail(x)
+                if tail:
+                    t = np.concatenate(tail)
+                    f[f.size - t.size:] = t
+        return f
+
+    def _row_blocks(self, rows: np.ndarray) -> list:
+        """The residual blocks that hold any of ``rows``: ('cam', n) corner residuals of camera n, ('free', n)
+        its free views', ('tail', None) the priors (evaluated together, cheap)."""
+        mark = np.zeros(self.n_res, bool)
+        mark[rows] = True
+        out = [("cam", n) for n in self.names if mark[self.res_slice[n]].any()]
+        out += [("free", n) for n in self.names if mark[self._free_rows(n)].any()]
+        tail0 = self.free_res[-1].stop if self.free else self.n_mocap_res
+        return out + ([("tail", None)] if mark[tail0:].any() else [])
 
     def column_groups(self):
         """Groups of structurally orthogonal columns for finite differences: [[(column, rows), ...], ...]."""
@@ -454,13 +499,19 @@ class _Problem:
         return groups
 
     def jacobian(self, x, f0, step: float = 1e-6):
-        """Forward-difference Jacobian (sparse CSR, n_res x n_params) at ``x`` with residuals ``f0``."""
+        """Forward-difference Jacobian (sparse CSR, n_res x n_params) at ``x`` with residuals ``f0`` (``self(x)``):
+        per group of columns only the residual blocks its columns reach are evaluated (:meth:`residuals_rows`;
+        the same numbers as evaluating all: e.g. a clock unknown's column evaluates its camera's corners only, not
+        the other cameras' nor the free views)."""
+        if self._groups is None:
+            self._groups = [(g, self._row_blocks(np.concatenate([rows for _, rows in g])))
+                            for g in self.column_groups()]
         ri, ci, vals = [], [], []
-        for g in self.column_groups():
+        for g, blocks in self._groups:
             x1 = x.copy()
             for c, _ in g:
                 x1[c] += step
-            f1 = self(x1)
+            f1 = self.residuals_rows(x1, f0, blocks)
             for c, rows in g:
                 ri.append(rows)
                 ci.append(np.full(rows.size, c))
