@@ -242,7 +242,9 @@ def test_cli_calibrate_and_evaluate(session_dir, cli_calibrated, tmp_path, capsy
         for m, jk, key in ((f"sigma_{t}_model_mm", f"sigma_{t}_jackknife_mm", f"sigma_{t}_mm"),
                            ("sigma_rotation_model_deg", "sigma_rotation_jackknife_deg", "sigma_rotation_deg")):
             assert c[m] > 0 and c[jk] > 0 and c["jackknife_threshold"] > 1
-            assert c[key] == (c[jk] if c[jk] > c["jackknife_threshold"] * c[m] else c[m])
+            s2 = c[m.replace("_model_", "_intrinsics_")] ** 2    # the fixed K's share: tested without it
+            k2 = c["jackknife_threshold"] ** 2
+            assert c[key] == (c[jk] if c[jk] ** 2 - s2 > k2 * max(c[m] ** 2 - s2, 0.0) else c[m])
     assert rep["board"]["jackknife_captures"] >= 12
     assert main(["-q", "calibrate", str(root), "--out", str(tmp_path / "c.json"), "--pose-noise", "0.3"]) == 2
     assert "--pose-noise must be" in capsys.readouterr().err

@@ -656,18 +656,14 @@ def test_the_other_cameras_confirm_a_misalignment_one_view_held_back():
     assert cross_camera_confirm(turned, 2.0)[0] == cross_camera_confirm(case(), 2.0)[0]
 
 
-def test_the_qa_pass_flags_what_the_other_cameras_confirm(tmp_path):
-    """``annotate``'s cross-camera step gives each body's instances (centre, camera rotation, focal length
-    from the planned pose and the calibration) to ``cross_camera_confirm`` and adds its flag and reason."""
+def _cross_camera_pass(cams, views, tmp_path, misaligned_px=2.0):
+    """``annotate``'s cross-camera step (``qa_pass._cross_camera``) on one crate's ``views`` (one image each,
+    cameras ``cams`` looking at the mocap origin); returns the jobs."""
     from types import SimpleNamespace
 
     from multilog_bpy.dataset.annotate.qa_pass import _cross_camera
     from multilog_bpy.transforms import invert_T
 
-    cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 500.0), "c2": (-2000.0, -2000.0, 1500.0),
-            "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0)}
-    views = _views_of_a_translated_body((9.0, 0.0, 0.0), cams)
-    views[0]["entry"].update(pose_px=2.6, shift_px=[0.0, 2.6], edge_px=1.7, pose_fit_px=1.4, flags=[])
     mesh = tmp_path / "box.ply"
     box = np.array([[x, y, z] for x in (-300, 300) for y in (-200, 200) for z in (-150, 150)], float)
     obj = SimpleNamespace(mesh=str(mesh))
@@ -679,7 +675,41 @@ def test_the_qa_pass_flags_what_the_other_cameras_confirm(tmp_path):
         jobs.append(SimpleNamespace(qa={"crate": v["entry"]}, session_idx=0, record=SimpleNamespace(camera=v["camera"]),
                                     poses={"crate": T_cam_mocap}, t_mocap_s=0.0))
     inp = SimpleNamespace(calibration=calibration, session=SimpleNamespace(object=lambda name: obj))
-    _cross_camera([inp], jobs, {str(mesh.resolve()): (None, SimpleNamespace(vertices_mm=box))}, 2.0)
+    _cross_camera([inp], jobs, {str(mesh.resolve()): (None, SimpleNamespace(vertices_mm=box))}, misaligned_px)
+    return jobs
+
+
+def test_the_qa_pass_flags_what_the_other_cameras_confirm(tmp_path):
+    """``annotate``'s cross-camera step gives each body's instances (centre, camera rotation, focal length
+    from the planned pose and the calibration) to ``cross_camera_confirm`` and adds its flag and reason."""
+    cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 500.0), "c2": (-2000.0, -2000.0, 1500.0),
+            "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0)}
+    views = _views_of_a_translated_body((9.0, 0.0, 0.0), cams)
+    views[0]["entry"].update(pose_px=2.6, shift_px=[0.0, 2.6], edge_px=1.7, pose_fit_px=1.4, flags=[])
+    jobs = _cross_camera_pass(cams, views, tmp_path)
     e = jobs[0].qa["crate"]
     assert e["flags"] == ["misaligned"] and "c1, c2, c3, c4 together move it (+3.0, +0.0) px" in e["why"][0]
     assert all(j.qa["crate"]["why"] == [] for j in jobs[1:])
+
+
+def test_the_confirm_wins_over_the_clear_and_keeps_only_its_reason(tmp_path):
+    """A still crate 7 mm off along the mocap x: c0 (looking along y) sees it 7 px * 1000 / 3000 = 2.33 px off
+    and flags it; c1 and c1b look along x and see it within 0.5 px, which alone clears c0's flag (two
+    aligned cameras); the five other views together measure the 7 mm, which flags it again: one flag, and
+    only the confirm's reason (not the clear's beside it). With the confirm's threshold out of reach the
+    clear stands."""
+    cams = {"c0": (0.0, -3000.0, 0.0), "c1": (3000.0, 0.0, 300.0), "c1b": (-3000.0, 100.0, -200.0),
+            "c2": (-2000.0, -2000.0, 1500.0), "c3": (-2500.0, 1500.0, 800.0), "c4": (1500.0, 2500.0, 2000.0)}
+    views = _views_of_a_translated_body((7.0, 0.0, 0.0), cams)
+    px = {v["camera"]: v["entry"]["pose_px"] for v in views}
+    assert px["c0"] > 2.0 and px["c1"] < 0.5 and px["c1b"] < 0.5
+    assert [v["camera"] for v in views if v["entry"]["flags"]] == ["c0"]
+    views[0]["entry"]["why"] = ["misaligned: the one-view rule"]       # flags and reasons go in pairs
+    jobs = _cross_camera_pass(cams, views, tmp_path)
+    e = jobs[0].qa["crate"]
+    assert e["flags"] == ["misaligned"] and len(e["why"]) == 1
+    assert "together move it (+2.3, +0.0) px" in e["why"][0] and "a translation of 7 mm" in e["why"][0]
+    views = _views_of_a_translated_body((7.0, 0.0, 0.0), cams)
+    views[0]["entry"]["why"] = ["misaligned: the one-view rule"]
+    e = _cross_camera_pass(cams, views, tmp_path, misaligned_px=10.0)[0].qa["crate"]
+    assert e["flags"] == [] and len(e["why"]) == 1 and "cleared by the other cameras" in e["why"][0]

@@ -101,3 +101,23 @@ def test_the_fit_beside_shadows_is_biased_on_plain_edges_and_not_on_object_edges
     print(f"plain edges {errors['plain']:.3f} px, object edges {errors['object']:.3f} px")
     assert errors["plain"] > 0.5  # pulled onto the shadows: worse than where it started
     assert errors["object"] < 0.12
+
+
+def test_the_discriminant_image_is_bounded_so_a_huge_step_gives_one_edge():
+    """A colour far from both samples (p = 120, i.e. 30600 levels) beside the surroundings: unbounded, the
+    edges' int16 Sobel gradients wrap and the one step reads as two edges; bounded (P_RANGE) it is one
+    edge at the step, x = 19.5."""
+    from multilog_bpy.evidence.edges import image_edges
+    from multilog_bpy.evidence.object_edges import P_RANGE, discriminant_image
+
+    H, W = 20, 40
+    c = np.zeros((H, W, 3))
+    c[:, 20:] = (120.0, 0.0, 0.0)                       # (c - mean) @ w = 120 there with w = x
+    w = np.array([1.0, 0.0, 0.0])
+    p = discriminant_image(c.reshape(-1, 3), np.zeros(3), w, (H, W))
+    assert p.dtype == np.float32 and p.min() == 0.0 and p.max() == P_RANGE[1] * 255.0
+    def columns(img):
+        return sorted({round(float(x), 1) for x in image_edges(img, sigma_px=1.0, low=15.0, high=40.0).points_px[:, 0]})
+    assert columns(p) == [19.5]
+    raw = (c[:, :, 0] * 255.0).astype(np.float32)        # the same without the bound
+    assert len(columns(raw)) > 1

@@ -74,8 +74,9 @@ class JointCameraResult:
             rotation (:func:`capture_jackknife`; NaN where not computed or below JACK_MIN_CAPTURES captures),
             with the fixed K's share (``consider_*``) added in quadrature: the jackknife holds K fixed.
         consider_center_mm, consider_rotation_deg: the share of the fixed K's uncertainty (``intrinsics_sigma``)
-            in ``sigma_*`` and ``jack_*``: the root of the variance it adds (0 where K is refined or no
-            ``intrinsics_sigma`` was given).
+            in ``sigma_*`` and ``jack_*``: the root of the variance it adds (0 where no camera's K is held
+            with an ``intrinsics_sigma``; a refined camera coupled to one through the board and shared
+            captures gets a share too).
     """
 
     camera: Camera

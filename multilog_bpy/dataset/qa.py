@@ -757,7 +757,8 @@ def cross_camera_confirm(instances: list[dict], misaligned_px: float) -> list[st
     QA entry), ``corners_mm (8, 3)`` (its mesh's box corners in the mocap frame at the planned pose),
     ``c_cam (3,)`` (the body's centre in the camera frame at the planned pose, mm), ``R_cam_mocap (3, 3)``
     and ``fx``, ``fy`` (the camera's focal lengths, px). An instance that no rule
-    flagged is flagged ``misaligned`` when
+    flagged (its one-view flag cleared by :func:`cross_camera_clear` counts as unflagged: the confirm wins,
+    ``annotate/qa_pass.py``) is flagged ``misaligned`` when
 
     * its own photo puts it more than ``misaligned_px`` away (``pose_px``) and fits better there than where
       the annotation is (``pose_fit_px < edge_px``);

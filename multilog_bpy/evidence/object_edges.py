@@ -83,6 +83,21 @@ def shadow_free_discriminant(inside: np.ndarray, outside: np.ndarray, regularise
     return w / den, mo, float(np.sqrt(den))
 
 
+P_RANGE = (-4.0, 5.0)
+"""The discriminant image's bounds (units of the object-surroundings contrast: 0 the surroundings, 1 the
+object): :func:`~.edges.image_edges` takes its gradients as int16 Sobel values (8x levels per px), which wrap
+past a step of ~1e4 levels, as a colour far from both samples in the box (an object that barely separates
+from the floor, beside a saturated one) gives; 9 x 255 levels cannot, and the outline's own steps (0 -> 1)
+lie far inside."""
+
+
+def discriminant_image(colours: np.ndarray, mean_outside: np.ndarray, w: np.ndarray, shape) -> np.ndarray:
+    """``(H, W) float32`` 0..255 levels: the discriminant ``(c - mean_outside) @ w`` of ``colours (H*W, 3)``
+    (:func:`shadow_free_discriminant`), bounded to P_RANGE, times 255."""
+    p = (np.asarray(colours, np.float64) - mean_outside) @ w
+    return np.clip(p.reshape(shape), *P_RANGE).astype(np.float32) * np.float32(255.0)
+
+
 def object_edges(image: np.ndarray, silhouettes, depths_mm, *, fallback: EdgeMap | None = None,
                  options: ObjectEdgeOptions | None = None) -> EdgeMap:
     """The object edges of ``image`` (BGR ``(H, W, 3)`` uint8) as one :class:`~.edges.EdgeMap` (see module).
@@ -123,7 +138,7 @@ def object_edges(image: np.ndarray, silhouettes, depths_mm, *, fallback: EdgeMap
         w, mo, sep = shadow_free_discriminant(c[inner.ravel()], c[ring.ravel()], o.regulariser)
         if sep < o.min_separation:
             continue
-        p = ((c - mo) @ w).reshape(sk.shape).astype(np.float32) * np.float32(255.0)
+        p = discriminant_image(c, mo, w, sk.shape)
         em = image_edges(p, sigma_px=o.sigma_px, low=o.low, high=o.high)
         # the signed distance to the silhouette's outline (+ outside) and its outward direction
         sdf = (cv2.distanceTransform(1 - sk, cv2.DIST_L2, 5) - cv2.distanceTransform(sk, cv2.DIST_L2, 5))

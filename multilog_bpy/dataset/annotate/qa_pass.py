@@ -171,17 +171,25 @@ def _cross_camera(inputs, jobs: list[ImageJob], meshes: dict, misaligned_px: flo
                 "c_cam": transform_points(T, corners[key].mean(0, keepdims=True))[0],
                 "R_cam_mocap": T_mocap_cam[:3, :3].T, "fx": float(cal.camera.fx), "fy": float(cal.camera.fy)})
     for group in by_body.values():
-        for x, why in zip(group, cross_camera_clear(group), strict=True):
+        cleared: dict[int, str] = {}
+        for i, (x, why) in enumerate(zip(group, cross_camera_clear(group), strict=True)):
             if why is not None:
                 e = x["entry"]
                 k = e["flags"].index("misaligned")
                 del e["flags"][k]
                 del e["why"][k]
                 e["why"].append(why)
-        for x, why in zip(group, cross_camera_confirm(group, misaligned_px), strict=True):
+                cleared[i] = why
+        # the confirm rule wins over the clear: its one translation fitted to >= 4 other views within 1 px is
+        # stronger evidence than two views that read < 0.5 px (cameras looking along the error see little);
+        # a re-flagged instance keeps only the confirm's reason
+        for i, (x, why) in enumerate(zip(group, cross_camera_confirm(group, misaligned_px), strict=True)):
             if why is not None:
-                x["entry"]["flags"].append("misaligned")
-                x["entry"]["why"].append(why)
+                e = x["entry"]
+                if i in cleared:
+                    e["why"].remove(cleared[i])
+                e["flags"].append("misaligned")
+                e["why"].append(why)
 
 
 def qa_processes(options: AnnotateOptions, passes: int) -> int:
