@@ -10,7 +10,10 @@ in session.toml, as the demo) first:
 
 - ``one-pass``: the clocks unknowns of one joint solve (``session.JOINT_CLOCK_PASSES = 1``; ``--no-one-pass``
   skips it);
-- ``joint``: calibrate as it is (the second pass, linearised anew at the first one's clocks);
+- ``joint``: calibrate as it is (the second pass, linearised anew at the first one's clocks; then each
+  estimated clock combined with its recording frames' evidence, ``session.recording_clock_update``);
+- ``board``: the same solve before the recording's evidence (``recording_clock=False``: the board's clocks
+  alone). Not a run of its own: ``joint`` is this solve followed by the recording step, timed apart;
 - ``rotations``: the clocks as the board rotations estimate them (``joint_clock=False``; ``--no-before``
   skips it);
 - ``known``: ``clock="fixed"``, every camera given its true clock.
@@ -20,10 +23,13 @@ known), the clock error against the reported 1-sigma bound, both readings of the
 difference; the difference of the summary figures, median and worst over cameras) and the clock search's cost
 (CPU of ``joint`` minus ``known``; a warm-up, calibrate's paper method, first pays the board detections and
 Zhang's intrinsics, which every timed run then reuses).
-``--json`` keeps the figures for a table over seeds.
+``--json`` keeps the figures for a table over seeds. The flat renderer draws no tracked object in the
+recording frames, so there the recording gives no evidence (``board`` = ``joint``); ``--session DIR`` takes a
+session made by ``multilog synth`` instead (Cycles: the objects in the photos; ``DIR/truth`` its truth).
 
     python benchmarks/clock_joint.py [--size demo] [--cameras all] [--seed 0] [--out /tmp/clock_joint]
-                                     [--reuse] [--heldout-folds 0] [--dist-model auto] [--json FILE]
+                                     [--reuse] [--session DIR] [--heldout-folds 0] [--dist-model auto]
+                                     [--json FILE]
 """
 
 from __future__ import annotations
@@ -57,16 +63,16 @@ def main() -> int:
                          "leave-one-view-out error, most of the warm-up's CPU; or one of intrinsics.DIST_MODELS, "
                          "e.g. k1k2p1p2, the studio's lens: the same in every run, so the differences still hold)")
     ap.add_argument("--json", help="also write the per-camera figures of every run to this JSON file")
+    ap.add_argument("--session", help="a session made by multilog synth (with truth/) instead of the flat one")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from multilog_bpy.calib import session as calib_session
-    from multilog_bpy.calib.evaluate import evaluate_calibration
     from multilog_bpy.calib.session import calibrate_session
     from multilog_bpy.calibration import read_calibration
     from multilog_bpy.session import load_session
 
-    out = flat_session(args.out, args.size, args.seed, None if args.cameras == "all" else args.cameras.split(","),
-                       args.reuse)
+    out = Path(args.session) if args.session else flat_session(
+        args.out, args.size, args.seed, None if args.cameras == "all" else args.cameras.split(","), args.reuse)
     session = load_session(out)
     if args.cameras != "all":  # a reused session may have more cameras
         session = dataclasses.replace(session, cameras=tuple(c for c in session.cameras
@@ -95,13 +101,13 @@ def main() -> int:
         calib_session.JOINT_CLOCK_PASSES = passes
         t, c = time.perf_counter(), time.process_time()
         calib, report = calibrate_session(s, "joint", clock=clock, heldout_folds=args.heldout_folds, progress=False,
-                                          joint_clock=joint_clock, dist_model=args.dist_model)
+                                          joint_clock=joint_clock, dist_model=args.dist_model,
+                                          recording_clock=label != "joint")
         cpu[label] = time.process_time() - c
-        res[label] = evaluate_calibration(calib, truth, times)
-        res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
-        bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
-        sigma[label] = {n: (r.get("sigma_center_model_mm"), r.get("sigma_rotation_model_deg"))
-                        for n, r in report["cameras"].items()}
+        if label == "joint":   # calibrate's last step, timed apart: the board's clocks first, as "board"
+            _keep(res, bound, sigma, "board", calib, report, truth, times, board_times)
+            calib, report = _recording_step(s, calib, report, cpu)
+        _keep(res, bound, sigma, label, calib, report, truth, times, board_times)
         print(f"calibrate joint, clocks {label}: {time.perf_counter() - t:.1f} s wall, {cpu[label]:.1f} s CPU")
         if "clock_second_pass" in report and passes > 1:
             sp = report["clock_second_pass"]
@@ -113,7 +119,8 @@ def main() -> int:
                 print(f"  {n}: clock {ck.get('mode')}: {ck.get('evidence', r.get('error', ''))}")
     k = res["known"]["cameras"]
     worst = {}
-    for label in [r[0] for r in runs if r[0] in res and r[0] != "known"]:
+    labels = [r[0] for r in runs if r[0] != "known"] + (["board"] if "board" in res else [])
+    for label in labels:
         e, eb = res[label]["cameras"], res[label + "/board"]["cameras"]
         print(f"\nclocks {label} (estimated - known; clock error over the recording / over the board views; "
               f"the 1-sigma bound over the recording)")
@@ -134,7 +141,7 @@ def main() -> int:
                   f"{e[n]['clock_s'] * 1e3:>8.3f} {eb[n]['clock_s'] * 1e3:>7.3f} "
                   f"{'-' if b is None else f'{b * 1e3:.3f}':>7}")
         worst[label] = (wm, wd)
-    for label in [r[0] for r in runs if r[0] != "known"]:
+    for label in labels:
         n_ok = sum(e["clock_s"] <= CLOCK_GOAL_S for n, e in res[label]["cameras"].items() if bound[label].get(n))
         n_est = sum(1 for n in res[label]["cameras"] if bound[label].get(n))
         within = [res[label]["cameras"][n]["clock_s"] / b for n, b in bound[label].items() if b]
@@ -167,13 +174,47 @@ def main() -> int:
     return 0
 
 
+def _recording_step(session, calib, report, cpu):
+    """calibrate's last step (``session.recording_clock_update``) on the board's calibration, timed apart into
+    ``cpu['recording']`` (``cpu['board']`` the solve before it, ``cpu['joint']`` both); prints what each
+    camera's recording gave."""
+    from multilog_bpy.calib import session as calib_session
+
+    cpu["board"] = cpu["joint"]
+    c = time.process_time()
+    calib, entries = calib_session.recording_clock_update(session, calib)
+    cpu["recording"] = time.process_time() - c
+    cpu["joint"] += cpu["recording"]
+    print(f"  the recording's clock evidence: {cpu['recording']:.1f} s CPU")
+    for n, ck in sorted(entries.items()):
+        rc = ck["recording"]
+        print(f"  {n}: {ck['evidence_used']}: {rc['evidence']}; passes {rc['passes']}; left out "
+              f"{dict(rc['instances_left_out']) or 'none'}")
+    return calib, {**report, "cameras": {n: {**r, "clock": entries.get(n, r.get("clock", {}))}
+                                         for n, r in report["cameras"].items()}}
+
+
+def _keep(res, bound, sigma, label, calib, report, truth, times, board_times) -> None:
+    """One run's figures: its errors over the recording and over the board views, the reported instant bounds
+    and the model sigmas."""
+    from multilog_bpy.calib.evaluate import evaluate_calibration
+
+    res[label] = evaluate_calibration(calib, truth, times)
+    res[label + "/board"] = evaluate_calibration(calib, truth, board_times)
+    bound[label] = {n: r.get("clock", {}).get("instant_uncertainty_max_s") for n, r in report["cameras"].items()}
+    sigma[label] = {n: (r.get("sigma_center_model_mm"), r.get("sigma_rotation_model_deg"))
+                    for n, r in report["cameras"].items()}
+
+
 def _print_cost(runs, cpu) -> None:
     """The clock search's cost: calibrate CPU of ``joint`` (and ``one-pass``) minus ``known``, all after the
     warm-up (detections and Zhang cached in every timed run)."""
     if "joint" in cpu and "known" in cpu:
         print(f"clock search cost (calibrate CPU, clocks estimated - known, after the warm-up): "
               f"{cpu['joint'] - cpu['known']:+.1f} s" + (f"; the first pass alone {cpu['one-pass'] - cpu['known']:+.1f}"
-                                                          " s" if "one-pass" in cpu else ""))
+                                                          " s" if "one-pass" in cpu else "")
+              + (f"; of it the recording's evidence {cpu['recording']:.1f} s (the board's alone "
+                 f"{cpu['board'] - cpu['known']:+.1f} s)" if "recording" in cpu else ""))
 
 
 def _spread(s, s_known) -> float:

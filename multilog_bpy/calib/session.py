@@ -480,6 +480,108 @@ def _joint_clock_camera(session, spec, report: dict, c) -> None:
         ck.pop("message", None)
 
 
+RECORDING_CLOCK = True
+"""calibrate's default: after the joint solve, each estimated clock is combined with its recording frames'
+evidence (:func:`recording_clock_update`)."""
+
+
+RECORDING_PASSES = 3
+"""At most this many measurements of the recording's shifts (each at the clocks the last one gave): the QA's
+shift fit under-reads large shifts (a 30 ms error on the test kit came back as 27 ms from one pass), so the
+combination is iterated until it moves by less than RECORDING_STOP_SIGMA of its 1-sigma."""
+RECORDING_STOP_SIGMA = 0.3
+
+
+def _board_clock_cov(ck: dict) -> np.ndarray:
+    """The joint solve's (2, 2) covariance of a camera's (offset s, drift ppm); the drift's prior
+    (DRIFT_PRIOR_PPM, uncorrelated) where the solve did not solve it."""
+    from .clock_recording import board_covariance
+
+    s_off = float(ck.get("sigma_offset_s") or 0.0)
+    solved = bool(ck.get("drift_solved")) and ck.get("sigma_drift_ppm") is not None
+    s_drift = float(ck["sigma_drift_ppm"]) if solved else DRIFT_PRIOR_PPM
+    return board_covariance(max(s_off, 1e-9), max(s_drift, 1e-9),
+                            float(ck.get("offset_drift_corr") or 0.0) if solved else 0.0)
+
+
+def recording_clock_update(session, calib: Calibration, trajectories=None, cameras=None
+                           ) -> tuple[Calibration, dict[str, dict]]:
+    """Each estimated clock of ``calib`` (``extra['clock']`` mode 'estimated', the joint solve's) combined with
+    its recording frames' evidence by their covariances (issue 13; ``calib.clock_recording``): the moving
+    tracked bodies' outline shifts in the photos, measured by the annotation QA at the calibration's clocks
+    (``dataset.annotate.clock_evidence``), against their image velocities; measured again at the combined
+    clocks while the combination still moves (RECORDING_PASSES). Always combined, not only where the board
+    leaves the clock unpinned: where the board views pin it over the recording, the recording's information
+    moves it by little; where they end far from the recording (the drift extrapolated), the recording pins
+    the drift. A camera whose recording gives no information keeps the board's clock (evidence ``board``, with
+    the reason). Returns the calibration with the new clocks and per camera its new ``clock`` entry
+    (``evidence_used`` 'board' or 'board+recording', ``recording`` the evidence's numbers, the combined 1-sigma
+    and ``instant_uncertainty_max_s``)."""
+    from ..dataset.annotate.clock_evidence import recording_samples
+    from .clock_recording import combine_with_board, fit_recording_clock
+
+    names = [n for n, c in calib.cameras.items() if (c.extra.get("clock") or {}).get("mode") == "estimated"
+             and (cameras is None or n in cameras)]
+    if not names:
+        return calib, {}
+    board = {n: dict(calib.cameras[n].extra["clock"]) for n in names}
+    cov = {n: _board_clock_cov(board[n]) for n in names}
+    at = {n: np.zeros(2) for n in names}
+    result: dict = {}
+    active = list(names)
+    passes = 0
+    while active and passes < RECORDING_PASSES:
+        passes += 1
+        cur = calib
+        for n in active:
+            cur = cur.with_camera(n, clock_offset_s=float(board[n]["offset_s"]) + at[n][0],
+                                  clock_drift_ppm=float(board[n]["drift_ppm"]) + at[n][1])
+        try:
+            samples, skipped = recording_samples(session, cur, active, trajectories)
+        except MultilogError as exc:   # the recording cannot be read: the board's clocks stand, with the reason
+            log.warning("recording frames' clock evidence not used: %s", exc)
+            samples, skipped = {}, {n: {f"recording not read: {exc}": 1} for n in active}
+        moved = []
+        for n in active:
+            Ib = np.linalg.inv(cov[n])
+            rec = fit_recording_clock(samples.get(n, []), float(calib.cameras[n].clock_ref_s), prior_H=Ib,
+                                      prior_x=-at[n])
+            comb = combine_with_board(cov[n], rec, at[n])
+            result[n] = (rec, comb, dict(skipped.get(n, {})), passes)
+            x = np.array([comb.d_offset_s, comb.d_drift_ppm])
+            step = np.abs(x - at[n]) / np.sqrt(np.diag(comb.cov))
+            if comb.evidence == "board+recording" and np.any(step > RECORDING_STOP_SIGMA):
+                moved.append(n)
+            at[n] = x
+        active = moved
+    entries = {}
+    for n in names:
+        rec, comb, left, npass = result[n]
+        ck = dict(board[n])
+        ck["recording"] = {"instances_used": rec.n_used, "instances_still": rec.n_still,
+                           "instances_rejected": rec.n_rejected, "instances_left_out": left,
+                           "shift_noise_px": None if not np.isfinite(rec.sigma_px) else rec.sigma_px,
+                           "drift_pinned": rec.drift_informative, "passes": npass, "evidence": rec.reason}
+        ck["evidence_used"] = comb.evidence
+        if comb.evidence == "board+recording":
+            ck["board_joint"] = {k: ck.get(k) for k in ("offset_s", "drift_ppm", "sigma_offset_s", "sigma_drift_ppm",
+                                                        "offset_drift_corr", "drift_solved",
+                                                        "instant_uncertainty_max_s")}
+            ck["offset_s"] = float(ck["offset_s"]) + comb.d_offset_s
+            ck["drift_ppm"] = float(ck["drift_ppm"]) + comb.d_drift_ppm
+            ck["sigma_offset_s"], ck["sigma_drift_ppm"] = comb.sigma_offset_s, comb.sigma_drift_ppm
+            ck["offset_drift_corr"], ck["drift_solved"] = comb.corr, True
+            ck["evidence"] = (f"{ck['evidence']}; then combined with the {rec.reason}: offset "
+                              f"{comb.d_offset_s * 1e3:+.2f} ms, drift {comb.d_drift_ppm:+.2f} ppm")
+            bound = clock_bound(session, session.camera(n), _clock_estimate(ck))
+            if bound is not None:
+                ck["instant_uncertainty_max_s"] = bound[0]
+        entries[n] = ck
+        calib = calib.with_camera(n, clock_offset_s=float(ck["offset_s"]), clock_drift_ppm=float(ck["drift_ppm"]),
+                                  extra={**calib.cameras[n].extra, "clock": ck})
+    return calib, entries
+
+
 def _clock_fields(rep: dict) -> dict:
     c = rep["clock"]
     return {"clock_offset_s": float(c["offset_s"]), "clock_drift_ppm": float(c["drift_ppm"]),
@@ -704,7 +806,8 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
                       intrinsics: str = "auto", average_s: float = AVERAGE_S, pose_noise="estimate",
                       heldout_folds: int = FOLDS, dist_model: str = "auto", clock: str = "estimate",
                       progress: bool = True, cache=None, joint_clock: bool = True,
-                      pose_side: str | None = None) -> tuple[Calibration, dict]:
+                      pose_side: str | None = None, recording_clock: bool = RECORDING_CLOCK
+                      ) -> tuple[Calibration, dict]:
     """Calibrate every camera of ``session`` (a loaded Session) in its mocap frame.
 
     Args:
@@ -732,6 +835,9 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
             board rotations solved them) become unknowns of the joint solve (:class:`.joint.ClockUnknown`),
             started from the rotation estimate; False: they stay as estimated (the solve before issue 13's
             point 1).
+        recording_clock: joint only, with ``clock='estimate'``: after the solve, each estimated clock is
+            combined with its recording frames' evidence (:func:`recording_clock_update`; the report's
+            ``clock.evidence_used``); False: the board's alone.
         cache: the board detection cache (:class:`.detection_cache.DetectionCache`; None: the default one,
             ``detection_cache.default_cache()``; ``DetectionCache(None)`` keeps nothing between runs).
     Returns:
@@ -841,6 +947,17 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
     calib = Calibration(cameras=out, T_marker_corner0=T_marker_corner0,
                         extra={"method": method, "session": session.name,
                                **({"pose_noise": report["pose_noise"]} if "pose_noise" in report else {})})
+    return _with_recording_clocks(session, calib, report, method == "joint" and clock == "estimate"
+                                  and recording_clock)
+
+
+def _with_recording_clocks(session, calib: Calibration, report: dict, use: bool) -> tuple[Calibration, dict]:
+    """calibrate's answer, its estimated clocks combined with the recording's evidence where ``use``
+    (:func:`recording_clock_update`; the report's camera ``clock`` entries replaced)."""
+    if use:
+        calib, entries = recording_clock_update(session, calib)
+        for n, ck in entries.items():
+            report["cameras"][n]["clock"] = ck
     return calib, _json_clean(report)
 
 

@@ -1,5 +1,5 @@
 """``multilog calibrate SESSION --out calibration.json [--method joint|paper] [--intrinsics auto|fixed|refine]
-[--clock estimate|fixed] [--fixed-board] [--report FILE] [--no-cache] [--cache-dir DIR]``."""
+[--clock estimate|fixed] [--no-recording-clock] [--fixed-board] [--report FILE] [--no-cache] [--cache-dir DIR]``."""
 
 from __future__ import annotations
 
@@ -36,6 +36,10 @@ def register(sub) -> None:
                    help="every camera's clock offset and drift from its board views (estimate, default; a camera "
                         "whose clock cannot be established is left out with the reason) or the session's values "
                         "(fixed); hardware-triggered cameras (mocap_frame) need neither")
+    p.add_argument("--no-recording-clock", action="store_true",
+                   help="joint, clocks estimated: keep the board's clocks (by default each is combined with its "
+                        "recording frames' evidence: moving tracked bodies' outline shifts in the photos against "
+                        "their image velocities; docs/calibration.md)")
     p.add_argument("--report", help="also write the full report (views, drops, reasons) as JSON")
     add_cache_arguments(p)
     p.set_defaults(func=run)
@@ -83,7 +87,8 @@ def format_report(report: dict) -> str:
             sig = (f" (+-{_f(k.get('sigma_offset_s'), '.4f')} s, {drift_sig})" if k["mode"] == "estimated" else "")
             within = (f"; its images' instants within +-{k['instant_uncertainty_max_s'] * 1e3:.1f} ms"
                       if k.get("instant_uncertainty_max_s") is not None else "")
-            lines.append(f"{name:<12} {k['mode']:<9} {k['offset_s']:+.4f} s, {k['drift_ppm']:+.1f} ppm{sig}: "
+            used = f" [{k['evidence_used']}]" if k.get("evidence_used") else ""
+            lines.append(f"{name:<12} {k['mode']:<9} {k['offset_s']:+.4f} s, {k['drift_ppm']:+.1f} ppm{sig}{used}: "
                          f"{k['evidence']}{within}")
     b = report.get("board", {})
     if b.get("refined"):
@@ -145,7 +150,7 @@ def run(args) -> int:
                                       pose_noise=parse_pose_noise(args.pose_noise),
                                       heldout_folds=max(0, args.heldout_folds), dist_model=args.dist_model,
                                       clock=args.clock, cache=(cache := cache_from_arguments(args)),
-                                      pose_side=args.pose_side)
+                                      pose_side=args.pose_side, recording_clock=not args.no_recording_clock)
     write_calibration(args.out, calib)
     if args.report:
         write_json(args.report, report)
