@@ -503,7 +503,7 @@ def image_roi(uvs: list, shape: tuple[int, int], margin_px: int) -> tuple[int, i
 
 def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndarray, background,
                 options: QAOptions, background_origin: tuple[int, int] = (0, 0),
-                contour_edges: dict | None = None) -> dict:
+                contour_edges: dict | None = None, only: set | frozenset | None = None) -> dict:
     """name -> QA entry (without ``pose_jump``) of every instance of one photo.
 
     Args:
@@ -516,6 +516,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
             unknown background.
         contour_edges: name -> the object's contour edges at its pose where already known
             (``ContourMesh.contour_edges``).
+        only: score these instances only (None: all); the others still hide what they cover (calibrate's
+            recording clock step scores the moving bodies only, ``annotate/clock_evidence.py``).
     The edges and the foreground are computed over the box of all instances grown by the search range only.
     (Convex hulls of the contours instead of the rasterised silhouettes were 3x faster but separated faulty
     from clean instances worse on the demo: the hull's outline of a concave body keeps hidden contour parts.)
@@ -552,6 +554,8 @@ def score_image(projector: Projector, objects: dict, poses: dict, image: np.ndar
     boxes = {n: triangles_bbox(t) for n, t in tris.items()}
     fine = FineSilhouettes(tris, boxes, shape, supersample=QA_SUPERSAMPLE)
     for name, (P, uv, nrm) in cont.items():
+        if only is not None and name not in only:
+            continue
         uv = uv - off
         keep = np.isfinite(uv).all(1) & (uv[:, 0] > -0.5) & (uv[:, 1] > -0.5) & (uv[:, 0] < shape[1] - 0.5) \
             & (uv[:, 1] < shape[0] - 0.5)

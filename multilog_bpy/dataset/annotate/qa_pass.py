@@ -75,9 +75,11 @@ def _cover(contours: list, shape: tuple[int, int], origin: tuple[int, int]) -> n
     return cv2.dilate(out, k).astype(bool)
 
 
-def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOptions, meshes: dict) -> None:
+def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOptions, meshes: dict,
+                 only: set | None = None) -> None:
     """Score every instance of ``jobs`` (one camera of one session, sorted by time) into ``job.qa``
-    (``meshes``: a cache, mesh file -> (Mesh, ContourMesh), shared by the cameras)."""
+    (``meshes``: a cache, mesh file -> (Mesh, ContourMesh), shared by the cameras; ``only``: the instances
+    of these objects only, ``score_image``'s)."""
     session = inp.session
     cam = inp.calibration[camera].camera
     objects = {}
@@ -131,7 +133,7 @@ def _camera_pass(inp: SessionInput, camera: str, jobs: list[ImageJob], qa: QAOpt
             img = _read(inp, job, cam)
         if img is not None:
             job.qa = score_image(projector, objects, job.poses, img, bg, qa, background_origin=(x0, y0),
-                                 contour_edges=edges_of[id(job)])
+                                 contour_edges=edges_of[id(job)], only=only)
     corners = {o.name: box_corners(objects[o.name].contour.vertices_mm) for o in session.objects}
     for job, jumps in zip(readable, pose_jumps(cam, [j.poses for j in readable], corners, qa.pose_jump_px),
                           strict=True):
