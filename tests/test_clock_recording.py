@@ -179,8 +179,8 @@ def test_recording_frames_give_each_camera_its_clock_back(monkeypatch, tmp_path)
         assert abs(err) < 3 * ck["sigma_offset_s"] and ck["sigma_offset_s"] < 1e-3, (n, err, ck["sigma_offset_s"])
         assert ck["recording"]["instances_used"] >= 15 and ck["board_joint"]["sigma_offset_s"] == 0.05
         assert "combined with the recording" in ck["evidence"]
-        # the pallet turns in place (its outline's mean velocity ~0): still, no clock information from it
-        assert ck["recording"]["instances_still"] >= 10
+        # the pallet turns in place (its outline's mean velocity ~0): never moving, not even scored
+        assert ck["recording"]["instances_left_out"]["bodies never moving here, not scored"] >= 10
 
 
 def test_still_bodies_leave_the_board_clock_as_it_is(monkeypatch, tmp_path):
@@ -195,6 +195,7 @@ def test_still_bodies_leave_the_board_clock_as_it_is(monkeypatch, tmp_path):
     cal, entries = recording_clock_update(scen.session, before, scen.trajectories)
     for n, ck in entries.items():
         assert ck["evidence_used"] == "board" and "no clock information" in ck["recording"]["evidence"]
-        assert ck["recording"]["instances_used"] == 0 and ck["recording"]["instances_still"] > 0
+        assert ck["recording"]["instances_used"] == 0
+        assert ck["recording"]["instances_left_out"]["bodies never moving here, not scored"] > 0
         assert cal[n].clock_offset_s == before[n].clock_offset_s and ck["sigma_offset_s"] == 0.004
         assert "board_joint" not in ck
