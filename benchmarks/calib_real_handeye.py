@@ -41,8 +41,10 @@ besides, for our model and the reference: its error, and the jackknife 1-sigma o
 difference (``var = (n - 1) / n * sum (d_i - mean)^2`` over the n fold solutions), a scatter over views
 that needs no truth, against which the reported sigmas and the distance to the reference are read. Where
 calibrate kept K, the folds hold it, so the jackknife of our model gets the kept K's share added in
-quadrature (:func:`k_share_by_resolves`: re-solves with each coefficient moved by its Zhang sigma), as
-calibrate adds its consider covariance's share to its capture jackknife: both then measure the same thing.
+quadrature (:func:`k_share_by_resolves`: re-solves with K moved along the eigenvectors of Zhang's whole
+covariance, so that the coefficients' correlations are tested too; printed beside the share with the
+coefficients taken as independent), as calibrate adds its consider covariance's share to its capture jackknife:
+both then measure the same thing.
 ``tests/data/handeye-toolkit`` (6 views, MIT) is a dataset folder too.
 """
 
@@ -280,15 +282,17 @@ def ours_leave_one_out(camera: Camera, views: list[BoardView], cam, calib, grid:
     return {"held_out_rms_px": float(np.sqrt(np.mean(np.square(np.concatenate(held))))), "folds": folds}
 
 
-def k_share_by_resolves(camera: Camera, views: list[BoardView], cam, calib, grid: np.ndarray, std,
+def k_share_by_resolves(camera: Camera, views: list[BoardView], cam, calib, grid: np.ndarray, cov,
                         pose_sigma: tuple, corner_sigma_px: float, pose_side: str = "marker") -> dict:
     """The share of a fixed K's uncertainty in the camera's and the board offset's sigma, computed apart from
     calibrate's consider covariance: the joint model (as the folds of :func:`ours_leave_one_out`, all views, no
-    drop round) solved again with each of K's coefficients (fx, fy, cx, cy, dist...) moved by its Zhang 1-sigma
-    ``std`` in turn (K fixed there), the variances of the solution's changes summed over the coefficients
-    (independent coefficients, as ``intrinsics_sigma``). The leave-one-view-out folds hold K, so their
-    jackknife lacks this share, as calibrate's capture jackknife does: both add it in quadrature. Returns
-    {"camera": (mm, deg), "board": (mm, deg)}."""
+    drop round) solved again with K (fx, fy, cx, cy, dist...) moved along each eigenvector ``u_i`` of its
+    covariance ``cov`` (Zhang's whole, with the coefficients' correlations; a vector: 1-sigmas, independent) by
+    ``sqrt(lambda_i)`` (K fixed there), the variances of the solution's changes summed over the eigenvectors: to
+    first order ``sum_i S (lambda_i u_i u_i^T) S^T = S cov S^T``, the consider share, whose correlations this
+    then tests (moving each coefficient by its own 1-sigma would assume them away). The leave-one-view-out
+    folds hold K, so their jackknife lacks this share, as calibrate's capture jackknife does: both add it in
+    quadrature. Returns {"camera": (mm, deg), "board": (mm, deg)}."""
     kw = dict(refine_intrinsics=set(), board_prior=None, pose_noise=pose_sigma, corner_sigma_px=corner_sigma_px,
               max_rounds=0, jackknife=False, pose_side=pose_side)
 
@@ -297,15 +301,20 @@ def k_share_by_resolves(camera: Camera, views: list[BoardView], cam, calib, grid
         return j.cameras["cam0"].T_mocap_cam, j.T_marker_corner0
 
     T0, B0 = solve(camera)
+    m = 4 + len(camera.dist)
+    C = np.asarray(cov, np.float64)
+    C = C[:m, :m] if C.ndim == 2 else np.diag(np.where(C[:m] > 0, C[:m], 0.0) ** 2)
+    lam, U = np.linalg.eigh(0.5 * (C + C.T))
     d = []
-    for i, s in enumerate(np.asarray(std, np.float64)[:4 + len(camera.dist)]):
-        if s <= 0:  # a coefficient the distortion model fixes
+    for li, u in zip(lam, U.T, strict=True):
+        if li <= 1e-12 * max(lam.max(), 1e-300):  # the coefficients the distortion model fixes
             continue
-        K, dist = camera.K.copy(), camera.dist.copy()
-        if i < 4:
-            K[(0, 1, 0, 1)[i], (0, 1, 2, 2)[i]] += s
-        else:
-            dist[i - 4] += s
+        e = np.sqrt(li) * u
+        K, dist = camera.K.copy(), camera.dist + e[4:]
+        K[0, 0] += e[0]
+        K[1, 1] += e[1]
+        K[0, 2] += e[2]
+        K[1, 2] += e[3]
         T, B = solve(camera.with_(K=K, dist=dist))
         d.append(np.r_[_deviation(T, T0), _deviation(B, B0)])
     v = np.sum(np.square(d), axis=0) if d else np.zeros(12)
@@ -433,8 +442,16 @@ def run(folder: Path, session_dir: Path, *, cols: int | None = None, rows: int |
     r["lovo_folds"] = len(lovo["folds"])
     # the folds hold a kept K: its share (by re-solves with K moved, apart from calibrate's consider covariance)
     # is added to their jackknife, as calibrate adds its own to the capture jackknife
+    # (Zhang's whole covariance, recomputed here with Zhang; its diagonal is OpenCV's own 1-sigmas)
+    r["zhang_cov_vs_opencv_std"] = float(np.max(np.abs(np.sqrt(np.diag(zres.cov_intrinsics)) -
+                                                       zres.std_intrinsics[:len(zres.cov_intrinsics)])))
+    r["zhang_corr_fx_fy"] = float(zres.cov_intrinsics[0, 1] / np.sqrt(zres.cov_intrinsics[0, 0] *
+                                                                       zres.cov_intrinsics[1, 1]))
     share = {"camera": (0.0, 0.0), "board": (0.0, 0.0)} if rep["intrinsics_refined"] else k_share_by_resolves(
-        zres.camera, kept, cam, calib, grid, rep["intrinsics"]["std_intrinsics"], *noise)
+        zres.camera, kept, cam, calib, grid, zres.cov_intrinsics, *noise)
+    r["k_share_independent"] = [0.0] * 4 if rep["intrinsics_refined"] else [
+        *(x for part in k_share_by_resolves(zres.camera, kept, cam, calib, grid, rep["intrinsics"]["std_intrinsics"],
+                                            *noise).values() for x in part)]
     r["k_share"] = [*share["camera"], *share["board"]]
     r["k_share_calibrate"] = [_num(rep.get("sigma_center_intrinsics_mm")),
                               _num(rep.get("sigma_rotation_intrinsics_deg")),
@@ -547,6 +564,11 @@ def report_text(r: dict) -> str:
         f"jackknife of {r['lovo_folds']} views solved one by one: camera {_f4(r['camera_jack'])}, board offset "
         f"{_f4(r['board_jack'])} (mm / deg; with the fixed K's share by re-solves with K moved, camera "
         f"{_f4(r['k_share'][:2])}, board {_f4(r['k_share'][2:])})",
+        f"ours: the kept K's share by re-solves along the eigenvectors of Zhang's covariance (fx-fy correlation "
+        f"{r['zhang_corr_fx_fy']:+.3f}; its diagonal against OpenCV's 1-sigmas: {r['zhang_cov_vs_opencv_std']:.1e} "
+        f"px at most): camera {_f4(r['k_share'][:2])}, board {_f4(r['k_share'][2:])}; with the coefficients "
+        f"taken as independent (each moved by its 1-sigma): camera {_f4(r['k_share_independent'][:2])}, board "
+        f"{_f4(r['k_share_independent'][2:])}",
         f"ours: leave-one-view-out RMS {r['lovo_rms_px']:.4f} px beside the fit {r['rms_measured_poses_px']:.4f} px at "
         f"the measured poses ({r['lovo_wall_s']:.0f} s wall)",
         f"ours: the plain RMS at the measured poses minimised from our solution with our K and distortion: "

@@ -119,14 +119,19 @@ def test_exact_pose_model_meets_the_goals_against_the_reference(exact):
     # the exact-pose model's own sigmas are far below the scatter over left-out views (s7real saw 3.3x and
     # 2.1x): the reported sigma is the larger of it and calibrate's leave-one-capture-out jackknife (one
     # Gauss-Newton step per capture), which matches the benchmark's jackknife of the six views solved one by
-    # one, computed independently (seen 2.162 against 2.081 mm: each of six views moves the solution far
+    # one, computed independently (seen 2.189 against 2.109 mm: each of six views moves the solution far
     # enough for the one step to differ by 4 %; within 1 % on 24 views, tests/test_calib_pose_model.py). Both
     # jackknifes hold the kept K, so both add its share in quadrature: calibrate's from its consider
-    # covariance, the benchmark's by re-solving with each K coefficient moved by its Zhang sigma; the two
-    # agree (seen 0.5903 / 0.5922 mm, 0.1183 / 0.1185 deg, board 0.2990 / 0.3031 mm, 0.0936 / 0.0920 deg)
+    # covariance with Zhang's whole K covariance, the benchmark's by re-solving with K moved along that
+    # covariance's eigenvectors; the two agree (seen 0.6810 / 0.6831 mm, 0.1000 / 0.1000 deg, board 0.0557 /
+    # 0.0566 mm, 0.0211 / 0.0213 deg). The coefficients' correlations (fx-fy +0.99) matter: taken as
+    # independent, the re-solves give 0.5922 mm / 0.1185 deg, board 0.3031 mm / 0.0920 deg (the check of
+    # session 11, which agreed with the consider share of then because both left them out)
     assert not exact["intrinsics_refined"]
     assert exact["k_share_calibrate"] == pytest.approx(exact["k_share"], rel=0.05)
-    assert exact["k_share"][0] > 0.2 * exact["sigma_center_mm"]  # the share matters here: 0.59 of 2.16 mm
+    assert exact["zhang_corr_fx_fy"] > 0.95 and exact["zhang_cov_vs_opencv_std"] < 1e-6
+    assert exact["k_share_independent"][2] > 3 * exact["k_share"][2]
+    assert exact["k_share"][0] > 0.2 * exact["sigma_center_mm"]  # the share matters here: 0.68 of 2.19 mm
     assert exact["sigma_center_mm"] == pytest.approx(exact["camera_jack"][0], rel=0.08)
     assert exact["sigma_rotation_deg"] == pytest.approx(exact["camera_jack"][1], rel=0.08)
     assert exact["sigma_center_mm"] == exact["sigma_jack"][0] > 2 * exact["sigma_model"][0]
@@ -138,7 +143,7 @@ def test_default_pose_model_on_six_real_views(estimated):
     the default, stays (kuka_2's 28 views take the poses as exact: RESULTS.md). K within Zhang's 3-sigma,
     within 3 reported sigma of the reference, the reported sigma the model's (the jackknife not significantly
     larger over six views). Not met here:
-    its RMS at the measured poses is 1.87 x the reference's (the estimated per-capture pose noise absorbs the
+    its RMS at the measured poses is 1.86 x the reference's (the estimated per-capture pose noise absorbs the
     residuals of six captures); calibrate flags the camera (held-out 1.22 px against a fit of 0.74 px)."""
     assert estimated["pose_model"] == "estimated", estimated["pose_model_choice"]
     ch = estimated["pose_model_choice"]
@@ -156,15 +161,58 @@ def test_default_pose_model_on_six_real_views(estimated):
     assert estimated["reference"]["held_out_ratio"] > 1.3
     assert estimated["held_out_flagged"]
     # calibrate's capture jackknife against the benchmark's six views solved one by one, each with the kept
-    # K's share added (seen 1.935 / 1.902 mm, 0.2849 / 0.2752 deg; board 1.794 / 1.765 mm, 0.3089 / 0.2995 deg)
+    # K's share added (seen 1.5976 / 1.5980 mm, 0.2334 / 0.2332 deg; board 1.4094 / 1.4088 mm, 0.2360 / 0.2357
+    # deg; the shares 0.8628 / 0.8638 mm, 0.0908 / 0.0908 deg, board 0.2652 / 0.2659 mm, 0.0405 / 0.0405 deg)
     assert estimated["k_share_calibrate"] == pytest.approx(estimated["k_share"], rel=0.05)
     assert estimated["sigma_jack"] == pytest.approx([*estimated["camera_jack"], *estimated["board_jack"]], rel=0.08)
     # over six views the jackknife's data part (without the K share) is not significantly above the model's
-    # (camera rotation sqrt(0.2849^2 - 0.1738^2) = 0.226 against 0.160 deg: 1.41 x, the threshold for 6 groups
-    # 1.49 x), so the model's sigma is reported; the jackknifes are within that threshold of it
+    # (camera rotation sqrt(0.2334^2 - 0.0908^2) = 0.215 against sqrt(0.1859^2 - 0.0908^2) = 0.162 deg: 1.33 x,
+    # the threshold for 6 groups 1.49 x), so the model's sigma is reported; the jackknifes are within that
+    # threshold of it
     assert estimated["sigma_center_mm"] == estimated["sigma_model"][0]
     assert estimated["sigma_rotation_deg"] == estimated["sigma_model"][1]
     thr = jackknife_threshold(6)
     reported = [estimated[k] for k in ("sigma_center_mm", "sigma_rotation_deg", "sigma_board_mm", "sigma_board_deg")]
     assert all(thr * s >= jk for s, jk in zip(reported, [*estimated["camera_jack"], *estimated["board_jack"]],
                                               strict=True))
+
+
+def test_the_kept_K_share_is_linear_in_its_covariance_on_six_real_views(tmp_path):
+    """The consider share of a kept K is ``S C_KK S^T``: linear in K's covariance, so K 100 x more certain gives a
+    share 10 x smaller, and it equals the benchmark's re-solves along the covariance's eigenvectors. On these six
+    views the pose noise's variance components were still moving after their 5 rounds (the rotation 0.082 ->
+    0.101 -> 0.108 deg), and the solve kept the last estimate without solving at it: the covariances built from
+    the kept sigmas (the consider problem's) differed from the solve's own Jacobian, which put a floor of 0.27 mm
+    / 0.05 deg into the "K share" whatever K's covariance (seen 0.269 mm for a K 1-sigma of 3e-4). The solve now
+    ends at the sigmas it reports (``joint._solve_vce``)."""
+    from multilog_bpy.calib.detection_cache import DetectionCache
+    from multilog_bpy.calib.intrinsics import calibrate_intrinsics, detect_in_images
+    from multilog_bpy.calib.joint import solve_joint
+    from multilog_bpy.calib.localize import BoardView, orient_views, solve_paper
+    from multilog_bpy.calib.session import board_start
+
+    images, poses, square_mm, (cols, rows) = bench.load_dataset(DATA)
+    root = bench.write_session(tmp_path / "s", images, poses, cols, rows, square_mm)
+    session = load_session(root)
+    grid = session.board.corners_corner0_mm()
+    paths = [root / "cameras" / "cam0" / "board" / f"{k:06d}.png" for k in range(len(images))]
+    found, _, size = detect_in_images(paths, cols, rows, progress=False, cache=DetectionCache(None))
+    frame = {str(p): k for k, p in enumerate(paths)}
+    raw = [BoardView(p, invert_T(poses[frame[p]]), c) for p, c in found.items()]
+    z = calibrate_intrinsics([v.corners_px for v in raw], grid, size, dist_model="k1k2")
+    cams = {"cam0": z.camera}
+    T_start, _, _ = board_start(cams, {"cam0": raw}, grid, cols, rows, session.board.T_marker_corner0)
+    views, _ = orient_views(z.camera, raw, T_start, grid, cols, rows, name="cam0")
+    init = {"cam0": solve_paper(z.camera, views, T_start, grid, name="cam0").T_mocap_cam}
+    C = z.cov_intrinsics
+    j = {s: solve_joint(cams, {"cam0": views}, init, T_start, grid, board_prior=None, jackknife=False,
+                        intrinsics_sigma={"cam0": s ** 2 * C}) for s in (1.0, 0.1)}
+    c = {s: r.cameras["cam0"] for s, r in j.items()}
+    assert c[1.0].consider_center_mm > 0.5  # seen 0.78 mm: a share that matters
+    for a in ("consider_center_mm", "consider_rotation_deg"):
+        assert 10 * getattr(c[0.1], a) == pytest.approx(getattr(c[1.0], a), rel=0.01)
+    assert 10 * j[0.1].consider_board_mm == pytest.approx(j[1.0].consider_board_mm, rel=0.01)
+    share = bench.k_share_by_resolves(z.camera, list(c[1.0].views), c[1.0], j[1.0], grid, C,
+                                      (j[1.0].pose_sigma_mm, j[1.0].pose_sigma_deg), j[1.0].corner_sigma_px)
+    assert [c[1.0].consider_center_mm, c[1.0].consider_rotation_deg] == pytest.approx(share["camera"], rel=0.03)
+    assert [j[1.0].consider_board_mm, j[1.0].consider_board_deg] == pytest.approx(share["board"], rel=0.03)

@@ -48,6 +48,10 @@ class IntrinsicsResult:
         per_view_rms_px: (len(views),) float64 RMS of each view used (px).
         dropped: ((view name, reason), ...) for views left out.
         std_intrinsics: standard deviations of (fx, fy, cx, cy, k1, k2, p1, p2, k3, ...) as OpenCV reports.
+        cov_intrinsics: the full covariance of (fx, fy, cx, cy, dist...) (``4 + len(camera.dist)`` square, the
+            views' board poses marginalised; :func:`zhang_covariance`): its diagonal is ``std_intrinsics``
+            squared, its off-diagonal the coefficients' correlations (fx with fy, a principal point with the
+            distortion), which ``std_intrinsics`` drops. None where not computed.
         coverage: fraction of the image (8 x 8 tiles) touched by corners of the views used.
         dist_model: the distortion model ('' when given as flags); model_loo_rms_px: {model: leave-one-view-out
             RMS px} of every model tried when it was chosen ('auto').
@@ -62,6 +66,7 @@ class IntrinsicsResult:
     coverage: float
     dist_model: str = ""
     model_loo_rms_px: dict = field(default_factory=dict)
+    cov_intrinsics: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:
@@ -78,6 +83,8 @@ class IntrinsicsResult:
                   "std_intrinsics": [float(x) for x in self.std_intrinsics],
                   "coverage": float(self.coverage), "dist_model": self.dist_model,
                   "model_loo_rms_px": {m: float(v) for m, v in self.model_loo_rms_px.items()}})
+        if self.cov_intrinsics is not None:
+            d["cov_intrinsics"] = np.asarray(self.cov_intrinsics, np.float64).tolist()
         return d
 
 
@@ -92,8 +99,40 @@ MODEL_TOLERANCE = 0.01
 """'auto' takes the simplest model whose leave-one-view-out RMS is within this fraction of the best one's."""
 
 
+def zhang_covariance(corners_list, object_points_mm, K, dist, rvecs, tvecs, std) -> np.ndarray:
+    """The covariance of Zhang's (fx, fy, cx, cy, dist...) at a solution of ``cv2.calibrateCamera*`` (its K,
+    dist, per-view ``rvecs`` / ``tvecs`` of the views ``corners_list``), as OpenCV computes its standard
+    deviations but whole: the Gauss-Newton normal matrix of every corner residual in the intrinsics and the views'
+    board poses (``cv2.projectPoints``' Jacobian), the poses eliminated (Schur complement), inverted, times the
+    residual variance ``sum r^2 / (2 n_corners - n_unknowns)``. The coefficients the distortion model fixes
+    (``std`` 0, as OpenCV reports them) are not unknowns: their rows and columns are 0. ``(4 + len(dist))``
+    square."""
+    obj = np.asarray(object_points_mm, np.float64).reshape(-1, 3)
+    dist = np.asarray(dist, np.float64).ravel()
+    m = 4 + dist.size
+    free = np.flatnonzero(np.asarray(std, np.float64).ravel()[:m] > 0)
+    N_kk = np.zeros((m, m))
+    S = np.zeros((m, m))  # sum over views of N_kv N_vv^-1 N_vk
+    ss, n_res = 0.0, 0
+    for uv, rv, tv in zip(corners_list, rvecs, tvecs, strict=True):
+        proj, jac = cv2.projectPoints(obj, np.asarray(rv, np.float64), np.asarray(tv, np.float64), K, dist)
+        r = proj.reshape(-1, 2) - np.asarray(uv, np.float64).reshape(-1, 2)
+        ss += float(np.sum(r ** 2))
+        n_res += r.size
+        Jv, Jk = jac[:, 0:6], jac[:, 6:6 + m]  # (rvec, tvec) | (fx, fy, cx, cy, dist...)
+        N_vk = Jv.T @ Jk
+        N_kk += Jk.T @ Jk
+        S += N_vk.T @ np.linalg.solve(Jv.T @ Jv, N_vk)
+    sub = np.ix_(free, free)
+    s2 = ss / max(n_res - free.size - 6 * len(corners_list), 1)
+    cov = np.zeros((m, m))
+    cov[sub] = s2 * np.linalg.inv((N_kk - S)[sub])
+    return cov
+
+
 def _zhang(corners_list, obj, W, H, names, name, flags, outlier_factor, outlier_min_px, min_views, drops):
-    """calibrateCameraExtended with the worst-view drop loop: (keep, rms, K, dist, rvecs, std, per_view)."""
+    """calibrateCameraExtended with the worst-view drop loop: (keep, rms, K, dist, rvecs, std, per_view, cov)
+    (``cov``: :func:`zhang_covariance`)."""
     keep = list(range(len(corners_list)))
     while True:
         if len(keep) < min_views:
@@ -101,7 +140,7 @@ def _zhang(corners_list, obj, W, H, names, name, flags, outlier_factor, outlier_
                                    f"for intrinsics" + (f" (dropped: {len(drops)})" if drops else ""))
         ips = [np.asarray(corners_list[i], np.float32).reshape(-1, 1, 2) for i in keep]
         try:
-            rms, K, dist, rvecs, _, std_in, _, per_view = cv2.calibrateCameraExtended(
+            rms, K, dist, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
                 [obj] * len(ips), ips, (W, H), None, None, flags=flags, criteria=ZHANG_CRITERIA)
         except cv2.error as exc:
             raise CalibrationError(f"camera {name!r}: OpenCV calibration failed: {exc.err}") from None
@@ -115,7 +154,8 @@ def _zhang(corners_list, obj, W, H, names, name, flags, outlier_factor, outlier_
             drops.append((names[keep[worst]], reason))
             keep.pop(worst)
             continue
-        return keep, rms, K, dist, rvecs, std_in, per_view
+        cov = zhang_covariance(ips, obj, K, dist, rvecs, tvecs, std_in.ravel())
+        return keep, rms, K, dist, rvecs, std_in, per_view, cov
 
 
 def leave_one_view_out_rms(corners_list, object_points_mm, image_size, flags: int = 0) -> np.ndarray:
@@ -180,15 +220,15 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
         raise CalibrationError(f"camera {name!r}: distortion model must be auto or one of "
                                f"{', '.join(DIST_MODELS)}, got {dist_model!r}")
     fl = DIST_MODELS.get(dist_model, DIST_MODELS["k1k2p1p2k3"] if dist_model == "auto" else flags)
-    keep, rms, K, dist, rvecs, std_in, per_view = _zhang(corners_list, obj, W, H, names, name, fl, outlier_factor,
-                                                         outlier_min_px, min_views, drops)
+    keep, rms, K, dist, rvecs, std_in, per_view, cov_k = _zhang(corners_list, obj, W, H, names, name, fl,
+                                                                outlier_factor, outlier_min_px, min_views, drops)
     loo = {}
     if dist_model == "auto":
         dist_model, loo = choose_dist_model([corners_list[i] for i in keep], obj, (W, H))
         log.info("camera %s: distortion model %s (leave-one-view-out RMS %s)", name, dist_model,
                  ", ".join(f"{m} {v:.4f}" for m, v in loo.items()))
         sub_names = [names[i] for i in keep]
-        k2, rms, K, dist, rvecs, std_in, per_view = _zhang([corners_list[i] for i in keep], obj, W, H, sub_names,
+        k2, rms, K, dist, rvecs, std_in, per_view, cov_k = _zhang([corners_list[i] for i in keep], obj, W, H, sub_names,
                                                            name, DIST_MODELS[dist_model], outlier_factor,
                                                            outlier_min_px, min_views, drops)
         keep = [keep[i] for i in k2]
@@ -206,7 +246,7 @@ def calibrate_intrinsics(corners_list: list[np.ndarray], object_points_mm: np.nd
     return IntrinsicsResult(camera=camera, rms_px=float(rms), views=tuple(names[i] for i in keep),
                             per_view_rms_px=per_view.astype(np.float64), dropped=tuple(drops),
                             std_intrinsics=std_in.ravel().astype(np.float64), coverage=cov,
-                            dist_model=dist_model or "", model_loo_rms_px=loo)
+                            dist_model=dist_model or "", model_loo_rms_px=loo, cov_intrinsics=cov_k)
 
 
 def detect_in_images(paths: list[Path], cols: int, rows: int, *, detector: str = "auto",

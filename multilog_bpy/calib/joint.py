@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import block_diag, cho_factor, cho_solve
 from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
@@ -608,9 +608,10 @@ def _solve_vce(prob, x, loss, f_scale, estimate_pose: bool, max_iter: int = 5):
         now = (prob.corner_sigma_px, *(prob.pose_sigma or (1.0, 1.0)))
         if max(abs(a / b - 1.0) for a, b in zip(now, old, strict=False)) < 0.05:
             break
-    else:
-        return x, r, J, w, cost
-    if vce:  # residuals and Jacobian at the final weights
+    if vce:  # solution, residuals and Jacobian at the final weights, converged or not: the sigmas ``prob`` keeps
+        # (and reports) are those it is solved with (issue 20: on six real views the rotation's estimate was still
+        # rising after 5 rounds, and the covariances built later at the kept sigmas, the consider share's among
+        # them, then differed from the Jacobian's by a floor of 0.27 mm that was no K uncertainty)
         x, r, J, w, cost = _lm(prob, x, loss, f_scale)
     return x, r, J, w, cost
 
@@ -621,10 +622,13 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     unknowns under their prior (values unchanged): (problem with them, x in its layout, covariance)."""
     refine = prob.refine_intrinsics | set(consider)
     fv = {n: v for n, v in (free_views or {}).items() if n in prob.refine_intrinsics}
+    kcov = {n: intrinsics_covariance(consider[n], 4 + len(prob.cameras[n].dist)) for n in consider}
+    # (the consider cameras' prior rows touch only their K columns, which the covariance below leaves out)
     p2 = _Problem(prob.cameras, views, prob.T0, prob.T_marker_corner0_start, prob.grid, prob.refine_board, refine,
                   fv, free_T0,
                   board_prior, prob.captures, prob.pose_sigma, prob.corner_sigma_px,
-                  {**(intrinsics_prior or {}), **consider}, clocks, prob.pose_side)
+                  {**(intrinsics_prior or {}), **{n: np.sqrt(np.diag(c)).tolist() for n, c in kcov.items()}}, clocks,
+                  prob.pose_side)
     x2 = np.zeros(p2.n_params)
     if prob.refine_board:
         x2[0:6] = x[0:6]
@@ -640,19 +644,36 @@ def _consider_intrinsics(prob, x, views, free_views, free_T0, board_prior, intri
     J2 = p2.jacobian(x2, r2)
     w2 = _cost(p2, r2, loss, f_scale)[1]
     H2 = (J2.T @ J2.multiply(w2[:, None]).tocsr()).toarray()
-    # consider covariance: the others' covariance with K fixed, plus the K uncertainty carried through the
-    # solution's sensitivity to K (dx/dK = -H_xx^-1 H_xK); the data do not shrink the K sigma
+    # consider covariance: the others' covariance with K fixed, plus the K covariance carried through the
+    # solution's sensitivity to K (dx/dK = -H_xx^-1 H_xK): S C_KK S^T, with C_KK whole (Zhang's coefficients are
+    # correlated: fx with fy by 0.98-0.99 on the real sets); the data do not shrink it
     k_idx = np.concatenate([np.arange(p2.intr_slice[n].start, p2.intr_slice[n].stop) for n in consider])
     x_idx = np.setdiff1d(np.arange(p2.n_params), k_idx)
     Cxx = _cov_scaled(H2[np.ix_(x_idx, x_idx)])
     S = -Cxx @ H2[np.ix_(x_idx, k_idx)]
-    sig_k = np.concatenate([np.asarray(consider[n], np.float64)[:p2.intr_slice[n].stop - p2.intr_slice[n].start]
-                            for n in consider])
-    sig_k = np.where(sig_k < 1e-6, 0.0, sig_k)  # coefficients the model fixes: no uncertainty
+    C_kk = block_diag(*[kcov[n] for n in consider])
     cov = np.zeros((p2.n_params, p2.n_params))
-    cov[np.ix_(x_idx, x_idx)] = s2 * Cxx + (S * sig_k ** 2) @ S.T
-    cov[k_idx, k_idx] = sig_k ** 2
+    cov[np.ix_(x_idx, x_idx)] = s2 * Cxx + S @ C_kk @ S.T
+    cov[np.ix_(k_idx, k_idx)] = C_kk
     return p2, x2, cov
+
+
+def intrinsics_covariance(k, m: int) -> np.ndarray:
+    """The (m, m) covariance of a camera's (fx, fy, cx, cy, dist...) from ``solve_joint``'s ``intrinsics_sigma``
+    entry ``k``: a covariance matrix (Zhang's whole, :func:`.intrinsics.zhang_covariance`; its first m rows and
+    columns) or a vector of 1-sigmas (the coefficients independent: the diagonal). A coefficient whose variance
+    is below 1e-12 (1-sigma 1e-6: one the distortion model fixes) has none, nor any correlation."""
+    a = np.asarray(k, np.float64)
+    if a.ndim == 2:
+        if a.shape[0] != a.shape[1] or a.shape[0] < m:
+            raise CalibrationError(f"intrinsics covariance must be square and at least {m} x {m}, got {a.shape}")
+        c = 0.5 * (a[:m, :m] + a[:m, :m].T)
+    else:
+        c = np.diag(a[:m] ** 2)
+    off = np.diag(c) < 1e-12
+    c[off, :] = 0.0
+    c[:, off] = 0.0
+    return c
 
 
 def _consider_share(prob0: _Problem, cov0: np.ndarray, prob: _Problem, cov: np.ndarray) -> np.ndarray:
@@ -871,9 +892,11 @@ def solve_joint(cameras: dict[str, Camera], views: dict[str, list[BoardView]],
         intrinsics_prior: name -> 1-sigma of (fx, fy, cx, cy, dist...) (Zhang's ``std_intrinsics``): a
             Gaussian prior of a refined camera's K and dist at their start values.
         corner_sigma_px: start of the corner-noise estimate (weighs the priors; re-estimated).
-        intrinsics_sigma: name -> 1-sigma of (fx, fy, cx, cy, dist...) of the cameras whose K is kept fixed:
-            their K uncertainty is included in the reported sigmas (consider parameters: K joins the
-            covariance with that prior, at the solution; the solution itself is unchanged).
+        intrinsics_sigma: name -> the K uncertainty of the cameras whose K is kept fixed, included in the
+            reported sigmas (consider parameters: K joins the covariance with that prior, at the solution; the
+            solution itself is unchanged): the covariance of (fx, fy, cx, cy, dist...) (Zhang's,
+            ``IntrinsicsResult.cov_intrinsics``, with the coefficients' correlations) or their 1-sigmas (taken as
+            independent); :func:`intrinsics_covariance`.
         clocks: name -> :class:`ClockUnknown`: those cameras' clock offset (and drift) join the unknowns
             (their views need ``t_cam_s`` and ``twist``); a hardware-triggered camera, or one whose clock is
             given, is left out (its instants are what they are).

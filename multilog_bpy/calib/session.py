@@ -533,6 +533,9 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         std = _file_std(spec.intrinsics, name)
         if std is not None:
             report["intrinsics"]["std_intrinsics"] = std
+            cov = _file_cov(spec.intrinsics, name, len(camera.dist))
+            if cov is not None:
+                report["intrinsics"]["cov_intrinsics"] = cov
         if size is not None and camera.size != size:
             raise CalibrationError(f"camera {name!r}: intrinsics are for {camera.width}x{camera.height}, the "
                                    f"images are {size[0]}x{size[1]}", spec.intrinsics)
@@ -545,7 +548,9 @@ def _camera_views(session, spec, traj, detector, progress, report, average_s=AVE
         report["intrinsics"] = {"source": "zhang", "rms_px": res.rms_px, "n_views": res.n_views,
                                 "dropped": [{"view": v, "reason": r} for v, r in res.dropped if
                                             not r.startswith("board")],
-                                "std_intrinsics": res.std_intrinsics.tolist(), "coverage": res.coverage,
+                                "std_intrinsics": res.std_intrinsics.tolist(),
+                                **({"cov_intrinsics": res.cov_intrinsics.tolist()}
+                                   if res.cov_intrinsics is not None else {}), "coverage": res.coverage,
                                 "dist_model": res.dist_model, "model_loo_rms_px": res.model_loo_rms_px}
     found = [r for r in board_recs if corners.get(r.path) is not None]
     report["clock"] = camera_clock(session, spec, camera, found, corners, traj, clock)
@@ -579,6 +584,40 @@ def _file_std(path, name):
     except (TypeError, ValueError):
         raise CalibrationError("std_intrinsics must be a list of numbers", path) from None
     return std if std and all(np.isfinite(std)) and min(std[:4]) > 0 else None
+
+
+def _file_cov(path, name, n_dist: int):
+    """``cov_intrinsics`` of an intrinsics JSON (``multilog intrinsics --json`` writes it: the covariance of
+    (fx, fy, cx, cy, dist...)), or None where absent. One that is not a square, symmetric, positive
+    semi-definite matrix of numbers of at least ``4 + n_dist`` rows is one error naming the file."""
+    from ..fileio import read_json
+
+    d = read_json(path)
+    if isinstance(d, dict) and "K" not in d and isinstance(d.get("cameras"), dict):
+        d = d["cameras"].get(name, {})
+    cov = d.get("cov_intrinsics") if isinstance(d, dict) else None
+    if cov is None:
+        return None
+    m = 4 + n_dist
+    try:
+        c = np.asarray(cov, np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError("cov_intrinsics must be a square matrix of numbers", path) from None
+    if c.ndim != 2 or c.shape[0] != c.shape[1] or c.shape[0] < m or not np.all(np.isfinite(c)):
+        raise CalibrationError(f"cov_intrinsics must be a finite square matrix of at least {m} x {m} (fx, fy, cx, "
+                               f"cy and the {n_dist} distortion coefficients)", path)
+    c = c[:m, :m]
+    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-12) or np.linalg.eigvalsh(0.5 * (c + c.T)).min() < \
+            -1e-9 * max(float(np.abs(c).max()), 1e-300):
+        raise CalibrationError("cov_intrinsics is not a covariance (not symmetric positive semi-definite)", path)
+    return c.tolist()
+
+
+def _k_sigma(intr: dict) -> list:
+    """A kept K's uncertainty for ``solve_joint(intrinsics_sigma=...)``: Zhang's whole covariance (``cov_intrinsics``
+    of the report's intrinsics, with the coefficients' correlations) where known, else the 1-sigmas of
+    ``std_intrinsics`` (independent)."""
+    return intr["cov_intrinsics"] if "cov_intrinsics" in intr else _k_prior(intr["std_intrinsics"], False)
 
 
 def _k_prior(std, has_free_views: bool) -> list:
@@ -785,10 +824,11 @@ def calibrate_session(session, method: str = "joint", *, detector: str = "auto",
         priors = {n: _k_prior(report["cameras"][n]["intrinsics"]["std_intrinsics"], bool(free.get(n)))
                   for n in candidates if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
         # a camera whose K stays fixed still has Zhang's K uncertainty: it enters its reported sigmas
-        zsig = {n: report["cameras"][n]["intrinsics"]["std_intrinsics"] for n in cams
+        # (Zhang's whole covariance: its coefficients are correlated, fx with fy by 0.98-0.99 on the real sets)
+        zsig = {n: _k_sigma(report["cameras"][n]["intrinsics"]) for n in cams
                 if "std_intrinsics" in report["cameras"][n]["intrinsics"]}
         kw = dict(refine_board=refine_board, free_views=free, board_prior=prior, pose_noise=pose_noise,
-                  intrinsics_prior=priors, intrinsics_sigma={n: _k_prior(s, False) for n, s in zsig.items()},
+                  intrinsics_prior=priors, intrinsics_sigma=zsig,
                   clocks=_clock_unknowns(report, oriented) if joint_clock else None, pose_side=pose_side)
         init = {n: r.T_mocap_cam for n, r in paper.items()}
         j, held, decisions, pose_choice = _joint_models(cams, oriented, init, T_start, grid, candidates, intrinsics,
