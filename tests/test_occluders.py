@@ -610,3 +610,28 @@ def test_the_edge_band_of_a_half_resolution_detection_is_decided_again_on_the_sh
     identity = tuple(a.astype(np.float32) for a in np.meshgrid(np.arange(W), np.arange(H)))
     assert left(photos[2], identity) == left(photos[2])
     assert left(photos[2].astype(np.uint16) * 257) == left(None)
+
+
+def test_a_strip_of_the_object_seen_between_two_parts_of_an_occluder_is_not_closed_over():
+    """Issue 15, session 12: two magenta bars (the forklift's posts) in front of a grey-blue object leave a
+    strip of it 3 px wide between them, which the photo shows as the object: the closing that fills the gaps of
+    the occluded pixels keeps it visible (CLOSE_PX, a 3 px cross, does not reach across; CLOSE_BG_PX's 5 px
+    ellipse does, but the strip looks like the object). A gap of 2 px is still filled, and so is one of 4 px
+    that looks like the background (the occluder's texture). The 5 px ellipse of before filled the strip."""
+    h, w = 40, 120
+    obj = np.array([150.0, 110.0, 90.0], np.float32)
+    bg_col = np.array([40.0, 200.0, 60.0], np.float32)
+    pred = np.broadcast_to(obj, (h, w, 3)).copy()
+    background = np.broadcast_to(bg_col, (h, w, 3)).copy()
+    photo = pred.copy()
+    bars = np.zeros((h, w), bool)
+    bars[:, 5:20] = bars[:, 23:38] = True        # a 3 px strip of the object at columns 20-22
+    bars[:, 40:55] = bars[:, 57:72] = True       # a 2 px gap at columns 55-56
+    bars[:, 80:95] = bars[:, 99:114] = True      # a 4 px gap at columns 95-98 that shows the background
+    photo[bars] = (210.0, 40.0, 200.0)
+    photo[:, 95:99] = bg_col
+    region = np.ones((h, w), bool)
+    occ = occluded_mask(photo, background, pred, region, region)
+    assert occ[:, 5:20].all() and occ[:, 23:38].all() and occ[:, 40:72].all() and occ[:, 80:114].all()
+    assert not occ[:, 20:23].any(), occ[:, 20:23].sum()
+    assert not occ[:, :5].any() and not occ[:, 72:80].any() and not occ[:, 114:].any()

@@ -19,12 +19,12 @@ within ``BG_EDGE_PX`` of the outline, where a pose error shows it: further in, a
 most of the free frames is in the background model, yet in front of the object; where an object covers
 the pixel in every frame and the background disagrees with the object's look from the other cameras,
 :func:`standing_map`, something stands in front of it and the match counts for nothing there,
-:func:`standing_in_front`); the occluded pixels are
-cleaned (an opening removes specks along edges and compression noise, components under ``MIN_AREA_PX`` go,
-what survives takes back its whole connected component of occluded pixels, thin parts included, and a
-closing fills the gaps of textured occluders). An instance is flagged (``untracked_occluder``) and loses
-those pixels when they are at least ``FLAG_FRACTION`` of its visible pixels and ``FLAG_MIN_PX`` pixels (their
-edge band decided again on the full-resolution photo, :func:`refine_band`); else it is left as rendered.
+:func:`standing_in_front`); the occluded pixels are cleaned (an opening removes specks along edges and compression
+noise, components under ``MIN_AREA_PX`` go, what survives takes back its whole connected component of occluded
+pixels, thin parts included, and a closing fills the gaps of textured occluders, ``CLOSE_BG_PX``). An instance is
+flagged (``untracked_occluder``) and loses those pixels when they are at least ``FLAG_FRACTION`` of its visible
+pixels and ``FLAG_MIN_PX`` pixels (their edge band decided again on the full-resolution photo, :func:`refine_band`);
+else it is left as rendered.
 What the removal leaves in slivers goes too (:func:`without_slivers`).
 
 Everything runs on the raw photos at the working resolution (:func:`working_scale`: half resolution for
@@ -69,6 +69,19 @@ COVER_MARGIN_PX = 4
 """Objects' silhouettes are grown by this (working pixels) for the background model (pose and clock error)."""
 MIN_AREA_PX = 6
 """Occluded components smaller than this (working pixels) are noise."""
+CLOSE_PX = 3
+CLOSE_BG_PX = 5
+"""Issue 15, session 12: the closing that fills the gaps of the occluded pixels uses an ellipse CLOSE_BG_PX wide
+(5: gaps of up to 4 px), but a pixel it fills that looks like the object stays visible unless the closing with
+an ellipse CLOSE_PX wide (3, a cross: gaps of up to 2 px) fills it too. A gap that looks like the background is
+the occluder's (its texture, or a part of it that stood long enough to enter the background model); a strip of
+the object seen between two parts of the thing in front (a crate between the forklift's posts in cam07) is the
+object, and the 5 px closing of before removed it with them. On the occluders studio (fast loop, the benchmark's
+figures): hidden instances 0.8299 -> 0.8332 (cam01-04, tuned on: 0.8802 -> 0.8853; held out 0.7990 -> 0.8012),
+clean instances flagged 0.8 -> 0.5 % (cam01-04 1.1 -> 0.55 %), their IoU -0.0003 -> -0.0002. A 3 px closing
+alone: 0.8333 (cam01-04 0.8852; clean 0.6 %), but a hand-built rectangle's fringe that looks like the
+background was then left (test_occluders' standing rectangle, 0.702 -> 0.682); the 5 px closing filling only
+what does not look like the object: 0.8282; no closing: 0.8271 (cam01-04 0.8838, held out 0.7924)."""
 FLAG_FRACTION = 0.03
 FLAG_MIN_PX = 24
 """An instance is flagged when its occluded pixels reach FLAG_FRACTION of its visible pixels and FLAG_MIN_PX
@@ -253,8 +266,9 @@ def occluded_mask(photo: np.ndarray, background: np.ndarray, predicted: np.ndarr
     occ[np.isin(lab, small[small > 0])] = 0
     if occ.any():
         occ = _take_back(occ, raw)
-    occ = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    return (occ > 0) & region
+    near = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (CLOSE_PX,) * 2))
+    wide = cv2.morphologyEx(occ, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (CLOSE_BG_PX,) * 2))
+    return (wide > 0) & ((near > 0) | ~obj_like) & region
 
 
 def _take_back(kept: np.ndarray, raw: np.ndarray) -> np.ndarray:
