@@ -13,10 +13,20 @@ the true camera (``benchmarks/tuning_accuracy.py``'s measure) and the goals: eve
 more than 0.1 px above the mask-tuned result (``--mask-tuned``: a calibration tuned with masks from the same
 start, e.g. by the IoU search ``--method optimize``); the whole tune <= 60 s on 2 cores.
 
-The reference for the baseline demo is ``tune --method optimize --evidence masks`` from
-``calibration_paper.json`` (25 min), kept at ``/work/notes/s7qa-baseline-optimize-masks-from-paper.json``;
-``/work/baseline/demo/tuned.json`` was tuned from the joint calibration, not the paper one, and is no
-reference for this goal.
+The material, from the repository alone (D any folder; the mask reference is the slow part, ~25 min on 2 cores):
+
+    multilog synth scenes/demo_warehouse.toml --out D/session --size demo --seed 0
+    multilog calibrate D/session --out D/calibration_paper.json --method paper
+    multilog tune D/session --calibration D/calibration_paper.json --out D/mask_optimize_from_paper.json \
+        --method optimize --evidence masks --workers 2
+    .venv/bin/python benchmarks/tuning_photos.py D/session D/calibration_paper.json \
+        --mask-tuned D/mask_optimize_from_paper.json --evidence photos
+
+The reference is the masks' IoU search from the same paper calibration; a calibration tuned from the joint
+one (``multilog calibrate D/session --out D/calibration.json``, then tune) is no reference for this goal. A
+second, held-out studio: the same with ``--seed 1``. The figures docs/tuning.md quotes for the "baseline
+demo" and "demo5" were measured in session 11 on sessions of an older demo size that today's ``synth`` no
+longer makes; RESULTS.md's ``tuning_photos`` section holds the latest run and its command.
 """
 
 from __future__ import annotations
