@@ -524,6 +524,10 @@ def recording_clock_update(session, calib: Calibration, trajectories=None, camer
              and (cameras is None or n in cameras)]
     if not names:
         return calib, {}
+    if trajectories is None:   # read once, not at every pass
+        from ..mocap import load_session_trajectories
+
+        trajectories = load_session_trajectories(session)
     board = {n: dict(calib.cameras[n].extra["clock"]) for n in names}
     cov = {n: _board_clock_cov(board[n]) for n in names}
     at = {n: np.zeros(2) for n in names}
